@@ -1,0 +1,1 @@
+"""MCAP logs: recording every run, reading logs back, replay, info and plots."""

@@ -1,0 +1,1 @@
+"""The nxtway application: command line, scenarios and the SIL runner."""

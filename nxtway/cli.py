@@ -1,0 +1,68 @@
+"""The `nxtway` command: one subcommand per job, each in its own module.
+
+A subcommand module is imported only when it is asked for (as python-can
+finds its interfaces) and provides ``add_arguments(parser)`` and
+``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+
+from firmware_py.errors import NxtwayError
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sil": ("nxtway.cmd_sil", "run SIL scenarios (default: the built-in demo scenario) and log each to MCAP"),
+    "gains": ("nxtway.cmd_gains", "design the LQR servo gains on the linear model"),
+    "replay": ("logs.cmd_replay", "rerun the firmware on a recorded log and check it bit for bit"),
+    "info": ("logs.cmd_info", "summarise an MCAP log"),
+    "plot": ("logs.cmd_plot", "plot an MCAP log to a PNG"),
+    "hil": ("hil.cmd_hil", "run the firmware against a device over a serial or CAN link"),
+    "device": ("hil.cmd_device", "emulate the device side of the HIL link (plant + NXT sensors)"),
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The top-level parser; with `only`, just that subcommand's module is imported."""
+    parser = argparse.ArgumentParser(prog="nxtway", description="NXTway-GS firmware simulator: SIL, HIL, MCAP logs, replay.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if only == name:
+            importlib.import_module(module_name).add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    name = next((a for a in argv if not a.startswith("-")), None)
+    if name not in COMMANDS:
+        build_parser().print_help()
+        return 0 if not argv or argv[0] in ("-h", "--help") else 2
+    parser = build_parser(only=name)
+    args = parser.parse_args(argv)
+    module = importlib.import_module(COMMANDS[name][0])
+    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    try:
+        return int(module.run(args) or 0)
+    except NxtwayError as exc:
+        print(f"nxtway {name}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"nxtway {name}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 1
+
+
+def _raise_keyboard_interrupt(signum, frame):  # noqa: ARG001 - signal handler signature
+    raise KeyboardInterrupt
+
+
+if __name__ == "__main__":
+    sys.exit(main())
