@@ -1,0 +1,114 @@
+"""The transport-agnostic link interfaces that the HIL bridge and the device emulator use.
+
+A serial link (hil/serial_link.py, COBS + CRC frames) and a CAN link
+(hil/can_link.py, python-can + E2E-protected frames) both implement them,
+so the bridge and device loops (hil/bridge.py, hil/device.py) never know
+which wire they run on. Payloads are the shared records of firmware_py.records.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Protocol
+
+from firmware_py.errors import NxtwayError
+from firmware_py.records import ActuatorCommand, SensorSample
+
+PROTOCOL_VERSION = 1
+
+
+class TimingMode(enum.IntEnum):
+    """How the device's clock relates to the frames (docs/protocol.md, 'Timing')."""
+
+    REALTIME = 0  # the device samples every 4 ms on its own clock
+    LOCKSTEP = 1  # the device advances exactly one 4 ms step per actuator frame
+
+
+class LinkError(NxtwayError):
+    """The link cannot be used: the port/bus vanished, or the peer broke the protocol."""
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceInfo:
+    """What the device says of itself in the handshake."""
+
+    protocol_version: int
+    device_id: str
+    capabilities: int
+    timing_mode: TimingMode
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """A fault report from the device (or one the link itself detected)."""
+
+    code: int
+    detail: str
+
+
+class HostLink(Protocol):
+    """The bridge's (host's) end of the link."""
+
+    def handshake(self, mode: TimingMode, timeout_s: float) -> DeviceInfo:
+        """Greet the device, agree the timing mode, return its identity; LinkError if it does not answer."""
+        ...
+
+    def recv_sensor(self, timeout_s: float) -> tuple[int, SensorSample] | None:
+        """The next valid, in-sequence sensor frame as (seq, sample), or None on timeout."""
+        ...
+
+    def send_actuator(self, seq: int, command: ActuatorCommand) -> None:
+        """Answer the sensor frame `seq` with the PWM duties and mode."""
+        ...
+
+    def send_stop(self) -> None:
+        """Tell the device to stop its motors and end the run (safe state)."""
+        ...
+
+    def poll_faults(self) -> list[Fault]:
+        """Fault reports received since the last call."""
+        ...
+
+    def stats(self) -> dict[str, int]:
+        """Counters: frames_tx, frames_rx, crc_errors, malformed, lost, duplicate, out_of_order, ..."""
+        ...
+
+    def close(self) -> None:
+        """Release the port/bus; safe to call twice."""
+        ...
+
+
+class DeviceLink(Protocol):
+    """The device's (emulator's) end of the link."""
+
+    def wait_handshake(self, info: DeviceInfo, timeout_s: float) -> TimingMode:
+        """Wait for the host's greeting, answer with `info`, return the timing mode the host asked for."""
+        ...
+
+    def send_sensor(self, seq: int, sample: SensorSample) -> None:
+        """Send one sensor sample with its sequence number."""
+        ...
+
+    def recv_actuator(self, timeout_s: float) -> tuple[int, ActuatorCommand] | None:
+        """The next valid actuator frame as (seq of the sample it answers, command), or None on timeout.
+
+        Raises StopRequested when the host sent a stop command.
+        """
+        ...
+
+    def send_fault(self, fault: Fault) -> None:
+        """Report a fault to the host."""
+        ...
+
+    def stats(self) -> dict[str, int]:
+        """The same counters as HostLink.stats."""
+        ...
+
+    def close(self) -> None:
+        """Release the port/bus; safe to call twice."""
+        ...
+
+
+class StopRequested(Exception):
+    """Raised on the device side when the host sent a stop command."""
