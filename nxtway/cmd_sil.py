@@ -1,0 +1,73 @@
+"""`nxtway sil`: run scenarios in SIL, print a summary per run, exit 0 only if all passed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+from nxtway.junit import write_junit
+from nxtway.progress import Progress
+from nxtway.scenario import Scenario, default_scenario, load_scenario
+from nxtway.sil import RunResult, run_scenario
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenarios", nargs="*", metavar="SCENARIO.toml", help="scenario files (default: the built-in demo scenario)")
+    parser.add_argument("--out", metavar="PATH", help="log file (one scenario, PATH ending in .mcap) or folder for the logs (default: runs/)")
+    parser.add_argument("--duration", type=float, metavar="S", help="override every scenario's duration (seconds)")
+    parser.add_argument("--seed", type=int, metavar="N", help="override every scenario's seed")
+    parser.add_argument("--json", action="store_true", help="print one JSON object per scenario on its own line")
+    parser.add_argument("--junit", metavar="REPORT.xml", help="write a JUnit XML report")
+
+
+def _log_path(out: str | None, scenario: Scenario, count: int) -> Path:
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", scenario.name) or "run"
+    if out and out.endswith(".mcap"):
+        if count > 1:
+            return Path(out).with_name(f"{Path(out).stem}-{safe}.mcap")
+        return Path(out)
+    return Path(out or "runs") / f"{safe}.mcap"
+
+
+def format_summary(r: RunResult) -> str:
+    """The human summary of one run: verdict and why, the figures, the log path."""
+    s = r.summary
+    failed = [c for c in r.criteria if not c["passed"]]
+    verdict = "PASSED" if r.passed else "FAILED: " + "; ".join(f"{c['name']} = {c['value']} (limit {c['limit']})" for c in failed)
+    sats = ", ".join(f"{k} {v}" for k, v in r.firmware_saturations.items()) or "none"
+    rtf = f"{r.sim_time_s / r.wall_time_s:.0f}x real time" if r.wall_time_s > 0 else ""
+    fell = f"fell at {s['fall_time_s']:.2f} s" if s["fell"] else "did not fall"
+    return "\n".join(
+        [
+            f"{r.scenario}: {verdict}",
+            f"  {r.sim_time_s:.1f} s simulated in {r.wall_time_s:.2f} s ({rtf}), {r.ticks} ticks; {fell}",
+            f"  upright {s['upright_time_s']:.2f} s, max |psi| {s['max_abs_psi_deg']:.2f} deg, distance {s['distance_m']:.3f} m, "
+            f"turn {s['heading_deg']:.1f} deg, final speed {s['final_speed_m_s']:.3f} m/s",
+            f"  PWM saturated {s['pwm_saturation_pct']:.2f}% of balancing ticks; firmware saturations: {sats}; overruns {s['overruns']}",
+            f"  log: {r.log}",
+        ]
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else [default_scenario()]
+    scenarios = [s.with_run_overrides(args.duration, args.seed) for s in scenarios]
+    results: list[RunResult] = []
+    for scenario in scenarios:
+        path = _log_path(args.out, scenario, len(scenarios))
+        with Progress(scenario.name, scenario.ticks) as progress:
+            result = run_scenario(scenario, path, progress=progress.update)
+        results.append(result)
+        if args.json:
+            print(json.dumps(result.to_json()), flush=True)
+        else:
+            print(format_summary(result), flush=True)
+    if args.junit:
+        write_junit(args.junit, results)
+    if not args.json and len(results) > 1:
+        passed = sum(r.passed for r in results)
+        print(f"{passed} of {len(results)} scenarios passed", file=sys.stdout)
+    return 0 if all(r.passed for r in results) else 1

@@ -1,0 +1,124 @@
+"""Run metrics and pass/fail criteria, fed one observation per tick.
+
+In SIL the observation is the plant's true state; in HIL, where there is no
+truth, it is the firmware's own estimate (pitch estimate, encoders), so the
+same criteria serve both. Nothing here grows with the length of the run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from firmware_py.records import Mode, TickRecord
+from nxtway.scenario import TICK_S, Criteria
+
+
+@dataclass(slots=True)
+class Observation:
+    """What the criteria look at in one tick, in SI units."""
+
+    psi_rad: float
+    theta_rad: float
+    theta_dot_rad_s: float
+    phi_rad: float
+    fallen: bool
+    held: bool
+
+
+class RunMetrics:
+    """Accumulates the figures of a run tick by tick (constant memory)."""
+
+    def __init__(self, wheel_radius_m: float):
+        self.wheel_radius_m = wheel_radius_m
+        self.ticks = 0
+        self.upright_ticks = 0
+        self.balancing_ticks = 0
+        self.saturated_ticks = 0
+        self.max_abs_psi_rad = 0.0
+        self.fell = False
+        self.first_fall_tick: int | None = None
+        self._start: Observation | None = None
+        self.last: Observation | None = None
+        self.overruns = 0
+
+    def update(self, rec: TickRecord, obs: Observation) -> None:
+        """Take one tick's firmware record and observation."""
+        self.ticks += 1
+        self.last = obs
+        self.overruns = rec.timing.overruns
+        if rec.actuator.mode == Mode.BALANCING:
+            self.balancing_ticks += 1
+            if abs(rec.actuator.pwm_l) >= 100 or abs(rec.actuator.pwm_r) >= 100:
+                self.saturated_ticks += 1
+        if obs.held:
+            return
+        if self._start is None:
+            self._start = obs
+        if obs.fallen:
+            if not self.fell:
+                self.fell = True
+                self.first_fall_tick = rec.timing.tick
+            return
+        self.upright_ticks += 1
+        a = abs(obs.psi_rad)
+        if a > self.max_abs_psi_rad:
+            self.max_abs_psi_rad = a
+
+    @property
+    def released(self) -> bool:
+        """Whether the operator ever let the robot go."""
+        return self._start is not None
+
+    def summary(self) -> dict[str, Any]:
+        """The figures the report and the criteria use."""
+        start, last = self._start, self.last
+        moved = start is not None and last is not None
+        return {
+            "upright_time_s": self.upright_ticks * TICK_S,
+            "max_abs_psi_deg": math.degrees(self.max_abs_psi_rad),
+            "distance_m": self.wheel_radius_m * (last.theta_rad - start.theta_rad) if moved else 0.0,
+            "heading_deg": math.degrees(last.phi_rad - start.phi_rad) if moved else 0.0,
+            "final_speed_m_s": abs(self.wheel_radius_m * last.theta_dot_rad_s) if last is not None else 0.0,
+            "pwm_saturation_pct": 100.0 * self.saturated_ticks / self.balancing_ticks if self.balancing_ticks else 0.0,
+            "fell": self.fell,
+            "fall_time_s": None if self.first_fall_tick is None else self.first_fall_tick * TICK_S,
+            "released": self.released,
+            "overruns": self.overruns,
+        }
+
+
+def evaluate(criteria: Criteria, summary: dict[str, Any], calibration_converged: bool) -> list[dict[str, Any]]:
+    """Each criterion as {name, passed, value, limit}."""
+    results: list[dict[str, Any]] = []
+
+    def add(name: str, passed: bool, value: Any, limit: Any) -> None:
+        results.append({"name": name, "passed": bool(passed), "value": value, "limit": limit})
+
+    if criteria.upright is not None:
+        upright = summary["released"] and not summary["fell"]
+        add("upright", upright == criteria.upright, upright, criteria.upright)
+    if criteria.max_abs_psi_deg is not None:
+        v = summary["max_abs_psi_deg"]
+        add("max_abs_psi_deg", v <= criteria.max_abs_psi_deg and not summary["fell"], round(v, 3), criteria.max_abs_psi_deg)
+    if criteria.distance_m is not None:
+        lo, hi = criteria.distance_m
+        v = summary["distance_m"]
+        add("distance_m", lo <= v <= hi, round(v, 4), [lo, hi])
+    if criteria.heading_deg is not None:
+        lo, hi = criteria.heading_deg
+        v = summary["heading_deg"]
+        add("heading_deg", lo <= v <= hi, round(v, 2), [lo, hi])
+    if criteria.final_speed_m_s is not None:
+        v = summary["final_speed_m_s"]
+        add("final_speed_m_s", v <= criteria.final_speed_m_s, round(v, 4), criteria.final_speed_m_s)
+    if criteria.calibration_converged is not None:
+        add("calibration_converged", calibration_converged == criteria.calibration_converged, calibration_converged, criteria.calibration_converged)
+    if criteria.no_overrun is not None:
+        no_overrun = summary["overruns"] == 0
+        add("no_overrun", no_overrun == criteria.no_overrun, summary["overruns"], 0)
+    if criteria.max_pwm_saturation_pct is not None:
+        v = summary["pwm_saturation_pct"]
+        add("max_pwm_saturation_pct", v <= criteria.max_pwm_saturation_pct, round(v, 3), criteria.max_pwm_saturation_pct)
+    return results

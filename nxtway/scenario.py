@@ -1,0 +1,328 @@
+"""SIL/HIL scenarios: a TOML file, validated in full before anything runs.
+
+A scenario names the robot, its sensors and battery (the plant's business),
+a command schedule, disturbances and faults over time, firmware settings and
+pass/fail criteria. Every problem is reported as a ConfigError that names
+the file, the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable
+
+from firmware_py.errors import ConfigError
+
+TICK_S = 0.004
+
+DISTURBANCE_KINDS = ("push", "slope")
+FAULT_KINDS = ("gyro_stuck", "gyro_noise", "encoder_glitch", "battery_dip")
+
+
+@dataclass(frozen=True, slots=True)
+class CommandStep:
+    """From `t_s` on (until the next step), drive with these commands."""
+
+    t_s: float
+    forward: int
+    turn: int
+
+
+@dataclass(frozen=True, slots=True)
+class Disturbance:
+    """A push (force and/or pitch torque for a while) or a floor slope from `t_s` on."""
+
+    kind: str
+    t_s: float
+    duration_s: float
+    force_n: float = 0.0
+    pitch_torque_nm: float = 0.0
+    angle_deg: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """A sensor fault active from `t_s` for `duration_s` (an encoder glitch is a one-off jump)."""
+
+    kind: str
+    t_s: float
+    duration_s: float
+    value: float
+
+
+@dataclass(frozen=True, slots=True)
+class Criteria:
+    """Pass/fail limits; a None limit is not checked."""
+
+    upright: bool | None = True
+    max_abs_psi_deg: float | None = None
+    distance_m: tuple[float, float] | None = None
+    heading_deg: tuple[float, float] | None = None
+    final_speed_m_s: float | None = None
+    calibration_converged: bool | None = True
+    no_overrun: bool | None = True
+    max_pwm_saturation_pct: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """A fully validated scenario; the raw tables are kept for the log's metadata."""
+
+    name: str
+    description: str
+    duration_s: float
+    seed: int
+    robot: dict[str, Any]
+    gyro: dict[str, Any]
+    battery: dict[str, Any]
+    firmware: dict[str, Any]
+    release_tilt_deg: float
+    stand_up_after_s: float | None
+    commands: tuple[CommandStep, ...]
+    disturbances: tuple[Disturbance, ...]
+    faults: tuple[Fault, ...]
+    criteria: Criteria
+    source: str = "<built-in>"
+    toml_text: str = field(default="", repr=False)
+
+    @property
+    def ticks(self) -> int:
+        """Number of 4 ms ticks in the run."""
+        return int(round(self.duration_s / TICK_S))
+
+    def with_run_overrides(self, duration_s: float | None = None, seed: int | None = None) -> Scenario:
+        """The same scenario with the command line's --duration/--seed applied."""
+        import dataclasses
+
+        changes: dict[str, Any] = {}
+        if duration_s is not None:
+            if not (duration_s > 0 and math.isfinite(duration_s)):
+                raise ConfigError(f"--duration: expected a positive number of seconds, got {duration_s}")
+            changes["duration_s"] = float(duration_s)
+        if seed is not None:
+            changes["seed"] = int(seed)
+        return dataclasses.replace(self, **changes)
+
+    def to_metadata(self) -> dict[str, Any]:
+        """What the MCAP log records of the scenario."""
+        return {"name": self.name, "source": self.source, "duration_s": self.duration_s, "seed": self.seed, "toml": self.toml_text}
+
+
+class _Table:
+    """Reads one TOML table, checking each key once and remembering which were read."""
+
+    def __init__(self, data: Any, where: str):
+        if not isinstance(data, dict):
+            raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+        self.data = data
+        self.where = where
+        self.seen: set[str] = set()
+
+    def _get(self, key: str, default: Any, expected: str, check: Callable[[Any], bool]) -> Any:
+        self.seen.add(key)
+        if key not in self.data:
+            if default is _REQUIRED:
+                raise ConfigError(f"{self.where}: missing key '{key}' ({expected})")
+            return default
+        value = self.data[key]
+        if not check(value):
+            raise ConfigError(f"{self.where}: key '{key}': expected {expected}, got {value!r}")
+        return value
+
+    def number(self, key: str, default: Any = None, *, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False) -> Any:
+        bound = f"{'>' if lo_open else '>='} {lo}" if lo > -math.inf else ""
+        expected = "a number" + (f" {bound}" if bound else "") + (f" and <= {hi}" if hi < math.inf else "")
+
+        def ok(v: Any) -> bool:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                return False
+            return (v > lo if lo_open else v >= lo) and v <= hi
+
+        value = self._get(key, default, expected, ok)
+        return float(value) if value is not None and value is not _REQUIRED else value
+
+    def integer(self, key: str, default: Any = None, *, lo: int | None = None, hi: int | None = None) -> Any:
+        expected = "an integer" + (f" from {lo} to {hi}" if lo is not None and hi is not None else f" >= {lo}" if lo is not None else "")
+
+        def ok(v: Any) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool) and (lo is None or v >= lo) and (hi is None or v <= hi)
+
+        return self._get(key, default, expected, ok)
+
+    def string(self, key: str, default: Any = None, choices: tuple[str, ...] | None = None) -> Any:
+        expected = f"one of {', '.join(choices)}" if choices else "a string"
+        return self._get(key, default, expected, lambda v: isinstance(v, str) and (choices is None or v in choices))
+
+    def boolean(self, key: str, default: Any = None) -> Any:
+        return self._get(key, default, "true or false", lambda v: isinstance(v, bool))
+
+    def range(self, key: str) -> tuple[float, float] | None:
+        def ok(v: Any) -> bool:
+            return (
+                isinstance(v, list)
+                and len(v) == 2
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+                and v[0] <= v[1]
+            )
+
+        value = self._get(key, None, "a range [low, high] of two numbers with low <= high", ok)
+        return None if value is None else (float(value[0]), float(value[1]))
+
+    def table(self, key: str) -> dict[str, Any]:
+        self.seen.add(key)
+        value = self.data.get(key, {})
+        if not isinstance(value, dict):
+            raise ConfigError(f"{self.where}: key '{key}': expected a table [{key}], got {type(value).__name__}")
+        return value
+
+    def array_of_tables(self, key: str) -> list[dict[str, Any]]:
+        self.seen.add(key)
+        value = self.data.get(key, [])
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            raise ConfigError(f"{self.where}: key '{key}': expected an array of tables [[{key}]]")
+        return value
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.seen)
+        if unknown:
+            raise ConfigError(f"{self.where}: unknown key(s): {', '.join(unknown)} (known: {', '.join(sorted(self.seen))})")
+
+
+_REQUIRED = object()
+
+
+def _command(data: Any, where: str) -> CommandStep:
+    t = _Table(data, where)
+    step = CommandStep(t.number("t_s", _REQUIRED, lo=0.0), t.integer("forward", 0, lo=-100, hi=100), t.integer("turn", 0, lo=-100, hi=100))
+    t.done()
+    return step
+
+
+def _disturbance(data: Any, where: str) -> Disturbance:
+    t = _Table(data, where)
+    kind = t.string("kind", _REQUIRED, DISTURBANCE_KINDS)
+    t_s = t.number("t_s", _REQUIRED, lo=0.0)
+    if kind == "push":
+        d = Disturbance(
+            kind,
+            t_s,
+            t.number("duration_s", _REQUIRED, lo=0.0, lo_open=True),
+            force_n=t.number("force_n", 0.0, lo=-1000.0, hi=1000.0),
+            pitch_torque_nm=t.number("pitch_torque_nm", 0.0, lo=-100.0, hi=100.0),
+        )
+        if d.force_n == 0.0 and d.pitch_torque_nm == 0.0:
+            raise ConfigError(f"{where}: a push needs 'force_n' or 'pitch_torque_nm' (non-zero)")
+    else:
+        d = Disturbance(kind, t_s, t.number("duration_s", math.inf, lo=0.0, lo_open=True), angle_deg=t.number("angle_deg", _REQUIRED, lo=-30.0, hi=30.0))
+    t.done()
+    return d
+
+
+def _fault(data: Any, where: str) -> Fault:
+    t = _Table(data, where)
+    kind = t.string("kind", _REQUIRED, FAULT_KINDS)
+    t_s = t.number("t_s", _REQUIRED, lo=0.0)
+    if kind == "encoder_glitch":
+        f = Fault(kind, t_s, 0.0, float(t.integer("counts", _REQUIRED, lo=-(2**31), hi=2**31 - 1)))
+    else:
+        duration = t.number("duration_s", _REQUIRED, lo=0.0, lo_open=True)
+        if kind == "gyro_stuck":
+            value = float(t.integer("counts", _REQUIRED, lo=0, hi=1023))
+        elif kind == "gyro_noise":
+            value = t.number("noise_counts", _REQUIRED, lo=0.0, lo_open=True, hi=500.0)
+        else:
+            value = t.number("dip_mv", _REQUIRED, lo=0.0, lo_open=True, hi=10000.0)
+        f = Fault(kind, t_s, duration, value)
+    t.done()
+    return f
+
+
+def _criteria(data: Any, where: str) -> Criteria:
+    t = _Table(data, where)
+    c = Criteria(
+        upright=t.boolean("upright", True),
+        max_abs_psi_deg=t.number("max_abs_psi_deg", None, lo=0.0, lo_open=True, hi=180.0),
+        distance_m=t.range("distance_m"),
+        heading_deg=t.range("heading_deg"),
+        final_speed_m_s=t.number("final_speed_m_s", None, lo=0.0),
+        calibration_converged=t.boolean("calibration_converged", True),
+        no_overrun=t.boolean("no_overrun", True),
+        max_pwm_saturation_pct=t.number("max_pwm_saturation_pct", None, lo=0.0, hi=100.0),
+    )
+    t.done()
+    return c
+
+
+def _check_plant_tables(scenario: Scenario) -> None:
+    """Let the plant and firmware validate their own tables now, before the run."""
+    from firmware_py.config import FirmwareConfig
+    from plant.params import RobotParams
+    from plant.sim import BatteryConfig, GyroConfig
+
+    src = scenario.source
+    RobotParams.from_mapping(scenario.robot, source=f"{src}: [robot]")
+    GyroConfig.from_mapping(scenario.gyro, source=f"{src}: [gyro]")
+    BatteryConfig.from_mapping(scenario.battery, source=f"{src}: [battery]")
+    FirmwareConfig.from_mapping(scenario.firmware, source=f"{src}: [firmware]")
+
+
+def parse_scenario(text: str, source: str) -> Scenario:
+    """Parse and validate a scenario's TOML text; `source` names it in error messages."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    top = _Table(data, source)
+    duration_s = t_max = top.number("duration_s", _REQUIRED, lo=0.0, lo_open=True, hi=86400.0)
+    operator = _Table(top.table("operator"), f"{source}: [operator]")
+    scenario = Scenario(
+        name=top.string("name", Path(source).stem),
+        description=top.string("description", ""),
+        duration_s=duration_s,
+        seed=top.integer("seed", 0, lo=0, hi=2**63 - 1),
+        robot=top.table("robot"),
+        gyro=top.table("gyro"),
+        battery=top.table("battery"),
+        firmware=top.table("firmware"),
+        release_tilt_deg=operator.number("release_tilt_deg", 0.0, lo=-20.0, hi=20.0),
+        stand_up_after_s=operator.number("stand_up_after_s", None, lo=0.0, lo_open=True),
+        commands=tuple(_command(c, f"{source}: [[commands]] #{i + 1}") for i, c in enumerate(top.array_of_tables("commands"))),
+        disturbances=tuple(_disturbance(d, f"{source}: [[disturbances]] #{i + 1}") for i, d in enumerate(top.array_of_tables("disturbances"))),
+        faults=tuple(_fault(f, f"{source}: [[faults]] #{i + 1}") for i, f in enumerate(top.array_of_tables("faults"))),
+        criteria=_criteria(top.table("criteria"), f"{source}: [criteria]"),
+        source=source,
+        toml_text=text,
+    )
+    operator.done()
+    top.done()
+    times = [c.t_s for c in scenario.commands]
+    if times != sorted(times):
+        raise ConfigError(f"{source}: [[commands]]: 't_s' must not decrease from one step to the next, got {times}")
+    for what, items in (("commands", scenario.commands), ("disturbances", scenario.disturbances), ("faults", scenario.faults)):
+        for i, item in enumerate(items):
+            if item.t_s > t_max:
+                raise ConfigError(f"{source}: [[{what}]] #{i + 1}: 't_s' = {item.t_s} is after the end of the run (duration_s = {t_max})")
+    _check_plant_tables(scenario)
+    return scenario
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such scenario file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: cannot read the scenario: {exc}") from None
+    return parse_scenario(text, str(p))
+
+
+def default_scenario() -> Scenario:
+    """The built-in demo: calibrate, balance, drive forward, turn, stop; drifting gyro, real battery."""
+    text = resources.files("nxtway").joinpath("default_scenario.toml").read_text(encoding="utf-8")
+    return parse_scenario(text, "<built-in default scenario>")

@@ -1,0 +1,146 @@
+"""The scenario-driven robot: the plant plus the operator, disturbances and faults over time.
+
+Both the SIL runner and the HIL device emulator drive a World once per 4 ms
+tick: read the sensors, then apply the firmware's actuator command, which
+advances the plant one tick. The operator holds the robot still while the
+firmware calibrates and lets go when it starts balancing; a fallen robot is
+stood up again if the scenario asks for it.
+"""
+
+from __future__ import annotations
+
+import math
+
+from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample
+from nxtway.scenario import TICK_S, Scenario
+from plant.params import RobotParams
+from plant.sim import BatteryConfig, GyroConfig, Plant
+from plant.truth import PlantTruth
+
+TICK_US = 4000
+
+
+def _tick_of(t_s: float) -> int:
+    return int(round(t_s / TICK_S))
+
+
+class _Timeline:
+    """Events sorted by tick, consumed in order: flat memory, O(1) per tick."""
+
+    def __init__(self, events: list[tuple[int, int, object]]):
+        self._events = sorted(events, key=lambda e: (e[0], e[1]))
+        self._next = 0
+
+    def due(self, tick: int):
+        events = self._events
+        while self._next < len(events) and events[self._next][0] <= tick:
+            yield events[self._next][2]
+            self._next += 1
+
+
+class CommandSchedule:
+    """The scenario's drive commands as a function of the tick (held until the next step)."""
+
+    def __init__(self, scenario: Scenario):
+        self._steps = [(_tick_of(c.t_s), DriveCommand(c.forward, c.turn)) for c in scenario.commands]
+        self._next = 0
+        self._current = DriveCommand(0, 0)
+
+    def at(self, tick: int) -> DriveCommand:
+        """The command in force at `tick`; ticks must be asked in increasing order."""
+        steps = self._steps
+        while self._next < len(steps) and steps[self._next][0] <= tick:
+            self._current = steps[self._next][1]
+            self._next += 1
+        return self._current
+
+
+class World:
+    """The robot of a scenario, advanced one 4 ms tick per actuator command."""
+
+    def __init__(self, scenario: Scenario):
+        src = scenario.source
+        self.scenario = scenario
+        self.params = RobotParams.from_mapping(scenario.robot, source=f"{src}: [robot]")
+        self.plant = Plant(
+            self.params,
+            GyroConfig.from_mapping(scenario.gyro, source=f"{src}: [gyro]"),
+            BatteryConfig.from_mapping(scenario.battery, source=f"{src}: [battery]"),
+            seed=scenario.seed,
+        )
+        self.tick = 0
+        self._release_tilt_rad = math.radians(scenario.release_tilt_deg)
+        self._fallen_since: int | None = None
+        self._stand_up_ticks = None if scenario.stand_up_after_s is None else _tick_of(scenario.stand_up_after_s)
+        self._timeline = _Timeline(self._events(scenario))
+        self.plant.hold()
+
+    @staticmethod
+    def _events(scenario: Scenario) -> list[tuple[int, int, object]]:
+        """(tick, order, action) triples: ends before starts at the same tick."""
+        events: list[tuple[int, int, object]] = []
+        for d in scenario.disturbances:
+            start, end = _tick_of(d.t_s), (None if math.isinf(d.duration_s) else _tick_of(d.t_s + d.duration_s))
+            if d.kind == "push":
+                events.append((start, 1, ("push", d.force_n, d.pitch_torque_nm)))
+                events.append((end, 0, ("push", 0.0, 0.0)))
+            else:
+                events.append((start, 1, ("slope", math.radians(d.angle_deg))))
+                if end is not None:
+                    events.append((end, 0, ("slope", 0.0)))
+        for f in scenario.faults:
+            start = _tick_of(f.t_s)
+            if f.kind == "encoder_glitch":
+                events.append((start, 1, ("encoder_glitch", int(f.value))))
+                continue
+            end = _tick_of(f.t_s + f.duration_s)
+            off = {"gyro_stuck": None, "gyro_noise": 0.0, "battery_dip": 0.0}[f.kind]
+            value = int(f.value) if f.kind == "gyro_stuck" else f.value
+            events.append((start, 1, (f.kind, value)))
+            events.append((end, 0, (f.kind, off)))
+        return events
+
+    def _apply_event(self, event: tuple) -> None:
+        kind = event[0]
+        plant = self.plant
+        if kind == "push":
+            plant.set_external(force_n=event[1], pitch_torque_nm=event[2])
+        elif kind == "slope":
+            plant.slope_rad = event[1]
+        elif kind == "gyro_stuck":
+            plant.gyro_stuck_counts = event[1]
+        elif kind == "gyro_noise":
+            plant.gyro_extra_noise_counts = event[1]
+        elif kind == "battery_dip":
+            plant.battery_dip_mv = event[1]
+        elif kind == "encoder_glitch":
+            plant.encoder_glitch(event[1], event[1])
+
+    def read_sensors(self) -> SensorSample:
+        """The NXT sensor readings at the start of the current tick (applies due events first)."""
+        for event in self._timeline.due(self.tick):
+            self._apply_event(event)
+        return self.plant.read_sensors()
+
+    def truth(self) -> PlantTruth:
+        """The plant's true state at the start of the current tick."""
+        return self.plant.truth()
+
+    def apply(self, actuator: ActuatorCommand) -> None:
+        """Drive the motors with the firmware's command for one tick; the operator reacts to the mode."""
+        plant = self.plant
+        if plant.held and actuator.mode == Mode.BALANCING:
+            plant.release(self._release_tilt_rad)
+        elif plant.fallen:
+            if self._fallen_since is None:
+                self._fallen_since = self.tick
+            elif self._stand_up_ticks is not None and self.tick - self._fallen_since >= self._stand_up_ticks:
+                plant.stand_up()
+                self._fallen_since = None
+        plant.step(actuator.pwm_l, actuator.pwm_r)
+        self.tick += 1
+
+    @property
+    def time_us(self) -> int:
+        """Simulated time since the start of the run."""
+        return self.tick * TICK_US
