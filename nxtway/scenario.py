@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
@@ -96,8 +96,6 @@ class Scenario:
 
     def with_run_overrides(self, duration_s: float | None = None, seed: int | None = None) -> Scenario:
         """The same scenario with the command line's --duration/--seed applied."""
-        import dataclasses
-
         changes: dict[str, Any] = {}
         if duration_s is not None:
             if not (duration_s > 0 and math.isfinite(duration_s)):
@@ -105,7 +103,7 @@ class Scenario:
             changes["duration_s"] = float(duration_s)
         if seed is not None:
             changes["seed"] = int(seed)
-        return dataclasses.replace(self, **changes)
+        return replace(self, **changes)
 
     def to_metadata(self) -> dict[str, Any]:
         """What the MCAP log records of the scenario."""
