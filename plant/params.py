@@ -1,0 +1,148 @@
+"""The robot's physical parameters (seed section 3.1), validated, with the derived values.
+
+The base parameters are the seed's table; Jw, L, Jpsi and Jphi are derived
+from them unless a table sets them explicitly (a payload moves L, say).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+from firmware_py.errors import ConfigError
+
+# name -> (lower bound, bound is inclusive, meaning with unit)
+_BASE: dict[str, tuple[float, bool, str]] = {
+    "g": (0.0, False, "gravity acceleration [m/s^2]"),
+    "m": (0.0, False, "wheel mass [kg]"),
+    "R": (0.0, False, "wheel radius [m]"),
+    "M": (0.0, False, "body mass [kg]"),
+    "W": (0.0, False, "body width [m]"),
+    "D": (0.0, False, "body depth [m]"),
+    "H": (0.0, False, "body height [m]"),
+    "Jm": (0.0, True, "DC motor inertia [kg m^2]"),
+    "Rm": (0.0, False, "DC motor resistance [ohm]"),
+    "Kb": (0.0, True, "DC motor back-EMF constant [V s/rad]"),
+    "Kt": (0.0, True, "DC motor torque constant [N m/A]"),
+    "n": (0.0, False, "gear ratio"),
+    "fm": (0.0, True, "friction coefficient between body and DC motor [N m s/rad]"),
+    "fw": (0.0, True, "friction coefficient between wheel and floor [N m s/rad]"),
+}
+_DERIVED: dict[str, tuple[float, bool, str]] = {
+    "Jw": (0.0, False, "wheel inertia [kg m^2] (default m R^2 / 2)"),
+    "L": (0.0, False, "distance of the body's centre of mass from the axle [m] (default H / 2)"),
+    "Jpsi": (0.0, False, "body pitch inertia [kg m^2] (default M L^2 / 3)"),
+    "Jphi": (0.0, False, "body yaw inertia [kg m^2] (default M (W^2 + D^2) / 12)"),
+}
+_LIMITS = {**_BASE, **_DERIVED}
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """NXTway-GS physical parameters in SI units; derived ones filled in when not given."""
+
+    g: float = 9.81
+    m: float = 0.03
+    R: float = 0.04
+    M: float = 0.6
+    W: float = 0.14
+    D: float = 0.04
+    H: float = 0.144
+    Jm: float = 1e-5
+    Rm: float = 6.69
+    Kb: float = 0.468
+    Kt: float = 0.317
+    n: float = 1.0
+    fm: float = 0.0022
+    fw: float = 0.0
+    Jw: float | None = None
+    L: float | None = None
+    Jpsi: float | None = None
+    Jphi: float | None = None
+    explicit: frozenset[str] = dataclasses.field(default=frozenset(), repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        explicit = set(self.explicit) | {k for k in _DERIVED if getattr(self, k) is not None}
+        set_ = object.__setattr__
+        set_(self, "explicit", frozenset(explicit))
+        if self.Jw is None:
+            set_(self, "Jw", self.m * self.R**2 / 2.0)
+        if self.L is None:
+            set_(self, "L", self.H / 2.0)
+        if self.Jpsi is None:
+            set_(self, "Jpsi", self.M * self.L**2 / 3.0)
+        if self.Jphi is None:
+            set_(self, "Jphi", self.M * (self.W**2 + self.D**2) / 12.0)
+
+    @property
+    def alpha(self) -> float:
+        """Motor voltage to torque gain n Kt / Rm of eq. 3.25 [N m/V]."""
+        return self.n * self.Kt / self.Rm
+
+    @property
+    def beta(self) -> float:
+        """Back-EMF plus body/motor friction damping n Kt Kb / Rm + fm of eq. 3.25 [N m s/rad]."""
+        return self.n * self.Kt * self.Kb / self.Rm + self.fm
+
+    def with_changes(self, **changes: float) -> "RobotParams":
+        """A copy with some values changed; derived values not set explicitly are recomputed."""
+        values = {k: getattr(self, k) for k in _BASE}
+        values.update({k: getattr(self, k) for k in self.explicit})
+        values.update(changes)
+        return RobotParams.from_mapping(values, source="with_changes")
+
+    def to_dict(self) -> dict[str, float]:
+        """All base and derived parameters as a flat name -> value dict."""
+        return {k: float(getattr(self, k)) for k in _LIMITS}
+
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, Any], source: str = "parameters") -> "RobotParams":
+        """Validated parameters from a table (e.g. TOML); missing keys take the seed's values."""
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"{source}: expected a table of robot parameters, got {type(table).__name__}")
+        values: dict[str, float] = {}
+        for key, value in table.items():
+            if key not in _LIMITS:
+                known = ", ".join(_LIMITS)
+                raise ConfigError(f"{source}: unknown robot parameter {key!r} (known: {known})")
+            lo, inclusive, meaning = _LIMITS[key]
+            values[key] = _number(value, f"{source}: {key}", meaning, lo, inclusive)
+        return cls(**values)
+
+
+def _number(value: Any, where: str, meaning: str, lo: float, inclusive: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where}: expected a number ({meaning}), got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"{where}: expected a finite number ({meaning}), got {value!r}")
+    if value < lo or (value == lo and not inclusive):
+        bound = ">=" if inclusive else ">"
+        raise ConfigError(f"{where}: expected a value {bound} {lo:g} ({meaning}), got {value!r}")
+    return value
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; a missing file or bad syntax is a ConfigError naming the file."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+
+
+def load_params_toml(path: str | Path) -> RobotParams:
+    """Robot parameters from a TOML file's [robot] table, or from its top-level table if it has none."""
+    data = load_toml(path)
+    if "robot" in data:
+        return RobotParams.from_mapping(data["robot"], source=f"{path} [robot]")
+    return RobotParams.from_mapping(data, source=str(path))
