@@ -14,11 +14,16 @@ from typing import Callable, Sequence
 from plant.params import RobotParams
 
 Accel = Callable[[float, float, float, float, float, float, float, float, float, float], tuple[float, float, float]]
+Inputs = Callable[[float, float, float, float, float], tuple[float, float, float, float]]
 
 
-def make_accel(params: RobotParams) -> Accel:
-    """A fast closure (psi, theta_dot, psi_dot, phi_dot, v_l, v_r, torque, force, sin_slope, cos_slope)
-    -> (theta_ddot, psi_ddot, phi_ddot), solving the 2x2 theta/psi system and the phi equation inline."""
+def make_model(params: RobotParams) -> tuple[Accel, Inputs]:
+    """Two fast closures on plain floats for the per-tick path.
+
+    inputs(v_l, v_r, torque_nm, force_n, sin_slope) -> (u_theta, u_psi, u_phi, force_l): the parts of
+    the generalized forces that stay constant over a tick. accel(psi, theta_dot, psi_dot, phi_dot,
+    u_theta, u_psi, u_phi, force_l, sin_slope, cos_slope) -> (theta_ddot, psi_ddot, phi_ddot) solves
+    the 2x2 theta/psi system of 3.13-3.14 and the phi equation 3.15 with the forces 3.16-3.21."""
     p = params
     n2jm = p.n**2 * p.Jm
     e11 = (2 * p.m + p.M) * p.R**2 + 2 * p.Jw + 2 * n2jm
@@ -27,39 +32,35 @@ def make_accel(params: RobotParams) -> Accel:
     e22 = p.M * p.L**2 + p.Jpsi + 2 * n2jm
     mgl = p.M * p.g * p.L
     ml2 = p.M * p.L**2
-    lcm = p.L
+    two_ml2 = 2.0 * ml2
     i0 = 0.5 * p.m * p.W**2 + p.Jphi + p.W**2 / (2 * p.R**2) * (p.Jw + n2jm)
     hw = p.W / (2 * p.R)
-    nkt_rm = p.n * p.Kt / p.Rm
-    kb = p.Kb
-    fm, fw = p.fm, p.fw
+    alpha, two_beta, two_fw = p.alpha, 2.0 * p.beta, 2.0 * p.fw
+    yaw_damp = 2.0 * hw * hw * (p.beta + p.fw)
     mgr_total = (2 * p.m + p.M) * p.g * p.R
-    radius = p.R
+    radius, length = p.R, p.L
     sin, cos = math.sin, math.cos
 
-    def accel(psi, thd, psd, phd, vl, vr, tau, force, sg, cg):
-        thl = thd - hw * phd
-        thr = thd + hw * phd
-        rel_l = psd - thl
-        rel_r = psd - thr
-        tq_l = nkt_rm * (vl + kb * rel_l)
-        tq_r = nkt_rm * (vr + kb * rel_r)
-        f_l = tq_l + fm * rel_l - fw * thl
-        f_r = tq_r + fm * rel_r - fw * thr
+    def inputs(vl, vr, tau, force, sg):
+        av = alpha * (vl + vr)
+        return av + force * radius - mgr_total * sg, tau - av, hw * alpha * (vr - vl), force * length
+
+    def accel(psi, thd, psd, phd, u_th, u_ps, u_ph, force_l, sg, cg):
         s = sin(psi)
         c = cos(psi)
         cs = c * cg - s * sg
-        ss = s * cg + c * sg
+        damp = two_beta * (psd - thd)
         b = mlr * cs - c2
-        r1 = f_l + f_r + force * radius - mgr_total * sg + mlr * psd * psd * ss
-        r2 = -(tq_l + tq_r) - fm * (rel_l + rel_r) + tau + force * lcm * cs + mgl * s + ml2 * phd * phd * s * c
+        r1 = u_th + damp - two_fw * thd + mlr * psd * psd * (s * cg + c * sg)
+        r2 = u_ps - damp + force_l * cs + mgl * s + ml2 * phd * phd * s * c
         det = e11 * e22 - b * b
-        thdd = (e22 * r1 - b * r2) / det
-        psdd = (e11 * r2 - b * r1) / det
-        phdd = (hw * (f_r - f_l) - 2.0 * ml2 * psd * phd * s * c) / (i0 + ml2 * s * s)
-        return thdd, psdd, phdd
+        return (
+            (e22 * r1 - b * r2) / det,
+            (e11 * r2 - b * r1) / det,
+            (u_ph - yaw_damp * phd - two_ml2 * psd * phd * s * c) / (i0 + ml2 * s * s),
+        )
 
-    return accel
+    return accel, inputs
 
 
 def motor_currents(params: RobotParams, psi_dot: float, theta_dot: float, phi_dot: float, v_l: float, v_r: float) -> tuple[float, float]:
@@ -84,7 +85,8 @@ def derivatives(
     theta, psi, thd, psd, phi, phd, x, y = state
     sg = math.sin(slope_rad) * math.cos(phi)
     cg = math.sqrt(1.0 - sg * sg)
-    thdd, psdd, phdd = make_accel(p)(psi, thd, psd, phd, v_l, v_r, pitch_torque_nm, force_n, sg, cg)
+    accel, inputs = make_model(p)
+    thdd, psdd, phdd = accel(psi, thd, psd, phd, *inputs(v_l, v_r, pitch_torque_nm, force_n, sg), sg, cg)
     return (thd, psd, thdd, psdd, phd, phdd, p.R * thd * math.cos(phi), p.R * thd * math.sin(phi))
 
 

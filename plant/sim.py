@@ -17,7 +17,7 @@ import numpy as np
 
 from firmware_py.errors import ConfigError
 from firmware_py.records import SensorSample, StatusFlag
-from plant.dynamics import make_accel
+from plant.dynamics import make_model
 from plant.params import RobotParams, _number
 from plant.truth import PlantTruth
 
@@ -142,7 +142,7 @@ class Plant:
         self.gyro = gyro or GyroConfig()
         self.battery = battery or BatteryConfig()
         self.fall_angle_rad = float(fall_angle_rad)
-        self._accel = make_accel(self.params)
+        self._accel, self._inputs = make_model(self.params)
         p = self.params
         self._hw = p.W / (2 * p.R)
         self._kb = p.Kb
@@ -300,26 +300,26 @@ class Plant:
 
     def _integrate(self, v_l: float, v_r: float) -> None:
         acc = self._accel
-        tau, force = self.pitch_torque_nm, self.force_n
         phi = self._phi
         if self.slope_rad:
             sg = math.sin(self.slope_rad) * math.cos(phi)
             cg = math.sqrt(1.0 - sg * sg)
         else:
             sg, cg = 0.0, 1.0
+        ut, up, uf, fl = self._inputs(v_l, v_r, self.pitch_torque_nm, self.force_n, sg)
         th, ps, td, pd, fd = self._theta, self._psi, self._theta_dot, self._psi_dot, self._phi_dot
         th0, ph0 = th, phi
         h = TICK_S / SUBSTEPS
         h2 = 0.5 * h
         h6 = h / 6.0
         for _ in range(SUBSTEPS):
-            a1t, a1p, a1f = acc(ps, td, pd, fd, v_l, v_r, tau, force, sg, cg)
+            a1t, a1p, a1f = acc(ps, td, pd, fd, ut, up, uf, fl, sg, cg)
             td2, pd2, fd2 = td + h2 * a1t, pd + h2 * a1p, fd + h2 * a1f
-            a2t, a2p, a2f = acc(ps + h2 * pd, td2, pd2, fd2, v_l, v_r, tau, force, sg, cg)
+            a2t, a2p, a2f = acc(ps + h2 * pd, td2, pd2, fd2, ut, up, uf, fl, sg, cg)
             td3, pd3, fd3 = td + h2 * a2t, pd + h2 * a2p, fd + h2 * a2f
-            a3t, a3p, a3f = acc(ps + h2 * pd2, td3, pd3, fd3, v_l, v_r, tau, force, sg, cg)
+            a3t, a3p, a3f = acc(ps + h2 * pd2, td3, pd3, fd3, ut, up, uf, fl, sg, cg)
             td4, pd4, fd4 = td + h * a3t, pd + h * a3p, fd + h * a3f
-            a4t, a4p, a4f = acc(ps + h * pd3, td4, pd4, fd4, v_l, v_r, tau, force, sg, cg)
+            a4t, a4p, a4f = acc(ps + h * pd3, td4, pd4, fd4, ut, up, uf, fl, sg, cg)
             th += h6 * (td + 2.0 * (td2 + td3) + td4)
             ps += h6 * (pd + 2.0 * (pd2 + pd3) + pd4)
             phi += h6 * (fd + 2.0 * (fd2 + fd3) + fd4)
