@@ -1,0 +1,214 @@
+"""A small, fast, spec-conformant MCAP writer for per-tick logging.
+
+mcap's own ``Writer`` builds a ``Message`` dataclass and several struct
+packs per message (about 3.5 us); at three messages per 4 ms tick that alone
+would eat the SIL logging budget. This writer keeps mcap's record classes
+for everything written rarely (header, schemas, channels, metadata, chunk
+and summary records) and packs only the per-message path by hand (about
+0.7 us). Records go straight to the file descriptor as each chunk completes
+(no user-space buffer), so a process killed hard leaves every completed
+chunk readable.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import sys
+import zlib
+from array import array
+
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+
+MAGIC = b"\x89MCAP0\r\n"
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_MESSAGE_INDEX_HEADER = struct.Struct("<BQHI")  # opcode, record length, channel id, records byte length
+_NO_TIME = 2**64 - 1
+_SWAP = sys.byteorder != "little"
+
+
+class McapFileWriter:
+    """Writes one MCAP file: zstd chunks with message indexes, then summary, chunk indexes and statistics."""
+
+    def __init__(self, path: str | os.PathLike, *, profile: str = "", library: str = "", chunk_size: int = 1 << 20, zstd_level: int = 1) -> None:
+        self._fd: int | None = os.open(os.fspath(path), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pos = 0
+        self._data_crc = 0
+        self._chunk_size = chunk_size
+        self._compressor = zstandard.ZstdCompressor(level=zstd_level)
+        self._chunk = bytearray()
+        self._chunk_index: dict[int, array] = {}
+        self._chunk_start = _NO_TIME
+        self._chunk_end = 0
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._message_counts: dict[int, int] = {}
+        self._message_start = _NO_TIME
+        self._message_end = 0
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._write(MAGIC)
+        self._write_record(Header(profile=profile, library=library))
+
+    @property
+    def closed(self) -> bool:
+        """True once finish() has run (or the file could not be finished)."""
+        return self._fd is None
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Add a schema (written at once, outside any chunk, and again in the summary); returns its id."""
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        self._write_record(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str] | None = None) -> int:
+        """Add a channel (written at once, outside any chunk, so a damaged chunk never hides it); returns its id."""
+        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding, schema_id=schema_id, metadata=dict(metadata or {}))
+        self._channels.append(channel)
+        self._message_counts[channel.id] = 0
+        self._chunk_index[channel.id] = array("Q")
+        self._write_record(channel)
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
+        """Append one message to the chunk in progress (publish time = log time)."""
+        chunk = self._chunk
+        offset = len(chunk)
+        chunk += _MESSAGE_HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time_ns, log_time_ns)
+        chunk += data
+        self._chunk_index[channel_id].extend((log_time_ns, offset))
+        self._message_counts[channel_id] += 1
+        if log_time_ns < self._chunk_start:
+            self._chunk_start = log_time_ns
+        if log_time_ns > self._chunk_end:
+            self._chunk_end = log_time_ns
+        if offset >= self._chunk_size:
+            self._finish_chunk()
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a metadata record now (outside the chunks) and index it in the summary."""
+        offset = self._pos
+        length = self._write_record(Metadata(name=name, metadata=data))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def flush(self) -> None:
+        """Close the chunk in progress and write it, so everything logged so far is on disk."""
+        self._finish_chunk()
+
+    def finish(self) -> None:
+        """Write the last chunk, data end, summary, footer and closing magic; safe to call twice."""
+        if self._fd is None:
+            return
+        try:
+            self._finish_chunk()
+            self._write_record(DataEnd(data_section_crc=self._data_crc))
+            self._write_summary()
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+    def abandon(self) -> None:
+        """Close the file without a summary (for tests of crash recovery)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def _finish_chunk(self) -> None:
+        if not self._chunk:
+            return
+        data = bytes(self._chunk)
+        compressed = self._compressor.compress(data)
+        chunk = Chunk(compression="zstd", data=compressed, message_start_time=self._chunk_start, message_end_time=self._chunk_end,
+                      uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
+        chunk_offset = self._pos
+        chunk_length = self._write_record(chunk)
+        index_start = self._pos
+        index_offsets: dict[int, int] = {}
+        parts = []
+        pos = index_start
+        for channel_id, entries in self._chunk_index.items():
+            if not entries:
+                continue
+            if _SWAP:
+                entries.byteswap()
+            body = entries.tobytes()
+            record = _MESSAGE_INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)) + body
+            index_offsets[channel_id] = pos
+            pos += len(record)
+            parts.append(record)
+            del entries[:]
+        self._write(b"".join(parts))
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=self._chunk_start, message_end_time=self._chunk_end, chunk_start_offset=chunk_offset,
+            chunk_length=chunk_length, message_index_offsets=index_offsets, message_index_length=pos - index_start,
+            compression="zstd", compressed_size=len(compressed), uncompressed_size=len(data)))
+        self._message_start = min(self._message_start, self._chunk_start)
+        self._message_end = max(self._message_end, self._chunk_end)
+        self._chunk.clear()
+        self._chunk_start = _NO_TIME
+        self._chunk_end = 0
+
+    def _write_summary(self) -> None:
+        summary_start = self._pos
+        builder = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+
+        def group(opcode: Opcode, records) -> None:
+            start = builder.count
+            for rec in records:
+                rec.write(builder)
+            if builder.count > start:
+                offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start, group_length=builder.count - start))
+
+        message_count = sum(self._message_counts.values())
+        stats = Statistics(
+            message_count=message_count, schema_count=len(self._schemas), channel_count=len(self._channels),
+            attachment_count=0, metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+            message_start_time=self._message_start if message_count else 0, message_end_time=self._message_end,
+            channel_message_counts=dict(self._message_counts))
+        group(Opcode.SCHEMA, self._schemas)
+        group(Opcode.CHANNEL, self._channels)
+        group(Opcode.STATISTICS, [stats])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        offset_start = summary_start + builder.count
+        for offset in offsets:
+            offset.write(builder)
+        summary = builder.end()
+        footer_prefix = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offset_start)
+        summary_crc = zlib.crc32(footer_prefix, zlib.crc32(summary))
+        footer = RecordBuilder()
+        Footer(summary_start=summary_start, summary_offset_start=offset_start, summary_crc=summary_crc).write(footer)
+        self._write(summary + footer.end() + MAGIC, data_section=False)
+
+    def _write_record(self, record) -> int:
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        self._write(data)
+        return len(data)
+
+    def _write(self, data: bytes, data_section: bool = True) -> None:
+        if data_section:
+            self._data_crc = zlib.crc32(data, self._data_crc)
+        view = memoryview(data)
+        while view:
+            written = os.write(self._fd, view)
+            view = view[written:]
+        self._pos += len(data)

@@ -1,0 +1,169 @@
+"""Recorder: writes one MCAP log of a run as it goes (SIL, HIL or replay).
+
+Channels (JSON messages, JSON Schema schemas from Record.FIELDS, log time =
+simulated or wall-clock time in ns, every message carries "tick"):
+/firmware/input and /firmware/output at the full 4 ms rate, /plant/truth in
+SIL, /firmware/mode and /faults on change, /link/stats periodically, and
+/tf + /robot/scene (Foxglove 3D) decimated from the truth. docs/logs.md
+describes them.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import mcap
+import orjson
+
+from firmware_py.errors import NxtwayError
+from firmware_py.records import Mode, ModeEvent, Record, TickRecord
+from logs import schemas
+from logs.foxglove3d import FRAMES_SCHEMA_NAME, SCENE_SCHEMA_NAME, TRUTH_FIELDS, FrameEncoder, frames_schema, robot_size_m, scene_schema
+from logs.mcap_writer import McapFileWriter
+
+PROFILE = "nxtway"
+TF_DECIMATION = 10  # one 3D frame every 10 ticks: 25 Hz at 4 ms
+SCENE_DECIMATION = 250  # the robot's shape again every second, so seeking in Foxglove keeps it
+_MODE_NAMES = {m.value: m.name for m in Mode}
+
+
+def library_string() -> str:
+    """The MCAP header's library field: our version and the mcap records we build on."""
+    from nxtway import __version__
+
+    return f"nxtway {__version__} (logs.mcap_writer on mcap-python {getattr(mcap, '__version__', '?')})"
+
+
+def encode_metadata(data: dict[str, Any]) -> dict[str, str]:
+    """MCAP metadata is str -> str: every value is stored JSON-encoded (strings too)."""
+    return {str(k): orjson.dumps(v, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS).decode() for k, v in data.items()}
+
+
+class Recorder:
+    """Context manager writing one MCAP log; finalizes it on close, exceptions and Ctrl-C."""
+
+    def __init__(self, path: str | os.PathLike, metadata: dict[str, dict] | None = None, *, chunk_size: int = 1 << 20) -> None:
+        self.path = Path(path)
+        try:
+            if self.path.parent and not self.path.parent.exists():
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = McapFileWriter(self.path, profile=PROFILE, library=library_string(), chunk_size=chunk_size)
+        except OSError as exc:
+            raise NxtwayError(f"cannot write log {self.path}: {exc.strerror or exc}") from exc
+        w = self._writer
+        self._ch_input = self._channel(schemas.INPUT_TOPIC, "nxtway.FirmwareInput", schemas.input_schema())
+        self._ch_output = self._channel(schemas.OUTPUT_TOPIC, "nxtway.FirmwareOutput", schemas.output_schema())
+        self._ch_mode = self._channel(schemas.MODE_TOPIC, "nxtway.ModeEvent", schemas.mode_schema())
+        self._ch_fault = self._channel(schemas.FAULT_TOPIC, "nxtway.Fault", schemas.fault_schema())
+        self._ch_link: int | None = None
+        self._ch_truth: int | None = None
+        self._ch_tf: int | None = None
+        self._ch_scene: int | None = None
+        self._truth_cls: type | None = None
+        self._encode_input = schemas.input_encoder()
+        self._encode_output = schemas.output_encoder()
+        self._encode_truth = None
+        self._frames: FrameEncoder | None = None
+        self._robot_params: dict | None = None
+        self._closed = False
+        self._add = w.add_message
+        for name, data in (metadata or {}).items():
+            self.add_metadata(name, data)
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        if exc_type is not None and not self._closed:
+            reason = "interrupted (Ctrl-C or SIGTERM)" if issubclass(exc_type, KeyboardInterrupt) else f"{exc_type.__name__}: {exc}"
+            try:
+                self.add_metadata("nxtway.aborted", {"reason": reason})
+            except Exception:  # noqa: BLE001 - never mask the original exception; close() below still finalizes
+                pass
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        """True once the log has been finalized."""
+        return self._closed
+
+    def record_tick(self, rec: TickRecord, time_ns: int) -> None:
+        """Log one firmware tick: its inputs, its outputs and any mode transitions."""
+        tick = rec.timing.tick
+        seq = tick & 0xFFFFFFFF
+        self._add(self._ch_input, time_ns, self._encode_input(tick, rec.sensor, rec.command), seq)
+        self._add(self._ch_output, time_ns, self._encode_output(tick, rec.actuator, rec.state, rec.timing), seq)
+        for event in rec.events:
+            self.record_mode(event, time_ns)
+
+    def record_mode(self, event: ModeEvent, time_ns: int) -> None:
+        """Log one mode transition (record_tick does this for the events of a tick)."""
+        data = {"tick": event.tick, "from_mode": event.from_mode, "to_mode": event.to_mode, "reason": event.reason,
+                "from_name": _MODE_NAMES.get(event.from_mode, str(event.from_mode)), "to_name": _MODE_NAMES.get(event.to_mode, str(event.to_mode))}
+        self._add(self._ch_mode, time_ns, orjson.dumps(data), event.tick & 0xFFFFFFFF)
+
+    def record_truth(self, truth: Record, tick: int, time_ns: int) -> None:
+        """Log the plant's true state (SIL); any Record class, fixed at the first call."""
+        if self._truth_cls is not type(truth):
+            self._start_truth(type(truth))
+        seq = tick & 0xFFFFFFFF
+        self._add(self._ch_truth, time_ns, self._encode_truth(tick, truth), seq)
+        if self._frames is not None and tick % TF_DECIMATION == 0:
+            self._add(self._ch_tf, time_ns, self._frames.frames(truth, time_ns), seq)
+            if tick % SCENE_DECIMATION == 0:
+                self._add(self._ch_scene, time_ns, self._frames.scene(time_ns), seq)
+
+    def record_link_stats(self, stats: dict[str, int | float], tick: int, time_ns: int) -> None:
+        """Log the link's counters (HIL), typically once a second."""
+        if self._ch_link is None:
+            self._ch_link = self._channel(schemas.LINK_TOPIC, "nxtway.LinkStats", schemas.link_schema())
+        self._add(self._ch_link, time_ns, orjson.dumps({"tick": tick, **stats}, option=orjson.OPT_SERIALIZE_NUMPY), tick & 0xFFFFFFFF)
+
+    def record_fault(self, tick: int, time_ns: int, source: str, code: int, detail: str) -> None:
+        """Log a fault reported by the runner, the link or the device."""
+        self._add(self._ch_fault, time_ns, orjson.dumps({"tick": tick, "source": source, "code": int(code), "detail": detail}), tick & 0xFFFFFFFF)
+
+    def add_metadata(self, name: str, data: dict) -> None:
+        """Write a metadata record now; values are JSON-encoded into MCAP's str -> str map."""
+        if self._closed:
+            raise NxtwayError(f"log {self.path} is already closed; cannot add metadata {name!r}")
+        if not isinstance(data, dict):
+            raise TypeError(f"metadata {name!r} must be a dict, not {type(data).__name__}")
+        if name == "nxtway.robot_params":
+            self._robot_params = data
+        self._writer.add_metadata(name, encode_metadata(data))
+
+    def flush(self) -> None:
+        """Write the chunk in progress now (it is readable even if the process dies later)."""
+        if not self._closed:
+            self._writer.flush()
+
+    def close(self) -> None:
+        """Finalize the file (last chunk, summary, indexes, footer); safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._add = _closed_add
+        self._writer.finish()
+
+    def _channel(self, topic: str, schema_name: str, schema: dict) -> int:
+        sid = self._writer.register_schema(schema_name, "jsonschema", schemas.schema_bytes(schema))
+        return self._writer.register_channel(topic, "json", sid)
+
+    def _start_truth(self, cls: type) -> None:
+        if self._truth_cls is not None:
+            raise TypeError(f"record_truth got a {cls.__name__} after {self._truth_cls.__name__}; one truth record class per log")
+        self._truth_cls = cls
+        self._encode_truth = schemas.record_encoder(cls)
+        self._ch_truth = self._channel(schemas.TRUTH_TOPIC, f"nxtway.{cls.__name__}", schemas.truth_schema(cls))
+        if all(name in cls._NAMES for name in TRUTH_FIELDS):
+            self._frames = FrameEncoder(robot_size_m(self._robot_params))
+            self._ch_tf = self._channel(schemas.TF_TOPIC, FRAMES_SCHEMA_NAME, frames_schema())
+            self._ch_scene = self._channel(schemas.SCENE_TOPIC, SCENE_SCHEMA_NAME, scene_schema())
+
+
+def _closed_add(*_args) -> None:
+    raise NxtwayError("the log is already closed")
