@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from firmware_py.errors import ConfigError
 from plant.linear import state_space
 from plant.params import RobotParams
 
@@ -57,7 +58,10 @@ def design_servo_gains(params: RobotParams | None = None) -> GainDesign:
     A_bar, B_bar = augmented(params)
     Q = np.diag(Q_DIAG)
     R = R_WEIGHT * np.eye(2)
-    P = scipy.linalg.solve_continuous_are(A_bar, B_bar, Q, R)
+    try:
+        P = scipy.linalg.solve_continuous_are(A_bar, B_bar, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ConfigError(f"robot parameters: no stabilizing LQR design exists for this model ({exc})") from None
     K = np.linalg.solve(R, B_bar.T @ P)
     poles_closed = np.linalg.eigvals(A_bar - B_bar @ K)
     A1 = A_bar[:4, :4]

@@ -110,20 +110,21 @@ class RobotParams:
                 known = ", ".join(_LIMITS)
                 raise ConfigError(f"{source}: unknown robot parameter {key!r} (known: {known})")
             lo, inclusive, meaning = _LIMITS[key]
-            values[key] = _number(value, f"{source}: {key}", meaning, lo, inclusive)
+            values[key] = number_in_range(value, f"{source}: {key}", meaning, lo, inclusive)
         return cls(**values)
 
 
-def _number(value: Any, where: str, meaning: str, lo: float, inclusive: bool) -> float:
+def number_in_range(value: Any, where: str, meaning: str, lo: float, inclusive: bool) -> float:
+    """A finite float >= (or >) lo from a TOML value; anything else is a ConfigError naming `where`."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{where}: expected a number ({meaning}), got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
+    number = float(value)
+    if not math.isfinite(number):
         raise ConfigError(f"{where}: expected a finite number ({meaning}), got {value!r}")
-    if value < lo or (value == lo and not inclusive):
+    if number < lo or (number == lo and not inclusive):
         bound = ">=" if inclusive else ">"
         raise ConfigError(f"{where}: expected a value {bound} {lo:g} ({meaning}), got {value!r}")
-    return value
+    return number
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

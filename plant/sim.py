@@ -2,8 +2,9 @@
 
 `Plant.read_sensors()` gives what the NXT would read now (gyro ADC, motor
 encoders, battery mV); `Plant.step(pwm_l, pwm_r)` applies the PWM duties for
-exactly 4 ms. The body is integrated with classic RK4 at SUBSTEPS sub-steps
-per tick on plain floats (docs/plant.md gives the error and the cost).
+exactly 4 ms. The body is integrated with classic RK4 on plain floats, at
+SUBSTEPS sub-steps per tick, or SUBSTEPS_FAST while the body pitches or yaws
+faster than FAST_RATE_RAD_S (docs/plant.md gives the error and the cost).
 """
 
 from __future__ import annotations
@@ -18,12 +19,14 @@ import numpy as np
 from firmware_py.errors import ConfigError
 from firmware_py.records import SensorSample, StatusFlag
 from plant.dynamics import make_model
-from plant.params import RobotParams, _number
+from plant.params import RobotParams, number_in_range
 from plant.truth import PlantTruth
 
 TICK_US = 4000
 TICK_S = TICK_US * 1e-6
 SUBSTEPS = 2
+SUBSTEPS_FAST = 8
+FAST_RATE_RAD_S = 8.0
 BATTERY_GAIN = 0.001089
 BATTERY_OFFSET_V = 0.625
 LYING_ANGLE_RAD = 1.35
@@ -42,7 +45,7 @@ def _config_from_mapping(cls: type, table: Mapping[str, Any], source: str, limit
         if key not in limits:
             raise ConfigError(f"{source}: unknown key {key!r} (known: {', '.join(limits)})")
         lo, inclusive, meaning = limits[key]
-        values[key] = _number(value, f"{source}: {key}", meaning, lo, inclusive)
+        values[key] = number_in_range(value, f"{source}: {key}", meaning, lo, inclusive)
     return cls(**values)
 
 
@@ -221,6 +224,22 @@ class Plant:
         self._stand_psi0 = self._psi
         self._theta_dot = self._phi_dot = 0.0
 
+    def set_state(
+        self,
+        psi_rad: float | None = None,
+        psi_dot_rad_s: float | None = None,
+        theta_rad: float | None = None,
+        theta_dot_rad_s: float | None = None,
+        phi_rad: float | None = None,
+        phi_dot_rad_s: float | None = None,
+    ) -> None:
+        """Put the robot free in a given state (values not given are kept); for tests and scenarios."""
+        self._mode = _FREE
+        for name, value in (("_psi", psi_rad), ("_psi_dot", psi_dot_rad_s), ("_theta", theta_rad),
+                            ("_theta_dot", theta_dot_rad_s), ("_phi", phi_rad), ("_phi_dot", phi_dot_rad_s)):
+            if value is not None:
+                setattr(self, name, float(value))
+
     def set_external(self, pitch_torque_nm: float = 0.0, force_n: float = 0.0) -> None:
         """Apply a pitch torque on the body and a force along the path at its centre of mass until changed."""
         self.pitch_torque_nm = float(pitch_torque_nm)
@@ -309,10 +328,11 @@ class Plant:
         ut, up, uf, fl = self._inputs(v_l, v_r, self.pitch_torque_nm, self.force_n, sg)
         th, ps, td, pd, fd = self._theta, self._psi, self._theta_dot, self._psi_dot, self._phi_dot
         th0, ph0 = th, phi
-        h = TICK_S / SUBSTEPS
+        n = SUBSTEPS if -FAST_RATE_RAD_S < pd < FAST_RATE_RAD_S and -FAST_RATE_RAD_S < fd < FAST_RATE_RAD_S else SUBSTEPS_FAST
+        h = TICK_S / n
         h2 = 0.5 * h
         h6 = h / 6.0
-        for _ in range(SUBSTEPS):
+        for _ in range(n):
             a1t, a1p, a1f = acc(ps, td, pd, fd, ut, up, uf, fl, sg, cg)
             td2, pd2, fd2 = td + h2 * a1t, pd + h2 * a1p, fd + h2 * a1f
             a2t, a2p, a2f = acc(ps + h2 * pd, td2, pd2, fd2, ut, up, uf, fl, sg, cg)
