@@ -17,6 +17,18 @@ from firmware_py.records import ActuatorCommand, SensorSample
 
 PROTOCOL_VERSION = 1
 
+# Timing rules of docs/protocol.md ('Timing'), shared by every transport.
+PERIOD_US = 4000  # one firmware tick
+HANDSHAKE_RETRY_S = 0.1  # the host repeats HELLO this often until answered
+LOCKSTEP_RESEND_S = 0.02  # lockstep device: re-send the unanswered sample after this long
+LOCKSTEP_STALE_S = 0.1  # lockstep host: a tick with no fresh sample for this long is stale
+REALTIME_LEAD_US = 300  # realtime host: wake this long before each sample is due
+REALTIME_STALE_US = 2000  # realtime host: a sample this late after it was due makes the tick stale
+HOST_SILENT_TICKS = 3  # realtime device: motors off after this many ticks with no valid answer
+LOCKSTEP_HOST_SILENT_S = 0.5  # lockstep device: motors off after this long with no valid answer
+SESSION_TIMEOUT_S = 5.0  # device: end the session after this long with no valid frame from the host
+LINK_LOST_S = 2.0  # host (default): end the run after this long with no valid sensor frame
+
 
 class TimingMode(enum.IntEnum):
     """How the device's clock relates to the frames (docs/protocol.md, 'Timing')."""
