@@ -1,0 +1,533 @@
+"""LogReader: reads an MCAP log record by record, robust to damage, in flat memory.
+
+The file is scanned with our own record parser (not mcap's high-level
+reader, which can raise or stall on damaged files): truncated files (a
+killed writer), chunks with a bad CRC or undecompressable data, garbage
+between records, non-MCAP and empty files. What can be read is read; what
+cannot is described in ``problems`` ("chunk at byte 123456: CRC mismatch;
+250 ticks after tick 1500 could not be read").
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Iterator, NamedTuple
+
+import orjson
+import zstandard
+
+from firmware_py.errors import NxtwayError
+from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, Record, SensorSample
+from logs.schemas import INPUT_TOPIC, OUTPUT_TOPIC
+
+try:
+    import lz4.frame as _lz4
+except ImportError:  # lz4 is optional: our writer uses zstd
+    _lz4 = None
+
+MAGIC = b"\x89MCAP0\r\n"
+MAX_PROBLEMS = 50
+_OPNAMES = {1: "header", 2: "footer", 3: "schema", 4: "channel", 5: "message", 6: "chunk", 7: "message index", 8: "chunk index",
+            9: "attachment", 10: "attachment index", 11: "statistics", 12: "metadata", 13: "metadata index", 14: "summary offset", 15: "data end"}
+_REC = struct.Struct("<BQ")
+_MSG = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, uncompressed crc, compression length
+_BLOCK = 1 << 20
+
+
+class Message(NamedTuple):
+    """One decoded message: its topic, log time [ns], sequence and JSON payload."""
+
+    topic: str
+    log_time_ns: int
+    sequence: int
+    data: Any
+
+
+class Tick(NamedTuple):
+    """One recorded firmware tick: what it read and what it produced."""
+
+    tick: int
+    time_ns: int
+    sensor: SensorSample
+    command: DriveCommand
+    actuator: ActuatorCommand
+    state: ControllerState
+
+
+@dataclass
+class ChannelInfo:
+    """A channel as declared in the log."""
+
+    id: int
+    topic: str
+    message_encoding: str
+    schema_id: int
+
+
+class LogReader:
+    """Streams the messages and metadata of an MCAP log, collecting problems instead of raising."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self.problems: list[str] = []
+        self.fatal: str | None = None
+        self.profile: str | None = None
+        self.library: str | None = None
+        self.channels: dict[int, ChannelInfo] = {}
+        self.schemas: dict[int, tuple[str, str, bytes]] = {}
+        self.finished = False
+        self._dropped = 0
+        self._chunk_offsets: list[int] = []
+        self._metadata_offsets: list[tuple[int, int]] = []
+        self._summary_counts: dict[int, int] | None = None
+        self._last_tick: int | None = None
+        self._pending_gaps: list[str] = []
+        self._json_errors: dict[str, int] = {}
+        try:
+            self.size = self.path.stat().st_size
+            self._file = open(self.path, "rb")  # noqa: SIM115 - closed by close()/__exit__
+        except OSError as exc:
+            raise NxtwayError(f"cannot read log {self.path}: {exc.strerror or exc}") from exc
+        self._open()
+
+    def __enter__(self) -> "LogReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the file."""
+        self._file.close()
+
+    def require_readable(self) -> None:
+        """Raise a one-line NxtwayError if nothing at all can be read from the file."""
+        if self.fatal:
+            raise NxtwayError(f"{self.path}: {self.fatal}")
+
+    # ---------------------------------------------------------------- public reading
+
+    def metadata(self) -> dict[str, dict]:
+        """All metadata records, name -> {key: JSON-decoded value} (a later record of the same name wins)."""
+        out: dict[str, dict] = {}
+        if self.fatal:
+            return out
+        if self._metadata_offsets:
+            records = ((12, self._read_at(off + 9, length - 9)) for off, length in self._metadata_offsets)
+        else:
+            records = ((op, body) for op, _pos, body in self._top_records(skip_chunks=True) if op == 12)
+        for _op, body in records:
+            if body is None:
+                continue
+            parsed = _parse_metadata(body)
+            if parsed is None:
+                self._problem("a metadata record could not be parsed")
+                continue
+            name, raw = parsed
+            out[name] = {k: _json_or_str(v) for k, v in raw.items()}
+        return out
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[Message]:
+        """Decoded messages in file order, optionally only those on `topics`."""
+        wanted = None if topics is None else set(topics)
+        for channel, log_time, seq, payload in self._raw_messages(wanted):
+            try:
+                data = orjson.loads(payload)
+            except orjson.JSONDecodeError:
+                self._json_errors[channel.topic] = self._json_errors.get(channel.topic, 0) + 1
+                continue
+            self._note_tick(channel.topic, data)
+            yield Message(channel.topic, log_time, seq, data)
+        self._finish_scan()
+
+    def ticks(self) -> Iterator[Tick]:
+        """Each recorded tick (input and output paired by tick number), rebuilt as records."""
+        pending: dict | None = None
+        build = _Builder()
+        bad: dict[str, list[int]] = {}
+        for msg in self.messages((INPUT_TOPIC, OUTPUT_TOPIC)):
+            data = msg.data
+            if msg.topic == INPUT_TOPIC:
+                pending = data
+                pending_time = msg.log_time_ns
+                continue
+            if pending is None or pending.get("tick") != data.get("tick"):
+                continue
+            try:
+                yield Tick(data["tick"], pending_time, build(SensorSample, pending["sensor"]), build(DriveCommand, pending["command"]),
+                           build(ActuatorCommand, data["actuator"]), build(ControllerState, data["state"]))
+            except (KeyError, TypeError) as exc:
+                seen = bad.setdefault(str(exc).strip("'\""), [data.get("tick"), 0])
+                seen[1] += 1
+            pending = None
+        for why, (first, count) in bad.items():
+            self._problem(f"{count} tick(s) from tick {first} on could not be rebuilt as records: {why}")
+
+    def message_counts(self) -> dict[str, int]:
+        """Messages per topic: from the summary when the log is intact, else by scanning the chunks."""
+        if self._summary_counts is not None:
+            return {self.channels[cid].topic: n for cid, n in self._summary_counts.items() if cid in self.channels}
+        counts = {c.topic: 0 for c in self.channels.values()}
+        for channel, *_rest in self._raw_messages(None):
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        return counts
+
+    # ---------------------------------------------------------------- opening
+
+    def _open(self) -> None:
+        if self.size == 0:
+            self.fatal = "empty file (0 bytes): not an MCAP log"
+            return
+        head = self._file.read(8)
+        if head != MAGIC:
+            kind = "too short to be" if len(head) < 8 else "not"
+            self.fatal = f"{kind} an MCAP log (the file starts with {head[:8]!r}, an MCAP file with {MAGIC!r})"
+            return
+        rec = self._read_record_header(8)
+        if rec is None or rec[0] != 1:
+            self._problem("no MCAP header record after the magic bytes")
+        else:
+            body = self._read_at(8, rec[1] + 9)
+            if body is not None:
+                strings = _strings(body[9:], 2)
+                if strings:
+                    self.profile, self.library = strings
+        self._read_summary()
+
+    def _read_summary(self) -> None:
+        tail_len = 8 + 9 + 20
+        if self.size < 8 + tail_len:
+            self._problem(f"the log has no footer: the recording did not finish (the writer was killed or is still running); file size {self.size} bytes")
+            return
+        tail = self._read_at(self.size - tail_len, tail_len)
+        if tail is None or tail[-8:] != MAGIC or tail[0] != 2:
+            self._problem(f"the log has no footer: the recording did not finish (the writer was killed or is still running); file size {self.size} bytes")
+            return
+        summary_start, offset_start, crc = struct.unpack_from("<QQI", tail, 9)
+        self.finished = True
+        if summary_start == 0:
+            return
+        if not 8 <= summary_start <= self.size - tail_len:
+            self._problem(f"footer points to a summary at byte {summary_start}, outside the file; ignoring the summary")
+            return
+        summary = self._read_at(summary_start, self.size - tail_len - summary_start)
+        if summary is None:
+            return
+        if crc and zlib.crc32(tail[:9 + 16], zlib.crc32(summary)) != crc:
+            self._problem(f"summary at byte {summary_start}: CRC mismatch; ignoring the summary and scanning the file")
+            return
+        chunk_offsets, metadata_offsets, counts = [], [], None
+        for op, body in _iter_records(summary):
+            if op == 3:
+                self._add_schema(body)
+            elif op == 4:
+                self._add_channel(body)
+            elif op == 8 and len(body) >= 24:
+                chunk_offsets.append(struct.unpack_from("<Q", body, 16)[0])
+            elif op == 13 and len(body) >= 16:
+                metadata_offsets.append(struct.unpack_from("<QQ", body, 0))
+            elif op == 11 and len(body) >= 46:
+                (n,) = struct.unpack_from("<I", body, 42)
+                counts = {cid: c for cid, c in struct.iter_unpack("<HQ", body[46:46 + n])} if n % 10 == 0 else None
+        self._chunk_offsets = sorted(chunk_offsets)
+        self._metadata_offsets = metadata_offsets
+        self._summary_counts = counts
+
+    # ---------------------------------------------------------------- scanning
+
+    def _top_records(self, skip_chunks: bool) -> Iterator[tuple[int, int, bytes | None]]:
+        """(opcode, offset, body) of each top-level record; chunk bodies are None when skipped."""
+        pos = 8
+        end = self.size
+        while pos < end:
+            rec = self._read_record_header(pos)
+            if rec is None:
+                if pos + 8 == end and self._read_at(pos, 8) == MAGIC:
+                    return
+                self._problem(f"file ends at byte {end} inside a record header at byte {pos} (truncated: the writer was probably killed)")
+                return
+            op, length = rec
+            if not 1 <= op <= 15 and op < 0x80:
+                nxt = self._resync(pos + 1)
+                self._gap(f"bytes {pos}..{nxt if nxt is not None else end} are not MCAP records (corrupt data)")
+                if nxt is None:
+                    return
+                pos = nxt
+                continue
+            if pos + 9 + length > end:
+                nxt = self._resync(pos + 1)
+                if nxt is None:
+                    self._gap(f"file ends at byte {end} inside a {_OPNAMES.get(op, 'private')} record that starts at byte {pos} "
+                              f"and should be {length + 9} bytes long (truncated: the writer was probably killed)")
+                    return
+                self._gap(f"record at byte {pos} claims {length} bytes, past the end of the file (corrupt length); skipped to byte {nxt}")
+                pos = nxt
+                continue
+            if op == 2:
+                return
+            if op == 6 and skip_chunks:
+                yield op, pos, None
+            else:
+                body = self._read_at(pos + 9, length)
+                if body is None:
+                    return
+                yield op, pos, body
+            pos += 9 + length
+
+    def _raw_messages(self, wanted: set[str] | None) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
+        self._last_tick = None
+        channels = self.channels
+        unpack_rec, unpack_msg = _REC.unpack_from, _MSG.unpack_from
+        if self.fatal:
+            return
+        for op, pos, body in self._top_records(skip_chunks=False):
+            if op == 5 and len(body) >= 22:
+                cid, seq, log_time, _pub = unpack_msg(body, 0)
+                ch = channels.get(cid)
+                if ch is not None and (wanted is None or ch.topic in wanted):
+                    yield ch, log_time, seq, body[22:]
+                continue
+            if op == 3:
+                self._add_schema(body)
+            elif op == 4:
+                self._add_channel(body)
+            if op != 6:
+                continue
+            data = self._chunk_data(pos, body)
+            if data is None:
+                continue
+            off, n = 0, len(data)
+            while off + 9 <= n:
+                rop, rlen = unpack_rec(data, off)
+                start = off + 9
+                off = start + rlen
+                if off > n:
+                    self._gap(f"chunk at byte {pos}: a record runs past the end of the chunk data (corrupt chunk)")
+                    break
+                if rop == 5:
+                    cid, seq, log_time, _pub = unpack_msg(data, start)
+                    ch = channels.get(cid)
+                    if ch is not None and (wanted is None or ch.topic in wanted):
+                        yield ch, log_time, seq, data[start + 22:off]
+                elif rop == 3:
+                    self._add_schema(data[start:off])
+                elif rop == 4:
+                    self._add_channel(data[start:off])
+
+    def _chunk_data(self, pos: int, body: bytes) -> bytes | None:
+        try:
+            start, end, usize, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
+            compression = body[32:32 + clen].decode()
+            (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
+            raw = body[40 + clen:40 + clen + dlen]
+            if len(raw) != dlen:
+                raise ValueError("chunk data shorter than declared")
+        except (struct.error, UnicodeDecodeError, ValueError) as exc:
+            self._gap(f"chunk at byte {pos}: header cannot be parsed ({exc})")
+            return None
+        try:
+            if compression == "zstd":
+                data = zstandard.ZstdDecompressor().decompress(raw, max_output_size=usize)
+            elif compression == "lz4" and _lz4 is not None:
+                data = _lz4.decompress(raw)
+            elif compression == "":
+                data = raw
+            else:
+                self._gap(f"chunk at byte {pos}: unsupported compression {compression!r}")
+                return None
+        except Exception as exc:  # noqa: BLE001 - any decompressor failure means this chunk is unreadable
+            self._gap(f"chunk at byte {pos}: {compression} data cannot be decompressed ({exc})")
+            return None
+        if len(data) != usize:
+            self._gap(f"chunk at byte {pos}: decompressed to {len(data)} bytes, the header says {usize}")
+            return None
+        if crc and zlib.crc32(data) != crc:
+            self._gap(f"chunk at byte {pos}: CRC mismatch")
+            return None
+        return data
+
+    def _resync(self, pos: int) -> int | None:
+        """The offset of the next plausible chunk or metadata record at or after `pos`, or None."""
+        if self._chunk_offsets:
+            later = [off for off in self._chunk_offsets if off >= pos]
+            return later[0] if later else None
+        overlap = 64
+        while pos < self.size:
+            block = self._read_at(pos, min(_BLOCK + overlap, self.size - pos)) or b""
+            i = 0
+            while True:
+                cands = [j for j in (block.find(b"\x06", i), block.find(b"\x0c", i)) if j >= 0]
+                if not cands:
+                    break
+                j = min(cands)
+                if self._plausible(pos + j):
+                    return pos + j
+                i = j + 1
+            pos += _BLOCK
+        return None
+
+    def _plausible(self, pos: int) -> bool:
+        head = self._read_at(pos, 9 + 40)
+        if head is None or len(head) < 9 + 8:
+            return False
+        op, length = _REC.unpack_from(head, 0)
+        if pos + 9 + length > self.size:
+            return False
+        if op == 6 and len(head) >= 9 + 36:
+            start, end, usize, _crc, clen = _CHUNK_HEAD.unpack_from(head, 9)
+            if start > end or usize > 1 << 32 or clen > 8 or len(head) < 9 + 32 + clen + 8:
+                return False
+            if head[41:41 + clen] not in (b"", b"zstd", b"lz4"):
+                return False
+            (dlen,) = struct.unpack_from("<Q", head, 41 + clen)
+            return 32 + clen + 8 + dlen == length
+        if op == 12:
+            body = self._read_at(pos + 9, min(length, 1 << 20))
+            return body is not None and _parse_metadata(body) is not None
+        return False
+
+    # ---------------------------------------------------------------- bookkeeping
+
+    def _note_tick(self, topic: str, data: Any) -> None:
+        if topic != INPUT_TOPIC or not isinstance(data, dict):
+            return
+        tick = data.get("tick")
+        if not isinstance(tick, int):
+            return
+        if self._pending_gaps:
+            if self._last_tick is None:
+                lost = f"the ticks before tick {tick} could not be read"
+            else:
+                lost = f"{max(0, tick - self._last_tick - 1)} ticks after tick {self._last_tick} could not be read"
+            for desc in self._pending_gaps:
+                self._problem(f"{desc}; {lost}")
+            self._pending_gaps = []
+        self._last_tick = tick
+
+    def _finish_scan(self) -> None:
+        for desc in self._pending_gaps:
+            after = f"after tick {self._last_tick}" if self._last_tick is not None else "in the log"
+            self._problem(f"{desc}; the ticks {after} could not be read")
+        self._pending_gaps = []
+        for topic, n in self._json_errors.items():
+            self._problem(f"{n} message(s) on {topic} are not valid JSON and were skipped")
+        self._json_errors = {}
+
+    def _gap(self, desc: str) -> None:
+        self._pending_gaps.append(desc)
+
+    def _problem(self, text: str) -> None:
+        if text in self.problems:
+            return
+        if len(self.problems) < MAX_PROBLEMS:
+            self.problems.append(text)
+        else:
+            self._dropped += 1
+            more = f"... and {self._dropped} more problem(s)"
+            if self.problems[-1].startswith("... and "):
+                self.problems[-1] = more
+            else:
+                self.problems.append(more)
+
+    def _add_schema(self, body: bytes) -> None:
+        try:
+            (sid,) = struct.unpack_from("<H", body, 0)
+            name, encoding = _strings(body[2:], 2, strict=False)
+            self.schemas[sid] = (name, encoding, b"")
+        except (struct.error, TypeError, ValueError):
+            self._problem("a schema record could not be parsed")
+
+    def _add_channel(self, body: bytes) -> None:
+        try:
+            cid, sid = struct.unpack_from("<HH", body, 0)
+            topic, encoding = _strings(body[4:], 2, strict=False)
+            self.channels[cid] = ChannelInfo(cid, topic, encoding, sid)
+        except (struct.error, TypeError, ValueError):
+            self._problem("a channel record could not be parsed")
+
+    def _read_record_header(self, pos: int) -> tuple[int, int] | None:
+        head = self._read_at(pos, 9)
+        if head is None or len(head) < 9:
+            return None
+        return _REC.unpack(head)
+
+    def _read_at(self, pos: int, length: int) -> bytes | None:
+        try:
+            self._file.seek(pos)
+            return self._file.read(length)
+        except OSError as exc:
+            self._problem(f"read error at byte {pos}: {exc.strerror or exc}")
+            return None
+
+
+class _Builder:
+    """Rebuilds records from decoded dicts: positional when the keys are in field order, else by name."""
+
+    def __call__(self, cls: type[Record], data: dict):
+        if tuple(data) == cls._NAMES:
+            return cls(*data.values())
+        return cls.from_dict(data)
+
+
+def _iter_records(buf: bytes) -> Iterator[tuple[int, bytes]]:
+    off, n = 0, len(buf)
+    while off + 9 <= n:
+        op, length = _REC.unpack_from(buf, off)
+        if off + 9 + length > n:
+            return
+        yield op, buf[off + 9:off + 9 + length]
+        off += 9 + length
+
+
+def _strings(buf: bytes, count: int, strict: bool = True) -> list[str] | None:
+    out, off = [], 0
+    for _ in range(count):
+        if off + 4 > len(buf):
+            if strict:
+                return None
+            raise ValueError("truncated string")
+        (n,) = struct.unpack_from("<I", buf, off)
+        if off + 4 + n > len(buf):
+            if strict:
+                return None
+            raise ValueError("truncated string")
+        out.append(buf[off + 4:off + 4 + n].decode("utf-8", "replace"))
+        off += 4 + n
+    return out
+
+
+def _parse_metadata(body: bytes) -> tuple[str, dict[str, str]] | None:
+    try:
+        (n,) = struct.unpack_from("<I", body, 0)
+        name = body[4:4 + n].decode()
+        off = 4 + n
+        (maplen,) = struct.unpack_from("<I", body, off)
+        off += 4
+        end = off + maplen
+        if end != len(body):
+            return None
+        out = {}
+        while off < end:
+            (kl,) = struct.unpack_from("<I", body, off)
+            key = body[off + 4:off + 4 + kl].decode()
+            off += 4 + kl
+            (vl,) = struct.unpack_from("<I", body, off)
+            out[key] = body[off + 4:off + 4 + vl].decode()
+            off += 4 + vl
+        if off != end:
+            return None
+        return name, out
+    except (struct.error, UnicodeDecodeError):
+        return None
+
+
+def _json_or_str(text: str) -> Any:
+    try:
+        return orjson.loads(text)
+    except orjson.JSONDecodeError:
+        return text
