@@ -153,16 +153,16 @@ class ModeEvent(Record):
 class ControllerState(Record):
     """The firmware's internal fixed-point state after a tick (raw integers)."""
 
-    gyro_offset_q16: int = spec("count", "gyro offset estimate, ADC counts", q=16)
-    psi_q24: int = spec("rad", "estimated body pitch", q=24)
+    gyro_offset_q20: int = spec("count", "gyro offset estimate, ADC counts", q=20)
+    psi_q24: int = spec("rad", "estimated body pitch psi[k]", q=24)
     psi_dot_q16: int = spec("rad/s", "pitch rate from the gyro", q=16)
-    theta_q16: int = spec("rad", "average wheel angle", q=16)
+    theta_q16: int = spec("rad", "average wheel angle (motor angle + pitch)", q=16)
     theta_lpf_q16: int = spec("rad", "low-passed wheel angle", q=16)
     theta_dot_q16: int = spec("rad/s", "wheel speed from the low-passed angle", q=16)
-    theta_ref_q16: int = spec("rad", "wheel angle reference", q=16)
-    r_dot_q16: int = spec("rad/s", "filtered wheel speed reference", q=16)
-    e_q16: int = spec("rad*s", "integral of the wheel angle error", q=16)
-    battery_mv_filt: int = spec("mV", "filtered battery voltage used for PWM compensation")
+    theta_ref_q32: int = spec("rad", "wheel angle reference (int64)", q=32)
+    r_dot_q28: int = spec("rad/s", "filtered wheel speed reference", q=28)
+    e_q32: int = spec("rad*s", "integral of the wheel angle error (int64)", q=32)
+    battery_mv_q16: int = spec("mV", "filtered battery voltage used for PWM compensation", q=16)
     u_q16: int = spec("%", "balancing PWM demand before the turn term and saturation", q=16)
     saturations: int = spec("count", "fixed-point saturations since start, all variables")
 
