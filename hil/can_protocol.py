@@ -248,14 +248,14 @@ class TextAssembler:
         return len(self.parts) * TEXT_CHARS_PER_FRAME >= self.length
 
     def feed(self, counter: int, values: tuple[int, ...]) -> str:
-        """Add one segment; returns '' on success or the statistic to count ('out_of_order', 'duplicate', 'malformed')."""
+        """Add one segment; returns '' on success or the statistic to count ('incomplete', 'duplicate')."""
         if counter != self.counter:
-            return "out_of_order"
+            return "incomplete"
         index = values[0]
         if index < len(self.parts):
             return "duplicate"
         if index > len(self.parts) or self.complete():
-            return "out_of_order"
+            return "incomplete"
         self.parts.append(bytes(values[1:]))
         return ""
 
@@ -302,7 +302,7 @@ class SensorAssembler:
             self.dropped = "duplicate"
             return None
         if counter != self.counter or part != self.parts:
-            self.dropped = "out_of_order"
+            self.dropped = "incomplete"  # a part is missing or out of order: the sample is abandoned
             self.parts = 0
             return None
         self.values.extend(values)
