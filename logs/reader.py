@@ -438,7 +438,9 @@ class LogReader:
         try:
             (sid,) = struct.unpack_from("<H", body, 0)
             name, encoding = _strings(body[2:], 2, strict=False)
-            self.schemas[sid] = (name, encoding, b"")
+            off = 2 + 8 + len(name.encode()) + len(encoding.encode())
+            (n,) = struct.unpack_from("<I", body, off)
+            self.schemas[sid] = (name, encoding, bytes(body[off + 4:off + 4 + n]))
         except (struct.error, TypeError, ValueError):
             self._problem("a schema record could not be parsed")
 
