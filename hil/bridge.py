@@ -1,0 +1,305 @@
+"""The HIL bridge: the unchanged firmware against a device, through a HAL over any HostLink.
+
+LinkHal.read_sensors waits for this tick's sensor frame; when none comes in
+time it returns the last good sample with StatusFlag.LINK_STALE set, and the
+firmware goes to its safe output by itself. Lockstep: one tick per sample,
+as fast as the device answers. Real time: a drift-free 4 ms pacer locked to
+the device's sample stream. The run is logged like a SIL run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from firmware_py.firmware import Firmware
+from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample, StatusFlag, TickRecord
+from hil.link import (
+    LINK_LOST_S,
+    LOCKSTEP_STALE_S,
+    PERIOD_US,
+    REALTIME_LEAD_US,
+    REALTIME_STALE_US,
+    DeviceInfo,
+    HostLink,
+    LinkError,
+    TimingMode,
+)
+from hil.pacer import Pacer
+from hil.serial_protocol import FaultCode
+from hil.timing_stats import LatencyStats
+from logs.recorder import Recorder
+from nxtway.criteria import Observation, RunMetrics, evaluate
+from nxtway.scenario import Scenario
+from nxtway.sil import firmware_config_for, run_metadata
+from nxtway.world import CommandSchedule
+from plant.params import RobotParams
+
+PERIOD_NS = PERIOD_US * 1000
+STATS_EVERY_TICKS = 250  # link statistics into the log once a second of run time
+ON_LINK_LOSS = ("resume", "stop")
+
+
+class LinkHal:
+    """A firmware HAL whose sensors and motors are at the far end of a HostLink."""
+
+    def __init__(self, link: HostLink, mode: TimingMode, schedule: CommandSchedule, link_lost_s: float = LINK_LOST_S):
+        self.link = link
+        self.mode = mode
+        self.schedule = schedule
+        self.link_lost_s = link_lost_s
+        self.tick = 0
+        self.fresh = False
+        self.seq: int | None = None
+        self.last_sample: SensorSample | None = None
+        self.stale_ticks = 0
+        self.stale_run = 0  # consecutive stale ticks so far
+        self.last_stale_run = 0  # length of the stale run that the latest fresh sample ended
+        self.skipped = 0  # fresh samples passed over because a newer one was already there
+        self.deadline_misses = 0
+        self.round_trip = LatencyStats()
+        self.host_latency = LatencyStats()
+        self.pacer = Pacer(PERIOD_NS) if mode == TimingMode.REALTIME else None
+        self._t0_ns = 0
+        self._rx_ns = 0
+        self._tx_ns: int | None = None
+        self._last_fresh_ns = 0
+        self._due_ns = 0
+
+    def start(self, timeout_s: float) -> None:
+        """Take the first sample of the session (it also locks the real-time pacer to the device's stream)."""
+        got = self.link.recv_sensor(timeout_s)
+        if got is None:
+            raise LinkError(f"the device sent no sensor frame within {timeout_s:g} s of the handshake")
+        now = time.perf_counter_ns()
+        self._t0_ns = self._rx_ns = self._last_fresh_ns = now
+        self._pending = got
+        if self.pacer is not None:
+            self.pacer.start(now + PERIOD_NS - REALTIME_LEAD_US * 1000)
+
+    def read_sensors(self) -> SensorSample:
+        """This tick's sample; the last good one flagged LINK_STALE if the device did not deliver in time."""
+        got = self._pending
+        self._pending = None
+        if got is None:
+            got = self._receive()
+        if got is not None:
+            self.seq, sample = got
+            self.fresh = True
+            self.last_stale_run, self.stale_run = self.stale_run, 0
+            self.last_sample = sample
+            self._last_fresh_ns = self._rx_ns
+            return sample
+        self.fresh = False
+        self.stale_ticks += 1
+        self.stale_run += 1
+        if (time.perf_counter_ns() - self._last_fresh_ns) / 1e9 > self.link_lost_s:
+            raise LinkError(f"no valid sensor frame for {self.link_lost_s:g} s: the device stopped answering")
+        last = self.last_sample
+        return dataclasses.replace(last, status=last.status | StatusFlag.LINK_STALE)
+
+    def _receive(self) -> tuple[int, SensorSample] | None:
+        link = self.link
+        if self.pacer is None:
+            got = link.recv_sensor(LOCKSTEP_STALE_S)
+            self._rx_ns = now = time.perf_counter_ns()
+            if got is not None and self._tx_ns is not None:
+                self.round_trip.add_ns(now - self._tx_ns)
+            return got
+        deadline_ns = self.pacer.wait()
+        self._due_ns = deadline_ns + REALTIME_LEAD_US * 1000
+        wait_s = (self._due_ns + REALTIME_STALE_US * 1000 - time.perf_counter_ns()) / 1e9
+        got = link.recv_sensor(max(wait_s, 0.0))
+        while got is not None and (newer := link.recv_sensor(0.0)) is not None:
+            self.skipped += 1
+            got = newer
+        self._rx_ns = time.perf_counter_ns()
+        return got
+
+    def read_command(self) -> DriveCommand:
+        """The scenario's drive command for this tick."""
+        return self.schedule.at(self.tick)
+
+    def write_actuators(self, command: ActuatorCommand) -> None:
+        """Answer this tick's sample; a stale tick sends nothing (answers are only ever for fresh samples)."""
+        if self.fresh:
+            self.link.send_actuator(self.seq, command)
+            now = self._tx_ns = time.perf_counter_ns()
+            self.host_latency.add_ns(now - self._rx_ns)
+            if self.pacer is not None and now > self._due_ns + PERIOD_NS - REALTIME_LEAD_US * 1000:
+                self.deadline_misses += 1
+        self.tick += 1
+
+    def now_us(self) -> int:
+        """Lockstep: tick * 4000 (the device's simulated time); real time: microseconds since the first sample."""
+        if self.pacer is None:
+            return self.tick * PERIOD_US
+        return (time.perf_counter_ns() - self._t0_ns) // 1000
+
+    def time_ns(self) -> int:
+        """The log time of the current tick, as now_us in nanoseconds."""
+        if self.pacer is None:
+            return self.tick * PERIOD_NS
+        return time.perf_counter_ns() - self._t0_ns
+
+    def stats(self) -> dict[str, Any]:
+        """The bridge's own figures: stale ticks, skipped samples, deadline misses, timing percentiles."""
+        out: dict[str, Any] = {"ticks": self.tick, "stale_ticks": self.stale_ticks, "skipped_samples": self.skipped}
+        if self.pacer is not None:
+            out["deadline_misses"] = self.deadline_misses
+            out.update(self.pacer.jitter.summary("period_jitter"))
+        else:
+            out.update(self.round_trip.summary("round_trip"))
+        out.update(self.host_latency.summary("host_latency"))
+        return out
+
+
+@dataclass
+class BridgeResult:
+    """The outcome of one HIL run, as `nxtway hil` reports it."""
+
+    scenario: str
+    mode: str
+    device: dict[str, Any]
+    ticks: int
+    wall_time_s: float
+    log: str
+    passed: bool
+    ended: str  # "completed", "interrupted", "link lost: ...", "stopped after link loss"
+    stats: dict[str, Any]
+    summary: dict[str, Any] = field(default_factory=dict)
+    criteria: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        """The --json object."""
+        return dataclasses.asdict(self)
+
+
+def observation_from_firmware(rec: TickRecord, params: RobotParams) -> Observation:
+    """What the criteria see in HIL, where there is no truth: the firmware's own estimates."""
+    st = rec.state
+    s = rec.sensor
+    mode = rec.actuator.mode
+    return Observation(
+        psi_rad=st.psi_q24 / 2**24,
+        theta_rad=st.theta_q16 / 2**16,
+        theta_dot_rad_s=st.theta_dot_q16 / 2**16,
+        phi_rad=params.R / params.W * math.radians(s.enc_r_deg - s.enc_l_deg),
+        fallen=mode == Mode.FALLEN,
+        held=mode == Mode.CALIBRATING,
+    )
+
+
+def run_bridge(
+    link: HostLink,
+    scenario: Scenario,
+    log_path: str | Path,
+    *,
+    mode: TimingMode = TimingMode.LOCKSTEP,
+    link_name: str = "",
+    on_link_loss: str = "resume",
+    link_lost_s: float = LINK_LOST_S,
+    handshake_timeout_s: float = 5.0,
+    progress: Callable[[int, int], None] | None = None,
+) -> BridgeResult:
+    """Handshake, then run the scenario's ticks through the link, logging every tick; always finalizes the log.
+
+    KeyboardInterrupt (Ctrl-C, SIGTERM via the CLI) sends STOP, finalizes the
+    log and is re-raised after the result is stored in `run_bridge.last_result`.
+    """
+    if on_link_loss not in ON_LINK_LOSS:
+        raise ValueError(f"on_link_loss must be one of {ON_LINK_LOSS}")
+    info = link.handshake(mode, handshake_timeout_s)
+    config = firmware_config_for(scenario)
+    params = RobotParams.from_mapping(scenario.robot, source=f"{scenario.source}: [robot]")
+    firmware = Firmware(config)
+    hal = LinkHal(link, mode, CommandSchedule(scenario), link_lost_s)
+    metrics = RunMetrics(params.R)
+    total = scenario.ticks
+    log_path = Path(log_path)
+    metadata = run_metadata("hil", scenario, config, params.to_dict())
+    metadata["nxtway.hil"] = {"link": link_name, "timing_mode": mode.name.lower(), "on_link_loss": on_link_loss,
+                              "device": _device_dict(info)}
+    ended = "completed"
+    interrupted: BaseException | None = None
+    t0 = time.perf_counter()
+    with Recorder(log_path, metadata) as recorder:
+        try:
+            hal.start(link_lost_s)
+            ended = _tick_loop(firmware, hal, link, recorder, metrics, params, total, on_link_loss, progress)
+        except KeyboardInterrupt as exc:
+            ended, interrupted = "interrupted", exc
+        except LinkError as exc:
+            ended = f"link lost: {exc}"
+        wall_s = time.perf_counter() - t0
+        _safe_stop(link)
+        stats = {**link.stats(), **hal.stats()}
+        recorder.record_link_stats(_numeric(stats), hal.tick, hal.time_ns())
+        summary = metrics.summary()
+        calibration = firmware.calibration_report()
+        criteria = evaluate(scenario.criteria, summary, bool(calibration.get("converged")))
+        passed = ended == "completed" and all(c["passed"] for c in criteria)
+        recorder.add_metadata("nxtway.range_report", firmware.range_report())
+        recorder.add_metadata("nxtway.link_stats", stats)
+        recorder.add_metadata("nxtway.result", {"passed": passed, "ended": ended, "summary": summary, "criteria": criteria,
+                                                "calibration": calibration})
+    result = BridgeResult(scenario.name, mode.name.lower(), _device_dict(info), hal.tick, round(wall_s, 3), str(log_path),
+                          passed, ended, stats, summary, criteria)
+    run_bridge.last_result = result
+    if interrupted is not None:
+        raise interrupted
+    return result
+
+
+run_bridge.last_result = None
+
+
+def _tick_loop(firmware, hal: LinkHal, link: HostLink, recorder: Recorder, metrics: RunMetrics, params: RobotParams,
+               total: int, on_link_loss: str, progress) -> str:
+    record_tick, update = recorder.record_tick, metrics.update
+    was_stale = False
+    stop_after_tick = False
+    for tick in range(total):
+        time_ns = hal.time_ns()
+        rec = firmware.tick(hal)
+        record_tick(rec, time_ns)
+        update(rec, observation_from_firmware(rec, params))
+        for fault in link.poll_faults():
+            recorder.record_fault(tick, time_ns, "device", fault.code, fault.detail)
+        if not hal.fresh and not was_stale:
+            was_stale = True
+            recorder.record_fault(tick, time_ns, "link", FaultCode.LINK_STALE, "no fresh sensor frame: last good sample, LINK_STALE set")
+        elif hal.fresh and was_stale:
+            was_stale = False
+            recorder.record_fault(tick, time_ns, "link", FaultCode.LINK_RESTORED, f"sensor frames back after {hal.last_stale_run} stale ticks")
+            if on_link_loss == "stop":
+                firmware.request_stop()
+                stop_after_tick = True
+                continue
+        if stop_after_tick:
+            return "stopped after link loss"
+        if tick % STATS_EVERY_TICKS == STATS_EVERY_TICKS - 1:
+            recorder.record_link_stats(_numeric({**link.stats(), **hal.stats()}), tick, time_ns)
+            if progress is not None:
+                progress(tick + 1, total)
+    return "completed"
+
+
+def _safe_stop(link: HostLink) -> None:
+    try:
+        link.send_stop()
+    except LinkError:
+        pass
+
+
+def _numeric(stats: dict[str, Any]) -> dict[str, int | float]:
+    return {k: v for k, v in stats.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+def _device_dict(info: DeviceInfo) -> dict[str, Any]:
+    return {"protocol_version": info.protocol_version, "device_id": info.device_id, "capabilities": info.capabilities,
+            "timing_mode": info.timing_mode.name.lower()}

@@ -1,0 +1,169 @@
+"""The device emulator: the SIL runner's scenario-driven plant and NXT sensor models behind a DeviceLink.
+
+Lockstep: one 4 ms plant step per actuator answer, the unanswered sample
+re-sent every 20 ms. Real time: the device's own drift-free 4 ms clock; a
+missing answer keeps the previous PWM for two ticks, then the motors stop
+(HOST_SILENT fault) until answers come back. Both: a host silent for 5 s
+ends the session with the motors off.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from firmware_py.records import ActuatorCommand, SensorSample, StatusFlag
+from hil.link import (
+    HOST_SILENT_TICKS,
+    LOCKSTEP_HOST_SILENT_S,
+    LOCKSTEP_RESEND_S,
+    PERIOD_US,
+    PROTOCOL_VERSION,
+    SESSION_TIMEOUT_S,
+    DeviceInfo,
+    DeviceLink,
+    Fault,
+    StopRequested,
+    TimingMode,
+)
+from hil.pacer import Pacer
+from hil.serial_protocol import Capability, FaultCode
+from hil.timing_stats import LatencyStats
+from nxtway.scenario import Scenario
+from nxtway.world import World
+
+DEVICE_ID = "nxtway-emu"
+CAPABILITIES = Capability.REALTIME | Capability.LOCKSTEP | Capability.FAULT_REPORTS | Capability.LOCKSTEP_RESEND
+PERIOD_NS = PERIOD_US * 1000
+DEVICE_SPIN_NS = 300_000  # real time: poll for the answer (busy) in the last 300 us before each tick
+
+
+@dataclass
+class DeviceResult:
+    """What the emulator reports at the end of a session."""
+
+    mode: str
+    ticks: int
+    ended: str
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """The --json object."""
+        return dataclasses.asdict(self)
+
+
+class _Session:
+    """One session's plant, counters and motor state."""
+
+    def __init__(self, world: World):
+        self.world = world
+        self.seq = 0
+        self.sample: SensorSample | None = None
+        self.resends = 0
+        self.deadline_misses = 0
+        self.host_silent_events = 0
+        self.motors_disabled = False
+        self.round_trip = LatencyStats()
+        self.last_command = ActuatorCommand(0, 0, 0)
+
+    def sample_now(self) -> SensorSample:
+        s = self.world.read_sensors()
+        if self.motors_disabled:
+            s = dataclasses.replace(s, status=s.status | StatusFlag.MOTORS_DISABLED)
+        self.sample = s
+        return s
+
+
+def run_device(link: DeviceLink, scenario: Scenario, *, handshake_timeout_s: float = float("inf"),
+               modes: tuple[TimingMode, ...] = (TimingMode.LOCKSTEP, TimingMode.REALTIME),
+               device_id: str = DEVICE_ID) -> DeviceResult:
+    """Serve one session: wait for the host's HELLO, then play the scenario's plant until STOP or host silence."""
+    caps = Capability.FAULT_REPORTS | Capability.LOCKSTEP_RESEND
+    caps |= Capability.LOCKSTEP if TimingMode.LOCKSTEP in modes else 0
+    caps |= Capability.REALTIME if TimingMode.REALTIME in modes else 0
+    mode = link.wait_handshake(DeviceInfo(PROTOCOL_VERSION, device_id, int(caps), TimingMode.LOCKSTEP), handshake_timeout_s)
+    session = _Session(World(scenario))
+    try:
+        if mode == TimingMode.LOCKSTEP:
+            ended = _lockstep(link, session)
+        else:
+            ended = _realtime(link, session)
+    except StopRequested as exc:
+        ended = f"stopped: {exc}"
+    except KeyboardInterrupt:
+        ended = "interrupted"
+    stats = {**link.stats(), "ticks": session.world.tick, "resends": session.resends, "deadline_misses": session.deadline_misses,
+             "host_silent_events": session.host_silent_events}
+    if mode == TimingMode.REALTIME:
+        stats.update(session.round_trip.summary("round_trip"))
+    return DeviceResult(mode.name.lower(), session.world.tick, ended, stats)
+
+
+def _lockstep(link: DeviceLink, s: _Session) -> str:
+    link.send_sensor(0, s.sample_now())
+    last_answer = time.monotonic()
+    while True:
+        got = link.recv_actuator(LOCKSTEP_RESEND_S)
+        now = time.monotonic()
+        if got is not None:
+            last_answer = now
+            s.motors_disabled = False
+            s.last_command = got[1]
+            s.world.apply(got[1])
+            s.seq += 1
+            link.send_sensor(s.seq, s.sample_now())
+            continue
+        silent_s = now - last_answer
+        if silent_s > SESSION_TIMEOUT_S:
+            return f"host silent for {SESSION_TIMEOUT_S:g} s"
+        if silent_s > LOCKSTEP_HOST_SILENT_S and not s.motors_disabled:
+            s.motors_disabled = True
+            s.host_silent_events += 1
+            link.send_fault(Fault(FaultCode.HOST_SILENT, f"no answer for {LOCKSTEP_HOST_SILENT_S * 1000:g} ms: motors off"))
+        link.send_sensor(s.seq, s.sample)  # the same frame again, byte for byte
+        s.resends += 1
+
+
+def _realtime(link: DeviceLink, s: _Session) -> str:
+    """Own 4 ms clock: an answer is applied (one plant step) when it comes; a missing one at the next tick."""
+    pacer = Pacer(PERIOD_NS, spin_ns=DEVICE_SPIN_NS)
+    t_send = time.perf_counter_ns()
+    link.send_sensor(0, s.sample_now())
+    pacer.start(t_send + PERIOD_NS)
+    missing = 0
+    last_valid = time.monotonic()
+    while True:
+        deadline = pacer.deadline_ns
+        got = None
+        while got is None:  # the answer to the sample just sent, until the next tick is due
+            remaining_ns = deadline - DEVICE_SPIN_NS - time.perf_counter_ns()
+            if remaining_ns > 0:
+                got = link.recv_actuator(remaining_ns / 1e9)
+            elif time.perf_counter_ns() < deadline:
+                got = link.recv_actuator(0.0)  # busy-poll the last few hundred us
+            else:
+                break
+        if got is not None:
+            s.round_trip.add_ns(time.perf_counter_ns() - t_send)
+            missing = 0
+            last_valid = time.monotonic()
+            s.motors_disabled = False
+            s.last_command = got[1]
+            s.world.apply(got[1])
+        else:
+            missing += 1
+            s.deadline_misses += 1
+            if missing >= HOST_SILENT_TICKS and not s.motors_disabled:
+                s.motors_disabled = True
+                s.host_silent_events += 1
+                link.send_fault(Fault(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off"))
+            if time.monotonic() - last_valid > SESSION_TIMEOUT_S:
+                return f"host silent for {SESSION_TIMEOUT_S:g} s"
+            held = s.last_command if not s.motors_disabled else ActuatorCommand(0, 0, s.last_command.mode)
+            s.world.apply(held)
+        pacer.wait()
+        s.seq += 1
+        t_send = time.perf_counter_ns()
+        link.send_sensor(s.seq, s.sample_now())
