@@ -35,6 +35,7 @@ WHEEL_STOP_TAU_S = 0.05
 STAND_UP_S = 0.5
 _NOISE_BLOCK = 4096
 _RAD2DEG = 180.0 / math.pi
+_BATTERY_LOW = int(StatusFlag.BATTERY_LOW)
 
 
 def _config_from_mapping(cls: type, table: Mapping[str, Any], source: str, limits: dict[str, tuple[float, bool, str]]):
@@ -280,8 +281,7 @@ class Plant:
             mv = 0
         elif mv > 65535:
             mv = 65535
-        status = StatusFlag.BATTERY_LOW if mv < b.low_mv else StatusFlag.NONE
-        return SensorSample(self.time_us & 0xFFFFFFFF, adc, enc_l, enc_r, mv, int(status))
+        return SensorSample(self.time_us & 0xFFFFFFFF, adc, enc_l, enc_r, mv, _BATTERY_LOW if mv < b.low_mv else 0)
 
     def step(self, pwm_l: int, pwm_r: int) -> None:
         """Apply the PWM duties (saturated to -100..100) for exactly one 4 ms tick."""
