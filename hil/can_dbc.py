@@ -50,13 +50,13 @@ def build_database() -> cdb.Database:
 
 
 def dbc_text() -> str:
-    """The DBC file's text."""
-    return build_database().as_dbc_string()
+    """The DBC file's text (LF line ends, so that git and the test compare it byte for byte)."""
+    return build_database().as_dbc_string().replace("\r\n", "\n")
 
 
 def main() -> int:
     """Rewrite hil/nxtway.dbc."""
-    DBC_PATH.write_text(dbc_text())
+    DBC_PATH.write_text(dbc_text(), newline="")
     print(f"wrote {DBC_PATH}", file=sys.stderr)
     return 0
 

@@ -291,8 +291,8 @@ class SensorAssembler:
         """Add one valid (CRC-checked) part; the sample when it is complete."""
         self.dropped = ""
         if part == 0:
-            if self.parts and counter == self.counter:
-                self.dropped = "duplicate"
+            if 0 < self.parts < len(SENSOR_PARTS) and counter == self.counter:
+                self.dropped = "duplicate"  # a repeated first part; a whole re-sent sample (after C) starts anew
                 return None
             if 0 < self.parts < len(SENSOR_PARTS):
                 self.dropped = "incomplete"  # the previous sample never finished; this frame starts a new one
