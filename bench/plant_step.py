@@ -1,6 +1,6 @@
 """Per-tick cost of the plant (one read_sensors() + one step()) and the integrator's error.
 
-Run: python3 bench/plant_step.py   (prints us per tick and the error against a 64x finer step)
+Run: python3 bench/plant_step.py [TICKS]   (prints the error against 128 sub-steps per tick and us per tick)
 """
 
 from __future__ import annotations
@@ -14,15 +14,44 @@ from plant.gains import design_servo_gains
 from plant.sim import Plant
 
 
-def cost_us(ticks: int = 50000) -> float:
-    """Mean wall time of read_sensors() + step() per tick while swinging under a PWM pattern."""
-    p = Plant(fall_angle_rad=math.inf)
-    p.release(0.05)
-    t0 = time.perf_counter()
+def _balanced_pwm(ticks: int) -> list[tuple[int, int]]:
+    """PWM duties of a balancing run (float LQR from the true state, a push each 2 s, driving after 10 s)."""
+    g = design_servo_gains()
+    p = Plant(seed=1)
+    p.release(0.02)
+    e = 0.0
+    out = []
     for k in range(ticks):
         p.read_sensors()
-        p.step(((k // 25) % 9 - 4) * 20, ((k // 31) % 9 - 4) * 20)
-    return (time.perf_counter() - t0) / ticks * 1e6
+        if k % 500 == 100:
+            p.set_external(force_n=1.5)
+        elif k % 500 == 101:
+            p.set_external()
+        ref = 0.01 * max(0, k - 2500)
+        x = (p._theta - ref, p._psi, p._theta_dot - (2.5 if k > 2500 else 0.0), p._psi_dot)
+        u = -sum(kf * xi for kf, xi in zip(g.k_f, x)) + g.k_i * e
+        e -= sim.TICK_S * x[0]
+        pwm = int(max(-100.0, min(100.0, u / (sim.BATTERY_GAIN * 1000 * p.battery_v() - sim.BATTERY_OFFSET_V) * 100)))
+        out.append((pwm, pwm - 3))
+        p.step(pwm, pwm - 3)
+    assert not p.fallen, "the bench's balancer lost the robot"
+    return out
+
+
+def cost_us(pwms: list[tuple[int, int]], fall_angle_rad: float = 0.9, tilt: float = 0.02) -> tuple[float, bool]:
+    """Mean wall time of one read_sensors() + one step() per tick replaying recorded PWM duties (and the
+    bench's pushes, so a balancing run replays exactly), and whether the robot ended fallen."""
+    p = Plant(seed=1, fall_angle_rad=fall_angle_rad)
+    p.release(tilt)
+    t0 = time.perf_counter()
+    for k, (pwm_l, pwm_r) in enumerate(pwms):
+        p.read_sensors()
+        if k % 500 == 100:
+            p.set_external(force_n=1.5)
+        elif k % 500 == 101:
+            p.set_external()
+        p.step(pwm_l, pwm_r)
+    return (time.perf_counter() - t0) / len(pwms) * 1e6, p.fallen
 
 
 def _float_control(k_f, k_i):
@@ -38,16 +67,18 @@ def _float_control(k_f, k_i):
     return control
 
 
-def _with_substeps(n: int, fn):
-    old = sim.SUBSTEPS
-    sim.SUBSTEPS = n
+def _with_substeps(n: int | None, fn):
+    """Run fn with n sub-steps per tick always (None: the plant's own SUBSTEPS/SUBSTEPS_FAST rule)."""
+    old = sim.SUBSTEPS, sim.SUBSTEPS_FAST
+    if n is not None:
+        sim.SUBSTEPS = sim.SUBSTEPS_FAST = n
     try:
         return fn()
     finally:
-        sim.SUBSTEPS = old
+        sim.SUBSTEPS, sim.SUBSTEPS_FAST = old
 
 
-def _closed_loop(substeps: int, seconds: float) -> list[tuple[float, float, float, float]]:
+def _closed_loop(substeps: int | None, seconds: float) -> list[tuple[float, float, float, float]]:
     g = design_servo_gains()
     ctl = _float_control(g.k_f, g.k_i)
     p = Plant(fall_angle_rad=math.inf)
@@ -66,7 +97,7 @@ def _closed_loop(substeps: int, seconds: float) -> list[tuple[float, float, floa
     return out
 
 
-def closed_loop_errors(substeps: int, reference: int = 128, seconds: float = 5.0) -> tuple[float, ...]:
+def closed_loop_errors(substeps: int | None, reference: int = 128, seconds: float = 5.0) -> tuple[float, ...]:
     """Max abs error of (theta, psi, theta_dot, psi_dot) over a closed-loop run (float LQR control,
     a full-voltage kick each second) against the same run with `reference` sub-steps per tick."""
     ref = _closed_loop(reference, seconds)
@@ -74,7 +105,7 @@ def closed_loop_errors(substeps: int, reference: int = 128, seconds: float = 5.0
     return tuple(max(abs(a[i] - b[i]) for a, b in zip(ref, test)) for i in range(4))
 
 
-def one_tick_errors(substeps: int, reference: int = 128) -> tuple[float, ...]:
+def one_tick_errors(substeps: int | None, reference: int = 128) -> tuple[float, ...]:
     """Max abs error of one 4 ms tick from states along a swinging run with full-voltage steps."""
     states = []
     p = Plant(fall_angle_rad=math.inf)
@@ -99,8 +130,15 @@ def one_tick_errors(substeps: int, reference: int = 128) -> tuple[float, ...]:
 if __name__ == "__main__":
     ticks = int(sys.argv[1]) if len(sys.argv) > 1 else 50000
     names = ("theta", "psi", "theta_dot", "psi_dot")
-    for n in (1, 2, 4):
+    for n in (1, 2, 4, None):
+        scheme = f"substeps={n} (h={4 / n:g} ms)" if n else f"as configured ({sim.SUBSTEPS}, {sim.SUBSTEPS_FAST} above {sim.FAST_RATE_RAD_S:g} rad/s)"
         for label, errs in (("one tick", one_tick_errors(n)), ("5 s closed loop", closed_loop_errors(n))):
             text = ", ".join(f"{name} {err:.1e}" for name, err in zip(names, errs))
-            print(f"substeps={n} (h={4 / n:g} ms) {label}: max abs error vs 128 sub-steps: {text}")
-    print(f"SUBSTEPS={sim.SUBSTEPS}: {cost_us(ticks):.2f} us per tick (read_sensors + step), {ticks} ticks")
+            print(f"{scheme} {label}: max abs error vs 128 sub-steps: {text}")
+    pwms = _balanced_pwm(ticks)
+    swing = [(((k // 25) % 9 - 4) * 20,) * 2 for k in range(ticks)]
+    balancing, fell = cost_us(pwms)
+    assert not fell, "the replayed balancing run fell: the replay is not exact"
+    print(f"cost per tick (read_sensors + step), {ticks} ticks: balancing {balancing:.2f} us, "
+          f"fallen {cost_us(swing, tilt=1.0)[0]:.2f} us, "
+          f"swinging freely (fall disabled, {sim.SUBSTEPS_FAST} sub-steps) {cost_us(swing, math.inf, 0.5)[0]:.2f} us")
