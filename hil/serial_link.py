@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import math
 import os
+import termios
 import time
 
 import serial
@@ -184,8 +185,8 @@ class SerialHostLink(_SerialEnd):
         self._session = False
         try:
             self._port.flush()
-        except (serial.SerialException, OSError):
-            pass
+        except (serial.SerialException, OSError, termios.error):
+            pass  # the device already closed its end: STOP was still written
 
     def poll_faults(self) -> list[Fault]:
         """Fault reports received since the last call."""

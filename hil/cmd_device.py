@@ -1,0 +1,66 @@
+"""`nxtway device`: emulate the device side of the HIL link (scenario plant + NXT sensors) on serial, TCP or CAN."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from firmware_py.errors import ConfigError
+from hil.device import DeviceResult, run_device
+from hil.link import DeviceLink, TimingMode
+from hil.report import format_link_stats
+from nxtway.scenario import default_scenario, load_scenario
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--serial", metavar="PORT", help="serial port path or pyserial URL; 'pty' creates a pseudo-terminal and prints its path")
+    where.add_argument("--listen", metavar="[HOST:]PORT", help="serve the serial protocol on TCP (HOST defaults to 127.0.0.1; port 0 picks one); "
+                       "the bridge connects with --serial socket://HOST:PORT")
+    where.add_argument("--can", metavar="IFACE:CHANNEL", help="python-can interface and channel, e.g. socketcan:can0, virtual:bench")
+    parser.add_argument("--baud", type=int, default=None, metavar="N", help="serial baud rate (default 460800)")
+    parser.add_argument("--bitrate", type=int, default=None, metavar="N", help="CAN bit rate (default: the interface's)")
+    parser.add_argument("--scenario", metavar="FILE", help="scenario TOML: robot, sensors, battery, disturbances, faults (default: built-in demo)")
+    parser.add_argument("--mode", choices=("lockstep", "realtime", "any"), default="any", help="timing modes to accept (default any)")
+    parser.add_argument("--handshake-timeout", type=float, default=None, metavar="S", help="give up when no host said HELLO within S seconds (default: wait)")
+    parser.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
+
+
+def open_link(args: argparse.Namespace) -> DeviceLink:
+    """The DeviceLink the options ask for."""
+    if args.can is not None:
+        if args.baud is not None:
+            raise ConfigError("--baud is for --serial; use --bitrate with --can")
+        from hil import can_link
+
+        return can_link.open_device_link(args.can, args.bitrate)
+    if args.bitrate is not None:
+        raise ConfigError("--bitrate is for --can; use --baud with --serial")
+    from hil.serial_link import DEFAULT_BAUD, open_device_link
+
+    baud = args.baud or DEFAULT_BAUD
+    if baud <= 0:
+        raise ConfigError(f"--baud must be positive, got {baud}")
+    return open_device_link(args.serial if args.serial is not None else f"listen:{args.listen}", baud)
+
+
+def format_result(r: DeviceResult) -> str:
+    """The human summary of a device session."""
+    return "\n".join([f"device: session ended ({r.ended}), {r.mode}, {r.ticks} plant ticks", *format_link_stats(r.stats)])
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    modes = (TimingMode.LOCKSTEP, TimingMode.REALTIME) if args.mode == "any" else (TimingMode[args.mode.upper()],)
+    timeout = float("inf") if args.handshake_timeout is None else args.handshake_timeout
+    if not timeout > 0:
+        raise ConfigError("--handshake-timeout must be a positive number of seconds")
+    link = open_link(args)
+    try:
+        result = run_device(link, scenario, handshake_timeout_s=timeout, modes=modes)
+    finally:
+        link.close()
+    print(json.dumps(result.to_json()) if args.json else format_result(result), flush=True)
+    if result.ended == "interrupted":
+        return 130
+    return 0 if result.ended.startswith("stopped") else 1

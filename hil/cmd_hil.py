@@ -1,0 +1,111 @@
+"""`nxtway hil`: run the firmware against a device over a serial or CAN link, log the run, report the link."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+from firmware_py.errors import ConfigError
+from hil.bridge import ON_LINK_LOSS, BridgeResult, run_bridge
+from hil.link import LINK_LOST_S, HostLink, TimingMode
+from hil.report import format_link_stats
+from nxtway.scenario import default_scenario, load_scenario
+
+EXIT_LINK_LOST = 3
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--serial", metavar="PORT", help="serial port: a path (/dev/ttyUSB0) or a pyserial URL (socket://HOST:PORT, rfc2217://..., loop://)")
+    where.add_argument("--can", metavar="IFACE:CHANNEL", help="python-can interface and channel, e.g. socketcan:can0, virtual:bench")
+    parser.add_argument("--baud", type=int, default=None, metavar="N", help="serial baud rate (default 460800; ignored on ptys and TCP)")
+    parser.add_argument("--bitrate", type=int, default=None, metavar="N", help="CAN bit rate (default: the interface's)")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="timing mode (default lockstep)")
+    parser.add_argument("--duration", type=float, metavar="S", help="run length in seconds (default: the scenario's)")
+    parser.add_argument("--scenario", metavar="FILE", help="scenario TOML: command schedule, firmware settings, criteria (default: built-in demo)")
+    parser.add_argument("--out", metavar="LOG.mcap", help="log file (default runs/hil-<scenario>.mcap)")
+    parser.add_argument("--json", action="store_true", help="print the result and statistics as one JSON object")
+    parser.add_argument("--on-link-loss", choices=ON_LINK_LOSS, default="resume",
+                        help="when sensor frames come back after a stale period: resume, or stop the run (default resume)")
+    parser.add_argument("--link-timeout", type=float, default=LINK_LOST_S, metavar="S",
+                        help=f"end the run when no valid sensor frame came for S seconds (default {LINK_LOST_S:g})")
+    parser.add_argument("--handshake-timeout", type=float, default=5.0, metavar="S", help="how long to wait for the device to answer HELLO (default 5)")
+
+
+def open_link(args: argparse.Namespace) -> tuple[HostLink, str]:
+    """The HostLink the options ask for, and its name for the log."""
+    if args.serial is not None:
+        if args.bitrate is not None:
+            raise ConfigError("--bitrate is for --can; use --baud with --serial")
+        from hil.serial_link import DEFAULT_BAUD, open_host_link
+
+        baud = args.baud or DEFAULT_BAUD
+        if baud <= 0:
+            raise ConfigError(f"--baud must be positive, got {baud}")
+        return open_host_link(args.serial, baud), f"serial {args.serial} @ {baud} baud"
+    if args.baud is not None:
+        raise ConfigError("--baud is for --serial; use --bitrate with --can")
+    from hil import can_link
+
+    return can_link.open_host_link(args.can, args.bitrate), f"can {args.can}"
+
+
+def format_result(r: BridgeResult) -> str:
+    """The human summary: verdict, how the run ended, device, statistics, log."""
+    failed = [c for c in r.criteria if not c["passed"]]
+    if r.passed:
+        verdict = "PASSED"
+    elif r.ended != "completed":
+        verdict = f"FAILED ({r.ended})"
+    else:
+        verdict = "FAILED: " + "; ".join(f"{c['name']} = {c['value']} (limit {c['limit']})" for c in failed)
+    d = r.device
+    lines = [
+        f"hil {r.scenario}: {verdict}",
+        f"  {r.ticks} ticks ({r.ticks * 0.004:.1f} s of run time) in {r.wall_time_s:.2f} s, {r.mode}, "
+        f"device {d['device_id']!r} (protocol {d['protocol_version']}, capabilities 0x{d['capabilities']:04x})",
+    ]
+    s = r.summary
+    if s:
+        lines.append(f"  firmware estimates: upright {s['upright_time_s']:.2f} s, max |psi| {s['max_abs_psi_deg']:.2f} deg, "
+                     f"distance {s['distance_m']:.3f} m, turn {s['heading_deg']:.1f} deg")
+    lines += format_link_stats(r.stats)
+    lines.append(f"  log: {r.log}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    scenario = scenario.with_run_overrides(args.duration)
+    for name in ("link_timeout", "handshake_timeout"):
+        if not getattr(args, name) > 0:
+            raise ConfigError(f"--{name.replace('_', '-')} must be a positive number of seconds")
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", scenario.name) or "run"
+    out = Path(args.out) if args.out else Path("runs") / f"hil-{safe}.mcap"
+    link, link_name = open_link(args)
+    try:
+        try:
+            result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
+                                on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
+                                handshake_timeout_s=args.handshake_timeout)
+        except KeyboardInterrupt:
+            if run_bridge.last_result is not None:
+                _print(run_bridge.last_result, args.json)
+            raise
+    finally:
+        link.close()
+    _print(result, args.json)
+    if result.ended.startswith("link lost"):
+        print(f"nxtway hil: {result.ended}; the log {result.log} is complete up to there", file=sys.stderr)
+        return EXIT_LINK_LOST
+    return 0 if result.passed else 1
+
+
+def _print(result: BridgeResult, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(result.to_json()), flush=True)
+    else:
+        print(format_result(result), flush=True)
