@@ -38,20 +38,23 @@ _RAD2DEG = 180.0 / math.pi
 _BATTERY_LOW = int(StatusFlag.BATTERY_LOW)
 
 
-def _config_from_mapping(cls: type, table: Mapping[str, Any], source: str, limits: dict[str, tuple[float, bool, str]]):
+def _config_from_mapping(cls: type, table: Mapping[str, Any], source: str, limits: dict[str, tuple]):
+    """cls(**table) with every value checked against limits: key -> (lo, lo inclusive, meaning[, hi])."""
     if not isinstance(table, Mapping):
         raise ConfigError(f"{source}: expected a table, got {type(table).__name__}")
     values = {}
     for key, value in table.items():
         if key not in limits:
             raise ConfigError(f"{source}: unknown key {key!r} (known: {', '.join(limits)})")
-        lo, inclusive, meaning = limits[key]
+        lo, inclusive, meaning, *hi = limits[key]
         values[key] = number_in_range(value, f"{source}: {key}", meaning, lo, inclusive)
+        if hi and values[key] > hi[0]:
+            raise ConfigError(f"{source}: {key}: expected a value <= {hi[0]:g} ({meaning}), got {value!r}")
     return cls(**values)
 
 
 _GYRO_LIMITS = {
-    "offset_counts": (0.0, True, "gyro ADC value at rest, counts"),
+    "offset_counts": (0.0, True, "gyro ADC value at rest, counts", 1023.0),
     "counts_per_dps": (0.0, False, "gyro sensitivity, counts per deg/s"),
     "drift_counts_per_s": (-math.inf, True, "offset drift, counts per second"),
     "noise_counts": (0.0, True, "white noise standard deviation, counts"),

@@ -243,6 +243,7 @@ def test_battery_reading_noise_is_seeded():
     [
         (GyroConfig, {"offset": 600}, ["gyro.toml [gyro]", "'offset'"]),
         (GyroConfig, {"counts_per_dps": 0}, ["counts_per_dps", "> 0"]),
+        (GyroConfig, {"offset_counts": 1100}, ["offset_counts", "<= 1023", "got 1100"]),
         (GyroConfig, {"noise_counts": "lots"}, ["noise_counts", "expected a number"]),
         (BatteryConfig, {"initial_mv": -1}, ["initial_mv", "> 0"]),
         (BatteryConfig, {"internal_resistance_ohm": True}, ["internal_resistance_ohm", "expected a number"]),
