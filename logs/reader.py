@@ -22,7 +22,7 @@ import zstandard
 
 from firmware_py.errors import NxtwayError
 from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, Record, SensorSample
-from logs.schemas import INPUT_TOPIC, OUTPUT_TOPIC
+from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 
 try:
     import lz4.frame as _lz4
@@ -145,26 +145,50 @@ class LogReader:
             yield Message(channel.topic, log_time, seq, data)
         self._finish_scan()
 
+    def tick_payloads(self) -> Iterator[tuple[int, int, dict, dict, list[dict]]]:
+        """(tick, time_ns, input, output, mode events) per recorded tick, as decoded JSON dicts.
+
+        The fast path for replay: one pass, no record objects. A tick is yielded
+        once its input and output are read and the next tick begins (mode events
+        follow their tick's output in the log); ticks missing either half are skipped.
+        """
+        wanted = {INPUT_TOPIC, OUTPUT_TOPIC, MODE_TOPIC}
+        loads, note = orjson.loads, self._note_tick
+        current: list | None = None  # [tick, time_ns, input, output, events]
+        for channel, log_time, _seq, payload in self._raw_messages(wanted):
+            topic = channel.topic
+            try:
+                data = loads(payload)
+            except orjson.JSONDecodeError:
+                self._json_errors[topic] = self._json_errors.get(topic, 0) + 1
+                continue
+            if topic == INPUT_TOPIC:
+                if current is not None and current[3] is not None:
+                    yield tuple(current)
+                note(topic, data)
+                current = [data.get("tick"), log_time, data, None, []]
+            elif current is None:
+                continue
+            elif topic == OUTPUT_TOPIC:
+                if data.get("tick") == current[0]:
+                    current[3] = data
+            else:
+                current[4].append(data)
+        if current is not None and current[3] is not None:
+            yield tuple(current)
+        self._finish_scan()
+
     def ticks(self) -> Iterator[Tick]:
         """Each recorded tick (input and output paired by tick number), rebuilt as records."""
-        pending: dict | None = None
         build = _Builder()
         bad: dict[str, list[int]] = {}
-        for msg in self.messages((INPUT_TOPIC, OUTPUT_TOPIC)):
-            data = msg.data
-            if msg.topic == INPUT_TOPIC:
-                pending = data
-                pending_time = msg.log_time_ns
-                continue
-            if pending is None or pending.get("tick") != data.get("tick"):
-                continue
+        for tick, time_ns, inp, out, _events in self.tick_payloads():
             try:
-                yield Tick(data["tick"], pending_time, build(SensorSample, pending["sensor"]), build(DriveCommand, pending["command"]),
-                           build(ActuatorCommand, data["actuator"]), build(ControllerState, data["state"]))
+                yield Tick(tick, time_ns, build(SensorSample, inp["sensor"]), build(DriveCommand, inp["command"]),
+                           build(ActuatorCommand, out["actuator"]), build(ControllerState, out["state"]))
             except (KeyError, TypeError) as exc:
-                seen = bad.setdefault(str(exc).strip("'\""), [data.get("tick"), 0])
+                seen = bad.setdefault(str(exc).strip("'\""), [tick, 0])
                 seen[1] += 1
-            pending = None
         for why, (first, count) in bad.items():
             self._problem(f"{count} tick(s) from tick {first} on could not be rebuilt as records: {why}")
 
