@@ -145,6 +145,8 @@ class Plant:
     ) -> None:
         if not fall_angle_rad > 0.0:
             raise ConfigError(f"fall_angle_rad: expected a value > 0, got {fall_angle_rad!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ConfigError(f"seed: expected an integer >= 0, got {seed!r}")
         self.params = params or RobotParams()
         self.gyro = gyro or GyroConfig()
         self.battery = battery or BatteryConfig()

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from firmware_py.errors import ConfigError
-from plant.dynamics import derivatives
+from plant.dynamics import derivatives, motor_currents
 from plant.gains import design_servo_gains
 from plant.params import RobotParams
 from plant.sim import LYING_ANGLE_RAD, TICK_US, GyroConfig, Plant
@@ -61,9 +61,25 @@ def test_time_advances_exactly_one_tick_per_step():
     assert isinstance(p.truth(), PlantTruth)
 
 
-def test_plant_rejects_bad_fall_angle():
+def test_plant_rejects_bad_fall_angle_and_seed():
     with pytest.raises(ConfigError, match="fall_angle_rad"):
         Plant(fall_angle_rad=0.0)
+    with pytest.raises(ConfigError, match="fall_angle_rad"):
+        Plant(fall_angle_rad=math.nan)
+    for seed in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="seed"):
+            Plant(seed=seed)
+
+
+def test_truth_currents_follow_eq_3_21():
+    p = Plant()
+    p.release(0.1)
+    p.set_state(phi_dot_rad_s=1.0, theta_dot_rad_s=2.0)
+    p.step(60, -20)
+    t = p.truth()
+    expected = motor_currents(p.params, t.psi_dot_rad_s, t.theta_dot_rad_s, t.phi_dot_rad_s, t.v_l_v, t.v_r_v)
+    assert (t.i_l_a, t.i_r_a) == pytest.approx(expected, rel=1e-12)
+    assert t.i_l_a != pytest.approx(t.i_r_a)
 
 
 def test_free_robot_falls_lies_down_and_stays():
