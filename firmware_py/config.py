@@ -77,8 +77,8 @@ class FirmwareConfig:
     deg2rad: float = 0.01745329238
     calib_window_ticks: int = 250
     calib_max_spread_counts: int = 8
-    drift_tau_s: float = 4.0
-    drift_psi_tau_s: float = 8.0
+    drift_tau_s: float = 2.0
+    drift_psi_tau_s: float = 4.0
     battery_filter_tau_s: float = 1.0
     battery_floor_mv: int = 5000
     battery_ceiling_mv: int = 12000
