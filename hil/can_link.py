@@ -225,8 +225,8 @@ class CanHostLink(_CanEnd):
                     continue
                 answer = values
                 ident = cp.TextAssembler(counter, values[3])
-            elif msg is cp.DEVICE_ID and ident is not None:
-                dropped = ident.feed(counter, values)
+            elif msg is cp.DEVICE_ID:
+                dropped = ident.feed(counter, values) if ident is not None else "incomplete"  # no header: lost
                 if dropped:
                     self._stats[dropped] += 1
             elif msg is cp.FAULT or msg is cp.FAULT_TEXT:

@@ -1,0 +1,396 @@
+"""CAN host and device links on python-can's virtual bus, with a fault-injecting relay between them."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+from collections.abc import Callable
+
+import can
+import pytest
+
+from firmware_py.records import ActuatorCommand, SensorSample
+from hil import can_protocol as cp
+from hil.can_e2e import frame_crc
+from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link
+from hil.link import DeviceInfo, Fault, LinkError, StopRequested, TimingMode
+
+INFO = DeviceInfo(1, "nxtway-emu", 0x0F, TimingMode.LOCKSTEP)
+WAIT_S = 0.5  # how long a test waits for something that must NOT arrive; arrivals return at once
+_names = itertools.count()
+
+Policy = Callable[[can.Message], list[can.Message]]
+
+
+def sample(seq: int) -> SensorSample:
+    return SensorSample(seq * 4000, 600 + seq % 400, -3 * seq, 2 * seq, 8200 - seq % 100, 0)
+
+
+def command(seq: int) -> ActuatorCommand:
+    return ActuatorCommand(seq % 100, -(seq % 100), 1)
+
+
+def forward(msg: can.Message) -> list[can.Message]:
+    return [msg]
+
+
+def frame_name(msg: can.Message) -> str:
+    return cp.BY_ID[msg.arbitration_id].name if msg.arbitration_id in cp.BY_ID else "?"
+
+
+class Once:
+    """A relay policy that applies `action` to the first frame matching `match`, forwarding everything else."""
+
+    def __init__(self, match: Callable[[can.Message], bool], action: Callable[[can.Message], list[can.Message]]):
+        self.match, self.action, self.done = match, action, False
+
+    def __call__(self, msg: can.Message) -> list[can.Message]:
+        if not self.done and self.match(msg):
+            self.done = True
+            return self.action(msg)
+        return [msg]
+
+
+def is_frame(name: str, counter: int | None = None) -> Callable[[can.Message], bool]:
+    return lambda m: frame_name(m) == name and (counter is None or m.data[1] == counter)
+
+
+def drop(msg: can.Message) -> list[can.Message]:
+    return []
+
+
+def twice(msg: can.Message) -> list[can.Message]:
+    return [msg, msg]
+
+
+def flip_bit(bit: int) -> Callable[[can.Message], list[can.Message]]:
+    def action(msg: can.Message) -> list[can.Message]:
+        data = bytearray(msg.data)
+        data[bit // 8] ^= 1 << (bit % 8)
+        return [can.Message(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False)]
+    return action
+
+
+class Relay:
+    """Two virtual buses joined by threads that pass every frame through a policy (drop, repeat, corrupt)."""
+
+    def __init__(self, name: str, to_host: Policy = forward, to_device: Policy = forward):
+        self.host_side = can.Bus(interface="virtual", channel=f"{name}-host")
+        self.device_side = can.Bus(interface="virtual", channel=f"{name}-dev")
+        self.to_host, self.to_device = to_host, to_device
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._run, args=(self.device_side, self.host_side, "to_host"), daemon=True),
+                         threading.Thread(target=self._run, args=(self.host_side, self.device_side, "to_device"), daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def _run(self, src: can.BusABC, dst: can.BusABC, policy: str) -> None:
+        while not self._stop.is_set():
+            msg = src.recv(0.02)
+            if msg is not None:
+                for out in getattr(self, policy)(msg):
+                    dst.send(out)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join()
+        self.host_side.shutdown()
+        self.device_side.shutdown()
+
+
+@pytest.fixture
+def pair():
+    """A connected (host, device, relay) after a lockstep handshake; policies can be swapped by the test."""
+    name = f"link{next(_names)}"
+    relay = Relay(name)
+    host, device = CanHostLink(f"virtual:{name}-host"), CanDeviceLink(f"virtual:{name}-dev")
+    mode = {}
+    t = threading.Thread(target=lambda: mode.setdefault("m", device.wait_handshake(INFO, 2.0)))
+    t.start()
+    info = host.handshake(TimingMode.LOCKSTEP, 2.0)
+    t.join()
+    assert info == INFO and mode["m"] is TimingMode.LOCKSTEP
+    yield host, device, relay
+    host.close(), device.close(), relay.close()
+
+
+def tick(host: CanHostLink, device: CanDeviceLink, seq: int) -> tuple[int, ActuatorCommand] | None:
+    """One lockstep step: the device sends sample `seq`, the host answers it if it arrives."""
+    device.send_sensor(seq, sample(seq))
+    got = host.recv_sensor(WAIT_S)
+    if got is None:
+        return None
+    assert got == (seq, sample(seq))
+    host.send_actuator(seq, command(seq))
+    return device.recv_actuator(WAIT_S)
+
+
+def counters(link, *names: str) -> dict[str, int]:
+    s = link.stats()
+    return {n: s[n] for n in names}
+
+
+ERRORS = ("crc_errors", "malformed", "lost", "duplicate", "out_of_order", "late", "incomplete", "unexpected", "retransmits")
+
+
+def test_lockstep_session_on_one_virtual_bus():
+    host, device = open_host_link("virtual:direct"), open_device_link("virtual:direct")
+    t = threading.Thread(target=device.wait_handshake, args=(INFO, 2.0))
+    t.start()
+    assert host.handshake(TimingMode.LOCKSTEP, 2.0) == INFO
+    t.join()
+    for seq in range(300):
+        assert tick(host, device, seq) == (seq, command(seq))
+    host.send_stop()
+    with pytest.raises(StopRequested):
+        device.recv_actuator(1.0)
+    assert counters(host, *ERRORS) == dict.fromkeys(ERRORS, 0)
+    assert counters(device, *ERRORS) == dict.fromkeys(ERRORS, 0)
+    assert host.stats()["frames_rx"] == device.stats()["frames_tx"] == 3 + 300 * 3  # ANSWER, 2 DEVICE_ID, samples
+    assert device.stats()["frames_rx"] == host.stats()["frames_tx"] == 1 + 300 + 1  # HELLO, answers, STOP
+    host.close(), host.close(), device.close(), device.close()
+    with pytest.raises(LinkError, match="closed"):
+        host.send_stop()
+
+
+def test_sequence_numbers_unwrap_past_16_bits(pair):
+    host, device, _ = pair
+    for seq in range(65530, 65542):
+        assert tick(host, device, seq) == (seq, command(seq))
+    assert host.stats()["lost"] == 0
+
+
+def test_dropped_part_abandons_the_sample_and_the_resend_recovers_it(pair):
+    host, device, relay = pair
+    for seq in range(5):
+        tick(host, device, seq)
+    relay.to_host = Once(is_frame("SENSOR_B", 5), drop)
+    assert tick(host, device, 5) is None  # A and C arrived, B did not: nothing is delivered
+    assert counters(host, "incomplete", "lost") == {"incomplete": 1, "lost": 0}
+    assert tick(host, device, 5) == (5, command(5))  # the device's lockstep re-send, byte for byte
+    assert tick(host, device, 6) == (6, command(6))
+    assert counters(host, "incomplete", "lost", "duplicate") == {"incomplete": 1, "lost": 0, "duplicate": 0}
+
+
+def test_a_lost_sample_is_counted_and_the_next_is_taken(pair):
+    host, device, relay = pair
+    tick(host, device, 0)
+    relay.to_host = lambda m: [] if m.data[1] == 1 and frame_name(m).startswith("SENSOR") else [m]
+    device.send_sensor(1, sample(1))
+    assert host.recv_sensor(WAIT_S) is None
+    assert tick(host, device, 2) == (2, command(2))
+    assert host.stats()["lost"] == 1
+
+
+def test_lost_answer_makes_the_host_retransmit_it_on_the_resent_sample(pair):
+    host, device, relay = pair
+    for seq in range(3):
+        tick(host, device, seq)
+    relay.to_device = Once(is_frame("ACTUATOR"), drop)
+    device.send_sensor(3, sample(3))
+    assert host.recv_sensor(WAIT_S) == (3, sample(3))
+    host.send_actuator(3, command(3))
+    assert device.recv_actuator(WAIT_S) is None  # the answer was lost
+    device.send_sensor(3, sample(3))  # lockstep re-send
+    assert host.recv_sensor(WAIT_S) is None  # a duplicate for the host: not delivered again ...
+    assert device.recv_actuator(WAIT_S) == (3, command(3))  # ... but its answer was re-sent unchanged
+    assert counters(host, "duplicate", "retransmits") == {"duplicate": 1, "retransmits": 1}
+    assert tick(host, device, 4) == (4, command(4))
+    assert device.stats()["lost"] == 0  # the retransmit carried the lost frame's counter
+
+
+def test_repeated_actuator_frame_is_acted_upon_once(pair):
+    host, device, relay = pair
+    tick(host, device, 0)
+    relay.to_device = Once(is_frame("ACTUATOR"), twice)
+    assert tick(host, device, 1) == (1, command(1))
+    assert device.recv_actuator(WAIT_S) is None
+    assert device.stats()["duplicate"] == 1
+
+
+def test_repeated_sensor_frames_are_dropped(pair):
+    host, device, relay = pair
+    tick(host, device, 0)
+    relay.to_host = Once(is_frame("SENSOR_A"), twice)
+    assert tick(host, device, 1) == (1, command(1))
+    assert host.stats()["duplicate"] == 1
+
+
+@pytest.mark.parametrize("name", ["SENSOR_A", "SENSOR_B", "SENSOR_C"])
+@pytest.mark.parametrize("bit", [0, 9, 30, 63])
+def test_corrupted_sensor_frame_is_never_acted_upon(pair, name, bit):
+    host, device, relay = pair
+    tick(host, device, 0)
+    relay.to_host = Once(is_frame(name), flip_bit(bit))
+    assert tick(host, device, 1) is None
+    assert host.stats()["crc_errors"] == 1
+    assert tick(host, device, 2) == (2, command(2))  # and the link goes on
+
+
+def test_corrupted_actuator_frame_is_never_acted_upon(pair):
+    host, device, relay = pair
+    relay.to_device = Once(is_frame("ACTUATOR"), flip_bit(21))
+    assert tick(host, device, 0) is None
+    assert device.stats()["crc_errors"] == 1
+
+
+def _recounted(msg: can.Message, counter: int) -> can.Message:
+    data = bytearray(msg.data)
+    data[1] = counter
+    data[0] = frame_crc(cp.BY_ID[msg.arbitration_id].data_id, data)  # a valid CRC: only the counter is wrong
+    return can.Message(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False)
+
+
+def test_part_with_a_wrong_counter_breaks_the_sample(pair):
+    host, device, relay = pair
+    tick(host, device, 0)
+    relay.to_host = Once(is_frame("SENSOR_C"), lambda m: [_recounted(m, 9)])
+    assert tick(host, device, 1) is None
+    assert host.stats()["incomplete"] == 1
+
+
+def test_replayed_old_sample_is_stale_and_dropped(pair):
+    host, device, relay = pair
+    captured: list[can.Message] = []
+    relay.to_host = lambda m: (captured.append(m) if m.data[1] == 2 else None) or [m]
+    for seq in range(5):
+        tick(host, device, seq)
+    for m in captured:  # the frames of sample 2 again, after sample 4
+        relay.host_side.send(m)
+    assert host.recv_sensor(WAIT_S) is None
+    assert host.stats()["out_of_order"] == 1
+
+
+def test_answer_to_an_older_sample_is_late(pair):
+    host, device, _ = pair
+    tick(host, device, 0)
+    device.send_sensor(1, sample(1))
+    host.recv_sensor(WAIT_S)
+    device.send_sensor(2, sample(2))  # the device moved on (real time) before the answer to 1 came
+    host.send_actuator(1, command(1))
+    assert device.recv_actuator(WAIT_S) is None
+    assert device.stats()["late"] == 1
+
+
+def test_actuator_with_stale_counter_is_dropped(pair):
+    host, device, relay = pair
+    captured: list[can.Message] = []
+    relay.to_device = lambda m: (captured.append(m) if frame_name(m) == "ACTUATOR" else None) or [m]
+    for seq in range(3):
+        tick(host, device, seq)
+    device.send_sensor(3, sample(3))
+    host.recv_sensor(WAIT_S)
+    relay.device_side.send(captured[0])  # an old ACTUATOR frame replayed where the answer to 3 is expected
+    assert device.recv_actuator(WAIT_S) is None
+    assert device.stats()["out_of_order"] == 1
+
+
+def test_stop_and_a_new_session(pair):
+    host, device, _ = pair
+    tick(host, device, 0)
+    host.send_stop()
+    with pytest.raises(StopRequested):
+        device.recv_actuator(WAIT_S)
+    t = threading.Thread(target=device.wait_handshake, args=(INFO, 2.0))
+    t.start()
+    assert host.handshake(TimingMode.LOCKSTEP, 2.0) == INFO
+    t.join()
+    assert tick(host, device, 0) == (0, command(0))  # the new session starts at seq 0 again
+
+
+def test_hello_of_a_new_host_session_ends_the_running_one(pair):
+    host, device, _ = pair
+    tick(host, device, 0)
+    result = {}
+    t = threading.Thread(target=lambda: result.setdefault("info", host.handshake(TimingMode.LOCKSTEP, 2.0)))
+    t.start()
+    with pytest.raises(StopRequested):
+        device.recv_actuator(2.0)
+    assert device.wait_handshake(INFO, 2.0) is TimingMode.LOCKSTEP  # answers the HELLO that ended the session
+    t.join()
+    assert result["info"] == INFO
+
+
+def test_lost_answer_is_repeated_for_the_next_hello():
+    name = f"link{next(_names)}"
+    relay = Relay(name, to_host=Once(is_frame("ANSWER"), drop))
+    host, device = CanHostLink(f"virtual:{name}-host"), CanDeviceLink(f"virtual:{name}-dev")
+    try:
+        t = threading.Thread(target=lambda: (device.wait_handshake(INFO, 2.0), device.recv_actuator(0.5)))
+        t.start()
+        assert host.handshake(TimingMode.LOCKSTEP, 2.0) == INFO
+        t.join()
+        assert host.stats()["incomplete"] == 2  # the two id segments of the lost answer
+    finally:
+        host.close(), device.close(), relay.close()
+
+
+def test_faults_arrive_whole_and_a_broken_text_is_reported():
+    host, device = CanHostLink("virtual:faults"), CanDeviceLink("virtual:faults")
+    device.send_fault(Fault(1, "no valid ACTUATOR for 3 ticks: motors set to 0"))
+    assert host.recv_sensor(WAIT_S) is None
+    assert host.poll_faults() == [Fault(1, "no valid ACTUATOR for 3 ticks: motors set to 0")]
+    assert host.poll_faults() == []
+    device.send_fault(Fault(4, "x" * 100))
+    host.recv_sensor(WAIT_S)
+    assert host.poll_faults() == [Fault(4, "x" * 64)]
+    host.close(), device.close()
+
+
+def test_version_and_mode_mismatch_are_refused_with_a_fault():
+    host, device = CanHostLink("virtual:refuse"), CanDeviceLink("virtual:refuse")
+    realtime_only = DeviceInfo(1, "rt", 0x01, TimingMode.REALTIME)
+    t = threading.Thread(target=lambda: pytest.raises(LinkError, device.wait_handshake, realtime_only, 0.5))
+    t.start()
+    with pytest.raises(LinkError, match="fault 3: timing mode lockstep not supported"):
+        host.handshake(TimingMode.LOCKSTEP, 0.4)
+    t.join()
+    host.close(), device.close()
+
+
+def test_foreign_and_error_frames_are_counted_and_ignored():
+    host, device = CanHostLink("virtual:shared"), CanDeviceLink("virtual:shared")
+    other = can.Bus(interface="virtual", channel="shared")
+    try:
+        other.send(can.Message(arbitration_id=0x555, data=b"\x01\x02", is_extended_id=False))
+        other.send(can.Message(arbitration_id=0x120, data=bytes(8), is_extended_id=True))
+        other.send(can.Message(arbitration_id=0x120, is_remote_frame=True, dlc=8, is_extended_id=False))
+        other.send(can.Message(arbitration_id=0x120, data=bytes(5), is_extended_id=False))
+        other.send(can.Message(is_error_frame=True, arbitration_id=0x20, data=bytes(8)))
+        assert host.recv_sensor(WAIT_S) is None
+        assert counters(host, "foreign", "malformed", "error_frames") == {"foreign": 2, "malformed": 2, "error_frames": 1}
+        assert device.recv_actuator(WAIT_S) is None
+        assert counters(device, "foreign", "error_frames") == {"foreign": 4, "error_frames": 1}  # all ours: SENSOR_A
+    finally:
+        host.close(), device.close(), other.shutdown()
+
+
+def test_socketcan_bus_off_error_frame_is_a_link_error():
+    # a SocketCAN-style error frame (class bits in the ID) delivered through a virtual bus standing in for can0
+    host = CanHostLink("socketcan:can0", bus=can.Bus(interface="virtual", channel="busoff"))
+    other = can.Bus(interface="virtual", channel="busoff")
+    other.send(can.Message(is_error_frame=True, arbitration_id=0x20, data=bytes(8)))
+    assert host.recv_sensor(WAIT_S) is None and "no ACK" in host.last_error
+    other.send(can.Message(is_error_frame=True, arbitration_id=0x40, data=bytes(8)))
+    with pytest.raises(LinkError, match="bus-off on socketcan:can0"):
+        host.recv_sensor(WAIT_S)
+    host.close(), other.shutdown()
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("nosuch:can0", "unknown CAN interface 'nosuch'.*python-can supports: .*socketcan.*virtual"),
+    ("virtual", "not INTERFACE:CHANNEL"),
+    ("slcan:", "not INTERFACE:CHANNEL"),
+    ("slcan:/dev/no-such-tty", "cannot open CAN bus 'slcan:/dev/no-such-tty'"),
+    ("serial:/dev/no-such-tty", "cannot open CAN bus 'serial:/dev/no-such-tty'"),
+    ("slcan:fd://987", "not an open file descriptor"),
+])
+def test_bad_specs_give_one_clear_error(spec, message):
+    with pytest.raises(LinkError, match=message):
+        open_host_link(spec)
+
+
+def test_bad_bitrate_is_refused():
+    with pytest.raises(LinkError, match="bitrate must be positive"):
+        open_device_link("virtual:x", 0)
