@@ -6,6 +6,8 @@ import math
 import statistics
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from firmware_py.errors import ConfigError
 from firmware_py.records import SensorSample, StatusFlag
@@ -261,3 +263,21 @@ def test_bad_sensor_config_names_the_key(cls, table, words):
 def test_sensor_config_from_mapping_takes_values():
     assert GyroConfig.from_mapping({"offset_counts": 590, "drift_counts_per_s": -0.1}) == GyroConfig(590.0, 1.0, -0.1)
     assert BatteryConfig.from_mapping({"initial_mv": 9000}).initial_mv == 9000.0
+
+
+_finite = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(psi=_finite, psi_dot=_finite, theta=st.floats(-1e8, 1e8), phi=_finite, offset=st.floats(0, 1023),
+       dip=st.floats(0, 2e4), extra=st.floats(0, 1e3), glitch=st.integers(-(2**40), 2**40))
+def test_every_sample_stays_in_its_declared_range(psi, psi_dot, theta, phi, offset, dip, extra, glitch):
+    p = Plant(gyro=GyroConfig(offset_counts=offset, noise_counts=2.0))
+    p.set_state(psi_rad=psi, psi_dot_rad_s=psi_dot, theta_rad=theta, phi_rad=phi)
+    p.battery_dip_mv = dip
+    p.gyro_extra_noise_counts = extra
+    p.encoder_glitch(glitch, -glitch)
+    s = p.read_sensors()
+    for spec_, value in zip(SensorSample.FIELDS, s.values()):
+        assert type(value) is int
+        assert spec_.lo <= value <= spec_.hi, spec_.name
