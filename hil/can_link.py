@@ -426,11 +426,11 @@ class CanDeviceLink(_CanEnd):
                 return None
             msg, counter, values = got
             if msg is cp.STOP:
-                raise StopRequested()
+                raise StopRequested("the host sent STOP")
             if msg is cp.HELLO:
                 if values[2] != self._nonce:
                     self._pending_hello = got  # a new session: the next wait_handshake answers it
-                    raise StopRequested()
+                    raise StopRequested("the host opened a new session")
                 if self._acted:
                     stats["unexpected"] += 1
                 else:
