@@ -1,0 +1,160 @@
+"""Faults between the bridge and the device (separate processes, real ptys, lockstep), and what they must cause.
+
+A FaultInjector relays frames between the two ptys: random drops, corruption,
+duplicates and delays are detected, counted exactly and repaired by the
+lockstep re-send, so the firmware sees exactly what SIL gives it; a blackout
+makes ticks stale, the firmware's output safe (PWM 0), and is logged; a
+vanished device and SIGTERM end the run cleanly with a complete log.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from hil.fault_injector import FaultPlan
+from hil.harness import bridge_result, relay, start_bridge, start_device
+from hil.serial_protocol import FaultCode
+from firmware_py.records import Mode, StatusFlag
+from logs.reader import LogReader
+from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
+from nxtway.scenario import default_scenario
+from nxtway.sil import run_scenario
+
+REJECTIONS = ("crc_errors", "malformed", "truncated", "oversized", "unknown_type")
+
+
+def _run_with_faults(tmp_path, plan: FaultPlan, *bridge_args: str):
+    out = tmp_path / "hil.mcap"
+    device = start_device()
+    injector, port, fds = relay(device.port, plan)
+    try:
+        rc, result, err = bridge_result(start_bridge(port, "--out", str(out), *bridge_args))
+        drc, dres = device.result()
+    finally:
+        injector.stop()
+        for fd in fds:
+            os.close(fd)
+    return rc, result, err, dres, injector.counts, out
+
+
+def _firmware_messages(path):
+    with LogReader(path) as reader:
+        return [(t, lt, p) for t, lt, _s, p in reader.raw_messages([INPUT_TOPIC, OUTPUT_TOPIC])]
+
+
+@pytest.fixture(scope="module")
+def random_faults(tmp_path_factory):
+    plan = FaultPlan(drop=0.01, corrupt=0.01, duplicate=0.01, delay=0.01, delay_s=0.03, seed=7)
+    return _run_with_faults(tmp_path_factory.mktemp("random"), plan)
+
+
+def test_random_faults_are_counted_exactly(random_faults):
+    rc, r, err, d, counts, _ = random_faults
+    assert rc == 0 and r["passed"], err
+    host, dev = r["stats"], d["stats"]
+    assert counts["to_host"]["corrupted"] > 0 and counts["to_device"]["corrupted"] > 0
+    assert sum(host[k] for k in REJECTIONS) == counts["to_host"]["corrupted"]
+    assert sum(dev[k] for k in REJECTIONS) == counts["to_device"]["corrupted"]
+    assert host["retransmits"] > 0 and d["stats"]["resends"] > 0  # lost answers repaired by the re-send
+    assert host["duplicate"] >= counts["to_host"]["duplicated"]
+    assert host["lost"] == 0 and host["stale_ticks"] == 0  # lockstep loses nothing
+
+
+def test_random_faults_leave_the_firmware_run_identical_to_sil(random_faults, tmp_path):
+    sil = tmp_path / "sil.mcap"
+    run_scenario(default_scenario(), sil)
+    assert _firmware_messages(random_faults[5]) == _firmware_messages(sil)
+
+
+@pytest.fixture(scope="module")
+def blackout(tmp_path_factory):
+    plan = FaultPlan(blackout_after_frames=1500, blackout_s=0.8, seed=1)
+    return _run_with_faults(tmp_path_factory.mktemp("blackout"), plan, "--duration", "10")
+
+
+def test_blackout_makes_ticks_stale_with_safe_output(blackout):
+    rc, r, err, d, counts, log = blackout
+    assert r["ended"] == "completed", err
+    assert counts["to_host"]["blackout_dropped"] > 0
+    stale = []
+    with LogReader(log) as reader:
+        for t in reader.ticks():
+            if t.sensor.status & StatusFlag.LINK_STALE:
+                stale.append(t)
+    assert len(stale) == r["stats"]["stale_ticks"] >= 5  # 0.8 s at one stale tick per 100 ms
+    assert all(t.actuator.pwm_l == 0 and t.actuator.pwm_r == 0 for t in stale)
+    ticks = [t.tick for t in stale]
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))  # one episode
+    assert 1497 <= ticks[0] <= 1500
+
+
+def test_blackout_is_in_the_log_and_the_device_stopped_its_motors(blackout):
+    rc, r, err, d, counts, log = blackout
+    with LogReader(log) as reader:
+        faults = [m.data for m in reader.messages([FAULT_TOPIC])]
+        modes = [m.data for m in reader.messages([MODE_TOPIC])]
+    codes = [(f["source"], f["code"]) for f in faults]
+    assert ("link", FaultCode.LINK_STALE) in codes and ("link", FaultCode.LINK_RESTORED) in codes
+    assert codes.index(("link", FaultCode.LINK_STALE)) < codes.index(("link", FaultCode.LINK_RESTORED))
+    assert any("link stale" in m["reason"] for m in modes) and any("link fresh again" in m["reason"] for m in modes)
+    assert d["stats"]["host_silent_events"] == 1  # 0.8 s > 0.5 s: the device stopped its motors once
+
+
+def test_on_link_loss_stop_ends_the_run_when_frames_come_back(tmp_path):
+    plan = FaultPlan(blackout_after_frames=1000, blackout_s=0.3, seed=1)
+    rc, r, err, d, counts, log = _run_with_faults(tmp_path, plan, "--on-link-loss", "stop")
+    assert rc == 1 and r["ended"] == "stopped after link loss" and not r["passed"]
+    assert 1000 < r["ticks"] < 1100
+    with LogReader(log) as reader:
+        last = list(reader.ticks())[-1]
+    assert last.actuator.mode == Mode.STOPPED and last.actuator.pwm_l == last.actuator.pwm_r == 0
+    assert d["ended"] == "stopped: the host sent STOP"
+
+
+def _wait_for_ticks(path, proc, timeout_s: float = 30.0) -> None:
+    """Until the bridge has logged a first chunk (so it is mid-run), or it exited."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and proc.poll() is None:
+        if path.exists() and path.stat().st_size > 200_000:
+            return
+        time.sleep(0.05)
+
+
+def test_device_vanishing_ends_the_run_with_a_clear_message_and_a_complete_log(tmp_path):
+    out = tmp_path / "hil.mcap"
+    device = start_device()
+    bridge = start_bridge(device.port, "--out", str(out), "--duration", "600")
+    _wait_for_ticks(out, bridge)
+    device.proc.kill()
+    device.proc.communicate()
+    rc, r, err = bridge_result(bridge)
+    assert rc == 3
+    assert "link lost" in err and "the peer is gone" in err and "Traceback" not in err
+    assert r["ended"].startswith("link lost") and 0 < r["ticks"] < 150_000
+    with LogReader(out) as reader:
+        ticks = sum(1 for _ in reader.ticks())
+        meta = reader.metadata()
+        assert reader.problems == []
+    assert meta["nxtway.result"]["ended"] == r["ended"]
+    assert ticks == r["ticks"]
+
+
+def test_sigterm_stops_the_device_and_finalizes_the_log(tmp_path):
+    out = tmp_path / "hil.mcap"
+    device = start_device()
+    bridge = start_bridge(device.port, "--out", str(out), "--duration", "600")
+    _wait_for_ticks(out, bridge)
+    bridge.send_signal(signal.SIGTERM)
+    rc, r, err = bridge_result(bridge)
+    drc, d = device.result()
+    assert rc == 130 and r["ended"] == "interrupted" and "interrupted" in err
+    assert drc == 0 and d["ended"] == "stopped: the host sent STOP"
+    with LogReader(out) as reader:
+        ticks = sum(1 for _ in reader.ticks())
+        meta = reader.metadata()
+        assert reader.problems == []
+    assert ticks == r["ticks"] > 0 and meta["nxtway.result"]["ended"] == "interrupted"
