@@ -13,14 +13,12 @@ from firmware_py.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
 from hil.can_e2e import frame_crc
 from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link
+from hil.can_relay import CanRelay
 from hil.link import DeviceInfo, Fault, LinkError, StopRequested, TimingMode
 
 INFO = DeviceInfo(1, "nxtway-emu", 0x0F, TimingMode.LOCKSTEP)
 WAIT_S = 0.5  # how long a test waits for something that must NOT arrive; arrivals return at once
 _names = itertools.count()
-
-Policy = Callable[[can.Message], list[can.Message]]
-
 
 def sample(seq: int) -> SensorSample:
     return SensorSample(seq * 4000, 600 + seq % 400, -3 * seq, 2 * seq, 8200 - seq % 100, 0)
@@ -28,10 +26,6 @@ def sample(seq: int) -> SensorSample:
 
 def command(seq: int) -> ActuatorCommand:
     return ActuatorCommand(seq % 100, -(seq % 100), 1)
-
-
-def forward(msg: can.Message) -> list[can.Message]:
-    return [msg]
 
 
 def frame_name(msg: can.Message) -> str:
@@ -71,39 +65,11 @@ def flip_bit(bit: int) -> Callable[[can.Message], list[can.Message]]:
     return action
 
 
-class Relay:
-    """Two virtual buses joined by threads that pass every frame through a policy (drop, repeat, corrupt)."""
-
-    def __init__(self, name: str, to_host: Policy = forward, to_device: Policy = forward):
-        self.host_side = can.Bus(interface="virtual", channel=f"{name}-host")
-        self.device_side = can.Bus(interface="virtual", channel=f"{name}-dev")
-        self.to_host, self.to_device = to_host, to_device
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._run, args=(self.device_side, self.host_side, "to_host"), daemon=True),
-                         threading.Thread(target=self._run, args=(self.host_side, self.device_side, "to_device"), daemon=True)]
-        for t in self._threads:
-            t.start()
-
-    def _run(self, src: can.BusABC, dst: can.BusABC, policy: str) -> None:
-        while not self._stop.is_set():
-            msg = src.recv(0.02)
-            if msg is not None:
-                for out in getattr(self, policy)(msg):
-                    dst.send(out)
-
-    def close(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            t.join()
-        self.host_side.shutdown()
-        self.device_side.shutdown()
-
-
 @pytest.fixture
 def pair():
     """A connected (host, device, relay) after a lockstep handshake; policies can be swapped by the test."""
     name = f"link{next(_names)}"
-    relay = Relay(name)
+    relay = CanRelay.virtual(name)
     host, device = CanHostLink(f"virtual:{name}-host"), CanDeviceLink(f"virtual:{name}-dev")
     mode = {}
     t = threading.Thread(target=lambda: mode.setdefault("m", device.wait_handshake(INFO, 2.0)))
@@ -314,7 +280,7 @@ def test_hello_of_a_new_host_session_ends_the_running_one(pair):
 
 def test_lost_answer_is_repeated_for_the_next_hello():
     name = f"link{next(_names)}"
-    relay = Relay(name, to_host=Once(is_frame("ANSWER"), drop))
+    relay = CanRelay.virtual(name, to_host=Once(is_frame("ANSWER"), drop))
     host, device = CanHostLink(f"virtual:{name}-host"), CanDeviceLink(f"virtual:{name}-dev")
     try:
         t = threading.Thread(target=lambda: (device.wait_handshake(INFO, 2.0), device.recv_actuator(0.5)))
