@@ -42,12 +42,14 @@ class RunMetrics:
         self._start: Observation | None = None
         self.last: Observation | None = None
         self.overruns = 0
+        self.last_mode = Mode.CALIBRATING
 
     def update(self, rec: TickRecord, obs: Observation) -> None:
         """Take one tick's firmware record and observation."""
         self.ticks += 1
         self.last = obs
         self.overruns = rec.timing.overruns
+        self.last_mode = rec.actuator.mode
         if rec.actuator.mode == Mode.BALANCING:
             self.balancing_ticks += 1
             if abs(rec.actuator.pwm_l) >= 100 or abs(rec.actuator.pwm_r) >= 100:
@@ -86,6 +88,8 @@ class RunMetrics:
             "fall_time_s": None if self.first_fall_tick is None else self.first_fall_tick * TICK_S,
             "released": self.released,
             "overruns": self.overruns,
+            "final_mode": Mode(self.last_mode).name,
+            "ends_balancing": self.last_mode == Mode.BALANCING and last is not None and not last.fallen,
         }
 
 
@@ -121,4 +125,7 @@ def evaluate(criteria: Criteria, summary: dict[str, Any], calibration_converged:
     if criteria.max_pwm_saturation_pct is not None:
         v = summary["pwm_saturation_pct"]
         add("max_pwm_saturation_pct", v <= criteria.max_pwm_saturation_pct, round(v, 3), criteria.max_pwm_saturation_pct)
+    if criteria.ends_balancing is not None:
+        v = summary["ends_balancing"]
+        add("ends_balancing", v == criteria.ends_balancing, summary["final_mode"], "BALANCING" if criteria.ends_balancing else "not BALANCING")
     return results

@@ -66,6 +66,7 @@ class Criteria:
     calibration_converged: bool | None = True
     no_overrun: bool | None = True
     max_pwm_saturation_pct: float | None = None
+    ends_balancing: bool | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,6 +251,7 @@ def _criteria(data: Any, where: str) -> Criteria:
         calibration_converged=t.boolean("calibration_converged", True),
         no_overrun=t.boolean("no_overrun", True),
         max_pwm_saturation_pct=t.number("max_pwm_saturation_pct", None, lo=0.0, hi=100.0),
+        ends_balancing=t.boolean("ends_balancing", None),
     )
     t.done()
     return c

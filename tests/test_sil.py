@@ -39,10 +39,11 @@ def _payloads(path: Path) -> list[tuple[str, int, bytes]]:
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
 def test_example_scenarios_pass(path, tmp_path):
-    result = run_scenario(load_scenario(path), tmp_path / "run.mcap")
+    scenario = load_scenario(path)
+    result = run_scenario(scenario, tmp_path / "run.mcap")
     failed = [c for c in result.criteria if not c["passed"]]
     assert result.passed, failed
-    assert not result.summary["fell"]
+    assert result.summary["fell"] == (scenario.criteria.upright is False)
 
 
 @pytest.mark.parametrize("path", EXPECTED_FAIL, ids=[p.stem for p in EXPECTED_FAIL])
@@ -51,6 +52,12 @@ def test_expected_failures_fail(path, tmp_path):
     assert not result.passed
     assert result.summary["fell"]
     assert any(c["name"] == "upright" and not c["passed"] for c in result.criteria)
+
+
+def test_a_fallen_robot_stood_up_recalibrates_and_balances_again(tmp_path):
+    result = run_scenario(load_scenario(ROOT / "scenarios" / "fall_and_restand.toml"), tmp_path / "run.mcap")
+    assert result.summary["fell"] and result.summary["ends_balancing"]
+    assert result.calibration["windows_completed"] == 2
 
 
 def test_same_scenario_and_seed_give_bit_identical_log_payloads(tmp_path):
