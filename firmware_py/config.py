@@ -30,6 +30,7 @@ _LIMITS: dict[str, tuple[float | None, float | None, str]] = {
     "calib_window_ticks": (16, 5000, "gyro calibration window [4 ms ticks]"),
     "calib_max_spread_counts": (0, 200, "largest max-min gyro spread accepted in a calibration window [counts]"),
     "drift_tau_s": (0.0, 3600.0, "time constant of the gyro offset tracking on the rate, 0 = off [s]"),
+    "drift_rate_clip_counts": (1, 1023, "largest |gyro - offset| the rate term of the drift tracking takes, so that fast motion (a fall) cannot drag the offset [counts]"),
     "drift_psi_tau_s": (0.0, 3600.0, "time constant of the offset correction from the mean pitch, 0 = off [s]"),
     "battery_filter_tau_s": (0.1, 100.0, "time constant of the battery low-pass [s]"),
     "battery_floor_mv": (3000, 9000, "lowest battery value used in the PWM compensation [mV]"),
@@ -51,6 +52,7 @@ _INT_KEYS = frozenset(
     {
         "calib_window_ticks",
         "calib_max_spread_counts",
+        "drift_rate_clip_counts",
         "battery_floor_mv",
         "battery_ceiling_mv",
         "battery_cutoff_mv",
@@ -79,6 +81,7 @@ class FirmwareConfig:
     calib_max_spread_counts: int = 8
     drift_tau_s: float = 2.0
     drift_psi_tau_s: float = 4.0
+    drift_rate_clip_counts: int = 10
     battery_filter_tau_s: float = 1.0
     battery_floor_mv: int = 5000
     battery_ceiling_mv: int = 12000

@@ -147,7 +147,12 @@ class Firmware:
                 pwm_l, pwm_r = core.step(c.forward, c.turn, gyro, o, ml, mr, self._vmax_q16)
                 psi = core.psi_q24
                 # gyro offset drift tracking: the mean rate and the mean pitch of a balancing robot are zero
-                o += (((gyro << 20) - o) * g.drift_rate_k_q30 + psi * g.drift_psi_k_q30 + (1 << 29)) >> 30
+                dr = (gyro << 20) - o
+                if dr > g.drift_rate_clip_q20:
+                    dr = g.drift_rate_clip_q20
+                elif dr < -g.drift_rate_clip_q20:
+                    dr = -g.drift_rate_clip_q20
+                o += (dr * g.drift_rate_k_q30 + psi * g.drift_psi_k_q30 + (1 << 29)) >> 30
                 if not mn[13] <= o <= mx[13]:
                     o = tr.track(13, o)
                 self.offset_q20 = o

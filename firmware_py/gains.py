@@ -54,6 +54,7 @@ class FixedGains:
     battery_offset_q16: int  # V
     battery_k_q30: int  # battery low-pass coefficient per supervisor run
     drift_rate_k_q30: int  # dt / drift_tau_s (0 = off)
+    drift_rate_clip_q20: int  # counts, Q20
     drift_psi_k_q30: int  # counts(Q20) per psi(Q24) per tick, scaled by 2**30: dt / (deg2rad * T^2) / 16
     battery_floor_mv: int
     battery_ceiling_mv: int
@@ -99,6 +100,7 @@ class FixedGains:
             battery_offset_q16=to_fixed(cfg.battery_offset, 16, "battery_offset"),
             battery_k_q30=to_fixed(min(1.0, sup_dt / cfg.battery_filter_tau_s), 30, "battery_filter_tau_s"),
             drift_rate_k_q30=to_fixed(drift_rate_k, 30, "drift_tau_s"),
+            drift_rate_clip_q20=cfg.drift_rate_clip_counts << 20,
             drift_psi_k_q30=to_fixed(drift_psi_k, 30, "drift_psi_tau_s"),
             battery_floor_mv=cfg.battery_floor_mv,
             battery_ceiling_mv=cfg.battery_ceiling_mv,

@@ -149,7 +149,8 @@ class FloatFirmware:
                 self.mot_r += ((s.enc_r_deg - self.enc_r + _HALF) % _WRAP) - _HALF
                 self.enc_l, self.enc_r = s.enc_l_deg, s.enc_r_deg
                 pwm = core.step(cmd.forward, cmd.turn, gyro, self.offset, self.mot_l, self.mot_r, self.vmax)
-                self.offset += (gyro - self.offset) * self.k_rate + core.psi * self.k_psi
+                clip = c.drift_rate_clip_counts
+                self.offset += min(clip, max(-clip, gyro - self.offset)) * self.k_rate + core.psi * self.k_psi
                 if abs(core.psi) > self.fall_psi:
                     self._fall()
                     pwm = (0, 0)
