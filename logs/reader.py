@@ -145,6 +145,17 @@ class LogReader:
             yield Message(channel.topic, log_time, seq, data)
         self._finish_scan()
 
+    def raw_messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, int, bytes]]:
+        """(topic, log time [ns], sequence, JSON bytes) in file order, undecoded: for counting and selective decoding."""
+        wanted = None if topics is None else set(topics)
+        for channel, log_time, seq, payload in self._raw_messages(wanted):
+            if channel.topic == INPUT_TOPIC and self._pending_gaps:
+                self._note_tick(INPUT_TOPIC, {"tick": seq})
+            elif channel.topic == INPUT_TOPIC:
+                self._last_tick = seq
+            yield channel.topic, log_time, seq, payload
+        self._finish_scan()
+
     def tick_payloads(self) -> Iterator[tuple[int, int, dict, dict, list[dict]]]:
         """(tick, time_ns, input, output, mode events) per recorded tick, as decoded JSON dicts.
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -140,7 +141,10 @@ def replay_log(path: str | os.PathLike, out: str | os.PathLike | None = None, ov
             report.out = str(out) if out is not None else None
             if recorder is not None:
                 recorder.add_metadata("nxtway.range_report", firmware.range_report())
-                recorder.add_metadata("nxtway.result", {"passed": report.identical or bool(overrides), "replay": {k: v for k, v in report.to_json().items() if k != "out"}})
+                recorder.add_metadata("nxtway.result", {
+                    "passed": report.identical,
+                    "criteria": [{"name": "identical_to_recording", "passed": report.identical, "value": report.diverged_ticks, "limit": 0}],
+                    "replay": {k: v for k, v in report.to_json().items() if k != "out"}})
         finally:
             if recorder is not None:
                 recorder.close()
@@ -152,7 +156,7 @@ def _open_out(out, metadata: Mapping[str, dict], config: FirmwareConfig, log: st
         raise NxtwayError(f"--out {out}: that is the log being replayed; choose another file")
     keep = {k: v for k, v in metadata.items() if k not in ("nxtway.range_report", "nxtway.result", "nxtway.aborted", "nxtway.firmware_config", "nxtway.run")}
     run = dict(metadata.get("nxtway.run", {}))
-    run.update({"kind": "replay", "replay_of": log, "overrides": overrides, "firmware_version": FIRMWARE_VERSION})
+    run.update({"kind": "replay", "replay_of": log, "overrides": overrides, "firmware_version": FIRMWARE_VERSION, "command_line": " ".join(sys.argv)})
     return Recorder(out, {"nxtway.run": run, "nxtway.firmware_config": config.to_dict(), **keep})
 
 

@@ -1,0 +1,23 @@
+"""`nxtway plot LOG.mcap [-o FILE.png]`: draw a run (pitch, wheels, PWM, battery, gyro offset, modes) to a PNG."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from logs.plot import plot_log
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The plot command's options."""
+    parser.add_argument("log", metavar="LOG.mcap", help="the log to plot")
+    parser.add_argument("-o", "--out", metavar="FILE.png", help="the figure (default: the log's name with .png)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the figure and say where; damage found in the log is warned about on stderr."""
+    out, problems = plot_log(args.log, args.out)
+    for problem in problems:
+        print(f"nxtway plot: warning: {args.log}: {problem}", file=sys.stderr)
+    print(f"wrote {out}")
+    return 0

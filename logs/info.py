@@ -1,0 +1,165 @@
+"""A summary of one MCAP log, computed in one streaming pass: what `nxtway info` prints."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import orjson
+
+from firmware_py.records import Mode
+from logs.reader import LogReader
+from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
+
+MAX_LISTED = 100  # events and faults kept for the report (the counts are always complete)
+_MODE_NAMES = {m.value: m.name for m in Mode}
+
+
+def summarize(path: str | os.PathLike) -> dict[str, Any]:
+    """Duration, ticks, channels, run and scenario, result, mode timeline, faults, overruns, saturations, problems."""
+    with LogReader(path) as reader:
+        reader.require_readable()
+        meta = reader.metadata()
+        counts: dict[str, int] = {c.topic: 0 for c in reader.channels.values()}
+        first_tick = last_tick = first_ns = last_ns = None
+        mode_events: list[dict] = []
+        n_mode_events = 0
+        faults: list[dict] = []
+        n_faults = 0
+        initial_mode = None
+        overruns = 0
+        overrun_ticks: list[int] = []
+        balancing = saturated = 0
+        for topic, log_time, _seq, payload in reader.raw_messages():
+            counts[topic] = counts.get(topic, 0) + 1
+            if topic == INPUT_TOPIC:
+                if first_ns is None:
+                    first_ns = log_time
+                last_ns = log_time
+            elif topic == OUTPUT_TOPIC:
+                out = _loads(payload)
+                if out is None:
+                    continue
+                tick = out.get("tick")
+                if first_tick is None:
+                    first_tick = tick
+                    initial_mode = out.get("actuator", {}).get("mode")
+                last_tick = tick
+                act = out.get("actuator", {})
+                if act.get("mode") == Mode.BALANCING:
+                    balancing += 1
+                    if abs(act.get("pwm_l", 0)) >= 100 or abs(act.get("pwm_r", 0)) >= 100:
+                        saturated += 1
+                n_over = out.get("timing", {}).get("overruns", 0)
+                if n_over > overruns and len(overrun_ticks) < MAX_LISTED:
+                    overrun_ticks.append(tick)
+                overruns = max(overruns, n_over)
+            elif topic == MODE_TOPIC:
+                n_mode_events += 1
+                ev = _loads(payload)
+                if ev is not None and len(mode_events) < MAX_LISTED:
+                    mode_events.append({"tick": ev.get("tick"), "time_s": log_time / 1e9, "from": _name(ev.get("from_mode")),
+                                        "to": _name(ev.get("to_mode")), "reason": ev.get("reason", "")})
+            elif topic == FAULT_TOPIC:
+                n_faults += 1
+                f = _loads(payload)
+                if f is not None and len(faults) < MAX_LISTED:
+                    faults.append({**f, "time_s": log_time / 1e9})
+        run = meta.get("nxtway.run", {})
+        result = meta.get("nxtway.result")
+        ranges = meta.get("nxtway.range_report") or {}
+        period_s = run.get("tick_period_us", 4000) / 1e6
+        ticks = counts.get(INPUT_TOPIC, 0)
+        return {
+            "log": str(path),
+            "size_bytes": reader.size,
+            "profile": reader.profile,
+            "library": reader.library,
+            "complete": reader.finished and not reader.problems,
+            "finished": reader.finished,
+            "run": run,
+            "scenario": (meta.get("nxtway.scenario") or {}).get("name", run.get("scenario_name")),
+            "passed": result.get("passed") if isinstance(result, dict) else None,
+            "criteria": result.get("criteria", []) if isinstance(result, dict) else [],
+            "result_summary": result.get("summary", {}) if isinstance(result, dict) else {},
+            "aborted": (meta.get("nxtway.aborted") or {}).get("reason"),
+            "ticks": ticks,
+            "first_tick": first_tick,
+            "last_tick": last_tick,
+            "start_s": first_ns / 1e9 if first_ns is not None else None,
+            "duration_s": (last_ns - first_ns) / 1e9 + period_s if first_ns is not None else 0.0,
+            "channels": counts,
+            "initial_mode": _name(initial_mode) if initial_mode is not None else None,
+            "mode_events": mode_events,
+            "mode_event_count": n_mode_events,
+            "faults": faults,
+            "fault_count": n_faults,
+            "overruns": overruns,
+            "overrun_ticks": overrun_ticks,
+            "pwm_saturation_pct": 100.0 * saturated / balancing if balancing else 0.0,
+            "saturations": {k: v.get("saturations", 0) for k, v in ranges.items() if isinstance(v, dict)},
+            "metadata": sorted(meta),
+            "problems": list(reader.problems),
+        }
+
+
+def format_summary(s: dict[str, Any]) -> list[str]:
+    """The human-readable `nxtway info` lines."""
+    run = s["run"]
+    lines = [f"log: {s['log']} ({s['size_bytes'] / 1e6:.2f} MB, {'complete' if s['complete'] else 'INCOMPLETE'})"]
+    if run:
+        lines.append(f"run: {run.get('kind', '?')}, software {run.get('software_version', '?')}, firmware {run.get('firmware_version', '?')}, "
+                     f"seed {run.get('seed', '?')}")
+        if run.get("command_line"):
+            lines.append(f"command: {run['command_line']}")
+    else:
+        lines.append("run: no nxtway.run metadata")
+    if s["scenario"] is not None:
+        verdict = {True: "PASSED", False: "FAILED", None: "no result recorded (the run did not finish)"}[s["passed"]]
+        lines.append(f"scenario: {s['scenario']}: {verdict}")
+        for c in s["criteria"]:
+            lines.append(f"  {'ok  ' if c.get('passed') else 'FAIL'} {c.get('name')}: {c.get('value')} (limit {c.get('limit')})")
+    if s["aborted"]:
+        lines.append(f"aborted: {s['aborted']}")
+    first = f", ticks {s['first_tick']}..{s['last_tick']}" if s["first_tick"] is not None else ""
+    lines.append(f"duration: {s['duration_s']:.3f} s, {s['ticks']} ticks{first}")
+    lines.append("channels:")
+    for topic, n in s["channels"].items():
+        lines.append(f"  {topic:<20} {n:>9} messages")
+    lines.append(f"modes: starts {s['initial_mode'] or '?'}, {s['mode_event_count']} transition(s)")
+    for ev in s["mode_events"]:
+        change = ev["to"] if ev["from"] == ev["to"] else f"{ev['from']} -> {ev['to']}"
+        lines.append(f"  t={ev['time_s']:9.3f} s  tick {ev['tick']:>7}  {change}: {ev['reason']}")
+    _more(lines, s["mode_event_count"], len(s["mode_events"]), "transitions")
+    lines.append(f"faults: {s['fault_count']}")
+    for f in s["faults"]:
+        lines.append(f"  t={f['time_s']:9.3f} s  tick {f.get('tick'):>7}  {f.get('source')} code {f.get('code')}: {f.get('detail')}")
+    _more(lines, s["fault_count"], len(s["faults"]), "faults")
+    over = f" (first at tick {s['overrun_ticks'][0]})" if s["overrun_ticks"] else ""
+    lines.append(f"task overruns: {s['overruns']}{over}")
+    lines.append(f"PWM saturated: {s['pwm_saturation_pct']:.2f}% of balancing ticks")
+    sat = {k: v for k, v in s["saturations"].items() if v}
+    if s["saturations"]:
+        lines.append("fixed-point saturations: " + (", ".join(f"{k} {v}" for k, v in sat.items()) if sat else "none"))
+    else:
+        lines.append("fixed-point saturations: no range report in the log")
+    for p in s["problems"]:
+        lines.append(f"problem: {p}")
+    return lines
+
+
+def _more(lines: list[str], total: int, shown: int, what: str) -> None:
+    if total > shown:
+        lines.append(f"  ... and {total - shown} more {what}")
+
+
+def _name(mode: Any) -> str:
+    return _MODE_NAMES.get(mode, str(mode))
+
+
+def _loads(payload: bytes) -> dict | None:
+    try:
+        data = orjson.loads(payload)
+    except orjson.JSONDecodeError:
+        return None
+    return data if isinstance(data, dict) else None
