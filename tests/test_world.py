@@ -1,0 +1,85 @@
+"""The scenario-driven world: events take effect at their tick and end on time; the operator holds,
+releases and stands up the robot; the command schedule holds each step until the next."""
+
+from __future__ import annotations
+
+from firmware_py.records import ActuatorCommand, DriveCommand, Mode
+from nxtway.scenario import parse_scenario
+from nxtway.world import CommandSchedule, World
+
+BASE = "duration_s = 10.0\nseed = 4\n"
+CAL = ActuatorCommand(0, 0, Mode.CALIBRATING)
+BAL = ActuatorCommand(0, 0, Mode.BALANCING)
+
+
+def _world(extra: str) -> World:
+    return World(parse_scenario(BASE + extra, "w.toml"))
+
+
+def _advance_to(world: World, tick: int, command: ActuatorCommand = CAL) -> None:
+    while world.tick < tick:
+        world.read_sensors()
+        world.apply(command)
+
+
+def test_the_operator_holds_until_the_firmware_balances_then_lets_go():
+    w = _world("[operator]\nrelease_tilt_deg = 2.0\n")
+    _advance_to(w, 50)
+    assert w.truth().held and w.truth().psi_rad == 0.0
+    w.read_sensors()
+    w.apply(BAL)
+    t = w.truth()
+    assert not t.held and t.psi_rad > 0.03  # released at 2 deg, falling forward
+
+
+def test_gyro_stuck_fault_holds_the_adc_for_its_duration_only():
+    w = _world("[[faults]]\nkind = 'gyro_stuck'\nt_s = 0.4\nduration_s = 0.2\ncounts = 900\n")
+    readings = []
+    for _ in range(200):
+        readings.append(w.read_sensors().gyro_adc)
+        w.apply(CAL)
+    assert all(r == 900 for r in readings[100:150])
+    assert all(r != 900 for r in readings[:100]) and all(r != 900 for r in readings[150:])
+
+
+def test_push_starts_and_ends_on_its_ticks():
+    w = _world("[[disturbances]]\nkind = 'push'\nt_s = 0.2\nduration_s = 0.04\npitch_torque_nm = 0.5\n")
+    w.plant.release(0.0)
+    w.plant.set_state(psi_rad=0.0)
+    seen = []
+    for _ in range(70):
+        w.read_sensors()
+        seen.append(w.truth().psi_dot_rad_s)
+        w.apply(ActuatorCommand(0, 0, Mode.BALANCING))
+    assert all(abs(v) < 1e-9 for v in seen[:51])
+    assert seen[55] > seen[51]  # the push accelerates the body while it lasts
+
+
+def test_encoder_glitch_is_a_one_off_jump():
+    w = _world("[[faults]]\nkind = 'encoder_glitch'\nt_s = 0.1\ncounts = 45\n")
+    before = w.read_sensors()
+    w.apply(CAL)
+    _advance_to(w, 25)
+    after = w.read_sensors()
+    assert after.enc_l_deg - before.enc_l_deg == 45 and after.enc_r_deg - before.enc_r_deg == 45
+
+
+def test_battery_dip_lowers_the_reading_while_it_lasts():
+    w = _world("[[faults]]\nkind = 'battery_dip'\nt_s = 0.2\nduration_s = 0.2\ndip_mv = 1500\n")
+    mv = []
+    for _ in range(150):
+        mv.append(w.read_sensors().battery_mv)
+        w.apply(CAL)
+    assert max(mv[55:95]) < min(mv[:45]) - 1000
+    assert min(mv[110:]) > max(mv[55:95]) + 1000
+
+
+def test_command_schedule_holds_each_step_until_the_next():
+    s = parse_scenario(BASE + "[[commands]]\nt_s = 1.0\nforward = 30\n[[commands]]\nt_s = 2.0\nturn = -20\n", "c.toml")
+    sched = CommandSchedule(s)
+    assert sched.at(0) == DriveCommand(0, 0)
+    assert sched.at(249) == DriveCommand(0, 0)
+    assert sched.at(250) == DriveCommand(30, 0)
+    assert sched.at(499) == DriveCommand(30, 0)
+    assert sched.at(500) == DriveCommand(0, -20)
+    assert sched.at(2499) == DriveCommand(0, -20)
