@@ -1,0 +1,81 @@
+"""Cost of one Firmware.tick on this machine, with a trivial in-memory HAL (no plant, no logging).
+
+Replays a balancing/driving sequence recorded once from plant.sim.Plant, so
+the firmware runs its real balancing path (balance task every tick, the
+supervisor every 25th). Usage: python3 bench/firmware_tick.py [passes]
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from firmware_py.firmware import Firmware
+from firmware_py.records import DriveCommand, Mode
+from plant.sim import Plant
+
+
+class _LoopHal:
+    def __init__(self, plant):
+        self.plant, self.tick = plant, 0
+        plant.hold()
+
+    def read_sensors(self):
+        return self.plant.read_sensors()
+
+    def read_command(self):
+        return DriveCommand(50 if 1000 < self.tick < 3000 else 0, 30 if 3500 < self.tick < 4500 else 0)
+
+    def write_actuators(self, cmd):
+        if self.plant.held and cmd.mode == Mode.BALANCING:
+            self.plant.release(0.0)
+        self.plant.step(cmd.pwm_l, cmd.pwm_r)
+        self.tick += 1
+
+    def now_us(self):
+        return self.tick * 4000
+
+
+class _MemHal:
+    __slots__ = ("samples", "commands", "i", "n")
+
+    def __init__(self, samples, commands):
+        self.samples, self.commands, self.i, self.n = samples, commands, 0, len(samples)
+
+    def read_sensors(self):
+        return self.samples[self.i]
+
+    def read_command(self):
+        return self.commands[self.i]
+
+    def write_actuators(self, cmd):
+        self.i = (self.i + 1) % self.n
+
+    def now_us(self):
+        return 0
+
+
+def main(passes: int) -> None:
+    fw = Firmware()
+    hal = _LoopHal(Plant(seed=1))
+    recs = [fw.tick(hal) for _ in range(5000)]
+    samples = [r.sensor for r in recs]
+    commands = [r.command for r in recs]
+    balancing = sum(r.actuator.mode == Mode.BALANCING for r in recs)
+    per_tick = []
+    for _ in range(passes):
+        fw2 = Firmware()
+        mem = _MemHal(samples, commands)
+        tick = fw2.tick
+        t0 = time.perf_counter()
+        for _ in range(len(samples)):
+            tick(mem)
+        per_tick.append((time.perf_counter() - t0) / len(samples) * 1e6)
+        assert fw2.mode == Mode.BALANCING
+    per_tick.sort()
+    print(f"Firmware.tick, in-memory HAL, {len(samples)} ticks ({balancing} balancing) x {passes} passes: "
+          f"best {per_tick[0]:.2f} us, median {per_tick[len(per_tick) // 2]:.2f} us per tick")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 10)
