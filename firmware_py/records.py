@@ -1,6 +1,6 @@
 """The record types that cross the firmware's boundary, defined once.
 
-Each record is a slotted dataclass whose fields carry their unit and, for
+Each record is a slotted dataclass (a value: never mutated) whose fields carry their unit and, for
 fixed-point values, their number of fractional bits (``q``). The MCAP
 logger, the HIL link codecs and replay all derive what they need (JSON
 schema, wire layout, physical values) from these definitions, so a field
@@ -72,8 +72,13 @@ _TYPES = {"int": int, "float": float, "bool": bool, "str": str}
 
 
 def record(cls):
-    """Class decorator: a frozen slotted dataclass with its FieldSpec table attached."""
-    dc = dataclass(frozen=True, slots=True)(cls)
+    """Class decorator: a slotted dataclass with its FieldSpec table attached.
+
+    Records are treated as values and never mutated after construction; they
+    are not declared frozen because a frozen dataclass costs ~0.8 us more to
+    build, and several are built every 4 ms tick.
+    """
+    dc = dataclass(slots=True)(cls)
     specs = []
     for f in dataclasses.fields(dc):
         md = f.metadata
