@@ -235,6 +235,7 @@ def run_bridge(
             ended, interrupted = "interrupted", exc
         except LinkError as exc:
             ended = f"link lost: {exc}"
+            recorder.record_fault(hal.tick, hal.time_ns(), "link", FaultCode.LINK_LOST, str(exc))
         wall_s = time.perf_counter() - t0
         _safe_stop(link)
         stats = {**link.stats(), **hal.stats()}

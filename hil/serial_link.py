@@ -11,10 +11,12 @@ from __future__ import annotations
 import collections
 import math
 import os
+import select
 import termios
 import time
 
 import serial
+from serial import serialposix
 
 from hil import serial_protocol as sp
 from hil.fd_port import FdPort, open_pty, open_tcp_server
@@ -31,6 +33,7 @@ from firmware_py.records import ActuatorCommand, SensorSample
 
 LINK_COUNTERS = ("frames_tx", "bytes_tx", "unexpected", "lost", "duplicate", "out_of_order", "late", "retransmits")
 DEFAULT_BAUD = 460800
+READ_CHUNK_BYTES = 4096
 
 
 def _open_port(url: str, baud: int):
@@ -59,6 +62,8 @@ class _SerialEnd:
         self._pending: collections.deque = collections.deque()
         self._counters = dict.fromkeys(LINK_COUNTERS, 0)
         self._closed = False
+        fd = getattr(port, "fd", None)
+        self._fd = fd if isinstance(fd, int) and fd >= 0 and isinstance(port, (serialposix.Serial, FdPort)) else None
 
     def _write(self, frame: sp.Frame) -> bytes:
         wire = sp.encode(frame)
@@ -67,9 +72,14 @@ class _SerialEnd:
 
     def _write_raw(self, wire: bytes) -> None:
         try:
-            self._port.write(wire)
+            if self._fd is not None:
+                written = os.write(self._fd, wire)
+                if written != len(wire):
+                    self._port.write(wire[written:])
+            else:
+                self._port.write(wire)
         except (serial.SerialException, OSError) as exc:
-            raise LinkError(f"{self.name}: write failed, the peer is gone ({exc})") from None
+            raise LinkError(f"{self.name}: write failed, the other end closed the port or vanished ({exc})") from None
         self._counters["frames_tx"] += 1
         self._counters["bytes_tx"] += len(wire)
 
@@ -86,6 +96,8 @@ class _SerialEnd:
         return pending.popleft()
 
     def _read(self, timeout_s: float) -> bytes:
+        if self._fd is not None:
+            return self._read_fd(timeout_s)
         port = self._port
         try:
             waiting = port.in_waiting
@@ -99,9 +111,25 @@ class _SerialEnd:
                     data += port.read(more)
             return data
         except (serial.SerialException, OSError) as exc:
-            raise LinkError(f"{self.name}: the peer is gone ({exc})") from None
+            raise LinkError(f"{self.name}: the other end closed the port or vanished ({exc})") from None
         except TypeError as exc:  # pyserial's posix read after the port was closed under it
             raise LinkError(f"{self.name}: the port was closed ({exc})") from None
+
+    def _read_fd(self, timeout_s: float) -> bytes:
+        """The fast path for ports on a file descriptor (ttys, ptys, accepted sockets): one select, one read."""
+        fd = self._fd
+        try:
+            ready, _, _ = select.select((fd,), (), (), timeout_s if timeout_s > 0 else 0)
+            if not ready:
+                return b""
+            data = os.read(fd, READ_CHUNK_BYTES)
+        except InterruptedError:
+            return b""
+        except (OSError, ValueError) as exc:
+            raise LinkError(f"{self.name}: the other end closed the port or vanished ({exc})") from None
+        if not data:
+            raise LinkError(f"{self.name}: the other end closed the port or vanished (end of file)")
+        return data
 
     def stats(self) -> dict[str, int]:
         """Decoder counters (frames_rx, crc_errors, ...) and link counters (frames_tx, lost, ...)."""

@@ -220,10 +220,10 @@ def decode_body(body: bytes) -> Frame:
     ftype, payload = head[0], head[1:]
     try:
         if ftype == FrameType.SENSOR:
-            values = _unpack(_SENSOR_STRUCT, payload, SENSOR_LAYOUT, "sensor")
+            values = _unpack(_SENSOR_STRUCT, payload, _SENSOR_CHECKS, "sensor")
             return SensorFrame(values[0], SensorSample(*values[1:]))
         if ftype == FrameType.ACTUATOR:
-            values = _unpack(_ACTUATOR_STRUCT, payload, ACTUATOR_LAYOUT, "actuator")
+            values = _unpack(_ACTUATOR_STRUCT, payload, _ACTUATOR_CHECKS, "actuator")
             return ActuatorFrame(values[0], ActuatorCommand(*values[1:]))
         if ftype == FrameType.HELLO:
             return Hello(*_HELLO_STRUCT.unpack(payload))
@@ -244,13 +244,23 @@ def decode_body(body: bytes) -> Frame:
     raise DecodeError("unknown_type", f"unknown frame type 0x{ftype:02x}")
 
 
-def _unpack(st: struct.Struct, payload: bytes, layout: tuple[WireField, ...], what: str) -> tuple:
+def _narrower_than_struct(layout: tuple[WireField, ...]) -> tuple[tuple[int, WireField], ...]:
+    """The fields whose allowed range is narrower than their integer type's: only these need a check."""
+    ranges = {code: (lo, hi) for code, lo, hi in _INT_CODES}
+    return tuple((i, f) for i, f in enumerate(layout) if ranges[f.code] != (f.lo, f.hi))
+
+
+_SENSOR_CHECKS = _narrower_than_struct(SENSOR_LAYOUT)
+_ACTUATOR_CHECKS = _narrower_than_struct(ACTUATOR_LAYOUT)
+
+
+def _unpack(st: struct.Struct, payload: bytes, checks: tuple[tuple[int, WireField], ...], what: str) -> tuple:
     if len(payload) != st.size:
         raise DecodeError("malformed", f"{what} payload is {len(payload)} bytes, expected {st.size}")
     values = st.unpack(payload)
-    for f, v in zip(layout, values):
-        if not f.lo <= v <= f.hi:
-            raise DecodeError("malformed", f"{what}.{f.name}={v} outside {f.lo}..{f.hi}")
+    for i, f in checks:
+        if not f.lo <= values[i] <= f.hi:
+            raise DecodeError("malformed", f"{what}.{f.name}={values[i]} outside {f.lo}..{f.hi}")
     return values
 
 

@@ -133,14 +133,16 @@ def test_device_vanishing_ends_the_run_with_a_clear_message_and_a_complete_log(t
     device.proc.communicate()
     rc, r, err = bridge_result(bridge)
     assert rc == 3
-    assert "link lost" in err and "the peer is gone" in err and "Traceback" not in err
+    assert "link lost" in err and "closed the port or vanished" in err and "Traceback" not in err
     assert r["ended"].startswith("link lost") and 0 < r["ticks"] < 150_000
     with LogReader(out) as reader:
         ticks = sum(1 for _ in reader.ticks())
         meta = reader.metadata()
         assert reader.problems == []
+        faults = [m.data for m in reader.messages([FAULT_TOPIC])]
     assert meta["nxtway.result"]["ended"] == r["ended"]
     assert ticks == r["ticks"]
+    assert [f["code"] for f in faults] == [FaultCode.LINK_LOST]
 
 
 def test_sigterm_stops_the_device_and_finalizes_the_log(tmp_path):
