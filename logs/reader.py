@@ -141,7 +141,8 @@ class LogReader:
             except orjson.JSONDecodeError:
                 self._json_errors[channel.topic] = self._json_errors.get(channel.topic, 0) + 1
                 continue
-            self._note_tick(channel.topic, data)
+            if channel.topic == OUTPUT_TOPIC and isinstance(data, dict):
+                self._note_tick(data.get("tick"))
             yield Message(channel.topic, log_time, seq, data)
         self._finish_scan()
 
@@ -149,10 +150,8 @@ class LogReader:
         """(topic, log time [ns], sequence, JSON bytes) in file order, undecoded: for counting and selective decoding."""
         wanted = None if topics is None else set(topics)
         for channel, log_time, seq, payload in self._raw_messages(wanted):
-            if channel.topic == INPUT_TOPIC and self._pending_gaps:
-                self._note_tick(INPUT_TOPIC, {"tick": seq})
-            elif channel.topic == INPUT_TOPIC:
-                self._last_tick = seq
+            if channel.topic == OUTPUT_TOPIC:
+                self._note_tick(seq)
             yield channel.topic, log_time, seq, payload
         self._finish_scan()
 
@@ -176,13 +175,13 @@ class LogReader:
             if topic == INPUT_TOPIC:
                 if current is not None and current[3] is not None:
                     yield tuple(current)
-                note(topic, data)
                 current = [data.get("tick"), log_time, data, None, []]
             elif current is None:
                 continue
             elif topic == OUTPUT_TOPIC:
                 if data.get("tick") == current[0]:
                     current[3] = data
+                    note(current[0])
             else:
                 current[4].append(data)
         if current is not None and current[3] is not None:
@@ -224,8 +223,8 @@ class LogReader:
             self.fatal = f"{kind} an MCAP log (the file starts with {head[:8]!r}, an MCAP file with {MAGIC!r})"
             return
         rec = self._read_record_header(8)
-        if rec is None or rec[0] != 1:
-            self._problem("no MCAP header record after the magic bytes")
+        if rec is None or rec[0] != 1 or 8 + 9 + rec[1] > self.size:
+            self._problem("no valid MCAP header record after the magic bytes")
         else:
             body = self._read_at(8, rec[1] + 9)
             if body is not None:
@@ -407,7 +406,7 @@ class LogReader:
         return None
 
     def _plausible(self, pos: int) -> bool:
-        head = self._read_at(pos, 9 + 40)
+        head = self._read_at(pos, 9 + 64)
         if head is None or len(head) < 9 + 8:
             return False
         op, length = _REC.unpack_from(head, 0)
@@ -428,10 +427,8 @@ class LogReader:
 
     # ---------------------------------------------------------------- bookkeeping
 
-    def _note_tick(self, topic: str, data: Any) -> None:
-        if topic != INPUT_TOPIC or not isinstance(data, dict):
-            return
-        tick = data.get("tick")
+    def _note_tick(self, tick: Any) -> None:
+        """A complete tick was read: settle the description of any gap before it."""
         if not isinstance(tick, int):
             return
         if self._pending_gaps:
@@ -494,6 +491,7 @@ class LogReader:
         return _REC.unpack(head)
 
     def _read_at(self, pos: int, length: int) -> bytes | None:
+        length = max(0, min(length, self.size - pos))
         try:
             self._file.seek(pos)
             return self._file.read(length)
