@@ -1,0 +1,136 @@
+"""nxtway info on SIL logs and on damaged files (truncated, corrupt chunk, not MCAP, empty): exit codes and messages."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import orjson
+import pytest
+from mcap.reader import make_reader
+
+from nxtway.scenario import load_scenario
+from nxtway.sil import run_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "nxtway.cli", *args], capture_output=True, text=True, cwd=ROOT, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("info")
+    out = {}
+    for name, rel, duration in (("drive", "scenarios/drive_1m.toml", 12.0), ("fall", "scenarios/expected_fail/push_too_hard.toml", 10.0)):
+        path = tmp / f"{name}.mcap"
+        result = run_scenario(load_scenario(ROOT / rel).with_run_overrides(duration, None), path)
+        out[name] = (path, result)
+    data = out["drive"][0].read_bytes()
+    with open(out["drive"][0], "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    cut = tmp / "truncated.mcap"
+    cut.write_bytes(data[:chunks[1].chunk_start_offset + chunks[1].chunk_length // 2])
+    bad = bytearray(data)
+    c = chunks[1]
+    for i in range(c.chunk_start_offset + 100, c.chunk_start_offset + 400):
+        bad[i] ^= 0x5A
+    corrupt = tmp / "corrupt.mcap"
+    corrupt.write_bytes(bytes(bad))
+    text = tmp / "notes.mcap"
+    text.write_text("these are my notes, not a log\n")
+    empty = tmp / "empty.mcap"
+    empty.write_bytes(b"")
+    out.update(truncated=cut, corrupt=corrupt, text=text, empty=empty, chunk1=c)
+    return out
+
+
+def test_info_text_of_a_passing_run(logs):
+    path, result = logs["drive"]
+    res = cli("info", str(path))
+    assert res.returncode == 0 and res.stderr == ""
+    out = res.stdout
+    assert "complete" in out.splitlines()[0]
+    assert "scenario: drive-1m: PASSED" in out
+    assert "duration: 12.000 s, 3000 ticks, ticks 0..2999" in out
+    assert "/firmware/input" in out and "3000 messages" in out
+    assert "CALIBRATING -> BALANCING: calibrated" in out
+    assert "task overruns: 0" in out and "fixed-point saturations: none" in out
+
+
+def test_info_json_of_a_failing_run_with_a_fall(logs):
+    path, result = logs["fall"]
+    res = cli("info", str(path), "--json")
+    assert res.returncode == 0
+    s = orjson.loads(res.stdout)
+    assert s["passed"] is False and s["passed"] == result.passed
+    assert s["ticks"] == 2500 and s["channels"]["/firmware/output"] == 2500 and s["channels"]["/plant/truth"] == 2500
+    assert s["initial_mode"] == "CALIBRATING"
+    assert [e["to"] for e in s["mode_events"]][:2] == ["BALANCING", "FALLEN"]
+    assert any(not c["passed"] for c in s["criteria"])
+    assert s["complete"] is True and s["problems"] == []
+    assert abs(s["duration_s"] - 10.0) < 1e-9
+
+
+def test_info_truncated_log(logs):
+    res = cli("info", str(logs["truncated"]))
+    assert res.returncode == 0 and "Traceback" not in res.stderr
+    assert "INCOMPLETE" in res.stdout
+    assert "no result recorded (the run did not finish)" in res.stdout
+    assert "no footer" in res.stderr and "truncated" in res.stderr
+    s = orjson.loads(cli("info", str(logs["truncated"]), "--json").stdout)
+    assert 0 < s["ticks"] < 3000 and s["finished"] is False
+
+
+def test_info_corrupt_chunk(logs):
+    res = cli("info", "--json", str(logs["corrupt"]))
+    assert res.returncode == 0 and "Traceback" not in res.stderr
+    s = orjson.loads(res.stdout)
+    c = logs["chunk1"]
+    assert len(s["problems"]) == 1 and s["problems"][0].startswith(f"chunk at byte {c.chunk_start_offset}: ")
+    assert "ticks after tick" in s["problems"][0] and "could not be read" in s["problems"][0]
+    assert s["passed"] is True and s["complete"] is False  # the metadata at the end survived
+    assert 0 < s["ticks"] < 3000
+
+
+@pytest.mark.parametrize("which, message", [("text", "not an MCAP log"), ("empty", "empty file (0 bytes)")])
+def test_info_not_a_log(logs, which, message):
+    res = cli("info", str(logs[which]))
+    assert res.returncode == 2 and res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("nxtway info: error: ") and message in lines[0]
+
+
+def test_info_missing_file(tmp_path):
+    res = cli("info", str(tmp_path / "nope.mcap"))
+    assert res.returncode == 2 and "cannot read log" in res.stderr and "No such file" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_replay_damaged_logs(logs):
+    res = cli("replay", str(logs["truncated"]))
+    assert res.returncode == 0 and "Traceback" not in res.stderr
+    assert res.stdout.startswith("identical: ") and "(the readable part of a damaged log)" in res.stdout
+    assert "no footer" in res.stderr
+    res = cli("replay", "--json", str(logs["corrupt"]))
+    assert res.returncode == 0 and "Traceback" not in res.stderr
+    js = orjson.loads(res.stdout)
+    assert js["identical"] is True and js["complete"] is False and "missing from the log; replay stopped at tick" in js["stopped_early"]
+    assert 0 < js["ticks"] < 3000
+    for which, message in (("text", "not an MCAP log"), ("empty", "empty file")):
+        res = cli("replay", str(logs[which]))
+        assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_plot_damaged_logs(logs, tmp_path):
+    for which in ("truncated", "corrupt"):
+        png = tmp_path / f"{which}.png"
+        res = cli("plot", str(logs[which]), "-o", str(png))
+        assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert "warning" in res.stderr
+    for which, message in (("text", "not an MCAP log"), ("empty", "empty file")):
+        res = cli("plot", str(logs[which]), "-o", str(tmp_path / "x.png"))
+        assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1
+        assert not (tmp_path / "x.png").exists()

@@ -1,0 +1,69 @@
+"""nxtway plot: a PNG with the expected panels from a SIL log; the envelope decimation keeps extremes in flat memory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from firmware_py.errors import NxtwayError
+from logs.plot import Envelope, plot_log
+from logs.recorder import Recorder
+from nxtway.cli import main
+from nxtway.scenario import load_scenario
+from nxtway.sil import run_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_envelope_keeps_min_and_max_in_bounded_memory():
+    rng = np.random.default_rng(5)
+    values = rng.normal(size=100_000)
+    values[71_234] = 50.0
+    values[12_345] = -40.0
+    env = Envelope(max_bins=1000)
+    for i, v in enumerate(values):
+        env.add(i * 0.004, float(v))
+    assert len(env.t) <= 1000 and env.width == 128
+    assert max(env.hi) == 50.0 and min(env.lo) == -40.0
+    assert env.t == sorted(env.t) and env.t[0] == 0.0
+    xs, ys = env.xy()
+    assert len(xs) == len(ys) == 2 * len(env.t)
+
+
+def test_envelope_is_exact_when_short():
+    env = Envelope(max_bins=10)
+    for i in range(10):
+        env.add(float(i), float(i * i))
+    assert env.xy() == ([float(i) for i in range(10)], [float(i * i) for i in range(10)])
+
+
+def test_plot_of_a_sil_run(tmp_path, capsys):
+    log = tmp_path / "push.mcap"
+    run_scenario(load_scenario(ROOT / "scenarios/push_recover.toml").with_run_overrides(8.0, None), log)
+    assert main(["plot", str(log)]) == 0
+    png = log.with_suffix(".png")
+    assert capsys.readouterr().out.strip() == f"wrote {png}"
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(png)
+    assert img.shape[0] == 1300 and img.shape[1] == 1200
+    assert float(img[..., :3].std()) > 0.05  # not a blank canvas
+    out, problems = plot_log(log, tmp_path / "other.png")
+    assert out == tmp_path / "other.png" and out.exists() and problems == []
+
+
+def test_plot_of_a_log_without_ticks_is_a_clear_error(tmp_path):
+    log = tmp_path / "bare.mcap"
+    Recorder(log, {"nxtway.run": {"kind": "sil"}}).close()
+    with pytest.raises(NxtwayError, match="nothing to plot: no /firmware/output message"):
+        plot_log(log, tmp_path / "x.png")
+
+
+def test_plot_to_an_unwritable_place_is_a_clear_error(tmp_path):
+    log = tmp_path / "run.mcap"
+    run_scenario(load_scenario(ROOT / "scenarios/spin_360.toml").with_run_overrides(2.0, None), log)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(NxtwayError, match="cannot write"):
+        plot_log(log, tmp_path / "file" / "x.png")
