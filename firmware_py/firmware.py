@@ -13,7 +13,7 @@ from firmware_py.config import FirmwareConfig
 from firmware_py.core import BalanceCore
 from firmware_py.gains import FixedGains
 from firmware_py.hal import Hal
-from firmware_py.ranges import I32_MAX, I32_MIN, RangeTracker
+from firmware_py.ranges import RangeTracker
 from firmware_py.records import (
     ActuatorCommand,
     ControllerState,
@@ -269,10 +269,9 @@ class Firmware:
         core = self.core
         rate = (gyro << 20) - self.offset_q20
         psi = core.psi_q24 + ((rate * g.psi_per_count_tick_q36 + (1 << 31)) >> 32)
-        if psi > I32_MAX:
-            psi = self.tracker.track(1, psi)
-        elif psi < I32_MIN:
-            psi = self.tracker.track(1, psi)
+        tr = self.tracker
+        if not tr.mn[1] <= psi <= tr.mx[1]:
+            psi = tr.track(1, psi)
         core.psi_q24 = psi
         if -g.standup_still_q20 <= rate <= g.standup_still_q20:
             self._still_run += 1
