@@ -1,0 +1,203 @@
+"""`nxtway hil` over CAN: bridge and device emulator on the virtual bus (one process) and over a pty (two processes).
+
+The default scenario must balance and drive in lockstep, its log must replay
+bit-identical with `nxtway replay`, and the firmware outputs must equal the
+SIL run's. Faults injected on the bus must be detected and, where they last,
+put the firmware in its safe state.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+import tty
+
+import pytest
+
+from firmware_py.records import StatusFlag
+from hil import bridge
+from hil.bridge import run_bridge
+from hil.can_link import CanDeviceLink, CanHostLink
+from hil.can_relay import Blackout, CanRelay, RandomFaults, forward
+from hil.device import run_device
+from logs.reader import LogReader
+from nxtway.scenario import default_scenario
+from nxtway.sil import run_scenario
+
+NXTWAY = [sys.executable, "-m", "nxtway.cli"]
+_names = itertools.count()
+
+
+def replay(log) -> dict:
+    out = subprocess.run([*NXTWAY, "replay", "--json", str(log)], capture_output=True, text=True, timeout=300)
+    return json.loads(out.stdout)
+
+
+def actuator_stream(log) -> list[tuple[int, int, int]]:
+    with LogReader(log) as r:
+        return [t.actuator.values() for t in r.ticks()]
+
+
+@pytest.fixture(scope="module")
+def sil_outputs(tmp_path_factory):
+    log = tmp_path_factory.mktemp("sil") / "sil.mcap"
+    run_scenario(default_scenario(), log)
+    return actuator_stream(log)
+
+
+def run_virtual(tmp_path, scenario, to_host=None, to_device=None):
+    """Bridge and device emulator in one process, on virtual buses joined by a CanRelay (or one bus)."""
+    name = f"hil{next(_names)}"
+    relay = None
+    if to_host is None and to_device is None:
+        host, device = CanHostLink(f"virtual:{name}"), CanDeviceLink(f"virtual:{name}")
+    else:
+        relay = CanRelay.virtual(name, to_host or forward, to_device or forward)
+        host, device = CanHostLink(f"virtual:{name}-host"), CanDeviceLink(f"virtual:{name}-dev")
+    out = {}
+    t = threading.Thread(target=lambda: out.setdefault("device", run_device(device, scenario, handshake_timeout_s=10)))
+    t.start()
+    try:
+        result = run_bridge(host, scenario, tmp_path / "hil.mcap", link_name=f"can virtual:{name}")
+        t.join(30)
+    finally:
+        host.close(), device.close()
+        if relay is not None:
+            relay.close()
+    return result, out["device"]
+
+
+def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(tmp_path, sil_outputs):
+    result, device = run_virtual(tmp_path, default_scenario())
+    assert result.passed and result.ended == "completed", result.criteria
+    assert device.ended == "stopped: the host sent STOP"
+    s = result.stats
+    assert s["frames_rx"] == 3 + 3 * result.ticks and s["stale_ticks"] == 0
+    assert all(s[k] == 0 for k in ("crc_errors", "malformed", "lost", "duplicate", "out_of_order", "incomplete"))
+    rep = replay(result.log)
+    assert rep["identical"] and rep["ticks"] == result.ticks == len(sil_outputs)
+    assert actuator_stream(result.log) == sil_outputs
+    with LogReader(result.log) as r:
+        assert r.metadata()["nxtway.hil"]["link"].startswith("can virtual:")
+        assert r.message_counts()["/link/stats"] > 0
+
+
+def test_lossy_bus_costs_resends_not_results(tmp_path, sil_outputs, monkeypatch):
+    """1 % of frames dropped, corrupted or repeated each way: lockstep re-sends recover every one of them."""
+    # the bridge's 100 ms stale timeout is wall-clock; widen it so machine load cannot turn a 20 ms re-send into a stale tick
+    monkeypatch.setattr(bridge, "LOCKSTEP_STALE_S", 5.0)
+    scenario = default_scenario().with_run_overrides(8.0)
+    up, down = RandomFaults(1, 0.004, 0.003, 0.003), RandomFaults(2, 0.004, 0.003, 0.003)
+    result, device = run_virtual(tmp_path, scenario, up, down)
+    assert result.ended == "completed"
+    s, d = result.stats, device.stats
+    assert s["crc_errors"] + d["crc_errors"] == up.counts["corrupted"] + down.counts["corrupted"] > 0
+    assert s["incomplete"] > 0 and s["duplicate"] > 0 and s["retransmits"] > 0 and device.stats["resends"] > 0
+    assert s["stale_ticks"] == 0
+    assert actuator_stream(result.log) == sil_outputs[:result.ticks]  # bit for bit the clean run's outputs
+    assert replay(result.log)["identical"]
+
+
+def test_sensor_blackout_makes_the_firmware_safe_and_the_run_resumes(tmp_path):
+    """75 sensor frames lost (25 device re-sends, at least 500 ms): stale ticks with PWM 0, faults logged."""
+    sensor = lambda m: 0x120 <= m.arbitration_id <= 0x122  # noqa: E731
+    blackout = Blackout(sensor, after=3 * 1500, count=75)
+    result, device = run_virtual(tmp_path, default_scenario().with_run_overrides(10.0), to_host=blackout)
+    assert result.ended == "completed" and blackout.dropped == 75
+    assert result.stats["stale_ticks"] > 0
+    with LogReader(result.log) as r:
+        ticks = list(r.ticks())
+        faults = [m.data for m in r.messages(["/faults"])]
+    stale = [t for t in ticks if t.sensor.status & StatusFlag.LINK_STALE]
+    assert len(stale) == result.stats["stale_ticks"]
+    assert all(t.actuator.pwm_l == 0 and t.actuator.pwm_r == 0 for t in stale)
+    text = json.dumps(faults)
+    assert "LINK_STALE" in text or "no fresh sensor frame" in text
+    assert "sensor frames back" in text
+    assert replay(result.log)["identical"]  # the stale period replays too
+
+
+def test_actuator_blackout_makes_the_device_stop_its_motors(tmp_path, monkeypatch):
+    monkeypatch.setattr(bridge, "LOCKSTEP_STALE_S", 5.0)  # keep the host waiting, so only the device side reacts
+    answers = Blackout(lambda m: m.arbitration_id == 0x110, after=1000, count=40)  # >= 40 x 20 ms without an answer
+    result, device = run_virtual(tmp_path, default_scenario().with_run_overrides(6.0), to_device=answers)
+    assert result.ended == "completed"
+    assert device.stats["host_silent_events"] == 1
+    with LogReader(result.log) as r:
+        faults = [m.data for m in r.messages(["/faults"])]
+    assert any("motors off" in json.dumps(f) for f in faults)  # the device's HOST_SILENT report reached the log
+    assert device.stats["resends"] >= 40 and result.stats["retransmits"] >= 40  # every lost answer was asked for again
+
+
+def _pty_pair():
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    return master, slave
+
+
+@pytest.mark.parametrize("interface", ["slcan", "serial"])
+def test_two_processes_over_a_pty_pair(tmp_path, interface, sil_outputs):
+    """`nxtway device --can IFACE:fd://N` on the pty master, `nxtway hil --can IFACE:/dev/pts/M` on the slave."""
+    master, slave = _pty_pair()
+    try:
+        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"{interface}:fd://{master}", "--json", "--handshake-timeout", "30"],
+                               pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        os.close(master)
+        master = -1
+        log = tmp_path / "hil.mcap"
+        br = subprocess.run([*NXTWAY, "hil", "--can", f"{interface}:{os.ttyname(slave)}", "--json", "--out", str(log)],
+                            capture_output=True, text=True, timeout=300)
+        dev_out, dev_err = dev.communicate(timeout=60)
+    finally:
+        for fd in (master, slave):
+            if fd >= 0:
+                os.close(fd)
+    assert br.returncode == 0, br.stderr
+    result = json.loads(br.stdout.strip().splitlines()[-1])
+    assert result["passed"] and result["ended"] == "completed"
+    assert result["stats"]["crc_errors"] == 0 and result["stats"]["stale_ticks"] == 0
+    assert dev.returncode == 0, dev_err
+    assert json.loads(dev_out.strip().splitlines()[-1])["ended"] == "stopped: the host sent STOP"
+    assert replay(log)["identical"]
+    assert actuator_stream(log) == sil_outputs
+
+
+def test_device_process_killed_mid_run_ends_the_bridge_with_a_clear_message(tmp_path):
+    master, slave = _pty_pair()
+    try:
+        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"slcan:fd://{master}", "--handshake-timeout", "30"],
+                               pass_fds=(master,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        os.close(master)
+        master = -1
+        log = tmp_path / "hil.mcap"
+        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"slcan:{os.ttyname(slave)}", "--json", "--out", str(log),
+                               "--duration", "600"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_until_logging(log)
+        os.close(slave)  # the bridge holds the only other end now (closed earlier, the device would see a hang-up)
+        slave = -1
+        dev.kill()
+        out, err = br.communicate(timeout=60)
+        dev.wait(10)
+    finally:
+        for fd in (master, slave):
+            if fd >= 0:
+                os.close(fd)
+    assert br.returncode == 3, err  # EXIT_LINK_LOST
+    assert "link lost" in err and "Traceback" not in err
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["ended"].startswith("link lost")
+    with LogReader(log) as r:
+        assert r.message_counts()["/firmware/output"] == result["ticks"] > 0  # the log is complete up to there
+
+
+def wait_until_logging(path, timeout_s: float = 60.0) -> None:
+    """Return once the bridge has written part of its log (the run is under way), or after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not (path.exists() and path.stat().st_size > 4096):
+        time.sleep(0.05)
