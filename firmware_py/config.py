@@ -98,6 +98,8 @@ class FirmwareConfig:
     supervisor_deadline_us: int = 4000
 
     def __post_init__(self) -> None:
+        if isinstance(self.k_f, list):
+            object.__setattr__(self, "k_f", tuple(self.k_f))
         self._validate("FirmwareConfig")
 
     def _validate(self, source: str) -> None:

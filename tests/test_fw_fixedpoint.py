@@ -258,3 +258,33 @@ def test_commands_reach_the_wheels():
     b.reset()
     assert b.control(0, -100, 600, 600, 0, 0, 8000) == (-62, 62)
     assert DriveCommand(0, 0).forward == 0
+
+
+from hypothesis import given, settings, strategies as st
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(-100, 100), st.integers(-100, 100), st.integers(-25, 25), st.integers(-3, 3), st.integers(-3, 3),
+            st.integers(6500, 9500),
+        ),
+        min_size=1,
+        max_size=300,
+    ),
+    st.integers(550, 650),
+)
+def test_balancer_matches_float_on_arbitrary_inputs(steps, offset):
+    """Any short sequence of plausible inputs (rates, wheel steps, commands, battery): within 1 count of the float balance_control.
+
+    The pitch stays within about 30 degrees here, where no fixed-point variable saturates."""
+    fixed, ref = Balancer(), FloatBalancer()
+    l = r = 0
+    for fwd, turn, rate, dl, dr, mv in steps:
+        l += dl
+        r += dr
+        a = fixed.control(fwd, turn, offset + rate, offset, l, r, mv)
+        b = ref.control(fwd, turn, offset + rate, offset, l, r, mv)
+        assert abs(a[0] - b[0]) <= 1 and abs(a[1] - b[1]) <= 1, (a, b)
+    assert fixed.tracker.total == 0
