@@ -13,6 +13,7 @@ chunk readable.
 from __future__ import annotations
 
 import os
+import signal
 import struct
 import sys
 import zlib
@@ -40,6 +41,22 @@ _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id,
 _MESSAGE_INDEX_HEADER = struct.Struct("<BQHI")  # opcode, record length, channel id, records byte length
 _NO_TIME = 2**64 - 1
 _SWAP = sys.byteorder != "little"
+
+
+class _signals_held:
+    """Context manager: SIGINT/SIGTERM are delivered only after the block (where the platform allows)."""
+
+    _SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+    def __enter__(self) -> None:
+        try:
+            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, self._SIGNALS)
+        except (AttributeError, OSError, ValueError):
+            self._old = None
+
+    def __exit__(self, *exc) -> None:
+        if self._old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
 
 
 class McapFileWriter:
@@ -130,39 +147,49 @@ class McapFileWriter:
             self._fd = None
 
     def _finish_chunk(self) -> None:
+        """Write the chunk in progress and its message indexes as one write, with Ctrl-C/SIGTERM held off.
+
+        Everything is built first; the write and the bookkeeping then happen with
+        the signals blocked, so an interrupt can never leave a half-written chunk
+        or one that is on disk but missing from the summary (or written twice).
+        """
         if not self._chunk:
             return
         data = bytes(self._chunk)
         compressed = self._compressor.compress(data)
-        chunk = Chunk(compression="zstd", data=compressed, message_start_time=self._chunk_start, message_end_time=self._chunk_end,
-                      uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
+        builder = RecordBuilder()
+        Chunk(compression="zstd", data=compressed, message_start_time=self._chunk_start, message_end_time=self._chunk_end,
+              uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)).write(builder)
+        chunk_record = builder.end()
         chunk_offset = self._pos
-        chunk_length = self._write_record(chunk)
-        index_start = self._pos
+        index_start = pos = chunk_offset + len(chunk_record)
         index_offsets: dict[int, int] = {}
-        parts = []
-        pos = index_start
+        parts = [chunk_record]
         for channel_id, entries in self._chunk_index.items():
             if not entries:
                 continue
+            body = (array("Q", entries) if _SWAP else entries)
             if _SWAP:
-                entries.byteswap()
-            body = entries.tobytes()
+                body.byteswap()
+            body = body.tobytes()
             record = _MESSAGE_INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)) + body
             index_offsets[channel_id] = pos
             pos += len(record)
             parts.append(record)
-            del entries[:]
-        self._write(b"".join(parts))
-        self._chunk_indexes.append(ChunkIndex(
+        index = ChunkIndex(
             message_start_time=self._chunk_start, message_end_time=self._chunk_end, chunk_start_offset=chunk_offset,
-            chunk_length=chunk_length, message_index_offsets=index_offsets, message_index_length=pos - index_start,
-            compression="zstd", compressed_size=len(compressed), uncompressed_size=len(data)))
-        self._message_start = min(self._message_start, self._chunk_start)
-        self._message_end = max(self._message_end, self._chunk_end)
-        self._chunk.clear()
-        self._chunk_start = _NO_TIME
-        self._chunk_end = 0
+            chunk_length=len(chunk_record), message_index_offsets=index_offsets, message_index_length=pos - index_start,
+            compression="zstd", compressed_size=len(compressed), uncompressed_size=len(data))
+        with _signals_held():
+            self._write(b"".join(parts))
+            self._chunk_indexes.append(index)
+            self._message_start = min(self._message_start, self._chunk_start)
+            self._message_end = max(self._message_end, self._chunk_end)
+            self._chunk.clear()
+            for entries in self._chunk_index.values():
+                del entries[:]
+            self._chunk_start = _NO_TIME
+            self._chunk_end = 0
 
     def _write_summary(self) -> None:
         summary_start = self._pos
