@@ -18,6 +18,8 @@ from test_fw_support import ReplayHal, closed_loop, schedule
 # Documented error bounds (docs/firmware.md, "Fixed point vs float"), physical units.
 PSI_BOUND_RAD = 2e-5
 THETA_REF_BOUND_RAD = 1e-5
+THETA_BOUND_RAD = 2e-5
+THETA_DOT_BOUND_RAD_S = 5e-3
 E_BOUND_RAD_S = 5e-4
 OFFSET_BOUND_COUNTS = 2e-4
 U_BOUND_PCT = 0.1
@@ -53,7 +55,7 @@ def _compare(name: str):
     ref = FloatFirmware()
     hal = ReplayHal(run.samples, run.commands)
     n = len(run.samples)
-    worst = {"psi": 0.0, "theta_ref": 0.0, "e": 0.0, "offset": 0.0, "u": 0.0}
+    worst = {"psi": 0.0, "theta_ref": 0.0, "e": 0.0, "offset": 0.0, "u": 0.0, "theta": 0.0, "theta_dot": 0.0}
     off_by_one = 0
     beyond_one = 0
     max_diff = 0
@@ -73,6 +75,8 @@ def _compare(name: str):
         worst["offset"] = max(worst["offset"], abs(st.gyro_offset_q20 / 2**20 - ref.offset))
         if rec.actuator.mode == 1:
             worst["u"] = max(worst["u"], abs(st.u_q16 / 2**16 - c.u))
+            worst["theta"] = max(worst["theta"], abs(st.theta_q16 / 2**16 - c.theta))
+            worst["theta_dot"] = max(worst["theta_dot"], abs(st.theta_dot_q16 / 2**16 - c.theta_dot))
     return n, max_diff, off_by_one, beyond_one, worst, run
 
 
@@ -88,6 +92,8 @@ def test_fixed_matches_float_reference(name):
     assert worst["e"] <= E_BOUND_RAD_S, worst
     assert worst["offset"] <= OFFSET_BOUND_COUNTS, worst
     assert worst["u"] <= U_BOUND_PCT, worst
+    assert worst["theta"] <= THETA_BOUND_RAD, worst
+    assert worst["theta_dot"] <= THETA_DOT_BOUND_RAD_S, worst
 
 
 def test_sequences_exercise_what_they_claim():
