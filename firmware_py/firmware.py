@@ -35,6 +35,12 @@ _STOPPED = int(Mode.STOPPED)
 _GYRO_MAX_Q20 = 1023 << 20
 
 
+def q20_text(value_q20: int) -> str:
+    """A non-negative Q20 value as a decimal string with 3 decimals, in integer arithmetic (for event reasons)."""
+    milli = (value_q20 * 1000 + (1 << 19)) >> 20
+    return f"{milli // 1000}.{milli % 1000:03d}"
+
+
 class Firmware:
     """The NXTway-GS firmware as it would run on the NXT, one 4 ms tick per call."""
 
@@ -250,7 +256,7 @@ class Firmware:
             self._cal_converged = True
             self._cal_n = 0
             self._start_balancing()
-            self._transition(_BAL, f"calibrated: gyro offset {reports.q20_text(offset)} counts over {n} ticks")
+            self._transition(_BAL, f"calibrated: gyro offset {q20_text(offset)} counts over {n} ticks")
 
     def _start_balancing(self) -> None:
         self.core.reset()

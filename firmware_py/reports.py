@@ -3,11 +3,6 @@
 from __future__ import annotations
 
 
-def q20_text(value_q20: int) -> str:
-    """A Q20 value as a decimal string with 3 decimals (for event reasons)."""
-    return f"{value_q20 / (1 << 20):.3f}"
-
-
 def calibration_report(
     offset_q20: int, tracked_offset_q20: int, restarts: int, windows: int, converged: bool, window_ticks: int
 ) -> dict:

@@ -288,3 +288,12 @@ def test_balancer_matches_float_on_arbitrary_inputs(steps, offset):
         b = ref.control(fwd, turn, offset + rate, offset, l, r, mv)
         assert abs(a[0] - b[0]) <= 1 and abs(a[1] - b[1]) <= 1, (a, b)
     assert fixed.tracker.total == 0
+
+
+def test_event_text_of_a_q20_value_is_exact():
+    from firmware_py.firmware import q20_text
+
+    assert q20_text(round(603.4125 * 2**20)) == "603.413"
+    assert q20_text(600 << 20) == "600.000"
+    assert q20_text((600 << 20) - 1) == "600.000"
+    assert q20_text(round(0.0625 * 2**20)) == "0.063"
