@@ -8,6 +8,7 @@ import json
 from firmware_py.errors import ConfigError
 from hil.device import DeviceResult, run_device
 from hil.link import DeviceLink, TimingMode
+from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
 from nxtway.scenario import default_scenario, load_scenario
 
@@ -23,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", metavar="FILE", help="scenario TOML: robot, sensors, battery, disturbances, faults (default: built-in demo)")
     parser.add_argument("--mode", choices=("lockstep", "realtime", "any"), default="any", help="timing modes to accept (default any)")
     parser.add_argument("--handshake-timeout", type=float, default=None, metavar="S", help="give up when no host said HELLO within S seconds (default: wait)")
+    parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                        help="run under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE), for steadier real-time ticks")
     parser.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
 
 
@@ -55,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
     timeout = float("inf") if args.handshake_timeout is None else args.handshake_timeout
     if not timeout > 0:
         raise ConfigError("--handshake-timeout must be a positive number of seconds")
+    if args.rt_priority is not None:
+        set_realtime_priority(args.rt_priority)
     link = open_link(args)
     try:
         result = run_device(link, scenario, handshake_timeout_s=timeout, modes=modes)

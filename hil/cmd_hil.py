@@ -11,6 +11,7 @@ from pathlib import Path
 from firmware_py.errors import ConfigError
 from hil.bridge import ON_LINK_LOSS, BridgeResult, run_bridge
 from hil.link import LINK_LOST_S, HostLink, TimingMode
+from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
 from nxtway.scenario import default_scenario, load_scenario
 
@@ -32,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="when sensor frames come back after a stale period: resume, or stop the run (default resume)")
     parser.add_argument("--link-timeout", type=float, default=LINK_LOST_S, metavar="S",
                         help=f"end the run when no valid sensor frame came for S seconds (default {LINK_LOST_S:g})")
+    parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                        help="run under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE), for steadier real-time ticks")
     parser.add_argument("--handshake-timeout", type=float, default=5.0, metavar="S", help="how long to wait for the device to answer HELLO (default 5)")
 
 
@@ -85,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--{name.replace('_', '-')} must be a positive number of seconds")
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", scenario.name) or "run"
     out = Path(args.out) if args.out else Path("runs") / f"hil-{safe}.mcap"
+    if args.rt_priority is not None:
+        set_realtime_priority(args.rt_priority)
     link, link_name = open_link(args)
     try:
         try:

@@ -28,7 +28,7 @@ from hil.link import (
     StopRequested,
     TimingMode,
 )
-from hil.pacer import Pacer
+from hil.pacer import reduce_timer_slack
 from hil.serial_protocol import Capability, FaultCode
 from hil.timing_stats import LatencyStats
 from nxtway.scenario import Scenario
@@ -37,7 +37,6 @@ from nxtway.world import World
 DEVICE_ID = "nxtway-emu"
 CAPABILITIES = Capability.REALTIME | Capability.LOCKSTEP | Capability.FAULT_REPORTS | Capability.LOCKSTEP_RESEND
 PERIOD_NS = PERIOD_US * 1000
-DEVICE_SPIN_NS = 300_000  # real time: poll for the answer (busy) in the last 300 us before each tick
 
 
 @dataclass
@@ -127,24 +126,27 @@ def _lockstep(link: DeviceLink, s: _Session) -> str:
 
 
 def _realtime(link: DeviceLink, s: _Session) -> str:
-    """Own 4 ms clock: an answer is applied (one plant step) when it comes; a missing one at the next tick."""
-    pacer = Pacer(PERIOD_NS, spin_ns=DEVICE_SPIN_NS)
-    t_send = time.perf_counter_ns()
+    """Own 4 ms clock: an answer is applied (one plant step) when it comes; a missing one at the next tick.
+
+    The device does not spin: its wake-ups may be some 100 us late, which only
+    gives the host more time; the host's own pacer is what holds 4 ms precisely.
+    """
+    reduce_timer_slack()
+    period_ns = PERIOD_NS
+    t_send = t0 = time.perf_counter_ns()
     link.send_sensor(0, s.sample_now())
-    pacer.start(t_send + PERIOD_NS)
     missing = 0
     last_valid = time.monotonic()
+    k = 0
     while True:
-        deadline = pacer.deadline_ns
+        k += 1
+        deadline = t0 + k * period_ns
         got = None
         while got is None:  # the answer to the sample just sent, until the next tick is due
-            remaining_ns = deadline - DEVICE_SPIN_NS - time.perf_counter_ns()
-            if remaining_ns > 0:
-                got = link.recv_actuator(remaining_ns / 1e9)
-            elif time.perf_counter_ns() < deadline:
-                got = link.recv_actuator(0.0)  # busy-poll the last few hundred us
-            else:
+            remaining_ns = deadline - time.perf_counter_ns()
+            if remaining_ns <= 0:
                 break
+            got = link.recv_actuator(remaining_ns / 1e9)
         if got is not None:
             s.round_trip.add_ns(time.perf_counter_ns() - t_send)
             missing = 0
@@ -152,6 +154,9 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
             s.motors_disabled = False
             s.last_command = got[1]
             s.world.apply(got[1])
+            remaining_ns = deadline - time.perf_counter_ns()
+            if remaining_ns > 0:
+                time.sleep(remaining_ns / 1e9)
         else:
             missing += 1
             s.deadline_misses += 1
@@ -163,7 +168,6 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
                 return f"host silent for {SESSION_TIMEOUT_S:g} s"
             held = s.last_command if not s.motors_disabled else ActuatorCommand(0, 0, s.last_command.mode)
             s.world.apply(held)
-        pacer.wait()
         s.seq += 1
         t_send = time.perf_counter_ns()
         link.send_sensor(s.seq, s.sample_now())

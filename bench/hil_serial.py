@@ -1,0 +1,98 @@
+"""Benchmark of the serial HIL link over a pseudo-terminal, the device emulator in another process.
+
+Real time (default 60 s): tick period jitter p50/p99/max and deadline misses
+on the bridge, round trip (sample out -> answer in, measured by the device)
+p50/p99/max and the device's missed answers. Lockstep: ticks per second,
+against the SIL runner's speed on the same scenario and machine.
+Targets (issue 6): jitter p99 <= 50 us, round trip p99 <= 500 us, no missed
+deadline, lockstep >= half the SIL speed.
+
+    python3 bench/hil_serial.py [--realtime-s 60] [--lockstep-s 60] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from hil.harness import bridge_result, start_bridge, start_device  # noqa: E402
+from nxtway.scenario import default_scenario  # noqa: E402
+from nxtway.sil import run_scenario  # noqa: E402
+
+
+def sil_speed(duration_s: float, out: Path) -> float:
+    """SIL ticks per second on the default scenario."""
+    r = run_scenario(default_scenario().with_run_overrides(duration_s), out / "sil.mcap")
+    return r.ticks / r.wall_time_s
+
+
+def hil_run(mode: str, duration_s: float, out: Path, rt_priority: int | None = None) -> tuple[dict, dict]:
+    """One bridge run against a device process; (bridge --json result, device --json result)."""
+    prio = () if rt_priority is None else ("--rt-priority", str(rt_priority))
+    device = start_device(*prio)
+    rc, result, err = bridge_result(start_bridge(device.port, "--mode", mode, "--duration", str(duration_s),
+                                                 "--out", str(out / f"hil-{mode}.mcap"), *prio), timeout_s=duration_s * 5 + 60)
+    _, dev = device.result()
+    if not result:
+        raise SystemExit(f"bridge failed (exit {rc}): {err}")
+    return result, dev
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--realtime-s", type=float, default=60.0)
+    ap.add_argument("--lockstep-s", type=float, default=60.0)
+    ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority for bridge and device in the real-time run")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        sil_tps = sil_speed(args.lockstep_s, out)
+        lock, _ = hil_run("lockstep", args.lockstep_s, out)
+        lock_tps = lock["ticks"] / lock["wall_time_s"]
+        sil_tps_after = sil_speed(args.lockstep_s, out)
+        rt, dev = hil_run("realtime", args.realtime_s, out, args.rt_priority)
+    s, d = rt["stats"], dev["stats"]
+    sil_mean = (sil_tps + sil_tps_after) / 2
+    figures = {
+        "machine": {"cpus": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2)},
+        "realtime_s": args.realtime_s,
+        "rt_priority": args.rt_priority,
+        "realtime_ticks": rt["ticks"],
+        "period_jitter_p50_us": s["period_jitter_p50_us"], "period_jitter_p99_us": s["period_jitter_p99_us"],
+        "period_jitter_max_us": s["period_jitter_max_us"],
+        "bridge_deadline_misses": s["deadline_misses"], "stale_ticks": s["stale_ticks"],
+        "round_trip_p50_us": d.get("round_trip_p50_us"), "round_trip_p99_us": d.get("round_trip_p99_us"),
+        "round_trip_max_us": d.get("round_trip_max_us"),
+        "device_missed_answers": d["deadline_misses"],
+        "host_latency_p99_us": s["host_latency_p99_us"],
+        "lockstep_ticks_per_s": round(lock_tps), "sil_ticks_per_s": round(sil_mean),
+        "lockstep_vs_sil": round(lock_tps / sil_mean, 3),
+        "lockstep_round_trip_p50_us": lock["stats"]["round_trip_p50_us"], "lockstep_round_trip_p99_us": lock["stats"]["round_trip_p99_us"],
+    }
+    targets = {
+        "jitter p99 <= 50 us": figures["period_jitter_p99_us"] <= 50,
+        "round trip p99 <= 500 us": (figures["round_trip_p99_us"] or 1e9) <= 500,
+        "no missed deadline": figures["bridge_deadline_misses"] == 0 and figures["device_missed_answers"] == 0,
+        "lockstep >= 0.5 x SIL": figures["lockstep_vs_sil"] >= 0.5,
+    }
+    figures["targets_met"] = targets
+    if args.json:
+        print(json.dumps(figures))
+    else:
+        for k, v in figures.items():
+            if k != "targets_met":
+                print(f"{k:32s} {v}")
+        for k, ok in targets.items():
+            print(f"target {k:25s} {'met' if ok else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
