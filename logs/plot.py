@@ -114,8 +114,10 @@ def collect(reader: LogReader) -> dict[str, Any]:
 
 def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None) -> tuple[Path, list[str]]:
     """Draw the figure of a log to a PNG (default: next to the log); returns its path and the log's problems."""
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError as exc:
+        raise NxtwayError("nxtway plot needs matplotlib: pip install 'nxtway[plot]'") from exc
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

@@ -185,6 +185,8 @@ def _run(reader: LogReader, fw: Firmware, recorder: Recorder | None, log: str, w
             ckey = tuple(c.values())
             command = commands.get(ckey)
             if command is None:
+                if len(commands) >= 4096:
+                    commands.clear()
                 command = commands[ckey] = DriveCommand.from_dict(c)
             rec_act = tuple(a.values()) if tuple(a) == act_names else ActuatorCommand.from_dict(a).values()
             rec_state = tuple(st.values()) if tuple(st) == state_names else ControllerState.from_dict(st).values()
