@@ -38,7 +38,7 @@ _LIMITS: dict[str, tuple[float | None, float | None, str]] = {
     "battery_cutoff_mv": (0, 12000, "filtered battery below this for battery_cutoff_s stops the robot [mV]"),
     "battery_cutoff_s": (0.1, 600.0, "how long the battery must stay below the cutoff [s]"),
     "fall_psi_deg": (5.0, 89.0, "estimated pitch beyond which the robot has fallen [deg]"),
-    "fall_saturation_s": (0.05, 60.0, "sustained PWM saturation that counts as a fall [s]"),
+    "fall_saturation_s": (0.05, 60.0, "how long the balancing PWM demand (before the turn term) may stay at or beyond 100 % before it counts as a fall [s]"),
     "standup_rotation_deg": (10.0, 180.0, "rotation from rest that, followed by stillness, means a fallen robot was stood up [deg]"),
     "standup_still_counts": (1, 200, "largest |gyro - offset| that counts as still [counts]"),
     "standup_still_s": (0.02, 10.0, "how long a stood-up robot must stay still before calibrating [s]"),

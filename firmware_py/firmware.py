@@ -33,6 +33,7 @@ _BAL = int(Mode.BALANCING)
 _FALLEN = int(Mode.FALLEN)
 _STOPPED = int(Mode.STOPPED)
 _GYRO_MAX_Q20 = 1023 << 20
+_PWM_FULL_Q16 = 100 << 16
 
 
 def q20_text(value_q20: int) -> str:
@@ -165,10 +166,10 @@ class Firmware:
                 if psi > g.fall_psi_q24 or psi < -g.fall_psi_q24:
                     self._fall(tick, "pitch estimate beyond fall_psi_deg")
                     pwm_l = pwm_r = 0
-                elif pwm_l == 100 or pwm_l == -100 or pwm_r == 100 or pwm_r == -100:
+                elif core.u_q16 >= _PWM_FULL_Q16 or core.u_q16 <= -_PWM_FULL_Q16:
                     self._sat_run += 1
                     if self._sat_run >= g.fall_saturation_ticks:
-                        self._fall(tick, "PWM saturated for fall_saturation_s")
+                        self._fall(tick, "balancing PWM demand saturated for fall_saturation_s")
                         pwm_l = pwm_r = 0
                 else:
                     self._sat_run = 0

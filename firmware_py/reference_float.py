@@ -154,7 +154,7 @@ class FloatFirmware:
                 if abs(core.psi) > self.fall_psi:
                     self._fall()
                     pwm = (0, 0)
-                elif abs(pwm[0]) == 100 or abs(pwm[1]) == 100:
+                elif abs(core.u) >= 100.0:
                     self.sat_run += 1
                     if self.sat_run >= self.fall_sat_ticks:
                         self._fall()

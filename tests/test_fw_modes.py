@@ -184,3 +184,12 @@ def test_without_drift_compensation_the_same_robot_fails():
     cfg = FirmwareConfig(drift_tau_s=0.0, drift_psi_tau_s=0.0)
     run, _, _ = closed_loop(75000, seed=47, config=cfg, gyro=GyroConfig(offset_counts=598.0, drift_counts_per_s=0.05))
     assert Mode.FALLEN in run.modes
+
+
+def test_a_wheel_saturated_by_the_turn_term_is_not_a_fall():
+    """Full forward and full turn on a fresh battery: one wheel sits at 100 % for seconds, the robot balances, no fall declared."""
+    from test_fw_support import schedule
+
+    run, _, _ = closed_loop(4000, seed=5, commands=schedule((1.5, 100, 100)))
+    assert sum(1 for p in run.pwm if 100 in map(abs, p)) > 1000
+    assert Mode.FALLEN not in run.modes and not any(run.fallen)
