@@ -197,7 +197,7 @@ def _legend(*axes) -> None:
         h, lab = ax.get_legend_handles_labels()
         handles += h
         labels += lab
-    axes[0].legend(handles, labels, loc="upper left", fontsize=8)
+    axes[0].legend(handles, labels, loc="best", fontsize=8, framealpha=0.8)
 
 
 def _shade_modes(ax, modes: list[tuple[float, int]], end_s: float) -> None:
