@@ -37,21 +37,24 @@ def main() -> None:
     """Time the logging of N ticks (inputs, outputs, truth, 3D frames) and print us/tick."""
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--ticks", type=int, default=30000)
+    ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     samples = make_ticks(1000)
+    best = float("inf")
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "bench.mcap")
-        t0 = time.perf_counter()
-        with Recorder(path, {"nxtway.run": {"kind": "sil"}}) as rec:
-            for k in range(args.ticks):
-                tick_rec, truth = samples[k % 1000]
-                time_ns = k * 4_000_000
-                rec.record_tick(tick_rec, time_ns)
-                rec.record_truth(truth, k, time_ns)
-        elapsed = time.perf_counter() - t0
-        size = os.path.getsize(path)
-    us = elapsed / args.ticks * 1e6
-    print(f"log_write: {args.ticks} ticks, {us:.2f} us/tick (record_tick + record_truth, incl. 25 Hz 3D frames, zstd, close), "
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            with Recorder(path, {"nxtway.run": {"kind": "sil"}}) as rec:
+                for k in range(args.ticks):
+                    tick_rec, truth = samples[k % 1000]
+                    time_ns = k * 4_000_000
+                    rec.record_tick(tick_rec, time_ns)
+                    rec.record_truth(truth, k, time_ns)
+            best = min(best, time.perf_counter() - t0)
+            size = os.path.getsize(path)
+    us = best / args.ticks * 1e6
+    print(f"log_write: {args.ticks} ticks, {us:.2f} us/tick best of {args.repeat} (record_tick + record_truth, incl. 25 Hz 3D frames, zstd, close), "
           f"{size / args.ticks:.1f} bytes/tick on disk")
 
 

@@ -110,11 +110,6 @@ class McapFileWriter:
         chunk += _MESSAGE_HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time_ns, log_time_ns)
         chunk += data
         self._chunk_index[channel_id].extend((log_time_ns, offset))
-        self._message_counts[channel_id] += 1
-        if log_time_ns < self._chunk_start:
-            self._chunk_start = log_time_ns
-        if log_time_ns > self._chunk_end:
-            self._chunk_end = log_time_ns
         if offset >= self._chunk_size:
             self._finish_chunk()
 
@@ -155,6 +150,9 @@ class McapFileWriter:
         """
         if not self._chunk:
             return
+        times = [entries[0::2] for entries in self._chunk_index.values() if entries]
+        self._chunk_start = min(min(t) for t in times)
+        self._chunk_end = max(max(t) for t in times)
         data = bytes(self._chunk)
         compressed = self._compressor.compress(data)
         builder = RecordBuilder()
@@ -186,7 +184,8 @@ class McapFileWriter:
             self._message_start = min(self._message_start, self._chunk_start)
             self._message_end = max(self._message_end, self._chunk_end)
             self._chunk.clear()
-            for entries in self._chunk_index.values():
+            for channel_id, entries in self._chunk_index.items():
+                self._message_counts[channel_id] += len(entries) // 2
                 del entries[:]
             self._chunk_start = _NO_TIME
             self._chunk_end = 0
