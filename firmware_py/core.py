@@ -10,7 +10,7 @@ checked inline and saturated through the RangeTracker, never wrapped.
 from __future__ import annotations
 
 from firmware_py.gains import FixedGains
-from firmware_py.ranges import I32_MAX, I32_MIN, I64_MAX, I64_MIN, RangeTracker
+from firmware_py.ranges import I64_MAX, I64_MIN, RangeTracker
 
 PWM_MAX_Q16 = 100 << 16
 ACC_LIMIT = 1 << 55  # voltage demand accumulator (Q32 V) limit, so that x100 stays within int64
