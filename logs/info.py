@@ -9,7 +9,7 @@ import orjson
 
 from firmware_py.records import Mode
 from logs.reader import LogReader
-from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
+from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 
 MAX_LISTED = 100  # events and faults kept for the report (the counts are always complete)
 _MODE_NAMES = {m.value: m.name for m in Mode}
@@ -30,6 +30,7 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
         overruns = 0
         overrun_ticks: list[int] = []
         balancing = saturated = 0
+        link_stats_payload = None
         for topic, log_time, _seq, payload in reader.raw_messages():
             counts[topic] = counts.get(topic, 0) + 1
             if topic == INPUT_TOPIC:
@@ -60,6 +61,8 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
                 if ev is not None and len(mode_events) < MAX_LISTED:
                     mode_events.append({"tick": ev.get("tick"), "time_s": log_time / 1e9, "from": _name(ev.get("from_mode")),
                                         "to": _name(ev.get("to_mode")), "reason": ev.get("reason", "")})
+            elif topic == LINK_TOPIC:
+                link_stats_payload = payload
             elif topic == FAULT_TOPIC:
                 n_faults += 1
                 f = _loads(payload)
@@ -98,6 +101,7 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
             "overrun_ticks": overrun_ticks,
             "pwm_saturation_pct": 100.0 * saturated / balancing if balancing else 0.0,
             "saturations": {k: v.get("saturations", 0) for k, v in ranges.items() if isinstance(v, dict)},
+            "link_stats": _loads(link_stats_payload) if link_stats_payload is not None else None,
             "metadata": sorted(meta),
             "problems": list(reader.problems),
         }
@@ -143,6 +147,8 @@ def format_summary(s: dict[str, Any]) -> list[str]:
         lines.append("fixed-point saturations: " + (", ".join(f"{k} {v}" for k, v in sat.items()) if sat else "none"))
     else:
         lines.append("fixed-point saturations: no range report in the log")
+    if s["link_stats"]:
+        lines.append("link (last stats): " + ", ".join(f"{k} {v}" for k, v in s["link_stats"].items() if k != "tick"))
     for p in s["problems"]:
         lines.append(f"problem: {p}")
     return lines

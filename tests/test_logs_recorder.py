@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import jsonschema
 import orjson
@@ -202,3 +203,27 @@ def test_memory_stays_flat_in_the_writer(tmp_path):
     # only one small index entry per finished chunk is kept for the summary
     assert 0 < len(w._chunk_indexes) < 6000 // 20
     rec.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sil_command_interrupted_leaves_a_finished_log(tmp_path, sig):
+    """`nxtway sil` stopped by SIGTERM or Ctrl-C: the log is finalized, says why, and holds every tick run."""
+    log = tmp_path / "interrupted.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sil", "--duration", "3600", "--out", str(log)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=os.getcwd())
+    try:
+        while not (log.exists() and log.stat().st_size > 400_000):  # a few chunks written
+            if proc.poll() is not None:
+                raise AssertionError(f"nxtway sil ended early: {proc.stderr.read()}")
+            time.sleep(0.05)
+    finally:
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err.decode() and "Traceback" not in err.decode()
+    with LogReader(log) as r:
+        ticks = [t.tick for t in r.ticks()]
+        meta = r.metadata()
+        assert r.finished and r.problems == []
+    assert len(ticks) > 1000 and ticks == list(range(len(ticks)))
+    assert "interrupted" in meta["nxtway.aborted"]["reason"]

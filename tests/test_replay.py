@@ -253,3 +253,22 @@ def test_encode_metadata_round_trips_through_strings():
     enc = encode_metadata({"a": "text", "b": 1, "c": [1.5, None], "d": {"x": True}})
     assert enc == {"a": '"text"', "b": "1", "c": "[1.5,null]", "d": '{"x":true}'}
     assert {k: orjson.loads(v) for k, v in enc.items()} == {"a": "text", "b": 1, "c": [1.5, None], "d": {"x": True}}
+
+
+def test_replay_hal_serves_each_sample_exactly_once():
+    from firmware_py.hal import Hal
+    from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample
+    from logs.replay import ReplayHal
+
+    hal = ReplayHal()
+    assert isinstance(hal, Hal)
+    s, c = SensorSample(4000, 601, 1, 2, 8000, 0), DriveCommand(10, -5)
+    hal.load(s, c, 4000)
+    assert hal.read_sensors() is s and hal.read_command() is c and hal.now_us() == 4000
+    with pytest.raises(ReplayError, match="read the sensors twice"):
+        hal.read_sensors()
+    hal.load(s, c, 8000)
+    with pytest.raises(ReplayError, match="did not read the sensors of the previous tick"):
+        hal.load(s, c, 12000)
+    hal.write_actuators(ActuatorCommand(1, 2, 1))
+    assert hal.written == ActuatorCommand(1, 2, 1)
