@@ -38,8 +38,9 @@ def library_string() -> str:
 
 
 def encode_metadata(data: dict[str, Any]) -> dict[str, str]:
-    """MCAP metadata is str -> str: every value is stored JSON-encoded (strings too)."""
-    return {str(k): orjson.dumps(v, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS).decode() for k, v in data.items()}
+    """MCAP metadata is str -> str: every value is stored JSON-encoded (strings too; paths and other objects as text)."""
+    opt = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+    return {str(k): orjson.dumps(v, option=opt, default=str).decode() for k, v in data.items()}
 
 
 class Recorder:
