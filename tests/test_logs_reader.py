@@ -182,3 +182,33 @@ def test_random_damage_never_raises(good_log, tmp_path):
         with LogReader(p) as r:
             counts = r.message_counts()
             assert counts.get("/firmware/output", 0) <= N_TICKS
+
+
+def test_reads_a_log_written_by_mcap_python(tmp_path):
+    """Channels and schemas inside chunks (as mcap's own Writer puts them), lz4 or zstd: read the same."""
+    from mcap.writer import CompressionType, Writer
+
+    from logs import schemas
+
+    enc_in, enc_out = schemas.input_encoder(), schemas.output_encoder()
+    ticks = list(random_ticks(500, 8))
+    for compression in (CompressionType.ZSTD, CompressionType.LZ4, CompressionType.NONE):
+        path = tmp_path / f"foreign-{compression.name}.mcap"
+        with open(path, "wb") as f:
+            w = Writer(f, chunk_size=16 * 1024, compression=compression)
+            w.start()
+            sid_in = w.register_schema("nxtway.FirmwareInput", "jsonschema", schemas.schema_bytes(schemas.input_schema()))
+            sid_out = w.register_schema("nxtway.FirmwareOutput", "jsonschema", schemas.schema_bytes(schemas.output_schema()))
+            ch_in = w.register_channel("/firmware/input", "json", sid_in)
+            ch_out = w.register_channel("/firmware/output", "json", sid_out)
+            w.add_metadata("nxtway.run", {"kind": '"sil"'})
+            for t in ticks:
+                k = t.timing.tick
+                w.add_message(ch_in, k * 4_000_000, enc_in(k, t.sensor, t.command), k * 4_000_000, k)
+                w.add_message(ch_out, k * 4_000_000, enc_out(k, t.actuator, t.state, t.timing), k * 4_000_000, k)
+            w.finish()
+        with LogReader(path) as r:
+            got = [(g.tick, g.sensor, g.command, g.actuator, g.state) for g in r.ticks()]
+            assert r.problems == [] and r.metadata() == {"nxtway.run": {"kind": "sil"}}
+            assert r.message_counts() == {"/firmware/input": 500, "/firmware/output": 500}
+        assert got == [(t.timing.tick, t.sensor, t.command, t.actuator, t.state) for t in ticks]
