@@ -107,6 +107,7 @@ class FrameEncoder:
         axis_y = {"x": math.sqrt(0.5), "y": 0.0, "z": 0.0, "w": math.sqrt(0.5)}  # cylinder axis (z) turned onto y
 
         def entity(frame: str, cubes: list, cylinders: list) -> dict:
+            """One scene entity locked to `frame`."""
             return {"timestamp": stamp, "frame_id": frame, "id": f"nxtway/{frame}", "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True,
                     "metadata": [], "arrows": [], "cubes": cubes, "spheres": [], "cylinders": cylinders, "lines": [], "triangles": [], "texts": [], "models": []}
 

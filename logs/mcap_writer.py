@@ -195,7 +195,8 @@ class McapFileWriter:
         builder = RecordBuilder()
         offsets: list[SummaryOffset] = []
 
-        def group(opcode: Opcode, records) -> None:
+        def add_group(opcode: Opcode, records) -> None:
+            """Write one summary group and remember its summary offset."""
             start = builder.count
             for rec in records:
                 rec.write(builder)
@@ -208,11 +209,11 @@ class McapFileWriter:
             attachment_count=0, metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
             message_start_time=self._message_start if message_count else 0, message_end_time=self._message_end,
             channel_message_counts=dict(self._message_counts))
-        group(Opcode.SCHEMA, self._schemas)
-        group(Opcode.CHANNEL, self._channels)
-        group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
-        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        add_group(Opcode.SCHEMA, self._schemas)
+        add_group(Opcode.CHANNEL, self._channels)
+        add_group(Opcode.STATISTICS, [stats])
+        add_group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        add_group(Opcode.METADATA_INDEX, self._metadata_indexes)
         offset_start = summary_start + builder.count
         for offset in offsets:
             offset.write(builder)

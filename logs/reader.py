@@ -275,7 +275,11 @@ class LogReader:
     # ---------------------------------------------------------------- scanning
 
     def _top_records(self, skip_chunks: bool) -> Iterator[tuple[int, int, bytes | None]]:
-        """(opcode, offset, body) of each top-level record; chunk bodies are None when skipped."""
+        """(opcode, offset, body) of each top-level record; chunk bodies are None when skipped.
+
+        Damage is reported only by the full pass (skip_chunks=False), which can say which ticks it cost.
+        """
+        gap = self._gap if not skip_chunks else _ignore
         pos = 8
         end = self.size
         while pos < end:
@@ -283,12 +287,12 @@ class LogReader:
             if rec is None:
                 if pos + 8 == end and self._read_at(pos, 8) == MAGIC:
                     return
-                self._problem(f"file ends at byte {end} inside a record header at byte {pos} (truncated: the writer was probably killed)")
+                gap(f"file ends at byte {end} inside a record header at byte {pos} (truncated: the writer was probably killed)")
                 return
             op, length = rec
             if not 1 <= op <= 15 and op < 0x80:
                 nxt = self._resync(pos + 1)
-                self._gap(f"bytes {pos}..{nxt if nxt is not None else end} are not MCAP records (corrupt data)")
+                gap(f"bytes {pos}..{nxt if nxt is not None else end} are not MCAP records (corrupt data)")
                 if nxt is None:
                     return
                 pos = nxt
@@ -296,10 +300,10 @@ class LogReader:
             if pos + 9 + length > end:
                 nxt = self._resync(pos + 1)
                 if nxt is None:
-                    self._gap(f"file ends at byte {end} inside a {_OPNAMES.get(op, 'private')} record that starts at byte {pos} "
+                    gap(f"file ends at byte {end} inside a {_OPNAMES.get(op, 'private')} record that starts at byte {pos} "
                               f"and should be {length + 9} bytes long (truncated: the writer was probably killed)")
                     return
-                self._gap(f"record at byte {pos} claims {length} bytes, past the end of the file (corrupt length); skipped to byte {nxt}")
+                gap(f"record at byte {pos} claims {length} bytes, past the end of the file (corrupt length); skipped to byte {nxt}")
                 pos = nxt
                 continue
             if op == 2:
@@ -507,6 +511,10 @@ class _Builder:
         if tuple(data) == cls._NAMES:
             return cls(*data.values())
         return cls.from_dict(data)
+
+
+def _ignore(_text: str) -> None:
+    return None
 
 
 def _iter_records(buf: bytes) -> Iterator[tuple[int, bytes]]:
