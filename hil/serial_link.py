@@ -34,6 +34,9 @@ from firmware_py.records import ActuatorCommand, SensorSample
 LINK_COUNTERS = ("frames_tx", "bytes_tx", "unexpected", "lost", "duplicate", "out_of_order", "late", "retransmits")
 DEFAULT_BAUD = 460800
 READ_CHUNK_BYTES = 4096
+STOP_REPEATS = 3
+STOP_DRAIN_QUIET_S = 0.03  # after STOP, read until the line was quiet this long
+STOP_DRAIN_MAX_S = 0.3
 
 
 def _open_port(url: str, baud: int):
@@ -208,13 +211,33 @@ class SerialHostLink(_SerialEnd):
         self._answer = (seq, self._write(sp.ActuatorFrame(seq, command)))
 
     def send_stop(self) -> None:
-        """Send STOP (motors off, session ends)."""
-        self._write(sp.StopFrame())
+        """Send STOP three times (it has no answer), then take in what was still in flight so the counters are complete."""
+        wire = sp.encode(sp.StopFrame())
+        self._write_raw(wire)  # a failure here means the device is gone without its STOP: the caller hears of it
         self._session = False
+        try:
+            for _ in range(STOP_REPEATS - 1):
+                self._write_raw(wire)
+        except LinkError:
+            return  # the device took the first STOP and closed its end
         try:
             self._port.flush()
         except (serial.SerialException, OSError, termios.error):
             pass  # the device already closed its end: STOP was still written
+        quiet_until = time.monotonic() + STOP_DRAIN_QUIET_S
+        give_up = time.monotonic() + STOP_DRAIN_MAX_S
+        try:
+            while (now := time.monotonic()) < min(quiet_until, give_up):
+                data = self._read(min(quiet_until, give_up) - now)
+                if data:
+                    self._pending.extend(self._decoder.feed(data))
+                    quiet_until = time.monotonic() + STOP_DRAIN_QUIET_S
+        except LinkError:
+            pass  # the device closed the port on STOP, as it may
+        for frame in self._pending:
+            if isinstance(frame, sp.FaultFrame):
+                self._faults.append(Fault(frame.code, frame.detail))
+        self._pending.clear()
 
     def poll_faults(self) -> list[Fault]:
         """Fault reports received since the last call."""

@@ -52,7 +52,8 @@ def test_default_scenario_balances_and_drives_over_a_pty(hil_run):
     assert r["summary"]["distance_m"] > 0.3 and not r["summary"]["fell"]
     assert r["ticks"] == default_scenario().ticks
     s = r["stats"]
-    assert s["frames_tx"] == r["ticks"] + 2  # HELLO, one answer per tick, STOP
+    # one answer per tick, HELLO (repeated every 100 ms until answered), STOP (up to three times, until the device closes)
+    assert r["ticks"] + 2 <= s["frames_tx"] <= r["ticks"] + 6
     assert all(s[k] == 0 for k in ("crc_errors", "malformed", "lost", "duplicate", "out_of_order", "stale_ticks"))
     assert s["round_trip_count"] == r["ticks"] - 1
     assert r["device"]["device_id"] == "nxtway-emu" and r["mode"] == "lockstep"
