@@ -32,6 +32,7 @@ _CAL = int(Mode.CALIBRATING)
 _BAL = int(Mode.BALANCING)
 _FALLEN = int(Mode.FALLEN)
 _STOPPED = int(Mode.STOPPED)
+STOP_REQUESTED_REASON = "stop requested"  # the ModeEvent reason of request_stop(); replay recognises the runner's stop by it
 _GYRO_MAX_Q20 = 1023 << 20
 _PWM_FULL_Q16 = 100 << 16
 
@@ -97,7 +98,7 @@ class Firmware:
         """Go to STOPPED (motors off from the next tick on); the event is reported with the next tick's record."""
         if self._mode == _STOPPED:
             return None
-        return self._transition(_STOPPED, "stop requested")
+        return self._transition(_STOPPED, STOP_REQUESTED_REASON)
 
     def range_report(self) -> dict[str, dict]:
         """{variable: {"min", "max", "saturations", "q", "unit"}} of every fixed-point variable since start."""

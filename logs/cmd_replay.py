@@ -12,6 +12,7 @@ from logs.replay import ReplayReport, parse_overrides, replay_log
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The replay command's options."""
+    parser.epilog = "exit status: 0 identical, 1 diverged, 2 unusable input, 3 identical as far as a damaged log could be read"
     parser.add_argument("log", metavar="LOG.mcap", help="the recorded run")
     parser.add_argument("--out", metavar="REPLAY.mcap", help="write the replayed run as a new MCAP log")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
@@ -19,8 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a firmware setting for a what-if run (e.g. k_i=-0.5, k_f.1=-30); reports the differences instead of failing")
 
 
+EXIT_DIVERGED = 1
+EXIT_INCOMPLETE = 3
+
+
 def run(args: argparse.Namespace) -> int:
-    """Replay; exit 0 if identical (or a --set what-if run), 1 on a divergence."""
+    """Replay; exit 0 if identical (or a --set what-if run), 1 on a divergence, 3 if identical but the log was damaged."""
     overrides = parse_overrides(args.overrides)
     report = replay_log(args.log, out=args.out, overrides=overrides)
     for problem in report.problems:
@@ -33,7 +38,10 @@ def run(args: argparse.Namespace) -> int:
         print("\n".join(format_report(report)))
     if overrides:
         return 0
-    return 0 if report.identical else 1
+    if not report.identical:
+        return EXIT_DIVERGED
+    # A damaged log proves only part of the run: CI must not take that for a full bit-exact check.
+    return EXIT_INCOMPLETE if report.problems or report.stopped_early else 0
 
 
 def format_report(report: ReplayReport) -> list[str]:

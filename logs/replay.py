@@ -20,12 +20,11 @@ from typing import Any, Mapping
 
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.errors import NxtwayError
-from firmware_py.firmware import Firmware
+from firmware_py.firmware import STOP_REQUESTED_REASON, Firmware
 from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, Mode, SensorSample, TickRecord
 from logs.reader import LogReader
 from logs.recorder import Recorder
 
-STOP_REASON = "stop requested"  # the reason Firmware.request_stop() gives its ModeEvent
 _OUTPUT_FIELDS = tuple(("actuator", f) for f in ActuatorCommand.FIELDS) + tuple(("state", f) for f in ControllerState.FIELDS)
 
 
@@ -195,7 +194,7 @@ def _run(reader: LogReader, fw: Firmware, recorder: Recorder | None, log: str, w
             stopped_early = f"tick {tick}: the recorded messages do not hold the expected fields ({exc}); replay stopped there"
             break
         for ev in events:
-            if ev.get("to_mode") == Mode.STOPPED and ev.get("reason") == STOP_REASON and ev.get("tick") == tick:
+            if ev.get("to_mode") == Mode.STOPPED and ev.get("reason") == STOP_REQUESTED_REASON and ev.get("tick") == tick:
                 fw.request_stop()
         load(sensor, command, time_us)
         rec: TickRecord = tick_fw(hal)

@@ -110,11 +110,11 @@ def test_info_missing_file(tmp_path):
 
 def test_replay_damaged_logs(logs):
     res = cli("replay", str(logs["truncated"]))
-    assert res.returncode == 0 and "Traceback" not in res.stderr
+    assert res.returncode == 3 and "Traceback" not in res.stderr
     assert res.stdout.startswith("identical: ") and "(the readable part of a damaged log)" in res.stdout
     assert "no footer" in res.stderr
     res = cli("replay", "--json", str(logs["corrupt"]))
-    assert res.returncode == 0 and "Traceback" not in res.stderr
+    assert res.returncode == 3 and "Traceback" not in res.stderr
     js = orjson.loads(res.stdout)
     assert js["identical"] is True and js["complete"] is False and "missing from the log; replay stopped at tick" in js["stopped_early"]
     assert 0 < js["ticks"] < 3000
