@@ -35,8 +35,8 @@ LINK_COUNTERS = ("frames_tx", "bytes_tx", "unexpected", "lost", "duplicate", "ou
 DEFAULT_BAUD = 460800
 READ_CHUNK_BYTES = 4096
 STOP_REPEATS = 3
-STOP_DRAIN_QUIET_S = 0.03  # after STOP, read until the line was quiet this long
-STOP_DRAIN_MAX_S = 0.3
+STOP_DRAIN_QUIET_S = 0.1  # after STOP, read until the line was quiet this long (longer than any re-send or delay)
+STOP_DRAIN_MAX_S = 0.5
 
 
 def _open_port(url: str, baud: int):
