@@ -47,8 +47,10 @@ ON_LINK_LOSS = ("resume", "stop")
 class LinkHal:
     """A firmware HAL whose sensors and motors are at the far end of a HostLink."""
 
-    def __init__(self, link: HostLink, mode: TimingMode, schedule: CommandSchedule, link_lost_s: float = LINK_LOST_S):
+    def __init__(self, link: HostLink, mode: TimingMode, schedule: CommandSchedule, link_lost_s: float = LINK_LOST_S,
+                 lockstep_stale_s: float | None = None):
         self.link = link
+        self.lockstep_stale_s = LOCKSTEP_STALE_S if lockstep_stale_s is None else lockstep_stale_s
         self.mode = mode
         self.schedule = schedule
         self.link_lost_s = link_lost_s
@@ -105,7 +107,7 @@ class LinkHal:
     def _receive(self) -> tuple[int, SensorSample] | None:
         link = self.link
         if self.pacer is None:
-            got = link.recv_sensor(LOCKSTEP_STALE_S)
+            got = link.recv_sensor(self.lockstep_stale_s)
             self._rx_ns = now = time.perf_counter_ns()
             if got is not None and self._tx_ns is not None:
                 self.round_trip.add_ns(now - self._tx_ns)
@@ -204,6 +206,7 @@ def run_bridge(
     on_link_loss: str = "resume",
     link_lost_s: float = LINK_LOST_S,
     handshake_timeout_s: float = 5.0,
+    lockstep_stale_s: float | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> BridgeResult:
     """Handshake, then run the scenario's ticks through the link, logging every tick; always finalizes the log.
@@ -217,13 +220,13 @@ def run_bridge(
     config = firmware_config_for(scenario)
     params = RobotParams.from_mapping(scenario.robot, source=f"{scenario.source}: [robot]")
     firmware = Firmware(config)
-    hal = LinkHal(link, mode, CommandSchedule(scenario), link_lost_s)
+    hal = LinkHal(link, mode, CommandSchedule(scenario), link_lost_s, lockstep_stale_s)
     metrics = RunMetrics(params.R)
     total = scenario.ticks
     log_path = Path(log_path)
     metadata = run_metadata("hil", scenario, config, params.to_dict())
     metadata["nxtway.hil"] = {"link": link_name, "timing_mode": mode.name.lower(), "on_link_loss": on_link_loss,
-                              "device": _device_dict(info)}
+                              "link_lost_s": link_lost_s, "lockstep_stale_s": hal.lockstep_stale_s, "device": _device_dict(info)}
     ended = "completed"
     interrupted: BaseException | None = None
     t0 = time.perf_counter()

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from firmware_py.errors import ConfigError
 from hil.bridge import ON_LINK_LOSS, BridgeResult, run_bridge
-from hil.link import LINK_LOST_S, HostLink, TimingMode
+from hil.link import LINK_LOST_S, LOCKSTEP_STALE_S, HostLink, TimingMode
 from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
 from nxtway.scenario import default_scenario, load_scenario
@@ -35,6 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"end the run when no valid sensor frame came for S seconds (default {LINK_LOST_S:g})")
     parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
                         help="run under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE), for steadier real-time ticks")
+    parser.add_argument("--stale-timeout", type=float, default=LOCKSTEP_STALE_S, metavar="S",
+                        help=f"lockstep: a tick with no fresh sample for S seconds is stale (default {LOCKSTEP_STALE_S:g})")
     parser.add_argument("--handshake-timeout", type=float, default=5.0, metavar="S", help="how long to wait for the device to answer HELLO (default 5)")
 
 
@@ -83,7 +85,7 @@ def format_result(r: BridgeResult) -> str:
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     scenario = scenario.with_run_overrides(args.duration)
-    for name in ("link_timeout", "handshake_timeout"):
+    for name in ("link_timeout", "handshake_timeout", "stale_timeout"):
         if not getattr(args, name) > 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be a positive number of seconds")
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", scenario.name) or "run"
@@ -95,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
                                 on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
-                                handshake_timeout_s=args.handshake_timeout)
+                                handshake_timeout_s=args.handshake_timeout, lockstep_stale_s=args.stale_timeout)
         except KeyboardInterrupt:
             if run_bridge.last_result is not None:
                 _print(run_bridge.last_result, args.json)

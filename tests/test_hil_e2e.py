@@ -31,7 +31,8 @@ def firmware_messages(path) -> list[tuple[str, int, bytes]]:
 def hil_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("hil") / "hil.mcap"
     device = start_device()
-    rc, result, err = bridge_result(start_bridge(device.port, "--out", str(out)))
+    # --stale-timeout 1: only a machine stall of 100 ms could otherwise make a tick stale, and this test is not about that
+    rc, result, err = bridge_result(start_bridge(device.port, "--out", str(out), "--stale-timeout", "1"))
     drc, dres = device.result()
     return {"rc": rc, "result": result, "err": err, "device_rc": drc, "device": dres, "log": out}
 

@@ -49,7 +49,8 @@ def _firmware_messages(path):
 @pytest.fixture(scope="module")
 def random_faults(tmp_path_factory):
     plan = FaultPlan(drop=0.01, corrupt=0.01, duplicate=0.01, delay=0.01, delay_s=0.03, seed=7)
-    return _run_with_faults(tmp_path_factory.mktemp("random"), plan)
+    # a stale tick here would need a re-send delayed 100 ms by machine load; 2 s keeps this test about the re-send
+    return _run_with_faults(tmp_path_factory.mktemp("random"), plan, "--stale-timeout", "2")
 
 
 def test_random_faults_are_counted_exactly(random_faults):
