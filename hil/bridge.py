@@ -42,6 +42,9 @@ from plant.params import RobotParams
 PERIOD_NS = PERIOD_US * 1000
 STATS_EVERY_TICKS = 250  # link statistics into the log once a second of run time
 ON_LINK_LOSS = ("resume", "stop")
+PHASE_TARGET_NS = 100_000  # real time: a sample is expected this long after it is due (the device's send and the link)
+PHASE_STEP_MAX_NS = 2_000
+PHASE_GAIN_DIV = 64
 
 
 class LinkHal:
@@ -115,12 +118,24 @@ class LinkHal:
         deadline_ns = self.pacer.wait()
         self._due_ns = deadline_ns + REALTIME_LEAD_US * 1000
         wait_s = (self._due_ns + REALTIME_STALE_US * 1000 - time.perf_counter_ns()) / 1e9
-        got = link.recv_sensor(max(wait_s, 0.0))
+        got = link.recv_sensor(max(wait_s, 0.0))  # blocking: busy-polling here starved the pty's kernel worker
         while got is not None and (newer := link.recv_sensor(0.0)) is not None:
             self.skipped += 1
             got = newer
-        self._rx_ns = time.perf_counter_ns()
+        self._rx_ns = now = time.perf_counter_ns()
+        if got is not None:
+            self._track_phase(now - self._due_ns)
         return got
+
+    def _track_phase(self, arrival_ns: int) -> None:
+        """Follow the device's clock: nudge the pacer so samples keep arriving about PHASE_TARGET after they are due.
+
+        Without this, a device clock 50 ppm off would walk out of the wait window
+        within a minute; the nudge (at most 2 us a tick, i.e. 500 ppm) keeps the
+        deadlines absolute and merely moves their phase.
+        """
+        error = max(arrival_ns, -REALTIME_LEAD_US * 1000) - PHASE_TARGET_NS
+        self.pacer.shift(max(-PHASE_STEP_MAX_NS, min(PHASE_STEP_MAX_NS, error // PHASE_GAIN_DIV)))
 
     def read_command(self) -> DriveCommand:
         """The scenario's drive command for this tick."""

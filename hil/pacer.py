@@ -64,6 +64,10 @@ class Pacer:
         """The deadline the next wait() waits for."""
         return self._next_ns
 
+    def shift(self, delta_ns: int) -> None:
+        """Move every future deadline by delta_ns (phase tracking of another clock); the period is unchanged."""
+        self._next_ns += delta_ns
+
     def wait(self) -> int:
         """Sleep/spin until the next deadline, record the lateness, advance; returns the deadline just met."""
         deadline = self._next_ns
