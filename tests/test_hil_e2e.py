@@ -128,3 +128,14 @@ def test_bad_port_and_bad_options_give_one_line_errors(tmp_path):
     assert proc.returncode == 2 and "--bitrate is for --can" in proc.stderr
     proc = subprocess.run([*NXTWAY, "device", "--listen", "127.0.0.1:99999"], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and "outside 0..65535" in proc.stderr
+
+
+def test_device_listens_on_localhost_tcp_and_the_bridge_connects_with_socket_url(tmp_path):
+    device = subprocess.Popen([*NXTWAY, "device", "--listen", "0", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = device.stdout.readline()
+    assert line.startswith("nxtway device: listening on socket://127.0.0.1:"), line
+    url = line.rsplit(" ", 1)[1].strip()
+    rc, r, err = bridge_result(start_bridge(url, "--out", str(tmp_path / "tcp.mcap"), "--duration", "2", "--stale-timeout", "1"))
+    out, _ = device.communicate(timeout=30)
+    assert r["ended"] == "completed" and r["ticks"] == 500 and r["stats"]["crc_errors"] == 0, err
+    assert device.returncode == 0 and '"ended": "stopped: the host sent STOP"' in out
