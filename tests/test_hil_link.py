@@ -1,0 +1,160 @@
+"""The serial links' protocol rules over a real pty, frame by frame: sequence checks, handshake, STOP, re-send."""
+
+from __future__ import annotations
+
+import os
+import tty
+
+import pytest
+
+from firmware_py.records import ActuatorCommand, SensorSample
+from hil import serial_protocol as sp
+from hil.fd_port import FdPort
+from hil.link import PROTOCOL_VERSION, DeviceInfo, LinkError, StopRequested, TimingMode
+from hil.serial_link import SerialDeviceLink, open_host_link
+
+SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
+CMD = ActuatorCommand(10, -10, 1)
+INFO = DeviceInfo(PROTOCOL_VERSION, "test-dev", int(sp.Capability.LOCKSTEP | sp.Capability.FAULT_REPORTS), TimingMode.LOCKSTEP)
+
+
+class RawEnd:
+    """The far end of a pty, written and read as raw frames."""
+
+    def __init__(self, fd: int):
+        self.fd = fd
+        self.decoder = sp.StreamDecoder()
+
+    def send(self, *frames) -> None:
+        os.write(self.fd, b"".join(sp.encode(f) for f in frames))
+
+    def frames(self) -> list:
+        import select
+
+        out = []
+        while select.select([self.fd], [], [], 0.05)[0]:
+            out += self.decoder.feed(os.read(self.fd, 4096))
+        return out
+
+
+@pytest.fixture
+def host():
+    """A host link on a pty slave; the test plays the device on the master."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    link = open_host_link(os.ttyname(slave), 460800)
+    os.close(slave)
+    raw = RawEnd(master)
+    raw.send(sp.HelloAck(PROTOCOL_VERSION, 1, INFO.capabilities, "test-dev"))
+    info = link.handshake(TimingMode.LOCKSTEP, 2.0)
+    assert info.device_id == "test-dev" and info.timing_mode == TimingMode.LOCKSTEP
+    yield link, raw
+    link.close()
+    os.close(master)
+
+
+@pytest.fixture
+def device():
+    """A device link on a pty master; the test plays the host on the slave."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    link = SerialDeviceLink(FdPort(master, "test pty"), "test")
+    yield link, RawEnd(slave)
+    link.close()
+    os.close(slave)
+
+
+def test_host_takes_newer_samples_counts_gaps_and_drops_repeats_and_old_ones(host):
+    link, raw = host
+    raw.send(sp.SensorFrame(5, SAMPLE))
+    assert link.recv_sensor(1.0) == (5, SAMPLE)
+    raw.send(sp.SensorFrame(8, SAMPLE), sp.SensorFrame(8, SAMPLE), sp.SensorFrame(6, SAMPLE), sp.SensorFrame(9, SAMPLE))
+    assert link.recv_sensor(1.0)[0] == 8
+    assert link.recv_sensor(1.0)[0] == 9
+    s = link.stats()
+    assert (s["lost"], s["duplicate"], s["out_of_order"]) == (2, 1, 1)
+    assert link.recv_sensor(0.05) is None
+
+
+def test_host_resends_its_answer_when_the_device_resends_the_sample(host):
+    link, raw = host
+    raw.frames()  # the HELLO(s)
+    raw.send(sp.SensorFrame(0, SAMPLE))
+    seq, _ = link.recv_sensor(1.0)
+    link.send_actuator(seq, CMD)
+    assert raw.frames() == [sp.ActuatorFrame(0, CMD)]
+    raw.send(sp.SensorFrame(0, SAMPLE))  # the device did not get the answer
+    assert link.recv_sensor(0.1) is None  # not a new sample...
+    assert raw.frames() == [sp.ActuatorFrame(0, CMD)]  # ...but the answer again, unchanged
+    assert link.stats()["retransmits"] == 1
+
+
+def test_host_never_takes_a_corrupted_sample_and_keeps_faults(host):
+    link, raw = host
+    bad = bytearray(sp.encode(sp.SensorFrame(1, SAMPLE)))
+    bad[5] ^= 0x40
+    os.write(raw.fd, bytes(bad) + b"\x13\x37" * 80 + b"\x00")
+    raw.send(sp.FaultFrame(sp.FaultCode.SENSOR_HARDWARE, "gyro open"))
+    assert link.recv_sensor(0.1) is None
+    assert link.poll_faults()[0].detail == "gyro open" and link.poll_faults() == []
+    s = link.stats()
+    assert s["crc_errors"] + s["malformed"] == 1 and s["oversized"] == 1
+
+
+def test_handshake_refused_or_unanswered_is_a_link_error():
+    master, slave = os.openpty()
+    tty.setraw(master)
+    link = open_host_link(os.ttyname(slave), 460800)
+    try:
+        with pytest.raises(LinkError, match="no answer from a device within 0.2 s"):
+            link.handshake(TimingMode.REALTIME, 0.2)
+        RawEnd(master).send(sp.FaultFrame(sp.FaultCode.UNSUPPORTED_MODE, "timing mode 0 not supported"))
+        with pytest.raises(LinkError, match="UNSUPPORTED_MODE"):
+            link.handshake(TimingMode.REALTIME, 1.0)
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_device_refuses_an_unsupported_mode_and_version_then_accepts(device):
+    link, raw = device
+    raw.send(sp.Hello(PROTOCOL_VERSION, int(TimingMode.REALTIME)), sp.Hello(PROTOCOL_VERSION + 1, 1), sp.Hello(PROTOCOL_VERSION, 1))
+    assert link.wait_handshake(INFO, 1.0) == TimingMode.LOCKSTEP
+    got = raw.frames()
+    assert [type(f) for f in got] == [sp.FaultFrame, sp.FaultFrame, sp.HelloAck]
+    assert [f.code for f in got[:2]] == [sp.FaultCode.UNSUPPORTED_MODE, sp.FaultCode.UNSUPPORTED_VERSION]
+
+
+def test_device_takes_only_the_answer_to_its_latest_sample_once(device):
+    link, raw = device
+    raw.send(sp.Hello(PROTOCOL_VERSION, 1))
+    link.wait_handshake(INFO, 1.0)
+    link.send_sensor(0, SAMPLE)
+    raw.send(sp.ActuatorFrame(1, CMD), sp.ActuatorFrame(0, CMD), sp.ActuatorFrame(0, CMD))
+    assert link.recv_actuator(1.0) == (0, CMD)
+    assert link.recv_actuator(0.05) is None
+    link.send_sensor(1, SAMPLE)
+    raw.send(sp.ActuatorFrame(0, CMD), sp.ActuatorFrame(1, CMD))
+    assert link.recv_actuator(1.0) == (1, CMD)
+    s = link.stats()
+    assert (s["out_of_order"], s["duplicate"], s["late"]) == (1, 1, 1)
+
+
+def test_device_answers_a_repeated_hello_and_ends_the_session_on_stop_or_a_later_hello(device):
+    link, raw = device
+    raw.send(sp.Hello(PROTOCOL_VERSION, 1))
+    link.wait_handshake(INFO, 1.0)
+    link.send_sensor(0, SAMPLE)
+    raw.send(sp.Hello(PROTOCOL_VERSION, 1))  # our HELLO_ACK was lost: answer again, same session
+    assert link.recv_actuator(0.1) is None
+    assert sum(isinstance(f, sp.HelloAck) for f in raw.frames()) == 2
+    raw.send(sp.ActuatorFrame(0, CMD), sp.Hello(PROTOCOL_VERSION, 1))
+    assert link.recv_actuator(1.0) == (0, CMD)
+    with pytest.raises(StopRequested, match="new session"):
+        link.recv_actuator(1.0)
+    assert link.wait_handshake(INFO, 1.0) == TimingMode.LOCKSTEP  # the pending HELLO opens the next session
+    raw.send(sp.StopFrame())
+    with pytest.raises(StopRequested, match="STOP"):
+        link.recv_actuator(1.0)
