@@ -69,6 +69,8 @@ class LinkHal:
         self.round_trip = LatencyStats()
         self.host_latency = LatencyStats()
         self.pacer = Pacer(PERIOD_NS) if mode == TimingMode.REALTIME else None
+        self._pending: tuple[int, SensorSample] | None = None
+        self.tick_time_ns = 0  # the log time of the tick being run
         self._t0_ns = 0
         self._rx_ns = 0
         self._tx_ns: int | None = None
@@ -92,6 +94,7 @@ class LinkHal:
         self._pending = None
         if got is None:
             got = self._receive()
+        self.tick_time_ns = self.tick * PERIOD_NS if self.pacer is None else time.perf_counter_ns() - self._t0_ns
         if got is not None:
             self.seq, sample = got
             self.fresh = True
@@ -283,8 +286,8 @@ def _tick_loop(firmware, hal: LinkHal, link: HostLink, recorder: Recorder, metri
     was_stale = False
     stop_after_tick = False
     for tick in range(total):
-        time_ns = hal.time_ns()
         rec = firmware.tick(hal)
+        time_ns = hal.tick_time_ns
         record_tick(rec, time_ns)
         update(rec, observation_from_firmware(rec, params))
         for fault in link.poll_faults():
