@@ -22,6 +22,9 @@ from hil.link import PROTOCOL_VERSION, DeviceInfo, Fault, LinkError, StopRequest
 HELLO_RESEND_S = 0.1
 SEND_TIMEOUT_S = 0.05
 MAX_PENDING_FAULTS = 64
+STOP_REPEATS = 3
+STOP_DRAIN_QUIET_S = 0.1  # after STOP, read until the bus was quiet this long (longer than a lockstep re-send)
+STOP_DRAIN_MAX_S = 0.5
 CAPABILITY_REALTIME = 1
 CAPABILITY_LOCKSTEP = 2
 FAULT_UNSUPPORTED_VERSION = 2
@@ -303,10 +306,23 @@ class CanHostLink(_CanEnd):
         self._answered_seq, self._last_actuator = seq, data
 
     def send_stop(self) -> None:
-        """Send STOP: the device sets its motors to 0 and ends the session."""
+        """Send STOP three times (it has no answer), then take in what was still in flight so the counters are complete."""
         self._stop_counter = (self._stop_counter + 1) & 0xFF
-        self._send(cp.STOP.can_id, cp.encode(cp.STOP, self._stop_counter, ()))
+        frame = cp.encode(cp.STOP, self._stop_counter, ())
+        self._send(cp.STOP.can_id, frame)  # a failure here means the device is gone without its STOP: the caller hears of it
         self._in_session = False
+        try:
+            for _ in range(STOP_REPEATS - 1):
+                self._send(cp.STOP.can_id, frame)  # the same frame: a device that already stopped drops the repeats
+            now = time.monotonic()
+            quiet_until, give_up = now + STOP_DRAIN_QUIET_S, now + STOP_DRAIN_MAX_S
+            while (got := self._recv(min(quiet_until, give_up))) is not None:
+                quiet_until = time.monotonic() + STOP_DRAIN_QUIET_S
+                msg, counter, values = got
+                if msg is cp.FAULT or msg is cp.FAULT_TEXT:
+                    self._on_fault_frame(msg, counter, values)
+        except LinkError:
+            pass  # the device took the first STOP and went away, as it may
 
     def poll_faults(self) -> list[Fault]:
         """Fault reports (complete: header and text) received since the last call."""

@@ -113,4 +113,4 @@ def test_cantools_decodes_real_link_traffic_like_the_links_do():
     assert ident.rstrip(b"\x00").decode() == info.device_id == "nxtway-emu"
     text = bytes(b for seg in by_name["FAULT_TEXT"] for b in (seg[f"text{i}"] for i in range(5)))
     assert [(f.code, f.detail) for f in faults] == [(by_name["FAULT"][0]["code"], text.rstrip(b"\x00").decode())]
-    assert len(by_name["STOP"]) == 1 and by_name["HELLO"][0]["timing_mode"] == 1
+    assert len(by_name["STOP"]) == 3 and by_name["HELLO"][0]["timing_mode"] == 1  # STOP goes out three times

@@ -77,7 +77,7 @@ def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(
     assert result.passed and result.ended == "completed", result.criteria
     assert device.ended == "stopped: the host sent STOP"
     s = result.stats
-    assert s["frames_rx"] == 3 + 3 * result.ticks and s["stale_ticks"] == 0
+    assert s["frames_rx"] == 3 + 3 * (result.ticks + 1) and s["stale_ticks"] == 0  # the device samples once more after the last answer
     assert all(s[k] == 0 for k in ("crc_errors", "malformed", "lost", "duplicate", "out_of_order", "incomplete"))
     rep = replay(result.log)
     assert rep["identical"] and rep["ticks"] == result.ticks == len(sil_outputs)

@@ -114,7 +114,8 @@ def test_lockstep_session_on_one_virtual_bus():
     assert counters(host, *ERRORS) == dict.fromkeys(ERRORS, 0)
     assert counters(device, *ERRORS) == dict.fromkeys(ERRORS, 0)
     assert host.stats()["frames_rx"] == device.stats()["frames_tx"] == 3 + 300 * 3  # ANSWER, 2 DEVICE_ID, samples
-    assert device.stats()["frames_rx"] == host.stats()["frames_tx"] == 1 + 300 + 1  # HELLO, answers, STOP
+    assert host.stats()["frames_tx"] == 1 + 300 + 3  # HELLO, answers, STOP x 3
+    assert device.stats()["frames_rx"] == 1 + 300 + 1  # it acted on the first STOP; the repeats wait unread
     host.close(), host.close(), device.close(), device.close()
     with pytest.raises(LinkError, match="closed"):
         host.send_stop()
