@@ -1,18 +1,23 @@
-"""SIL experiment behind the gyro drift tracking time constant (docs/firmware.md, "Drift compensation").
+"""SIL experiment behind the gyro drift tracking settings (docs/firmware.md, "Drift compensation").
 
-For each drift_tau_s (with drift_psi_tau_s = 2 x tau: critically damped),
-closes the loop between the firmware and plant.sim.Plant and reports:
+For each tracker setting, closes the loop between the firmware and plant.sim.Plant and reports:
 - drift: 5 min with the gyro offset drifting 0.05 counts/s: max |true psi|,
-  max |estimated - true psi| over the last 4 minutes, final distance;
+  max |estimated - true psi| over the last 4 minutes, mean (estimated - true) over the last 5 s;
 - push: a 0.1 s, 3 N shove while balancing: max |true psi|, settling distance;
-- step: a 0.05 s, 0.03 N m pitch-torque kick, then the RMS pitch over 10 s.
-Usage: python3 bench/drift_tau.py [tau ...]   (0 = tracking off)
+- kick: a 0.05 s, 0.03 N m pitch-torque kick, then the RMS pitch over 10 s;
+- drive: the built-in default scenario (drive, turn, stop; 0.02 counts/s drift) through nxtway.sil's
+  World and SilHal: max |estimated - true psi| after release, mean over its last 5 s, and the mean
+  over the last 5 s of the same scenario run for 120 s.
+Usage: python3 bench/drift_tau.py            (the tracker variants, v1.0 first)
+       python3 bench/drift_tau.py tau ...    (drift_tau_s sweep, drift_psi_tau_s = 2 tau, 0 = tracking off)
 """
 
 from __future__ import annotations
 
 import math
 import sys
+
+import dataclasses
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
@@ -52,6 +57,7 @@ def _run(cfg: FirmwareConfig, ticks: int, gyro: GyroConfig, events, seed: int):
     sq = 0.0
     n = 0
     fell = None
+    tail = _TailMean(ticks - 1250)
     for k in range(ticks):
         rec = fw.tick(hal)
         t = plant.truth()
@@ -61,10 +67,48 @@ def _run(cfg: FirmwareConfig, ticks: int, gyro: GyroConfig, events, seed: int):
             n += 1
             if k > 15000:
                 max_err_late = max(max_err_late, abs(rec.state.psi_q24 / 2**24 - t.psi_rad))
+            tail.add(k, rec.state.psi_q24 / 2**24 - t.psi_rad)
         if fell is None and (t.fallen or rec.actuator.mode == Mode.FALLEN):
             fell = k * 0.004
-    return {"max_psi_deg": math.degrees(max_psi), "est_err_deg": math.degrees(max_err_late), "x_m": plant.truth().x_m,
+    return {"max_psi_deg": math.degrees(max_psi), "est_err_deg": math.degrees(max_err_late), "x_m": plant.truth().x_m, "tail_err_deg": tail.deg(),
             "rms_psi_deg": math.degrees(math.sqrt(sq / max(n, 1))), "fell_s": fell}
+
+
+class _TailMean:
+    """Mean of the estimate error from tick `start` on (constant memory)."""
+
+    def __init__(self, start: int):
+        self.start, self.sum, self.n = start, 0.0, 0
+
+    def add(self, tick: int, err_rad: float) -> None:
+        if tick >= self.start:
+            self.sum += err_rad
+            self.n += 1
+
+    def deg(self) -> float:
+        return math.degrees(self.sum / max(self.n, 1))
+
+
+def drive_error(cfg: FirmwareConfig, duration_s: float = 20.0) -> tuple[float, float]:
+    """The default scenario (drive, turn, stop) for duration_s: max |est - true psi| after release and the mean over the last 5 s [deg]."""
+    from nxtway.scenario import default_scenario
+    from nxtway.sil import SilHal
+    from nxtway.world import CommandSchedule, World
+
+    scenario = default_scenario().with_run_overrides(duration_s=duration_s)
+    world = World(scenario)
+    hal = SilHal(world, CommandSchedule(scenario))
+    fw = Firmware(cfg)
+    worst = 0.0
+    tail = _TailMean(scenario.ticks - 1250)
+    for k in range(scenario.ticks):
+        truth = world.truth()
+        rec = fw.tick(hal)
+        if not truth.held:
+            err = rec.state.psi_q24 / 2**24 - truth.psi_rad
+            worst = max(worst, abs(err))
+            tail.add(k, err)
+    return math.degrees(worst), tail.deg()
 
 
 def _impulse(start_s, dur_s, force_n=0.0, torque_nm=0.0):
@@ -79,17 +123,44 @@ def _impulse(start_s, dur_s, force_n=0.0, torque_nm=0.0):
     return ev
 
 
+VARIANTS = {
+    "v1.0 (no filter, no ramp)": dict(drift_rate_filter_s=0.0, drift_ramp_tau_s=0.0),
+    "filter 0.1 s, no ramp": dict(drift_ramp_tau_s=0.0),
+    "filter 0.04 s, ramp 8 s": dict(drift_rate_filter_s=0.04),
+    "filter 0.1 s, ramp 8 s (default)": dict(),
+    "filter 0.3 s, ramp 8 s": dict(drift_rate_filter_s=0.3),
+    "filter 0.1 s, ramp 6 s": dict(drift_ramp_tau_s=6.0),
+    "filter 0.1 s, ramp 12 s": dict(drift_ramp_tau_s=12.0),
+}
+
+
+def row(cfg: FirmwareConfig) -> str:
+    """One table row of the experiments for a configuration."""
+    d = _run(cfg, 75000, GyroConfig(offset_counts=598.0, drift_counts_per_s=0.05), lambda t, p: None, 16)
+    p = _run(cfg, 3000, GyroConfig(), _impulse(4.0, 0.1, force_n=3.0), 14)
+    k = _run(cfg, 3000, GyroConfig(), _impulse(2.0, 0.05, torque_nm=0.03), 15)
+    dmax, dtail = drive_error(cfg)
+    _, dtail120 = drive_error(cfg, 120.0)
+    fell = "-" if d["fell_s"] is None else f"{d['fell_s']:.0f}"
+    return (f"drift: {d['max_psi_deg']:6.2f} {d['est_err_deg']:6.2f} {d['tail_err_deg']:+6.2f} {fell:>4} | "
+            f"push: {p['max_psi_deg']:6.2f} {p['x_m']:6.3f} | kick: {k['rms_psi_deg']:6.3f} | drive: {dmax:5.2f} {dtail:+6.2f} {dtail120:+6.2f}")
+
+
+HEADER = (f"drift: {'maxpsi':>6} {'esterr':>6} {'tail':>6} {'fell':>4} | push: {'maxpsi':>6} {'x_m':>6} | kick: {'rmspsi':>6} | "
+          f"drive: {'maxerr':>5} {'tail':>6} {'tail120':>6}")
+
+
 def main(taus: list[float]) -> None:
-    print(f"{'tau_s':>6} {'T_s':>5} | drift: {'max_psi':>7} {'est_err':>7} {'x_m':>6} {'fell':>6} | push: {'max_psi':>7} {'x_m':>6} | kick: {'rms_psi':>7}")
-    for tau in taus:
-        cfg = FirmwareConfig(drift_tau_s=tau, drift_psi_tau_s=2 * tau)
-        d = _run(cfg, 75000, GyroConfig(offset_counts=598.0, drift_counts_per_s=0.05), lambda t, p: None, 16)
-        p = _run(cfg, 3000, GyroConfig(), _impulse(4.0, 0.1, force_n=3.0), 14)
-        k = _run(cfg, 3000, GyroConfig(), _impulse(2.0, 0.05, torque_nm=0.03), 15)
-        fell = "-" if d["fell_s"] is None else f"{d['fell_s']:.0f}"
-        print(f"{tau:6.2f} {2 * tau:5.1f} | drift: {d['max_psi_deg']:7.2f} {d['est_err_deg']:7.2f} {d['x_m']:6.3f} {fell:>6} | "
-              f"push: {p['max_psi_deg']:7.2f} {p['x_m']:6.3f} | kick: {k['rms_psi_deg']:7.3f}", flush=True)
+    if taus:
+        print(f"{'tau_s':>6} {'T_s':>5} | {HEADER}")
+        for tau in taus:
+            cfg = FirmwareConfig(drift_tau_s=tau, drift_psi_tau_s=2 * tau, drift_ramp_tau_s=4 * tau if tau else 0.0)
+            print(f"{tau:6.2f} {2 * tau:5.1f} | {row(cfg)}", flush=True)
+        return
+    print(f"{'variant':<34} | {HEADER}")
+    for name, overrides in VARIANTS.items():
+        print(f"{name:<34} | {row(dataclasses.replace(FirmwareConfig(), **overrides))}", flush=True)
 
 
 if __name__ == "__main__":
-    main([float(a) for a in sys.argv[1:]] or [0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0])
+    main([float(a) for a in sys.argv[1:]])

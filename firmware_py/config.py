@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 from firmware_py.errors import ConfigError
 
-FIRMWARE_VERSION = "1.0.0"
+FIRMWARE_VERSION = "1.1.0"
 
 # name -> (lower bound, upper bound, meaning with unit); None = unbounded.
 _LIMITS: dict[str, tuple[float | None, float | None, str]] = {
@@ -31,7 +31,9 @@ _LIMITS: dict[str, tuple[float | None, float | None, str]] = {
     "calib_max_spread_counts": (0, 200, "largest max-min gyro spread accepted in a calibration window [counts]"),
     "drift_tau_s": (0.0, 3600.0, "time constant of the gyro offset tracking on the rate, 0 = off [s]"),
     "drift_rate_clip_counts": (1, 1023, "largest |gyro - offset| the rate term of the drift tracking takes, so that fast motion (a fall) cannot drag the offset [counts]"),
+    "drift_rate_filter_s": (0.0, 10.0, "time constant of the low-pass on gyro - offset before the rate term's clip, so that the clip cannot rectify fast chatter, 0 = unfiltered [s]"),
     "drift_psi_tau_s": (0.0, 3600.0, "time constant of the offset correction from the mean pitch, 0 = off [s]"),
+    "drift_ramp_tau_s": (0.0, 100.0, "time constant of the learned offset drift rate (third tracker term, from the mean pitch), 0 = off [s]"),
     "battery_filter_tau_s": (0.1, 100.0, "time constant of the battery low-pass [s]"),
     "battery_floor_mv": (3000, 9000, "lowest battery value used in the PWM compensation [mV]"),
     "battery_ceiling_mv": (6000, 20000, "highest battery value used in the PWM compensation [mV]"),
@@ -82,6 +84,8 @@ class FirmwareConfig:
     drift_tau_s: float = 2.0
     drift_psi_tau_s: float = 4.0
     drift_rate_clip_counts: int = 10
+    drift_rate_filter_s: float = 0.1
+    drift_ramp_tau_s: float = 8.0
     battery_filter_tau_s: float = 1.0
     battery_floor_mv: int = 5000
     battery_ceiling_mv: int = 12000
@@ -118,6 +122,8 @@ class FirmwareConfig:
                     raise ConfigError(f"{source}: {name} must be {kind} ({meaning}), got {v!r}")
                 if not math.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
                     raise ConfigError(f"{source}: {name} = {v!r} is out of range [{lo}, {hi}] ({meaning})")
+        if 0.0 < self.drift_ramp_tau_s < 1.0:
+            raise ConfigError(f"{source}: drift_ramp_tau_s = {self.drift_ramp_tau_s!r} must be 0 (off) or at least 1 s ({_LIMITS['drift_ramp_tau_s'][2]})")
         if self.battery_floor_mv >= self.battery_ceiling_mv:
             raise ConfigError(f"{source}: battery_floor_mv ({self.battery_floor_mv}) must be below battery_ceiling_mv ({self.battery_ceiling_mv})")
         if self.battery_gain * self.battery_floor_mv - self.battery_offset < 0.5:

@@ -35,6 +35,7 @@ _STOPPED = int(Mode.STOPPED)
 STOP_REQUESTED_REASON = "stop requested"  # the ModeEvent reason of request_stop(); replay recognises the runner's stop by it
 _GYRO_MAX_Q20 = 1023 << 20
 _PWM_FULL_Q16 = 100 << 16
+_DRIFT_LIMIT_Q50 = 1 << 42  # learned offset drift rate limit: 2^-8 counts per tick = 0.98 counts/s
 
 
 def q20_text(value_q20: int) -> str:
@@ -56,13 +57,17 @@ class Firmware:
         self._v_mot_r = tr.add("motor_r_deg", "deg", 0)
         self._v_batt = tr.add("battery_mv_q16", "mV", 16, g.battery_floor_mv << 16, g.battery_ceiling_mv << 16)
         self._v_vmax = tr.add("vmax_q16", "V", 16)
-        if (self._v_offset, self._v_mot_l, self._v_mot_r, self._v_batt, self._v_vmax) != (13, 14, 15, 16, 17):
+        self._v_drift = tr.add("gyro_drift_q50", "count/tick", 50, -_DRIFT_LIMIT_Q50, _DRIFT_LIMIT_Q50)
+        if (self._v_offset, self._v_mot_l, self._v_mot_r, self._v_batt, self._v_vmax, self._v_drift) != (13, 14, 15, 16, 17, 18):
             raise RuntimeError("range tracker indices out of step with the inline checks")
         self._mode = _CAL
         self._tick = 0
         self._overruns = 0
         self._pending: list[ModeEvent] = []
         self.offset_q20 = 0
+        self._offset_rem_q50 = 0  # rounding remainder of the offset update, carried to the next tick (no dead band)
+        self.rate_lpf_q20 = 0  # low-passed gyro - offset, the rate term's input (Q20 counts)
+        self.drift_q50 = 0  # learned offset drift rate, Q50 counts per tick
         self._enc_l = self._enc_r = 0
         self._mot_l = self._mot_r = 0
         self._batt_q16 = 0
@@ -154,13 +159,23 @@ class Firmware:
                 o = self.offset_q20
                 pwm_l, pwm_r = core.step(c.forward, c.turn, gyro, o, ml, mr, self._vmax_q16)
                 psi = core.psi_q24
-                # gyro offset drift tracking: the mean rate and the mean pitch of a balancing robot are zero
-                dr = (gyro << 20) - o
-                if dr > g.drift_rate_clip_q20:
-                    dr = g.drift_rate_clip_q20
-                elif dr < -g.drift_rate_clip_q20:
-                    dr = -g.drift_rate_clip_q20
-                o += (dr * g.drift_rate_k_q30 + psi * g.drift_psi_k_q30 + (1 << 29)) >> 30
+                # gyro offset drift tracking (third order): the mean rate and the mean pitch of a balancing robot are zero
+                dq = self.drift_q50
+                rl = self.rate_lpf_q20
+                rl += (((gyro << 20) - o - rl) * g.drift_rate_lpf_k_q30 + (1 << 29)) >> 30
+                self.rate_lpf_q20 = rl
+                if rl > g.drift_rate_clip_q20:
+                    rl = g.drift_rate_clip_q20
+                elif rl < -g.drift_rate_clip_q20:
+                    rl = -g.drift_rate_clip_q20
+                inc = rl * g.drift_rate_k_q30 + psi * g.drift_psi_k_q30 + dq + self._offset_rem_q50
+                dq += (psi * g.drift_ramp_k_q36 + (1 << 9)) >> 10
+                if not mn[18] <= dq <= mx[18]:
+                    dq = tr.track(18, dq)
+                self.drift_q50 = dq
+                step = (inc + (1 << 29)) >> 30
+                self._offset_rem_q50 = inc - (step << 30)
+                o += step
                 if not mn[13] <= o <= mx[13]:
                     o = tr.track(13, o)
                 self.offset_q20 = o
@@ -262,6 +277,9 @@ class Firmware:
 
     def _start_balancing(self) -> None:
         self.core.reset()
+        self._offset_rem_q50 = 0
+        self.drift_q50 = 0
+        self.rate_lpf_q20 = 0
         self._mot_l = self._mot_r = 0
         self._sat_run = 0
 

@@ -55,7 +55,9 @@ class FixedGains:
     battery_k_q30: int  # battery low-pass coefficient per supervisor run
     drift_rate_k_q30: int  # dt / drift_tau_s (0 = off)
     drift_rate_clip_q20: int  # counts, Q20
+    drift_rate_lpf_k_q30: int  # low-pass coefficient of the rate term's input, dt / drift_rate_filter_s (1 = unfiltered)
     drift_psi_k_q30: int  # counts(Q20) per psi(Q24) per tick, scaled by 2**30: dt / (deg2rad * T^2) / 16
+    drift_ramp_k_q36: int  # drift-rate (Q50 counts per tick) change per psi(Q24) per tick, scaled by 2**10: dt^2 / (deg2rad * S^3) * 2**36
     battery_floor_mv: int
     battery_ceiling_mv: int
     battery_cutoff_mv: int
@@ -81,6 +83,7 @@ class FixedGains:
         sup_dt = cfg.supervisor_period_ticks * DT_S
         drift_rate_k = 0.0 if cfg.drift_tau_s == 0 else DT_S / cfg.drift_tau_s
         drift_psi_k = 0.0 if cfg.drift_psi_tau_s == 0 else DT_S / (deg * cfg.drift_psi_tau_s**2) / 16.0
+        drift_ramp_k = 0.0 if cfg.drift_ramp_tau_s == 0 else DT_S * DT_S / (deg * cfg.drift_ramp_tau_s**3)
         return cls(
             kf0_q16=to_fixed(kf[0], 16, "k_f[0]"),
             kf1_q16=to_fixed(kf[1], 16, "k_f[1]"),
@@ -101,7 +104,9 @@ class FixedGains:
             battery_k_q30=to_fixed(min(1.0, sup_dt / cfg.battery_filter_tau_s), 30, "battery_filter_tau_s"),
             drift_rate_k_q30=to_fixed(drift_rate_k, 30, "drift_tau_s"),
             drift_rate_clip_q20=cfg.drift_rate_clip_counts << 20,
+            drift_rate_lpf_k_q30=to_fixed(min(1.0, DT_S / cfg.drift_rate_filter_s) if cfg.drift_rate_filter_s > 0 else 1.0, 30, "drift_rate_filter_s"),
             drift_psi_k_q30=to_fixed(drift_psi_k, 30, "drift_psi_tau_s"),
+            drift_ramp_k_q36=to_fixed(drift_ramp_k, 36, "drift_ramp_tau_s"),
             battery_floor_mv=cfg.battery_floor_mv,
             battery_ceiling_mv=cfg.battery_ceiling_mv,
             battery_cutoff_mv=cfg.battery_cutoff_mv,

@@ -100,6 +100,8 @@ class FloatFirmware:
         sup_dt = c.supervisor_period_ticks * DT_S
         self.k_rate = 0.0 if c.drift_tau_s == 0 else DT_S / c.drift_tau_s
         self.k_psi = 0.0 if c.drift_psi_tau_s == 0 else DT_S / (c.deg2rad * c.drift_psi_tau_s**2)
+        self.k_ramp = 0.0 if c.drift_ramp_tau_s == 0 else DT_S * DT_S / (c.deg2rad * c.drift_ramp_tau_s**3)
+        self.k_rate_lpf = 1.0 if c.drift_rate_filter_s == 0 else min(1.0, DT_S / c.drift_rate_filter_s)
         self.k_batt = min(1.0, sup_dt / c.battery_filter_tau_s)
         self.cutoff_runs = max(1, int(round(c.battery_cutoff_s / sup_dt)))
         self.fall_psi = c.fall_psi_deg * rad
@@ -110,6 +112,8 @@ class FloatFirmware:
         self.mode = Mode.CALIBRATING
         self.tick = 0
         self.offset = 0.0
+        self.rate_lpf = 0.0
+        self.drift = 0.0
         self.cal_offset = 0.0
         self.enc_l = self.enc_r = 0
         self.mot_l = self.mot_r = 0
@@ -150,7 +154,9 @@ class FloatFirmware:
                 self.enc_l, self.enc_r = s.enc_l_deg, s.enc_r_deg
                 pwm = core.step(cmd.forward, cmd.turn, gyro, self.offset, self.mot_l, self.mot_r, self.vmax)
                 clip = c.drift_rate_clip_counts
-                self.offset += min(clip, max(-clip, gyro - self.offset)) * self.k_rate + core.psi * self.k_psi
+                self.rate_lpf += (gyro - self.offset - self.rate_lpf) * self.k_rate_lpf
+                self.offset += min(clip, max(-clip, self.rate_lpf)) * self.k_rate + core.psi * self.k_psi + self.drift
+                self.drift += core.psi * self.k_ramp
                 if abs(core.psi) > self.fall_psi:
                     self._fall()
                     pwm = (0, 0)
@@ -197,6 +203,7 @@ class FloatFirmware:
             self.offset = self.cal_offset = self.cal_sum / self.cal_n
             self.cal_n = 0
             self.core.reset()
+            self.rate_lpf = self.drift = 0.0
             self.mot_l = self.mot_r = 0
             self.sat_run = 0
             self._go(Mode.BALANCING)
