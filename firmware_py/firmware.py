@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.core import BalanceCore
-from firmware_py.gains import FixedGains
+from firmware_py.gains import TICKS_PER_S, FixedGains
 from firmware_py.hal import Hal
 from firmware_py.ranges import RangeTracker
 from firmware_py.records import (
@@ -110,10 +110,13 @@ class Firmware:
         return self.tracker.report()
 
     def calibration_report(self) -> dict:
-        """The gyro calibration: offset found, window restarts, converged, and the drift-tracked offset now."""
-        return reports.calibration_report(
+        """The gyro calibration: offset found, window restarts, converged, and the drift-tracked offset and drift rate now."""
+        report = reports.calibration_report(
             self._cal_offset_q20, self.offset_q20, self._cal_restarts, self._cal_windows, self._cal_converged, self.gains.calib_window_ticks
         )
+        report["tracked_drift_q50"] = self.drift_q50
+        report["tracked_drift_ucounts_per_s"] = (self.drift_q50 * TICKS_PER_S * 1_000_000 + (1 << 49)) >> 50
+        return report
 
     def link_report(self) -> dict:
         """Link-stale ticks and episodes seen (HIL)."""
