@@ -11,7 +11,7 @@ import orjson
 import pytest
 from mcap.reader import make_reader
 
-from firmware_py.config import FirmwareConfig
+from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.firmware import Firmware
 from firmware_py.records import Mode
 from logs.mcap_writer import McapFileWriter
@@ -158,7 +158,7 @@ def test_other_firmware_version_is_refused_clearly(sil_logs, tmp_path):
 
     _rewrite(sil_logs["spin_360"], dst, change_metadata=old)
     res = _cli("replay", str(dst))
-    assert res.returncode == 2 and "recorded with firmware 0.9.0, this is firmware 1.0.0" in res.stderr and "Traceback" not in res.stderr
+    assert res.returncode == 2 and f"recorded with firmware 0.9.0, this is firmware {FIRMWARE_VERSION}" in res.stderr and "Traceback" not in res.stderr
 
 
 def test_missing_metadata_is_named(tmp_path):
@@ -169,7 +169,7 @@ def test_missing_metadata_is_named(tmp_path):
     res = _cli("replay", str(path))
     assert res.returncode == 2 and "no 'nxtway.run' metadata" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     path2 = tmp_path / "noconfig.mcap"
-    Recorder(path2, {"nxtway.run": {"firmware_version": "1.0.0"}}).close()
+    Recorder(path2, {"nxtway.run": {"firmware_version": FIRMWARE_VERSION}}).close()
     res = _cli("replay", str(path2))
     assert res.returncode == 2 and "no 'nxtway.firmware_config' metadata" in res.stderr
 
@@ -218,7 +218,7 @@ def test_runner_stop_request_is_reproduced(tmp_path):
     plant.hold()
     fw = Firmware(config)
     hal = Hal(plant)
-    meta = {"nxtway.run": {"firmware_version": "1.0.0", "kind": "sil"}, "nxtway.firmware_config": config.to_dict()}
+    meta = {"nxtway.run": {"firmware_version": FIRMWARE_VERSION, "kind": "sil"}, "nxtway.firmware_config": config.to_dict()}
     with Recorder(path, meta) as rec:
         for k in range(1500):
             if k == 240:
@@ -241,7 +241,7 @@ def test_log_starting_after_tick_zero_is_refused(tmp_path):
     from logs.synthetic import random_ticks
 
     path = tmp_path / "late.mcap"
-    with Recorder(path, {"nxtway.run": {"firmware_version": "1.0.0"}, "nxtway.firmware_config": FirmwareConfig().to_dict()}) as rec:
+    with Recorder(path, {"nxtway.run": {"firmware_version": FIRMWARE_VERSION}, "nxtway.firmware_config": FirmwareConfig().to_dict()}) as rec:
         for t in random_ticks(20, 1):
             if t.timing.tick >= 5:
                 rec.record_tick(t, t.timing.tick * 4_000_000)
