@@ -9,10 +9,13 @@ acted upon, and whatever is dropped is counted in stats().
 
 from __future__ import annotations
 
+import select
+import struct
 import time
 from typing import Any
 
 import can
+import serial
 
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
@@ -23,6 +26,7 @@ HELLO_RESEND_S = 0.1
 SEND_TIMEOUT_S = 0.05
 MAX_PENDING_FAULTS = 64
 STOP_REPEATS = 3
+SERIAL_FRAME_TIMEOUT_S = 0.05  # python-can serial interface: how long to wait for the rest of a frame once it began
 STOP_DRAIN_QUIET_S = 0.1  # after STOP, read until the bus was quiet this long (longer than a lockstep re-send)
 STOP_DRAIN_MAX_S = 0.5
 CAPABILITY_REALTIME = 1
@@ -83,6 +87,17 @@ def open_bus(spec: str, bitrate: int | None = None) -> can.BusABC:
                         f"{type(exc).__name__}: {exc}") from None
 
 
+def _serial_line(bus: can.BusABC):
+    """The pyserial port under python-can's slcan or serial interface (None for other interfaces)."""
+    kind = type(bus).__name__
+    if kind == "slcanBus":
+        return bus.serialPortOrig
+    if kind == "SerialBus":
+        bus._ser.timeout = SERIAL_FRAME_TIMEOUT_S  # its recv reads a frame with the port's timeout
+        return bus._ser
+    return None
+
+
 class _CanEnd:
     """What both ends share: the bus, the counters, checked send and receive."""
 
@@ -95,6 +110,7 @@ class _CanEnd:
         self._closed = False
         self._stats: dict[str, int] = dict.fromkeys(COUNTERS, 0)
         self.last_error = ""
+        self._serial_port = _serial_line(self._bus)
 
     def stats(self) -> dict[str, int]:
         """A copy of the counters (see COUNTERS and docs/protocol.md, '## CAN')."""
@@ -130,7 +146,7 @@ class _CanEnd:
         msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
         try:
             self._bus.send(msg, timeout=SEND_TIMEOUT_S)
-        except can.CanError as exc:
+        except (can.CanError, serial.SerialException, OSError) as exc:
             raise LinkError(f"CAN send failed on {self.spec}: {exc} (bus-off, no other node acknowledging, "
                             "or the adapter disappeared?)") from None
         self._stats["frames_tx"] += 1
@@ -140,14 +156,34 @@ class _CanEnd:
         if self._closed:
             raise LinkError(f"CAN link {self.spec} is closed")
         stats = self._stats
+        port = self._serial_port
         while True:
             remaining = deadline - time.monotonic()
             try:
-                msg = self._bus.recv(timeout=remaining if remaining > 0 else 0)
-            except can.CanError as exc:
+                if port is None:
+                    msg = self._bus.recv(timeout=remaining if remaining > 0 else 0)
+                    if msg is None:
+                        return None
+                else:
+                    # serial-line interfaces: python-can's serial ignores recv's timeout and slcan's recv(0) still
+                    # blocks 1 ms on an idle line, so wait for bytes here and let python-can parse what is there
+                    if not port.in_waiting and (remaining <= 0 or not select.select([port], [], [], remaining)[0]):
+                        return None
+                    msg = self._bus.recv(timeout=0)
+                    if msg is None:
+                        continue  # part of a line or frame so far
+            except can.CanOperationError as exc:
+                if isinstance(exc.__cause__, (serial.SerialException, OSError)) or port is None:
+                    raise LinkError(f"CAN receive failed on {self.spec}: {exc} (the adapter or the line went away?)") from None
+                stats["malformed"] += 1  # python-can's serial framing lost sync (bad delimiter): it resyncs on its own
+                self.last_error = f"serial-line framing: {exc}"
+                continue
+            except (can.CanError, serial.SerialException, OSError) as exc:
                 raise LinkError(f"CAN receive failed on {self.spec}: {exc} (the adapter or the line went away?)") from None
-            if msg is None:
-                return None
+            except (ValueError, TypeError, IndexError, struct.error) as exc:
+                stats["malformed"] += 1  # garbage or a cut frame on a serial-line interface (slcan, serial)
+                self.last_error = f"unparsable frame from {self.spec}: {exc}"
+                continue
             if msg.is_error_frame:
                 self._on_error_frame(msg)
                 continue
