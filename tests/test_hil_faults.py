@@ -146,12 +146,13 @@ def test_device_vanishing_ends_the_run_with_a_clear_message_and_a_complete_log(t
     assert [f["code"] for f in faults] == [FaultCode.LINK_LOST]
 
 
-def test_sigterm_stops_the_device_and_finalizes_the_log(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_or_ctrl_c_stops_the_device_and_finalizes_the_log(tmp_path, sig):
     out = tmp_path / "hil.mcap"
     device = start_device()
     bridge = start_bridge(device.port, "--out", str(out), "--duration", "600")
     _wait_for_ticks(out, bridge)
-    bridge.send_signal(signal.SIGTERM)
+    bridge.send_signal(sig)
     rc, r, err = bridge_result(bridge)
     drc, d = device.result()
     assert rc == 130 and r["ended"] == "interrupted" and "interrupted" in err
@@ -161,3 +162,20 @@ def test_sigterm_stops_the_device_and_finalizes_the_log(tmp_path):
         meta = reader.metadata()
         assert reader.problems == []
     assert ticks == r["ticks"] > 0 and meta["nxtway.result"]["ended"] == "interrupted"
+
+
+def test_realtime_blackout_stops_the_device_motors_and_makes_the_firmware_safe(tmp_path):
+    plan = FaultPlan(blackout_after_frames=500, blackout_s=0.3, seed=1)
+    rc, r, err, d, counts, log = _run_with_faults(tmp_path, plan, "--mode", "realtime", "--duration", "3")
+    assert r["ended"] == "completed", err
+    assert counts["to_host"]["blackout_dropped"] > 0  # the host answers only fresh samples, so it fell silent too
+    dev = d["stats"]
+    assert d["mode"] == "realtime" and dev["host_silent_events"] >= 1  # 300 ms > 3 ticks without an answer
+    assert dev["deadline_misses"] >= 3
+    with LogReader(log) as reader:
+        stale = [t for t in reader.ticks() if t.sensor.status & StatusFlag.LINK_STALE]
+        faults = [m.data for m in reader.messages([FAULT_TOPIC])]
+    assert len(stale) == r["stats"]["stale_ticks"] >= 1
+    assert all(t.actuator.pwm_l == 0 and t.actuator.pwm_r == 0 for t in stale)
+    codes = {(f["source"], f["code"]) for f in faults}
+    assert ("link", FaultCode.LINK_STALE) in codes and ("link", FaultCode.LINK_RESTORED) in codes
