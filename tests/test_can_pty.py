@@ -1,0 +1,101 @@
+"""The CAN links over a real pseudo-terminal pair with python-can's serial-line interfaces (slcan, serial).
+
+The device end opens the pty master as `fd://N`, the host end the slave path,
+as a USB-CAN adapter's driver would: line noise, a vanished peer and double
+shutdowns must all end in counted drops or one clear LinkError.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import tty
+
+import pytest
+
+from firmware_py.records import ActuatorCommand, SensorSample
+from hil.can_link import open_device_link, open_host_link
+from hil.link import DeviceInfo, LinkError, StopRequested, TimingMode
+
+INFO = DeviceInfo(1, "pty-dev", 3, TimingMode.LOCKSTEP)
+INTERFACES = ["slcan", "serial"]
+
+
+def sample(seq: int) -> SensorSample:
+    return SensorSample(seq * 4000, 500 + seq % 500, 7 * seq, -5 * seq, 7900, seq % 4)
+
+
+@pytest.fixture(params=INTERFACES)
+def pty_links(request):
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    iface = request.param
+    device = open_device_link(f"{iface}:fd://{master}")
+    host = open_host_link(f"{iface}:{os.ttyname(slave)}")
+    t = threading.Thread(target=device.wait_handshake, args=(INFO, 5.0))
+    t.start()
+    assert host.handshake(TimingMode.LOCKSTEP, 5.0) == INFO
+    t.join()
+    yield iface, host, device, master
+    host.close(), device.close()
+    for fd in (master, slave):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
+def exchange(host, device, seq: int) -> None:
+    device.send_sensor(seq, sample(seq))
+    assert host.recv_sensor(2.0) == (seq, sample(seq))
+    host.send_actuator(seq, ActuatorCommand(seq % 50, -(seq % 50), 1))
+    assert device.recv_actuator(2.0) == (seq, ActuatorCommand(seq % 50, -(seq % 50), 1))
+
+
+def test_lockstep_exchange_and_stop(pty_links):
+    _, host, device, _ = pty_links
+    for seq in range(300):
+        exchange(host, device, seq)
+    host.send_stop()
+    with pytest.raises(StopRequested):
+        device.recv_actuator(2.0)
+    for link in (host, device):
+        s = link.stats()
+        assert s["crc_errors"] == s["malformed"] == s["lost"] == s["incomplete"] == 0
+
+
+# (bytes written straight onto the line, the drops they must cause)
+NOISE = {
+    # an unparsable ID, a well-formed frame for SENSOR_A with a wrong CRC, an error bell, a frame cut short
+    "slcan": ([b"t12Z8zz\r", b"t1208" + b"00" * 8 + b"\r", b"\x07\r", b"t12", b"\r"], {"malformed": 2, "crc_errors": 1}),
+    # bytes before a start byte (skipped by python-can), then a frame with a bad end delimiter
+    "serial": ([b"\x00\x01\x02", b"\xaa" + b"\x00" * 4 + b"\x08" + b"\x20\x01\x00\x00" + b"\x00" * 8 + b"\x00"],
+               {"malformed": 1, "crc_errors": 0}),
+}
+
+
+def test_line_noise_is_dropped_and_counted_and_the_link_goes_on(pty_links):
+    iface, host, device, master = pty_links
+    exchange(host, device, 0)
+    junk, drops = NOISE[iface]
+    for chunk in junk:
+        os.write(master, chunk)  # straight onto the line, past the device link
+    exchange(host, device, 1)
+    s = host.stats()
+    assert {k: s[k] for k in drops} == drops, s
+    for seq in range(2, 20):
+        exchange(host, device, seq)
+
+
+def test_peer_gone_is_one_clear_link_error_and_close_is_safe(pty_links):
+    _, host, device, master = pty_links
+    exchange(host, device, 0)
+    device.close()
+    os.close(master)  # no process holds the device end any more
+    with pytest.raises(LinkError, match="CAN (receive|send) failed on"):
+        host.recv_sensor(1.0)
+        host.send_actuator(0, ActuatorCommand(0, 0, 1))
+    host.close()  # slcan writes "C\r" on shutdown: to a line without a peer
+    host.close()
+    device.close()
