@@ -6,8 +6,8 @@ For each tracker setting, closes the loop between the firmware and plant.sim.Pla
 - push: a 0.1 s, 3 N shove while balancing: max |true psi|, settling distance;
 - kick: a 0.05 s, 0.03 N m pitch-torque kick, then the RMS pitch over 10 s;
 - drive: the built-in default scenario (drive, turn, stop; 0.02 counts/s drift) through nxtway.sil's
-  World and SilHal: max |estimated - true psi| after release, mean over its last 5 s, and the mean
-  over the last 5 s of the same scenario run for 120 s.
+  World and SilHal: max |estimated - true psi| after release, mean over its last 5 s, and the means
+  over the last 5 s and over the whole run (after release) of the same scenario run for 120 s.
 Usage: python3 bench/drift_tau.py            (the tracker variants, v1.0 first)
        python3 bench/drift_tau.py tau ...    (drift_tau_s sweep, drift_psi_tau_s = 2 tau, 0 = tracking off)
 """
@@ -89,8 +89,9 @@ class _TailMean:
         return math.degrees(self.sum / max(self.n, 1))
 
 
-def drive_error(cfg: FirmwareConfig, duration_s: float = 20.0) -> tuple[float, float]:
-    """The default scenario (drive, turn, stop) for duration_s: max |est - true psi| after release and the mean over the last 5 s [deg]."""
+def drive_error(cfg: FirmwareConfig, duration_s: float = 20.0) -> tuple[float, float, float]:
+    """The default scenario (drive, turn, stop) for duration_s: max |est - true psi| after release, its mean over the
+    last 5 s and over the whole run after release [deg]."""
     from nxtway.scenario import default_scenario
     from nxtway.sil import SilHal
     from nxtway.world import CommandSchedule, World
@@ -101,6 +102,7 @@ def drive_error(cfg: FirmwareConfig, duration_s: float = 20.0) -> tuple[float, f
     fw = Firmware(cfg)
     worst = 0.0
     tail = _TailMean(scenario.ticks - 1250)
+    whole = _TailMean(0)
     for k in range(scenario.ticks):
         truth = world.truth()
         rec = fw.tick(hal)
@@ -108,7 +110,8 @@ def drive_error(cfg: FirmwareConfig, duration_s: float = 20.0) -> tuple[float, f
             err = rec.state.psi_q24 / 2**24 - truth.psi_rad
             worst = max(worst, abs(err))
             tail.add(k, err)
-    return math.degrees(worst), tail.deg()
+            whole.add(k, err)
+    return math.degrees(worst), tail.deg(), whole.deg()
 
 
 def _impulse(start_s, dur_s, force_n=0.0, torque_nm=0.0):
@@ -139,15 +142,15 @@ def row(cfg: FirmwareConfig) -> str:
     d = _run(cfg, 75000, GyroConfig(offset_counts=598.0, drift_counts_per_s=0.05), lambda t, p: None, 16)
     p = _run(cfg, 3000, GyroConfig(), _impulse(4.0, 0.1, force_n=3.0), 14)
     k = _run(cfg, 3000, GyroConfig(), _impulse(2.0, 0.05, torque_nm=0.03), 15)
-    dmax, dtail = drive_error(cfg)
-    _, dtail120 = drive_error(cfg, 120.0)
+    dmax, dtail, _ = drive_error(cfg)
+    _, dtail120, dmean120 = drive_error(cfg, 120.0)
     fell = "-" if d["fell_s"] is None else f"{d['fell_s']:.0f}"
     return (f"drift: {d['max_psi_deg']:6.2f} {d['est_err_deg']:6.2f} {d['tail_err_deg']:+6.2f} {fell:>4} | "
-            f"push: {p['max_psi_deg']:6.2f} {p['x_m']:6.3f} | kick: {k['rms_psi_deg']:6.3f} | drive: {dmax:5.2f} {dtail:+6.2f} {dtail120:+6.2f}")
+            f"push: {p['max_psi_deg']:6.2f} {p['x_m']:6.3f} | kick: {k['rms_psi_deg']:6.3f} | drive: {dmax:5.2f} {dtail:+6.2f} {dtail120:+6.2f} {dmean120:+6.2f}")
 
 
 HEADER = (f"drift: {'maxpsi':>6} {'esterr':>6} {'tail':>6} {'fell':>4} | push: {'maxpsi':>6} {'x_m':>6} | kick: {'rmspsi':>6} | "
-          f"drive: {'maxerr':>5} {'tail':>6} {'tail120':>6}")
+          f"drive: {'maxerr':>5} {'tail':>6} {'tail120':>6} {'mean120':>6}")
 
 
 def main(taus: list[float]) -> None:
