@@ -201,3 +201,31 @@ def wait_until_logging(path, timeout_s: float = 60.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not (path.exists() and path.stat().st_size > 4096):
         time.sleep(0.05)
+
+
+def test_sigterm_on_the_bridge_stops_the_device_and_finalizes_the_log(tmp_path):
+    master, slave = _pty_pair()
+    try:
+        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"serial:fd://{master}", "--json", "--handshake-timeout", "30"],
+                               pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        os.close(master)
+        master = -1
+        log = tmp_path / "hil.mcap"
+        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"serial:{os.ttyname(slave)}", "--json", "--out", str(log),
+                               "--duration", "600"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_until_logging(log)
+        br.terminate()
+        out, err = br.communicate(timeout=60)
+        dev_out, _ = dev.communicate(timeout=60)
+    finally:
+        for fd in (master, slave):
+            if fd >= 0:
+                os.close(fd)
+    assert br.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["ended"] == "interrupted"
+    assert json.loads(dev_out.strip().splitlines()[-1])["ended"] == "stopped: the host sent STOP"
+    with LogReader(log) as r:
+        assert r.metadata()["nxtway.result"]["ended"] == "interrupted"  # the summary was written: the log is final
+        assert r.message_counts()["/firmware/output"] == result["ticks"] > 0
+    assert replay(log)["identical"]

@@ -8,6 +8,8 @@ from collections.abc import Callable
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
@@ -361,3 +363,39 @@ def test_bad_specs_give_one_clear_error(spec, message):
 def test_bad_bitrate_is_refused():
     with pytest.raises(LinkError, match="bitrate must be positive"):
         open_device_link("virtual:x", 0)
+
+
+_FUZZ_OPS = st.lists(st.tuples(st.integers(0, 40), st.integers(0, 2), st.sampled_from(["whole", "ok", "flip", "repeat", "recount"]),
+                               st.integers(0, 63)), max_size=80)
+
+
+@settings(max_examples=60, deadline=None)
+@given(ops=_FUZZ_OPS)
+def test_random_frame_streams_only_ever_deliver_whole_newer_samples(ops):
+    """Parts of samples 0..40 in any order, repeated, corrupted or with wrong counters: never a wrong sample."""
+    name = f"fuzz{next(_names)}"
+    host, device = CanHostLink(f"virtual:{name}"), CanDeviceLink(f"virtual:{name}")
+    injector = can.Bus(interface="virtual", channel=name)
+    try:
+        t = threading.Thread(target=device.wait_handshake, args=(INFO, 2.0))
+        t.start()
+        host.handshake(TimingMode.LOCKSTEP, 2.0)
+        t.join()
+        delivered = []
+        for seq, part, action, arg in ops:
+            frames = [can.Message(arbitration_id=i, data=d, is_extended_id=False) for i, d in cp.encode_sensor(seq, sample(seq))]
+            msgs = frames if action == "whole" else [frames[part]]
+            if action == "flip":
+                msgs = flip_bit(arg)(msgs[0])
+            elif action == "recount":
+                msgs = [_recounted(msgs[0], 100 + arg)]  # a valid CRC on a counter no sample here carries
+            elif action == "repeat":
+                msgs = msgs * 2
+            for msg in msgs:
+                injector.send(msg)
+            while (got := host.recv_sensor(0.0)) is not None:
+                delivered.append(got)
+        assert all(s == sample(q) for q, s in delivered)  # whole, and each part from the sample its seq names
+        assert [q for q, _ in delivered] == sorted({q for q, _ in delivered})  # strictly newer each time
+    finally:
+        host.close(), device.close(), injector.shutdown()
