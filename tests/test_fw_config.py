@@ -38,6 +38,8 @@ def test_to_dict_is_json_and_round_trips():
         ({"battery_floor_mv": 100}, ["battery_floor_mv", "out of range"]),
         ({"drift_tau_s": float("nan")}, ["drift_tau_s", "finite"]),
         ({"battery_gain": 0.0001}, ["battery_gain"]),
+        ({"drift_ramp_tau_s": 0.5}, ["drift_ramp_tau_s", "0 (off) or at least 1 s"]),
+        ({"drift_rate_filter_s": -0.1}, ["drift_rate_filter_s", "out of range"]),
     ],
 )
 def test_bad_tables_name_source_and_key(table, words):
@@ -76,6 +78,11 @@ def test_conversion_to_fixed_point_happens_once_and_rounds_to_nearest():
     assert g.deg2rad_q30 == round(0.01745329238 * 2**30)
     assert g.one_minus_ar_q30 == round(0.004 * 2**30)
     assert g.fall_saturation_ticks == 250
+    assert g.drift_rate_lpf_k_q30 == round(0.004 / 0.1 * 2**30)
+    assert g.drift_ramp_k_q36 == round(0.004**2 / (0.01745329238 * 8.0**3) * 2**36)
+    assert FixedGains.from_config(FirmwareConfig(drift_rate_filter_s=0.0)).drift_rate_lpf_k_q30 == 1 << 30  # unfiltered
+    assert FixedGains.from_config(FirmwareConfig(drift_ramp_tau_s=0.0)).drift_ramp_k_q36 == 0  # second-order tracker
+    assert FixedGains.from_config(FirmwareConfig(drift_ramp_tau_s=1.0)).drift_ramp_k_q36 < 2**31  # the shortest allowed fits int32
     assert all(type(v) is int for v in (getattr(g, f) for f in g.__slots__))
 
 

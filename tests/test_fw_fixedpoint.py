@@ -117,6 +117,22 @@ def test_saturation_of_the_wheel_angle_and_the_total_in_the_state():
     assert b.tracker.total == sum(r["saturations"] for r in rep.values())
 
 
+def test_learned_drift_rate_saturates_at_its_declared_limit():
+    """A gyro reading 15 counts above its calibrated offset (a robot turning steadily over) with the fastest ramp
+    (drift_ramp_tau_s = 1 s): the learned drift rate hits +2^42 (0.98 counts/s), clamped and counted, before the fall."""
+    cfg = FirmwareConfig(drift_ramp_tau_s=1.0)
+    fw = Firmware(cfg)
+    n_cal = cfg.calib_window_ticks
+    samples = [SensorSample(4000 * i, 600 if i < n_cal else 615, 0, 0, 8000, 0) for i in range(n_cal + 750)]
+    hal = ReplayHal(samples, [DriveCommand(0, 0)] * len(samples))
+    modes = [fw.tick(hal).actuator.mode for _ in samples]
+    rep = fw.range_report()["gyro_drift_q50"]
+    assert rep["saturations"] > 0 and rep["max"] == 1 << 42 and (rep["q"], rep["unit"]) == (50, "count/tick")
+    assert fw.drift_q50 <= 1 << 42
+    assert 2 in modes  # the pitch estimate did run away, and the fall cut the motors
+    assert fw.tracker.total == sum(r["saturations"] for r in fw.range_report().values())
+
+
 def test_range_report_tracks_min_and_max_seen():
     """The range report's min/max are the extremes actually taken by a variable during a run."""
     run, fw, _ = closed_loop(2500, seed=32, commands=schedule((1.5, 50, 0)))
