@@ -9,6 +9,7 @@ acted upon, and whatever is dropped is counted in stats().
 
 from __future__ import annotations
 
+import logging
 import select
 import struct
 import time
@@ -73,18 +74,49 @@ def open_bus(spec: str, bitrate: int | None = None) -> can.BusABC:
         kwargs["sleep_after_open"] = 0
     if channel.startswith("fd://"):
         import hil.can_ptyport  # noqa: F401 - registers the fd:// serial URL handler
-    try:
-        return can.Bus(interface=interface, channel=channel, **kwargs)
-    except can.CanInterfaceNotImplementedError as exc:
-        supported = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
-        raise LinkError(f"CAN interface {interface!r} is not usable here (driver or library missing: {exc}); "
-                        f"python-can supports: {supported}") from None
-    except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
-        hint = " (no SocketCAN in this kernel, or the interface is not up?)" if interface == "socketcan" else ""
-        raise LinkError(f"cannot open CAN bus {spec!r}: {exc}{hint}") from None
-    except Exception as exc:  # some python-can backends fail this way when their vendor library is missing
-        raise LinkError(f"cannot open CAN bus {spec!r} (driver or vendor library missing?): "
-                        f"{type(exc).__name__}: {exc}") from None
+    with _CanLogCapture() as said:
+        try:
+            return can.Bus(interface=interface, channel=channel, **kwargs)
+        except can.CanInterfaceNotImplementedError as exc:
+            supported = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
+            raise LinkError(f"CAN interface {interface!r} is not usable here (driver or library missing: {exc}"
+                            f"{said.text()}); python-can supports: {supported}") from None
+        except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
+            hint = " (no SocketCAN in this kernel, or the interface is not up?)" if interface == "socketcan" else ""
+            raise LinkError(f"cannot open CAN bus {spec!r}: {exc}{hint}{said.text()}") from None
+        except Exception as exc:  # some python-can backends fail this way when their vendor library is missing
+            raise LinkError(f"cannot open CAN bus {spec!r} (driver or vendor library missing?): "
+                            f"{type(exc).__name__}: {exc}{said.text()}") from None
+
+
+class _CanLogCapture(logging.Handler):
+    """Holds python-can's log warnings while a bus opens, so a failure is reported in one line, with them."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+        self._logger = logging.getLogger("can")
+
+    def emit(self, record: logging.LogRecord) -> None:
+        """Keep the message."""
+        self.messages.append(record.getMessage().strip())
+
+    def text(self) -> str:
+        """'; python-can: ...' or ''."""
+        return f"; python-can: {' '.join(self.messages)}" if self.messages else ""
+
+    def __enter__(self) -> "_CanLogCapture":
+        self._saved = (self._logger.propagate, self._logger.level)
+        self._logger.addHandler(self)
+        self._logger.propagate = False
+        if self._logger.level == logging.NOTSET or self._logger.level > logging.WARNING:
+            self._logger.setLevel(logging.WARNING)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._logger.removeHandler(self)
+        self._logger.propagate, level = self._saved
+        self._logger.setLevel(level)
 
 
 def _serial_line(bus: can.BusABC):

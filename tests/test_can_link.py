@@ -354,6 +354,8 @@ def test_socketcan_bus_off_error_frame_is_a_link_error():
     ("slcan:/dev/no-such-tty", "cannot open CAN bus 'slcan:/dev/no-such-tty'"),
     ("serial:/dev/no-such-tty", "cannot open CAN bus 'serial:/dev/no-such-tty'"),
     ("slcan:fd://987", "not an open file descriptor"),
+    ("vector:0", "'vector' is not usable here .*Windows.*python-can supports: .*socketcan"),  # a driver python-can lacks here
+    ("pcan:PCAN_USBBUS1", "cannot open CAN bus 'pcan:PCAN_USBBUS1'"),  # no PCAN-Basic library or no adapter
 ])
 def test_bad_specs_give_one_clear_error(spec, message):
     with pytest.raises(LinkError, match=message):
