@@ -1,12 +1,14 @@
 """HIL over CAN: lockstep ticks per second and link round-trip latency, on the virtual bus and over a pty.
 
-Run: python3 bench/hil_can.py [--round-trips N] [--json]
+Run: python3 bench/hil_can.py [--round-trips N] [--realtime-s S] [--json]
 
 - lockstep: the default scenario (5000 ticks) through `run_bridge` + `run_device`:
   virtual bus (both in one process, two threads) and a real pty pair with the
   device in another process (`nxtway device --can IFACE:fd://N`, `nxtway hil
   --can IFACE:/dev/pts/M`) for python-can's slcan and serial interfaces;
   the SIL runner's speed on the same scenario for comparison.
+- real time: S seconds over the pty pair per interface: the bridge's period
+  jitter and deadline misses, the device's round trip and late answers.
 - round trip: ACTUATOR host -> device, the next sample (3 frames) device -> host,
   links only (no firmware, no plant), p50/p99/max over N exchanges.
 """
@@ -119,22 +121,37 @@ def lockstep_virtual(out_dir: Path) -> dict[str, float]:
             "passed": r.passed, **{k: v for k, v in r.stats.items() if k.startswith("round_trip")}}
 
 
-def lockstep_pty(interface: str, out_dir: Path) -> dict[str, float]:
+def _pty_run(interface: str, out_dir: Path, *hil_args: str) -> tuple[dict, dict]:
+    """`nxtway device` on the pty master and `nxtway hil` on the slave; both --json results."""
     master, slave = _pty_pair()
     dev = subprocess.Popen([*NXTWAY, "device", "--can", f"{interface}:fd://{master}", "--json", "--handshake-timeout", "30"],
                            pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     os.close(master)
     try:
         br = subprocess.run([*NXTWAY, "hil", "--can", f"{interface}:{os.ttyname(slave)}", "--json",
-                             "--out", str(out_dir / f"{interface}.mcap")], capture_output=True, text=True, timeout=600)
-        dev.communicate(timeout=60)
+                             "--out", str(out_dir / f"{interface}.mcap"), *hil_args], capture_output=True, text=True, timeout=900)
+        dev_out, _ = dev.communicate(timeout=60)
     finally:
         os.close(slave)
     if br.returncode not in (0, 1):
         raise RuntimeError(br.stderr)
-    r = json.loads(br.stdout.strip().splitlines()[-1])
+    return json.loads(br.stdout.strip().splitlines()[-1]), json.loads(dev_out.strip().splitlines()[-1])
+
+
+def lockstep_pty(interface: str, out_dir: Path) -> dict[str, float]:
+    r, _ = _pty_run(interface, out_dir)
     return {"ticks": r["ticks"], "wall_s": r["wall_time_s"], "ticks_per_s": round(r["ticks"] / r["wall_time_s"]),
             "passed": r["passed"], **{k: v for k, v in r["stats"].items() if k.startswith("round_trip")}}
+
+
+def realtime_pty(interface: str, out_dir: Path, seconds: float) -> dict[str, float]:
+    """A real-time run: the bridge's period jitter and deadline misses, the device's round trip and late answers."""
+    r, d = _pty_run(interface, out_dir, "--mode", "realtime", "--duration", str(seconds))
+    s, ds = r["stats"], d["stats"]
+    keys = ("stale_ticks", "deadline_misses", "period_jitter_p50_us", "period_jitter_p99_us", "period_jitter_max_us")
+    return {"ticks": r["ticks"], "passed": r["passed"], **{k: s[k] for k in keys},
+            "device_late": ds["late"], "device_deadline_misses": ds["deadline_misses"],
+            **{f"device_{k}": v for k, v in ds.items() if k.startswith("round_trip") and not k.endswith("count")}}
 
 
 def sil_speed(out_dir: Path) -> dict[str, float]:
@@ -148,6 +165,7 @@ def sil_speed(out_dir: Path) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--round-trips", type=int, default=3000, metavar="N")
+    parser.add_argument("--realtime-s", type=float, default=20.0, metavar="S", help="length of each real-time run (0: none)")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--echo", metavar="SPEC", help=argparse.SUPPRESS)  # the child process of the pty round trip
     args = parser.parse_args(argv)
@@ -165,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
         results["lockstep_virtual"] = lockstep_virtual(out)
         for iface in ("serial", "slcan"):
             results[f"lockstep_pty_{iface}"] = lockstep_pty(iface, out)
+        if args.realtime_s > 0:
+            for iface in ("serial", "slcan"):
+                results[f"realtime_pty_{iface}"] = realtime_pty(iface, out, args.realtime_s)
     results["round_trip_virtual"] = round_trip_virtual(args.round_trips)
     for iface in ("serial", "slcan"):
         results[f"round_trip_pty_{iface}"] = round_trip_pty(iface, args.round_trips)
