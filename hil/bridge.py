@@ -230,8 +230,9 @@ def run_bridge(
 ) -> BridgeResult:
     """Handshake, then run the scenario's ticks through the link, logging every tick; always finalizes the log.
 
-    KeyboardInterrupt (Ctrl-C, SIGTERM via the CLI) sends STOP, finalizes the
-    log and is re-raised after the result is stored in `run_bridge.last_result`.
+    KeyboardInterrupt (Ctrl-C, SIGTERM via the CLI) during the run sends STOP,
+    finalizes the log and returns with ended == "interrupted"; a lost link
+    returns with ended == "link lost: ...".
     """
     if on_link_loss not in ON_LINK_LOSS:
         raise ValueError(f"on_link_loss must be one of {ON_LINK_LOSS}")
@@ -247,15 +248,14 @@ def run_bridge(
     metadata["nxtway.hil"] = {"link": link_name, "timing_mode": mode.name.lower(), "on_link_loss": on_link_loss,
                               "link_lost_s": link_lost_s, "lockstep_stale_s": hal.lockstep_stale_s, "device": _device_dict(info)}
     ended = "completed"
-    interrupted: BaseException | None = None
     t0 = time.perf_counter()
     chunk = {"chunk_size": REALTIME_LOG_CHUNK_BYTES} if mode == TimingMode.REALTIME else {}
     with Recorder(log_path, metadata, **chunk) as recorder:
         try:
             hal.start(link_lost_s)
             ended = _tick_loop(firmware, hal, link, recorder, metrics, params, total, on_link_loss, progress)
-        except KeyboardInterrupt as exc:
-            ended, interrupted = "interrupted", exc
+        except KeyboardInterrupt:
+            ended = "interrupted"
         except LinkError as exc:
             ended = f"link lost: {exc}"
             recorder.record_fault(hal.tick, hal.time_ns(), "link", FaultCode.LINK_LOST, str(exc))
@@ -269,17 +269,11 @@ def run_bridge(
         passed = ended == "completed" and all(c["passed"] for c in criteria)
         recorder.add_metadata("nxtway.range_report", firmware.range_report())
         recorder.add_metadata("nxtway.link_stats", stats)
+        recorder.add_metadata("nxtway.firmware_link", firmware.link_report())
         recorder.add_metadata("nxtway.result", {"passed": passed, "ended": ended, "summary": summary, "criteria": criteria,
                                                 "calibration": calibration})
-    result = BridgeResult(scenario.name, mode.name.lower(), _device_dict(info), hal.tick, round(wall_s, 3), str(log_path),
-                          passed, ended, stats, summary, criteria)
-    run_bridge.last_result = result
-    if interrupted is not None:
-        raise interrupted
-    return result
-
-
-run_bridge.last_result = None
+    return BridgeResult(scenario.name, mode.name.lower(), _device_dict(info), hal.tick, round(wall_s, 3), str(log_path),
+                        passed, ended, stats, summary, criteria)
 
 
 def _tick_loop(firmware, hal: LinkHal, link: HostLink, recorder: Recorder, metrics: RunMetrics, params: RobotParams,

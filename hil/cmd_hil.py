@@ -16,6 +16,7 @@ from hil.report import format_link_stats
 from nxtway.scenario import default_scenario, load_scenario
 
 EXIT_LINK_LOST = 3
+EXIT_INTERRUPTED = 130
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -94,17 +95,15 @@ def run(args: argparse.Namespace) -> int:
         set_realtime_priority(args.rt_priority)
     link, link_name = open_link(args)
     try:
-        try:
-            result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
-                                on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
-                                handshake_timeout_s=args.handshake_timeout, lockstep_stale_s=args.stale_timeout)
-        except KeyboardInterrupt:
-            if run_bridge.last_result is not None:
-                _print(run_bridge.last_result, args.json)
-            raise
+        result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
+                            on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
+                            handshake_timeout_s=args.handshake_timeout, lockstep_stale_s=args.stale_timeout)
     finally:
         link.close()
     _print(result, args.json)
+    if result.ended == "interrupted":
+        print(f"nxtway hil: interrupted; STOP sent, the log {result.log} is complete up to there", file=sys.stderr)
+        return EXIT_INTERRUPTED
     if result.ended.startswith("link lost"):
         print(f"nxtway hil: {result.ended}; the log {result.log} is complete up to there", file=sys.stderr)
         return EXIT_LINK_LOST

@@ -25,6 +25,7 @@ from hil.link import (
     DeviceInfo,
     DeviceLink,
     Fault,
+    LinkError,
     StopRequested,
     TimingMode,
 )
@@ -91,6 +92,8 @@ def run_device(link: DeviceLink, scenario: Scenario, *, handshake_timeout_s: flo
             ended = _realtime(link, session)
     except StopRequested as exc:
         ended = f"stopped: {exc}"
+    except LinkError as exc:
+        ended = f"link lost: {exc}"
     except KeyboardInterrupt:
         ended = "interrupted"
     stats = {**link.stats(), "ticks": session.world.tick, "resends": session.resends, "deadline_misses": session.deadline_misses,
