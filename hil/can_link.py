@@ -24,6 +24,7 @@ from hil.can_e2e import CounterCheck, classify_counter
 from hil.link import PROTOCOL_VERSION, DeviceInfo, Fault, LinkError, StopRequested, TimingMode
 
 HELLO_RESEND_S = 0.1
+MAX_WAIT_S = 1.0  # the longest single wait on the bus, so that an infinite deadline works everywhere
 SEND_TIMEOUT_S = 0.05
 MAX_PENDING_FAULTS = 64
 STOP_REPEATS = 3
@@ -191,16 +192,24 @@ class _CanEnd:
         port = self._serial_port
         while True:
             remaining = deadline - time.monotonic()
+            wait = min(remaining, MAX_WAIT_S) if remaining > 0 else 0  # bounded: the deadline may be infinite
             try:
                 if port is None:
-                    msg = self._bus.recv(timeout=remaining if remaining > 0 else 0)
+                    msg = self._bus.recv(timeout=wait)
                     if msg is None:
+                        if remaining > MAX_WAIT_S:
+                            continue
                         return None
                 else:
                     # serial-line interfaces: python-can's serial ignores recv's timeout and slcan's recv(0) still
                     # blocks 1 ms on an idle line, so wait for bytes here and let python-can parse what is there
-                    if not port.in_waiting and (remaining <= 0 or not select.select([port], [], [], remaining)[0]):
-                        return None
+                    if not port.in_waiting:
+                        if remaining <= 0:
+                            return None
+                        if not select.select([port], [], [], wait)[0]:
+                            if remaining > MAX_WAIT_S:
+                                continue
+                            return None
                     msg = self._bus.recv(timeout=0)
                     if msg is None:
                         continue  # part of a line or frame so far
@@ -278,16 +287,16 @@ class CanHostLink(_CanEnd):
         ident: cp.TextAssembler | None = None
         while True:
             now = time.monotonic()
+            if now >= deadline:
+                faults = "; ".join(f"fault {f.code}: {f.detail}" for f in self._faults)
+                raise LinkError(f"no answer to HELLO from the CAN device on {self.spec} within {timeout_s:g} s"
+                                + (f" (it reported {faults})" if faults else ""))
             if now >= next_hello:
                 self._send(cp.HELLO.can_id, cp.encode(cp.HELLO, hello_counter, (PROTOCOL_VERSION, int(mode), nonce)))
                 hello_counter = (hello_counter + 1) & 0xFF
                 next_hello = now + HELLO_RESEND_S
             got = self._recv(min(deadline, next_hello))
             if got is None:
-                if time.monotonic() >= deadline:
-                    faults = "; ".join(f"fault {f.code}: {f.detail}" for f in self._faults)
-                    raise LinkError(f"no answer to HELLO from the CAN device on {self.spec} within {timeout_s:g} s"
-                                    + (f" (it reported {faults})" if faults else ""))
                 continue
             msg, counter, values = got
             if msg is cp.ANSWER:

@@ -401,3 +401,19 @@ def test_random_frame_streams_only_ever_deliver_whole_newer_samples(ops):
         assert [q for q, _ in delivered] == sorted({q for q, _ in delivered})  # strictly newer each time
     finally:
         host.close(), device.close(), injector.shutdown()
+
+
+def test_device_waits_for_a_hello_without_a_time_limit():
+    """`nxtway device` waits forever by default: an infinite timeout must not overflow any wait below it."""
+    host, device = CanHostLink("virtual:forever"), CanDeviceLink("virtual:forever")
+    result = {}
+    t = threading.Thread(target=lambda: result.setdefault("mode", device.wait_handshake(INFO, float("inf"))))
+    t.start()
+    try:
+        t.join(1.5)  # longer than the links' longest single wait (MAX_WAIT_S)
+        assert t.is_alive()
+        assert host.handshake(TimingMode.LOCKSTEP, 2.0) == INFO
+        t.join(5)
+        assert result["mode"] is TimingMode.LOCKSTEP
+    finally:
+        host.close(), device.close()

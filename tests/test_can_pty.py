@@ -99,3 +99,24 @@ def test_peer_gone_is_one_clear_link_error_and_close_is_safe(pty_links):
     host.close()  # slcan writes "C\r" on shutdown: to a line without a peer
     host.close()
     device.close()
+
+
+@pytest.mark.parametrize("iface", INTERFACES)
+def test_device_waits_without_a_time_limit_on_a_serial_line(iface):
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    device = open_device_link(f"{iface}:fd://{master}")
+    host = open_host_link(f"{iface}:{os.ttyname(slave)}")
+    result = {}
+    t = threading.Thread(target=lambda: result.setdefault("mode", device.wait_handshake(INFO, float("inf"))))
+    t.start()
+    try:
+        t.join(1.5)
+        assert t.is_alive()
+        assert host.handshake(TimingMode.LOCKSTEP, 5.0) == INFO
+        t.join(5)
+        assert result["mode"] is TimingMode.LOCKSTEP
+    finally:
+        host.close(), device.close()
+        os.close(master), os.close(slave)
