@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
-from hil.can_e2e import CounterCheck, classify_counter, crc8_sae_j1850, frame_crc
+from hil.can_e2e import CounterCheck, classify_counter, crc8_sae_j1850, crc_ok, frame_crc
 
 SAMPLE = SensorSample(device_time_us=28000, gyro_adc=612, enc_l_deg=-15, enc_r_deg=12, battery_mv=8123, status=4)
 
@@ -190,15 +190,35 @@ def test_one_or_two_flipped_bits_are_always_detected(frame, flips):
         cp.decode(msg.can_id, bad.to_bytes(8, "little"))
 
 
+def _burst(data: bytes, start: int, length: int, inner: int) -> bytes:
+    """`data` with a burst of `length` bits (first and last flipped) from bit `start` (0 = MSB of byte 0)."""
+    pattern = 1 if length == 1 else (1 << (length - 1)) | ((inner << 1) & ((1 << (length - 1)) - 1)) | 1
+    return (int.from_bytes(data, "big") ^ (pattern << (64 - start - length))).to_bytes(8, "big")
+
+
 @FUZZ
 @given(frame=valid_frames(), length=st.integers(1, 8), start=st.integers(0, 63), inner=st.integers(0, 255))
-def test_bursts_up_to_8_bits_are_always_detected(frame, length, start, inner):
+def test_bursts_up_to_8_bits_within_the_crc_or_the_data_are_always_detected(frame, length, start, inner):
     msg, data = frame
-    start = min(start, 64 - length)  # bit 0 = most significant bit of byte 0, the order the CRC reads
-    pattern = (inner & ((1 << length) - 1)) | 1 | (1 << (length - 1))
-    bad = (int.from_bytes(data, "big") ^ (pattern << (64 - start - length))).to_bytes(8, "big")
+    start = min(start, 64 - length)
+    assume(not start < 8 < start + length)  # the CRC precedes the data it covers: a burst across byte 0/1 is two
     with pytest.raises(cp.FrameError):
-        cp.decode(msg.can_id, bad)
+        cp.decode(msg.can_id, _burst(data, start, length, inner))
+
+
+def test_all_bursts_up_to_8_bits_exhaustively():
+    """Of the 7423 bursts of 1..8 bits in a frame, exactly the 5 documented ones (across bytes 0/1) pass the CRC."""
+    data = cp.encode_sensor(7, SAMPLE)[0][1]
+    passed, total = [], 0
+    for length in range(1, 9):
+        for start in range(0, 65 - length):
+            for inner in range(1 << max(length - 2, 0)):
+                total += 1
+                bad = _burst(data, start, length, inner)
+                if crc_ok(cp.SENSOR_A.data_id, bad):
+                    passed.append((start, length))
+    assert total == 7423 and len(passed) == 5
+    assert all(start < 8 < start + length for start, length in passed)
 
 
 @FUZZ
