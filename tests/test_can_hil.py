@@ -17,11 +17,14 @@ import threading
 import time
 import tty
 
+import can
+import cantools
 import pytest
 
-from firmware_py.records import StatusFlag
+from firmware_py.records import ActuatorCommand, SensorSample, StatusFlag
 from hil import bridge
 from hil.bridge import run_bridge
+from hil.can_dbc import DBC_PATH
 from hil.can_link import CanDeviceLink, CanHostLink
 from hil.can_relay import Blackout, CanRelay, RandomFaults, forward
 from hil.device import run_device
@@ -30,6 +33,7 @@ from nxtway.scenario import default_scenario
 from nxtway.sil import run_scenario
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
+DB = cantools.database.load_file(str(DBC_PATH))
 _names = itertools.count()
 
 
@@ -50,11 +54,13 @@ def sil_outputs(tmp_path_factory):
     return actuator_stream(log)
 
 
-def run_virtual(tmp_path, scenario, to_host=None, to_device=None):
-    """Bridge and device emulator in one process, on virtual buses joined by a CanRelay (or one bus)."""
+def run_virtual(tmp_path, scenario, to_host=None, to_device=None, sniffer: list | None = None):
+    """Bridge and device emulator in one process, on virtual buses joined by a CanRelay (or one bus, with a sniffer)."""
     name = f"hil{next(_names)}"
     relay = None
     if to_host is None and to_device is None:
+        if sniffer is not None:
+            sniffer.append(can.Bus(interface="virtual", channel=name))
         host, device = CanHostLink(f"virtual:{name}"), CanDeviceLink(f"virtual:{name}")
     else:
         relay = CanRelay.virtual(name, to_host or forward, to_device or forward)
@@ -73,7 +79,8 @@ def run_virtual(tmp_path, scenario, to_host=None, to_device=None):
 
 
 def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(tmp_path, sil_outputs):
-    result, device = run_virtual(tmp_path, default_scenario())
+    sniffer: list = []
+    result, device = run_virtual(tmp_path, default_scenario(), sniffer=sniffer)
     assert result.passed and result.ended == "completed", result.criteria
     assert device.ended == "stopped: the host sent STOP"
     s = result.stats
@@ -85,6 +92,19 @@ def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(
     with LogReader(result.log) as r:
         assert r.metadata()["nxtway.hil"]["link"].startswith("can virtual:")
         assert r.message_counts()["/link/stats"] > 0
+        ticks = list(r.ticks())
+    # the bus traffic, decoded by cantools from the shipped DBC, is what the bridge logged it read and wrote
+    bus = sniffer[0]
+    frames = []
+    while (m := bus.recv(0)) is not None:
+        frames.append(DB.decode_message(m.arbitration_id, m.data, decode_choices=False) | {"id": m.arbitration_id})
+    bus.shutdown()
+    parts = [f for f in frames if 0x120 <= f["id"] <= 0x122]
+    samples = [SensorSample.from_dict(a | b | c) for a, b, c in zip(parts[0::3], parts[1::3], parts[2::3])]
+    answers = [f for f in frames if f["id"] == 0x110]
+    assert samples[:len(ticks)] == [t.sensor for t in ticks]
+    assert [ActuatorCommand.from_dict(f) for f in answers] == [t.actuator for t in ticks]
+    assert [f["seq"] for f in answers] == list(range(len(ticks)))
 
 
 def test_lossy_bus_costs_resends_not_results(tmp_path, sil_outputs, monkeypatch):
@@ -228,4 +248,29 @@ def test_sigterm_on_the_bridge_stops_the_device_and_finalizes_the_log(tmp_path):
     with LogReader(log) as r:
         assert r.metadata()["nxtway.result"]["ended"] == "interrupted"  # the summary was written: the log is final
         assert r.message_counts()["/firmware/output"] == result["ticks"] > 0
+    assert replay(log)["identical"]
+
+
+def test_realtime_mode_over_a_pty_runs_to_the_end(tmp_path):
+    """Real time over CAN (serial-line interface): the run completes and its log replays; timing figures are bench work."""
+    master, slave = _pty_pair()
+    try:
+        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"serial:fd://{master}", "--json", "--handshake-timeout", "30"],
+                               pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        os.close(master)
+        master = -1
+        log = tmp_path / "rt.mcap"
+        br = subprocess.run([*NXTWAY, "hil", "--can", f"serial:{os.ttyname(slave)}", "--json", "--mode", "realtime",
+                             "--duration", "3", "--out", str(log)], capture_output=True, text=True, timeout=120)
+        dev_out, _ = dev.communicate(timeout=60)
+    finally:
+        for fd in (master, slave):
+            if fd >= 0:
+                os.close(fd)
+    assert br.returncode in (0, 1), br.stderr  # 1 = a criterion failed on a loaded machine; the run itself completed
+    result = json.loads(br.stdout.strip().splitlines()[-1])
+    assert result["mode"] == "realtime" and result["ended"] == "completed" and result["ticks"] == 750
+    assert result["stats"]["crc_errors"] == 0 and "period_jitter_p99_us" in result["stats"]
+    device = json.loads(dev_out.strip().splitlines()[-1])
+    assert device["mode"] == "realtime" and device["ended"] == "stopped: the host sent STOP"
     assert replay(log)["identical"]
