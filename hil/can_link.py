@@ -546,10 +546,12 @@ class CanDeviceLink(_CanEnd):
             if self._last_sent_seq < 0:
                 stats["out_of_order"] += 1
                 continue
-            seq = self._last_sent_seq - ((self._last_sent_seq - seq16) % cp.SEQ_WIRE_MODULO)
-            if seq != self._last_sent_seq:
-                stats["late"] += 1
+            half = cp.SEQ_WIRE_MODULO // 2
+            ahead = (seq16 - self._last_sent_seq + half) % cp.SEQ_WIRE_MODULO - half  # signed 16-bit difference
+            if ahead:
+                stats["late" if ahead < 0 else "out_of_order"] += 1  # an older sample's answer, or a never-sent one's
                 continue
+            seq = self._last_sent_seq
             if seq == self._answered_seq:
                 stats["duplicate"] += 1
                 continue

@@ -242,6 +242,18 @@ def test_answer_to_an_older_sample_is_late(pair):
     assert device.stats()["late"] == 1
 
 
+def test_answer_to_a_sample_never_sent_is_out_of_order(pair):
+    host, device, _ = pair
+    tick(host, device, 0)
+    device.send_sensor(1, sample(1))
+    host.recv_sensor(WAIT_S)
+    host.send_actuator(2, command(2))  # answers a sample the device has not sent yet
+    assert device.recv_actuator(WAIT_S) is None
+    assert counters(device, "out_of_order", "late") == {"out_of_order": 1, "late": 0}
+    host.send_actuator(1, command(1))
+    assert device.recv_actuator(WAIT_S) == (1, command(1))
+
+
 def test_actuator_with_stale_counter_is_dropped(pair):
     host, device, relay = pair
     captured: list[can.Message] = []
