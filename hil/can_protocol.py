@@ -166,12 +166,11 @@ def _build_layout(msg: MessageDef) -> _Layout:
 
 
 _LAYOUTS: dict[int, _Layout] = {m.can_id: _build_layout(m) for m in MESSAGES}
-_SENSOR_NAMES = set(SensorSample._NAMES)
-assert {s.name for p in SENSOR_PARTS for s in p.signals} - {"seq_hi"} == _SENSOR_NAMES, "every sensor field once"
 _PART_NAMES = tuple(n for p in SENSOR_PARTS for n in p.names)
+if sorted(_PART_NAMES) != sorted((*SensorSample._NAMES, "seq_hi")) or sorted(ACTUATOR.names) != sorted((*ActuatorCommand._NAMES, "seq")):
+    raise TypeError("the CAN layouts must carry every SensorSample / ActuatorCommand field exactly once")
 _SAMPLE_INDEX = tuple(_PART_NAMES.index(n) for n in SensorSample._NAMES)
 _SEQ_HI_INDEX = _PART_NAMES.index("seq_hi")
-assert set(ACTUATOR.names) - {"seq"} == set(ActuatorCommand._NAMES), "every actuator field once"
 
 
 def encode(msg: MessageDef, counter: int, values: tuple[int, ...]) -> bytes:
