@@ -76,7 +76,10 @@ class _SerialEnd:
     def _write_raw(self, wire: bytes) -> None:
         try:
             if self._fd is not None:
-                written = os.write(self._fd, wire)
+                try:
+                    written = os.write(self._fd, wire)
+                except BlockingIOError:  # pyserial's fds are non-blocking: let it wait (up to its write timeout)
+                    written = 0
                 if written != len(wire):
                     self._port.write(wire[written:])
             else:
