@@ -7,7 +7,9 @@ For each tracker setting, closes the loop between the firmware and plant.sim.Pla
 - kick: a 0.05 s, 0.03 N m pitch-torque kick, then the RMS pitch over 10 s;
 - drive: the built-in default scenario (drive, turn, stop; 0.02 counts/s drift) through nxtway.sil's
   World and SilHal: max |estimated - true psi| after release, mean over its last 5 s, and the means
-  over the last 5 s and over the whole run (after release) of the same scenario run for 120 s.
+  over the last 5 s and over the whole run (after release) of the same scenario run for 120 s;
+  x16: the mean and the largest max |estimated - true psi| over the default, drive_1m, heavy_payload
+  and low_battery scenarios with seeds 1 to 4.
 Usage: python3 bench/drift_tau.py            (the tracker variants, v1.0 first)
        python3 bench/drift_tau.py tau ...    (drift_tau_s sweep, drift_psi_tau_s = 2 tau, 0 = tracking off)
 """
@@ -89,14 +91,14 @@ class _TailMean:
         return math.degrees(self.sum / max(self.n, 1))
 
 
-def drive_error(cfg: FirmwareConfig, duration_s: float = 20.0) -> tuple[float, float, float]:
-    """The default scenario (drive, turn, stop) for duration_s: max |est - true psi| after release, its mean over the
-    last 5 s and over the whole run after release [deg]."""
+def drive_error(cfg: FirmwareConfig, duration_s: float | None = 20.0, scenario=None, seed: int | None = None) -> tuple[float, float, float]:
+    """A scenario (default: the built-in one: drive, turn, stop) for duration_s: max |est - true psi| after release,
+    its mean over the last 5 s and over the whole run after release [deg]."""
     from nxtway.scenario import default_scenario
     from nxtway.sil import SilHal
     from nxtway.world import CommandSchedule, World
 
-    scenario = default_scenario().with_run_overrides(duration_s=duration_s)
+    scenario = (scenario or default_scenario()).with_run_overrides(duration_s, seed)
     world = World(scenario)
     hal = SilHal(world, CommandSchedule(scenario))
     fw = Firmware(cfg)
@@ -127,14 +129,18 @@ def _impulse(start_s, dur_s, force_n=0.0, torque_nm=0.0):
 
 
 VARIANTS = {
-    "v1.0 (no filter, no ramp)": dict(drift_rate_filter_s=0.0, drift_ramp_tau_s=0.0),
-    "filter 0.1 s, no ramp": dict(drift_ramp_tau_s=0.0),
-    "filter 0.04 s, ramp 8 s": dict(drift_rate_filter_s=0.04),
-    "filter 0.1 s, ramp 8 s (default)": dict(),
-    "filter 0.3 s, ramp 8 s": dict(drift_rate_filter_s=0.3),
-    "filter 0.1 s, ramp 6 s": dict(drift_ramp_tau_s=6.0),
-    "filter 0.1 s, ramp 12 s": dict(drift_ramp_tau_s=12.0),
+    "v1.0 (no filter, no ramp, no hold)": dict(drift_rate_filter_s=0.0, drift_ramp_tau_s=0.0, drift_hold_rdot_rad_s=0.0),
+    "filter 0.1, no ramp, no hold": dict(drift_ramp_tau_s=0.0, drift_hold_rdot_rad_s=0.0),
+    "filter 0.1, ramp 8, no hold": dict(drift_hold_rdot_rad_s=0.0),
+    "filter 0.1, ramp 8, hold 0.5 (default)": dict(),
+    "filter 0.1, ramp 8, hold 0.3": dict(drift_hold_rdot_rad_s=0.3),
+    "filter 0.1, ramp 8, hold 1.0": dict(drift_hold_rdot_rad_s=1.0),
+    "filter 0.04, ramp 8, hold 0.5": dict(drift_rate_filter_s=0.04),
+    "filter 0.3, ramp 8, hold 0.5": dict(drift_rate_filter_s=0.3),
+    "filter 0.1, ramp 6, hold 0.5": dict(drift_ramp_tau_s=6.0),
+    "filter 0.1, ramp 12, hold 0.5": dict(drift_ramp_tau_s=12.0),
 }
+DRIVES = ("drive_1m", "heavy_payload", "low_battery")
 
 
 def row(cfg: FirmwareConfig) -> str:
@@ -144,13 +150,24 @@ def row(cfg: FirmwareConfig) -> str:
     k = _run(cfg, 3000, GyroConfig(), _impulse(2.0, 0.05, torque_nm=0.03), 15)
     dmax, dtail, _ = drive_error(cfg)
     _, dtail120, dmean120 = drive_error(cfg, 120.0)
+    many = [drive_error(cfg, None, sc, seed)[0] for sc in _drive_scenarios() for seed in (1, 2, 3, 4)]
     fell = "-" if d["fell_s"] is None else f"{d['fell_s']:.0f}"
     return (f"drift: {d['max_psi_deg']:6.2f} {d['est_err_deg']:6.2f} {d['tail_err_deg']:+6.2f} {fell:>4} | "
-            f"push: {p['max_psi_deg']:6.2f} {p['x_m']:6.3f} | kick: {k['rms_psi_deg']:6.3f} | drive: {dmax:5.2f} {dtail:+6.2f} {dtail120:+6.2f} {dmean120:+6.2f}")
+            f"push: {p['max_psi_deg']:6.2f} {p['x_m']:6.3f} | kick: {k['rms_psi_deg']:6.3f} | drive: {dmax:5.2f} {dtail:+6.2f} {dtail120:+6.2f} {dmean120:+6.2f} | x16: {sum(many) / len(many):5.2f} {max(many):5.2f}")
 
 
 HEADER = (f"drift: {'maxpsi':>6} {'esterr':>6} {'tail':>6} {'fell':>4} | push: {'maxpsi':>6} {'x_m':>6} | kick: {'rmspsi':>6} | "
-          f"drive: {'maxerr':>5} {'tail':>6} {'tail120':>6} {'mean120':>6}")
+          f"drive: {'maxerr':>5} {'tail':>6} {'tail120':>6} {'mean120':>6} | x16: {'mean':>5} {'max':>5}")
+
+
+def _drive_scenarios():
+    """The default scenario and the example scenarios that drive forward."""
+    from pathlib import Path
+
+    from nxtway.scenario import default_scenario, load_scenario
+
+    root = Path(__file__).resolve().parents[1] / "scenarios"
+    return [default_scenario()] + [load_scenario(root / f"{name}.toml") for name in DRIVES]
 
 
 def main(taus: list[float]) -> None:
@@ -160,9 +177,9 @@ def main(taus: list[float]) -> None:
             cfg = FirmwareConfig(drift_tau_s=tau, drift_psi_tau_s=2 * tau, drift_ramp_tau_s=4 * tau if tau else 0.0)
             print(f"{tau:6.2f} {2 * tau:5.1f} | {row(cfg)}", flush=True)
         return
-    print(f"{'variant':<34} | {HEADER}")
+    print(f"{'variant':<38} | {HEADER}")
     for name, overrides in VARIANTS.items():
-        print(f"{name:<34} | {row(dataclasses.replace(FirmwareConfig(), **overrides))}", flush=True)
+        print(f"{name:<38} | {row(dataclasses.replace(FirmwareConfig(), **overrides))}", flush=True)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,8 @@ _LIMITS: dict[str, tuple[float | None, float | None, str]] = {
     "drift_tau_s": (0.0, 3600.0, "time constant of the gyro offset tracking on the rate, 0 = off [s]"),
     "drift_rate_clip_counts": (1, 1023, "largest |gyro - offset| the rate term of the drift tracking takes, so that fast motion (a fall) cannot drag the offset [counts]"),
     "drift_rate_filter_s": (0.0, 10.0, "time constant of the low-pass on gyro - offset before the rate term's clip, so that the clip cannot rectify fast chatter, 0 = unfiltered [s]"),
+    "drift_hold_rdot_rad_s": (0.0, 7.9, "the drift tracking holds (the offset follows only its learned drift rate) while the wheel speed reference r_dot is farther than this from the commanded speed: the robot accelerates and leans, 0 = never hold [rad/s]"),
+    "drift_hold_max_s": (0.0, 60.0, "longest continuous hold of the drift tracking in one acceleration [s]"),
     "drift_psi_tau_s": (0.0, 3600.0, "time constant of the offset correction from the mean pitch, 0 = off [s]"),
     "drift_ramp_tau_s": (0.0, 100.0, "time constant of the learned offset drift rate (third tracker term, from the mean pitch), 0 = off [s]"),
     "battery_filter_tau_s": (0.1, 100.0, "time constant of the battery low-pass [s]"),
@@ -86,6 +88,8 @@ class FirmwareConfig:
     drift_rate_clip_counts: int = 10
     drift_rate_filter_s: float = 0.1
     drift_ramp_tau_s: float = 8.0
+    drift_hold_rdot_rad_s: float = 0.5
+    drift_hold_max_s: float = 5.0
     battery_filter_tau_s: float = 1.0
     battery_floor_mv: int = 5000
     battery_ceiling_mv: int = 12000

@@ -68,6 +68,7 @@ class Firmware:
         self._offset_rem_q50 = 0  # rounding remainder of the offset update, carried to the next tick (no dead band)
         self.rate_lpf_q20 = 0  # low-passed gyro - offset, the rate term's input (Q20 counts)
         self.drift_q50 = 0  # learned offset drift rate, Q50 counts per tick
+        self._hold_run = 0  # ticks the drift tracking has held in the current acceleration (at most drift_hold_max_ticks + 1)
         self._enc_l = self._enc_r = 0
         self._mot_l = self._mot_r = 0
         self._batt_q16 = 0
@@ -162,20 +163,33 @@ class Firmware:
                 o = self.offset_q20
                 pwm_l, pwm_r = core.step(c.forward, c.turn, gyro, o, ml, mr, self._vmax_q16)
                 psi = core.psi_q24
-                # gyro offset drift tracking (third order): the mean rate and the mean pitch of a balancing robot are zero
+                # gyro offset drift tracking (third order): the mean rate and the mean pitch of a balancing robot are zero,
+                # except while it accelerates (speed reference still far from the commanded speed): then the offset only
+                # follows its learned drift rate, for at most drift_hold_max_s
                 dq = self.drift_q50
                 rl = self.rate_lpf_q20
                 rl += (((gyro << 20) - o - rl) * g.drift_rate_lpf_k_q30 + (1 << 29)) >> 30
                 self.rate_lpf_q20 = rl
-                if rl > g.drift_rate_clip_q20:
-                    rl = g.drift_rate_clip_q20
-                elif rl < -g.drift_rate_clip_q20:
-                    rl = -g.drift_rate_clip_q20
-                inc = rl * g.drift_rate_k_q30 + psi * g.drift_psi_k_q30 + dq + self._offset_rem_q50
-                dq += (psi * g.drift_ramp_k_q36 + (1 << 9)) >> 10
-                if not mn[18] <= dq <= mx[18]:
-                    dq = tr.track(18, dq)
-                self.drift_q50 = dq
+                dref = c.forward * g.rdot_per_cmd_q28 - core.r_dot_q28
+                if dref > g.drift_hold_rdot_q28 or dref < -g.drift_hold_rdot_q28:
+                    if self._hold_run <= g.drift_hold_max_ticks:
+                        self._hold_run += 1
+                    hold = self._hold_run <= g.drift_hold_max_ticks
+                else:
+                    self._hold_run = 0
+                    hold = False
+                if hold:
+                    inc = dq + self._offset_rem_q50
+                else:
+                    if rl > g.drift_rate_clip_q20:
+                        rl = g.drift_rate_clip_q20
+                    elif rl < -g.drift_rate_clip_q20:
+                        rl = -g.drift_rate_clip_q20
+                    inc = rl * g.drift_rate_k_q30 + psi * g.drift_psi_k_q30 + dq + self._offset_rem_q50
+                    dq += (psi * g.drift_ramp_k_q36 + (1 << 9)) >> 10
+                    if not mn[18] <= dq <= mx[18]:
+                        dq = tr.track(18, dq)
+                    self.drift_q50 = dq
                 step = (inc + (1 << 29)) >> 30
                 self._offset_rem_q50 = inc - (step << 30)
                 o += step
@@ -283,6 +297,7 @@ class Firmware:
         self._offset_rem_q50 = 0
         self.drift_q50 = 0
         self.rate_lpf_q20 = 0
+        self._hold_run = 0
         self._mot_l = self._mot_r = 0
         self._sat_run = 0
 

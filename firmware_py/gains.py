@@ -57,6 +57,8 @@ class FixedGains:
     drift_rate_clip_q20: int  # counts, Q20
     drift_rate_lpf_k_q30: int  # low-pass coefficient of the rate term's input, dt / drift_rate_filter_s (1 = unfiltered)
     drift_psi_k_q30: int  # counts(Q20) per psi(Q24) per tick, scaled by 2**30: dt / (deg2rad * T^2) / 16
+    drift_hold_rdot_q28: int  # |commanded speed - r_dot| beyond which the tracking holds [rad/s, Q28]
+    drift_hold_max_ticks: int  # longest continuous hold, 0 = never hold
     drift_ramp_k_q36: int  # drift-rate (Q50 counts per tick) change per psi(Q24) per tick, scaled by 2**10: dt^2 / (deg2rad * S^3) * 2**36
     battery_floor_mv: int
     battery_ceiling_mv: int
@@ -106,6 +108,8 @@ class FixedGains:
             drift_rate_clip_q20=cfg.drift_rate_clip_counts << 20,
             drift_rate_lpf_k_q30=to_fixed(min(1.0, DT_S / cfg.drift_rate_filter_s) if cfg.drift_rate_filter_s > 0 else 1.0, 30, "drift_rate_filter_s"),
             drift_psi_k_q30=to_fixed(drift_psi_k, 30, "drift_psi_tau_s"),
+            drift_hold_rdot_q28=to_fixed(cfg.drift_hold_rdot_rad_s, 28, "drift_hold_rdot_rad_s"),
+            drift_hold_max_ticks=0 if cfg.drift_hold_rdot_rad_s == 0 else int(round(cfg.drift_hold_max_s * TICKS_PER_S)),
             drift_ramp_k_q36=to_fixed(drift_ramp_k, 36, "drift_ramp_tau_s"),
             battery_floor_mv=cfg.battery_floor_mv,
             battery_ceiling_mv=cfg.battery_ceiling_mv,

@@ -101,6 +101,8 @@ class FloatFirmware:
         self.k_rate = 0.0 if c.drift_tau_s == 0 else DT_S / c.drift_tau_s
         self.k_psi = 0.0 if c.drift_psi_tau_s == 0 else DT_S / (c.deg2rad * c.drift_psi_tau_s**2)
         self.k_ramp = 0.0 if c.drift_ramp_tau_s == 0 else DT_S * DT_S / (c.deg2rad * c.drift_ramp_tau_s**3)
+        self.hold_max = 0 if c.drift_hold_rdot_rad_s == 0 else int(round(c.drift_hold_max_s * TICKS_PER_S))
+        self.hold_run = 0
         self.k_rate_lpf = 1.0 if c.drift_rate_filter_s == 0 else min(1.0, DT_S / c.drift_rate_filter_s)
         self.k_batt = min(1.0, sup_dt / c.battery_filter_tau_s)
         self.cutoff_runs = max(1, int(round(c.battery_cutoff_s / sup_dt)))
@@ -155,8 +157,15 @@ class FloatFirmware:
                 pwm = core.step(cmd.forward, cmd.turn, gyro, self.offset, self.mot_l, self.mot_r, self.vmax)
                 clip = c.drift_rate_clip_counts
                 self.rate_lpf += (gyro - self.offset - self.rate_lpf) * self.k_rate_lpf
-                self.offset += min(clip, max(-clip, self.rate_lpf)) * self.k_rate + core.psi * self.k_psi + self.drift
-                self.drift += core.psi * self.k_ramp
+                if abs(cmd.forward / 100.0 * c.k_thetadot - core.r_dot) > c.drift_hold_rdot_rad_s:
+                    self.hold_run = min(self.hold_run + 1, self.hold_max + 1)
+                else:
+                    self.hold_run = 0
+                if 0 < self.hold_run <= self.hold_max:
+                    self.offset += self.drift
+                else:
+                    self.offset += min(clip, max(-clip, self.rate_lpf)) * self.k_rate + core.psi * self.k_psi + self.drift
+                    self.drift += core.psi * self.k_ramp
                 if abs(core.psi) > self.fall_psi:
                     self._fall()
                     pwm = (0, 0)
@@ -204,6 +213,7 @@ class FloatFirmware:
             self.cal_n = 0
             self.core.reset()
             self.rate_lpf = self.drift = 0.0
+            self.hold_run = 0
             self.mot_l = self.mot_r = 0
             self.sat_run = 0
             self._go(Mode.BALANCING)

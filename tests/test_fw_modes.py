@@ -193,3 +193,39 @@ def test_a_wheel_saturated_by_the_turn_term_is_not_a_fall():
     run, _, _ = closed_loop(4000, seed=5, commands=schedule((1.5, 100, 100)))
     assert sum(1 for p in run.pwm if 100 in map(abs, p)) > 1000
     assert Mode.FALLEN not in run.modes and not any(run.fallen)
+
+
+def test_drift_tracking_holds_while_the_robot_accelerates():
+    """A forward step of 50 at 8 s: for the 2 s the speed reference needs to come within 0.5 rad/s of the commanded
+    3.75 rad/s the learned drift rate stays frozen and the offset advances by exactly that rate (the remainder carried);
+    before and after, the tracker runs. A turn command alone does not hold (turning does not lean the body)."""
+    from test_fw_support import schedule
+
+    gyro = GyroConfig(offset_counts=601.0, drift_counts_per_s=0.04)
+    run, _, _ = closed_loop(4000, seed=48, gyro=gyro, commands=schedule((4.0, 0, 60), (6.0, 0, 0), (8.0, 50, 0)))
+    fw = Firmware()
+    hal = ReplayHal(run.samples, run.commands)
+    drift, offset = [], []
+    for _ in run.samples:
+        fw.tick(hal)
+        drift.append(fw.drift_q50)
+        offset.append(fw.offset_q20)
+    step = 2000
+    held = [k for k in range(1000, 4000) if drift[k] == drift[k - 1]]
+    # after the n-th tick of the step r_dot = 3.75 (1 - 0.996^n): 3.75 x 0.996^n > 0.5 for n = 1 .. 502 (n < 502.7)
+    assert held[0] == step and held[-1] == step + 501 and len(held) == 502
+    d = drift[step]
+    assert d != 0
+    moved = (offset[step + 501] - offset[step - 1]) << 30
+    assert abs(moved - 502 * d) <= 1 << 30  # the offset followed only the learned drift, to one Q20 LSB
+    assert all(drift[k] != drift[k - 1] for k in range(1000, 1500))  # the turn (4..6 s) did not hold
+    off = FirmwareConfig(drift_hold_rdot_rad_s=0.0)
+    fw_off = Firmware(off)
+    hal = ReplayHal(run.samples, run.commands)
+    frozen = 0
+    prev = None
+    for _ in run.samples:
+        fw_off.tick(hal)
+        frozen += fw_off.drift_q50 == prev and fw_off.mode == Mode.BALANCING
+        prev = fw_off.drift_q50
+    assert frozen < 20  # with the hold off, the learned drift rate moves nearly every tick

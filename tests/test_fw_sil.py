@@ -90,15 +90,15 @@ def _pitch_error(duration_s: float, config: FirmwareConfig | None = None) -> tup
 
 def test_pitch_estimate_follows_the_truth_while_driving():
     """Drive forward, turn, stop (default scenario): the pitch estimate stays within 1 deg of the truth all along after
-    release, and its mean error over the last 5 s is below 0.5 deg (firmware 1.0.0: 3.2 deg and +1.6 deg)."""
+    release, and its mean error over the last 5 s is below 0.5 deg (measured 0.38 and +0.33; firmware 1.0.0: 3.21 and +1.61)."""
     worst_deg, tail_deg = _pitch_error(20.0)
     assert worst_deg <= DRIVE_MAX_ERR_DEG, worst_deg
     assert abs(tail_deg) <= DRIVE_TAIL_MEAN_DEG, tail_deg
 
 
 def test_no_pitch_estimate_bias_after_two_minutes():
-    """The same scenario run for 120 s: the estimate has no lasting bias (firmware 1.0.0: +0.45 deg over the last 5 s,
-    the D T^2 bias of its second-order tracker plus the driving error)."""
+    """The same scenario run for 120 s: the estimate has no lasting bias (measured +0.01 deg over the last 5 s;
+    firmware 1.0.0: +0.45 deg, the D T^2 bias of its second-order tracker plus what was left of the driving error)."""
     worst_deg, tail_deg = _pitch_error(120.0)
     assert worst_deg <= DRIVE_MAX_ERR_DEG, worst_deg
     assert abs(tail_deg) <= LONG_TAIL_MEAN_DEG, tail_deg
@@ -111,3 +111,12 @@ def test_clipping_the_raw_rate_biases_the_estimate_while_driving():
     config = firmware_config_for(scenario).with_overrides({"drift_rate_filter_s": 0.0})
     worst_deg, _ = _pitch_error(20.0, config)
     assert worst_deg > 2.0, worst_deg
+
+
+def test_holding_the_tracker_while_accelerating_halves_the_error():
+    """The hold while the speed reference is still far from the command (drift_hold_rdot_rad_s) is what keeps the
+    accelerating and braking leans out of the offset: without it the default scenario's error is about twice as large."""
+    scenario = default_scenario()
+    worst_on, _ = _pitch_error(20.0)
+    worst_off, _ = _pitch_error(20.0, firmware_config_for(scenario).with_overrides({"drift_hold_rdot_rad_s": 0.0}))
+    assert worst_on <= 0.6 * worst_off, (worst_on, worst_off)
