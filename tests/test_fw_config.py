@@ -40,6 +40,8 @@ def test_to_dict_is_json_and_round_trips():
         ({"battery_gain": 0.0001}, ["battery_gain"]),
         ({"drift_ramp_tau_s": 0.5}, ["drift_ramp_tau_s", "0 (off) or at least 1 s"]),
         ({"drift_rate_filter_s": -0.1}, ["drift_rate_filter_s", "out of range"]),
+        ({"drift_hold_rdot_rad_s": 9.0}, ["drift_hold_rdot_rad_s", "out of range"]),
+        ({"drift_hold_max_s": "long"}, ["drift_hold_max_s", "number"]),
     ],
 )
 def test_bad_tables_name_source_and_key(table, words):
@@ -83,6 +85,8 @@ def test_conversion_to_fixed_point_happens_once_and_rounds_to_nearest():
     assert FixedGains.from_config(FirmwareConfig(drift_rate_filter_s=0.0)).drift_rate_lpf_k_q30 == 1 << 30  # unfiltered
     assert FixedGains.from_config(FirmwareConfig(drift_ramp_tau_s=0.0)).drift_ramp_k_q36 == 0  # second-order tracker
     assert FixedGains.from_config(FirmwareConfig(drift_ramp_tau_s=1.0)).drift_ramp_k_q36 < 2**31  # the shortest allowed fits int32
+    assert (g.drift_hold_rdot_q28, g.drift_hold_max_ticks) == (1 << 27, 1250)  # 0.5 rad/s in Q28, 5 s
+    assert FixedGains.from_config(FirmwareConfig(drift_hold_rdot_rad_s=0.0)).drift_hold_max_ticks == 0  # never hold
     assert all(type(v) is int for v in (getattr(g, f) for f in g.__slots__))
 
 
