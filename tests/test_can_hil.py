@@ -274,3 +274,28 @@ def test_realtime_mode_over_a_pty_runs_to_the_end(tmp_path):
     device = json.loads(dev_out.strip().splitlines()[-1])
     assert device["mode"] == "realtime" and device["ended"] == "stopped: the host sent STOP"
     assert replay(log)["identical"]
+
+
+def test_bridge_killed_mid_run_ends_the_device_with_a_clear_message(tmp_path):
+    master, slave = _pty_pair()
+    try:
+        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"slcan:fd://{master}", "--json"],
+                               pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        os.close(master)
+        master = -1
+        log = tmp_path / "hil.mcap"
+        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"slcan:{os.ttyname(slave)}", "--out", str(log), "--duration", "600"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wait_until_logging(log)
+        os.close(slave)
+        slave = -1
+        br.kill()
+        br.wait(10)
+        out, err = dev.communicate(timeout=30)
+    finally:
+        for fd in (master, slave):
+            if fd >= 0:
+                os.close(fd)
+    assert dev.returncode == 1 and "Traceback" not in err
+    result = json.loads(out.strip().splitlines()[-1])
+    assert "CAN receive failed on slcan:fd://" in result["ended"] and result["ticks"] > 0
