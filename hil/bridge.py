@@ -81,6 +81,11 @@ class LinkHal:
     def start(self, timeout_s: float) -> None:
         """Take the first sample of the session (it also locks the real-time pacer to the device's stream)."""
         got = self.link.recv_sensor(timeout_s)
+        if got is not None and self.pacer is not None:
+            # samples that queued up since the handshake say nothing of the device's phase: lock to one seen arriving
+            while self.link.recv_sensor(0.0) is not None:
+                self.skipped += 1
+            got = self.link.recv_sensor(timeout_s)
         if got is None:
             raise LinkError(f"the device sent no sensor frame within {timeout_s:g} s of the handshake")
         now = time.perf_counter_ns()
