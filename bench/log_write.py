@@ -26,7 +26,7 @@ def make_ticks(n: int) -> list[tuple[TickRecord, PlantTruth]]:
             sensor=SensorSample(k * 4000, 600 + int(20 * s), 1000 + k // 3, 1010 + k // 3, 8100 - k % 11, 0),
             command=DriveCommand(30 if k > 1000 else 0, 0),
             actuator=ActuatorCommand(int(40 * s), int(38 * s), 1),
-            state=ControllerState(*(int((i + 1) * 123457 * s) for i in range(11)), k // 100),
+            state=ControllerState(*(int((i + 1) * 123457 * s) for i in range(12)), k // 100),
         )
         truth = PlantTruth(k * 4000, 0.01 * s, 0.2 * s, 0.001 * k, 0.4, 0.0, 0.0, 0.0005 * k, 0.0, 3.0 * s, 2.9 * s, 0.1, 0.1, 8.1, 601.5 + 1e-4 * k, False, False)
         out.append((rec, truth))

@@ -236,6 +236,7 @@ class Firmware:
         core = self.core
         state = ControllerState(
             self.offset_q20,
+            self.drift_q50,
             core.psi_q24,
             core.psi_dot_q16,
             core.theta_q16,

@@ -159,6 +159,7 @@ class ControllerState(Record):
     """The firmware's internal fixed-point state after a tick (raw integers)."""
 
     gyro_offset_q20: int = spec("count", "gyro offset estimate, ADC counts", q=20)
+    gyro_drift_q50: int = spec("count/tick", "learned gyro offset drift rate (int64)", q=50)
     psi_q24: int = spec("rad", "estimated body pitch psi[k]", q=24)
     psi_dot_q16: int = spec("rad/s", "pitch rate from the gyro", q=16)
     theta_q16: int = spec("rad", "average wheel angle (motor angle + pitch)", q=16)
