@@ -8,11 +8,14 @@ same criteria serve both. Nothing here grows with the length of the run.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
 from firmware_py.records import Mode, TickRecord
 from nxtway.scenario import TICK_S, Criteria
+
+FINAL_SPEED_WINDOW_TICKS = 125  # "final speed" is the mean over the last 0.5 s: one tick's speed carries the balancing chatter
 
 
 @dataclass(slots=True)
@@ -43,6 +46,7 @@ class RunMetrics:
         self.last: Observation | None = None
         self.overruns = 0
         self.last_mode = Mode.CALIBRATING
+        self._recent_theta: deque[float] = deque(maxlen=FINAL_SPEED_WINDOW_TICKS + 1)
 
     def update(self, rec: TickRecord, obs: Observation) -> None:
         """Take one tick's firmware record and observation."""
@@ -56,6 +60,7 @@ class RunMetrics:
                 self.saturated_ticks += 1
         if obs.held:
             return
+        self._recent_theta.append(obs.theta_rad)
         if self._start is None:
             self._start = obs
         if obs.fallen:
@@ -73,6 +78,13 @@ class RunMetrics:
         """Whether the operator ever let the robot go."""
         return self._start is not None
 
+    def _final_speed_m_s(self) -> float:
+        """|mean wheel speed| over the last 0.5 s after release (0 if never released)."""
+        recent = self._recent_theta
+        if len(recent) < 2:
+            return 0.0
+        return abs(self.wheel_radius_m * (recent[-1] - recent[0]) / ((len(recent) - 1) * TICK_S))
+
     def summary(self) -> dict[str, Any]:
         """The figures the report and the criteria use."""
         start, last = self._start, self.last
@@ -82,7 +94,7 @@ class RunMetrics:
             "max_abs_psi_deg": math.degrees(self.max_abs_psi_rad),
             "distance_m": self.wheel_radius_m * (last.theta_rad - start.theta_rad) if moved else 0.0,
             "heading_deg": math.degrees(last.phi_rad - start.phi_rad) if moved else 0.0,
-            "final_speed_m_s": abs(self.wheel_radius_m * last.theta_dot_rad_s) if last is not None else 0.0,
+            "final_speed_m_s": self._final_speed_m_s(),
             "pwm_saturation_pct": 100.0 * self.saturated_ticks / self.balancing_ticks if self.balancing_ticks else 0.0,
             "fell": self.fell,
             "fall_time_s": None if self.first_fall_tick is None else self.first_fall_tick * TICK_S,
