@@ -217,10 +217,13 @@ def test_device_process_killed_mid_run_ends_the_bridge_with_a_clear_message(tmp_
 
 
 def wait_until_logging(path, timeout_s: float = 60.0) -> None:
-    """Return once the bridge has written part of its log (the run is under way), or after `timeout_s`."""
+    """Return once the bridge has written tick data to its log (the run is under way), or after `timeout_s`.
+
+    The log's header, schemas and metadata are about 16 kB; 100 kB means chunks of ticks have been written.
+    """
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and not (path.exists() and path.stat().st_size > 4096):
-        time.sleep(0.05)
+    while time.monotonic() < deadline and not (path.exists() and path.stat().st_size > 100_000):
+        time.sleep(0.02)
 
 
 def test_sigterm_on_the_bridge_stops_the_device_and_finalizes_the_log(tmp_path):
