@@ -22,7 +22,6 @@ import cantools
 import pytest
 
 from firmware_py.records import ActuatorCommand, SensorSample, StatusFlag
-from hil import bridge
 from hil.bridge import run_bridge
 from hil.can_dbc import DBC_PATH
 from hil.can_link import CanDeviceLink, CanHostLink
@@ -54,7 +53,7 @@ def sil_outputs(tmp_path_factory):
     return actuator_stream(log)
 
 
-def run_virtual(tmp_path, scenario, to_host=None, to_device=None, sniffer: list | None = None):
+def run_virtual(tmp_path, scenario, to_host=None, to_device=None, sniffer: list | None = None, stale_s: float | None = None):
     """Bridge and device emulator in one process, on virtual buses joined by a CanRelay (or one bus, with a sniffer)."""
     name = f"hil{next(_names)}"
     relay = None
@@ -69,7 +68,7 @@ def run_virtual(tmp_path, scenario, to_host=None, to_device=None, sniffer: list 
     t = threading.Thread(target=lambda: out.setdefault("device", run_device(device, scenario, handshake_timeout_s=10)))
     t.start()
     try:
-        result = run_bridge(host, scenario, tmp_path / "hil.mcap", link_name=f"can virtual:{name}")
+        result = run_bridge(host, scenario, tmp_path / "hil.mcap", link_name=f"can virtual:{name}", lockstep_stale_s=stale_s)
         t.join(30)
     finally:
         host.close(), device.close()
@@ -107,13 +106,12 @@ def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(
     assert [f["seq"] for f in answers] == list(range(len(ticks)))
 
 
-def test_lossy_bus_costs_resends_not_results(tmp_path, sil_outputs, monkeypatch):
+def test_lossy_bus_costs_resends_not_results(tmp_path, sil_outputs):
     """1 % of frames dropped, corrupted or repeated each way: lockstep re-sends recover every one of them."""
-    # the bridge's 100 ms stale timeout is wall-clock; widen it so machine load cannot turn a 20 ms re-send into a stale tick
-    monkeypatch.setattr(bridge, "LOCKSTEP_STALE_S", 5.0)
     scenario = default_scenario().with_run_overrides(8.0)
     up, down = RandomFaults(1, 0.004, 0.003, 0.003), RandomFaults(2, 0.004, 0.003, 0.003)
-    result, device = run_virtual(tmp_path, scenario, up, down)
+    # the stale timeout is wall-clock: widened, so machine load cannot turn a 20 ms re-send into a stale tick
+    result, device = run_virtual(tmp_path, scenario, up, down, stale_s=5.0)
     assert result.ended == "completed"
     s, d = result.stats, device.stats
     assert s["crc_errors"] + d["crc_errors"] == up.counts["corrupted"] + down.counts["corrupted"] > 0
@@ -142,10 +140,10 @@ def test_sensor_blackout_makes_the_firmware_safe_and_the_run_resumes(tmp_path):
     assert replay(result.log)["identical"]  # the stale period replays too
 
 
-def test_actuator_blackout_makes_the_device_stop_its_motors(tmp_path, monkeypatch):
-    monkeypatch.setattr(bridge, "LOCKSTEP_STALE_S", 5.0)  # keep the host waiting, so only the device side reacts
+def test_actuator_blackout_makes_the_device_stop_its_motors(tmp_path):
     answers = Blackout(lambda m: m.arbitration_id == 0x110, after=1000, count=40)  # >= 40 x 20 ms without an answer
-    result, device = run_virtual(tmp_path, default_scenario().with_run_overrides(6.0), to_device=answers)
+    # a wide stale timeout keeps the host waiting, so only the device side reacts
+    result, device = run_virtual(tmp_path, default_scenario().with_run_overrides(6.0), to_device=answers, stale_s=5.0)
     assert result.ended == "completed"
     assert device.stats["host_silent_events"] == 1
     with LogReader(result.log) as r:
