@@ -44,6 +44,35 @@ def hil_run(mode: str, duration_s: float, out: Path, rt_priority: int | None = N
     return result, dev
 
 
+ECHO_DEVICE = """
+from hil.serial_link import open_device_link
+from hil.link import DeviceInfo, TimingMode, StopRequested
+from firmware_py.records import SensorSample
+link = open_device_link("pty")
+link.wait_handshake(DeviceInfo(1, "echo", 3, TimingMode.LOCKSTEP), float("inf"))
+sample, seq = SensorSample(0, 600, 0, 0, 8000, 0), 0
+link.send_sensor(0, sample)
+try:
+    while True:
+        if link.recv_actuator(1.0) is not None:
+            seq += 1
+            link.send_sensor(seq, sample)
+except StopRequested:
+    pass
+"""
+
+
+def link_floor(duration_s: float, out: Path) -> dict:
+    """Lockstep against a device that answers at once with a constant sample: what the pty and the codecs cost alone."""
+    import subprocess
+
+    proc = subprocess.Popen([sys.executable, "-c", ECHO_DEVICE], stdout=subprocess.PIPE, text=True)
+    port = proc.stdout.readline().rsplit(" ", 1)[1].strip()
+    rc, result, err = bridge_result(start_bridge(port, "--duration", str(duration_s), "--out", str(out / "echo.mcap")))
+    proc.wait(timeout=30)
+    return {"echo_device_ticks_per_s": round(result["ticks"] / result["wall_time_s"]), "echo_round_trip_p50_us": result["stats"]["round_trip_p50_us"]}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realtime-s", type=float, default=60.0)
@@ -57,6 +86,7 @@ def main() -> int:
         lock, _ = hil_run("lockstep", args.lockstep_s, out)
         lock_tps = lock["ticks"] / lock["wall_time_s"]
         sil_tps_after = sil_speed(args.lockstep_s, out)
+        floor = link_floor(args.lockstep_s, out)
         rt, dev = hil_run("realtime", args.realtime_s, out, args.rt_priority)
     s, d = rt["stats"], dev["stats"]
     sil_mean = (sil_tps + sil_tps_after) / 2
@@ -75,6 +105,7 @@ def main() -> int:
         "lockstep_ticks_per_s": round(lock_tps), "sil_ticks_per_s": round(sil_mean),
         "lockstep_vs_sil": round(lock_tps / sil_mean, 3),
         "lockstep_round_trip_p50_us": lock["stats"]["round_trip_p50_us"], "lockstep_round_trip_p99_us": lock["stats"]["round_trip_p99_us"],
+        **floor,
     }
     targets = {
         "jitter p99 <= 50 us": figures["period_jitter_p99_us"] <= 50,
