@@ -74,6 +74,7 @@ def link_floor(duration_s: float, out: Path) -> dict:
 
 
 def main() -> int:
+    """Run the benchmarks and print the figures (and which targets were met)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realtime-s", type=float, default=60.0)
     ap.add_argument("--lockstep-s", type=float, default=60.0)

@@ -14,6 +14,7 @@ from nxtway.scenario import default_scenario, load_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `nxtway device`."""
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--serial", metavar="PORT", help="serial port path or pyserial URL; 'pty' creates a pseudo-terminal and prints its path")
     where.add_argument("--listen", metavar="[HOST:]PORT", help="serve the serial protocol on TCP (HOST defaults to 127.0.0.1; port 0 picks one); "
@@ -53,6 +54,7 @@ def format_result(r: DeviceResult) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Serve one session; exit 0 when the host sent STOP, 1 when the host fell silent or vanished, 130 interrupted."""
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     modes = (TimingMode.LOCKSTEP, TimingMode.REALTIME) if args.mode == "any" else (TimingMode[args.mode.upper()],)
     timeout = float("inf") if args.handshake_timeout is None else args.handshake_timeout

@@ -20,6 +20,7 @@ EXIT_INTERRUPTED = 130
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `nxtway hil`."""
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--serial", metavar="PORT", help="serial port: a path (/dev/ttyUSB0) or a pyserial URL (socket://HOST:PORT, rfc2217://..., loop://)")
     where.add_argument("--can", metavar="IFACE:CHANNEL", help="python-can interface and channel, e.g. socketcan:can0, virtual:bench")
@@ -84,6 +85,7 @@ def format_result(r: BridgeResult) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the bridge; exit 0 passed, 1 failed or stopped after a link loss, 3 link lost, 130 interrupted."""
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     scenario = scenario.with_run_overrides(args.duration)
     for name in ("link_timeout", "handshake_timeout", "stale_timeout"):

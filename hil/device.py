@@ -69,6 +69,7 @@ class _Session:
         self.last_command = ActuatorCommand(0, 0, 0)
 
     def sample_now(self) -> SensorSample:
+        """Sample the plant now (MOTORS_DISABLED set while the motors are off) and keep it for re-sending."""
         s = self.world.read_sensors()
         if self.motors_disabled:
             s = dataclasses.replace(s, status=s.status | StatusFlag.MOTORS_DISABLED)
