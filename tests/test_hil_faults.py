@@ -179,3 +179,13 @@ def test_realtime_blackout_stops_the_device_motors_and_makes_the_firmware_safe(t
     assert all(t.actuator.pwm_l == 0 and t.actuator.pwm_r == 0 for t in stale)
     codes = {(f["source"], f["code"]) for f in faults}
     assert ("link", FaultCode.LINK_STALE) in codes and ("link", FaultCode.LINK_RESTORED) in codes
+
+
+def test_a_log_with_stale_ticks_replays_bit_identical(blackout):
+    import subprocess
+
+    from hil.harness import NXTWAY
+
+    log = blackout[5]
+    proc = subprocess.run([*NXTWAY, "replay", str(log), "--json"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and '"identical":true' in proc.stdout, proc.stderr + proc.stdout
