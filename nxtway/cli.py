@@ -42,8 +42,12 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     name = next((a for a in argv if not a.startswith("-")), None)
     if name not in COMMANDS:
-        build_parser().print_help()
-        return 0 if not argv or argv[0] in ("-h", "--help") else 2
+        if not argv or argv[0] in ("-h", "--help"):
+            build_parser().print_help()
+            return 0
+        what = f"unknown command '{name}'" if name else f"unknown option '{argv[0]}'"
+        print(f"nxtway: error: {what} (commands: {', '.join(COMMANDS)}; see nxtway --help)", file=sys.stderr)
+        return 2
     parser = build_parser(only=name)
     args = parser.parse_args(argv)
     module = importlib.import_module(COMMANDS[name][0])
