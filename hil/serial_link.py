@@ -174,8 +174,7 @@ class SerialHostLink(_SerialEnd):
                     if frame.version != PROTOCOL_VERSION or frame.mode != mode:
                         raise LinkError(f"{self.name}: device answered version {frame.version} mode {frame.mode}, "
                                         f"expected version {PROTOCOL_VERSION} mode {int(mode)}")
-                    self._session, self._last_seq, self._answer = True, None, None
-                    self._pending.clear()
+                    self._session, self._last_seq, self._answer = True, None, None  # frames after the ACK stay pending
                     return DeviceInfo(frame.version, frame.device_id, frame.capabilities, TimingMode(frame.mode))
                 if isinstance(frame, sp.FaultFrame) and frame.code in (sp.FaultCode.UNSUPPORTED_VERSION, sp.FaultCode.UNSUPPORTED_MODE):
                     raise LinkError(f"{self.name}: device refused the session: {sp.FaultCode(frame.code).name} ({frame.detail})")

@@ -158,3 +158,17 @@ def test_device_answers_a_repeated_hello_and_ends_the_session_on_stop_or_a_later
     raw.send(sp.StopFrame())
     with pytest.raises(StopRequested, match="STOP"):
         link.recv_actuator(1.0)
+
+
+def test_a_sample_arriving_with_the_hello_ack_is_not_lost():
+    master, slave = os.openpty()
+    tty.setraw(master)
+    link = open_host_link(os.ttyname(slave), 460800)
+    try:
+        RawEnd(master).send(sp.HelloAck(PROTOCOL_VERSION, 1, INFO.capabilities, "test-dev"), sp.SensorFrame(0, SAMPLE))
+        link.handshake(TimingMode.LOCKSTEP, 1.0)
+        assert link.recv_sensor(0.1) == (0, SAMPLE)
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
