@@ -35,7 +35,7 @@ def sil_speed(duration_s: float, out: Path) -> float:
 def hil_run(mode: str, duration_s: float, out: Path, rt_priority: int | None = None) -> tuple[dict, dict]:
     """One bridge run against a device process; (bridge --json result, device --json result)."""
     prio = () if rt_priority is None else ("--rt-priority", str(rt_priority))
-    device = start_device(*prio)
+    device = start_device()  # the device stands in for hardware: a second SCHED_FIFO process starved the pty's kernel worker
     rc, result, err = bridge_result(start_bridge(device.port, "--mode", mode, "--duration", str(duration_s),
                                                  "--out", str(out / f"hil-{mode}.mcap"), *prio), timeout_s=duration_s * 5 + 60)
     _, dev = device.result()
@@ -78,7 +78,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realtime-s", type=float, default=60.0)
     ap.add_argument("--lockstep-s", type=float, default=60.0)
-    ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority for bridge and device in the real-time run")
+    ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority for the bridge in the real-time run")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
