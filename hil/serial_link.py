@@ -12,11 +12,13 @@ import collections
 import math
 import os
 import select
+import socket
 import termios
 import time
 
 import serial
 from serial import serialposix
+from serial.urlhandler import protocol_socket
 
 from hil import serial_protocol as sp
 from hil.fd_port import FdPort, open_pty, open_tcp_server
@@ -55,6 +57,20 @@ def _set_timeout(port, timeout_s: float) -> None:
         port.timeout = timeout_s
 
 
+def _port_fd(port) -> int | None:
+    """The descriptor to select/read/write directly, or None where only pyserial's own calls are safe.
+
+    pyserial's socket:// port reports in_waiting as 0 or 1 (not a byte count), so
+    going through it reads a frame a byte or two per call; its socket is used
+    directly instead, with Nagle off as on the device's accepted socket.
+    """
+    if isinstance(port, protocol_socket.Serial) and port._socket is not None:
+        port._socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return port._socket.fileno()
+    fd = getattr(port, "fd", None)
+    return fd if isinstance(fd, int) and fd >= 0 and isinstance(port, (serialposix.Serial, FdPort)) else None
+
+
 class _SerialEnd:
     """What both ends share: the port, the stream decoder, pending frames and the counters."""
 
@@ -65,8 +81,7 @@ class _SerialEnd:
         self._pending: collections.deque = collections.deque()
         self._counters = dict.fromkeys(LINK_COUNTERS, 0)
         self._closed = False
-        fd = getattr(port, "fd", None)
-        self._fd = fd if isinstance(fd, int) and fd >= 0 and isinstance(port, (serialposix.Serial, FdPort)) else None
+        self._fd = _port_fd(port)
 
     def _write(self, frame: sp.Frame) -> bytes:
         wire = sp.encode(frame)

@@ -172,3 +172,33 @@ def test_a_sample_arriving_with_the_hello_ack_is_not_lost():
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_host_on_a_socket_url_has_nagle_off_and_takes_a_burst_of_frames_whole():
+    """socket://: the host's TCP socket sends each answer at once, and a burst of samples is read in one go."""
+    import socket
+    import time
+
+    server = socket.create_server(("127.0.0.1", 0))
+    link = open_host_link(f"socket://127.0.0.1:{server.getsockname()[1]}")
+    conn, _ = server.accept()
+    server.close()
+    try:
+        sock = link._port._socket
+        assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+        conn.sendall(sp.encode(sp.HelloAck(PROTOCOL_VERSION, 1, INFO.capabilities, "tcp-dev")))
+        assert link.handshake(TimingMode.LOCKSTEP, 2.0).device_id == "tcp-dev"
+        conn.sendall(b"".join(sp.encode(sp.SensorFrame(seq, SAMPLE)) for seq in range(20)))
+        time.sleep(0.05)
+        assert link.recv_sensor(1.0) == (0, SAMPLE)
+        assert link.stats()["bytes_rx"] >= 20 * len(sp.encode(sp.SensorFrame(0, SAMPLE)))  # all read at once
+        assert [link.recv_sensor(1.0)[0] for _ in range(19)] == list(range(1, 20))
+        link.send_actuator(19, CMD)
+        conn.settimeout(1.0)
+        decoder, frames = sp.StreamDecoder(), []
+        while not frames or frames[-1] != sp.ActuatorFrame(19, CMD):
+            frames += decoder.feed(conn.recv(4096))
+        assert frames[0] == sp.Hello(PROTOCOL_VERSION, 1)
+    finally:
+        link.close()
+        conn.close()
