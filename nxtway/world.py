@@ -24,6 +24,12 @@ def _tick_of(t_s: float) -> int:
     return int(round(t_s / TICK_S))
 
 
+def _end_tick_of(start_tick: int, end_s: float) -> int:
+    """The tick an event starting at start_tick and ending at end_s ends on: at least one tick later, so that
+    an end sorted before a start on the same tick cannot leave a short push or fault on for the rest of the run."""
+    return max(start_tick + 1, _tick_of(end_s))
+
+
 class _Timeline:
     """Events sorted by tick, consumed in order: flat memory, O(1) per tick."""
 
@@ -80,7 +86,8 @@ class World:
         """(tick, order, action) triples: ends before starts at the same tick."""
         events: list[tuple[int, int, object]] = []
         for d in scenario.disturbances:
-            start, end = _tick_of(d.t_s), (None if math.isinf(d.duration_s) else _tick_of(d.t_s + d.duration_s))
+            start = _tick_of(d.t_s)
+            end = None if math.isinf(d.duration_s) else _end_tick_of(start, d.t_s + d.duration_s)
             if d.kind == "push":
                 events.append((start, 1, ("push", d.force_n, d.pitch_torque_nm)))
                 events.append((end, 0, ("push", 0.0, 0.0)))
@@ -93,7 +100,7 @@ class World:
             if f.kind == "encoder_glitch":
                 events.append((start, 1, ("encoder_glitch", int(f.value))))
                 continue
-            end = _tick_of(f.t_s + f.duration_s)
+            end = _end_tick_of(start, f.t_s + f.duration_s)
             off = {"gyro_stuck": None, "gyro_noise": 0.0, "battery_dip": 0.0}[f.kind]
             value = int(f.value) if f.kind == "gyro_stuck" else f.value
             events.append((start, 1, (f.kind, value)))

@@ -83,3 +83,16 @@ def test_command_schedule_holds_each_step_until_the_next():
     assert sched.at(499) == DriveCommand(30, 0)
     assert sched.at(500) == DriveCommand(0, -20)
     assert sched.at(2499) == DriveCommand(0, -20)
+
+
+def test_a_push_or_fault_shorter_than_a_tick_lasts_one_tick_and_ends():
+    w = _world(
+        "[[disturbances]]\nkind = 'push'\nt_s = 0.2\nduration_s = 0.001\nforce_n = 3.0\n"
+        "[[faults]]\nkind = 'gyro_stuck'\nt_s = 0.2\nduration_s = 0.001\ncounts = 900\n"
+    )
+    seen = []
+    for _ in range(60):
+        seen.append((w.read_sensors().gyro_adc, w.plant.force_n))
+        w.apply(CAL)
+    assert seen[50] == (900, 3.0)
+    assert all(adc != 900 and force == 0.0 for adc, force in seen[:50] + seen[51:])
