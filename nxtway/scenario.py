@@ -103,7 +103,9 @@ class Scenario:
                 raise ConfigError(f"--duration: expected a positive number of seconds, got {duration_s}")
             changes["duration_s"] = float(duration_s)
         if seed is not None:
-            changes["seed"] = int(seed)
+            if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= 2**63 - 1:
+                raise ConfigError(f"--seed: expected an integer from 0 to {2**63 - 1}, got {seed}")
+            changes["seed"] = seed
         return replace(self, **changes)
 
     def to_metadata(self) -> dict[str, Any]:

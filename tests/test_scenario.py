@@ -90,3 +90,5 @@ def test_run_overrides():
     assert s.duration_s == 2.0 and s.seed == 9 and s.ticks == 500
     with pytest.raises(ConfigError, match="--duration"):
         s.with_run_overrides(duration_s=0.0)
+    with pytest.raises(ConfigError, match="--seed: expected an integer from 0"):
+        s.with_run_overrides(seed=-1)
