@@ -15,6 +15,7 @@ from nxtway.sil import RunResult, run_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `nxtway sil`."""
     parser.add_argument("scenarios", nargs="*", metavar="SCENARIO.toml", help="scenario files (default: the built-in demo scenario)")
     parser.add_argument("--out", metavar="PATH", help="log file (one scenario, PATH ending in .mcap) or folder for the logs (default: runs/)")
     parser.add_argument("--duration", type=float, metavar="S", help="override every scenario's duration (seconds)")
@@ -30,6 +31,20 @@ def _log_path(out: str | None, scenario: Scenario, count: int) -> Path:
             return Path(out).with_name(f"{Path(out).stem}-{safe}.mcap")
         return Path(out)
     return Path(out or "runs") / f"{safe}.mcap"
+
+
+def _log_paths(out: str | None, scenarios: list[Scenario]) -> list[Path]:
+    """One log path per scenario; scenarios sharing a name get -2, -3, ... so no run overwrites another's log."""
+    paths: list[Path] = []
+    for scenario in scenarios:
+        path = _log_path(out, scenario, len(scenarios))
+        n = 1
+        while path in paths:
+            n += 1
+            base = _log_path(out, scenario, len(scenarios))
+            path = base.with_name(f"{base.stem}-{n}{base.suffix}")
+        paths.append(path)
+    return paths
 
 
 def format_summary(r: RunResult) -> str:
@@ -53,11 +68,11 @@ def format_summary(r: RunResult) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Validate every scenario, then run each, print its summary (or JSON line); 0 only if all passed."""
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else [default_scenario()]
     scenarios = [s.with_run_overrides(args.duration, args.seed) for s in scenarios]
     results: list[RunResult] = []
-    for scenario in scenarios:
-        path = _log_path(args.out, scenario, len(scenarios))
+    for scenario, path in zip(scenarios, _log_paths(args.out, scenarios)):
         with Progress(scenario.name, scenario.ticks) as progress:
             result = run_scenario(scenario, path, progress=progress.update)
         results.append(result)

@@ -129,3 +129,18 @@ def test_cli_bad_scenario_is_one_clear_line(tmp_path):
     assert "Traceback" not in proc.stderr
     assert "bad.toml" in proc.stderr and "forward" in proc.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_cli_scenarios_sharing_a_name_get_separate_logs(tmp_path, capsys):
+    for sub, seconds in (("a", 0.2), ("b", 0.3)):
+        (tmp_path / sub).mkdir()
+        (tmp_path / sub / "same.toml").write_text(f"duration_s = {seconds}\n[criteria]\nupright = false\ncalibration_converged = false\n")
+    out = tmp_path / "logs"
+    assert main(["sil", str(tmp_path / "a" / "same.toml"), str(tmp_path / "b" / "same.toml"), "--out", str(out), "--json"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [o["log"] for o in lines] == [str(out / "same.mcap"), str(out / "same-2.mcap")]
+    for o in lines:
+        with open(o["log"], "rb") as f:
+            summary = make_reader(f).get_summary()
+        counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+        assert counts["/firmware/output"] == o["ticks"]
