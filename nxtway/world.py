@@ -79,49 +79,54 @@ class World:
         self._fallen_since: int | None = None
         self._stand_up_ticks = None if scenario.stand_up_after_s is None else _tick_of(scenario.stand_up_after_s)
         self._timeline = _Timeline(self._events(scenario))
+        self._active: dict[str, dict[int, object]] = {}  # kind -> {index: value} of the disturbances and faults on now
         self.plant.hold()
 
     @staticmethod
     def _events(scenario: Scenario) -> list[tuple[int, int, object]]:
-        """(tick, order, action) triples: ends before starts at the same tick."""
+        """(tick, order, (action, kind, index, value)) triples: ends before starts at the same tick."""
         events: list[tuple[int, int, object]] = []
-        for d in scenario.disturbances:
+        for i, d in enumerate(scenario.disturbances):
             start = _tick_of(d.t_s)
             end = None if math.isinf(d.duration_s) else _end_tick_of(start, d.t_s + d.duration_s)
-            if d.kind == "push":
-                events.append((start, 1, ("push", d.force_n, d.pitch_torque_nm)))
-                events.append((end, 0, ("push", 0.0, 0.0)))
-            else:
-                events.append((start, 1, ("slope", math.radians(d.angle_deg))))
-                if end is not None:
-                    events.append((end, 0, ("slope", 0.0)))
-        for f in scenario.faults:
+            value = (d.force_n, d.pitch_torque_nm) if d.kind == "push" else math.radians(d.angle_deg)
+            events.append((start, 1, ("on", d.kind, i, value)))
+            if end is not None:
+                events.append((end, 0, ("off", d.kind, i, None)))
+        for i, f in enumerate(scenario.faults):
             start = _tick_of(f.t_s)
             if f.kind == "encoder_glitch":
-                events.append((start, 1, ("encoder_glitch", int(f.value))))
+                events.append((start, 1, ("glitch", f.kind, i, int(f.value))))
                 continue
-            end = _end_tick_of(start, f.t_s + f.duration_s)
-            off = {"gyro_stuck": None, "gyro_noise": 0.0, "battery_dip": 0.0}[f.kind]
             value = int(f.value) if f.kind == "gyro_stuck" else f.value
-            events.append((start, 1, (f.kind, value)))
-            events.append((end, 0, (f.kind, off)))
+            events.append((start, 1, ("on", f.kind, i, value)))
+            events.append((_end_tick_of(start, f.t_s + f.duration_s), 0, ("off", f.kind, i, None)))
         return events
 
     def _apply_event(self, event: tuple) -> None:
-        kind = event[0]
+        """Start or end one disturbance or fault, then set the plant from every one still active of that kind:
+        pushes and battery dips add up, gyro noises add in quadrature, the latest slope or stuck value wins."""
+        action, kind, index, value = event
         plant = self.plant
+        if action == "glitch":
+            plant.encoder_glitch(value, value)
+            return
+        active = self._active.setdefault(kind, {})
+        if action == "on":
+            active[index] = value
+        else:
+            active.pop(index, None)
+        values = list(active.values())
         if kind == "push":
-            plant.set_external(force_n=event[1], pitch_torque_nm=event[2])
+            plant.set_external(force_n=sum(v[0] for v in values), pitch_torque_nm=sum(v[1] for v in values))
         elif kind == "slope":
-            plant.slope_rad = event[1]
+            plant.slope_rad = values[-1] if values else 0.0
         elif kind == "gyro_stuck":
-            plant.gyro_stuck_counts = event[1]
+            plant.gyro_stuck_counts = values[-1] if values else None
         elif kind == "gyro_noise":
-            plant.gyro_extra_noise_counts = event[1]
+            plant.gyro_extra_noise_counts = values[0] if len(values) == 1 else math.sqrt(sum(v * v for v in values))
         elif kind == "battery_dip":
-            plant.battery_dip_mv = event[1]
-        elif kind == "encoder_glitch":
-            plant.encoder_glitch(event[1], event[1])
+            plant.battery_dip_mv = sum(values) if values else 0.0
 
     def read_sensors(self) -> SensorSample:
         """The NXT sensor readings at the start of the current tick (applies due events first)."""

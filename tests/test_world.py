@@ -96,3 +96,23 @@ def test_a_push_or_fault_shorter_than_a_tick_lasts_one_tick_and_ends():
         w.apply(CAL)
     assert seen[50] == (900, 3.0)
     assert all(adc != 900 and force == 0.0 for adc, force in seen[:50] + seen[51:])
+
+
+def test_overlapping_pushes_and_faults_add_up_and_each_ends_on_its_own_tick():
+    w = _world(
+        "[[disturbances]]\nkind = 'push'\nt_s = 0.2\nduration_s = 0.4\nforce_n = 2.0\n"
+        "[[disturbances]]\nkind = 'push'\nt_s = 0.3\nduration_s = 0.1\nforce_n = 1.0\npitch_torque_nm = 0.5\n"
+        "[[faults]]\nkind = 'battery_dip'\nt_s = 0.2\nduration_s = 0.4\ndip_mv = 1000\n"
+        "[[faults]]\nkind = 'battery_dip'\nt_s = 0.3\nduration_s = 0.1\ndip_mv = 500\n"
+    )
+    seen = []
+    for _ in range(200):
+        w.read_sensors()
+        p = w.plant
+        seen.append((p.force_n, p.pitch_torque_nm, p.battery_dip_mv))
+        w.apply(CAL)
+    assert seen[49] == (0.0, 0.0, 0.0)
+    assert seen[50] == seen[74] == (2.0, 0.0, 1000.0)
+    assert seen[75] == seen[99] == (3.0, 0.5, 1500.0)
+    assert seen[100] == seen[149] == (2.0, 0.0, 1000.0)  # the short one's end leaves the long one on
+    assert seen[150] == seen[199] == (0.0, 0.0, 0.0)
