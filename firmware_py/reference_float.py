@@ -79,7 +79,7 @@ class FloatBalancer:
         self._started = False
         self._last_l = self._last_r = self._mot_l = self._mot_r = 0
 
-    def control(self, cmd_forward, cmd_turn, gyro, gyro_offset, theta_m_l, theta_m_r, battery_mv) -> tuple[int, int]:
+    def control(self, cmd_forward: int, cmd_turn: int, gyro: int, gyro_offset: int, theta_m_l: int, theta_m_r: int, battery_mv: int) -> tuple[int, int]:
         """Same meaning as Balancer.control, in floats."""
         if self._started:
             self._mot_l += ((theta_m_l - self._last_l + _HALF) % _WRAP) - _HALF

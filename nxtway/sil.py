@@ -34,15 +34,19 @@ class SilHal:
         self.schedule = schedule
 
     def read_sensors(self) -> SensorSample:
+        """The World's sensor sample for this tick (due events applied first)."""
         return self.world.read_sensors()
 
     def read_command(self) -> DriveCommand:
+        """The scenario's drive command in force at this tick."""
         return self.schedule.at(self.world.tick)
 
     def write_actuators(self, command: ActuatorCommand) -> None:
+        """Drive the plant with the PWM for one tick (the operator reacts to the mode)."""
         self.world.apply(command)
 
     def now_us(self) -> int:
+        """Simulated time: the firmware's tasks take no time in SIL, so no overrun is ever measured."""
         return self.world.time_us
 
 

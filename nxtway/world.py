@@ -10,6 +10,7 @@ stood up again if the scenario asks for it.
 from __future__ import annotations
 
 import math
+from typing import Iterator
 
 from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample
 from nxtway.scenario import TICK_S, Scenario
@@ -37,7 +38,8 @@ class _Timeline:
         self._events = sorted(events, key=lambda e: (e[0], e[1]))
         self._next = 0
 
-    def due(self, tick: int):
+    def due(self, tick: int) -> Iterator[object]:
+        """The actions of the events at or before `tick` not yet consumed, in order."""
         events = self._events
         while self._next < len(events) and events[self._next][0] <= tick:
             yield events[self._next][2]
