@@ -27,7 +27,7 @@ class Observation:
     theta_dot_rad_s: float
     phi_rad: float
     fallen: bool
-    held: bool
+    held: bool  # in the operator's hands (held for calibration, or being stood up): not judged
 
 
 class RunMetrics:

@@ -135,10 +135,11 @@ def run_scenario(
         for tick in range(total):
             time_ns = tick * TICK_NS
             truth = world.truth()
+            in_hands = truth.held or world.plant.standing_up  # the operator's doing, not the controller's: not judged
             rec = firmware.tick(hal)
             record_tick(rec, time_ns)
             record_truth(truth, tick, time_ns)
-            update(rec, Observation(truth.psi_rad, truth.theta_rad, truth.theta_dot_rad_s, truth.phi_rad, truth.fallen, truth.held))
+            update(rec, Observation(truth.psi_rad, truth.theta_rad, truth.theta_dot_rad_s, truth.phi_rad, truth.fallen, in_hands))
             if progress is not None and tick % 250 == 0:
                 progress(tick, total)
         wall_s = time.perf_counter() - t0

@@ -189,6 +189,11 @@ class Plant:
         """An operator holds the robot upright and still."""
         return self._mode == _HELD
 
+    @property
+    def standing_up(self) -> bool:
+        """An operator is rotating the fallen robot upright (stand_up(), until it is held)."""
+        return self._mode == _STANDING
+
     def battery_v(self) -> float:
         """The true battery terminal voltage now [V]."""
         b = self.battery

@@ -119,15 +119,16 @@ def test_stand_up_rotates_upright_with_the_gyro_seeing_it_then_holds():
         p.step(0, 0)
     for _ in range(250):
         p.step(0, 0)
+    assert not p.standing_up
     p.stand_up()
-    assert not p.fallen and not p.held
+    assert not p.fallen and not p.held and p.standing_up
     gyro, psi_integral = [], 0.0
     for _ in range(125):
         s = p.read_sensors()
         gyro.append(s.gyro_adc)
         psi_integral += math.radians(s.gyro_adc - 600) * 0.004
         p.step(0, 0)
-    assert p.held and not p.fallen
+    assert p.held and not p.fallen and not p.standing_up
     assert min(gyro) < 600 - 100  # back up from lying forward: a strong negative pitch rate
     assert psi_integral == pytest.approx(-LYING_ANGLE_RAD, abs=0.05)
     t = p.truth()

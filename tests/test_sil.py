@@ -4,6 +4,7 @@ the command line reports in text, JSON and JUnit, and bad input gets a clear mes
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -15,6 +16,7 @@ from mcap.reader import make_reader
 from nxtway.cli import main
 from nxtway.scenario import load_scenario, parse_scenario
 from nxtway.sil import run_scenario
+from plant.sim import Plant
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -58,6 +60,10 @@ def test_a_fallen_robot_stood_up_recalibrates_and_balances_again(tmp_path):
     result = run_scenario(load_scenario(ROOT / "scenarios" / "fall_and_restand.toml"), tmp_path / "run.mcap")
     assert result.summary["fell"] and result.summary["ends_balancing"]
     assert result.calibration["windows_completed"] == 2
+    # the operator's stand-up (from lying at 77 deg) is not the controller's pitch, nor upright time:
+    # at most 20 s - 1 s calibration - 2 s lying - 0.5 s standing up - 1 s recalibration
+    assert result.summary["max_abs_psi_deg"] <= math.degrees(Plant().fall_angle_rad)
+    assert result.summary["upright_time_s"] <= 20.0 - 1.0 - 2.0 - 0.5 - 1.0
 
 
 def test_same_scenario_and_seed_give_bit_identical_log_payloads(tmp_path):
