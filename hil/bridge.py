@@ -25,12 +25,12 @@ from hil.link import (
     REALTIME_LEAD_US,
     REALTIME_STALE_US,
     DeviceInfo,
+    FaultCode,
     HostLink,
     LinkError,
     TimingMode,
 )
 from hil.pacer import Pacer
-from hil.serial_protocol import FaultCode
 from hil.timing_stats import LatencyStats
 from logs.recorder import Recorder
 from nxtway.criteria import Observation, RunMetrics, evaluate

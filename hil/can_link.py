@@ -21,7 +21,7 @@ import serial
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
 from hil.can_e2e import CounterCheck, classify_counter
-from hil.link import PROTOCOL_VERSION, DeviceInfo, Fault, LinkError, StopRequested, TimingMode
+from hil.link import PROTOCOL_VERSION, Capability, DeviceInfo, Fault, FaultCode, LinkError, StopRequested, TimingMode
 
 HELLO_RESEND_S = 0.1
 MAX_WAIT_S = 1.0  # the longest single wait on the bus, so that an infinite deadline works everywhere
@@ -31,10 +31,6 @@ STOP_REPEATS = 3
 SERIAL_FRAME_TIMEOUT_S = 0.05  # python-can serial interface: how long to wait for the rest of a frame once it began
 STOP_DRAIN_QUIET_S = 0.1  # after STOP, read until the bus was quiet this long (longer than a lockstep re-send)
 STOP_DRAIN_MAX_S = 0.5
-CAPABILITY_REALTIME = 1
-CAPABILITY_LOCKSTEP = 2
-FAULT_UNSUPPORTED_VERSION = 2
-FAULT_UNSUPPORTED_MODE = 3
 
 # SocketCAN error frame classes (linux/can/error.h) in the error frame's arbitration ID.
 _CAN_ERR_BUSOFF = 0x40
@@ -472,11 +468,11 @@ class CanDeviceLink(_CanEnd):
                 continue
             version, mode, nonce = values
             if version != info.protocol_version:
-                self.send_fault(Fault(FAULT_UNSUPPORTED_VERSION, f"host speaks version {version}, device {info.protocol_version}"))
+                self.send_fault(Fault(FaultCode.UNSUPPORTED_VERSION, f"host speaks version {version}, device {info.protocol_version}"))
                 continue
-            mode_bit = CAPABILITY_LOCKSTEP if mode == TimingMode.LOCKSTEP else CAPABILITY_REALTIME
-            if info.capabilities & (CAPABILITY_REALTIME | CAPABILITY_LOCKSTEP) and not info.capabilities & mode_bit:
-                self.send_fault(Fault(FAULT_UNSUPPORTED_MODE, f"timing mode {TimingMode(mode).name.lower()} not supported"))
+            mode_bit = Capability.LOCKSTEP if mode == TimingMode.LOCKSTEP else Capability.REALTIME
+            if info.capabilities & (Capability.REALTIME | Capability.LOCKSTEP) and not info.capabilities & mode_bit:
+                self.send_fault(Fault(FaultCode.UNSUPPORTED_MODE, f"timing mode {TimingMode(mode).name.lower()} not supported"))
                 continue
             self._answer(info, mode, nonce)
             return TimingMode(mode)

@@ -16,6 +16,7 @@ from firmware_py.errors import NxtwayError
 from firmware_py.records import ActuatorCommand, SensorSample
 
 PROTOCOL_VERSION = 1
+SEQ_MODULO = 2**32  # sample sequence numbers, 0, 1, 2, ... per session (CAN sends the low 16 bits)
 
 # Timing rules of docs/protocol.md ('Timing'), shared by every transport.
 PERIOD_US = 4000  # one firmware tick
@@ -35,6 +36,35 @@ class TimingMode(enum.IntEnum):
 
     REALTIME = 0  # the device samples every 4 ms on its own clock
     LOCKSTEP = 1  # the device advances exactly one 4 ms step per actuator frame
+
+
+class Capability(enum.IntFlag):
+    """Capability bits a device announces in its handshake answer (the same on every transport)."""
+
+    NONE = 0
+    REALTIME = 1
+    LOCKSTEP = 2
+    FAULT_REPORTS = 4
+    LOCKSTEP_RESEND = 8
+
+
+class FaultCode(enum.IntEnum):
+    """Codes of the device's fault reports; the host's own link faults use 0x100 and up (never on the wire)."""
+
+    HOST_SILENT = 1
+    UNSUPPORTED_VERSION = 2
+    UNSUPPORTED_MODE = 3
+    SENSOR_HARDWARE = 4
+    MOTOR_HARDWARE = 5
+    NOT_READY = 6
+    LINK_STALE = 0x100
+    LINK_RESTORED = 0x101
+    LINK_LOST = 0x102
+
+
+def next_seq(seq: int) -> int:
+    """The sequence number after `seq` (modulo 2**32, as docs/protocol.md says)."""
+    return (seq + 1) % SEQ_MODULO
 
 
 class LinkError(NxtwayError):

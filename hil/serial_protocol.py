@@ -18,8 +18,8 @@ from typing import Union
 from cobs import cobs
 
 from firmware_py.records import ActuatorCommand, FieldSpec, SensorSample
+from hil.link import SEQ_MODULO, Capability, FaultCode  # noqa: F401 - shared by every transport, re-exported
 
-SEQ_MODULO = 2**32
 DEVICE_ID_BYTES = 16
 FAULT_DETAIL_MAX_BYTES = 64
 CRC_BYTES = 4
@@ -38,30 +38,6 @@ class FrameType(enum.IntEnum):
     HELLO_ACK = 0x81
     SENSOR = 0x82
     FAULT = 0x83
-
-
-class Capability(enum.IntFlag):
-    """Bits of HELLO_ACK.capabilities: what the device can do."""
-
-    NONE = 0
-    REALTIME = 1
-    LOCKSTEP = 2
-    FAULT_REPORTS = 4
-    LOCKSTEP_RESEND = 8
-
-
-class FaultCode(enum.IntEnum):
-    """Codes of FAULT frames (device -> host); the link's own faults use 0x100 and up."""
-
-    HOST_SILENT = 1
-    UNSUPPORTED_VERSION = 2
-    UNSUPPORTED_MODE = 3
-    SENSOR_HARDWARE = 4
-    MOTOR_HARDWARE = 5
-    NOT_READY = 6
-    LINK_STALE = 0x100
-    LINK_RESTORED = 0x101
-    LINK_LOST = 0x102
 
 
 _INT_CODES = (("B", 0, 2**8 - 1), ("b", -(2**7), 2**7 - 1), ("H", 0, 2**16 - 1), ("h", -(2**15), 2**15 - 1),
