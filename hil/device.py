@@ -24,13 +24,15 @@ from hil.link import (
     SESSION_TIMEOUT_S,
     DeviceInfo,
     DeviceLink,
+    Capability,
     Fault,
+    FaultCode,
     LinkError,
     StopRequested,
     TimingMode,
+    next_seq,
 )
 from hil.pacer import reduce_timer_slack
-from hil.serial_protocol import Capability, FaultCode
 from hil.timing_stats import LatencyStats
 from nxtway.scenario import Scenario
 from nxtway.world import World
@@ -105,7 +107,7 @@ def run_device(link: DeviceLink, scenario: Scenario, *, handshake_timeout_s: flo
 
 
 def _lockstep(link: DeviceLink, s: _Session) -> str:
-    link.send_sensor(0, s.sample_now())
+    link.send_sensor(s.seq, s.sample_now())
     last_answer = time.monotonic()
     while True:
         got = link.recv_actuator(LOCKSTEP_RESEND_S)
@@ -115,7 +117,7 @@ def _lockstep(link: DeviceLink, s: _Session) -> str:
             s.motors_disabled = False
             s.last_command = got[1]
             s.world.apply(got[1])
-            s.seq += 1
+            s.seq = next_seq(s.seq)
             link.send_sensor(s.seq, s.sample_now())
             continue
         silent_s = now - last_answer
@@ -138,7 +140,7 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
     reduce_timer_slack()
     period_ns = PERIOD_NS
     t_send = t0 = time.perf_counter_ns()
-    link.send_sensor(0, s.sample_now())
+    link.send_sensor(s.seq, s.sample_now())
     missing = 0
     last_valid = time.monotonic()
     k = 0
@@ -172,6 +174,6 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
                 return f"host silent for {SESSION_TIMEOUT_S:g} s"
             held = s.last_command if not s.motors_disabled else ActuatorCommand(0, 0, s.last_command.mode)
             s.world.apply(held)
-        s.seq += 1
+        s.seq = next_seq(s.seq)
         t_send = time.perf_counter_ns()
         link.send_sensor(s.seq, s.sample_now())

@@ -202,3 +202,52 @@ def test_host_on_a_socket_url_has_nagle_off_and_takes_a_burst_of_frames_whole():
     finally:
         link.close()
         conn.close()
+
+
+def test_device_sequence_numbers_wrap_at_2_pow_32_and_the_host_takes_the_wrap(device, host):
+    """docs/protocol.md: samples are numbered modulo 2**32; the device goes on after 2**32 - 1, the host counts no loss."""
+    import threading
+
+    from hil import device as dev
+    from hil.link import SEQ_MODULO
+    from nxtway.scenario import default_scenario
+    from nxtway.world import World
+
+    link, raw = device
+    session = dev._Session(World(default_scenario()))
+    session.seq = SEQ_MODULO - 1
+    ended: list[str] = []
+
+    def serve() -> None:
+        try:
+            ended.append(dev._lockstep(link, session))
+        except StopRequested as exc:
+            ended.append(f"stopped: {exc}")
+
+    worker = threading.Thread(target=serve)
+    worker.start()
+    try:
+        first = next(f for f in _wait_frames(raw) if isinstance(f, sp.SensorFrame))
+        assert first.seq == SEQ_MODULO - 1
+        raw.send(sp.ActuatorFrame(SEQ_MODULO - 1, CMD))
+        second = next(f for f in _wait_frames(raw) if isinstance(f, sp.SensorFrame))
+        assert second.seq == 0
+    finally:
+        raw.send(sp.StopFrame())
+        worker.join(5.0)
+    assert not worker.is_alive() and ended == ["stopped: the host sent STOP"]
+    host_link, host_raw = host
+    host_raw.send(sp.SensorFrame(SEQ_MODULO - 1, SAMPLE), sp.SensorFrame(0, SAMPLE))
+    assert [host_link.recv_sensor(1.0)[0] for _ in range(2)] == [SEQ_MODULO - 1, 0]
+    assert host_link.stats()["lost"] == 0
+
+
+def _wait_frames(raw: RawEnd, timeout_s: float = 2.0):
+    """Frames from the far end as they arrive (RawEnd.frames reads until the line is quiet, and a lockstep device never is)."""
+    import select
+    import time
+
+    end = time.monotonic() + timeout_s
+    while (left := end - time.monotonic()) > 0:
+        if select.select([raw.fd], [], [], left)[0]:
+            yield from raw.decoder.feed(os.read(raw.fd, 4096))
