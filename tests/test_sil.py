@@ -150,3 +150,41 @@ def test_cli_scenarios_sharing_a_name_get_separate_logs(tmp_path, capsys):
             summary = make_reader(f).get_summary()
         counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
         assert counts["/firmware/output"] == o["ticks"]
+
+
+def _stderr_on_a_pty(argv: list[str]) -> tuple[int, bytes]:
+    """Run the command with stderr on a real pseudo-terminal (80 columns) and return its exit code and what it wrote there."""
+    import fcntl
+    import os
+    import pty
+    import select
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=slave, cwd=ROOT)
+    os.close(slave)
+    data = b""
+    while select.select([master], [], [], 30)[0]:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not chunk:
+            break
+        data += chunk
+    os.close(master)
+    return proc.wait(), data
+
+
+def test_progress_shows_on_a_terminal_and_stays_quiet_otherwise(tmp_path):
+    good = tmp_path / "good.toml"
+    good.write_text(SHORT)
+    argv = [sys.executable, "-m", "nxtway.cli", "sil", str(good), "--out", str(tmp_path / "p.mcap")]
+    code, tty_err = _stderr_on_a_pty(argv)
+    assert code == 0
+    assert b"short:" in tty_err and b"/1.50k" in tty_err and b"tick" in tty_err, tty_err
+    piped = subprocess.run(argv, capture_output=True, cwd=ROOT)
+    assert piped.returncode == 0 and piped.stderr == b""
+    assert b"short: PASSED" in piped.stdout
