@@ -92,3 +92,13 @@ def test_run_overrides():
         s.with_run_overrides(duration_s=0.0)
     with pytest.raises(ConfigError, match="--seed: expected an integer from 0"):
         s.with_run_overrides(seed=-1)
+
+
+def test_the_documented_example_scenario_parses_with_every_key_it_shows():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    s = parse_scenario(doc.split("```toml")[1].split("```")[0], "docs/scenarios.md")
+    assert s.robot == {"M": 0.9, "L": 0.09} and s.gyro["counts_per_dps"] == 1.0
+    assert s.stand_up_after_s == 3.0 and [d.kind for d in s.disturbances] == ["push", "slope"]
+    assert s.criteria.heading_deg == (-400.0, -320.0) and s.criteria.ends_balancing is True
