@@ -21,16 +21,25 @@ import serial
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
 from hil.can_e2e import CounterCheck, classify_counter
-from hil.link import PROTOCOL_VERSION, Capability, DeviceInfo, Fault, FaultCode, LinkError, StopRequested, TimingMode
+from hil.link import (
+    HANDSHAKE_RETRY_S,
+    PROTOCOL_VERSION,
+    STOP_DRAIN_MAX_S,
+    STOP_DRAIN_QUIET_S,
+    STOP_REPEATS,
+    Capability,
+    DeviceInfo,
+    Fault,
+    FaultCode,
+    LinkError,
+    StopRequested,
+    TimingMode,
+)
 
-HELLO_RESEND_S = 0.1
 MAX_WAIT_S = 1.0  # the longest single wait on the bus, so that an infinite deadline works everywhere
 SEND_TIMEOUT_S = 0.05
 MAX_PENDING_FAULTS = 64
-STOP_REPEATS = 3
 SERIAL_FRAME_TIMEOUT_S = 0.05  # python-can serial interface: how long to wait for the rest of a frame once it began
-STOP_DRAIN_QUIET_S = 0.1  # after STOP, read until the bus was quiet this long (longer than a lockstep re-send)
-STOP_DRAIN_MAX_S = 0.5
 
 # SocketCAN error frame classes (linux/can/error.h) in the error frame's arbitration ID.
 _CAN_ERR_BUSOFF = 0x40
@@ -290,7 +299,7 @@ class CanHostLink(_CanEnd):
             if now >= next_hello:
                 self._send(cp.HELLO.can_id, cp.encode(cp.HELLO, hello_counter, (PROTOCOL_VERSION, int(mode), nonce)))
                 hello_counter = (hello_counter + 1) & 0xFF
-                next_hello = now + HELLO_RESEND_S
+                next_hello = now + HANDSHAKE_RETRY_S
             got = self._recv(min(deadline, next_hello))
             if got is None:
                 continue

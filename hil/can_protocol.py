@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from firmware_py.records import ActuatorCommand, FieldSpec, SensorSample
 from hil.can_e2e import frame_crc
+from hil.link import INT_CODE_RANGES, int_code
 
 FRAME_BYTES = 8
 HEADER_BYTES = 2  # CRC, counter
@@ -23,8 +24,6 @@ SEQ_WIRE_MODULO = 2**16
 HOST = "HOST"
 DEVICE = "DEVICE"
 
-_INT_CODES = (("B", 0, 2**8 - 1), ("b", -(2**7), 2**7 - 1), ("H", 0, 2**16 - 1), ("h", -(2**15), 2**15 - 1),
-              ("I", 0, 2**32 - 1), ("i", -(2**31), 2**31 - 1))
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,15 +66,8 @@ class MessageDef:
         return tuple(s.name for s in self.signals)
 
 
-def _code_for(lo: int, hi: int) -> str:
-    for code, clo, chi in _INT_CODES:
-        if clo <= lo and hi <= chi:
-            return code
-    raise TypeError(f"range {lo}..{hi} does not fit 32 bits")
-
-
 def _field(spec: FieldSpec, offset: int) -> Signal:
-    return Signal(spec.name, offset, _code_for(spec.lo, spec.hi), spec.lo, spec.hi, spec.unit, spec.doc)
+    return Signal(spec.name, offset, int_code(spec.lo, spec.hi, max_bytes=4), spec.lo, spec.hi, spec.unit, spec.doc)
 
 
 def _sig(name: str, offset: int, code: str, lo: int, hi: int, unit: str, doc: str) -> Signal:
@@ -159,8 +151,7 @@ def _build_layout(msg: MessageDef) -> _Layout:
     if pos > FRAME_BYTES:
         raise TypeError(f"{msg.name} does not fit in {FRAME_BYTES} bytes")
     fmt += "x" * (FRAME_BYTES - pos)
-    code_range = {c: (lo, hi) for c, lo, hi in _INT_CODES}
-    checks = tuple((i, s.lo, s.hi) for i, s in enumerate(msg.signals) if code_range[s.code] != (s.lo, s.hi))
+    checks = tuple((i, s.lo, s.hi) for i, s in enumerate(msg.signals) if INT_CODE_RANGES[s.code] != (s.lo, s.hi))
     reserved = tuple(b for b in range(HEADER_BYTES, FRAME_BYTES) if b not in used)
     return _Layout(struct.Struct(fmt), reserved, checks)
 

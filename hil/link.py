@@ -9,6 +9,7 @@ which wire they run on. Payloads are the shared records of firmware_py.records.
 from __future__ import annotations
 
 import enum
+import struct
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -29,6 +30,22 @@ HOST_SILENT_TICKS = 3  # realtime device: motors off after this many ticks with 
 LOCKSTEP_HOST_SILENT_S = 0.5  # lockstep device: motors off after this long with no valid answer
 SESSION_TIMEOUT_S = 5.0  # device: end the session after this long with no valid frame from the host
 LINK_LOST_S = 2.0  # host (default): end the run after this long with no valid sensor frame
+STOP_REPEATS = 3  # STOP has no answer: the host sends it this many times
+STOP_DRAIN_QUIET_S = 0.1  # after STOP, the host reads until the link was quiet this long (longer than a lockstep re-send)
+STOP_DRAIN_MAX_S = 0.5
+
+# Little-endian integer types a wire field may have, smallest first: (struct code, lo, hi).
+INT_CODES = (("B", 0, 2**8 - 1), ("b", -(2**7), 2**7 - 1), ("H", 0, 2**16 - 1), ("h", -(2**15), 2**15 - 1),
+             ("I", 0, 2**32 - 1), ("i", -(2**31), 2**31 - 1), ("Q", 0, 2**64 - 1), ("q", -(2**63), 2**63 - 1))
+INT_CODE_RANGES = {code: (lo, hi) for code, lo, hi in INT_CODES}
+
+
+def int_code(lo: int, hi: int, max_bytes: int = 8) -> str:
+    """The smallest integer struct code (at most `max_bytes` wide) that holds lo..hi; TypeError if none does."""
+    for code, clo, chi in INT_CODES:
+        if clo <= lo and hi <= chi and struct.calcsize("<" + code) <= max_bytes:
+            return code
+    raise TypeError(f"range {lo}..{hi} does not fit {8 * max_bytes} bits")
 
 
 class TimingMode(enum.IntEnum):

@@ -25,6 +25,9 @@ from hil.fd_port import FdPort, open_pty, open_tcp_server
 from hil.link import (
     HANDSHAKE_RETRY_S,
     PROTOCOL_VERSION,
+    STOP_DRAIN_MAX_S,
+    STOP_DRAIN_QUIET_S,
+    STOP_REPEATS,
     DeviceInfo,
     Fault,
     LinkError,
@@ -36,9 +39,6 @@ from firmware_py.records import ActuatorCommand, SensorSample
 LINK_COUNTERS = ("frames_tx", "bytes_tx", "unexpected", "lost", "duplicate", "out_of_order", "late", "retransmits")
 DEFAULT_BAUD = 460800
 READ_CHUNK_BYTES = 4096
-STOP_REPEATS = 3
-STOP_DRAIN_QUIET_S = 0.1  # after STOP, read until the line was quiet this long (longer than any re-send or delay)
-STOP_DRAIN_MAX_S = 0.5
 
 
 def _open_port(url: str, baud: int):

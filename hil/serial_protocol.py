@@ -18,7 +18,7 @@ from typing import Union
 from cobs import cobs
 
 from firmware_py.records import ActuatorCommand, FieldSpec, SensorSample
-from hil.link import SEQ_MODULO, Capability, FaultCode  # noqa: F401 - shared by every transport, re-exported
+from hil.link import INT_CODE_RANGES, SEQ_MODULO, Capability, FaultCode, int_code  # noqa: F401 - shared by every transport, re-exported
 
 DEVICE_ID_BYTES = 16
 FAULT_DETAIL_MAX_BYTES = 64
@@ -40,18 +40,16 @@ class FrameType(enum.IntEnum):
     FAULT = 0x83
 
 
-_INT_CODES = (("B", 0, 2**8 - 1), ("b", -(2**7), 2**7 - 1), ("H", 0, 2**16 - 1), ("h", -(2**15), 2**15 - 1),
-              ("I", 0, 2**32 - 1), ("i", -(2**31), 2**31 - 1), ("Q", 0, 2**64 - 1), ("q", -(2**63), 2**63 - 1))
 
 
 def struct_code(spec: FieldSpec) -> str:
     """The smallest little-endian integer struct code that holds the field's lo..hi range."""
     if spec.type is not int or spec.lo is None or spec.hi is None:
         raise TypeError(f"field {spec.name} has no integer range, it cannot go on the wire")
-    for code, lo, hi in _INT_CODES:
-        if lo <= spec.lo and spec.hi <= hi:
-            return code
-    raise TypeError(f"field {spec.name} range {spec.lo}..{spec.hi} exceeds 64 bits")
+    try:
+        return int_code(spec.lo, spec.hi)
+    except TypeError:
+        raise TypeError(f"field {spec.name} range {spec.lo}..{spec.hi} exceeds 64 bits") from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -222,8 +220,7 @@ def decode_body(body: bytes) -> Frame:
 
 def _narrower_than_struct(layout: tuple[WireField, ...]) -> tuple[tuple[int, WireField], ...]:
     """The fields whose allowed range is narrower than their integer type's: only these need a check."""
-    ranges = {code: (lo, hi) for code, lo, hi in _INT_CODES}
-    return tuple((i, f) for i, f in enumerate(layout) if ranges[f.code] != (f.lo, f.hi))
+    return tuple((i, f) for i, f in enumerate(layout) if INT_CODE_RANGES[f.code] != (f.lo, f.hi))
 
 
 _SENSOR_CHECKS = _narrower_than_struct(SENSOR_LAYOUT)
