@@ -40,8 +40,8 @@ from nxtway.world import CommandSchedule
 from plant.params import RobotParams
 
 PERIOD_NS = PERIOD_US * 1000
-STATS_EVERY_TICKS = 250
-REALTIME_LOG_CHUNK_BYTES = 1 << 16  # compressing a 1 MiB chunk took 3 ms inside a tick; 64 KiB stays under 0.3 ms  # link statistics into the log once a second of run time
+STATS_EVERY_TICKS = 250  # link statistics into the log once a second of run time
+REALTIME_LOG_CHUNK_BYTES = 1 << 16  # compressing a 1 MiB chunk took 3 ms inside a tick; 64 KiB stays under 0.3 ms
 ON_LINK_LOSS = ("resume", "stop")
 PHASE_TARGET_NS = 100_000  # real time: a sample is expected this long after it is due (the device's send and the link)
 PHASE_STEP_MAX_NS = 2_000
