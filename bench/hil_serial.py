@@ -5,7 +5,8 @@ on the bridge, round trip (sample out -> answer in, measured by the device)
 p50/p99/max and the device's missed answers. Lockstep: ticks per second,
 against the SIL runner's speed on the same scenario and machine.
 Targets (issue 6): jitter p99 <= 50 us, round trip p99 <= 500 us, no missed
-deadline, lockstep >= half the SIL speed.
+deadline, lockstep >= half the SIL speed. Also lockstep over TCP on localhost
+(device --listen, bridge on socket://), for comparison with the pty.
 
     python3 bench/hil_serial.py [--realtime-s 60] [--lockstep-s 60] [--json]
 """
@@ -73,6 +74,28 @@ def link_floor(duration_s: float, out: Path) -> dict:
     return {"echo_device_ticks_per_s": round(result["ticks"] / result["wall_time_s"]), "echo_round_trip_p50_us": result["stats"]["round_trip_p50_us"]}
 
 
+def tcp_lockstep(duration_s: float, out: Path) -> dict:
+    """Lockstep over TCP on localhost: `nxtway device --listen 127.0.0.1:0` and the bridge on its socket:// URL."""
+    import subprocess
+
+    from hil.harness import NXTWAY
+
+    device = subprocess.Popen([*NXTWAY, "device", "--listen", "127.0.0.1:0", "--json"], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    line = device.stdout.readline()
+    if "socket://" not in line:
+        device.kill()
+        raise SystemExit(f"the TCP device did not start: {line!r} {device.communicate()[1]}")
+    url = line[line.index("socket://"):].strip()
+    rc, result, err = bridge_result(start_bridge(url, "--duration", str(duration_s), "--out", str(out / "tcp.mcap")),
+                                    timeout_s=duration_s * 5 + 60)
+    device.communicate(timeout=30)
+    if not result:
+        raise SystemExit(f"bridge over TCP failed (exit {rc}): {err}")
+    return {"tcp_lockstep_ticks_per_s": round(result["ticks"] / result["wall_time_s"]),
+            "tcp_lockstep_round_trip_p50_us": result["stats"]["round_trip_p50_us"]}
+
+
 def main() -> int:
     """Run the benchmarks and print the figures (and which targets were met)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -88,6 +111,7 @@ def main() -> int:
         lock_tps = lock["ticks"] / lock["wall_time_s"]
         sil_tps_after = sil_speed(args.lockstep_s, out)
         floor = link_floor(args.lockstep_s, out)
+        tcp = tcp_lockstep(args.lockstep_s, out)
         rt, dev = hil_run("realtime", args.realtime_s, out, args.rt_priority)
     s, d = rt["stats"], dev["stats"]
     sil_mean = (sil_tps + sil_tps_after) / 2
@@ -107,6 +131,7 @@ def main() -> int:
         "lockstep_vs_sil": round(lock_tps / sil_mean, 3),
         "lockstep_round_trip_p50_us": lock["stats"]["round_trip_p50_us"], "lockstep_round_trip_p99_us": lock["stats"]["round_trip_p99_us"],
         **floor,
+        **tcp,
     }
     targets = {
         "jitter p99 <= 50 us": figures["period_jitter_p99_us"] <= 50,
