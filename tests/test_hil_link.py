@@ -251,3 +251,14 @@ def _wait_frames(raw: RawEnd, timeout_s: float = 2.0):
     while (left := end - time.monotonic()) > 0:
         if select.select([raw.fd], [], [], left)[0]:
             yield from raw.decoder.feed(os.read(raw.fd, 4096))
+
+
+def test_device_outside_a_session_drops_everything_but_hello_and_says_not_ready_once(device):
+    """docs/protocol.md, Session: in WAIT_HELLO frames other than HELLO are dropped; stray ACTUATORs get one NOT_READY."""
+    link, raw = device
+    raw.send(sp.ActuatorFrame(0, CMD), sp.StopFrame(), sp.ActuatorFrame(1, CMD), sp.Hello(PROTOCOL_VERSION, 1))
+    assert link.wait_handshake(INFO, 1.0) == TimingMode.LOCKSTEP
+    got = raw.frames()
+    assert [type(f) for f in got] == [sp.FaultFrame, sp.HelloAck]
+    assert got[0].code == sp.FaultCode.NOT_READY
+    assert link.stats()["unexpected"] == 3
