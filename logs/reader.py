@@ -348,6 +348,9 @@ class LogReader:
                     self._gap(f"chunk at byte {pos}: a record runs past the end of the chunk data (corrupt chunk)")
                     break
                 if rop == 5:
+                    if rlen < 22:
+                        self._gap(f"chunk at byte {pos}: a message record of {rlen} bytes, shorter than its 22-byte header (corrupt chunk)")
+                        continue
                     cid, seq, log_time, _pub = unpack_msg(data, start)
                     ch = channels.get(cid)
                     if ch is not None and (wanted is None or ch.topic in wanted):

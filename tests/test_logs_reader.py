@@ -164,6 +164,27 @@ def test_huge_declared_length_does_not_hang(tmp_path):
     assert ticks == [] and meta == {} and problems
 
 
+def test_message_record_shorter_than_its_header_in_a_chunk_without_crc(tmp_path):
+    """A chunk may carry CRC 0 ("not available"), so nothing catches its damage before the records are parsed."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Channel, Chunk, Header, Schema
+
+    def rec(r) -> bytes:
+        b = RecordBuilder()
+        r.write(b)
+        return b.end()
+
+    inner = rec(Schema(id=1, name="s", encoding="jsonschema", data=b"{}"))
+    inner += rec(Channel(id=1, topic="/firmware/output", message_encoding="json", schema_id=1, metadata={}))
+    inner += struct.pack("<BQ", 5, 4) + b"\x01\x00\x00\x00"  # a message record of 4 bytes: no room for its 22-byte header
+    p = tmp_path / "short.mcap"
+    p.write_bytes(b"\x89MCAP0\r\n" + rec(Header(profile="nxtway", library="test")) + rec(Chunk(
+        message_start_time=0, message_end_time=0, uncompressed_size=len(inner), uncompressed_crc=0, compression="", data=inner)))
+    ticks, _, problems, _ = _read(p)
+    assert ticks == []
+    assert any("a message record of 4 bytes, shorter than its 22-byte header" in q for q in problems), problems
+
+
 def test_random_damage_never_raises(good_log, tmp_path):
     path, data, _ = good_log
     rng = np.random.default_rng(1234)
