@@ -128,6 +128,11 @@ class FirmwareConfig:
                     raise ConfigError(f"{source}: {name} = {v!r} is out of range [{lo}, {hi}] ({meaning})")
         if 0.0 < self.drift_ramp_tau_s < 1.0:
             raise ConfigError(f"{source}: drift_ramp_tau_s = {self.drift_ramp_tau_s!r} must be 0 (off) or at least 1 s ({_LIMITS['drift_ramp_tau_s'][2]})")
+        if 0 < self.battery_cutoff_mv <= self.battery_floor_mv:
+            raise ConfigError(
+                f"{source}: battery_cutoff_mv ({self.battery_cutoff_mv}) must be above battery_floor_mv ({self.battery_floor_mv}), "
+                "where readings are clamped, or 0 (no cutoff)"
+            )
         if self.battery_floor_mv >= self.battery_ceiling_mv:
             raise ConfigError(f"{source}: battery_floor_mv ({self.battery_floor_mv}) must be below battery_ceiling_mv ({self.battery_ceiling_mv})")
         if self.battery_gain * self.battery_floor_mv - self.battery_offset < 0.5:

@@ -18,6 +18,7 @@ from typing import Any, Callable
 from firmware_py.errors import ConfigError
 
 TICK_S = 0.004
+MAX_DURATION_S = 86400.0
 
 DISTURBANCE_KINDS = ("push", "slope")
 FAULT_KINDS = ("gyro_stuck", "gyro_noise", "encoder_glitch", "battery_dip")
@@ -99,8 +100,8 @@ class Scenario:
         """The same scenario with the command line's --duration/--seed applied."""
         changes: dict[str, Any] = {}
         if duration_s is not None:
-            if not (duration_s > 0 and math.isfinite(duration_s)):
-                raise ConfigError(f"--duration: expected a positive number of seconds, got {duration_s}")
+            if not TICK_S <= duration_s <= MAX_DURATION_S:
+                raise ConfigError(f"--duration: expected a number of seconds from {TICK_S} (one tick) to {MAX_DURATION_S:.0f}, got {duration_s}")
             changes["duration_s"] = float(duration_s)
         if seed is not None:
             if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= 2**63 - 1:
@@ -279,7 +280,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     top = _Table(data, source)
-    duration_s = t_max = top.number("duration_s", _REQUIRED, lo=0.0, lo_open=True, hi=86400.0)
+    duration_s = t_max = top.number("duration_s", _REQUIRED, lo=TICK_S, hi=MAX_DURATION_S)
     operator = _Table(top.table("operator"), f"{source}: [operator]")
     scenario = Scenario(
         name=top.string("name", Path(source).stem),

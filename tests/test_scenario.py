@@ -54,7 +54,10 @@ def test_default_scenario_is_valid():
     [
         ("duration_s = 5\nspeed = 3", ["bad.toml", "unknown key", "speed"]),
         ("duration_s = 'long'", ["bad.toml", "duration_s", "a number"]),
-        ("duration_s = -1", ["duration_s", "> 0"]),
+        ("duration_s = -1", ["duration_s", ">= 0.004"]),
+        ("duration_s = 0.001", ["duration_s", ">= 0.004"]),
+        ("duration_s = 1e6", ["duration_s", "<= 86400"]),
+        ("duration_s = 5\n[firmware]\nbattery_cutoff_mv = 4000", ["bad.toml: [firmware]", "battery_cutoff_mv", "above battery_floor_mv"]),
         ("seed = 1", ["missing key 'duration_s'"]),
         ("duration_s = 5\n[[commands]]\nt_s = 1\nforward = 200", ["[[commands]] #1", "forward", "from -100 to 100"]),
         ("duration_s = 5\n[[commands]]\nt_s = 2\n[[commands]]\nt_s = 1", ["must not decrease"]),
@@ -88,8 +91,9 @@ def test_missing_file_is_a_clear_error(tmp_path):
 def test_run_overrides():
     s = parse_scenario(GOOD, "good.toml").with_run_overrides(duration_s=2.0, seed=9)
     assert s.duration_s == 2.0 and s.seed == 9 and s.ticks == 500
-    with pytest.raises(ConfigError, match="--duration"):
-        s.with_run_overrides(duration_s=0.0)
+    for bad in (0.0, 0.001, 1e9, float("nan")):
+        with pytest.raises(ConfigError, match="--duration"):
+            s.with_run_overrides(duration_s=bad)
     with pytest.raises(ConfigError, match="--seed: expected an integer from 0"):
         s.with_run_overrides(seed=-1)
 
