@@ -54,6 +54,29 @@ def test_plot_of_a_sil_run(tmp_path, capsys):
     assert out == tmp_path / "other.png" and out.exists() and problems == []
 
 
+def test_plot_series_are_the_logged_estimates_truth_outputs_and_modes(tmp_path):
+    """What the panels draw: firmware estimate and plant truth of pitch, PWM, battery, gyro offset; the mode timeline."""
+    from firmware_py.records import Mode
+    from logs.plot import collect
+    from logs.reader import LogReader
+
+    log = tmp_path / "push.mcap"
+    result = run_scenario(load_scenario(ROOT / "scenarios/push_recover.toml").with_run_overrides(8.0, None), log)
+    with LogReader(log) as reader:
+        data = collect(reader)
+    s = data["series"]
+    assert all(s[name] for name in s), [name for name in s if not s[name]]
+    assert len(s["psi_est"].t) == result.ticks and s["psi_est"].width == 1  # 2000 ticks: no decimation yet
+    assert min(s["psi_true"].lo) < -5.0 and max(s["psi_true"].hi) < 5.0  # the push tips the robot back by about 11 deg
+    assert abs(min(s["psi_est"].lo) - min(s["psi_true"].lo)) < 1.0  # the push, seen by the firmware and by the plant
+    assert -100 <= min(s["pwm_l"].lo) and max(s["pwm_r"].hi) <= 100 and max(s["pwm_l"].hi) > 20
+    assert 7.0 < min(s["battery_true"].lo) <= max(s["battery_raw"].hi) < 9.0
+    assert abs(s["offset_est"].lo[-1] - s["offset_true"].lo[-1]) < 5.0
+    assert [m for _, m in data["modes"]][:2] == [Mode.CALIBRATING, Mode.BALANCING]
+    assert data["events"] and data["events"][0][1].startswith("calibrated")
+    assert data["end_s"] == s["psi_est"].t[-1]
+
+
 def test_plot_of_a_log_without_ticks_is_a_clear_error(tmp_path):
     log = tmp_path / "bare.mcap"
     Recorder(log, {"nxtway.run": {"kind": "sil"}}).close()
