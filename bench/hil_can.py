@@ -40,7 +40,7 @@ INFO = DeviceInfo(1, "bench-echo", 3, TimingMode.LOCKSTEP)
 SAMPLE = SensorSample(0, 600, 0, 0, 8000, 0)
 
 
-def echo_device(link) -> None:
+def echo_device(link: CanDeviceLink) -> None:
     """The device side of the round-trip bench: answer every ACTUATOR with the next sample, until STOP."""
     link.wait_handshake(INFO, 30.0)
     seq = 0
@@ -56,7 +56,7 @@ def echo_device(link) -> None:
         return
 
 
-def host_round_trips(host, n: int) -> dict[str, float]:
+def host_round_trips(host: CanHostLink, n: int) -> dict[str, float]:
     """Time n exchanges: send_actuator, then the next sample back."""
     host.handshake(TimingMode.LOCKSTEP, 30.0)
     stats = LatencyStats()
@@ -82,6 +82,7 @@ def _pty_pair() -> tuple[int, int]:
 
 
 def round_trip_virtual(n: int) -> dict[str, float]:
+    """Round trips on python-can's virtual bus, host and echo device in one process."""
     host, device = CanHostLink("virtual:bench-rt"), CanDeviceLink("virtual:bench-rt")
     t = threading.Thread(target=echo_device, args=(device,))
     t.start()
@@ -89,10 +90,12 @@ def round_trip_virtual(n: int) -> dict[str, float]:
         return host_round_trips(host, n)
     finally:
         t.join()
-        host.close(), device.close()
+        host.close()
+        device.close()
 
 
 def round_trip_pty(interface: str, n: int) -> dict[str, float]:
+    """Round trips over a pty pair with a serial-line interface (slcan, serial), the echo device in a child process."""
     master, slave = _pty_pair()
     child = subprocess.Popen([sys.executable, __file__, "--echo", f"{interface}:fd://{master}"], pass_fds=(master,))
     os.close(master)
@@ -108,6 +111,7 @@ def round_trip_pty(interface: str, n: int) -> dict[str, float]:
 
 
 def lockstep_virtual(out_dir: Path) -> dict[str, float]:
+    """The default scenario in lockstep on the virtual bus (bridge and device emulator in one process): ticks per second."""
     scenario = default_scenario()
     host, device = CanHostLink("virtual:bench-ls"), CanDeviceLink("virtual:bench-ls")
     t = threading.Thread(target=run_device, args=(device, scenario), kwargs={"handshake_timeout_s": 30})
@@ -116,7 +120,8 @@ def lockstep_virtual(out_dir: Path) -> dict[str, float]:
         r = run_bridge(host, scenario, out_dir / "virtual.mcap", link_name="can virtual:bench-ls")
     finally:
         t.join()
-        host.close(), device.close()
+        host.close()
+        device.close()
     return {"ticks": r.ticks, "wall_s": r.wall_time_s, "ticks_per_s": round(r.ticks / r.wall_time_s),
             "passed": r.passed, **{k: v for k, v in r.stats.items() if k.startswith("round_trip")}}
 
@@ -139,6 +144,7 @@ def _pty_run(interface: str, out_dir: Path, *hil_args: str) -> tuple[dict, dict]
 
 
 def lockstep_pty(interface: str, out_dir: Path) -> dict[str, float]:
+    """The default scenario in lockstep over a pty pair, `nxtway device` and `nxtway hil` in two processes."""
     r, _ = _pty_run(interface, out_dir)
     return {"ticks": r["ticks"], "wall_s": r["wall_time_s"], "ticks_per_s": round(r["ticks"] / r["wall_time_s"]),
             "passed": r["passed"], **{k: v for k, v in r["stats"].items() if k.startswith("round_trip")}}
@@ -155,6 +161,7 @@ def realtime_pty(interface: str, out_dir: Path, seconds: float) -> dict[str, flo
 
 
 def sil_speed(out_dir: Path) -> dict[str, float]:
+    """The SIL runner's ticks per second on the default scenario, for comparison."""
     t0 = time.perf_counter()
     r = run_scenario(default_scenario(), out_dir / "sil.mcap")
     wall = time.perf_counter() - t0
@@ -163,6 +170,7 @@ def sil_speed(out_dir: Path) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the benchmarks and print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--round-trips", type=int, default=3000, metavar="N")
     parser.add_argument("--realtime-s", type=float, default=20.0, metavar="S", help="length of each real-time run (0: none)")

@@ -12,6 +12,8 @@ from typing import Any, Mapping
 
 import orjson
 
+from firmware_py.records import Record
+
 FRAMES_SCHEMA_NAME = "foxglove.FrameTransforms"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
 TRUTH_FIELDS = ("psi_rad", "theta_rad", "phi_rad", "x_m", "y_m")  # what the frames need from a truth record
@@ -82,7 +84,7 @@ class FrameEncoder:
         self.size_m = dict(size_m)
         self._half_track_rad = self.size_m["W"] / (2 * self.size_m["R"])
 
-    def frames(self, truth, time_ns: int) -> bytes:
+    def frames(self, truth: Record, time_ns: int) -> bytes:
         """JSON bytes of a foxglove.FrameTransforms message for a truth record with TRUTH_FIELDS."""
         stamp = _stamp(time_ns)
         r, w = self.size_m["R"], self.size_m["W"]

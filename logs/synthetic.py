@@ -11,7 +11,7 @@ from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, 
 _INT64 = (-(2**63), 2**63 - 1)
 
 
-def random_record(cls: type[Record], rng: np.random.Generator, **fixed):
+def random_record(cls: type[Record], rng: np.random.Generator, **fixed: object) -> Record:
     """A record whose int fields are drawn from their declared [lo, hi] (int64 where unbounded)."""
     values = []
     for f in cls.FIELDS:
