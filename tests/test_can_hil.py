@@ -83,8 +83,12 @@ def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(
     assert result.passed and result.ended == "completed", result.criteria
     assert device.ended == "stopped: the host sent STOP"
     s = result.stats
-    assert s["frames_rx"] == 3 + 3 * (result.ticks + 1) and s["stale_ticks"] == 0  # the device samples once more after the last answer
-    assert all(s[k] == 0 for k in ("crc_errors", "malformed", "lost", "duplicate", "out_of_order", "incomplete"))
+    # 3 ANSWER/DEVICE_ID frames, then 3 per sample: one per tick, one more after the last answer, and each lockstep
+    # re-send (the device re-sends a sample after 20 ms unanswered: a stall of the shared machine, not a fault)
+    resends = device.stats["resends"]
+    assert s["frames_rx"] == 3 + 3 * (result.ticks + 1 + resends) and s["stale_ticks"] == 0
+    assert s["duplicate"] == resends
+    assert all(s[k] == 0 for k in ("crc_errors", "malformed", "lost", "out_of_order", "incomplete"))
     rep = replay(result.log)
     assert rep["identical"] and rep["ticks"] == result.ticks == len(sil_outputs)
     assert actuator_stream(result.log) == sil_outputs
