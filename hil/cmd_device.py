@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def open_link(args: argparse.Namespace) -> DeviceLink:
-    """The DeviceLink the options ask for."""
+    """The DeviceLink the options ask for (a TCP listener waits for the host's connection up to --handshake-timeout)."""
     if args.can is not None:
         if args.baud is not None:
             raise ConfigError("--baud is for --serial; use --bitrate with --can")
@@ -45,7 +45,8 @@ def open_link(args: argparse.Namespace) -> DeviceLink:
     baud = args.baud or DEFAULT_BAUD
     if baud <= 0:
         raise ConfigError(f"--baud must be positive, got {baud}")
-    return open_device_link(args.serial if args.serial is not None else f"listen:{args.listen}", baud)
+    return open_device_link(args.serial if args.serial is not None else f"listen:{args.listen}", baud,
+                            accept_timeout_s=args.handshake_timeout)
 
 
 def format_result(r: DeviceResult) -> str:

@@ -77,23 +77,30 @@ def open_pty() -> tuple[FdPort, str, int]:
     return FdPort(master, f"pty {os.ttyname(slave)}"), os.ttyname(slave), slave
 
 
-def open_tcp_server(host: str, port: int, announce: Callable[[str, int], None] | None = None) -> FdPort:
-    """Listen on host:port (127.0.0.1 unless asked otherwise), accept one connection, return it as a port."""
+def open_tcp_server(host: str, port: int, announce: Callable[[str, int], None] | None = None,
+                    accept_timeout_s: float | None = None) -> FdPort:
+    """Listen on host:port (127.0.0.1 unless asked otherwise), accept one connection (waiting at most
+    accept_timeout_s, None: forever), return it as a port."""
+    from hil.link import LinkError
+
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         server.bind((host, port))
     except OSError as exc:
         server.close()
-        from hil.link import LinkError
-
         raise LinkError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
     server.listen(1)
+    bound_host, bound_port = server.getsockname()[:2]
     if announce is not None:
-        announce(*server.getsockname()[:2])
+        announce(bound_host, bound_port)
+    server.settimeout(accept_timeout_s)
     try:
         conn, _ = server.accept()
+    except TimeoutError:
+        raise LinkError(f"no host connected to {bound_host}:{bound_port} within {accept_timeout_s:g} s") from None
     finally:
         server.close()
+    conn.setblocking(True)
     conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     return FdPort(conn.fileno(), f"tcp {host}:{port}", keep=conn)

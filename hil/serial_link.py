@@ -357,8 +357,9 @@ def open_host_link(url: str, baud: int = DEFAULT_BAUD) -> SerialHostLink:
     return SerialHostLink(_open_port(url, baud), f"serial {url}")
 
 
-def open_device_link(url: str, baud: int = DEFAULT_BAUD) -> SerialDeviceLink:
-    """The device's end: a pyserial URL or path, `pty` (a new pseudo-terminal) or `listen:[HOST:]PORT` (TCP server)."""
+def open_device_link(url: str, baud: int = DEFAULT_BAUD, accept_timeout_s: float | None = None) -> SerialDeviceLink:
+    """The device's end: a pyserial URL or path, `pty` (a new pseudo-terminal) or `listen:[HOST:]PORT` (a TCP server
+    that waits at most accept_timeout_s for the host to connect; None: forever)."""
     if url == "pty":
         port, slave_path, slave_fd = open_pty()
         print(f"nxtway device: serial port {slave_path}", flush=True)
@@ -366,7 +367,8 @@ def open_device_link(url: str, baud: int = DEFAULT_BAUD) -> SerialDeviceLink:
         return link
     if url.startswith("listen:"):
         host, port_no = _host_port(url[len("listen:"):])
-        port = open_tcp_server(host, port_no, announce=lambda h, p: print(f"nxtway device: listening on socket://{h}:{p}", flush=True))
+        port = open_tcp_server(host, port_no, announce=lambda h, p: print(f"nxtway device: listening on socket://{h}:{p}", flush=True),
+                               accept_timeout_s=accept_timeout_s)
         return SerialDeviceLink(port, f"tcp {host}:{port_no}")
     return SerialDeviceLink(_open_port(url, baud), f"serial {url}")
 

@@ -139,3 +139,13 @@ def test_device_listens_on_localhost_tcp_and_the_bridge_connects_with_socket_url
     out, _ = device.communicate(timeout=30)
     assert r["ended"] == "completed" and r["ticks"] == 500 and r["stats"]["crc_errors"] == 0, err
     assert device.returncode == 0 and '"ended": "stopped: the host sent STOP"' in out
+
+
+def test_device_listening_on_tcp_gives_up_after_its_handshake_timeout():
+    """--handshake-timeout also bounds the wait for the host's TCP connection (it waited in accept() forever)."""
+    proc = subprocess.run([*NXTWAY, "device", "--listen", "127.0.0.1:0", "--handshake-timeout", "0.5"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stdout.startswith("nxtway device: listening on socket://127.0.0.1:")
+    port = proc.stdout.strip().rsplit(":", 1)[1]
+    assert f"no host connected to 127.0.0.1:{port} within 0.5 s" in proc.stderr, proc.stderr
