@@ -49,12 +49,6 @@ def frame_crc(data_id: int, frame: bytes | bytearray) -> int:
     return crc ^ CRC8_XOR_OUT
 
 
-def protect(data_id: int, frame: bytearray) -> bytearray:
-    """Write the E2E CRC into byte 0 of `frame` (bytes 1..7 already filled in) and return it."""
-    frame[0] = frame_crc(data_id, frame)
-    return frame
-
-
 def crc_ok(data_id: int, frame: bytes | bytearray) -> bool:
     """True when byte 0 of `frame` is the E2E CRC of the rest under `data_id`."""
     return frame[0] == frame_crc(data_id, frame)

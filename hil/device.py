@@ -38,7 +38,6 @@ from nxtway.scenario import Scenario
 from nxtway.world import World
 
 DEVICE_ID = "nxtway-emu"
-CAPABILITIES = Capability.REALTIME | Capability.LOCKSTEP | Capability.FAULT_REPORTS | Capability.LOCKSTEP_RESEND
 PERIOD_NS = PERIOD_US * 1000
 
 

@@ -135,12 +135,6 @@ class McapFileWriter:
             os.close(self._fd)
             self._fd = None
 
-    def abandon(self) -> None:
-        """Close the file without a summary (for tests of crash recovery)."""
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
-
     def _finish_chunk(self) -> None:
         """Write the chunk in progress and its message indexes as one write, with Ctrl-C/SIGTERM held off.
 
