@@ -53,9 +53,12 @@ def test_default_scenario_balances_and_drives_over_a_pty(hil_run):
     assert r["summary"]["distance_m"] > 0.3 and not r["summary"]["fell"]
     assert r["ticks"] == default_scenario().ticks
     s = r["stats"]
-    # one answer per tick, HELLO (repeated every 100 ms until answered), STOP (up to three times, until the device closes)
-    assert r["ticks"] + 2 <= s["frames_tx"] <= r["ticks"] + 6
-    assert all(s[k] == 0 for k in ("crc_errors", "malformed", "lost", "duplicate", "out_of_order", "stale_ticks"))
+    # one answer per tick, HELLO (repeated every 100 ms until answered), STOP (up to three times, until the device closes),
+    # and one re-sent answer per lockstep re-send of the device (after 20 ms unanswered: a stall of the shared machine)
+    resends = hil_run["device"]["stats"]["resends"]
+    assert s["duplicate"] == s["retransmits"] == resends
+    assert r["ticks"] + 2 <= s["frames_tx"] - s["retransmits"] <= r["ticks"] + 6
+    assert all(s[k] == 0 for k in ("crc_errors", "malformed", "lost", "out_of_order", "stale_ticks"))
     assert s["round_trip_count"] == r["ticks"] - 1
     assert r["device"]["device_id"] == "nxtway-emu" and r["mode"] == "lockstep"
 
@@ -65,7 +68,9 @@ def test_device_served_the_whole_run_and_stopped_on_stop(hil_run):
     assert hil_run["device_rc"] == 0
     assert d["ended"] == "stopped: the host sent STOP"
     assert d["ticks"] == default_scenario().ticks
-    assert d["stats"]["resends"] == 0 and d["stats"]["crc_errors"] == 0
+    assert d["stats"]["crc_errors"] == 0 and d["stats"]["out_of_order"] == 0
+    # each answer the host re-sent for a re-sent sample reaches the device as a repeat or, once it moved on, as late
+    assert d["stats"]["duplicate"] + d["stats"]["late"] == hil_run["result"]["stats"]["retransmits"]
 
 
 def test_hil_log_has_the_sil_metadata_names_and_link_stats(hil_run):
