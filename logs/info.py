@@ -31,43 +31,47 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
         overrun_ticks: list[int] = []
         balancing = saturated = 0
         link_stats_payload = None
+        misshapen: dict[str, int] = {}
         for topic, log_time, _seq, payload in reader.raw_messages():
             counts[topic] = counts.get(topic, 0) + 1
-            if topic == INPUT_TOPIC:
-                if first_ns is None:
-                    first_ns = log_time
-                last_ns = log_time
-            elif topic == OUTPUT_TOPIC:
-                out = _loads(payload)
-                if out is None:
-                    continue
-                tick = out.get("tick")
-                if first_tick is None:
-                    first_tick = tick
-                    initial_mode = out.get("actuator", {}).get("mode")
-                last_tick = tick
-                act = out.get("actuator", {})
-                if act.get("mode") == Mode.BALANCING:
-                    balancing += 1
-                    if abs(act.get("pwm_l", 0)) >= 100 or abs(act.get("pwm_r", 0)) >= 100:
-                        saturated += 1
-                n_over = out.get("timing", {}).get("overruns", 0)
-                if n_over > overruns and len(overrun_ticks) < MAX_LISTED:
-                    overrun_ticks.append(tick)
-                overruns = max(overruns, n_over)
-            elif topic == MODE_TOPIC:
-                n_mode_events += 1
-                ev = _loads(payload)
-                if ev is not None and len(mode_events) < MAX_LISTED:
-                    mode_events.append({"tick": ev.get("tick"), "time_s": log_time / 1e9, "from": _name(ev.get("from_mode")),
-                                        "to": _name(ev.get("to_mode")), "reason": ev.get("reason", "")})
-            elif topic == LINK_TOPIC:
-                link_stats_payload = payload
-            elif topic == FAULT_TOPIC:
-                n_faults += 1
-                f = _loads(payload)
-                if f is not None and len(faults) < MAX_LISTED:
-                    faults.append({**f, "time_s": log_time / 1e9})
+            try:
+                if topic == INPUT_TOPIC:
+                    if first_ns is None:
+                        first_ns = log_time
+                    last_ns = log_time
+                elif topic == OUTPUT_TOPIC:
+                    out = _loads(payload)
+                    if out is None:
+                        continue
+                    tick = out.get("tick")
+                    if first_tick is None:
+                        first_tick = tick
+                        initial_mode = out.get("actuator", {}).get("mode")
+                    last_tick = tick
+                    act = out.get("actuator", {})
+                    if act.get("mode") == Mode.BALANCING:
+                        balancing += 1
+                        if abs(act.get("pwm_l", 0)) >= 100 or abs(act.get("pwm_r", 0)) >= 100:
+                            saturated += 1
+                    n_over = out.get("timing", {}).get("overruns", 0)
+                    if n_over > overruns and len(overrun_ticks) < MAX_LISTED:
+                        overrun_ticks.append(tick)
+                    overruns = max(overruns, n_over)
+                elif topic == MODE_TOPIC:
+                    n_mode_events += 1
+                    ev = _loads(payload)
+                    if ev is not None and len(mode_events) < MAX_LISTED:
+                        mode_events.append({"tick": ev.get("tick"), "time_s": log_time / 1e9, "from": _name(ev.get("from_mode")),
+                                            "to": _name(ev.get("to_mode")), "reason": ev.get("reason", "")})
+                elif topic == LINK_TOPIC:
+                    link_stats_payload = payload
+                elif topic == FAULT_TOPIC:
+                    n_faults += 1
+                    f = _loads(payload)
+                    if f is not None and len(faults) < MAX_LISTED:
+                        faults.append({**f, "time_s": log_time / 1e9})
+            except (AttributeError, TypeError, ValueError):  # valid JSON of another shape (a chunk without CRC)
+                misshapen[topic] = misshapen.get(topic, 0) + 1
         run = meta.get("nxtway.run", {})
         result = meta.get("nxtway.result")
         ranges = meta.get("nxtway.range_report") or {}
@@ -103,7 +107,8 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
             "saturations": {k: v.get("saturations", 0) for k, v in ranges.items() if isinstance(v, dict)},
             "link_stats": _loads(link_stats_payload) if link_stats_payload is not None else None,
             "metadata": sorted(meta),
-            "problems": list(reader.problems),
+            "problems": list(reader.problems) + [f"{n} message(s) on {topic} do not have the fields nxtway writes and were skipped"
+                                                 for topic, n in misshapen.items()],
         }
 
 
@@ -133,11 +138,11 @@ def format_summary(s: dict[str, Any]) -> list[str]:
     lines.append(f"modes: starts {s['initial_mode'] or '?'}, {s['mode_event_count']} transition(s)")
     for ev in s["mode_events"]:
         change = ev["to"] if ev["from"] == ev["to"] else f"{ev['from']} -> {ev['to']}"
-        lines.append(f"  t={ev['time_s']:9.3f} s  tick {ev['tick']:>7}  {change}: {ev['reason']}")
+        lines.append(f"  t={ev['time_s']:9.3f} s  tick {str(ev['tick']):>7}  {change}: {ev['reason']}")
     _more(lines, s["mode_event_count"], len(s["mode_events"]), "transitions")
     lines.append(f"faults: {s['fault_count']}")
     for f in s["faults"]:
-        lines.append(f"  t={f['time_s']:9.3f} s  tick {f.get('tick'):>7}  {f.get('source')} code {f.get('code')}: {f.get('detail')}")
+        lines.append(f"  t={f['time_s']:9.3f} s  tick {str(f.get('tick')):>7}  {f.get('source')} code {f.get('code')}: {f.get('detail')}")
     _more(lines, s["fault_count"], len(s["faults"]), "faults")
     over = f" (first at tick {s['overrun_ticks'][0]})" if s["overrun_ticks"] else ""
     lines.append(f"task overruns: {s['overruns']}{over}")

@@ -134,3 +134,34 @@ def test_plot_damaged_logs(logs, tmp_path):
         res = cli("plot", str(logs[which]), "-o", str(tmp_path / "x.png"))
         assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1
         assert not (tmp_path / "x.png").exists()
+
+
+def test_info_on_messages_of_another_shape_reports_them_without_a_traceback(tmp_path):
+    """Valid JSON that is not what nxtway writes (possible in a chunk that carries no CRC): skipped, counted, named."""
+    import struct
+
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Channel, Chunk, Header, Schema
+
+    def rec(r) -> bytes:
+        b = RecordBuilder()
+        r.write(b)
+        return b.end()
+
+    topics = ("/firmware/input", "/firmware/output", "/firmware/mode", "/faults")
+    payloads = (b'{"tick": 0, "sensor": 3}', b'{"tick": 0, "actuator": [1], "timing": 5}',
+                b'{"tick": "a", "from_mode": [], "to_mode": {}}', b'{"tick": [], "code": "x"}')
+    inner = rec(Schema(id=1, name="s", encoding="jsonschema", data=b"{}"))
+    for cid, topic in enumerate(topics, 1):
+        inner += rec(Channel(id=cid, topic=topic, message_encoding="json", schema_id=1, metadata={}))
+    for cid, payload in enumerate(payloads, 1):
+        inner += struct.pack("<BQHIQQ", 5, 22 + len(payload), cid, 0, 0, 0) + payload
+    path = tmp_path / "shapes.mcap"
+    path.write_bytes(b"\x89MCAP0\r\n" + rec(Header(profile="nxtway", library="test")) + rec(Chunk(
+        message_start_time=0, message_end_time=0, uncompressed_size=len(inner), uncompressed_crc=0, compression="", data=inner)))
+    for args in ((), ("--json",)):
+        res = cli("info", str(path), *args)
+        assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
+        assert "1 message(s) on /firmware/output do not have the fields nxtway writes" in res.stdout + res.stderr
+    s = orjson.loads(cli("info", str(path), "--json").stdout)
+    assert s["channels"]["/firmware/output"] == 1 and s["fault_count"] == 1
