@@ -203,7 +203,10 @@ def decode_body(body: bytes) -> Frame:
             return Hello(*_HELLO_STRUCT.unpack(payload))
         if ftype == FrameType.HELLO_ACK:
             version, mode, caps, ident = _HELLO_ACK_STRUCT.unpack(payload)
-            return HelloAck(version, mode, caps, ident.rstrip(b"\x00").decode("ascii"))
+            ident = ident.rstrip(b"\x00")
+            if b"\x00" in ident:
+                raise DecodeError("malformed", "HELLO_ACK device id has a NUL before its end")
+            return HelloAck(version, mode, caps, ident.decode("ascii"))
         if ftype == FrameType.STOP:
             if payload:
                 raise DecodeError("malformed", "STOP has no payload")

@@ -145,6 +145,10 @@ def test_each_rejection_is_counted_under_its_own_name():
     act[5] = 101
     assert feed_body(with_crc(bytes(act))) == {"malformed": 1}
     assert feed_body(with_crc(act[:-1])) == {"malformed": 1}  # wrong payload length
+    ack = bytearray(sp.encode_body(sp.HelloAck(1, 1, 3, "ab"))[:-4])
+    assert sp.decode_body(with_crc(bytes(ack))) == sp.HelloAck(1, 1, 3, "ab")
+    ack[-sp.DEVICE_ID_BYTES + 3] = ord("c")  # "ab\0c": a NUL inside the id
+    assert feed_body(with_crc(bytes(ack))) == {"malformed": 1}
     dec = sp.StreamDecoder()
     dec.feed(b"\x05\x01\x00")  # COBS code promises more bytes than there are
     assert dec.counters["malformed"] == 1
