@@ -480,7 +480,7 @@ class CanDeviceLink(_CanEnd):
                 self.send_fault(Fault(FaultCode.UNSUPPORTED_VERSION, f"host speaks version {version}, device {info.protocol_version}"))
                 continue
             mode_bit = Capability.LOCKSTEP if mode == TimingMode.LOCKSTEP else Capability.REALTIME
-            if info.capabilities & (Capability.REALTIME | Capability.LOCKSTEP) and not info.capabilities & mode_bit:
+            if not info.capabilities & mode_bit:
                 self.send_fault(Fault(FaultCode.UNSUPPORTED_MODE, f"timing mode {TimingMode(mode).name.lower()} not supported"))
                 continue
             self._answer(info, mode, nonce)

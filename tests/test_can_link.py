@@ -330,6 +330,17 @@ def test_version_and_mode_mismatch_are_refused_with_a_fault():
     host.close(), device.close()
 
 
+def test_a_device_announcing_no_timing_mode_refuses_both_as_over_serial():
+    host, device = CanHostLink("virtual:nomode"), CanDeviceLink("virtual:nomode")
+    no_mode = DeviceInfo(1, "none", 0x0C, TimingMode.LOCKSTEP)
+    t = threading.Thread(target=lambda: pytest.raises(LinkError, device.wait_handshake, no_mode, 0.5))
+    t.start()
+    with pytest.raises(LinkError, match="fault 3: timing mode lockstep not supported"):
+        host.handshake(TimingMode.LOCKSTEP, 0.4)
+    t.join()
+    host.close(), device.close()
+
+
 def test_foreign_and_error_frames_are_counted_and_ignored():
     host, device = CanHostLink("virtual:shared"), CanDeviceLink("virtual:shared")
     other = can.Bus(interface="virtual", channel="shared")
