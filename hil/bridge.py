@@ -213,7 +213,6 @@ def observation_from_firmware(rec: TickRecord, params: RobotParams) -> Observati
     return Observation(
         psi_rad=st.psi_q24 / 2**24,
         theta_rad=st.theta_q16 / 2**16,
-        theta_dot_rad_s=st.theta_dot_q16 / 2**16,
         phi_rad=params.R / params.W * math.radians(s.enc_r_deg - s.enc_l_deg),
         fallen=mode == Mode.FALLEN,
         held=mode == Mode.CALIBRATING,

@@ -24,7 +24,6 @@ class Observation:
 
     psi_rad: float
     theta_rad: float
-    theta_dot_rad_s: float
     phi_rad: float
     fallen: bool
     held: bool  # in the operator's hands (held for calibration, or being stood up): not judged

@@ -139,7 +139,7 @@ def run_scenario(
             rec = firmware.tick(hal)
             record_tick(rec, time_ns)
             record_truth(truth, tick, time_ns)
-            update(rec, Observation(truth.psi_rad, truth.theta_rad, truth.theta_dot_rad_s, truth.phi_rad, truth.fallen, in_hands))
+            update(rec, Observation(truth.psi_rad, truth.theta_rad, truth.phi_rad, truth.fallen, in_hands))
             if progress is not None and tick % 250 == 0:
                 progress(tick, total)
         wall_s = time.perf_counter() - t0
