@@ -174,7 +174,6 @@ class SerialHostLink(_SerialEnd):
         self._last_seq: int | None = None
         self._answer: tuple[int, bytes] | None = None
         self._faults: list[Fault] = []
-        self._session = False
 
     def handshake(self, mode: TimingMode, timeout_s: float) -> DeviceInfo:
         """Send HELLO every 100 ms until the device answers; LinkError on refusal or silence."""
@@ -189,7 +188,7 @@ class SerialHostLink(_SerialEnd):
                     if frame.version != PROTOCOL_VERSION or frame.mode != mode:
                         raise LinkError(f"{self.name}: device answered version {frame.version} mode {frame.mode}, "
                                         f"expected version {PROTOCOL_VERSION} mode {int(mode)}")
-                    self._session, self._last_seq, self._answer = True, None, None  # frames after the ACK stay pending
+                    self._last_seq, self._answer = None, None  # frames after the ACK stay pending
                     return DeviceInfo(frame.version, frame.device_id, frame.capabilities, TimingMode(frame.mode))
                 if isinstance(frame, sp.FaultFrame) and frame.code in (sp.FaultCode.UNSUPPORTED_VERSION, sp.FaultCode.UNSUPPORTED_MODE):
                     raise LinkError(f"{self.name}: device refused the session: {sp.FaultCode(frame.code).name} ({frame.detail})")
@@ -231,7 +230,6 @@ class SerialHostLink(_SerialEnd):
         """Send STOP three times (it has no answer), then take in what was still in flight so the counters are complete."""
         wire = sp.encode(sp.StopFrame())
         self._write_raw(wire)  # a failure here means the device is gone without its STOP: the caller hears of it
-        self._session = False
         try:
             for _ in range(STOP_REPEATS - 1):
                 self._write_raw(wire)
