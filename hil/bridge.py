@@ -31,6 +31,7 @@ from hil.link import (
     TimingMode,
 )
 from hil.pacer import Pacer
+from hil.sample_clock import SampleClock
 from hil.timing_stats import LatencyStats
 from logs.recorder import Recorder
 from nxtway.criteria import Observation, RunMetrics, evaluate
@@ -66,6 +67,8 @@ class LinkHal:
         self.stale_run = 0  # consecutive stale ticks so far
         self.last_stale_run = 0  # length of the stale run that the latest fresh sample ended
         self.skipped = 0  # fresh samples passed over because a newer one was already there
+        self.late_samples = 0  # real time: samples passed over because they came after their tick gave up on them
+        self.sample_clock: SampleClock | None = None
         self.deadline_misses = 0
         self.round_trip = LatencyStats()
         self.host_latency = LatencyStats()
@@ -93,6 +96,7 @@ class LinkHal:
         self._pending = got
         if self.pacer is not None:
             self.pacer.start(now + PERIOD_NS - REALTIME_LEAD_US * 1000)
+            self.sample_clock = SampleClock(now, got[1].device_time_us)
 
     def read_sensors(self) -> SensorSample:
         """This tick's sample; the last good one flagged LINK_STALE if the device did not deliver in time."""
@@ -125,15 +129,27 @@ class LinkHal:
                 self.round_trip.add_ns(now - self._tx_ns)
             return got
         deadline_ns = self.pacer.wait()
-        self._due_ns = deadline_ns + REALTIME_LEAD_US * 1000
-        wait_s = (self._due_ns + REALTIME_STALE_US * 1000 - time.perf_counter_ns()) / 1e9
-        got = link.recv_sensor(max(wait_s, 0.0))  # blocking: busy-polling here starved the pty's kernel worker
-        while got is not None and (newer := link.recv_sensor(0.0)) is not None:
-            self.skipped += 1
-            got = newer
+        self._due_ns = due_ns = deadline_ns + REALTIME_LEAD_US * 1000
+        got = self._newest(link.recv_sensor(0.0))
+        if got is not None and self.sample_clock.is_late(due_ns, got[1].device_time_us):
+            self.late_samples += 1  # queued since an earlier tick gave up on it: answering it now would be a period late
+            got = None
+        seen_arriving = got is None
+        if seen_arriving:
+            wait_s = (due_ns + REALTIME_STALE_US * 1000 - time.perf_counter_ns()) / 1e9
+            got = self._newest(link.recv_sensor(max(wait_s, 0.0)))  # blocking: busy-polling here starved the pty's kernel worker
         self._rx_ns = now = time.perf_counter_ns()
         if got is not None:
-            self._track_phase(now - self._due_ns)
+            if seen_arriving:
+                self.sample_clock.observe(now, got[1].device_time_us)
+            self._track_phase(now - due_ns)
+        return got
+
+    def _newest(self, got: tuple[int, SensorSample] | None) -> tuple[int, SensorSample] | None:
+        """`got` or, if more samples are already queued behind it, the newest of them (the others are skipped)."""
+        while got is not None and (newer := self.link.recv_sensor(0.0)) is not None:
+            self.skipped += 1
+            got = newer
         return got
 
     def _track_phase(self, arrival_ns: int) -> None:
@@ -176,7 +192,9 @@ class LinkHal:
         """The bridge's own figures: stale ticks, skipped samples, deadline misses, timing percentiles."""
         out: dict[str, Any] = {"ticks": self.tick, "stale_ticks": self.stale_ticks, "skipped_samples": self.skipped}
         if self.pacer is not None:
-            out["deadline_misses"] = self.deadline_misses
+            out["late_samples"] = self.late_samples
+            out["skipped_ticks"] = self.pacer.skipped_periods
+            out["deadline_misses"] = self.deadline_misses + self.pacer.skipped_periods
             out.update(self.pacer.jitter.summary("period_jitter"))
         else:
             out.update(self.round_trip.summary("round_trip"))

@@ -68,6 +68,8 @@ class _Session:
         self.motors_disabled = False
         self.round_trip = LatencyStats()
         self.last_command = ActuatorCommand(0, 0, 0)
+        self.missing = 0  # real time: consecutive periods without a valid answer
+        self.last_valid = 0.0  # time.monotonic() of the last valid answer
 
     def sample_now(self) -> SensorSample:
         """Sample the plant now (MOTORS_DISABLED set while the motors are off) and keep it for re-sending."""
@@ -135,13 +137,15 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
 
     The device does not spin: its wake-ups may be some 100 us late, which only
     gives the host more time; the host's own pacer is what holds 4 ms precisely.
+    Woken a whole period late or more (the machine stalled), it steps the plant
+    through the periods it slept through as missed ones, and sends one sample,
+    of now, not a burst of old ones.
     """
     reduce_timer_slack()
     period_ns = PERIOD_NS
     t_send = t0 = time.perf_counter_ns()
     link.send_sensor(s.seq, s.sample_now())
-    missing = 0
-    last_valid = time.monotonic()
+    s.last_valid = time.monotonic()
     k = 0
     while True:
         k += 1
@@ -154,25 +158,35 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
             got = link.recv_actuator(remaining_ns / 1e9)
         if got is not None:
             s.round_trip.add_ns(time.perf_counter_ns() - t_send)
-            missing = 0
-            last_valid = time.monotonic()
+            s.missing = 0
+            s.last_valid = time.monotonic()
             s.motors_disabled = False
             s.last_command = got[1]
             s.world.apply(got[1])
             remaining_ns = deadline - time.perf_counter_ns()
             if remaining_ns > 0:
                 time.sleep(remaining_ns / 1e9)
-        else:
-            missing += 1
-            s.deadline_misses += 1
-            if missing >= HOST_SILENT_TICKS and not s.motors_disabled:
-                s.motors_disabled = True
-                s.host_silent_events += 1
-                link.send_fault(Fault(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off"))
-            if time.monotonic() - last_valid > SESSION_TIMEOUT_S:
-                return f"host silent for {SESSION_TIMEOUT_S:g} s"
-            held = s.last_command if not s.motors_disabled else ActuatorCommand(0, 0, s.last_command.mode)
-            s.world.apply(held)
+        elif (ended := _missed_period(link, s)) is not None:
+            return ended
+        while time.perf_counter_ns() >= deadline + period_ns:
+            k += 1
+            deadline += period_ns
+            if (ended := _missed_period(link, s)) is not None:
+                return ended
         s.seq = next_seq(s.seq)
         t_send = time.perf_counter_ns()
         link.send_sensor(s.seq, s.sample_now())
+
+
+def _missed_period(link: DeviceLink, s: _Session) -> str | None:
+    """A period with no valid answer: hold the last PWM, motors off after HOST_SILENT_TICKS; why the session ends, or None."""
+    s.missing += 1
+    s.deadline_misses += 1
+    if s.missing >= HOST_SILENT_TICKS and not s.motors_disabled:
+        s.motors_disabled = True
+        s.host_silent_events += 1
+        link.send_fault(Fault(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off"))
+    if time.monotonic() - s.last_valid > SESSION_TIMEOUT_S:
+        return f"host silent for {SESSION_TIMEOUT_S:g} s"
+    s.world.apply(s.last_command if not s.motors_disabled else ActuatorCommand(0, 0, s.last_command.mode))
+    return None

@@ -53,6 +53,7 @@ class Pacer:
         self.jitter = LatencyStats()
         self._next_ns: int | None = None
         self.k = 0
+        self.skipped_periods = 0
 
     def start(self, first_deadline_ns: int) -> None:
         """Set the first deadline (k = 0)."""
@@ -69,7 +70,12 @@ class Pacer:
         self._next_ns += delta_ns
 
     def wait(self) -> int:
-        """Sleep/spin until the next deadline, record the lateness, advance; returns the deadline just met."""
+        """Sleep/spin until the next deadline, record the lateness, advance; returns the deadline just met.
+
+        Woken a whole period late or more (the machine stalled), the periods
+        already over are skipped, not run back to back, and counted in
+        skipped_periods; the deadline returned is the latest one passed.
+        """
         deadline = self._next_ns
         now = time.perf_counter_ns()
         sleep_ns = deadline - now - self.spin_ns
@@ -77,7 +83,11 @@ class Pacer:
             time.sleep(sleep_ns / 1e9)
         while (now := time.perf_counter_ns()) < deadline:
             pass
-        self.jitter.add_ns(now - deadline)
+        late_ns = now - deadline
+        self.jitter.add_ns(late_ns)
+        missed = late_ns // self.period_ns
+        self.skipped_periods += missed
+        deadline += missed * self.period_ns
         self._next_ns = deadline + self.period_ns
-        self.k += 1
+        self.k += 1 + missed
         return deadline

@@ -1,0 +1,100 @@
+"""Real-time timing rules: telling this tick's sample from a late one, skipping periods a stall ate, no catch-up bursts."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+from firmware_py.records import ActuatorCommand
+from hil.harness import start_device
+from hil.link import PERIOD_US, TimingMode
+from hil.pacer import Pacer
+from hil.sample_clock import DELAY_CREEP_NS, SampleClock, clock_diff_us
+from hil.serial_link import open_host_link
+
+P_NS = PERIOD_US * 1000
+DELAY_NS = 150_000
+
+
+def test_the_previous_ticks_sample_is_late_and_this_ticks_is_not():
+    clock = SampleClock(10 * P_NS + DELAY_NS, 10 * PERIOD_US)
+    for k in range(11, 50):
+        clock.observe(k * P_NS + DELAY_NS + (k % 7) * 20_000, k * PERIOD_US)  # arrival jitter 0..120 us
+    due_ns = 50 * P_NS + 100_000
+    assert not clock.is_late(due_ns, 50 * PERIOD_US)
+    assert not clock.is_late(due_ns, 51 * PERIOD_US)
+    assert clock.is_late(due_ns, 49 * PERIOD_US)
+    assert clock.is_late(due_ns, 40 * PERIOD_US)
+
+
+def test_a_burst_of_delayed_samples_creeps_the_delay_and_an_early_one_lowers_it_at_once():
+    clock = SampleClock(DELAY_NS, 0)
+    for k in range(1, 6):  # samples 1..5 arriving together, when sample 6 is due
+        clock.observe(6 * P_NS + DELAY_NS, k * PERIOD_US)
+    assert clock.expected_arrival_ns(6 * PERIOD_US) - (6 * P_NS + DELAY_NS) == 5 * DELAY_CREEP_NS
+    assert clock.is_late(6 * P_NS, 5 * PERIOD_US)
+    clock.observe(7 * P_NS + 50_000, 7 * PERIOD_US)
+    assert clock.expected_arrival_ns(8 * PERIOD_US) == 8 * P_NS + 50_000
+
+
+def test_a_device_clock_250_ppm_slow_is_followed_for_an_hour():
+    device_period_ns = P_NS + 1_000  # each device tick 1 us longer than the host's 4 ms
+    clock = SampleClock(DELAY_NS, 0)
+    for k in range(1, 900_000):
+        arrival_ns = k * device_period_ns + DELAY_NS
+        due_ns = arrival_ns - 100_000
+        device_us = (k * PERIOD_US) % 2**32
+        assert not clock.is_late(due_ns, device_us)
+        if k % 1000 == 0:
+            assert clock.is_late(due_ns, (device_us - PERIOD_US) % 2**32)
+        clock.observe(arrival_ns, device_us)
+
+
+def test_the_device_clock_difference_wraps_at_32_bits():
+    assert clock_diff_us(5, 2**32 - 3) == 8
+    assert clock_diff_us(2**32 - 3, 5) == -8
+    clock = SampleClock(0, 2**32 - PERIOD_US)
+    assert clock.expected_arrival_ns(PERIOD_US) == 2 * P_NS
+
+
+def test_the_pacer_skips_the_periods_a_stall_ate_instead_of_running_them_back_to_back():
+    period_ns = 1_000_000_000
+    pacer = Pacer(period_ns)
+    first = time.perf_counter_ns() - 2 * period_ns - period_ns // 2
+    pacer.start(first)
+    assert pacer.wait() == first + 2 * period_ns
+    assert pacer.skipped_periods == 2
+    assert pacer.deadline_ns == first + 3 * period_ns
+    assert pacer.jitter.max_us >= 2.5e6
+
+
+def test_a_stalled_device_sends_one_sample_of_now_not_a_burst_of_old_ones():
+    """SIGSTOP holds the emulator for 100 ms (25 periods); after it, the next sample is stamped 25 periods later."""
+    device = start_device("--mode", "realtime")
+    link = open_host_link(device.port)
+    try:
+        link.handshake(TimingMode.REALTIME, 5.0)
+        samples = []
+        stopped = False
+        while len(samples) < 120:
+            got = link.recv_sensor(1.0)
+            assert got is not None, "the device stopped sending"
+            seq, sample = got
+            samples.append((seq, sample.device_time_us))
+            link.send_actuator(seq, ActuatorCommand(0, 0, 1))
+            if len(samples) == 40 and not stopped:
+                os.kill(device.proc.pid, signal.SIGSTOP)
+                time.sleep(0.1)
+                os.kill(device.proc.pid, signal.SIGCONT)
+                stopped = True
+        link.send_stop()
+    finally:
+        link.close()
+    device.result()
+    steps = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(samples, samples[1:])]
+    assert all(dseq == 1 for dseq, _ in steps)
+    assert all(dt_us % PERIOD_US == 0 and dt_us >= PERIOD_US for _, dt_us in steps)
+    assert max(dt_us for _, dt_us in steps) >= 25 * PERIOD_US
+    burst = [dt_us for _, dt_us in steps if dt_us == PERIOD_US]
+    assert len(burst) >= len(steps) - 5  # apart from the stall (and any the machine added), one period per sample
