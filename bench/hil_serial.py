@@ -6,9 +6,13 @@ p50/p99/max and the device's missed answers. Lockstep: ticks per second,
 against the SIL runner's speed on the same scenario and machine.
 Targets (issue 6): jitter p99 <= 50 us, round trip p99 <= 500 us, no missed
 deadline, lockstep >= half the SIL speed. Also lockstep over TCP on localhost
-(device --listen, bridge on socket://), for comparison with the pty.
+(device --listen, bridge on socket://), for comparison with the pty; both
+lockstep links again with bridge and device pinned to one CPU (lockstep is
+strictly sequential, and on some VMs a wake-up across CPUs costs ~30 us); and
+the bare pty floor: two processes bouncing 28 bytes over a pty pair, no codec,
+no firmware, no plant, what any lockstep tick over a pty costs at least.
 
-    python3 bench/hil_serial.py [--realtime-s 60] [--lockstep-s 60] [--json]
+    python3 bench/hil_serial.py [--realtime-s 60] [--lockstep-s 60] [--pin-cpu 0] [--json]
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import json
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -33,12 +38,14 @@ def sil_speed(duration_s: float, out: Path) -> float:
     return r.ticks / r.wall_time_s
 
 
-def hil_run(mode: str, duration_s: float, out: Path, rt_priority: int | None = None) -> tuple[dict, dict]:
-    """One bridge run against a device process; (bridge --json result, device --json result)."""
+def hil_run(mode: str, duration_s: float, out: Path, rt_priority: int | None = None,
+            cpus: set[int] | None = None) -> tuple[dict, dict]:
+    """One bridge run against a device process (both pinned to `cpus` if given); (bridge --json result, device --json result)."""
     prio = () if rt_priority is None else ("--rt-priority", str(rt_priority))
-    device = start_device()  # the device stands in for hardware: a second SCHED_FIFO process starved the pty's kernel worker
+    device = start_device(cpus=cpus)  # the device stands in for hardware: a second SCHED_FIFO process starved the pty's kernel worker
     rc, result, err = bridge_result(start_bridge(device.port, "--mode", mode, "--duration", str(duration_s),
-                                                 "--out", str(out / f"hil-{mode}.mcap"), *prio), timeout_s=duration_s * 5 + 60)
+                                                 "--out", str(out / f"hil-{mode}.mcap"), *prio, cpus=cpus),
+                                    timeout_s=duration_s * 5 + 60)
     _, dev = device.result()
     if not result:
         raise SystemExit(f"bridge failed (exit {rc}): {err}")
@@ -74,20 +81,20 @@ def link_floor(duration_s: float, out: Path) -> dict:
     return {"echo_device_ticks_per_s": round(result["ticks"] / result["wall_time_s"]), "echo_round_trip_p50_us": result["stats"]["round_trip_p50_us"]}
 
 
-def tcp_lockstep(duration_s: float, out: Path) -> dict:
+def tcp_lockstep(duration_s: float, out: Path, cpus: set[int] | None = None) -> dict:
     """Lockstep over TCP on localhost: `nxtway device --listen 127.0.0.1:0` and the bridge on its socket:// URL."""
     import subprocess
 
-    from hil.harness import NXTWAY
+    from hil.harness import NXTWAY, pinned_to
 
     device = subprocess.Popen([*NXTWAY, "device", "--listen", "127.0.0.1:0", "--json"], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
+                              stderr=subprocess.PIPE, text=True, preexec_fn=pinned_to(cpus))
     line = device.stdout.readline()
     if "socket://" not in line:
         device.kill()
         raise SystemExit(f"the TCP device did not start: {line!r} {device.communicate()[1]}")
     url = line[line.index("socket://"):].strip()
-    rc, result, err = bridge_result(start_bridge(url, "--duration", str(duration_s), "--out", str(out / "tcp.mcap")),
+    rc, result, err = bridge_result(start_bridge(url, "--duration", str(duration_s), "--out", str(out / "tcp.mcap"), cpus=cpus),
                                     timeout_s=duration_s * 5 + 60)
     device.communicate(timeout=30)
     if not result:
@@ -96,14 +103,52 @@ def tcp_lockstep(duration_s: float, out: Path) -> dict:
             "tcp_lockstep_round_trip_p50_us": result["stats"]["round_trip_p50_us"]}
 
 
+def bare_pty_floor(round_trips: int = 20_000, cpus: set[int] | None = None) -> dict:
+    """Two processes bouncing 28 bytes over a raw pty pair with blocking reads: round trips per second and p50/p99 in us."""
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    message = bytes(28)
+    pid = os.fork()
+    if pid == 0:
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
+        for _ in range(round_trips):
+            os.read(slave, 256)
+            os.write(slave, message)
+        os._exit(0)
+    if cpus is not None:
+        os.sched_setaffinity(0, cpus)
+    times_ns = []
+    t0 = time.perf_counter_ns()
+    for _ in range(round_trips):
+        t = time.perf_counter_ns()
+        os.write(master, message)
+        os.read(master, 256)
+        times_ns.append(time.perf_counter_ns() - t)
+    wall_ns = time.perf_counter_ns() - t0
+    os.waitpid(pid, 0)
+    if cpus is not None:
+        os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+    os.close(master)
+    os.close(slave)
+    times_ns.sort()
+    return {"round_trips_per_s": round(round_trips * 1e9 / wall_ns), "p50_us": times_ns[len(times_ns) // 2] // 1000,
+            "p99_us": times_ns[len(times_ns) * 99 // 100] // 1000}
+
+
 def main() -> int:
     """Run the benchmarks and print the figures (and which targets were met)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realtime-s", type=float, default=60.0)
     ap.add_argument("--lockstep-s", type=float, default=60.0)
     ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority for the bridge in the real-time run")
+    ap.add_argument("--pin-cpu", type=int, default=0, help="the CPU the pinned lockstep runs share (default 0)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    pin = {args.pin_cpu}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         sil_tps = sil_speed(args.lockstep_s, out)
@@ -112,6 +157,9 @@ def main() -> int:
         sil_tps_after = sil_speed(args.lockstep_s, out)
         floor = link_floor(args.lockstep_s, out)
         tcp = tcp_lockstep(args.lockstep_s, out)
+        pinned_lock, _ = hil_run("lockstep", args.lockstep_s, out, cpus=pin)
+        pinned_tcp = tcp_lockstep(args.lockstep_s, out, cpus=pin)
+        bare, bare_pinned = bare_pty_floor(), bare_pty_floor(cpus=pin)
         rt, dev = hil_run("realtime", args.realtime_s, out, args.rt_priority)
     s, d = rt["stats"], dev["stats"]
     sil_mean = (sil_tps + sil_tps_after) / 2
@@ -132,6 +180,13 @@ def main() -> int:
         "lockstep_round_trip_p50_us": lock["stats"]["round_trip_p50_us"], "lockstep_round_trip_p99_us": lock["stats"]["round_trip_p99_us"],
         **floor,
         **tcp,
+        "pinned_cpu": args.pin_cpu,
+        "pinned_lockstep_ticks_per_s": round(pinned_lock["ticks"] / pinned_lock["wall_time_s"]),
+        "pinned_tcp_lockstep_ticks_per_s": pinned_tcp["tcp_lockstep_ticks_per_s"],
+        "bare_pty_round_trips_per_s": bare["round_trips_per_s"], "bare_pty_p50_us": bare["p50_us"], "bare_pty_p99_us": bare["p99_us"],
+        "bare_pty_pinned_round_trips_per_s": bare_pinned["round_trips_per_s"], "bare_pty_pinned_p50_us": bare_pinned["p50_us"],
+        "half_sil_budget_us_per_tick": round(2e6 / sil_mean, 1),
+        "late_samples": s.get("late_samples"), "skipped_ticks": s.get("skipped_ticks"),
     }
     targets = {
         "jitter p99 <= 50 us": figures["period_jitter_p99_us"] <= 50,

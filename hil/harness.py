@@ -33,10 +33,17 @@ class DeviceProcess:
         return self.proc.returncode, _last_json(out)
 
 
-def start_device(*extra: str, env: dict[str, str] | None = None) -> DeviceProcess:
-    """`nxtway device --serial pty --json` in a new process; returns once its pty exists."""
+def pinned_to(cpus: set[int] | None):
+    """A Popen preexec_fn that pins the child to `cpus` (None: no pinning), as `taskset` would."""
+    if cpus is None:
+        return None
+    return lambda: os.sched_setaffinity(0, cpus)
+
+
+def start_device(*extra: str, env: dict[str, str] | None = None, cpus: set[int] | None = None) -> DeviceProcess:
+    """`nxtway device --serial pty --json` in a new process (pinned to `cpus` if given); returns once its pty exists."""
     proc = subprocess.Popen([*NXTWAY, "device", "--serial", "pty", "--json", *extra], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+                            stderr=subprocess.PIPE, text=True, env=env, preexec_fn=pinned_to(cpus))
     line = proc.stdout.readline()
     if "serial port " not in line:
         proc.kill()
@@ -45,10 +52,10 @@ def start_device(*extra: str, env: dict[str, str] | None = None) -> DeviceProces
     return DeviceProcess(proc, line.rsplit("serial port ", 1)[1].strip())
 
 
-def start_bridge(port: str, *extra: str) -> subprocess.Popen:
-    """`nxtway hil --serial PORT --json ...` in a new process."""
+def start_bridge(port: str, *extra: str, cpus: set[int] | None = None) -> subprocess.Popen:
+    """`nxtway hil --serial PORT --json ...` in a new process (pinned to `cpus` if given)."""
     return subprocess.Popen([*NXTWAY, "hil", "--serial", port, "--json", *extra], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=pinned_to(cpus))
 
 
 def bridge_result(proc: subprocess.Popen, timeout_s: float = 120.0) -> tuple[int, dict[str, Any], str]:
