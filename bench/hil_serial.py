@@ -10,7 +10,9 @@ deadline, lockstep >= half the SIL speed. Also lockstep over TCP on localhost
 lockstep links again with bridge and device pinned to one CPU (lockstep is
 strictly sequential, and on some VMs a wake-up across CPUs costs ~30 us); and
 the bare pty floor: two processes bouncing 28 bytes over a pty pair, no codec,
-no firmware, no plant, what any lockstep tick over a pty costs at least.
+no firmware, no plant, what any lockstep tick over a pty costs at least; and
+the bare pacer: the 4 ms sleep-then-spin loop alone, no link, no firmware, no
+log, whose missed periods are the machine's own stalls.
 
     python3 bench/hil_serial.py [--realtime-s 60] [--lockstep-s 60] [--pin-cpu 0] [--json]
 """
@@ -28,8 +30,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil.harness import bridge_result, start_bridge, start_device  # noqa: E402
+from hil.link import PERIOD_US  # noqa: E402
+from hil.pacer import Pacer  # noqa: E402
 from nxtway.scenario import default_scenario  # noqa: E402
 from nxtway.sil import run_scenario  # noqa: E402
+
+
+PERIOD_NS = PERIOD_US * 1000
 
 
 def sil_speed(duration_s: float, out: Path) -> float:
@@ -139,12 +146,24 @@ def bare_pty_floor(round_trips: int = 20_000, cpus: set[int] | None = None) -> d
             "p99_us": times_ns[len(times_ns) * 99 // 100] // 1000}
 
 
+def bare_pacer(duration_s: float) -> dict:
+    """The real-time pacer alone for duration_s: its jitter and the periods the machine's stalls made it skip."""
+    pacer = Pacer(PERIOD_NS)
+    pacer.start(time.perf_counter_ns() + PERIOD_NS)
+    for _ in range(int(duration_s * 1e9) // PERIOD_NS):
+        pacer.wait()
+    j = pacer.jitter
+    return {"bare_pacer_s": duration_s, "bare_pacer_jitter_p99_us": j.percentile_us(99), "bare_pacer_jitter_max_us": round(j.max_us, 1),
+            "bare_pacer_skipped_periods": pacer.skipped_periods}
+
+
 def main() -> int:
     """Run the benchmarks and print the figures (and which targets were met)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realtime-s", type=float, default=60.0)
     ap.add_argument("--lockstep-s", type=float, default=60.0)
     ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority for the bridge in the real-time run")
+    ap.add_argument("--pacer-s", type=float, default=60.0, help="how long the bare pacer runs (0: skip it)")
     ap.add_argument("--pin-cpu", type=int, default=0, help="the CPU the pinned lockstep runs share (default 0)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -161,6 +180,7 @@ def main() -> int:
         pinned_tcp = tcp_lockstep(args.lockstep_s, out, cpus=pin)
         bare, bare_pinned = bare_pty_floor(), bare_pty_floor(cpus=pin)
         rt, dev = hil_run("realtime", args.realtime_s, out, args.rt_priority)
+        pacer_alone = bare_pacer(args.pacer_s) if args.pacer_s > 0 else {}
     s, d = rt["stats"], dev["stats"]
     sil_mean = (sil_tps + sil_tps_after) / 2
     figures = {
@@ -187,6 +207,7 @@ def main() -> int:
         "bare_pty_pinned_round_trips_per_s": bare_pinned["round_trips_per_s"], "bare_pty_pinned_p50_us": bare_pinned["p50_us"],
         "half_sil_budget_us_per_tick": round(2e6 / sil_mean, 1),
         "late_samples": s.get("late_samples"), "skipped_ticks": s.get("skipped_ticks"),
+        **pacer_alone,
     }
     targets = {
         "jitter p99 <= 50 us": figures["period_jitter_p99_us"] <= 50,
