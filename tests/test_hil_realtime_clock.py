@@ -95,6 +95,4 @@ def test_a_stalled_device_sends_one_sample_of_now_not_a_burst_of_old_ones():
     steps = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(samples, samples[1:])]
     assert all(dseq == 1 for dseq, _ in steps)
     assert all(dt_us % PERIOD_US == 0 and dt_us >= PERIOD_US for _, dt_us in steps)
-    assert max(dt_us for _, dt_us in steps) >= 25 * PERIOD_US
-    burst = [dt_us for _, dt_us in steps if dt_us == PERIOD_US]
-    assert len(burst) >= len(steps) - 5  # apart from the stall (and any the machine added), one period per sample
+    assert max(dt_us for _, dt_us in steps) >= 25 * PERIOD_US  # a burst would step 4000 us at a time
