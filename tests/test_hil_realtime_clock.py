@@ -6,12 +6,15 @@ import os
 import signal
 import time
 
-from firmware_py.records import ActuatorCommand
+from firmware_py.records import ActuatorCommand, SensorSample
+from hil.bridge import LinkHal
 from hil.harness import start_device
 from hil.link import PERIOD_US, TimingMode
 from hil.pacer import Pacer
 from hil.sample_clock import DELAY_CREEP_NS, SampleClock, clock_diff_us
 from hil.serial_link import open_host_link
+from nxtway.scenario import default_scenario
+from nxtway.world import CommandSchedule
 
 P_NS = PERIOD_US * 1000
 DELAY_NS = 150_000
@@ -96,3 +99,50 @@ def test_a_stalled_device_sends_one_sample_of_now_not_a_burst_of_old_ones():
     assert all(dseq == 1 for dseq, _ in steps)
     assert all(dt_us % PERIOD_US == 0 and dt_us >= PERIOD_US for _, dt_us in steps)
     assert max(dt_us for _, dt_us in steps) >= 25 * PERIOD_US  # a burst would step 4000 us at a time
+
+
+class _LateSampleLink:
+    """A HostLink whose device sends sample LATE after the bridge gave up on it, so it is queued when the next tick wakes.
+
+    A receive that finds nothing queued and may wait stands for the next
+    sample's arrival, so samples follow the bridge's own ticks and a stall of
+    the machine cannot make the script and the bridge disagree.
+    """
+
+    LATE = 12
+
+    def __init__(self) -> None:
+        self.k = -1
+        self.queued: list = []
+        self.answers: list[int] = []
+
+    def _sample(self, k: int) -> tuple[int, SensorSample]:
+        return k, SensorSample((k * PERIOD_US) % 2**32, 600, 0, 0, 8000, 0)
+
+    def recv_sensor(self, timeout_s: float):
+        if self.queued:
+            return self.queued.pop(0)
+        if timeout_s == 0.0:
+            return None
+        self.k += 1
+        if self.k == self.LATE:
+            time.sleep(timeout_s)  # the tick gives up; the sample comes just after and waits in the queue
+            self.queued.append(self._sample(self.k))
+            return None
+        return self._sample(self.k)
+
+    def send_actuator(self, seq: int, command) -> None:
+        self.answers.append(seq)
+
+
+def test_a_sample_that_came_after_its_tick_gave_up_is_passed_over_not_answered_a_period_late():
+    link = _LateSampleLink()
+    hal = LinkHal(link, TimingMode.REALTIME, CommandSchedule(default_scenario()))
+    hal.start(1.0)
+    for _ in range(20):
+        hal.read_sensors()
+        hal.write_actuators(ActuatorCommand(0, 0, 1))
+    late = _LateSampleLink.LATE
+    assert late not in link.answers and late + 1 in link.answers
+    assert link.answers == sorted(link.answers) and len(link.answers) == len(set(link.answers))
+    assert hal.late_samples == 1 and hal.stale_ticks >= 1  # more stale ticks if a loaded machine wakes the bridge after a window
