@@ -118,12 +118,22 @@ def bare_pty_floor(round_trips: int = 20_000, cpus: set[int] | None = None) -> d
     tty.setraw(master)
     tty.setraw(slave)
     message = bytes(28)
+
+    def read_message(fd: int) -> None:
+        got = 0
+        while got < len(message):
+            chunk = os.read(fd, len(message) - got)
+            if not chunk:
+                raise SystemExit("bare pty floor: the other process closed its end")
+            got += len(chunk)
+
+    own_cpus = os.sched_getaffinity(0)
     pid = os.fork()
     if pid == 0:
         if cpus is not None:
             os.sched_setaffinity(0, cpus)
         for _ in range(round_trips):
-            os.read(slave, 256)
+            read_message(slave)
             os.write(slave, message)
         os._exit(0)
     if cpus is not None:
@@ -133,12 +143,11 @@ def bare_pty_floor(round_trips: int = 20_000, cpus: set[int] | None = None) -> d
     for _ in range(round_trips):
         t = time.perf_counter_ns()
         os.write(master, message)
-        os.read(master, 256)
+        read_message(master)
         times_ns.append(time.perf_counter_ns() - t)
     wall_ns = time.perf_counter_ns() - t0
     os.waitpid(pid, 0)
-    if cpus is not None:
-        os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+    os.sched_setaffinity(0, own_cpus)
     os.close(master)
     os.close(slave)
     times_ns.sort()
@@ -150,7 +159,8 @@ def bare_pacer(duration_s: float) -> dict:
     """The real-time pacer alone for duration_s: its jitter and the periods the machine's stalls made it skip."""
     pacer = Pacer(PERIOD_NS)
     pacer.start(time.perf_counter_ns() + PERIOD_NS)
-    for _ in range(int(duration_s * 1e9) // PERIOD_NS):
+    periods = int(duration_s * 1e9) // PERIOD_NS
+    while pacer.k < periods:
         pacer.wait()
     j = pacer.jitter
     return {"bare_pacer_s": duration_s, "bare_pacer_jitter_p99_us": j.percentile_us(99), "bare_pacer_jitter_max_us": round(j.max_us, 1),

@@ -22,6 +22,7 @@ from hil.link import (
     LINK_LOST_S,
     LOCKSTEP_STALE_S,
     PERIOD_US,
+    REALTIME_FOLLOW_NS,
     REALTIME_LEAD_US,
     REALTIME_STALE_US,
     DeviceInfo,
@@ -45,7 +46,6 @@ STATS_EVERY_TICKS = 250  # link statistics into the log once a second of run tim
 REALTIME_LOG_CHUNK_BYTES = 1 << 16  # compressing a 1 MiB chunk took 3 ms inside a tick; 64 KiB stays under 0.3 ms
 ON_LINK_LOSS = ("resume", "stop")
 PHASE_TARGET_NS = 100_000  # real time: a sample is expected this long after it is due (the device's send and the link)
-PHASE_STEP_MAX_NS = 2_000
 PHASE_GAIN_DIV = 64
 
 
@@ -67,7 +67,7 @@ class LinkHal:
         self.stale_run = 0  # consecutive stale ticks so far
         self.last_stale_run = 0  # length of the stale run that the latest fresh sample ended
         self.skipped = 0  # fresh samples passed over because a newer one was already there
-        self.late_samples = 0  # real time: samples passed over because they came after their tick gave up on them
+        self.late_samples = 0  # real time: samples that came after their tick gave up on them, passed over
         self.sample_clock: SampleClock | None = None
         self.deadline_misses = 0
         self.round_trip = LatencyStats()
@@ -130,10 +130,13 @@ class LinkHal:
             return got
         deadline_ns = self.pacer.wait()
         self._due_ns = due_ns = deadline_ns + REALTIME_LEAD_US * 1000
+        clock = self.sample_clock
         got = self._newest(link.recv_sensor(0.0))
-        if got is not None and self.sample_clock.is_late(due_ns, got[1].device_time_us):
-            self.late_samples += 1  # queued since an earlier tick gave up on it: answering it now would be a period late
-            got = None
+        if got is not None:
+            clock.bound(time.perf_counter_ns(), got[1].device_time_us)
+            if clock.is_late(due_ns, got[1].device_time_us):
+                self.late_samples += 1  # queued since an earlier tick gave up on it: answering it now would be a period late
+                got = None
         seen_arriving = got is None
         if seen_arriving:
             wait_s = (due_ns + REALTIME_STALE_US * 1000 - time.perf_counter_ns()) / 1e9
@@ -141,7 +144,7 @@ class LinkHal:
         self._rx_ns = now = time.perf_counter_ns()
         if got is not None:
             if seen_arriving:
-                self.sample_clock.observe(now, got[1].device_time_us)
+                clock.observe(now, got[1].device_time_us)
             self._track_phase(now - due_ns)
         return got
 
@@ -160,7 +163,7 @@ class LinkHal:
         deadlines absolute and merely moves their phase.
         """
         error = max(arrival_ns, -REALTIME_LEAD_US * 1000) - PHASE_TARGET_NS
-        self.pacer.shift(max(-PHASE_STEP_MAX_NS, min(PHASE_STEP_MAX_NS, error // PHASE_GAIN_DIV)))
+        self.pacer.shift(max(-REALTIME_FOLLOW_NS, min(REALTIME_FOLLOW_NS, error // PHASE_GAIN_DIV)))
 
     def read_command(self) -> DriveCommand:
         """The scenario's drive command for this tick."""
@@ -193,6 +196,7 @@ class LinkHal:
         out: dict[str, Any] = {"ticks": self.tick, "stale_ticks": self.stale_ticks, "skipped_samples": self.skipped}
         if self.pacer is not None:
             out["late_samples"] = self.late_samples
+            out["device_time_trusted"] = int(self.sample_clock is None or self.sample_clock.trusted)
             out["skipped_ticks"] = self.pacer.skipped_periods
             out["deadline_misses"] = self.deadline_misses + self.pacer.skipped_periods
             out.update(self.pacer.jitter.summary("period_jitter"))

@@ -69,6 +69,7 @@ class _Session:
         self.round_trip = LatencyStats()
         self.last_command = ActuatorCommand(0, 0, 0)
         self.missing = 0  # real time: consecutive periods without a valid answer
+        self.stalled_periods = 0  # real time: periods the device slept through (its machine stalled), PWM held
         self.last_valid = 0.0  # time.monotonic() of the last valid answer
 
     def sample_now(self) -> SensorSample:
@@ -103,6 +104,7 @@ def run_device(link: DeviceLink, scenario: Scenario, *, handshake_timeout_s: flo
     stats = {**link.stats(), "ticks": session.world.tick, "resends": session.resends, "deadline_misses": session.deadline_misses,
              "host_silent_events": session.host_silent_events}
     if mode == TimingMode.REALTIME:
+        stats["stalled_periods"] = session.stalled_periods
         stats.update(session.round_trip.summary("round_trip"))
     return DeviceResult(mode.name.lower(), session.world.tick, ended, stats)
 
@@ -137,9 +139,9 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
 
     The device does not spin: its wake-ups may be some 100 us late, which only
     gives the host more time; the host's own pacer is what holds 4 ms precisely.
-    Woken a whole period late or more (the machine stalled), it steps the plant
-    through the periods it slept through as missed ones, and sends one sample,
-    of now, not a burst of old ones.
+    Woken a whole period late or more (its machine stalled), it steps the plant
+    through the periods it slept through with the PWM held (stalled_periods,
+    not the host's misses) and sends one sample, of now, not a burst of old ones.
     """
     reduce_timer_slack()
     period_ns = PERIOD_NS
@@ -153,9 +155,9 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
         got = None
         while got is None:  # the answer to the sample just sent, until the next tick is due
             remaining_ns = deadline - time.perf_counter_ns()
+            got = link.recv_actuator(max(remaining_ns, 0) / 1e9)  # once more past the deadline: it may have come in time
             if remaining_ns <= 0:
                 break
-            got = link.recv_actuator(remaining_ns / 1e9)
         if got is not None:
             s.round_trip.add_ns(time.perf_counter_ns() - t_send)
             s.missing = 0
@@ -168,11 +170,11 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
                 time.sleep(remaining_ns / 1e9)
         elif (ended := _missed_period(link, s)) is not None:
             return ended
-        while time.perf_counter_ns() >= deadline + period_ns:
+        while time.perf_counter_ns() >= deadline + period_ns:  # the device itself stalled: not the host's miss
             k += 1
             deadline += period_ns
-            if (ended := _missed_period(link, s)) is not None:
-                return ended
+            s.stalled_periods += 1
+            s.world.apply(_held_command(s))
         s.seq = next_seq(s.seq)
         t_send = time.perf_counter_ns()
         link.send_sensor(s.seq, s.sample_now())
@@ -188,5 +190,10 @@ def _missed_period(link: DeviceLink, s: _Session) -> str | None:
         link.send_fault(Fault(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off"))
     if time.monotonic() - s.last_valid > SESSION_TIMEOUT_S:
         return f"host silent for {SESSION_TIMEOUT_S:g} s"
-    s.world.apply(s.last_command if not s.motors_disabled else ActuatorCommand(0, 0, s.last_command.mode))
+    s.world.apply(_held_command(s))
     return None
+
+
+def _held_command(s: _Session) -> ActuatorCommand:
+    """What drives the motors in a period without a new answer: the last PWM, or 0 once the motors are off."""
+    return s.last_command if not s.motors_disabled else ActuatorCommand(0, 0, s.last_command.mode)

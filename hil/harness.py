@@ -13,7 +13,7 @@ import subprocess
 import sys
 import tty
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 from hil.fault_injector import FaultInjector, FaultPlan
 
@@ -33,7 +33,7 @@ class DeviceProcess:
         return self.proc.returncode, _last_json(out)
 
 
-def pinned_to(cpus: set[int] | None):
+def pinned_to(cpus: set[int] | None) -> Callable[[], None] | None:
     """A Popen preexec_fn that pins the child to `cpus` (None: no pinning), as `taskset` would."""
     if cpus is None:
         return None

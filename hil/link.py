@@ -26,6 +26,7 @@ LOCKSTEP_RESEND_S = 0.02  # lockstep device: re-send the unanswered sample after
 LOCKSTEP_STALE_S = 0.1  # lockstep host: a tick with no fresh sample for this long is stale
 REALTIME_LEAD_US = 300  # realtime host: wake this long before each sample is due
 REALTIME_STALE_US = 2000  # realtime host: a sample this late after it was due makes the tick stale
+REALTIME_FOLLOW_NS = 2_000  # realtime host: follows the device's clock at most this much a tick (500 ppm)
 HOST_SILENT_TICKS = 3  # realtime device: motors off after this many ticks with no valid answer
 LOCKSTEP_HOST_SILENT_S = 0.5  # lockstep device: motors off after this long with no valid answer
 SESSION_TIMEOUT_S = 5.0  # device: end the session after this long with no valid frame from the host

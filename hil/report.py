@@ -23,6 +23,7 @@ def format_link_stats(stats: dict[str, Any]) -> list[str]:
     ]
     extra = [f"{label} {g(key)}" for key, label in (("stale_ticks", "stale ticks"), ("skipped_samples", "skipped samples"),
                                                     ("late_samples", "late samples"), ("skipped_ticks", "skipped ticks"),
+                                                    ("stalled_periods", "device stalled periods"),
                                                     ("resends", "re-sent samples"), ("deadline_misses", "deadline misses"),
                                                     ("host_silent_events", "host-silent events")) if key in stats]
     if extra:

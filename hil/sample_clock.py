@@ -3,20 +3,22 @@
 A sample that came after its tick had given up on it is still queued when the
 next tick wakes; taken then, it is answered a period late, and the host stays
 one sample behind (answers 3.9 ms after the sample, measured before this
-existed). Each sample's arrival on the host clock is expected at its
-device_time_us plus the smallest delay seen so far; a queued sample expected
-more than half a period before the tick is due belongs to an earlier tick.
-Only samples seen arriving (not found queued) teach the delay, so a burst of
-delayed samples cannot shift it.
+existed). A sample is expected to arrive at its device_time_us plus the least
+delay seen; a queued sample expected more than half a period before the tick
+is due belongs to an earlier tick. The delay falls at once to any earlier
+arrival and creeps up at most REALTIME_FOLLOW_NS a sample, so a burst of
+delayed samples cannot shift it and a device clock up to 500 ppm slow is
+followed. Time stamps that do not advance with the arrivals (a device that
+does not fill device_time_us) switch the check off rather than drop samples.
 """
 
 from __future__ import annotations
 
-from hil.link import PERIOD_US
+from hil.link import PERIOD_US, REALTIME_FOLLOW_NS
 
 DEVICE_CLOCK_MODULO = 2**32  # device_time_us is a free-running uint32 microsecond clock
-LATE_AFTER_NS = PERIOD_US // 2 * 1000
-DELAY_CREEP_NS = 1_000  # the delay estimate rises at most this much per sample: follows a device clock up to 250 ppm slow
+LATE_AFTER_NS = PERIOD_US // 2 * 1000  # halfway between this tick's sample and the previous tick's
+UNTRUSTED_AFTER_SAMPLES = 8  # this many samples in a row arriving a period or more after their stamp: stamps are not time
 
 
 def clock_diff_us(new_us: int, old_us: int) -> int:
@@ -29,20 +31,32 @@ class SampleClock:
     """Maps device time stamps to expected arrival times on the host clock (nanoseconds)."""
 
     def __init__(self, arrival_ns: int, device_time_us: int):
+        """Start from one sample seen arriving at `arrival_ns`."""
         self._ref_us = device_time_us
         self._ref_arrival_ns = arrival_ns
+        self._far_late_run = 0
+        self.trusted = True
 
     def expected_arrival_ns(self, device_time_us: int) -> int:
         """When a sample stamped `device_time_us` arrives, if it is delayed no more than the least seen."""
         return self._ref_arrival_ns + clock_diff_us(device_time_us, self._ref_us) * 1000
 
     def observe(self, arrival_ns: int, device_time_us: int) -> None:
-        """A sample seen arriving at `arrival_ns`: an earlier arrival than expected lowers the delay at once, a later one creeps it up."""
+        """A sample seen arriving at `arrival_ns`: earlier than expected lowers the delay at once, later creeps it up."""
         expected_ns = self.expected_arrival_ns(device_time_us)
         excess_ns = arrival_ns - expected_ns
-        self._ref_arrival_ns = expected_ns + min(excess_ns, DELAY_CREEP_NS)
+        self._far_late_run = self._far_late_run + 1 if excess_ns >= PERIOD_US * 1000 else 0
+        if self._far_late_run >= UNTRUSTED_AFTER_SAMPLES:
+            self.trusted = False
+        self._ref_arrival_ns = expected_ns + min(excess_ns, REALTIME_FOLLOW_NS)
         self._ref_us = device_time_us
 
+    def bound(self, arrived_by_ns: int, device_time_us: int) -> None:
+        """A sample found queued at `arrived_by_ns` arrived no later than that: it can only lower the delay."""
+        if arrived_by_ns < self.expected_arrival_ns(device_time_us):
+            self._ref_arrival_ns = arrived_by_ns
+            self._ref_us = device_time_us
+
     def is_late(self, due_ns: int, device_time_us: int) -> bool:
-        """True when the sample belongs to an earlier tick than the one due at `due_ns`."""
-        return self.expected_arrival_ns(device_time_us) < due_ns - LATE_AFTER_NS
+        """True when the sample belongs to an earlier tick than the one due at `due_ns` (never once stamps proved untrue)."""
+        return self.trusted and self.expected_arrival_ns(device_time_us) < due_ns - LATE_AFTER_NS

@@ -9,9 +9,9 @@ import time
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil.bridge import LinkHal
 from hil.harness import start_device
-from hil.link import PERIOD_US, TimingMode
+from hil.link import PERIOD_US, REALTIME_FOLLOW_NS, TimingMode
 from hil.pacer import Pacer
-from hil.sample_clock import DELAY_CREEP_NS, SampleClock, clock_diff_us
+from hil.sample_clock import UNTRUSTED_AFTER_SAMPLES, SampleClock, clock_diff_us
 from hil.serial_link import open_host_link
 from nxtway.scenario import default_scenario
 from nxtway.world import CommandSchedule
@@ -35,23 +35,41 @@ def test_a_burst_of_delayed_samples_creeps_the_delay_and_an_early_one_lowers_it_
     clock = SampleClock(DELAY_NS, 0)
     for k in range(1, 6):  # samples 1..5 arriving together, when sample 6 is due
         clock.observe(6 * P_NS + DELAY_NS, k * PERIOD_US)
-    assert clock.expected_arrival_ns(6 * PERIOD_US) - (6 * P_NS + DELAY_NS) == 5 * DELAY_CREEP_NS
+    assert clock.expected_arrival_ns(6 * PERIOD_US) - (6 * P_NS + DELAY_NS) == 5 * REALTIME_FOLLOW_NS
     assert clock.is_late(6 * P_NS, 5 * PERIOD_US)
     clock.observe(7 * P_NS + 50_000, 7 * PERIOD_US)
     assert clock.expected_arrival_ns(8 * PERIOD_US) == 8 * P_NS + 50_000
 
 
-def test_a_device_clock_250_ppm_slow_is_followed_for_an_hour():
-    device_period_ns = P_NS + 1_000  # each device tick 1 us longer than the host's 4 ms
+def test_a_device_clock_500_ppm_slow_or_fast_is_followed_for_an_hour():
+    for device_period_ns in (P_NS + 2_000, P_NS - 2_000):  # each device tick 2 us longer (shorter) than the host's 4 ms
+        clock = SampleClock(DELAY_NS, 0)
+        for k in range(1, 900_000):
+            arrival_ns = k * device_period_ns + DELAY_NS
+            due_ns = arrival_ns - 100_000
+            device_us = (k * PERIOD_US) % 2**32
+            assert not clock.is_late(due_ns, device_us)
+            if k % 1000 == 0:
+                assert clock.is_late(due_ns, (device_us - PERIOD_US) % 2**32)
+            clock.observe(arrival_ns, device_us)
+        assert clock.trusted
+
+
+def test_a_queued_sample_can_only_lower_the_delay():
+    clock = SampleClock(P_NS + DELAY_NS, PERIOD_US)
+    clock.bound(2 * P_NS + 3 * DELAY_NS, 2 * PERIOD_US)  # found queued later than expected: says nothing
+    assert clock.expected_arrival_ns(3 * PERIOD_US) == 3 * P_NS + DELAY_NS
+    clock.bound(2 * P_NS + 50_000, 2 * PERIOD_US)
+    assert clock.expected_arrival_ns(3 * PERIOD_US) == 3 * P_NS + 50_000
+
+
+def test_time_stamps_that_do_not_advance_switch_the_late_check_off_instead_of_dropping_samples():
     clock = SampleClock(DELAY_NS, 0)
-    for k in range(1, 900_000):
-        arrival_ns = k * device_period_ns + DELAY_NS
-        due_ns = arrival_ns - 100_000
-        device_us = (k * PERIOD_US) % 2**32
-        assert not clock.is_late(due_ns, device_us)
-        if k % 1000 == 0:
-            assert clock.is_late(due_ns, (device_us - PERIOD_US) % 2**32)
-        clock.observe(arrival_ns, device_us)
+    for k in range(1, UNTRUSTED_AFTER_SAMPLES + 1):
+        assert clock.trusted
+        clock.observe(k * P_NS + DELAY_NS, 0)  # a device that leaves device_time_us at 0
+    assert not clock.trusted
+    assert not clock.is_late(100 * P_NS, 0)
 
 
 def test_the_device_clock_difference_wraps_at_32_bits():
@@ -94,11 +112,13 @@ def test_a_stalled_device_sends_one_sample_of_now_not_a_burst_of_old_ones():
         link.send_stop()
     finally:
         link.close()
-    device.result()
+    _, result = device.result()
     steps = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(samples, samples[1:])]
     assert all(dseq == 1 for dseq, _ in steps)
     assert all(dt_us % PERIOD_US == 0 and dt_us >= PERIOD_US for _, dt_us in steps)
     assert max(dt_us for _, dt_us in steps) >= 25 * PERIOD_US  # a burst would step 4000 us at a time
+    assert result["stats"]["stalled_periods"] >= 24  # counted as the device's own stall ...
+    assert result["stats"]["host_silent_events"] == 0  # ... not blamed on the host, which answered every sample
 
 
 class _LateSampleLink:
@@ -139,10 +159,12 @@ def test_a_sample_that_came_after_its_tick_gave_up_is_passed_over_not_answered_a
     link = _LateSampleLink()
     hal = LinkHal(link, TimingMode.REALTIME, CommandSchedule(default_scenario()))
     hal.start(1.0)
-    for _ in range(20):
+    late = _LateSampleLink.LATE
+    for _ in range(200):  # a loaded machine may wake the bridge after a whole window, which postpones the script
         hal.read_sensors()
         hal.write_actuators(ActuatorCommand(0, 0, 1))
-    late = _LateSampleLink.LATE
+        if link.k > late + 3:
+            break
     assert late not in link.answers and late + 1 in link.answers
     assert link.answers == sorted(link.answers) and len(link.answers) == len(set(link.answers))
     assert hal.late_samples == 1 and hal.stale_ticks >= 1  # more stale ticks if a loaded machine wakes the bridge after a window
