@@ -5,7 +5,8 @@ on the bridge, round trip (sample out -> answer in, measured by the device)
 p50/p99/max and the device's missed answers. Lockstep: ticks per second,
 against the SIL runner's speed on the same scenario and machine.
 Targets (issue 6): jitter p99 <= 50 us, round trip p99 <= 500 us, no missed
-deadline, lockstep >= half the SIL speed. Also lockstep over TCP on localhost
+deadline, lockstep >= half the SIL speed. Idle CPUs are held quick to wake
+(hil.cpu_latency) unless --allow-cpu-sleep, which shows what that is worth. Also lockstep over TCP on localhost
 (device --listen, bridge on socket://), for comparison with the pty; both
 lockstep links again with bridge and device pinned to one CPU (lockstep is
 strictly sequential, and on some VMs a wake-up across CPUs costs ~30 us); and
@@ -29,6 +30,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from hil.cpu_latency import CpuLatencyHold  # noqa: E402
 from hil.harness import bridge_result, start_bridge, start_device  # noqa: E402
 from hil.link import PERIOD_US  # noqa: E402
 from hil.pacer import Pacer  # noqa: E402
@@ -37,6 +39,7 @@ from nxtway.sil import run_scenario  # noqa: E402
 
 
 PERIOD_NS = PERIOD_US * 1000
+PROCESS_FLAGS: tuple[str, ...] = ()  # ("--allow-cpu-sleep",) when the bench is asked to leave idle CPUs alone
 
 
 def sil_speed(duration_s: float, out: Path) -> float:
@@ -49,9 +52,9 @@ def hil_run(mode: str, duration_s: float, out: Path, rt_priority: int | None = N
             cpus: set[int] | None = None) -> tuple[dict, dict]:
     """One bridge run against a device process (both pinned to `cpus` if given); (bridge --json result, device --json result)."""
     prio = () if rt_priority is None else ("--rt-priority", str(rt_priority))
-    device = start_device(cpus=cpus)  # the device stands in for hardware: a second SCHED_FIFO process starved the pty's kernel worker
+    device = start_device(*PROCESS_FLAGS, cpus=cpus)  # the device stands in for hardware: a second SCHED_FIFO process starved the pty's kernel worker
     rc, result, err = bridge_result(start_bridge(device.port, "--mode", mode, "--duration", str(duration_s),
-                                                 "--out", str(out / f"hil-{mode}.mcap"), *prio, cpus=cpus),
+                                                 "--out", str(out / f"hil-{mode}.mcap"), *prio, *PROCESS_FLAGS, cpus=cpus),
                                     timeout_s=duration_s * 5 + 60)
     _, dev = device.result()
     if not result:
@@ -83,7 +86,7 @@ def link_floor(duration_s: float, out: Path) -> dict:
 
     proc = subprocess.Popen([sys.executable, "-c", ECHO_DEVICE], stdout=subprocess.PIPE, text=True)
     port = proc.stdout.readline().rsplit(" ", 1)[1].strip()
-    rc, result, err = bridge_result(start_bridge(port, "--duration", str(duration_s), "--out", str(out / "echo.mcap")))
+    rc, result, err = bridge_result(start_bridge(port, "--duration", str(duration_s), "--out", str(out / "echo.mcap"), *PROCESS_FLAGS))
     proc.wait(timeout=30)
     return {"echo_device_ticks_per_s": round(result["ticks"] / result["wall_time_s"]), "echo_round_trip_p50_us": result["stats"]["round_trip_p50_us"]}
 
@@ -94,14 +97,14 @@ def tcp_lockstep(duration_s: float, out: Path, cpus: set[int] | None = None) -> 
 
     from hil.harness import NXTWAY, pinned_to
 
-    device = subprocess.Popen([*NXTWAY, "device", "--listen", "127.0.0.1:0", "--json"], stdout=subprocess.PIPE,
+    device = subprocess.Popen([*NXTWAY, "device", "--listen", "127.0.0.1:0", "--json", *PROCESS_FLAGS], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, preexec_fn=pinned_to(cpus))
     line = device.stdout.readline()
     if "socket://" not in line:
         device.kill()
         raise SystemExit(f"the TCP device did not start: {line!r} {device.communicate()[1]}")
     url = line[line.index("socket://"):].strip()
-    rc, result, err = bridge_result(start_bridge(url, "--duration", str(duration_s), "--out", str(out / "tcp.mcap"), cpus=cpus),
+    rc, result, err = bridge_result(start_bridge(url, "--duration", str(duration_s), "--out", str(out / "tcp.mcap"), *PROCESS_FLAGS, cpus=cpus),
                                     timeout_s=duration_s * 5 + 60)
     device.communicate(timeout=30)
     if not result:
@@ -175,10 +178,15 @@ def main() -> int:
     ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority for the bridge in the real-time run")
     ap.add_argument("--pacer-s", type=float, default=60.0, help="how long the bare pacer runs (0: skip it)")
     ap.add_argument("--pin-cpu", type=int, default=0, help="the CPU the pinned lockstep runs share (default 0)")
+    ap.add_argument("--allow-cpu-sleep", action="store_true",
+                    help="let idle CPUs sleep (no hold on /dev/cpu_dma_latency, here or in the bridge and device processes)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     pin = {args.pin_cpu}
-    with tempfile.TemporaryDirectory() as tmp:
+    global PROCESS_FLAGS
+    PROCESS_FLAGS = ("--allow-cpu-sleep",) if args.allow_cpu_sleep else ()
+    with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold, tempfile.TemporaryDirectory() as tmp:
+        held = hold.held
         out = Path(tmp)
         sil_tps = sil_speed(args.lockstep_s, out)
         lock, _ = hil_run("lockstep", args.lockstep_s, out)
@@ -195,6 +203,7 @@ def main() -> int:
     sil_mean = (sil_tps + sil_tps_after) / 2
     figures = {
         "machine": {"cpus": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2)},
+        "cpu_latency_held": held,
         "realtime_s": args.realtime_s,
         "rt_priority": args.rt_priority,
         "realtime_ticks": rt["ticks"],

@@ -253,8 +253,12 @@ def run_bridge(
     handshake_timeout_s: float = 5.0,
     lockstep_stale_s: float | None = None,
     progress: Callable[[int, int], None] | None = None,
+    cpu_latency_held: bool = False,
 ) -> BridgeResult:
     """Handshake, then run the scenario's ticks through the link, logging every tick; always finalizes the log.
+
+    `cpu_latency_held` says whether the caller holds idle CPUs quick to wake
+    (hil.cpu_latency); it goes into the log and the statistics.
 
     KeyboardInterrupt (Ctrl-C, SIGTERM via the CLI) during the run sends STOP,
     finalizes the log and returns with ended == "interrupted"; a lost link
@@ -272,7 +276,8 @@ def run_bridge(
     log_path = Path(log_path)
     metadata = run_metadata("hil", scenario, config, params.to_dict())
     metadata["nxtway.hil"] = {"link": link_name, "timing_mode": mode.name.lower(), "on_link_loss": on_link_loss,
-                              "link_lost_s": link_lost_s, "lockstep_stale_s": hal.lockstep_stale_s, "device": _device_dict(info)}
+                              "link_lost_s": link_lost_s, "lockstep_stale_s": hal.lockstep_stale_s, "device": _device_dict(info),
+                              "cpu_latency_held": cpu_latency_held}
     ended = "completed"
     t0 = time.perf_counter()
     chunk = {"chunk_size": REALTIME_LOG_CHUNK_BYTES} if mode == TimingMode.REALTIME else {}
@@ -287,7 +292,7 @@ def run_bridge(
             recorder.record_fault(hal.tick, hal.time_ns(), "link", FaultCode.LINK_LOST, str(exc))
         wall_s = time.perf_counter() - t0
         _safe_stop(link)
-        stats = {**link.stats(), **hal.stats()}
+        stats = {**link.stats(), **hal.stats(), "cpu_latency_held": int(cpu_latency_held)}
         recorder.record_link_stats(_numeric(stats), hal.tick, hal.time_ns())
         summary = metrics.summary()
         calibration = firmware.calibration_report()

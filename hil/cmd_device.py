@@ -6,6 +6,7 @@ import argparse
 import json
 
 from firmware_py.errors import ConfigError
+from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_held
 from hil.device import DeviceResult, run_device
 from hil.link import DeviceLink, TimingMode
 from hil.pacer import set_realtime_priority
@@ -28,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
                         help="run under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE), for steadier real-time ticks")
     parser.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
+    add_cpu_sleep_argument(parser)
 
 
 def open_link(args: argparse.Namespace) -> DeviceLink:
@@ -63,11 +65,14 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--handshake-timeout must be a positive number of seconds")
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
-    link = open_link(args)
-    try:
-        result = run_device(link, scenario, handshake_timeout_s=timeout, modes=modes)
-    finally:
-        link.close()
+    with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold:
+        warn_if_not_held(hold, "nxtway device")
+        link = open_link(args)
+        try:
+            result = run_device(link, scenario, handshake_timeout_s=timeout, modes=modes)
+        finally:
+            link.close()
+        result.stats["cpu_latency_held"] = int(hold.held)
     print(json.dumps(result.to_json()) if args.json else format_result(result), flush=True)
     if result.ended == "interrupted":
         return 130

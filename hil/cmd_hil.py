@@ -10,6 +10,7 @@ from pathlib import Path
 
 from firmware_py.errors import ConfigError
 from hil.bridge import ON_LINK_LOSS, BridgeResult, run_bridge
+from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_held
 from hil.link import LINK_LOST_S, LOCKSTEP_STALE_S, HostLink, TimingMode
 from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
@@ -40,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stale-timeout", type=float, default=LOCKSTEP_STALE_S, metavar="S",
                         help=f"lockstep: a tick with no fresh sample for S seconds is stale (default {LOCKSTEP_STALE_S:g})")
     parser.add_argument("--handshake-timeout", type=float, default=5.0, metavar="S", help="how long to wait for the device to answer HELLO (default 5)")
+    add_cpu_sleep_argument(parser)
 
 
 def open_link(args: argparse.Namespace) -> tuple[HostLink, str]:
@@ -95,13 +97,16 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"hil-{safe}.mcap"
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
-    link, link_name = open_link(args)
-    try:
-        result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
-                            on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
-                            handshake_timeout_s=args.handshake_timeout, lockstep_stale_s=args.stale_timeout)
-    finally:
-        link.close()
+    with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold:
+        warn_if_not_held(hold, "nxtway hil")
+        link, link_name = open_link(args)
+        try:
+            result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
+                                on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
+                                handshake_timeout_s=args.handshake_timeout, lockstep_stale_s=args.stale_timeout,
+                                cpu_latency_held=hold.held)
+        finally:
+            link.close()
     _print(result, args.json)
     if result.ended == "interrupted":
         print(f"nxtway hil: interrupted; STOP sent, the log {result.log} is complete up to there", file=sys.stderr)

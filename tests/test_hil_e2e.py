@@ -12,6 +12,7 @@ import subprocess
 
 import pytest
 
+from hil.cpu_latency import PM_QOS_CPU_LATENCY
 from hil.harness import NXTWAY, bridge_result, start_bridge, start_device
 from logs.reader import LogReader
 from logs.schemas import INPUT_TOPIC, OUTPUT_TOPIC
@@ -109,6 +110,8 @@ def test_realtime_run_over_a_pty_completes_and_replays(tmp_path):
     assert s["period_jitter_count"] == r["ticks"] - 1 == 499
     assert "deadline_misses" in s and s["crc_errors"] == 0
     assert d["ended"] == "stopped: the host sent STOP" and d["stats"]["round_trip_count"] > 0
+    held = int(os.access(PM_QOS_CPU_LATENCY, os.W_OK))
+    assert s["cpu_latency_held"] == d["stats"]["cpu_latency_held"] == held
     proc = subprocess.run([*NXTWAY, "replay", str(out), "--json"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and '"identical":true' in proc.stdout, proc.stderr
 
