@@ -28,6 +28,8 @@ def format_link_stats(stats: dict[str, Any]) -> list[str]:
                                                     ("host_silent_events", "host-silent events")) if key in stats]
     if extra:
         lines.append("  " + ", ".join(extra))
+    if stats.get("device_time_trusted") == 0:
+        lines.append("  the device's device_time_us did not advance with its samples: late samples were not told apart")
     if "cpu_latency_held" in stats:
         lines.append(f"  CPU wake-up latency held at 0 us: {'yes' if stats['cpu_latency_held'] else 'no'}")
     for prefix, label in (("round_trip", "round trip"), ("period_jitter", "tick period jitter"), ("host_latency", "host latency (sample in -> answer out)")):

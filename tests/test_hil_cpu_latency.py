@@ -41,3 +41,11 @@ def test_allow_cpu_sleep_leaves_the_cpus_alone_and_says_so(tmp_path):
     assert result["ended"] == "completed", err
     assert result["stats"]["cpu_latency_held"] == 0 and dev["stats"]["cpu_latency_held"] == 0
     assert "not held" not in err
+
+
+def test_the_report_says_when_the_device_clock_was_not_trusted_and_whether_the_cpus_were_held():
+    from hil.report import format_link_stats
+
+    text = "\n".join(format_link_stats({"device_time_trusted": 0, "cpu_latency_held": 1, "late_samples": 0}))
+    assert "did not advance" in text and "held at 0 us: yes" in text
+    assert "did not advance" not in "\n".join(format_link_stats({"device_time_trusted": 1}))
