@@ -28,6 +28,7 @@ from pathlib import Path
 
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil.bridge import run_bridge
+from hil.cpu_latency import CpuLatencyHold
 from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link
 from hil.device import run_device
 from hil.link import DeviceInfo, StopRequested, TimingMode
@@ -185,18 +186,20 @@ def main(argv: list[str] | None = None) -> int:
             link.close()
         return 0
     results: dict[str, dict] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp)
-        results["sil"] = sil_speed(out)
-        results["lockstep_virtual"] = lockstep_virtual(out)
-        for iface in ("serial", "slcan"):
-            results[f"lockstep_pty_{iface}"] = lockstep_pty(iface, out)
-        if args.realtime_s > 0:
+    with CpuLatencyHold() as hold:  # as `nxtway hil` and `nxtway device` hold it; the in-process runs need it held here
+        results["cpu_latency"] = {"held": hold.held}
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp)
+            results["sil"] = sil_speed(out)
+            results["lockstep_virtual"] = lockstep_virtual(out)
             for iface in ("serial", "slcan"):
-                results[f"realtime_pty_{iface}"] = realtime_pty(iface, out, args.realtime_s)
-    results["round_trip_virtual"] = round_trip_virtual(args.round_trips)
-    for iface in ("serial", "slcan"):
-        results[f"round_trip_pty_{iface}"] = round_trip_pty(iface, args.round_trips)
+                results[f"lockstep_pty_{iface}"] = lockstep_pty(iface, out)
+            if args.realtime_s > 0:
+                for iface in ("serial", "slcan"):
+                    results[f"realtime_pty_{iface}"] = realtime_pty(iface, out, args.realtime_s)
+        results["round_trip_virtual"] = round_trip_virtual(args.round_trips)
+        for iface in ("serial", "slcan"):
+            results[f"round_trip_pty_{iface}"] = round_trip_pty(iface, args.round_trips)
     if args.json:
         print(json.dumps(results))
     else:
