@@ -13,7 +13,8 @@ strictly sequential, and on some VMs a wake-up across CPUs costs ~30 us); and
 the bare pty floor: two processes bouncing 28 bytes over a pty pair, no codec,
 no firmware, no plant, what any lockstep tick over a pty costs at least; and
 the bare pacer: the 4 ms sleep-then-spin loop alone, no link, no firmware, no
-log, whose missed periods are the machine's own stalls.
+log, whose missed periods are the machine's own stalls; with the CPU time the
+hypervisor stole (/proc/stat) during it and during the real-time run.
 
     python3 bench/hil_serial.py [--realtime-s 60] [--lockstep-s 60] [--pin-cpu 0] [--json]
 """
@@ -158,16 +159,33 @@ def bare_pty_floor(round_trips: int = 20_000, cpus: set[int] | None = None) -> d
             "p99_us": times_ns[len(times_ns) * 99 // 100] // 1000}
 
 
+def steal_ms() -> float | None:
+    """CPU time the hypervisor took from this VM so far (all CPUs, /proc/stat 'steal'), in ms; None where unknown."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) * 1000 / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def steal_during(before_ms: float | None) -> float | None:
+    """Steal time since `before_ms` (a steal_ms() reading), in ms."""
+    now_ms = steal_ms()
+    return None if before_ms is None or now_ms is None else round(now_ms - before_ms, 1)
+
+
 def bare_pacer(duration_s: float) -> dict:
     """The real-time pacer alone for duration_s: its jitter and the periods the machine's stalls made it skip."""
     pacer = Pacer(PERIOD_NS)
     pacer.start(time.perf_counter_ns() + PERIOD_NS)
     periods = int(duration_s * 1e9) // PERIOD_NS
+    stolen = steal_ms()
     while pacer.k < periods:
         pacer.wait()
     j = pacer.jitter
     return {"bare_pacer_s": duration_s, "bare_pacer_jitter_p99_us": j.percentile_us(99), "bare_pacer_jitter_max_us": round(j.max_us, 1),
-            "bare_pacer_skipped_periods": pacer.skipped_periods}
+            "bare_pacer_skipped_periods": pacer.skipped_periods, "bare_pacer_steal_ms": steal_during(stolen)}
 
 
 def main() -> int:
@@ -197,7 +215,9 @@ def main() -> int:
         pinned_lock, _ = hil_run("lockstep", args.lockstep_s, out, cpus=pin)
         pinned_tcp = tcp_lockstep(args.lockstep_s, out, cpus=pin)
         bare, bare_pinned = bare_pty_floor(), bare_pty_floor(cpus=pin)
+        stolen = steal_ms()
         rt, dev = hil_run("realtime", args.realtime_s, out, args.rt_priority)
+        realtime_steal_ms = steal_during(stolen)
         pacer_alone = bare_pacer(args.pacer_s) if args.pacer_s > 0 else {}
     s, d = rt["stats"], dev["stats"]
     sil_mean = (sil_tps + sil_tps_after) / 2
@@ -210,6 +230,7 @@ def main() -> int:
         "period_jitter_p50_us": s["period_jitter_p50_us"], "period_jitter_p99_us": s["period_jitter_p99_us"],
         "period_jitter_max_us": s["period_jitter_max_us"],
         "bridge_deadline_misses": s["deadline_misses"], "stale_ticks": s["stale_ticks"],
+        "realtime_steal_ms": realtime_steal_ms,
         "round_trip_p50_us": d.get("round_trip_p50_us"), "round_trip_p99_us": d.get("round_trip_p99_us"),
         "round_trip_max_us": d.get("round_trip_max_us"),
         "device_missed_answers": d["deadline_misses"],
