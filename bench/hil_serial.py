@@ -1,22 +1,23 @@
 """Benchmark of the serial HIL link over a pseudo-terminal, the device emulator in another process.
 
-Real time (default 60 s): tick period jitter p50/p99/max and deadline misses
-on the bridge, round trip (sample out -> answer in, measured by the device)
-p50/p99/max and the device's missed answers. Lockstep: ticks per second,
-against the SIL runner's speed on the same scenario and machine.
 Targets (issue 6): jitter p99 <= 50 us, round trip p99 <= 500 us, no missed
-deadline, lockstep >= half the SIL speed. Idle CPUs are held quick to wake
-(hil.cpu_latency) unless --allow-cpu-sleep, which shows what that is worth. Also lockstep over TCP on localhost
-(device --listen, bridge on socket://), for comparison with the pty; both
-lockstep links again with bridge and device pinned to one CPU (lockstep is
-strictly sequential, and on some VMs a wake-up across CPUs costs ~30 us); and
-the bare pty floor: two processes bouncing 28 bytes over a pty pair, no codec,
-no firmware, no plant, what any lockstep tick over a pty costs at least; and
-the bare pacer: the 4 ms sleep-then-spin loop alone, no link, no firmware, no
-log, whose missed periods are the machine's own stalls; with the CPU time the
-hypervisor stole (/proc/stat) during it and during the real-time run.
+deadline, lockstep >= half the SIL speed. Measured:
+- real time (default 60 s): the bridge's tick period jitter p50/p99/max and
+  deadline misses; the round trip (sample out -> answer in, measured by the
+  device) p50/p99/max and the device's missed answers;
+- lockstep: ticks per second against the SIL runner's on the same scenario;
+  also over TCP on localhost (device --listen, bridge on socket://), and both
+  again with bridge and device pinned to one CPU (lockstep is sequential);
+- controls, so the machine's limits show apart from ours: the bare pty floor
+  (two processes bouncing 28 bytes over a pty pair, no codec, firmware or
+  plant); the bare pacer (the 4 ms sleep-then-spin loop alone), whose missed
+  periods are the machine's own stalls; and the CPU time the hypervisor stole
+  (/proc/stat) during the real-time run and the bare pacer.
+Idle CPUs are held quick to wake (hil.cpu_latency), here and in the processes
+started, unless --allow-cpu-sleep, which shows what that is worth.
 
-    python3 bench/hil_serial.py [--realtime-s 60] [--lockstep-s 60] [--pin-cpu 0] [--json]
+    python3 bench/hil_serial.py [--realtime-s 60] [--lockstep-s 60] [--pacer-s 60] [--pin-cpu 0]
+                                [--rt-priority N] [--allow-cpu-sleep] [--json]
 """
 
 from __future__ import annotations
