@@ -23,37 +23,14 @@ import dataclasses
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import DriveCommand, Mode
+from firmware_py.records import Mode
 from plant.sim import GyroConfig, Plant
-
-TICK_US = 4000
-
-
-class _Hal:
-    def __init__(self, plant: Plant, events):
-        self.plant, self.events, self.tick = plant, events, 0
-        plant.hold()
-
-    def read_sensors(self):
-        self.events(self.tick, self.plant)
-        return self.plant.read_sensors()
-
-    def read_command(self):
-        return DriveCommand(0, 0)
-
-    def write_actuators(self, cmd):
-        if self.plant.held and cmd.mode == Mode.BALANCING:
-            self.plant.release(0.0)
-        self.plant.step(cmd.pwm_l, cmd.pwm_r)
-        self.tick += 1
-
-    def now_us(self):
-        return self.tick * TICK_US
+from plant_hal import PlantHal
 
 
 def _run(cfg: FirmwareConfig, ticks: int, gyro: GyroConfig, events, seed: int):
     plant = Plant(gyro=gyro, seed=seed)
-    hal = _Hal(plant, events)
+    hal = PlantHal(plant, events=events)
     fw = Firmware(cfg)
     max_psi = max_err_late = 0.0
     sq = 0.0

@@ -13,27 +13,11 @@ import time
 from firmware_py.firmware import Firmware
 from firmware_py.records import DriveCommand, Mode
 from plant.sim import Plant
+from plant_hal import PlantHal
 
 
-class _LoopHal:
-    def __init__(self, plant):
-        self.plant, self.tick = plant, 0
-        plant.hold()
-
-    def read_sensors(self):
-        return self.plant.read_sensors()
-
-    def read_command(self):
-        return DriveCommand(50 if 1000 < self.tick < 3000 else 0, 30 if 3500 < self.tick < 4500 else 0)
-
-    def write_actuators(self, cmd):
-        if self.plant.held and cmd.mode == Mode.BALANCING:
-            self.plant.release(0.0)
-        self.plant.step(cmd.pwm_l, cmd.pwm_r)
-        self.tick += 1
-
-    def now_us(self):
-        return self.tick * 4000
+def _drive(tick: int) -> DriveCommand:
+    return DriveCommand(50 if 1000 < tick < 3000 else 0, 30 if 3500 < tick < 4500 else 0)
 
 
 class _MemHal:
@@ -57,7 +41,7 @@ class _MemHal:
 
 def main(passes: int) -> None:
     fw = Firmware()
-    hal = _LoopHal(Plant(seed=1))
+    hal = PlantHal(Plant(seed=1), _drive)
     recs = [fw.tick(hal) for _ in range(5000)]
     samples = [r.sensor for r in recs]
     commands = [r.command for r in recs]
