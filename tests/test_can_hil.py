@@ -163,23 +163,44 @@ def _pty_pair():
     return master, slave
 
 
+class _DeviceOnPty:
+    """`nxtway device --can IFACE:fd://N ...` serving a new pty's master (our copy closed); the bridge opens `slave_path`.
+
+    The test keeps the slave open until it calls close_slave() or the block ends,
+    so the device never sees a hang-up before the bridge has the port.
+    """
+
+    def __init__(self, interface: str, *extra: str, output=subprocess.PIPE):
+        master, self._slave = _pty_pair()
+        try:
+            self.proc = subprocess.Popen([*NXTWAY, "device", "--can", f"{interface}:fd://{master}", *extra], pass_fds=(master,),
+                                         stdout=output, stderr=output, text=True)
+        finally:
+            os.close(master)
+        self.slave_path = os.ttyname(self._slave)
+
+    def close_slave(self) -> None:
+        """Close our end of the slave (the bridge then holds the only one)."""
+        if self._slave >= 0:
+            os.close(self._slave)
+            self._slave = -1
+
+    def __enter__(self) -> "_DeviceOnPty":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close_slave()
+
+
 @pytest.mark.parametrize("interface", ["slcan", "serial"])
 def test_two_processes_over_a_pty_pair(tmp_path, interface, sil_outputs):
     """`nxtway device --can IFACE:fd://N` on the pty master, `nxtway hil --can IFACE:/dev/pts/M` on the slave."""
-    master, slave = _pty_pair()
-    try:
-        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"{interface}:fd://{master}", "--json", "--handshake-timeout", "30"],
-                               pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        os.close(master)
-        master = -1
+    with _DeviceOnPty(interface, "--json", "--handshake-timeout", "30") as device:
+        dev = device.proc
         log = tmp_path / "hil.mcap"
-        br = subprocess.run([*NXTWAY, "hil", "--can", f"{interface}:{os.ttyname(slave)}", "--json", "--out", str(log)],
+        br = subprocess.run([*NXTWAY, "hil", "--can", f"{interface}:{device.slave_path}", "--json", "--out", str(log)],
                             capture_output=True, text=True, timeout=300)
         dev_out, dev_err = dev.communicate(timeout=60)
-    finally:
-        for fd in (master, slave):
-            if fd >= 0:
-                os.close(fd)
     assert br.returncode == 0, br.stderr
     result = json.loads(br.stdout.strip().splitlines()[-1])
     assert result["passed"] and result["ended"] == "completed"
@@ -191,25 +212,16 @@ def test_two_processes_over_a_pty_pair(tmp_path, interface, sil_outputs):
 
 
 def test_device_process_killed_mid_run_ends_the_bridge_with_a_clear_message(tmp_path):
-    master, slave = _pty_pair()
-    try:
-        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"slcan:fd://{master}", "--handshake-timeout", "30"],
-                               pass_fds=(master,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        os.close(master)
-        master = -1
+    with _DeviceOnPty("slcan", "--handshake-timeout", "30", output=subprocess.DEVNULL) as device:
+        dev = device.proc
         log = tmp_path / "hil.mcap"
-        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"slcan:{os.ttyname(slave)}", "--json", "--out", str(log),
+        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"slcan:{device.slave_path}", "--json", "--out", str(log),
                                "--duration", "600"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         wait_until_logging(log)
-        os.close(slave)  # the bridge holds the only other end now (closed earlier, the device would see a hang-up)
-        slave = -1
+        device.close_slave()  # the bridge holds the only other end now (closed earlier, the device would see a hang-up)
         dev.kill()
         out, err = br.communicate(timeout=60)
         dev.wait(10)
-    finally:
-        for fd in (master, slave):
-            if fd >= 0:
-                os.close(fd)
     assert br.returncode == 3, err  # EXIT_LINK_LOST
     assert "link lost" in err and "Traceback" not in err
     result = json.loads(out.strip().splitlines()[-1])
@@ -229,23 +241,15 @@ def wait_until_logging(path, timeout_s: float = 60.0) -> None:
 
 
 def test_sigterm_on_the_bridge_stops_the_device_and_finalizes_the_log(tmp_path):
-    master, slave = _pty_pair()
-    try:
-        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"serial:fd://{master}", "--json", "--handshake-timeout", "30"],
-                               pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        os.close(master)
-        master = -1
+    with _DeviceOnPty("serial", "--json", "--handshake-timeout", "30") as device:
+        dev = device.proc
         log = tmp_path / "hil.mcap"
-        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"serial:{os.ttyname(slave)}", "--json", "--out", str(log),
+        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"serial:{device.slave_path}", "--json", "--out", str(log),
                                "--duration", "600"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         wait_until_logging(log)
         br.terminate()
         out, err = br.communicate(timeout=60)
         dev_out, _ = dev.communicate(timeout=60)
-    finally:
-        for fd in (master, slave):
-            if fd >= 0:
-                os.close(fd)
     assert br.returncode == 130 and "interrupted" in err and "Traceback" not in err
     result = json.loads(out.strip().splitlines()[-1])
     assert result["ended"] == "interrupted"
@@ -258,20 +262,12 @@ def test_sigterm_on_the_bridge_stops_the_device_and_finalizes_the_log(tmp_path):
 
 def test_realtime_mode_over_a_pty_runs_to_the_end(tmp_path):
     """Real time over CAN (serial-line interface): the run completes and its log replays; timing figures are bench work."""
-    master, slave = _pty_pair()
-    try:
-        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"serial:fd://{master}", "--json", "--handshake-timeout", "30"],
-                               pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        os.close(master)
-        master = -1
+    with _DeviceOnPty("serial", "--json", "--handshake-timeout", "30") as device:
+        dev = device.proc
         log = tmp_path / "rt.mcap"
-        br = subprocess.run([*NXTWAY, "hil", "--can", f"serial:{os.ttyname(slave)}", "--json", "--mode", "realtime",
+        br = subprocess.run([*NXTWAY, "hil", "--can", f"serial:{device.slave_path}", "--json", "--mode", "realtime",
                              "--duration", "3", "--out", str(log)], capture_output=True, text=True, timeout=120)
         dev_out, _ = dev.communicate(timeout=60)
-    finally:
-        for fd in (master, slave):
-            if fd >= 0:
-                os.close(fd)
     assert br.returncode in (0, 1), br.stderr  # 1 = a criterion failed on a loaded machine; the run itself completed
     result = json.loads(br.stdout.strip().splitlines()[-1])
     assert result["mode"] == "realtime" and result["ended"] == "completed" and result["ticks"] == 750
@@ -282,25 +278,16 @@ def test_realtime_mode_over_a_pty_runs_to_the_end(tmp_path):
 
 
 def test_bridge_killed_mid_run_ends_the_device_with_a_clear_message(tmp_path):
-    master, slave = _pty_pair()
-    try:
-        dev = subprocess.Popen([*NXTWAY, "device", "--can", f"slcan:fd://{master}", "--json"],
-                               pass_fds=(master,), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        os.close(master)
-        master = -1
+    with _DeviceOnPty("slcan", "--json") as device:
+        dev = device.proc
         log = tmp_path / "hil.mcap"
-        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"slcan:{os.ttyname(slave)}", "--out", str(log), "--duration", "600"],
+        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"slcan:{device.slave_path}", "--out", str(log), "--duration", "600"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         wait_until_logging(log)
-        os.close(slave)
-        slave = -1
+        device.close_slave()
         br.kill()
         br.wait(10)
         out, err = dev.communicate(timeout=30)
-    finally:
-        for fd in (master, slave):
-            if fd >= 0:
-                os.close(fd)
     assert dev.returncode == 1 and "Traceback" not in err
     result = json.loads(out.strip().splitlines()[-1])
     assert "CAN receive failed on slcan:fd://" in result["ended"] and result["ticks"] > 0
