@@ -319,21 +319,13 @@ def test_faults_arrive_whole_and_a_broken_text_is_reported():
     host.close(), device.close()
 
 
-def test_version_and_mode_mismatch_are_refused_with_a_fault():
-    host, device = CanHostLink("virtual:refuse"), CanDeviceLink("virtual:refuse")
-    realtime_only = DeviceInfo(1, "rt", 0x01, TimingMode.REALTIME)
-    t = threading.Thread(target=lambda: pytest.raises(LinkError, device.wait_handshake, realtime_only, 0.5))
-    t.start()
-    with pytest.raises(LinkError, match="fault 3: timing mode lockstep not supported"):
-        host.handshake(TimingMode.LOCKSTEP, 0.4)
-    t.join()
-    host.close(), device.close()
-
-
-def test_a_device_announcing_no_timing_mode_refuses_both_as_over_serial():
-    host, device = CanHostLink("virtual:nomode"), CanDeviceLink("virtual:nomode")
-    no_mode = DeviceInfo(1, "none", 0x0C, TimingMode.LOCKSTEP)
-    t = threading.Thread(target=lambda: pytest.raises(LinkError, device.wait_handshake, no_mode, 0.5))
+@pytest.mark.parametrize("channel, info", [
+    ("refuse", DeviceInfo(1, "rt", 0x01, TimingMode.REALTIME)),  # real time only
+    ("nomode", DeviceInfo(1, "none", 0x0C, TimingMode.LOCKSTEP)),  # announces no timing mode: refuses both, as over serial
+], ids=["realtime-only device", "device announcing no timing mode"])
+def test_a_lockstep_hello_to_a_device_without_lockstep_is_refused_with_a_fault(channel, info):
+    host, device = CanHostLink(f"virtual:{channel}"), CanDeviceLink(f"virtual:{channel}")
+    t = threading.Thread(target=lambda: pytest.raises(LinkError, device.wait_handshake, info, 0.5))
     t.start()
     with pytest.raises(LinkError, match="fault 3: timing mode lockstep not supported"):
         host.handshake(TimingMode.LOCKSTEP, 0.4)
