@@ -34,13 +34,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil.cpu_latency import CpuLatencyHold  # noqa: E402
 from hil.harness import bridge_result, start_bridge, start_device  # noqa: E402
-from hil.link import PERIOD_US  # noqa: E402
+from firmware_py.timebase import TICK_NS  # noqa: E402
 from hil.pacer import Pacer  # noqa: E402
 from nxtway.scenario import default_scenario  # noqa: E402
 from nxtway.sil import run_scenario  # noqa: E402
 
 
-PERIOD_NS = PERIOD_US * 1000
 PROCESS_FLAGS: tuple[str, ...] = ()  # ("--allow-cpu-sleep",) when the bench is asked to leave idle CPUs alone
 
 
@@ -178,9 +177,9 @@ def steal_during(before_ms: float | None) -> float | None:
 
 def bare_pacer(duration_s: float) -> dict:
     """The real-time pacer alone for duration_s: its jitter and the periods the machine's stalls made it skip."""
-    pacer = Pacer(PERIOD_NS)
-    pacer.start(time.perf_counter_ns() + PERIOD_NS)
-    periods = int(duration_s * 1e9) // PERIOD_NS
+    pacer = Pacer(TICK_NS)
+    pacer.start(time.perf_counter_ns() + TICK_NS)
+    periods = int(duration_s * 1e9) // TICK_NS
     stolen = steal_ms()
     while pacer.k < periods:
         pacer.wait()

@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Callable
 
 from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample
+from firmware_py.timebase import TICK_US
 from plant.sim import Plant
 
-TICK_US = 4000
 
 
 def no_drive(tick: int) -> DriveCommand:

@@ -11,10 +11,9 @@ from dataclasses import dataclass
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.errors import ConfigError
+from firmware_py.timebase import TICK_S, TICKS_PER_S
 
-TICK_US = 4000
-DT_S = TICK_US / 1e6
-TICKS_PER_S = 250
+DT_S = TICK_S
 
 I32_MAX = 2**31 - 1
 

@@ -14,10 +14,11 @@ does not fill device_time_us) switch the check off rather than drop samples.
 
 from __future__ import annotations
 
-from hil.link import PERIOD_US, REALTIME_FOLLOW_NS
+from firmware_py.timebase import TICK_NS, TICK_US
+from hil.link import REALTIME_FOLLOW_NS
 
 DEVICE_CLOCK_MODULO = 2**32  # device_time_us is a free-running uint32 microsecond clock
-LATE_AFTER_NS = PERIOD_US // 2 * 1000  # halfway between this tick's sample and the previous tick's
+LATE_AFTER_NS = TICK_NS // 2  # halfway between this tick's sample and the previous tick's
 UNTRUSTED_AFTER_SAMPLES = 8  # this many samples in a row arriving a period or more after their stamp: stamps are not time
 
 
@@ -45,7 +46,7 @@ class SampleClock:
         """A sample seen arriving at `arrival_ns`: earlier than expected lowers the delay at once, later creeps it up."""
         expected_ns = self.expected_arrival_ns(device_time_us)
         excess_ns = arrival_ns - expected_ns
-        self._far_late_run = self._far_late_run + 1 if excess_ns >= PERIOD_US * 1000 else 0
+        self._far_late_run = self._far_late_run + 1 if excess_ns >= TICK_NS else 0
         if self._far_late_run >= UNTRUSTED_AFTER_SAMPLES:
             self.trusted = False
         self._ref_arrival_ns = expected_ns + min(excess_ns, REALTIME_FOLLOW_NS)

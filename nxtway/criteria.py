@@ -13,7 +13,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from firmware_py.records import Mode, TickRecord
-from nxtway.scenario import TICK_S, Criteria
+from firmware_py.timebase import TICK_S
+from nxtway.scenario import Criteria
 
 FINAL_SPEED_WINDOW_TICKS = 125  # "final speed" is the mean over the last 0.5 s: one tick's speed carries the balancing chatter
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from firmware_py.errors import ConfigError
+from firmware_py.timebase import TICK_S
 
-TICK_S = 0.004
 MAX_DURATION_S = 86400.0
 
 DISTURBANCE_KINDS = ("push", "slope")

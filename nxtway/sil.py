@@ -16,6 +16,7 @@ from typing import Any, Callable
 
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.firmware import Firmware
+from firmware_py.timebase import TICK_NS
 from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample
 from logs.recorder import Recorder
 from nxtway import __version__
@@ -23,7 +24,6 @@ from nxtway.criteria import Observation, RunMetrics, evaluate
 from nxtway.scenario import Scenario
 from nxtway.world import CommandSchedule, World
 
-TICK_NS = 4_000_000
 
 
 class SilHal:

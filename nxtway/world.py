@@ -13,12 +13,12 @@ import math
 from typing import Iterator
 
 from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample
-from nxtway.scenario import TICK_S, Scenario
+from firmware_py.timebase import TICK_S, TICK_US
+from nxtway.scenario import Scenario
 from plant.params import RobotParams
 from plant.sim import BatteryConfig, GyroConfig, Plant
 from plant.truth import PlantTruth
 
-TICK_US = 4000
 
 
 def _tick_of(t_s: float) -> int:

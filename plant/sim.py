@@ -18,12 +18,11 @@ import numpy as np
 
 from firmware_py.errors import ConfigError
 from firmware_py.records import SensorSample, StatusFlag
+from firmware_py.timebase import TICK_S, TICK_US
 from plant.dynamics import make_model
 from plant.params import RobotParams, number_in_range
 from plant.truth import PlantTruth
 
-TICK_US = 4000
-TICK_S = TICK_US * 1e-6
 SUBSTEPS = 2
 SUBSTEPS_FAST = 8
 FAST_RATE_RAD_S = 8.0

@@ -10,9 +10,9 @@ from dataclasses import dataclass, field
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample
+from firmware_py.timebase import TICK_US
 from plant.sim import BatteryConfig, GyroConfig, Plant
 
-TICK_US = 4000
 
 
 @dataclass

@@ -9,36 +9,37 @@ import time
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil.bridge import LinkHal
 from hil.harness import start_device
-from hil.link import PERIOD_US, REALTIME_FOLLOW_NS, TimingMode
+from firmware_py.timebase import TICK_US
+from hil.link import REALTIME_FOLLOW_NS, TimingMode
 from hil.pacer import Pacer
 from hil.sample_clock import UNTRUSTED_AFTER_SAMPLES, SampleClock, clock_diff_us
 from hil.serial_link import open_host_link
 from nxtway.scenario import default_scenario
 from nxtway.world import CommandSchedule
 
-P_NS = PERIOD_US * 1000
+P_NS = TICK_US * 1000
 DELAY_NS = 150_000
 
 
 def test_the_previous_ticks_sample_is_late_and_this_ticks_is_not():
-    clock = SampleClock(10 * P_NS + DELAY_NS, 10 * PERIOD_US)
+    clock = SampleClock(10 * P_NS + DELAY_NS, 10 * TICK_US)
     for k in range(11, 50):
-        clock.observe(k * P_NS + DELAY_NS + (k % 7) * 20_000, k * PERIOD_US)  # arrival jitter 0..120 us
+        clock.observe(k * P_NS + DELAY_NS + (k % 7) * 20_000, k * TICK_US)  # arrival jitter 0..120 us
     due_ns = 50 * P_NS + 100_000
-    assert not clock.is_late(due_ns, 50 * PERIOD_US)
-    assert not clock.is_late(due_ns, 51 * PERIOD_US)
-    assert clock.is_late(due_ns, 49 * PERIOD_US)
-    assert clock.is_late(due_ns, 40 * PERIOD_US)
+    assert not clock.is_late(due_ns, 50 * TICK_US)
+    assert not clock.is_late(due_ns, 51 * TICK_US)
+    assert clock.is_late(due_ns, 49 * TICK_US)
+    assert clock.is_late(due_ns, 40 * TICK_US)
 
 
 def test_a_burst_of_delayed_samples_creeps_the_delay_and_an_early_one_lowers_it_at_once():
     clock = SampleClock(DELAY_NS, 0)
     for k in range(1, 6):  # samples 1..5 arriving together, when sample 6 is due
-        clock.observe(6 * P_NS + DELAY_NS, k * PERIOD_US)
-    assert clock.expected_arrival_ns(6 * PERIOD_US) - (6 * P_NS + DELAY_NS) == 5 * REALTIME_FOLLOW_NS
-    assert clock.is_late(6 * P_NS, 5 * PERIOD_US)
-    clock.observe(7 * P_NS + 50_000, 7 * PERIOD_US)
-    assert clock.expected_arrival_ns(8 * PERIOD_US) == 8 * P_NS + 50_000
+        clock.observe(6 * P_NS + DELAY_NS, k * TICK_US)
+    assert clock.expected_arrival_ns(6 * TICK_US) - (6 * P_NS + DELAY_NS) == 5 * REALTIME_FOLLOW_NS
+    assert clock.is_late(6 * P_NS, 5 * TICK_US)
+    clock.observe(7 * P_NS + 50_000, 7 * TICK_US)
+    assert clock.expected_arrival_ns(8 * TICK_US) == 8 * P_NS + 50_000
 
 
 def test_a_device_clock_500_ppm_slow_or_fast_is_followed_for_an_hour():
@@ -47,20 +48,20 @@ def test_a_device_clock_500_ppm_slow_or_fast_is_followed_for_an_hour():
         for k in range(1, 900_000):
             arrival_ns = k * device_period_ns + DELAY_NS
             due_ns = arrival_ns - 100_000
-            device_us = (k * PERIOD_US) % 2**32
+            device_us = (k * TICK_US) % 2**32
             assert not clock.is_late(due_ns, device_us)
             if k % 1000 == 0:
-                assert clock.is_late(due_ns, (device_us - PERIOD_US) % 2**32)
+                assert clock.is_late(due_ns, (device_us - TICK_US) % 2**32)
             clock.observe(arrival_ns, device_us)
         assert clock.trusted
 
 
 def test_a_queued_sample_can_only_lower_the_delay():
-    clock = SampleClock(P_NS + DELAY_NS, PERIOD_US)
-    clock.bound(2 * P_NS + 3 * DELAY_NS, 2 * PERIOD_US)  # found queued later than expected: says nothing
-    assert clock.expected_arrival_ns(3 * PERIOD_US) == 3 * P_NS + DELAY_NS
-    clock.bound(2 * P_NS + 50_000, 2 * PERIOD_US)
-    assert clock.expected_arrival_ns(3 * PERIOD_US) == 3 * P_NS + 50_000
+    clock = SampleClock(P_NS + DELAY_NS, TICK_US)
+    clock.bound(2 * P_NS + 3 * DELAY_NS, 2 * TICK_US)  # found queued later than expected: says nothing
+    assert clock.expected_arrival_ns(3 * TICK_US) == 3 * P_NS + DELAY_NS
+    clock.bound(2 * P_NS + 50_000, 2 * TICK_US)
+    assert clock.expected_arrival_ns(3 * TICK_US) == 3 * P_NS + 50_000
 
 
 def test_time_stamps_that_do_not_advance_switch_the_late_check_off_instead_of_dropping_samples():
@@ -75,8 +76,8 @@ def test_time_stamps_that_do_not_advance_switch_the_late_check_off_instead_of_dr
 def test_the_device_clock_difference_wraps_at_32_bits():
     assert clock_diff_us(5, 2**32 - 3) == 8
     assert clock_diff_us(2**32 - 3, 5) == -8
-    clock = SampleClock(0, 2**32 - PERIOD_US)
-    assert clock.expected_arrival_ns(PERIOD_US) == 2 * P_NS
+    clock = SampleClock(0, 2**32 - TICK_US)
+    assert clock.expected_arrival_ns(TICK_US) == 2 * P_NS
 
 
 def test_the_pacer_skips_the_periods_a_stall_ate_instead_of_running_them_back_to_back():
@@ -115,8 +116,8 @@ def test_a_stalled_device_sends_one_sample_of_now_not_a_burst_of_old_ones():
     _, result = device.result()
     steps = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(samples, samples[1:])]
     assert all(dseq == 1 for dseq, _ in steps)
-    assert all(dt_us % PERIOD_US == 0 and dt_us >= PERIOD_US for _, dt_us in steps)
-    assert max(dt_us for _, dt_us in steps) >= 25 * PERIOD_US  # a burst would step 4000 us at a time
+    assert all(dt_us % TICK_US == 0 and dt_us >= TICK_US for _, dt_us in steps)
+    assert max(dt_us for _, dt_us in steps) >= 25 * TICK_US  # a burst would step 4000 us at a time
     assert result["stats"]["stalled_periods"] >= 24  # counted as the device's own stall ...
     assert result["stats"]["host_silent_events"] == 0  # ... not blamed on the host, which answered every sample
 
@@ -137,7 +138,7 @@ class _LateSampleLink:
         self.answers: list[int] = []
 
     def _sample(self, k: int) -> tuple[int, SensorSample]:
-        return k, SensorSample((k * PERIOD_US) % 2**32, 600, 0, 0, 8000, 0)
+        return k, SensorSample((k * TICK_US) % 2**32, 600, 0, 0, 8000, 0)
 
     def recv_sensor(self, timeout_s: float):
         if self.queued:

@@ -10,7 +10,8 @@ from firmware_py.errors import ConfigError
 from plant.dynamics import derivatives, motor_currents
 from plant.gains import design_servo_gains
 from plant.params import RobotParams
-from plant.sim import LYING_ANGLE_RAD, TICK_US, GyroConfig, Plant
+from firmware_py.timebase import TICK_US
+from plant.sim import LYING_ANGLE_RAD, GyroConfig, Plant
 from plant.truth import PlantTruth
 
 DEG2RAD = 0.01745329238
