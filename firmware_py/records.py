@@ -16,9 +16,9 @@ from operator import attrgetter
 from typing import Any, ClassVar
 
 
-def spec(unit: str, doc: str, q: int | None = None, lo: int | None = None, hi: int | None = None) -> Any:
-    """Declare a record field with its unit, one-line meaning, Q format and range."""
-    return field(metadata={"unit": unit, "doc": doc, "q": q, "lo": lo, "hi": hi})
+def spec(unit: str, doc: str, q: int | None = None, lo: int | None = None, hi: int | None = None, default: Any = dataclasses.MISSING) -> Any:
+    """Declare a record field with its unit, one-line meaning, Q format, range and (for fields added later) a default."""
+    return field(default=default, metadata={"unit": unit, "doc": doc, "q": q, "lo": lo, "hi": hi})
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +119,7 @@ class DriveCommand(Record):
 
     forward: int = spec("%", "forward command, -100 full back .. 100 full forward", lo=-100, hi=100)
     turn: int = spec("%", "turn command, -100 full left .. 100 full right", lo=-100, hi=100)
+    stop: int = spec("flag", "1: the runner asks the firmware to stop (STOPPED, motors off) from this tick on", lo=0, hi=1, default=0)
 
 
 @record
@@ -149,6 +150,21 @@ class ModeEvent(Record):
     from_mode: int = spec("enum", "Mode before", lo=0, hi=3)
     to_mode: int = spec("enum", "Mode after", lo=0, hi=3)
     reason: str = spec("", "why the transition happened")
+
+
+@record
+class Fault(Record):
+    """A fault reported by the runner, the link or the device; logged on /faults when it is seen."""
+
+    tick: int = spec("tick", "tick at which the fault was seen (0 until the runner stamps it)", lo=0)
+    source: str = spec("", "who reported it: sil, link or device")
+    code: int = spec("enum", "fault code (hil.link.FaultCode: device codes below 0x100, the host's own link faults from 0x100)", lo=0, hi=0xFFFF)
+    detail: str = spec("", "human-readable description")
+
+    @classmethod
+    def report(cls, code: int, detail: str, source: str = "device") -> "Fault":
+        """A fault as a link or a device reports it, before the runner stamps the tick it was seen at."""
+        return cls(0, source, int(code), detail)
 
 
 # ControllerState is owned by the firmware (firmware_py/): it lists every
@@ -183,3 +199,8 @@ class TickRecord:
     actuator: ActuatorCommand
     state: ControllerState
     events: tuple[ModeEvent, ...] = ()
+
+    @property
+    def tick(self) -> int:
+        """The tick number (timing.tick)."""
+        return self.timing.tick

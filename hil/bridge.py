@@ -18,10 +18,10 @@ from typing import Any, Callable
 
 from firmware_py.firmware import Firmware
 from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample, StatusFlag, TickRecord
+from firmware_py.timebase import TICK_NS, TICK_US
 from hil.link import (
     LINK_LOST_S,
     LOCKSTEP_STALE_S,
-    PERIOD_US,
     REALTIME_FOLLOW_NS,
     REALTIME_LEAD_US,
     REALTIME_STALE_US,
@@ -41,7 +41,6 @@ from nxtway.sil import firmware_config_for, run_metadata
 from nxtway.world import CommandSchedule
 from plant.params import RobotParams
 
-PERIOD_NS = PERIOD_US * 1000
 STATS_EVERY_TICKS = 250  # link statistics into the log once a second of run time
 REALTIME_LOG_CHUNK_BYTES = 1 << 16  # compressing a 1 MiB chunk took 3 ms inside a tick; 64 KiB stays under 0.3 ms
 ON_LINK_LOSS = ("resume", "stop")
@@ -72,7 +71,7 @@ class LinkHal:
         self.deadline_misses = 0
         self.round_trip = LatencyStats()
         self.host_latency = LatencyStats()
-        self.pacer = Pacer(PERIOD_NS) if mode == TimingMode.REALTIME else None
+        self.pacer = Pacer(TICK_NS) if mode == TimingMode.REALTIME else None
         self._pending: tuple[int, SensorSample] | None = None
         self.tick_time_ns = 0  # the log time of the tick being run
         self._t0_ns = 0
@@ -95,7 +94,7 @@ class LinkHal:
         self._t0_ns = self._rx_ns = self._last_fresh_ns = now
         self._pending = got
         if self.pacer is not None:
-            self.pacer.start(now + PERIOD_NS - REALTIME_LEAD_US * 1000)
+            self.pacer.start(now + TICK_NS - REALTIME_LEAD_US * 1000)
             self.sample_clock = SampleClock(now, got[1].device_time_us)
 
     def read_sensors(self) -> SensorSample:
@@ -104,7 +103,7 @@ class LinkHal:
         self._pending = None
         if got is None:
             got = self._receive()
-        self.tick_time_ns = self.tick * PERIOD_NS if self.pacer is None else time.perf_counter_ns() - self._t0_ns
+        self.tick_time_ns = self.tick * TICK_NS if self.pacer is None else time.perf_counter_ns() - self._t0_ns
         if got is not None:
             self.seq, sample = got
             self.fresh = True
@@ -175,20 +174,20 @@ class LinkHal:
             self.link.send_actuator(self.seq, command)
             now = self._tx_ns = time.perf_counter_ns()
             self.host_latency.add_ns(now - self._rx_ns)
-            if self.pacer is not None and now > self._due_ns + PERIOD_NS - REALTIME_LEAD_US * 1000:
+            if self.pacer is not None and now > self._due_ns + TICK_NS - REALTIME_LEAD_US * 1000:
                 self.deadline_misses += 1
         self.tick += 1
 
     def now_us(self) -> int:
         """Lockstep: tick * 4000 (the device's simulated time); real time: microseconds since the first sample."""
         if self.pacer is None:
-            return self.tick * PERIOD_US
+            return self.tick * TICK_US
         return (time.perf_counter_ns() - self._t0_ns) // 1000
 
     def time_ns(self) -> int:
         """The log time of the current tick, as now_us in nanoseconds."""
         if self.pacer is None:
-            return self.tick * PERIOD_NS
+            return self.tick * TICK_NS
         return time.perf_counter_ns() - self._t0_ns
 
     def stats(self) -> dict[str, Any]:

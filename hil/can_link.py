@@ -419,7 +419,7 @@ class CanHostLink(_CanEnd):
                 return
             if self._fault_text is not None:
                 stats["incomplete"] += 1
-                self._push_fault(Fault(self._fault_code, "(detail lost)"))
+                self._push_fault(Fault.report(self._fault_code, "(detail lost)"))
             self._fault_counter, self._fault_code = counter, values[0]
             self._fault_text = cp.TextAssembler(counter, values[1])
         elif self._fault_text is None:
@@ -435,7 +435,7 @@ class CanHostLink(_CanEnd):
             if text is None:
                 stats["malformed"] += 1
                 text = "(detail not valid UTF-8)"
-            self._push_fault(Fault(self._fault_code, text))
+            self._push_fault(Fault.report(self._fault_code, text))
             self._fault_text = None
 
     def _push_fault(self, fault: Fault) -> None:
@@ -477,11 +477,11 @@ class CanDeviceLink(_CanEnd):
                 continue
             version, mode, nonce = values
             if version != info.protocol_version:
-                self.send_fault(Fault(FaultCode.UNSUPPORTED_VERSION, f"host speaks version {version}, device {info.protocol_version}"))
+                self.send_fault(Fault.report(FaultCode.UNSUPPORTED_VERSION, f"host speaks version {version}, device {info.protocol_version}"))
                 continue
             mode_bit = Capability.LOCKSTEP if mode == TimingMode.LOCKSTEP else Capability.REALTIME
             if not info.capabilities & mode_bit:
-                self.send_fault(Fault(FaultCode.UNSUPPORTED_MODE, f"timing mode {TimingMode(mode).name.lower()} not supported"))
+                self.send_fault(Fault.report(FaultCode.UNSUPPORTED_MODE, f"timing mode {TimingMode(mode).name.lower()} not supported"))
                 continue
             self._answer(info, mode, nonce)
             return TimingMode(mode)

@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_py.records import ActuatorCommand, SensorSample, StatusFlag
+from firmware_py.timebase import TICK_NS
 from hil.link import (
     HOST_SILENT_TICKS,
     LOCKSTEP_HOST_SILENT_S,
     LOCKSTEP_RESEND_S,
-    PERIOD_US,
     PROTOCOL_VERSION,
     SESSION_TIMEOUT_S,
     DeviceInfo,
@@ -38,7 +38,6 @@ from nxtway.scenario import Scenario
 from nxtway.world import World
 
 DEVICE_ID = "nxtway-emu"
-PERIOD_NS = PERIOD_US * 1000
 
 
 @dataclass
@@ -129,7 +128,7 @@ def _lockstep(link: DeviceLink, s: _Session) -> str:
         if silent_s > LOCKSTEP_HOST_SILENT_S and not s.motors_disabled:
             s.motors_disabled = True
             s.host_silent_events += 1
-            link.send_fault(Fault(FaultCode.HOST_SILENT, f"no answer for {LOCKSTEP_HOST_SILENT_S * 1000:g} ms: motors off"))
+            link.send_fault(Fault.report(FaultCode.HOST_SILENT, f"no answer for {LOCKSTEP_HOST_SILENT_S * 1000:g} ms: motors off"))
         link.send_sensor(s.seq, s.sample)  # the same frame again, byte for byte
         s.resends += 1
 
@@ -144,7 +143,7 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
     not the host's misses) and sends one sample, of now, not a burst of old ones.
     """
     reduce_timer_slack()
-    period_ns = PERIOD_NS
+    period_ns = TICK_NS
     t_send = t0 = time.perf_counter_ns()
     link.send_sensor(s.seq, s.sample_now())
     s.last_valid = time.monotonic()
@@ -187,7 +186,7 @@ def _missed_period(link: DeviceLink, s: _Session) -> str | None:
     if s.missing >= HOST_SILENT_TICKS and not s.motors_disabled:
         s.motors_disabled = True
         s.host_silent_events += 1
-        link.send_fault(Fault(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off"))
+        link.send_fault(Fault.report(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off"))
     if time.monotonic() - s.last_valid > SESSION_TIMEOUT_S:
         return f"host silent for {SESSION_TIMEOUT_S:g} s"
     s.world.apply(_held_command(s))

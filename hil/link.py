@@ -14,13 +14,12 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from firmware_py.errors import NxtwayError
-from firmware_py.records import ActuatorCommand, SensorSample
+from firmware_py.records import ActuatorCommand, Fault, SensorSample
 
 PROTOCOL_VERSION = 1
 SEQ_MODULO = 2**32  # sample sequence numbers, 0, 1, 2, ... per session (CAN sends the low 16 bits)
 
 # Timing rules of docs/protocol.md ('Timing'), shared by every transport.
-PERIOD_US = 4000  # one firmware tick
 HANDSHAKE_RETRY_S = 0.1  # the host repeats HELLO this often until answered
 LOCKSTEP_RESEND_S = 0.02  # lockstep device: re-send the unanswered sample after this long
 LOCKSTEP_STALE_S = 0.1  # lockstep host: a tick with no fresh sample for this long is stale
@@ -97,14 +96,6 @@ class DeviceInfo:
     device_id: str
     capabilities: int
     timing_mode: TimingMode
-
-
-@dataclass(frozen=True, slots=True)
-class Fault:
-    """A fault report from the device (or one the link itself detected)."""
-
-    code: int
-    detail: str
 
 
 class HostLink(Protocol):

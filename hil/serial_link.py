@@ -217,7 +217,7 @@ class SerialHostLink(_SerialEnd):
                 else:
                     counters["out_of_order"] += 1
             elif isinstance(frame, sp.FaultFrame):
-                self._faults.append(Fault(frame.code, frame.detail))
+                self._faults.append(Fault.report(frame.code, frame.detail))
             else:
                 counters["unexpected"] += 1
         return None
@@ -251,7 +251,7 @@ class SerialHostLink(_SerialEnd):
             pass  # the device closed the port on STOP, as it may
         for frame in self._pending:
             if isinstance(frame, sp.FaultFrame):
-                self._faults.append(Fault(frame.code, frame.detail))
+                self._faults.append(Fault.report(frame.code, frame.detail))
         self._pending.clear()
 
     def poll_faults(self) -> list[Fault]:
@@ -297,15 +297,15 @@ class SerialDeviceLink(_SerialEnd):
                 self._counters["unexpected"] += 1
                 if isinstance(frame, sp.ActuatorFrame) and not not_ready_sent:
                     not_ready_sent = True
-                    self.send_fault(Fault(sp.FaultCode.NOT_READY, "ACTUATOR outside a session"))
+                    self.send_fault(Fault.report(sp.FaultCode.NOT_READY, "ACTUATOR outside a session"))
 
     def _check_hello(self, hello: sp.Hello, info: DeviceInfo) -> TimingMode | None:
         if hello.version != info.protocol_version:
-            self.send_fault(Fault(sp.FaultCode.UNSUPPORTED_VERSION, f"device speaks version {info.protocol_version}"))
+            self.send_fault(Fault.report(sp.FaultCode.UNSUPPORTED_VERSION, f"device speaks version {info.protocol_version}"))
             return None
         needed = {TimingMode.REALTIME: sp.Capability.REALTIME, TimingMode.LOCKSTEP: sp.Capability.LOCKSTEP}
         if hello.mode not in (0, 1) or not info.capabilities & needed[TimingMode(hello.mode)]:
-            self.send_fault(Fault(sp.FaultCode.UNSUPPORTED_MODE, f"timing mode {hello.mode} not supported"))
+            self.send_fault(Fault.report(sp.FaultCode.UNSUPPORTED_MODE, f"timing mode {hello.mode} not supported"))
             return None
         return TimingMode(hello.mode)
 

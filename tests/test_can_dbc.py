@@ -74,7 +74,7 @@ def test_cantools_decodes_real_link_traffic_like_the_links_do():
         for seq in range(20):
             device.send_sensor(seq, SensorSample(seq * 4000, 600 + seq, -seq * 7, seq * 5, 8100 - seq, seq % 3))
             got.append(device.recv_actuator(2.0))
-        device.send_fault(Fault(1, "host silent: motors off"))
+        device.send_fault(Fault.report(1, "host silent: motors off"))
         try:
             device.recv_actuator(2.0)
         except StopRequested:

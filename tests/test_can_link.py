@@ -309,13 +309,13 @@ def test_lost_answer_is_repeated_for_the_next_hello():
 
 def test_faults_arrive_whole_and_a_broken_text_is_reported():
     host, device = CanHostLink("virtual:faults"), CanDeviceLink("virtual:faults")
-    device.send_fault(Fault(1, "no valid ACTUATOR for 3 ticks: motors set to 0"))
+    device.send_fault(Fault.report(1, "no valid ACTUATOR for 3 ticks: motors set to 0"))
     assert host.recv_sensor(WAIT_S) is None
-    assert host.poll_faults() == [Fault(1, "no valid ACTUATOR for 3 ticks: motors set to 0")]
+    assert host.poll_faults() == [Fault.report(1, "no valid ACTUATOR for 3 ticks: motors set to 0")]
     assert host.poll_faults() == []
-    device.send_fault(Fault(4, "x" * 100))
+    device.send_fault(Fault.report(4, "x" * 100))
     host.recv_sensor(WAIT_S)
-    assert host.poll_faults() == [Fault(4, "x" * 64)]
+    assert host.poll_faults() == [Fault.report(4, "x" * 64)]
     host.close(), device.close()
 
 
