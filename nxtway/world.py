@@ -155,6 +155,11 @@ class World:
         self.tick += 1
 
     @property
+    def in_hands(self) -> bool:
+        """The operator holds the robot or is standing it up: its motion is not the controller's doing."""
+        return self.plant.held or self.plant.standing_up
+
+    @property
     def time_us(self) -> int:
         """Simulated time since the start of the run."""
         return self.tick * TICK_US

@@ -32,6 +32,26 @@ def test_the_operator_holds_until_the_firmware_balances_then_lets_go():
     assert not t.held and t.psi_rad > 0.03  # released at 2 deg, falling forward
 
 
+def test_in_hands_while_held_and_standing_up_not_while_free_or_fallen():
+    w = _world("[operator]\nstand_up_after_s = 0.2\n")
+    _advance_to(w, 10)
+    assert w.in_hands and w.truth().held
+    w.read_sensors()
+    w.apply(BAL)
+    assert not w.in_hands
+    w.plant.set_state(psi_rad=1.0)  # past the fall angle: it falls on the next tick
+    states = []
+    for _ in range(250):
+        w.read_sensors()
+        w.apply(CAL)  # calibrating: the operator does not let go once it has stood the robot up
+        p = w.plant
+        states.append((p.fallen, p.held, p.standing_up, w.in_hands))
+    assert (True, False, False, False) in states  # lying on the floor: not in the operator's hands
+    assert (False, False, True, True) in states  # being stood up: in hands though truth().held is False
+    assert all(in_hands == (held or standing) for fallen, held, standing, in_hands in states)
+    assert states[-1] == (False, True, False, True) and w.truth().held  # stood up, then held
+
+
 def test_gyro_stuck_fault_holds_the_adc_for_its_duration_only():
     w = _world("[[faults]]\nkind = 'gyro_stuck'\nt_s = 0.4\nduration_s = 0.2\ncounts = 900\n")
     readings = []
