@@ -33,7 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil.cpu_latency import CpuLatencyHold  # noqa: E402
-from hil.harness import bridge_result, start_bridge, start_device  # noqa: E402
+from hil_testing.harness import bridge_result, start_bridge, start_device  # noqa: E402
 from firmware_py.timebase import TICK_NS  # noqa: E402
 from hil.pacer import Pacer  # noqa: E402
 from nxtway.scenario import default_scenario  # noqa: E402
@@ -96,7 +96,7 @@ def tcp_lockstep(duration_s: float, out: Path, cpus: set[int] | None = None) -> 
     """Lockstep over TCP on localhost: `nxtway device --listen 127.0.0.1:0` and the bridge on its socket:// URL."""
     import subprocess
 
-    from hil.harness import NXTWAY, pinned_to
+    from hil_testing.harness import NXTWAY, pinned_to
 
     device = subprocess.Popen([*NXTWAY, "device", "--listen", "127.0.0.1:0", "--json", *PROCESS_FLAGS], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, preexec_fn=pinned_to(cpus))

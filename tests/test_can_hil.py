@@ -25,7 +25,7 @@ from firmware_py.records import ActuatorCommand, SensorSample, StatusFlag
 from hil.bridge import run_bridge
 from hil.can_dbc import DBC_PATH
 from hil.can_link import CanDeviceLink, CanHostLink
-from hil.can_relay import Blackout, CanRelay, RandomFaults, forward
+from hil_testing.can_relay import Blackout, CanRelay, RandomFaults, forward
 from hil.device import run_device
 from logs.reader import LogReader
 from nxtway.scenario import default_scenario

@@ -15,7 +15,7 @@ from firmware_py.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
 from hil.can_e2e import frame_crc
 from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link
-from hil.can_relay import CanRelay
+from hil_testing.can_relay import CanRelay
 from hil.link import DeviceInfo, Fault, LinkError, StopRequested, TimingMode
 
 INFO = DeviceInfo(1, "nxtway-emu", 0x0F, TimingMode.LOCKSTEP)

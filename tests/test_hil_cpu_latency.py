@@ -6,7 +6,7 @@ import os
 import struct
 
 from hil.cpu_latency import PM_QOS_CPU_LATENCY, CpuLatencyHold
-from hil.harness import bridge_result, start_bridge, start_device
+from hil_testing.harness import bridge_result, start_bridge, start_device
 
 
 def _current_target_us() -> int:

@@ -13,7 +13,7 @@ import subprocess
 import pytest
 
 from hil.cpu_latency import PM_QOS_CPU_LATENCY
-from hil.harness import NXTWAY, bridge_result, start_bridge, start_device
+from hil_testing.harness import NXTWAY, bridge_result, start_bridge, start_device
 from logs.reader import LogReader
 from logs.schemas import INPUT_TOPIC, OUTPUT_TOPIC
 from nxtway.scenario import default_scenario

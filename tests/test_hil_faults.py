@@ -15,8 +15,8 @@ import time
 
 import pytest
 
-from hil.fault_injector import FaultPlan
-from hil.harness import bridge_result, relay, start_bridge, start_device
+from hil_testing.fault_injector import FaultPlan
+from hil_testing.harness import bridge_result, relay, start_bridge, start_device
 from hil.serial_protocol import FaultCode
 from firmware_py.records import Mode, StatusFlag
 from logs.reader import LogReader
@@ -184,7 +184,7 @@ def test_realtime_blackout_stops_the_device_motors_and_makes_the_firmware_safe(t
 def test_a_log_with_stale_ticks_replays_bit_identical(blackout):
     import subprocess
 
-    from hil.harness import NXTWAY
+    from hil_testing.harness import NXTWAY
 
     log = blackout[5]
     proc = subprocess.run([*NXTWAY, "replay", str(log), "--json"], capture_output=True, text=True, timeout=120)

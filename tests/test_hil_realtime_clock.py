@@ -8,7 +8,7 @@ import time
 
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil.bridge import LinkHal
-from hil.harness import start_device
+from hil_testing.harness import start_device
 from firmware_py.timebase import TICK_US
 from hil.link import REALTIME_FOLLOW_NS, TimingMode
 from hil.pacer import Pacer

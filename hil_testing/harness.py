@@ -15,7 +15,7 @@ import tty
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from hil.fault_injector import FaultInjector, FaultPlan
+from hil_testing.fault_injector import FaultInjector, FaultPlan
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
 
