@@ -9,7 +9,8 @@ import math
 import sys
 import time
 
-import plant.sim as sim
+import plant.body as body
+from firmware_py.timebase import TICK_S
 from plant.gains import design_servo_gains
 from plant.sim import Plant
 
@@ -28,10 +29,11 @@ def _balanced_pwm(ticks: int) -> list[tuple[int, int]]:
         elif k % 500 == 101:
             p.set_external()
         ref = 0.01 * max(0, k - 2500)
-        x = (p._theta - ref, p._psi, p._theta_dot - (2.5 if k > 2500 else 0.0), p._psi_dot)
+        b = p.body
+        x = (b.theta_rad - ref, b.psi_rad, b.theta_dot_rad_s - (2.5 if k > 2500 else 0.0), b.psi_dot_rad_s)
         u = -sum(kf * xi for kf, xi in zip(g.k_f, x)) + g.k_i * e
-        e -= sim.TICK_S * x[0]
-        pwm = int(max(-100.0, min(100.0, u / (sim.BATTERY_GAIN * 1000 * p.battery_v() - sim.BATTERY_OFFSET_V) * 100)))
+        e -= TICK_S * x[0]
+        pwm = int(max(-100.0, min(100.0, u / (body.BATTERY_GAIN * 1000 * p.battery_v() - body.BATTERY_OFFSET_V) * 100)))
         out.append((pwm, pwm - 3))
         p.step(pwm, pwm - 3)
     assert not p.fallen, "the bench's balancer lost the robot"
@@ -59,23 +61,24 @@ def _float_control(k_f, k_i):
     e = [0.0]
 
     def control(p: Plant) -> float:
-        x = (p._theta, p._psi, p._theta_dot, p._psi_dot)
+        b = p.body
+        x = (b.theta_rad, b.psi_rad, b.theta_dot_rad_s, b.psi_dot_rad_s)
         u = -sum(k * xi for k, xi in zip(k_f, x)) + k_i * e[0]
-        e[0] -= sim.TICK_S * p._theta
+        e[0] -= TICK_S * b.theta_rad
         return max(-8.0, min(8.0, u))
 
     return control
 
 
 def _with_substeps(n: int | None, fn):
-    """Run fn with n sub-steps per tick always (None: the plant's own SUBSTEPS/SUBSTEPS_FAST rule)."""
-    old = sim.SUBSTEPS, sim.SUBSTEPS_FAST
+    """Run fn with n sub-steps per tick always (None: the body's own SUBSTEPS/SUBSTEPS_FAST rule)."""
+    old = body.SUBSTEPS, body.SUBSTEPS_FAST
     if n is not None:
-        sim.SUBSTEPS = sim.SUBSTEPS_FAST = n
+        body.SUBSTEPS = body.SUBSTEPS_FAST = n
     try:
         return fn()
     finally:
-        sim.SUBSTEPS, sim.SUBSTEPS_FAST = old
+        body.SUBSTEPS, body.SUBSTEPS_FAST = old
 
 
 def _closed_loop(substeps: int | None, seconds: float) -> list[tuple[float, float, float, float]]:
@@ -86,12 +89,13 @@ def _closed_loop(substeps: int | None, seconds: float) -> list[tuple[float, floa
     out = []
 
     def go():
-        for k in range(int(seconds / sim.TICK_S)):
+        b = p.body
+        for k in range(int(seconds / TICK_S)):
             v = ctl(p)
             if k % 250 == 100:
                 v = 8.0
-            p._integrate(v, v)
-            out.append((p._theta, p._psi, p._theta_dot, p._psi_dot))
+            b.integrate(v, v)
+            out.append((b.theta_rad, b.psi_rad, b.theta_dot_rad_s, b.psi_dot_rad_s))
 
     _with_substeps(substeps, go)
     return out
@@ -108,20 +112,20 @@ def closed_loop_errors(substeps: int | None, reference: int = 128, seconds: floa
 def one_tick_errors(substeps: int | None, reference: int = 128) -> tuple[float, ...]:
     """Max abs error of one 4 ms tick from states along a swinging run with full-voltage steps."""
     states = []
-    p = Plant(fall_angle_rad=math.inf)
-    p.release(0.3)
+    p = body.Body(fall_angle_rad=math.inf)
+    p.set_state(psi_rad=0.3)
     for k in range(500):
         v = 8.0 if (k // 20) % 2 else -8.0
-        states.append((p._theta, p._psi, p._theta_dot, p._psi_dot, p._phi, p._phi_dot, v))
-        p._integrate(v, -v)
+        states.append((p.theta_rad, p.psi_rad, p.theta_dot_rad_s, p.psi_dot_rad_s, p.phi_rad, p.phi_dot_rad_s, v))
+        p.integrate(v, -v)
     worst = [0.0] * 4
-    for st in states:
+    for th, ps, td, pd, ph, fd, v in states:
         ends = []
         for n in (substeps, reference):
-            q = Plant(fall_angle_rad=math.inf)
-            q._theta, q._psi, q._theta_dot, q._psi_dot, q._phi, q._phi_dot, v = st
-            _with_substeps(n, lambda: q._integrate(v, -v))
-            ends.append((q._theta, q._psi, q._theta_dot, q._psi_dot))
+            q = body.Body(fall_angle_rad=math.inf)
+            q.set_state(psi_rad=ps, psi_dot_rad_s=pd, theta_rad=th, theta_dot_rad_s=td, phi_rad=ph, phi_dot_rad_s=fd)
+            _with_substeps(n, lambda: q.integrate(v, -v))
+            ends.append((q.theta_rad, q.psi_rad, q.theta_dot_rad_s, q.psi_dot_rad_s))
         for i in range(4):
             worst[i] = max(worst[i], abs(ends[0][i] - ends[1][i]))
     return tuple(worst)
@@ -131,7 +135,7 @@ if __name__ == "__main__":
     ticks = int(sys.argv[1]) if len(sys.argv) > 1 else 50000
     names = ("theta", "psi", "theta_dot", "psi_dot")
     for n in (1, 2, 4, None):
-        scheme = f"substeps={n} (h={4 / n:g} ms)" if n else f"as configured ({sim.SUBSTEPS}, {sim.SUBSTEPS_FAST} above {sim.FAST_RATE_RAD_S:g} rad/s)"
+        scheme = f"substeps={n} (h={4 / n:g} ms)" if n else f"as configured ({body.SUBSTEPS}, {body.SUBSTEPS_FAST} above {body.FAST_RATE_RAD_S:g} rad/s)"
         for label, errs in (("one tick", one_tick_errors(n)), ("5 s closed loop", closed_loop_errors(n))):
             text = ", ".join(f"{name} {err:.1e}" for name, err in zip(names, errs))
             print(f"{scheme} {label}: max abs error vs 128 sub-steps: {text}")
@@ -141,4 +145,4 @@ if __name__ == "__main__":
     assert not fell, "the replayed balancing run fell: the replay is not exact"
     print(f"cost per tick (read_sensors + step), {ticks} ticks: balancing {balancing:.2f} us, "
           f"fallen {cost_us(swing, tilt=1.0)[0]:.2f} us, "
-          f"swinging freely (fall disabled, {sim.SUBSTEPS_FAST} sub-steps) {cost_us(swing, math.inf, 0.5)[0]:.2f} us")
+          f"swinging freely (fall disabled, {body.SUBSTEPS_FAST} sub-steps) {cost_us(swing, math.inf, 0.5)[0]:.2f} us")

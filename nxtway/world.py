@@ -82,6 +82,7 @@ class World:
         self._stand_up_ticks = None if scenario.stand_up_after_s is None else _tick_of(scenario.stand_up_after_s)
         self._timeline = _Timeline(self._events(scenario))
         self._active: dict[str, dict[int, object]] = {}  # kind -> {index: value} of the disturbances and faults on now
+        self._operator, self._body = self.plant.operator, self.plant.body  # read each tick by apply()
         self.plant.hold()
 
     @staticmethod
@@ -122,13 +123,13 @@ class World:
         if kind == "push":
             plant.set_external(force_n=sum(v[0] for v in values), pitch_torque_nm=sum(v[1] for v in values))
         elif kind == "slope":
-            plant.slope_rad = values[-1] if values else 0.0
+            plant.set_slope(values[-1] if values else 0.0)
         elif kind == "gyro_stuck":
-            plant.gyro_stuck_counts = values[-1] if values else None
+            plant.set_gyro_stuck(values[-1] if values else None)
         elif kind == "gyro_noise":
-            plant.gyro_extra_noise_counts = values[0] if len(values) == 1 else math.sqrt(sum(v * v for v in values))
+            plant.set_gyro_extra_noise(values[0] if len(values) == 1 else math.sqrt(sum(v * v for v in values)))
         elif kind == "battery_dip":
-            plant.battery_dip_mv = sum(values) if values else 0.0
+            plant.set_battery_dip(sum(values) if values else 0.0)
 
     def read_sensors(self) -> SensorSample:
         """The NXT sensor readings at the start of the current tick (applies due events first)."""
@@ -143,9 +144,9 @@ class World:
     def apply(self, actuator: ActuatorCommand) -> None:
         """Drive the motors with the firmware's command for one tick; the operator reacts to the mode."""
         plant = self.plant
-        if plant.held and actuator.mode == Mode.BALANCING:
+        if self._operator.held and actuator.mode == Mode.BALANCING:
             plant.release(self._release_tilt_rad)
-        elif plant.fallen:
+        elif self._body.fallen:
             if self._fallen_since is None:
                 self._fallen_since = self.tick
             elif self._stand_up_ticks is not None and self.tick - self._fallen_since >= self._stand_up_ticks:
@@ -157,7 +158,7 @@ class World:
     @property
     def in_hands(self) -> bool:
         """The operator holds the robot or is standing it up: its motion is not the controller's doing."""
-        return self.plant.held or self.plant.standing_up
+        return self._operator.in_hands
 
     @property
     def time_us(self) -> int:

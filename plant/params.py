@@ -127,6 +127,21 @@ def number_in_range(value: Any, where: str, meaning: str, lo: float, inclusive: 
     return number
 
 
+def config_from_mapping(cls: type, table: Mapping[str, Any], source: str, limits: dict[str, tuple]) -> Any:
+    """cls(**table) with every value checked against limits: key -> (lo, lo inclusive, meaning[, hi])."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{source}: expected a table, got {type(table).__name__}")
+    values = {}
+    for key, value in table.items():
+        if key not in limits:
+            raise ConfigError(f"{source}: unknown key {key!r} (known: {', '.join(limits)})")
+        lo, inclusive, meaning, *hi = limits[key]
+        values[key] = number_in_range(value, f"{source}: {key}", meaning, lo, inclusive)
+        if hi and values[key] > hi[0]:
+            raise ConfigError(f"{source}: {key}: expected a value <= {hi[0]:g} ({meaning}), got {value!r}")
+    return cls(**values)
+
+
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Parse a TOML file; a missing file or bad syntax is a ConfigError naming the file."""
     path = Path(path)

@@ -11,7 +11,10 @@ from hypothesis import strategies as st
 
 from firmware_py.errors import ConfigError
 from firmware_py.records import SensorSample, StatusFlag
-from plant.sim import BATTERY_GAIN, BATTERY_OFFSET_V, BatteryConfig, GyroConfig, Plant
+from plant.battery import BatteryConfig
+from plant.body import BATTERY_GAIN, BATTERY_OFFSET_V
+from plant.sensors import GyroConfig
+from plant.sim import Plant
 
 QUIET_GYRO = GyroConfig(noise_counts=0.0)
 QUIET_BATTERY = BatteryConfig(reading_noise_mv=0.0)
@@ -115,9 +118,9 @@ def test_extra_gyro_noise_widens_the_spread_without_shifting_the_base_noise():
     base, noisy = Plant(seed=1), Plant(seed=1)
     base.hold(), noisy.hold()
     plain = [base.read_sensors().gyro_adc for _ in range(2000)]
-    noisy.gyro_extra_noise_counts = 5.0
+    noisy.set_gyro_extra_noise(5.0)
     loud = [noisy.read_sensors().gyro_adc for _ in range(2000)]
-    noisy.gyro_extra_noise_counts = 0.0
+    noisy.set_gyro_extra_noise(0.0)
     assert statistics.pstdev(loud) > 4 * statistics.pstdev(plain)
     assert [base.read_sensors().gyro_adc for _ in range(50)] == [noisy.read_sensors().gyro_adc for _ in range(50)]
 
@@ -125,13 +128,13 @@ def test_extra_gyro_noise_widens_the_spread_without_shifting_the_base_noise():
 def test_stuck_gyro_reads_a_constant():
     p = Plant()
     p.release(0.3)
-    p.gyro_stuck_counts = 512
+    p.set_gyro_stuck(512)
     values = set()
     for _ in range(50):
         values.add(p.read_sensors().gyro_adc)
         p.step(0, 0)
     assert values == {512}
-    p.gyro_stuck_counts = None
+    p.set_gyro_stuck(None)
     assert p.read_sensors().gyro_adc != 512
 
 
@@ -221,12 +224,12 @@ def test_battery_dip_and_low_flag():
     p.hold()
     normal = p.read_sensors()
     assert normal.status == StatusFlag.NONE
-    p.battery_dip_mv = 1600.0
+    p.set_battery_dip(1600.0)
     dipped = p.read_sensors()
     assert normal.battery_mv - dipped.battery_mv == 1600
     assert dipped.status & StatusFlag.BATTERY_LOW
     assert p.truth().battery_v == pytest.approx(dipped.battery_mv / 1000.0)
-    p.battery_dip_mv = 0.0
+    p.set_battery_dip(0.0)
     assert p.read_sensors().battery_mv == normal.battery_mv
 
 
@@ -274,8 +277,8 @@ _finite = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False)
 def test_every_sample_stays_in_its_declared_range(psi, psi_dot, theta, phi, offset, dip, extra, glitch):
     p = Plant(gyro=GyroConfig(offset_counts=offset, noise_counts=2.0))
     p.set_state(psi_rad=psi, psi_dot_rad_s=psi_dot, theta_rad=theta, phi_rad=phi)
-    p.battery_dip_mv = dip
-    p.gyro_extra_noise_counts = extra
+    p.set_battery_dip(dip)
+    p.set_gyro_extra_noise(extra)
     p.encoder_glitch(glitch, -glitch)
     s = p.read_sensors()
     for spec_, value in zip(SensorSample.FIELDS, s.values()):

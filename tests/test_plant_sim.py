@@ -11,7 +11,9 @@ from plant.dynamics import derivatives, motor_currents
 from plant.gains import design_servo_gains
 from plant.params import RobotParams
 from firmware_py.timebase import TICK_US
-from plant.sim import LYING_ANGLE_RAD, GyroConfig, Plant
+from plant.body import LYING_ANGLE_RAD
+from plant.sensors import GyroConfig
+from plant.sim import Plant
 from plant.truth import PlantTruth
 
 DEG2RAD = 0.01745329238
@@ -178,7 +180,7 @@ def test_slope_pulls_the_robot_downhill():
     side = derivatives([0, 0, 0, 0, math.pi / 2, 0, 0, 0], 0.0, 0.0, slope_rad=0.1)
     assert side[2] == pytest.approx(0.0, abs=1e-12)
     p = Plant()
-    p.slope_rad = 0.1
+    p.set_slope(0.1)
     for _ in range(25):
         p.step(0, 0)
     assert p.truth().theta_rad < 0.0 and p.truth().x_m < 0.0

@@ -112,7 +112,7 @@ def test_a_push_or_fault_shorter_than_a_tick_lasts_one_tick_and_ends():
     )
     seen = []
     for _ in range(60):
-        seen.append((w.read_sensors().gyro_adc, w.plant.force_n))
+        seen.append((w.read_sensors().gyro_adc, w.plant.body.force_n))
         w.apply(CAL)
     assert seen[50] == (900, 3.0)
     assert all(adc != 900 and force == 0.0 for adc, force in seen[:50] + seen[51:])
@@ -128,8 +128,8 @@ def test_overlapping_pushes_and_faults_add_up_and_each_ends_on_its_own_tick():
     seen = []
     for _ in range(200):
         w.read_sensors()
-        p = w.plant
-        seen.append((p.force_n, p.pitch_torque_nm, p.battery_dip_mv))
+        body, battery = w.plant.body, w.plant.battery
+        seen.append((body.force_n, body.pitch_torque_nm, battery.dip_mv))
         w.apply(CAL)
     assert seen[49] == (0.0, 0.0, 0.0)
     assert seen[50] == seen[74] == (2.0, 0.0, 1000.0)
