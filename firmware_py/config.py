@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 from firmware_py.errors import ConfigError
 
-FIRMWARE_VERSION = "1.1.0"
+FIRMWARE_VERSION = "1.2.0"  # 1.2.0: the stop request is a HAL input (DriveCommand.stop)
 
 # name -> (lower bound, upper bound, meaning with unit); None = unbounded.
 _LIMITS: dict[str, tuple[float | None, float | None, str]] = {

@@ -50,6 +50,7 @@ class Record:
     FIELDS: ClassVar[tuple[FieldSpec, ...]]
     _NAMES: ClassVar[tuple[str, ...]]
     _GETTER: ClassVar[Any]
+    _DEFAULTS: ClassVar[frozenset[str]]
 
     def to_dict(self) -> dict[str, Any]:
         """The record as a flat dict of its fields, in declaration order."""
@@ -61,11 +62,18 @@ class Record:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]):
-        """Rebuild a record from a dict; extra keys (physical values, tick) are ignored."""
-        missing = [n for n in cls._NAMES if n not in data]
+        """Rebuild a record from a dict (a logged message, a decoded frame).
+
+        Positional when the keys are exactly the fields in order (what our
+        encoders write: the fast path of replay), else by name: extra keys
+        (physical values, tick) are ignored, and a field with a default may be absent.
+        """
+        if tuple(data) == cls._NAMES:
+            return cls(*data.values())
+        missing = [n for n in cls._NAMES if n not in data and n not in cls._DEFAULTS]
         if missing:
             raise KeyError(f"{cls.__name__} is missing field(s): {', '.join(missing)}")
-        return cls(*(data[n] for n in cls._NAMES))
+        return cls(**{n: data[n] for n in cls._NAMES if n in data})
 
 
 _TYPES = {"int": int, "float": float, "bool": bool, "str": str}
@@ -86,6 +94,7 @@ def record(cls):
         specs.append(FieldSpec(f.name, ftype, md.get("unit", ""), md.get("doc", ""), md.get("q"), md.get("lo"), md.get("hi")))
     dc.FIELDS = tuple(specs)
     dc._NAMES = tuple(s.name for s in specs)
+    dc._DEFAULTS = frozenset(f.name for f in dataclasses.fields(dc) if f.default is not dataclasses.MISSING)
     dc._GETTER = attrgetter(*dc._NAMES) if len(dc._NAMES) > 1 else (lambda o, _n=dc._NAMES[0]: (getattr(o, _n),))
     return dc
 

@@ -16,8 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from firmware_py.firmware import Firmware
-from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample, StatusFlag, TickRecord
+from firmware_py.records import ActuatorCommand, DriveCommand, Fault, Mode, SensorSample, StatusFlag, TickRecord
 from firmware_py.timebase import TICK_NS, TICK_US
 from hil.link import (
     LINK_LOST_S,
@@ -35,9 +34,9 @@ from hil.pacer import Pacer
 from hil.sample_clock import SampleClock
 from hil.timing_stats import LatencyStats
 from logs.recorder import Recorder
-from nxtway.criteria import Observation, RunMetrics, evaluate
+from nxtway.criteria import Observation, RunMetrics
+from nxtway.run import DEFAULT_FIRMWARE, MetricsObserver, ProgressObserver, RunEnded, RunSession
 from nxtway.scenario import Scenario
-from nxtway.sil import firmware_config_for, run_metadata
 from nxtway.world import CommandSchedule
 from plant.params import RobotParams
 
@@ -73,7 +72,8 @@ class LinkHal:
         self.host_latency = LatencyStats()
         self.pacer = Pacer(TICK_NS) if mode == TimingMode.REALTIME else None
         self._pending: tuple[int, SensorSample] | None = None
-        self.tick_time_ns = 0  # the log time of the tick being run
+        self.stop_requested = False  # the runner asks the firmware to stop: DriveCommand.stop from the next tick on
+        self._tick_time_ns = 0  # the log time of the tick being run
         self._t0_ns = 0
         self._rx_ns = 0
         self._tx_ns: int | None = None
@@ -103,7 +103,7 @@ class LinkHal:
         self._pending = None
         if got is None:
             got = self._receive()
-        self.tick_time_ns = self.tick * TICK_NS if self.pacer is None else time.perf_counter_ns() - self._t0_ns
+        self._tick_time_ns = self.tick * TICK_NS if self.pacer is None else time.perf_counter_ns() - self._t0_ns
         if got is not None:
             self.seq, sample = got
             self.fresh = True
@@ -165,8 +165,9 @@ class LinkHal:
         self.pacer.shift(max(-REALTIME_FOLLOW_NS, min(REALTIME_FOLLOW_NS, error // PHASE_GAIN_DIV)))
 
     def read_command(self) -> DriveCommand:
-        """The scenario's drive command for this tick."""
-        return self.schedule.at(self.tick)
+        """The scenario's drive command for this tick, with the runner's stop request."""
+        command = self.schedule.at(self.tick)
+        return dataclasses.replace(command, stop=1) if self.stop_requested else command
 
     def write_actuators(self, command: ActuatorCommand) -> None:
         """Answer this tick's sample; a stale tick sends nothing (answers are only ever for fresh samples)."""
@@ -183,6 +184,10 @@ class LinkHal:
         if self.pacer is None:
             return self.tick * TICK_US
         return (time.perf_counter_ns() - self._t0_ns) // 1000
+
+    def tick_time_ns(self) -> int:
+        """The log time of the tick being run (set when its sample was read)."""
+        return self._tick_time_ns
 
     def time_ns(self) -> int:
         """The log time of the current tick, as now_us in nanoseconds."""
@@ -240,6 +245,37 @@ def observation_from_firmware(rec: TickRecord, params: RobotParams) -> Observati
     )
 
 
+class _LinkObserver:
+    """HIL's own observer: device and link faults into the log, link statistics once a second, the stop after a link loss."""
+
+    def __init__(self, link: HostLink, hal: LinkHal, recorder: Recorder, on_link_loss: str):
+        self._link = link
+        self._hal = hal
+        self._recorder = recorder
+        self._stop_on_restore = on_link_loss == "stop"
+        self._was_stale = False
+
+    def __call__(self, rec: TickRecord, time_ns: int) -> None:
+        """Take one tick; raises RunEnded on the tick that ran with the stop request."""
+        tick = rec.timing.tick
+        hal, record_fault = self._hal, self._recorder.record_fault
+        for fault in self._link.poll_faults():
+            record_fault(dataclasses.replace(fault, tick=tick), time_ns)
+        if not hal.fresh and not self._was_stale:
+            self._was_stale = True
+            record_fault(Fault(tick, "link", int(FaultCode.LINK_STALE), "no fresh sensor frame: last good sample, LINK_STALE set"), time_ns)
+        elif hal.fresh and self._was_stale:
+            self._was_stale = False
+            record_fault(Fault(tick, "link", int(FaultCode.LINK_RESTORED), f"sensor frames back after {hal.last_stale_run} stale ticks"), time_ns)
+            if self._stop_on_restore:
+                hal.stop_requested = True  # the next tick's DriveCommand carries it: an input, logged and replayed like any other
+                return
+        if hal.stop_requested:
+            raise RunEnded("stopped after link loss")
+        if tick % STATS_EVERY_TICKS == STATS_EVERY_TICKS - 1:
+            self._recorder.record_link_stats(_numeric({**self._link.stats(), **hal.stats()}), tick, time_ns)
+
+
 def run_bridge(
     link: HostLink,
     scenario: Scenario,
@@ -253,6 +289,7 @@ def run_bridge(
     lockstep_stale_s: float | None = None,
     progress: Callable[[int, int], None] | None = None,
     cpu_latency_held: bool = False,
+    implementation: str = DEFAULT_FIRMWARE,
 ) -> BridgeResult:
     """Handshake, then run the scenario's ticks through the link, logging every tick; always finalizes the log.
 
@@ -266,75 +303,37 @@ def run_bridge(
     if on_link_loss not in ON_LINK_LOSS:
         raise ValueError(f"on_link_loss must be one of {ON_LINK_LOSS}")
     info = link.handshake(mode, handshake_timeout_s)
-    config = firmware_config_for(scenario)
-    params = RobotParams.from_mapping(scenario.robot, source=f"{scenario.source}: [robot]")
-    firmware = Firmware(config)
+    params = scenario.robot_params()
     hal = LinkHal(link, mode, CommandSchedule(scenario), link_lost_s, lockstep_stale_s)
     metrics = RunMetrics(params.R)
     total = scenario.ticks
-    log_path = Path(log_path)
-    metadata = run_metadata("hil", scenario, config, params.to_dict())
-    metadata["nxtway.hil"] = {"link": link_name, "timing_mode": mode.name.lower(), "on_link_loss": on_link_loss,
-                              "link_lost_s": link_lost_s, "lockstep_stale_s": hal.lockstep_stale_s, "device": _device_dict(info),
-                              "cpu_latency_held": cpu_latency_held}
+    hil = {"link": link_name, "timing_mode": mode.name.lower(), "on_link_loss": on_link_loss, "link_lost_s": link_lost_s,
+           "lockstep_stale_s": hal.lockstep_stale_s, "device": _device_dict(info), "cpu_latency_held": cpu_latency_held}
     ended = "completed"
+    chunk = REALTIME_LOG_CHUNK_BYTES if mode == TimingMode.REALTIME else None
     t0 = time.perf_counter()
-    chunk = {"chunk_size": REALTIME_LOG_CHUNK_BYTES} if mode == TimingMode.REALTIME else {}
-    with Recorder(log_path, metadata, **chunk) as recorder:
+    with RunSession.for_scenario("hil", scenario, log_path, params.to_dict(), implementation, {"nxtway.hil": hil}, chunk_size=chunk) as run:
+        recorder = run.recorder
+        run.observe(MetricsObserver(metrics, lambda rec: observation_from_firmware(rec, params)))
+        run.observe(_LinkObserver(link, hal, recorder, on_link_loss))
+        if progress is not None:
+            run.observe(ProgressObserver(progress, total))
         try:
             hal.start(link_lost_s)
-            ended = _tick_loop(firmware, hal, link, recorder, metrics, params, total, on_link_loss, progress)
+            ended = run.run(hal, total) or "completed"
         except KeyboardInterrupt:
             ended = "interrupted"
         except LinkError as exc:
             ended = f"link lost: {exc}"
-            recorder.record_fault(hal.tick, hal.time_ns(), "link", FaultCode.LINK_LOST, str(exc))
+            recorder.record_fault(Fault(hal.tick, "link", int(FaultCode.LINK_LOST), str(exc)), hal.time_ns())
         wall_s = time.perf_counter() - t0
         _safe_stop(link)
         stats = {**link.stats(), **hal.stats(), "cpu_latency_held": int(cpu_latency_held)}
         recorder.record_link_stats(_numeric(stats), hal.tick, hal.time_ns())
-        summary = metrics.summary()
-        calibration = firmware.calibration_report()
-        criteria = evaluate(scenario.criteria, summary, bool(calibration.get("converged")))
-        passed = ended == "completed" and all(c["passed"] for c in criteria)
-        recorder.add_metadata("nxtway.range_report", firmware.range_report())
-        recorder.add_metadata("nxtway.link_stats", stats)
-        recorder.add_metadata("nxtway.firmware_link", firmware.link_report())
-        recorder.add_metadata("nxtway.result", {"passed": passed, "ended": ended, "summary": summary, "criteria": criteria,
-                                                "calibration": calibration})
+        verdict = run.judge(scenario, metrics.summary(), completed=ended == "completed")
+        run.finish(verdict.result(ended=ended), link_stats=stats, firmware_link=run.firmware.link_report())
     return BridgeResult(scenario.name, mode.name.lower(), _device_dict(info), hal.tick, round(wall_s, 3), str(log_path),
-                        passed, ended, stats, summary, criteria)
-
-
-def _tick_loop(firmware, hal: LinkHal, link: HostLink, recorder: Recorder, metrics: RunMetrics, params: RobotParams,
-               total: int, on_link_loss: str, progress) -> str:
-    record_tick, update = recorder.record_tick, metrics.update
-    was_stale = False
-    stop_after_tick = False
-    for tick in range(total):
-        rec = firmware.tick(hal)
-        time_ns = hal.tick_time_ns
-        record_tick(rec, time_ns)
-        update(rec, observation_from_firmware(rec, params))
-        for fault in link.poll_faults():
-            recorder.record_fault(tick, time_ns, "device", fault.code, fault.detail)
-        if not hal.fresh and not was_stale:
-            was_stale = True
-            recorder.record_fault(tick, time_ns, "link", FaultCode.LINK_STALE, "no fresh sensor frame: last good sample, LINK_STALE set")
-        elif hal.fresh and was_stale:
-            was_stale = False
-            recorder.record_fault(tick, time_ns, "link", FaultCode.LINK_RESTORED, f"sensor frames back after {hal.last_stale_run} stale ticks")
-            if on_link_loss == "stop":
-                firmware.request_stop()
-                stop_after_tick = True
-                continue
-        if stop_after_tick:
-            return "stopped after link loss"
-        if tick % STATS_EVERY_TICKS == STATS_EVERY_TICKS - 1:
-            recorder.record_link_stats(_numeric({**link.stats(), **hal.stats()}), tick, time_ns)
-            if progress is not None:
-                progress(tick + 1, total)
-    return "completed"
+                        verdict.passed, ended, stats, verdict.summary, verdict.criteria)
 
 
 def _safe_stop(link: HostLink) -> None:

@@ -21,7 +21,7 @@ import orjson
 import zstandard
 
 from firmware_py.errors import NxtwayError
-from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, Record, SensorSample
+from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, ModeEvent, SensorSample, TaskTiming, TickRecord
 from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 
 try:
@@ -46,17 +46,6 @@ class Message(NamedTuple):
     log_time_ns: int
     sequence: int
     data: Any
-
-
-class Tick(NamedTuple):
-    """One recorded firmware tick: what it read and what it produced."""
-
-    tick: int
-    time_ns: int
-    sensor: SensorSample
-    command: DriveCommand
-    actuator: ActuatorCommand
-    state: ControllerState
 
 
 @dataclass
@@ -188,17 +177,24 @@ class LogReader:
             yield tuple(current)
         self._finish_scan()
 
-    def ticks(self) -> Iterator[Tick]:
-        """Each recorded tick (input and output paired by tick number), rebuilt as records."""
-        build = _Builder()
+    def ticks(self) -> Iterator[TickRecord]:
+        """Each recorded tick rebuilt as the TickRecord the firmware produced (its mode events included)."""
+        for _time_ns, rec in self.timed_ticks():
+            yield rec
+
+    def timed_ticks(self) -> Iterator[tuple[int, TickRecord]]:
+        """(log time [ns], TickRecord) per recorded tick; ticks whose messages lack fields are skipped and named in problems."""
         bad: dict[str, list[int]] = {}
-        for tick, time_ns, inp, out, _events in self.tick_payloads():
+        for tick, time_ns, inp, out, events in self.tick_payloads():
             try:
-                yield Tick(tick, time_ns, build(SensorSample, inp["sensor"]), build(DriveCommand, inp["command"]),
-                           build(ActuatorCommand, out["actuator"]), build(ControllerState, out["state"]))
-            except (KeyError, TypeError) as exc:
+                rec = TickRecord(TaskTiming.from_dict(out["timing"]), SensorSample.from_dict(inp["sensor"]),
+                                 DriveCommand.from_dict(inp["command"]), ActuatorCommand.from_dict(out["actuator"]),
+                                 ControllerState.from_dict(out["state"]), tuple(ModeEvent.from_dict(e) for e in events))
+            except (KeyError, TypeError, AttributeError) as exc:
                 seen = bad.setdefault(str(exc).strip("'\""), [tick, 0])
                 seen[1] += 1
+                continue
+            yield time_ns, rec
         for why, (first, count) in bad.items():
             self._problem(f"{count} tick(s) from tick {first} on could not be rebuilt as records: {why}")
 
@@ -505,15 +501,6 @@ class LogReader:
         except OSError as exc:
             self._problem(f"read error at byte {pos}: {exc.strerror or exc}")
             return None
-
-
-class _Builder:
-    """Rebuilds records from decoded dicts: positional when the keys are in field order, else by name."""
-
-    def __call__(self, cls: type[Record], data: dict):
-        if tuple(data) == cls._NAMES:
-            return cls(*data.values())
-        return cls.from_dict(data)
 
 
 def _ignore(_text: str) -> None:

@@ -19,15 +19,15 @@ import mcap
 import orjson
 
 from firmware_py.errors import NxtwayError
-from firmware_py.records import Mode, ModeEvent, Record, TickRecord
+from firmware_py.records import Fault, ModeEvent, Record, TickRecord
 from logs import schemas
 from logs.foxglove3d import FRAMES_SCHEMA_NAME, SCENE_SCHEMA_NAME, TRUTH_FIELDS, FrameEncoder, frames_schema, robot_size_m, scene_schema
 from logs.mcap_writer import McapFileWriter
 
 PROFILE = "nxtway"
+LOG_FORMAT_VERSION = 2  # 2: the stop request is a logged input (DriveCommand.stop); 1 had it only as a mode event
 TF_DECIMATION = 10  # one 3D frame every 10 ticks: 25 Hz at 4 ms
 SCENE_DECIMATION = 250  # the robot's shape again every second, so seeking in Foxglove keeps it
-_MODE_NAMES = {m.value: m.name for m in Mode}
 
 
 def library_string() -> str:
@@ -66,6 +66,8 @@ class Recorder:
         self._truth_cls: type | None = None
         self._encode_input = schemas.input_encoder()
         self._encode_output = schemas.output_encoder()
+        self._encode_mode = schemas.mode_encoder()
+        self._encode_fault = schemas.fault_encoder()
         self._encode_truth = None
         self._frames: FrameEncoder | None = None
         self._robot_params: dict | None = None
@@ -102,9 +104,7 @@ class Recorder:
 
     def record_mode(self, event: ModeEvent, time_ns: int) -> None:
         """Log one mode transition (record_tick does this for the events of a tick)."""
-        data = {"tick": event.tick, "from_mode": event.from_mode, "to_mode": event.to_mode, "reason": event.reason,
-                "from_name": _MODE_NAMES.get(event.from_mode, str(event.from_mode)), "to_name": _MODE_NAMES.get(event.to_mode, str(event.to_mode))}
-        self._add(self._ch_mode, time_ns, orjson.dumps(data), event.tick & 0xFFFFFFFF)
+        self._add(self._ch_mode, time_ns, self._encode_mode(event), event.tick & 0xFFFFFFFF)
 
     def record_truth(self, truth: Record, tick: int, time_ns: int) -> None:
         """Log the plant's true state (SIL); any Record class, fixed at the first call."""
@@ -123,9 +123,9 @@ class Recorder:
             self._ch_link = self._channel(schemas.LINK_TOPIC, "nxtway.LinkStats", schemas.link_schema())
         self._add(self._ch_link, time_ns, orjson.dumps({"tick": tick, **stats}, option=orjson.OPT_SERIALIZE_NUMPY), tick & 0xFFFFFFFF)
 
-    def record_fault(self, tick: int, time_ns: int, source: str, code: int, detail: str) -> None:
+    def record_fault(self, fault: Fault, time_ns: int) -> None:
         """Log a fault reported by the runner, the link or the device."""
-        self._add(self._ch_fault, time_ns, orjson.dumps({"tick": tick, "source": source, "code": int(code), "detail": detail}), tick & 0xFFFFFFFF)
+        self._add(self._ch_fault, time_ns, self._encode_fault(fault), fault.tick & 0xFFFFFFFF)
 
     def add_metadata(self, name: str, data: dict) -> None:
         """Write a metadata record now; values are JSON-encoded into MCAP's str -> str map."""

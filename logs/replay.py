@@ -1,12 +1,13 @@
 """Replay: rerun the firmware on a recorded log's inputs and compare its outputs bit for bit.
 
 The firmware is rebuilt from the log's "nxtway.firmware_config" metadata and
-driven through a ReplayHal that serves each recorded tick's SensorSample and
-DriveCommand, from the very first tick (calibration included); each tick's
-ActuatorCommand and ControllerState are compared with the recorded ones. A
-stop the runner requested (firmware.request_stop()) is requested again
-before the same tick. With overrides (--set) the differences are the point:
-the report gives the max and RMS difference per output instead.
+run by the one run layer (nxtway.run) against a ReplayHal that serves each
+recorded tick's SensorSample and DriveCommand (the runner's stop request
+included: it is an input like any other), from the very first tick
+(calibration included); each tick's ActuatorCommand, ControllerState and
+mode events are compared with the recorded ones. With overrides (--set) the
+differences are the point: the report gives the max and RMS difference per
+output instead.
 """
 
 from __future__ import annotations
@@ -16,20 +17,21 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.errors import NxtwayError
-from firmware_py.firmware import STOP_REQUESTED_REASON, Firmware
-from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, Mode, SensorSample, TickRecord
+from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TickRecord
 from logs.reader import LogReader
-from logs.recorder import Recorder
+from logs.recorder import LOG_FORMAT_VERSION
+from nxtway.run import DEFAULT_FIRMWARE, RunEnded, RunSession, run_record
 
 _OUTPUT_FIELDS = tuple(("actuator", f) for f in ActuatorCommand.FIELDS) + tuple(("state", f) for f in ControllerState.FIELDS)
+_REPLACED_METADATA = ("nxtway.range_report", "nxtway.result", "nxtway.aborted", "nxtway.firmware_config", "nxtway.run")
 
 
 class ReplayError(NxtwayError):
-    """The log cannot be replayed (missing metadata, other firmware version, no ticks)."""
+    """The log cannot be replayed (missing metadata, other firmware version or log format, no ticks)."""
 
 
 class ReplayHal:
@@ -39,13 +41,14 @@ class ReplayHal:
         self._sensor: SensorSample | None = None
         self._command: DriveCommand | None = None
         self._time_us = 0
+        self._time_ns = 0
         self.written: ActuatorCommand | None = None
 
-    def load(self, sensor: SensorSample, command: DriveCommand, time_us: int) -> None:
-        """Make the next tick's inputs available (the firmware must consume each exactly once)."""
+    def load(self, sensor: SensorSample, command: DriveCommand, time_us: int, time_ns: int = 0) -> None:
+        """Make the next tick's inputs available (the firmware must consume each exactly once), with its log time."""
         if self._sensor is not None:
             raise ReplayError("replay: the firmware did not read the sensors of the previous tick")
-        self._sensor, self._command, self._time_us = sensor, command, time_us
+        self._sensor, self._command, self._time_us, self._time_ns = sensor, command, time_us, time_ns
 
     def read_sensors(self) -> SensorSample:
         """The recorded sample of this tick."""
@@ -66,6 +69,10 @@ class ReplayHal:
     def now_us(self) -> int:
         """The recorded time base at the start of the tick (constant within the tick: replayed task times are 0)."""
         return self._time_us
+
+    def tick_time_ns(self) -> int:
+        """The recorded log time of the tick being replayed."""
+        return self._time_ns
 
 
 @dataclass
@@ -99,6 +106,11 @@ def config_from_log(metadata: Mapping[str, dict], log: str) -> FirmwareConfig:
     if run is None:
         raise ReplayError(f"{log}: cannot replay: the log has no 'nxtway.run' metadata (firmware version, kind of run); "
                           "it was not written by nxtway, or its first bytes are damaged")
+    log_format = run.get("log_format_version", 1)
+    if log_format != LOG_FORMAT_VERSION:
+        raise ReplayError(f"{log}: cannot replay: the log is in log format {log_format}, this nxtway replays log format {LOG_FORMAT_VERSION}"
+                          + (" (format 1 logged the runner's stop request only as a mode event, not as an input)" if log_format == 1 else "")
+                          + "; replay it with the nxtway version that recorded it")
     version = run.get("firmware_version")
     if version is None:
         raise ReplayError(f"{log}: cannot replay: 'nxtway.run' metadata has no firmware_version")
@@ -122,7 +134,8 @@ def parse_overrides(items: list[str] | None) -> dict[str, str]:
     return out
 
 
-def replay_log(path: str | os.PathLike, out: str | os.PathLike | None = None, overrides: Mapping[str, str] | None = None) -> ReplayReport:
+def replay_log(path: str | os.PathLike, out: str | os.PathLike | None = None, overrides: Mapping[str, str] | None = None,
+               implementation: str = DEFAULT_FIRMWARE) -> ReplayReport:
     """Replay a log; with `overrides` (a what-if run) measure the differences instead of failing on them."""
     log = str(path)
     overrides = dict(overrides or {})
@@ -132,96 +145,100 @@ def replay_log(path: str | os.PathLike, out: str | os.PathLike | None = None, ov
         config = config_from_log(metadata, log)
         if overrides:
             config = config.with_overrides(overrides)
-        recorder = _open_out(out, metadata, config, log, overrides) if out is not None else None
-        try:
-            firmware = Firmware(config)
-            report = _run(reader, firmware, recorder, log, bool(overrides))
+        if out is not None and Path(out).resolve() == Path(log).resolve():
+            raise NxtwayError(f"--out {out}: that is the log being replayed; choose another file")
+        out_metadata = _out_metadata(metadata, config, log, overrides, implementation)
+        with RunSession("replay", config, None if out is None else Path(out), out_metadata, implementation) as run:
+            hal = ReplayHal()
+            replayer = _Replayer(hal, reader, log, bool(overrides))
+            run.observe(replayer)
+            replayer.load_first()
+            run.run(hal, sys.maxsize)
+            report = replayer.report()
             report.overrides = overrides
             report.out = str(out) if out is not None else None
-            if recorder is not None:
-                recorder.add_metadata("nxtway.range_report", firmware.range_report())
-                recorder.add_metadata("nxtway.result", {
-                    "passed": report.identical,
-                    "criteria": [{"name": "identical_to_recording", "passed": report.identical, "value": report.diverged_ticks, "limit": 0}],
-                    "replay": {k: v for k, v in report.to_json().items() if k != "out"}})
-        finally:
-            if recorder is not None:
-                recorder.close()
+            run.finish({"passed": report.identical,
+                        "criteria": [{"name": "identical_to_recording", "passed": report.identical, "value": report.diverged_ticks, "limit": 0}],
+                        "replay": {k: v for k, v in report.to_json().items() if k != "out"}})
     return report
 
 
-def _open_out(out, metadata: Mapping[str, dict], config: FirmwareConfig, log: str, overrides: dict[str, str]) -> Recorder:
-    if Path(out).resolve() == Path(log).resolve():
-        raise NxtwayError(f"--out {out}: that is the log being replayed; choose another file")
-    keep = {k: v for k, v in metadata.items() if k not in ("nxtway.range_report", "nxtway.result", "nxtway.aborted", "nxtway.firmware_config", "nxtway.run")}
-    run = dict(metadata.get("nxtway.run", {}))
-    run.update({"kind": "replay", "replay_of": log, "overrides": overrides, "firmware_version": FIRMWARE_VERSION, "command_line": " ".join(sys.argv)})
-    return Recorder(out, {"nxtway.run": run, "nxtway.firmware_config": config.to_dict(), **keep})
+def _out_metadata(metadata: Mapping[str, dict], config: FirmwareConfig, log: str, overrides: dict[str, str], implementation: str) -> dict[str, dict]:
+    """The replayed log's metadata: the recording's, with a new run record and the configuration replayed."""
+    keep = {k: v for k, v in metadata.items() if k not in _REPLACED_METADATA}
+    recorded = metadata.get("nxtway.run", {})
+    run = {**recorded, **run_record("replay", recorded.get("seed"), recorded.get("scenario_name", ""), implementation),
+           "replay_of": log, "overrides": overrides}
+    return {"nxtway.run": run, "nxtway.firmware_config": config.to_dict(), **keep}
 
 
-def _run(reader: LogReader, fw: Firmware, recorder: Recorder | None, log: str, what_if: bool) -> ReplayReport:
-    hal = ReplayHal()
-    tick_fw, load = fw.tick, hal.load
-    act_names, state_names = ActuatorCommand._NAMES, ControllerState._NAMES
-    commands: dict[tuple, DriveCommand] = {}
-    first: dict[str, Any] | None = None
-    diverged = 0
-    n = 0
-    expected = 0
-    stopped_early = None
-    stats = {f"{part}.{f.name}": [0.0, 0.0] for part, f in _OUTPUT_FIELDS} if what_if else None
-    record_tick = recorder.record_tick if recorder is not None else None
-    for tick, time_ns, inp, out, events in reader.tick_payloads():
-        if tick != expected:
-            if n == 0:
-                raise ReplayError(f"{log}: cannot replay: the first readable tick is {tick}, not 0 (replay needs every tick from the start)"
-                                  + _problems_suffix(reader))
-            stopped_early = f"ticks {expected}..{tick - 1} are missing from the log; replay stopped at tick {expected}"
-            break
-        try:
-            s, c, a, st = inp["sensor"], inp["command"], out["actuator"], out["state"]
-            sensor = SensorSample(*s.values()) if tuple(s) == SensorSample._NAMES else SensorSample.from_dict(s)
-            ckey = tuple(c.values())
-            command = commands.get(ckey)
-            if command is None:
-                if len(commands) >= 4096:
-                    commands.clear()
-                command = commands[ckey] = DriveCommand.from_dict(c)
-            rec_act = tuple(a.values()) if tuple(a) == act_names else ActuatorCommand.from_dict(a).values()
-            rec_state = tuple(st.values()) if tuple(st) == state_names else ControllerState.from_dict(st).values()
-            time_us = out["timing"]["time_us"]
-        except (KeyError, TypeError, AttributeError) as exc:
-            stopped_early = f"tick {tick}: the recorded messages do not hold the expected fields ({exc}); replay stopped there"
-            break
-        for ev in events:
-            if ev.get("to_mode") == Mode.STOPPED and ev.get("reason") == STOP_REQUESTED_REASON and ev.get("tick") == tick:
-                fw.request_stop()
-        load(sensor, command, time_us)
-        rec: TickRecord = tick_fw(hal)
+class _Replayer:
+    """Replay's own observer: compares each replayed tick with the recorded one, then serves the next recorded tick."""
+
+    def __init__(self, hal: ReplayHal, reader: LogReader, log: str, what_if: bool):
+        self._hal = hal
+        self._reader = reader
+        self._log = log
+        self._source: Iterator[tuple[int, TickRecord]] = reader.timed_ticks()
+        self._recorded: TickRecord | None = None
+        self._stats = {f"{part}.{f.name}": [0.0, 0.0] for part, f in _OUTPUT_FIELDS} if what_if else None
+        self.ticks = 0
+        self.diverged = 0
+        self.first: dict[str, Any] | None = None
+        self.stopped_early: str | None = None
+
+    def load_first(self) -> None:
+        """Serve the log's first tick, which must be tick 0; a ReplayError if there is none."""
+        got = next(self._source, None)
+        if got is None:
+            raise ReplayError(f"{self._log}: cannot replay: no complete tick could be read" + _problems_suffix(self._reader))
+        if got[1].timing.tick != 0:
+            raise ReplayError(f"{self._log}: cannot replay: the first readable tick is {got[1].timing.tick}, not 0 "
+                              "(replay needs every tick from the start)" + _problems_suffix(self._reader))
+        self._serve(*got)
+
+    def _serve(self, time_ns: int, recorded: TickRecord) -> None:
+        self._recorded = recorded
+        self._hal.load(recorded.sensor, recorded.command, recorded.timing.time_us, time_ns)
+
+    def __call__(self, rec: TickRecord, time_ns: int) -> None:
+        """Compare one replayed tick; raises RunEnded at the end of the log or before a missing tick."""
+        recorded = self._recorded
         got_act, got_state = rec.actuator.values(), rec.state.values()
-        if got_act != rec_act or got_state != rec_state:
-            diverged += 1
-            if first is None:
-                first = _first_difference(tick, time_ns, rec_act, got_act, rec_state, got_state)
-            if stats is not None:
-                _accumulate(stats, rec_act, got_act, rec_state, got_state)
-        if record_tick is not None:
-            record_tick(rec, time_ns)
-        n += 1
-        expected = tick + 1
-    if n == 0:
-        raise ReplayError(f"{log}: cannot replay: no complete tick could be read" + _problems_suffix(reader))
-    differences = _differences(stats, n) if stats is not None else None
-    return ReplayReport(log=log, ticks=n, identical=diverged == 0, first_divergence=first, diverged_ticks=diverged,
-                        differences=differences, problems=list(reader.problems), stopped_early=stopped_early)
+        rec_act, rec_state = recorded.actuator.values(), recorded.state.values()
+        if got_act != rec_act or got_state != rec_state or rec.events != recorded.events:
+            self.diverged += 1
+            if self.first is None:
+                self.first = _first_difference(recorded, rec, time_ns)
+            if self._stats is not None:
+                _accumulate(self._stats, rec_act, got_act, rec_state, got_state)
+        self.ticks += 1
+        got = next(self._source, None)
+        if got is None:
+            raise RunEnded("end of the log")
+        expected = recorded.timing.tick + 1
+        if got[1].timing.tick != expected:
+            self.stopped_early = f"ticks {expected}..{got[1].timing.tick - 1} are missing from the log; replay stopped at tick {expected}"
+            raise RunEnded(self.stopped_early)
+        self._serve(*got)
+
+    def report(self) -> ReplayReport:
+        """The outcome so far."""
+        differences = _differences(self._stats, self.ticks) if self._stats is not None else None
+        return ReplayReport(log=self._log, ticks=self.ticks, identical=self.diverged == 0, first_divergence=self.first,
+                            diverged_ticks=self.diverged, differences=differences, problems=list(self._reader.problems),
+                            stopped_early=self.stopped_early)
 
 
-def _first_difference(tick: int, time_ns: int, rec_act: tuple, got_act: tuple, rec_state: tuple, got_state: tuple) -> dict[str, Any]:
-    for part, recorded, replayed, names in (("actuator", rec_act, got_act, ActuatorCommand._NAMES), ("state", rec_state, got_state, ControllerState._NAMES)):
-        for name, r, p in zip(names, recorded, replayed):
+def _first_difference(recorded: TickRecord, replayed: TickRecord, time_ns: int) -> dict[str, Any]:
+    tick = recorded.timing.tick
+    for part in ("actuator", "state"):
+        rec_part, got_part = getattr(recorded, part), getattr(replayed, part)
+        for name, r, p in zip(rec_part._NAMES, rec_part.values(), got_part.values()):
             if r != p:
                 return {"tick": tick, "time_s": time_ns / 1e9, "field": f"{part}.{name}", "recorded": r, "replayed": p}
-    raise AssertionError("no differing field")
+    return {"tick": tick, "time_s": time_ns / 1e9, "field": "events",
+            "recorded": [e.reason for e in recorded.events], "replayed": [e.reason for e in replayed.events]}
 
 
 def _accumulate(stats: dict[str, list[float]], rec_act: tuple, got_act: tuple, rec_state: tuple, got_state: tuple) -> None:

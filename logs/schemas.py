@@ -18,7 +18,9 @@ from firmware_py.records import (
     ActuatorCommand,
     ControllerState,
     DriveCommand,
+    Fault,
     FieldSpec,
+    Mode,
     ModeEvent,
     Record,
     SensorSample,
@@ -36,6 +38,7 @@ SCENE_TOPIC = "/robot/scene"
 
 _JSON_TYPES = {int: "integer", float: "number", bool: "boolean", str: "string"}
 _Q_SUFFIX = re.compile(r"_q\d+$")
+_MODE_NAMES = {m.value: m.name for m in Mode}
 _TICK_SCHEMA = {"type": "integer", "minimum": 0, "description": "4 ms firmware tick number since start [tick]"}
 
 
@@ -125,7 +128,7 @@ def truth_schema(cls: type[Record]) -> dict[str, Any]:
 
 
 def mode_schema() -> dict[str, Any]:
-    """Schema of /firmware/mode: one message per mode transition."""
+    """Schema of /firmware/mode: one ModeEvent per mode transition, with the modes' names beside their numbers."""
     schema = record_schema(ModeEvent, title="nxtway.ModeEvent")
     schema["properties"]["from_name"] = {"type": "string", "description": "name of the Mode before"}
     schema["properties"]["to_name"] = {"type": "string", "description": "name of the Mode after"}
@@ -133,19 +136,8 @@ def mode_schema() -> dict[str, Any]:
 
 
 def fault_schema() -> dict[str, Any]:
-    """Schema of /faults: a fault reported by the runner, the link or the device."""
-    return {
-        "type": "object",
-        "title": "nxtway.Fault",
-        "description": "a fault reported by the runner, the link or the device",
-        "properties": {
-            "tick": _TICK_SCHEMA,
-            "source": {"type": "string", "description": "who reported it (sil, link, device, ...)"},
-            "code": {"type": "integer", "description": "fault code, meaning defined by the source"},
-            "detail": {"type": "string", "description": "human-readable description"},
-        },
-        "required": ["tick", "source", "code", "detail"],
-    }
+    """Schema of /faults: one Fault record per fault reported by the runner, the link or the device."""
+    return record_schema(Fault, title="nxtway.Fault")
 
 
 def link_schema() -> dict[str, Any]:
@@ -177,7 +169,7 @@ def _phys_source(cls: type[Record], var: str) -> str:
 
 
 def _compile(params: str, body: str) -> Callable[..., bytes]:
-    namespace = {"_dumps": orjson.dumps, "_OPT": orjson.OPT_SERIALIZE_NUMPY}
+    namespace = {"_dumps": orjson.dumps, "_OPT": orjson.OPT_SERIALIZE_NUMPY, "_MODE": _MODE_NAMES}
     return eval(f"lambda {params}: _dumps({body}, option=_OPT)", namespace)  # noqa: S307 - source built from identifiers only
 
 
@@ -190,6 +182,17 @@ def output_encoder() -> Callable[[int, ActuatorCommand, ControllerState, TaskTim
     """encode(tick, actuator, state, timing) -> JSON bytes of a /firmware/output message."""
     return _compile("tick, a, s, t", "{'tick': tick, 'actuator': " + _fields_source(ActuatorCommand, "a") + ", 'state': " + _fields_source(ControllerState, "s")
                     + ", 'phys': " + _phys_source(ControllerState, "s") + ", 'timing': " + _fields_source(TaskTiming, "t") + "}")
+
+
+def mode_encoder() -> Callable[[ModeEvent], bytes]:
+    """encode(event) -> JSON bytes of a /firmware/mode message: the ModeEvent's fields, then the modes' names."""
+    names = "'from_name': _MODE.get(e.from_mode, str(e.from_mode)), 'to_name': _MODE.get(e.to_mode, str(e.to_mode))"
+    return _compile("e", _fields_source(ModeEvent, "e")[:-1] + ", " + names + "}")
+
+
+def fault_encoder() -> Callable[[Fault], bytes]:
+    """encode(fault) -> JSON bytes of a /faults message."""
+    return _compile("f", _fields_source(Fault, "f"))
 
 
 def record_encoder(cls: type[Record]) -> Callable[[int, Record], bytes]:

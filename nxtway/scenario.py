@@ -17,6 +17,7 @@ from typing import Any, Callable
 
 from firmware_py.errors import ConfigError
 from firmware_py.timebase import TICK_S
+from plant.params import RobotParams
 
 MAX_DURATION_S = 86400.0
 
@@ -108,6 +109,10 @@ class Scenario:
                 raise ConfigError(f"--seed: expected an integer from 0 to {2**63 - 1}, got {seed}")
             changes["seed"] = seed
         return replace(self, **changes)
+
+    def robot_params(self) -> RobotParams:
+        """The robot's parameters: the seed table's values with the scenario's [robot] table applied."""
+        return RobotParams.from_mapping(self.robot, source=f"{self.source}: [robot]")
 
     def to_metadata(self) -> dict[str, Any]:
         """What the MCAP log records of the scenario."""

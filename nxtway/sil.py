@@ -8,34 +8,44 @@ Deterministic: the same scenario and seed give bit-identical log payloads.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
-from firmware_py.firmware import Firmware
+from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, TickRecord
 from firmware_py.timebase import TICK_NS
-from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample
 from logs.recorder import Recorder
-from nxtway import __version__
-from nxtway.criteria import Observation, RunMetrics, evaluate
+from nxtway.criteria import Observation, RunMetrics
+from nxtway.run import DEFAULT_FIRMWARE, ProgressObserver, RunSession, firmware_config_for, saturations_of, sim_time_s
 from nxtway.scenario import Scenario
 from nxtway.world import CommandSchedule, World
+from plant.truth import PlantTruth
 
+__all__ = ["RunResult", "SilHal", "firmware_config_for", "run_scenario"]
 
 
 class SilHal:
-    """The HAL of a SIL run: sensors from the World, commands from the schedule, PWM into the plant."""
+    """The HAL of a SIL run: sensors from the World, commands from the schedule, PWM into the plant.
+
+    It keeps the plant's truth as it was when the tick's sensors were read
+    (before the tick's due events), for the run's truth observer.
+    """
 
     def __init__(self, world: World, schedule: CommandSchedule):
         self.world = world
         self.schedule = schedule
+        self.truth: PlantTruth | None = None
+        self.in_hands = False
+        self._time_ns = 0
 
     def read_sensors(self) -> SensorSample:
         """The World's sensor sample for this tick (due events applied first)."""
-        return self.world.read_sensors()
+        world = self.world
+        self.truth = truth = world.truth()
+        self.in_hands = world.in_hands  # the operator's doing, not the controller's: not judged
+        self._time_ns = world.tick * TICK_NS
+        return world.read_sensors()
 
     def read_command(self) -> DriveCommand:
         """The scenario's drive command in force at this tick."""
@@ -48,6 +58,27 @@ class SilHal:
     def now_us(self) -> int:
         """Simulated time: the firmware's tasks take no time in SIL, so no overrun is ever measured."""
         return self.world.time_us
+
+    def tick_time_ns(self) -> int:
+        """The log time of the tick being run: simulated time at its start."""
+        return self._time_ns
+
+
+class _TruthObserver:
+    """SIL's own observer: logs the plant's truth and judges the run by it."""
+
+    def __init__(self, hal: SilHal, recorder: Recorder | None, metrics: RunMetrics):
+        self._hal = hal
+        self._record_truth = recorder.record_truth if recorder is not None else None
+        self._update = metrics.update
+
+    def __call__(self, rec: TickRecord, time_ns: int) -> None:
+        """Take one tick."""
+        hal = self._hal
+        truth = hal.truth
+        if self._record_truth is not None:
+            self._record_truth(truth, rec.timing.tick, time_ns)
+        self._update(rec, Observation(truth.psi_rad, truth.theta_rad, truth.phi_rad, truth.fallen, hal.in_hands))
 
 
 @dataclass
@@ -91,75 +122,35 @@ class RunResult:
         }
 
 
-def run_metadata(kind: str, scenario: Scenario, config: FirmwareConfig, robot_params: dict[str, float]) -> dict[str, dict]:
-    """The metadata records a run's log starts with: enough to reproduce or replay it."""
-    return {
-        "nxtway.run": {
-            "software_version": __version__,
-            "firmware_version": FIRMWARE_VERSION,
-            "kind": kind,
-            "command_line": " ".join(sys.argv),
-            "seed": scenario.seed,
-            "scenario_name": scenario.name,
-            "tick_period_us": TICK_NS // 1000,
-        },
-        "nxtway.firmware_config": config.to_dict(),
-        "nxtway.q_formats": {f.name: {"q": f.q, "unit": f.unit} for f in ControllerState.FIELDS},
-        "nxtway.robot_params": robot_params,
-        "nxtway.scenario": scenario.to_metadata(),
-    }
-
-
-def firmware_config_for(scenario: Scenario) -> FirmwareConfig:
-    """The firmware configuration a scenario asks for (defaults plus its [firmware] table)."""
-    return FirmwareConfig.from_mapping(scenario.firmware, source=f"{scenario.source}: [firmware]")
-
-
 def run_scenario(
     scenario: Scenario,
     log_path: str | Path,
     progress: Callable[[int, int], None] | None = None,
+    implementation: str = DEFAULT_FIRMWARE,
 ) -> RunResult:
     """Run one scenario in SIL, logging to `log_path`; returns its result with the criteria evaluated."""
-    config = firmware_config_for(scenario)
     world = World(scenario)
     hal = SilHal(world, CommandSchedule(scenario))
-    firmware = Firmware(config)
     metrics = RunMetrics(world.params.R)
     total = scenario.ticks
-    log_path = Path(log_path)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    with Recorder(log_path, run_metadata("sil", scenario, config, world.params.to_dict())) as recorder:
-        record_tick, record_truth, update = recorder.record_tick, recorder.record_truth, metrics.update
-        for tick in range(total):
-            time_ns = tick * TICK_NS
-            truth = world.truth()
-            in_hands = truth.held or world.plant.standing_up  # the operator's doing, not the controller's: not judged
-            rec = firmware.tick(hal)
-            record_tick(rec, time_ns)
-            record_truth(truth, tick, time_ns)
-            update(rec, Observation(truth.psi_rad, truth.theta_rad, truth.phi_rad, truth.fallen, in_hands))
-            if progress is not None and tick % 250 == 0:
-                progress(tick, total)
+    with RunSession.for_scenario("sil", scenario, log_path, world.params.to_dict(), implementation) as run:
+        run.observe(_TruthObserver(hal, run.recorder, metrics))
+        if progress is not None:
+            run.observe(ProgressObserver(progress, total))
+        run.run(hal, total)
         wall_s = time.perf_counter() - t0
-        summary = metrics.summary()
-        calibration = firmware.calibration_report()
-        criteria = evaluate(scenario.criteria, summary, bool(calibration.get("converged")))
-        passed = all(c["passed"] for c in criteria)
-        report = firmware.range_report()
-        recorder.add_metadata("nxtway.range_report", report)
-        recorder.add_metadata("nxtway.result", {"passed": passed, "summary": summary, "criteria": criteria, "calibration": calibration})
-    saturations = {name: r["saturations"] for name, r in report.items() if r.get("saturations")}
+        verdict = run.judge(scenario, metrics.summary())
+        report = run.finish(verdict.result())
     return RunResult(
         scenario=scenario.name,
-        passed=passed,
+        passed=verdict.passed,
         ticks=total,
-        sim_time_s=total * TICK_NS / 1e9,
+        sim_time_s=sim_time_s(total),
         wall_time_s=wall_s,
         log=str(log_path),
-        summary=summary,
-        criteria=criteria,
-        firmware_saturations=saturations,
-        calibration=calibration,
+        summary=verdict.summary,
+        criteria=verdict.criteria,
+        firmware_saturations=saturations_of(report),
+        calibration=verdict.calibration,
     )

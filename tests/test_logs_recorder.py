@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from firmware_py.errors import NxtwayError
+from firmware_py.records import Fault
 from logs.reader import LogReader
 from logs.recorder import Recorder
 from logs.synthetic import random_ticks
@@ -41,7 +42,7 @@ def _write(path, n: int, seed: int = 1, metadata=METADATA, chunk_size: int = 1 <
             rec.record_truth(_truth(k), k, k * TICK_NS)
             if k % 250 == 0:
                 rec.record_link_stats({"frames_ok": k, "crc_errors": 0, "latency_us": 812.5}, k, k * TICK_NS)
-        rec.record_fault(17, 17 * TICK_NS, "sil", 3, "gyro stuck at 512")
+        rec.record_fault(Fault(17, "sil", 3, "gyro stuck at 512"), 17 * TICK_NS)
         rec.add_metadata("nxtway.result", {"passed": False, "criteria": [{"name": "upright", "passed": False, "value": 1.0, "limit": 0.0}]})
     return ticks
 
@@ -50,14 +51,14 @@ def test_ticks_and_metadata_round_trip_identical(tmp_path):
     path = tmp_path / "run.mcap"
     ticks = _write(path, 2600, chunk_size=64 * 1024)  # several chunks
     with LogReader(path) as r:
-        got = list(r.ticks())
+        got = list(r.timed_ticks())
         meta = r.metadata()
         assert r.problems == []
         assert r.finished
     assert len(got) == len(ticks)
-    for t, g in zip(ticks, got):
-        assert (g.tick, g.time_ns) == (t.timing.tick, t.timing.tick * TICK_NS)
-        assert (g.sensor, g.command, g.actuator, g.state) == (t.sensor, t.command, t.actuator, t.state)
+    for t, (time_ns, g) in zip(ticks, got):
+        assert time_ns == t.timing.tick * TICK_NS
+        assert g == t  # the same TickRecord the firmware produced: timing, inputs, outputs and mode events
     assert meta["nxtway.run"] == METADATA["nxtway.run"]
     assert meta["nxtway.scenario"] == METADATA["nxtway.scenario"]
     assert meta["nxtway.firmware_config"] == METADATA["nxtway.firmware_config"]
@@ -153,7 +154,7 @@ def test_close_twice_and_write_after_close(tmp_path):
     rec.close()
     rec.close()
     with pytest.raises(NxtwayError):
-        rec.record_fault(0, 0, "sil", 1, "late")
+        rec.record_fault(Fault(0, "sil", 1, "late"), 0)
     with pytest.raises(NxtwayError):
         rec.add_metadata("x", {})
 

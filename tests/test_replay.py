@@ -13,12 +13,13 @@ from mcap.reader import make_reader
 
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import Mode
+from firmware_py.records import DriveCommand, Fault, Mode
 from logs.mcap_writer import McapFileWriter
 from logs.reader import LogReader
 from logs.recorder import Recorder, encode_metadata
 from logs.replay import ReplayError, replay_log
 from nxtway.cli import main
+from nxtway.run import run_record
 from nxtway.scenario import load_scenario
 from nxtway.sil import run_scenario
 from plant.sim import Plant
@@ -161,15 +162,34 @@ def test_other_firmware_version_is_refused_clearly(sil_logs, tmp_path):
     assert res.returncode == 2 and f"recorded with firmware 0.9.0, this is firmware {FIRMWARE_VERSION}" in res.stderr and "Traceback" not in res.stderr
 
 
+@pytest.mark.parametrize("log_format", [None, 1, 3])
+def test_other_log_format_is_refused_naming_both_versions(sil_logs, tmp_path, log_format):
+    """A log of format 1 (before the stop request was a logged input), or of a later format, gets one clear line."""
+    dst = tmp_path / "other_format.mcap"
+
+    def other(name, data):
+        if name == "nxtway.run":
+            data = {k: v for k, v in data.items() if k != "log_format_version"}
+            if log_format is not None:
+                data["log_format_version"] = str(log_format)
+        return data
+
+    _rewrite(sil_logs["spin_360"], dst, change_metadata=other)
+    res = _cli("replay", str(dst))
+    shown = 1 if log_format is None else log_format
+    assert res.returncode == 2 and "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert f"the log is in log format {shown}, this nxtway replays log format 2" in res.stderr
+
+
 def test_missing_metadata_is_named(tmp_path):
     path = tmp_path / "bare.mcap"
     with Recorder(path, {}) as rec:
         for k in range(10):
-            rec.record_fault(k, k * 4_000_000, "test", 0, "nothing")
+            rec.record_fault(Fault(k, "test", 0, "nothing"), k * 4_000_000)
     res = _cli("replay", str(path))
     assert res.returncode == 2 and "no 'nxtway.run' metadata" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     path2 = tmp_path / "noconfig.mcap"
-    Recorder(path2, {"nxtway.run": {"firmware_version": FIRMWARE_VERSION}}).close()
+    Recorder(path2, {"nxtway.run": run_record("sil", 0, "x")}).close()
     res = _cli("replay", str(path2))
     assert res.returncode == 2 and "no 'nxtway.firmware_config' metadata" in res.stderr
 
@@ -192,7 +212,7 @@ def test_out_writes_a_replayed_log_in_the_same_format(sil_logs, tmp_path):
 
 
 def test_runner_stop_request_is_reproduced(tmp_path):
-    """A run the runner ended with firmware.request_stop() replays identically, the stop at the same tick."""
+    """A run the runner stopped through the HAL (DriveCommand.stop) replays identically, the stop at the same tick."""
     path = tmp_path / "stopped.mcap"
     config = FirmwareConfig()
     stop_at = 900
@@ -200,13 +220,13 @@ def test_runner_stop_request_is_reproduced(tmp_path):
     class Hal:
         def __init__(self, plant):
             self.plant = plant
+            self.stop = 0
 
         def read_sensors(self):
             return self.plant.read_sensors()
 
         def read_command(self):
-            from firmware_py.records import DriveCommand
-            return DriveCommand(20 if self.plant.time_us > 2_000_000 else 0, 0)
+            return DriveCommand(20 if self.plant.time_us > 2_000_000 else 0, 0, self.stop)
 
         def write_actuators(self, cmd):
             self.plant.step(cmd.pwm_l, cmd.pwm_r)
@@ -218,18 +238,20 @@ def test_runner_stop_request_is_reproduced(tmp_path):
     plant.hold()
     fw = Firmware(config)
     hal = Hal(plant)
-    meta = {"nxtway.run": {"firmware_version": FIRMWARE_VERSION, "kind": "sil"}, "nxtway.firmware_config": config.to_dict()}
+    meta = {"nxtway.run": run_record("sil", 0, "stopped"), "nxtway.firmware_config": config.to_dict()}
     with Recorder(path, meta) as rec:
         for k in range(1500):
             if k == 240:
                 plant.release()
             if k == stop_at:
-                fw.request_stop()
+                hal.stop = 1
             rec.record_tick(fw.tick(hal), k * 4_000_000)
             rec.record_truth(plant.truth(), k, k * 4_000_000)
     with LogReader(path) as r:
         stops = [m.data for m in r.messages(["/firmware/mode"]) if m.data["to_mode"] == Mode.STOPPED]
     assert [(s["tick"], s["reason"]) for s in stops] == [(stop_at, "stop requested")]
+    with LogReader(path) as r:
+        assert [t.command.stop for t in r.ticks()] == [0] * stop_at + [1] * (1500 - stop_at)  # the stop is a logged input
     out = tmp_path / "replayed.mcap"
     report = replay_log(path, out=out)
     assert report.identical and report.ticks == 1500
@@ -241,7 +263,7 @@ def test_log_starting_after_tick_zero_is_refused(tmp_path):
     from logs.synthetic import random_ticks
 
     path = tmp_path / "late.mcap"
-    with Recorder(path, {"nxtway.run": {"firmware_version": FIRMWARE_VERSION}, "nxtway.firmware_config": FirmwareConfig().to_dict()}) as rec:
+    with Recorder(path, {"nxtway.run": run_record("sil", 0, "x"), "nxtway.firmware_config": FirmwareConfig().to_dict()}) as rec:
         for t in random_ticks(20, 1):
             if t.timing.tick >= 5:
                 rec.record_tick(t, t.timing.tick * 4_000_000)
