@@ -18,13 +18,14 @@ _HALF = 1 << 31
 class Balancer:
     """balance_init()/balance_control() as one object; all arguments and results are Python ints."""
 
-    __slots__ = ("gains", "tracker", "core", "_last_l", "_last_r", "_mot_l", "_mot_r", "_started", "_v_mot")
+    __slots__ = ("gains", "tracker", "core", "_last_l", "_last_r", "_mot_l", "_mot_r", "_started", "_mot_l_slot", "_mot_r_slot")
 
     def __init__(self, config: FirmwareConfig | None = None) -> None:
         self.gains = FixedGains.from_config(config or FirmwareConfig())
         self.tracker = RangeTracker()
         self.core = BalanceCore(self.gains, self.tracker)
-        self._v_mot = (self.tracker.add("motor_l_deg", "deg", 0), self.tracker.add("motor_r_deg", "deg", 0))
+        self._mot_l_slot = self.tracker.add("motor_l_deg", "deg", 0)
+        self._mot_r_slot = self.tracker.add("motor_r_deg", "deg", 0)
         self.reset()
 
     def reset(self) -> None:
@@ -47,12 +48,8 @@ class Balancer:
         else:
             self._mot_l, self._mot_r, self._started = theta_m_l, theta_m_r, True
         self._last_l, self._last_r = theta_m_l, theta_m_r
-        tr = self.tracker
-        il, ir = self._v_mot
-        if not tr.mn[il] <= self._mot_l <= tr.mx[il]:
-            self._mot_l = tr.track(il, self._mot_l)
-        if not tr.mn[ir] <= self._mot_r <= tr.mx[ir]:
-            self._mot_r = tr.track(ir, self._mot_r)
+        self._mot_l = self._mot_l_slot.track(self._mot_l)
+        self._mot_r = self._mot_r_slot.track(self._mot_r)
         return self.core.step(
             cmd_forward, cmd_turn, gyro, gyro_offset << 20, self._mot_l, self._mot_r, vmax_q16_of(battery_mv, self.gains)
         )

@@ -14,7 +14,7 @@ from firmware_py.records import ControllerState, DriveCommand, SensorSample, Sta
 from firmware_py.reference_float import FloatBalancer
 from test_fw_support import ReplayHal, closed_loop, schedule
 
-PER_TICK_MODULES = ("core.py", "balancer.py", "firmware.py", "ranges.py")
+PER_TICK_MODULES = ("core.py", "balancer.py", "firmware.py", "ranges.py", "drift.py", "encoders.py", "battery.py", "calibration.py")
 PKG = pathlib.Path(firmware_py.__file__).parent
 
 
@@ -79,7 +79,9 @@ def test_state_is_integers_after_a_run():
             v = getattr(rec_state, f.name)
             assert type(v) is int, f"{f.name} is {type(v).__name__}"
     bad: list[str] = []
-    for obj, name in ((fw, "firmware"), (fw.core, "core"), (fw.tracker, "tracker"), (fw.gains, "gains")):
+    steps = ((fw.drift, "drift"), (fw.encoders, "encoders"), (fw.battery, "battery"), (fw.calibration, "calibration"))
+    slots = tuple((s, f"slot {s.name}") for s in fw.tracker.slots)
+    for obj, name in ((fw, "firmware"), (fw.core, "core"), (fw.tracker, "tracker"), (fw.gains, "gains")) + steps + slots:
         slots = getattr(type(obj), "__slots__", ())
         attrs = dict(vars(obj)) if hasattr(obj, "__dict__") else {}
         attrs.update({s: getattr(obj, s) for s in slots if hasattr(obj, s)})

@@ -7,8 +7,8 @@ import math
 import numpy as np
 
 from firmware_py.config import FirmwareConfig
-from firmware_py.firmware import Firmware
-from firmware_py.records import DriveCommand, Mode, SensorSample
+from firmware_py.firmware import STOP_REQUESTED_REASON, Firmware
+from firmware_py.records import ActuatorCommand, DriveCommand, Mode, ModeEvent, SensorSample, StatusFlag
 from plant.sim import BatteryConfig, GyroConfig
 from test_fw_support import ReplayHal, closed_loop
 
@@ -128,20 +128,68 @@ def test_sustained_saturation_is_a_fall():
     assert abs(recs[fall].state.psi_q24) < 1 << 20
 
 
-def test_request_stop():
-    """request_stop(): STOPPED with an event in the next tick's record, motors off from then on."""
+def _stop_from(commands: list[DriveCommand], tick: int) -> list[DriveCommand]:
+    """The same commands with the stop flag set from `tick` on."""
+    return commands[:tick] + [DriveCommand(c.forward, c.turn, 1) for c in commands[tick:]]
+
+
+def test_stop_request_through_the_hal():
+    """DriveCommand.stop while driving: STOPPED in that very tick, its record carries the event, motors off from then on."""
+    from test_fw_support import schedule
+
+    run, _, _ = closed_loop(800, seed=45, commands=schedule((1.5, 40, 20)))
+    assert run.pwm[613] != (0, 0)
+    fw = Firmware()
+    hal = ReplayHal(run.samples, _stop_from(run.commands, 613))  # not a supervisor tick: the stop alone cuts the motors
+    recs = [fw.tick(hal) for _ in run.samples]
+    assert {r.actuator.mode for r in recs[500:613]} == {Mode.BALANCING} and any(r.actuator.pwm_l for r in recs[500:613])
+    assert recs[613].events == (ModeEvent(613, Mode.BALANCING, Mode.STOPPED, STOP_REQUESTED_REASON),)
+    assert all(r.actuator == ActuatorCommand(0, 0, Mode.STOPPED) for r in recs[613:])
+    assert not any(r.events for r in recs[614:])  # a stop flag held on does not stop again
+    assert fw.request_stop() is None
+
+
+def _stale_from_600(samples: list[SensorSample]) -> list[SensorSample]:
+    """Ticks 600..604 LINK_STALE (last good values, a wild gyro that must not be integrated)."""
+    out = list(samples)
+    last = out[599]
+    for i in range(600, 605):
+        out[i] = SensorSample(last.device_time_us, 700, last.enc_l_deg, last.enc_r_deg, last.battery_mv, int(StatusFlag.LINK_STALE))
+    return out
+
+
+def test_stop_request_on_a_stale_tick_is_honoured():
+    """A stop that arrives with a LINK_STALE sample stops all the same: the stop event, then the stale event, in that tick."""
     run, _, _ = closed_loop(800, seed=45)
     fw = Firmware()
-    hal = ReplayHal(run.samples, run.commands)
-    for _ in range(600):
-        fw.tick(hal)
-    assert fw.mode == Mode.BALANCING
-    ev = fw.request_stop()
-    assert ev.to_mode == Mode.STOPPED and fw.mode == Mode.STOPPED
-    recs = [fw.tick(hal) for _ in range(200)]
-    assert recs[0].events == (ev,)
-    assert all(r.actuator == recs[0].actuator and r.actuator.pwm_l == 0 and r.actuator.mode == Mode.STOPPED for r in recs)
-    assert fw.request_stop() is None
+    hal = ReplayHal(_stale_from_600(run.samples), _stop_from(run.commands, 600))
+    recs = [fw.tick(hal) for _ in run.samples]
+    assert recs[599].actuator.mode == Mode.BALANCING
+    assert recs[600].events == (
+        ModeEvent(600, Mode.BALANCING, Mode.STOPPED, STOP_REQUESTED_REASON),
+        ModeEvent(600, Mode.STOPPED, Mode.STOPPED, "link stale: no fresh sample, motors off, nothing integrated"),
+    )
+    assert recs[605].events == (ModeEvent(605, Mode.STOPPED, Mode.STOPPED, "link fresh again after 5 stale ticks"),)
+    assert all(r.actuator == ActuatorCommand(0, 0, Mode.STOPPED) for r in recs[600:])
+
+
+def test_request_stop_and_the_hal_stop_give_the_same_records():
+    """request_stop() between ticks k - 1 and k (kept for the bridge and replay) == DriveCommand.stop at tick k, record for record.
+
+    Calibrating, balancing, and on a stale tick. Delete with request_stop()."""
+    run, _, _ = closed_loop(800, seed=45)
+    for stop_at, samples in ((100, run.samples), (600, run.samples), (600, _stale_from_600(run.samples))):
+        by_call, by_hal = Firmware(), Firmware()
+        h_call = ReplayHal(samples, run.commands)
+        h_hal = ReplayHal(samples, _stop_from(run.commands, stop_at))
+        for k in range(len(samples)):
+            if k == stop_at:
+                by_call.request_stop()
+            a, b = by_call.tick(h_call), by_hal.tick(h_hal)
+            assert (a.timing, a.sensor, a.actuator, a.state, a.events) == (b.timing, b.sensor, b.actuator, b.state, b.events), k
+            assert (b.command.stop == 1) == (k >= stop_at)
+        assert by_call.mode == by_hal.mode == Mode.STOPPED
+        assert by_call.range_report() == by_hal.range_report() and by_call.link_report() == by_hal.link_report()
 
 
 def test_low_battery_stops_after_sustained_time():
