@@ -5,6 +5,10 @@ re-sent every 20 ms. Real time: the device's own drift-free 4 ms clock; a
 missing answer keeps the previous PWM for two ticks, then the motors stop
 (HOST_SILENT fault) until answers come back. Both: a host silent for 5 s
 ends the session with the motors off.
+
+With a log path, the session is logged through the run layer like any run:
+the plant's truth (the one thing the host cannot see), every sample sent,
+every command applied and the link's statistics, on the device's own tick.
 """
 
 from __future__ import annotations
@@ -12,9 +16,10 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-from firmware_py.records import ActuatorCommand, SensorSample, StatusFlag
+from firmware_py.records import ActuatorCommand, Fault, SensorSample, StatusFlag
 from firmware_py.timebase import TICK_NS
 from hil.link import (
     HOST_SILENT_TICKS,
@@ -25,7 +30,6 @@ from hil.link import (
     DeviceInfo,
     DeviceLink,
     Capability,
-    Fault,
     FaultCode,
     LinkError,
     StopRequested,
@@ -34,10 +38,14 @@ from hil.link import (
 )
 from hil.pacer import reduce_timer_slack
 from hil.timing_stats import LatencyStats
+from logs.recorder import Recorder
+from nxtway.run import RunSession, run_record
 from nxtway.scenario import Scenario
 from nxtway.world import World
 
 DEVICE_ID = "nxtway-emu"
+STATS_EVERY_TICKS = 250  # link statistics into the log once a second of plant time
+REALTIME_LOG_CHUNK_BYTES = 1 << 16  # small chunks: compressing one must not take a real-time period
 
 
 @dataclass
@@ -55,10 +63,12 @@ class DeviceResult:
 
 
 class _Session:
-    """One session's plant, counters and motor state."""
+    """One session's plant, counters and motor state; what it sends and applies goes to its log, if any."""
 
-    def __init__(self, world: World):
+    def __init__(self, world: World, link: DeviceLink, recorder: Recorder | None = None):
         self.world = world
+        self.link = link
+        self.recorder = recorder
         self.seq = 0
         self.sample: SensorSample | None = None
         self.resends = 0
@@ -73,39 +83,83 @@ class _Session:
 
     def sample_now(self) -> SensorSample:
         """Sample the plant now (MOTORS_DISABLED set while the motors are off) and keep it for re-sending."""
-        s = self.world.read_sensors()
+        world, recorder = self.world, self.recorder
+        if recorder is not None:
+            recorder.record_truth(world.truth(), world.tick, world.tick * TICK_NS)
+        s = world.read_sensors()
         if self.motors_disabled:
             s = dataclasses.replace(s, status=s.status | StatusFlag.MOTORS_DISABLED)
         self.sample = s
+        if recorder is not None:
+            recorder.record_sent_sample(world.tick, self.seq, s, world.tick * TICK_NS)
         return s
+
+    def apply(self, command: ActuatorCommand) -> None:
+        """Step the plant 4 ms under `command` (an answer to sample `seq`, or the last one held)."""
+        world, recorder = self.world, self.recorder
+        if recorder is not None:
+            recorder.record_applied_command(world.tick, self.seq, command, world.tick * TICK_NS)
+        world.apply(command)
+        if recorder is not None and world.tick % STATS_EVERY_TICKS == 0:
+            recorder.record_link_stats(self.stats(), world.tick, world.tick * TICK_NS)
+
+    def send_fault(self, code: FaultCode, detail: str) -> None:
+        """Report a fault to the host, and log it."""
+        fault = Fault(self.world.tick, "device", int(code), detail)
+        self.link.send_fault(fault)
+        if self.recorder is not None:
+            self.recorder.record_fault(fault, self.world.tick * TICK_NS)
+
+    def stats(self) -> dict[str, Any]:
+        """The link's counters and the session's own."""
+        return {**self.link.stats(), "ticks": self.world.tick, "resends": self.resends, "deadline_misses": self.deadline_misses,
+                "host_silent_events": self.host_silent_events}
+
+
+def device_metadata(scenario: Scenario, world: World, info: DeviceInfo, mode: TimingMode, link_name: str) -> dict[str, dict]:
+    """The metadata a device emulator's log starts with: the run, the robot, the scenario and the session agreed."""
+    return {
+        "nxtway.run": run_record("device", scenario.seed, scenario.name, implementation=None),
+        "nxtway.robot_params": world.params.to_dict(),
+        "nxtway.scenario": scenario.to_metadata(),
+        "nxtway.device": {"device_id": info.device_id, "protocol_version": info.protocol_version, "capabilities": info.capabilities,
+                          "timing_mode": mode.name.lower(), "link": link_name},
+    }
 
 
 def run_device(link: DeviceLink, scenario: Scenario, *, handshake_timeout_s: float = float("inf"),
                modes: tuple[TimingMode, ...] = (TimingMode.LOCKSTEP, TimingMode.REALTIME),
-               device_id: str = DEVICE_ID) -> DeviceResult:
-    """Serve one session: wait for the host's HELLO, then play the scenario's plant until STOP or host silence."""
+               device_id: str = DEVICE_ID, log_path: str | Path | None = None, link_name: str = "") -> DeviceResult:
+    """Serve one session: wait for the host's HELLO, then play the scenario's plant until STOP or host silence; log it to `log_path`."""
     caps = Capability.FAULT_REPORTS | Capability.LOCKSTEP_RESEND
     caps |= Capability.LOCKSTEP if TimingMode.LOCKSTEP in modes else 0
     caps |= Capability.REALTIME if TimingMode.REALTIME in modes else 0
-    mode = link.wait_handshake(DeviceInfo(PROTOCOL_VERSION, device_id, int(caps), TimingMode.LOCKSTEP), handshake_timeout_s)
-    session = _Session(World(scenario))
-    try:
-        if mode == TimingMode.LOCKSTEP:
-            ended = _lockstep(link, session)
-        else:
-            ended = _realtime(link, session)
-    except StopRequested as exc:
-        ended = f"stopped: {exc}"
-    except LinkError as exc:
-        ended = f"link lost: {exc}"
-    except KeyboardInterrupt:
-        ended = "interrupted"
-    stats = {**link.stats(), "ticks": session.world.tick, "resends": session.resends, "deadline_misses": session.deadline_misses,
-             "host_silent_events": session.host_silent_events}
-    if mode == TimingMode.REALTIME:
-        stats["stalled_periods"] = session.stalled_periods
-        stats.update(session.round_trip.summary("round_trip"))
-    return DeviceResult(mode.name.lower(), session.world.tick, ended, stats)
+    info = DeviceInfo(PROTOCOL_VERSION, device_id, int(caps), TimingMode.LOCKSTEP)
+    mode = link.wait_handshake(info, handshake_timeout_s)
+    world = World(scenario)
+    chunk = REALTIME_LOG_CHUNK_BYTES if mode == TimingMode.REALTIME else None
+    path = None if log_path is None else Path(log_path)
+    with RunSession("device", None, path, device_metadata(scenario, world, info, mode, link_name), None, chunk_size=chunk) as run:
+        session = _Session(world, link, run.recorder)
+        try:
+            if mode == TimingMode.LOCKSTEP:
+                ended = _lockstep(link, session)
+            else:
+                ended = _realtime(link, session)
+        except StopRequested as exc:
+            ended = f"stopped: {exc}"
+        except LinkError as exc:
+            ended = f"link lost: {exc}"
+        except KeyboardInterrupt:
+            ended = "interrupted"
+        stats = session.stats()
+        if mode == TimingMode.REALTIME:
+            stats["stalled_periods"] = session.stalled_periods
+            stats.update(session.round_trip.summary("round_trip"))
+        if run.recorder is not None:
+            run.recorder.record_link_stats({k: v for k, v in stats.items() if isinstance(v, (int, float))}, world.tick, world.tick * TICK_NS)
+        run.finish({"passed": ended.startswith("stopped"), "ended": ended, "stats": stats})
+    return DeviceResult(mode.name.lower(), world.tick, ended, stats)
 
 
 def _lockstep(link: DeviceLink, s: _Session) -> str:
@@ -118,7 +172,7 @@ def _lockstep(link: DeviceLink, s: _Session) -> str:
             last_answer = now
             s.motors_disabled = False
             s.last_command = got[1]
-            s.world.apply(got[1])
+            s.apply(got[1])
             s.seq = next_seq(s.seq)
             link.send_sensor(s.seq, s.sample_now())
             continue
@@ -128,7 +182,7 @@ def _lockstep(link: DeviceLink, s: _Session) -> str:
         if silent_s > LOCKSTEP_HOST_SILENT_S and not s.motors_disabled:
             s.motors_disabled = True
             s.host_silent_events += 1
-            link.send_fault(Fault.report(FaultCode.HOST_SILENT, f"no answer for {LOCKSTEP_HOST_SILENT_S * 1000:g} ms: motors off"))
+            s.send_fault(FaultCode.HOST_SILENT, f"no answer for {LOCKSTEP_HOST_SILENT_S * 1000:g} ms: motors off")
         link.send_sensor(s.seq, s.sample)  # the same frame again, byte for byte
         s.resends += 1
 
@@ -163,7 +217,7 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
             s.last_valid = time.monotonic()
             s.motors_disabled = False
             s.last_command = got[1]
-            s.world.apply(got[1])
+            s.apply(got[1])
             remaining_ns = deadline - time.perf_counter_ns()
             if remaining_ns > 0:
                 time.sleep(remaining_ns / 1e9)
@@ -173,7 +227,7 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
             k += 1
             deadline += period_ns
             s.stalled_periods += 1
-            s.world.apply(_held_command(s))
+            s.apply(_held_command(s))
         s.seq = next_seq(s.seq)
         t_send = time.perf_counter_ns()
         link.send_sensor(s.seq, s.sample_now())
@@ -186,10 +240,10 @@ def _missed_period(link: DeviceLink, s: _Session) -> str | None:
     if s.missing >= HOST_SILENT_TICKS and not s.motors_disabled:
         s.motors_disabled = True
         s.host_silent_events += 1
-        link.send_fault(Fault.report(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off"))
+        s.send_fault(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off")
     if time.monotonic() - s.last_valid > SESSION_TIMEOUT_S:
         return f"host silent for {SESSION_TIMEOUT_S:g} s"
-    s.world.apply(_held_command(s))
+    s.apply(_held_command(s))
     return None
 
 

@@ -1,4 +1,4 @@
-"""`nxtway plot LOG.mcap [-o FILE.png]`: draw a run (pitch, wheels, PWM, battery, gyro offset, modes) to a PNG."""
+"""`nxtway plot LOG.mcap [-o FILE.png] [--truth DEVICE.mcap]`: draw a run (pitch, wheels, PWM, battery, gyro offset, modes) to a PNG."""
 
 from __future__ import annotations
 
@@ -12,11 +12,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The plot command's options."""
     parser.add_argument("log", metavar="LOG.mcap", help="the log to plot")
     parser.add_argument("-o", "--out", metavar="FILE.png", help="the figure (default: the log's name with .png)")
+    parser.add_argument("--truth", metavar="DEVICE.mcap", help="a HIL run: overlay the plant truth from the device emulator's log of the same session")
 
 
 def run(args: argparse.Namespace) -> int:
     """Write the figure and say where; damage found in the log is warned about on stderr."""
-    out, problems = plot_log(args.log, args.out)
+    out, problems = plot_log(args.log, args.out, truth=args.truth)
     for problem in problems:
         print(f"nxtway plot: warning: {args.log}: {problem}", file=sys.stderr)
     print(f"wrote {out}")

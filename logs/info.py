@@ -1,4 +1,9 @@
-"""A summary of one MCAP log, computed in one streaming pass: what `nxtway info` prints."""
+"""A summary of one MCAP log, computed in one streaming pass: what `nxtway info` prints.
+
+A run's ticks are those of its firmware (/firmware/input); a device
+emulator's log has no firmware, and its ticks are the samples it sent
+(/device/sensor).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,7 @@ import orjson
 
 from firmware_py.records import Mode
 from logs.reader import LogReader
-from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
+from logs.schemas import DEVICE_SENSOR_TOPIC, FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 
 MAX_LISTED = 100  # events and faults kept for the report (the counts are always complete)
 _MODE_NAMES = {m.value: m.name for m in Mode}
@@ -35,7 +40,7 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
         for topic, log_time, _seq, payload in reader.raw_messages():
             counts[topic] = counts.get(topic, 0) + 1
             try:
-                if topic == INPUT_TOPIC:
+                if topic == INPUT_TOPIC or topic == DEVICE_SENSOR_TOPIC:
                     if first_ns is None:
                         first_ns = log_time
                     last_ns = log_time
@@ -76,7 +81,7 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
         result = meta.get("nxtway.result")
         ranges = meta.get("nxtway.range_report") or {}
         period_s = run.get("tick_period_us", 4000) / 1e6
-        ticks = counts.get(INPUT_TOPIC, 0)
+        ticks = counts.get(INPUT_TOPIC, 0) or counts.get(DEVICE_SENSOR_TOPIC, 0)
         return {
             "log": str(path),
             "size_bytes": reader.size,
@@ -87,6 +92,7 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
             "run": run,
             "scenario": (meta.get("nxtway.scenario") or {}).get("name", run.get("scenario_name")),
             "passed": result.get("passed") if isinstance(result, dict) else None,
+            "ended": result.get("ended") if isinstance(result, dict) else None,
             "criteria": result.get("criteria", []) if isinstance(result, dict) else [],
             "result_summary": result.get("summary", {}) if isinstance(result, dict) else {},
             "aborted": (meta.get("nxtway.aborted") or {}).get("reason"),
@@ -117,14 +123,16 @@ def format_summary(s: dict[str, Any]) -> list[str]:
     run = s["run"]
     lines = [f"log: {s['log']} ({s['size_bytes'] / 1e6:.2f} MB, {'complete' if s['complete'] else 'INCOMPLETE'})"]
     if run:
-        lines.append(f"run: {run.get('kind', '?')}, software {run.get('software_version', '?')}, firmware {run.get('firmware_version', '?')}, "
-                     f"seed {run.get('seed', '?')}")
+        firmware = "no firmware" if run.get("kind") == "device" else f"firmware {run.get('firmware_version', '?')} ({run.get('firmware_implementation', 'py')})"
+        lines.append(f"run: {run.get('kind', '?')}, software {run.get('software_version', '?')}, {firmware}, seed {run.get('seed', '?')}")
         if run.get("command_line"):
             lines.append(f"command: {run['command_line']}")
     else:
         lines.append("run: no nxtway.run metadata")
     if s["scenario"] is not None:
         verdict = {True: "PASSED", False: "FAILED", None: "no result recorded (the run did not finish)"}[s["passed"]]
+        if run.get("kind") == "device" and s["ended"] is not None:
+            verdict = f"device session ended ({s['ended']})"
         lines.append(f"scenario: {s['scenario']}: {verdict}")
         for c in s["criteria"]:
             lines.append(f"  {'ok  ' if c.get('passed') else 'FAIL'} {c.get('name')}: {c.get('value')} (limit {c.get('limit')})")

@@ -2,7 +2,11 @@
 
 Read in one streaming pass; each series is kept as a min/max envelope over
 at most MAX_BINS bins, so memory stays flat however long the log is and
-short spikes (a saturated PWM, a push) still show.
+short spikes (a saturated PWM, a push) still show. A HIL bridge's log has no
+truth of its own: `--truth DEVICE.mcap` takes it from the device emulator's
+log of the same session, each firmware tick matched to the plant's state
+when the sample it read was taken (by the sample's device time stamp), in a
+second stream read alongside.
 """
 
 from __future__ import annotations
@@ -10,14 +14,14 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import orjson
 
 from firmware_py.errors import NxtwayError
 from firmware_py.records import Mode
 from logs.reader import LogReader
-from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC
+from logs.schemas import DEVICE_SENSOR_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC
 
 MAX_BINS = 4000
 _DEG = 180.0 / math.pi
@@ -72,15 +76,56 @@ class Envelope:
         return bool(self.t)
 
 
-def collect(reader: LogReader) -> dict[str, Any]:
-    """Read the series the figure needs from a log, in one pass."""
+class _Unwrap32:
+    """Unwraps a 32-bit microsecond time stamp that goes on counting past 2**32 (71 minutes)."""
+
+    def __init__(self) -> None:
+        self._last = 0
+        self._offset = 0
+
+    def __call__(self, stamp_us: int) -> int:
+        """The stamp as a count that keeps growing."""
+        if stamp_us < self._last - (1 << 31):
+            self._offset += 1 << 32
+        self._last = stamp_us
+        return stamp_us + self._offset
+
+
+def device_truth(reader: LogReader) -> Iterator[tuple[int, dict]]:
+    """(device time of each sample a device emulator sent [us, unwrapped], the plant's truth when it was taken), in order."""
+    unwrap = _Unwrap32()
+    truth: dict | None = None
+    for topic, _log_time, _seq, payload in reader.raw_messages((TRUTH_TOPIC, DEVICE_SENSOR_TOPIC)):
+        try:
+            d = orjson.loads(payload)
+            if topic == TRUTH_TOPIC:
+                truth = d
+            elif truth is not None and truth["tick"] == d["tick"]:
+                yield unwrap(d["device_time_us"]), truth
+        except (orjson.JSONDecodeError, KeyError, TypeError):
+            continue
+
+
+def _add_truth(series: dict[str, Envelope], t: float, d: dict) -> None:
+    series["psi_true"].add(t, d["psi_rad"] * _DEG)
+    series["theta_true"].add(t, d["theta_rad"] * _DEG)
+    series["theta_dot_true"].add(t, d["theta_dot_rad_s"] * _DEG)
+    series["battery_true"].add(t, d["battery_v"])
+    series["offset_true"].add(t, d["gyro_offset_counts"])
+
+
+def collect(reader: LogReader, truth: Iterator[tuple[int, dict]] | None = None) -> dict[str, Any]:
+    """Read the series the figure needs from a log, in one pass; the truth from `truth` (device_truth) if given, else the log's own."""
     series = {name: Envelope() for name in (
         "psi_est", "psi_true", "theta_est", "theta_true", "theta_dot_est", "theta_dot_true",
         "pwm_l", "pwm_r", "battery_raw", "battery_filt", "battery_true", "offset_est", "offset_true")}
     modes: list[tuple[float, int]] = []
     events: list[tuple[float, str]] = []
     loads = orjson.loads
-    for topic, log_time, _seq, payload in reader.raw_messages((INPUT_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC, MODE_TOPIC)):
+    unwrap = _Unwrap32()
+    matched = next(truth, None) if truth is not None else None
+    topics = (INPUT_TOPIC, OUTPUT_TOPIC, MODE_TOPIC) if truth is not None else (INPUT_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC, MODE_TOPIC)
+    for topic, log_time, _seq, payload in reader.raw_messages(topics):
         t = log_time / 1e9
         try:
             d = loads(payload)
@@ -98,12 +143,14 @@ def collect(reader: LogReader) -> dict[str, Any]:
                     modes.append((t, act["mode"]))
             elif topic == INPUT_TOPIC:
                 series["battery_raw"].add(t, d["sensor"]["battery_mv"] / 1000.0)
+                if matched is not None:
+                    stamp_us = unwrap(d["sensor"]["device_time_us"])
+                    while matched is not None and matched[0] < stamp_us:
+                        matched = next(truth, None)
+                    if matched is not None and matched[0] == stamp_us:
+                        _add_truth(series, t, matched[1])
             elif topic == TRUTH_TOPIC:
-                series["psi_true"].add(t, d["psi_rad"] * _DEG)
-                series["theta_true"].add(t, d["theta_rad"] * _DEG)
-                series["theta_dot_true"].add(t, d["theta_dot_rad_s"] * _DEG)
-                series["battery_true"].add(t, d["battery_v"])
-                series["offset_true"].add(t, d["gyro_offset_counts"])
+                _add_truth(series, t, d)
             elif len(events) < 200:
                 events.append((t, d.get("reason", "")))
         except (orjson.JSONDecodeError, KeyError, TypeError):
@@ -112,8 +159,8 @@ def collect(reader: LogReader) -> dict[str, Any]:
     return {"series": series, "modes": modes, "events": events, "end_s": end}
 
 
-def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None) -> tuple[Path, list[str]]:
-    """Draw the figure of a log to a PNG (default: next to the log); returns its path and the log's problems."""
+def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None, truth: str | os.PathLike | None = None) -> tuple[Path, list[str]]:
+    """Draw the figure of a log to a PNG (default: next to the log), the truth from a device log if given; returns its path and the problems."""
     try:
         import matplotlib
     except ImportError as exc:
@@ -126,9 +173,19 @@ def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None) -> t
     with LogReader(path) as reader:
         reader.require_readable()
         meta = reader.metadata()
-        data = collect(reader)
-        problems = list(reader.problems)
+        if truth is None:
+            data = collect(reader)
+            problems = list(reader.problems)
+        else:
+            with LogReader(truth) as truth_reader:
+                truth_reader.require_readable()
+                if (truth_reader.metadata().get("nxtway.run") or {}).get("kind") != "device":
+                    raise NxtwayError(f"--truth {truth}: not a device emulator's log (nxtway device --out); it holds no device samples to match")
+                data = collect(reader, device_truth(truth_reader))
+                problems = list(reader.problems) + [f"{truth}: {p}" for p in truth_reader.problems]
     s = data["series"]
+    if not s["pwm_l"] and (meta.get("nxtway.run") or {}).get("kind") == "device":
+        raise NxtwayError(f"{path}: a device emulator's log has no firmware output to plot: plot the bridge's log with --truth {path}")
     if not s["pwm_l"]:
         raise NxtwayError(f"{path}: nothing to plot: no /firmware/output message could be read" + (f" ({problems[0]})" if problems else ""))
 

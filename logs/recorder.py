@@ -19,7 +19,7 @@ import mcap
 import orjson
 
 from firmware_py.errors import NxtwayError
-from firmware_py.records import Fault, ModeEvent, Record, TickRecord
+from firmware_py.records import ActuatorCommand, Fault, ModeEvent, Record, SensorSample, TickRecord
 from logs import schemas
 from logs.foxglove3d import FRAMES_SCHEMA_NAME, SCENE_SCHEMA_NAME, TRUTH_FIELDS, FrameEncoder, frames_schema, robot_size_m, scene_schema
 from logs.mcap_writer import McapFileWriter
@@ -60,6 +60,7 @@ class Recorder:
         self._ch_mode = self._channel(schemas.MODE_TOPIC, "nxtway.ModeEvent", schemas.mode_schema())
         self._ch_fault = self._channel(schemas.FAULT_TOPIC, "nxtway.Fault", schemas.fault_schema())
         self._ch_link: int | None = None
+        self._ch_device: dict[str, tuple[int, Any]] = {}
         self._ch_truth: int | None = None
         self._ch_tf: int | None = None
         self._ch_scene: int | None = None
@@ -116,6 +117,22 @@ class Recorder:
             self._add(self._ch_tf, time_ns, self._frames.frames(truth, time_ns), seq)
             if tick % SCENE_DECIMATION == 0:
                 self._add(self._ch_scene, time_ns, self._frames.scene(time_ns), seq)
+
+    def record_sent_sample(self, tick: int, seq: int, sample: SensorSample, time_ns: int) -> None:
+        """Log a sensor sample a device sent (the device emulator's log)."""
+        self._record_device(schemas.DEVICE_SENSOR_TOPIC, SensorSample, "a sensor sample the device sent", tick, seq, sample, time_ns)
+
+    def record_applied_command(self, tick: int, seq: int, command: ActuatorCommand, time_ns: int) -> None:
+        """Log the actuator command a device applied for one plant step (an answer, or the last one held)."""
+        self._record_device(schemas.DEVICE_ACTUATOR_TOPIC, ActuatorCommand, "the actuator command the device applied for one 4 ms plant step",
+                            tick, seq, command, time_ns)
+
+    def _record_device(self, topic: str, cls: type[Record], what: str, tick: int, seq: int, rec: Record, time_ns: int) -> None:
+        channel = self._ch_device.get(topic)
+        if channel is None:
+            channel = self._ch_device[topic] = (self._channel(topic, f"nxtway.Device{cls.__name__}", schemas.device_schema(cls, what)),
+                                                schemas.device_encoder(cls))
+        self._add(channel[0], time_ns, channel[1](tick, seq, rec), tick & 0xFFFFFFFF)
 
     def record_link_stats(self, stats: dict[str, int | float], tick: int, time_ns: int) -> None:
         """Log the link's counters (HIL), typically once a second."""

@@ -106,6 +106,9 @@ def config_from_log(metadata: Mapping[str, dict], log: str) -> FirmwareConfig:
     if run is None:
         raise ReplayError(f"{log}: cannot replay: the log has no 'nxtway.run' metadata (firmware version, kind of run); "
                           "it was not written by nxtway, or its first bytes are damaged")
+    if run.get("kind") == "device":
+        raise ReplayError(f"{log}: cannot replay: this is a device emulator's log (plant truth, samples sent, commands applied); "
+                          "no firmware ran in it: replay the bridge's log of the same session")
     log_format = run.get("log_format_version", 1)
     if log_format != LOG_FORMAT_VERSION:
         raise ReplayError(f"{log}: cannot replay: the log is in log format {log_format}, this nxtway replays log format {LOG_FORMAT_VERSION}"

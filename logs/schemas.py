@@ -33,6 +33,8 @@ TRUTH_TOPIC = "/plant/truth"
 MODE_TOPIC = "/firmware/mode"
 FAULT_TOPIC = "/faults"
 LINK_TOPIC = "/link/stats"
+DEVICE_SENSOR_TOPIC = "/device/sensor"
+DEVICE_ACTUATOR_TOPIC = "/device/actuator"
 TF_TOPIC = "/tf"
 SCENE_TOPIC = "/robot/scene"
 
@@ -127,6 +129,16 @@ def truth_schema(cls: type[Record]) -> dict[str, Any]:
     return schema
 
 
+def device_schema(cls: type[Record], what: str) -> dict[str, Any]:
+    """Schema of a device emulator's /device/sensor or /device/actuator: its plant tick, the sample's sequence number, the record."""
+    schema = record_schema(cls, title=f"nxtway.Device{cls.__name__}")
+    schema["description"] = what
+    seq = {"type": "integer", "minimum": 0, "description": "sequence number of the sensor sample (sent, or answered by this command)"}
+    schema["properties"] = {"tick": _TICK_SCHEMA, "seq": seq, **schema["properties"]}
+    schema["required"] = ["tick", "seq", *schema["required"]]
+    return schema
+
+
 def mode_schema() -> dict[str, Any]:
     """Schema of /firmware/mode: one ModeEvent per mode transition, with the modes' names beside their numbers."""
     schema = record_schema(ModeEvent, title="nxtway.ModeEvent")
@@ -182,6 +194,11 @@ def output_encoder() -> Callable[[int, ActuatorCommand, ControllerState, TaskTim
     """encode(tick, actuator, state, timing) -> JSON bytes of a /firmware/output message."""
     return _compile("tick, a, s, t", "{'tick': tick, 'actuator': " + _fields_source(ActuatorCommand, "a") + ", 'state': " + _fields_source(ControllerState, "s")
                     + ", 'phys': " + _phys_source(ControllerState, "s") + ", 'timing': " + _fields_source(TaskTiming, "t") + "}")
+
+
+def device_encoder(cls: type[Record]) -> Callable[[int, int, Record], bytes]:
+    """encode(tick, seq, rec) -> JSON bytes of {tick, seq, **fields}: a device emulator's sample sent or command applied."""
+    return _compile("tick, seq, r", "{'tick': tick, 'seq': seq, " + _fields_source(cls, "r")[1:])
 
 
 def mode_encoder() -> Callable[[ModeEvent], bytes]:

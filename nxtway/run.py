@@ -67,11 +67,11 @@ def firmware_config_for(scenario: Scenario) -> FirmwareConfig:
     return FirmwareConfig.from_mapping(scenario.firmware, source=f"{scenario.source}: [firmware]")
 
 
-def run_record(kind: str, seed: int | None, scenario_name: str, implementation: str = DEFAULT_FIRMWARE) -> dict[str, Any]:
-    """The "nxtway.run" metadata of a log: which software, firmware and log format wrote it, and how."""
+def run_record(kind: str, seed: int | None, scenario_name: str, implementation: str | None = DEFAULT_FIRMWARE) -> dict[str, Any]:
+    """The "nxtway.run" metadata of a log: which software, firmware (None: the run had none) and log format wrote it, and how."""
     return {
         "software_version": __version__,
-        "firmware_version": FIRMWARE_VERSION,
+        "firmware_version": FIRMWARE_VERSION if implementation is not None else None,
         "firmware_implementation": implementation,
         "log_format_version": LOG_FORMAT_VERSION,
         "kind": kind,
@@ -144,7 +144,7 @@ class RunSession:
     """
 
     kind: str
-    config: FirmwareConfig
+    config: FirmwareConfig | None  # None: a run without firmware (the device emulator's)
     log_path: Path | None
     metadata: dict[str, dict]
     implementation: str = DEFAULT_FIRMWARE
@@ -152,7 +152,7 @@ class RunSession:
     observers: list[TickObserver] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.firmware = make_firmware(self.config, self.implementation)
+        self.firmware = make_firmware(self.config, self.implementation) if self.config is not None else None
         self.recorder: Recorder | None = None
         if self.log_path is not None:
             kwargs = {} if self.chunk_size is None else {"chunk_size": self.chunk_size}
@@ -198,10 +198,11 @@ class RunSession:
         return Verdict(completed and all(c["passed"] for c in criteria), summary, criteria, calibration)
 
     def finish(self, result: dict[str, Any], **metadata: dict) -> dict[str, dict]:
-        """Write the range report, any further metadata records and the result; returns the range report."""
-        report = self.firmware.range_report()
+        """Write the range report (of a run with firmware), any further metadata records and the result; returns the range report."""
+        report = self.firmware.range_report() if self.firmware is not None else {}
         if self.recorder is not None:
-            self.recorder.add_metadata("nxtway.range_report", report)
+            if self.firmware is not None:
+                self.recorder.add_metadata("nxtway.range_report", report)
             for name, data in metadata.items():
                 self.recorder.add_metadata(f"nxtway.{name}", data)
             self.recorder.add_metadata("nxtway.result", result)
