@@ -37,6 +37,7 @@ class _Timeline:
     def __init__(self, events: list[tuple[int, int, object]]):
         self._events = sorted(events, key=lambda e: (e[0], e[1]))
         self._next = 0
+        self.next_tick: float = self._events[0][0] if self._events else math.inf  # of the next event not consumed
 
     def due(self, tick: int) -> Iterator[object]:
         """The actions of the events at or before `tick` not yet consumed, in order."""
@@ -44,6 +45,7 @@ class _Timeline:
         while self._next < len(events) and events[self._next][0] <= tick:
             yield events[self._next][2]
             self._next += 1
+        self.next_tick = events[self._next][0] if self._next < len(events) else math.inf
 
 
 class CommandSchedule:
@@ -82,7 +84,8 @@ class World:
         self._stand_up_ticks = None if scenario.stand_up_after_s is None else _tick_of(scenario.stand_up_after_s)
         self._timeline = _Timeline(self._events(scenario))
         self._active: dict[str, dict[int, object]] = {}  # kind -> {index: value} of the disturbances and faults on now
-        self._operator, self._body = self.plant.operator, self.plant.body  # read each tick by apply()
+        # looked up once for the per-tick path: read_sensors() and apply() only read these
+        self._read_sensors, self._operator, self._body = self.plant.read_sensors, self.plant.operator, self.plant.body
         self.plant.hold()
 
     @staticmethod
@@ -133,9 +136,11 @@ class World:
 
     def read_sensors(self) -> SensorSample:
         """The NXT sensor readings at the start of the current tick (applies due events first)."""
-        for event in self._timeline.due(self.tick):
-            self._apply_event(event)
-        return self.plant.read_sensors()
+        timeline = self._timeline
+        if timeline.next_tick <= self.tick:  # most ticks have no event: skip the generator
+            for event in timeline.due(self.tick):
+                self._apply_event(event)
+        return self._read_sensors()
 
     def truth(self) -> PlantTruth:
         """The plant's true state at the start of the current tick."""
@@ -158,7 +163,8 @@ class World:
     @property
     def in_hands(self) -> bool:
         """The operator holds the robot or is standing it up: its motion is not the controller's doing."""
-        return self._operator.in_hands
+        operator = self._operator
+        return operator.held or operator.standing_up
 
     @property
     def time_us(self) -> int:

@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 
 from firmware_py.errors import ConfigError
 from firmware_py.records import SensorSample, StatusFlag
-from plant.battery import BatteryConfig
-from plant.body import BATTERY_GAIN, BATTERY_OFFSET_V
-from plant.sensors import GyroConfig
+from plant.battery import Battery, BatteryConfig
+from plant.body import BATTERY_GAIN, BATTERY_OFFSET_V, Body
+from plant.sensors import GyroConfig, NxtSensors
 from plant.sim import Plant
 
 QUIET_GYRO = GyroConfig(noise_counts=0.0)
@@ -241,6 +241,29 @@ def test_battery_reading_noise_is_seeded():
         readings.append([p.read_sensors().battery_mv for _ in range(200)])
     assert readings[0] == readings[1] != readings[2]
     assert 2 < statistics.pstdev(readings[0]) < 10
+
+
+def test_the_sensors_read_a_bare_body_at_a_given_time_and_battery_voltage():
+    body = Body()
+    body.set_state(psi_dot_rad_s=math.radians(50.0), theta_rad=math.radians(30.7), psi_rad=math.radians(10.0))
+    sensors = NxtSensors(body, QUIET_GYRO, QUIET_BATTERY)
+    s = sensors.read(2**32 + 8000, 7.4321)
+    assert (s.device_time_us, s.gyro_adc, s.enc_l_deg, s.enc_r_deg, s.battery_mv) == (8000, 650, 20, 20, 7432)
+    assert s.status == StatusFlag.NONE
+    assert sensors.read(0, 6.0).status & StatusFlag.BATTERY_LOW
+
+
+def test_battery_current_is_idle_plus_motor_power_over_voltage_and_sags_the_terminal():
+    battery = Battery(BatteryConfig(internal_resistance_ohm=0.5, idle_current_ma=60.0, drop_mv_per_mah=1.0))
+    assert battery.terminal_v() == pytest.approx(8.0 - 0.5 * 0.06)
+    battery.draw(12.0, 8.0)  # 12 W at 8 V: 1.5 A on top of the brick's 60 mA
+    assert battery.current_a == pytest.approx(1.56)
+    assert battery.charge_mah == pytest.approx(1.56 * 0.004 / 3.6)
+    assert battery.terminal_v() == pytest.approx((8000.0 - battery.charge_mah - 0.5 * 1560.0) / 1000.0)
+    battery.draw(12.0, 0.05)  # a flat battery drives no motor current
+    assert battery.current_a == pytest.approx(0.06)
+    battery.set_dip(9000.0)
+    assert battery.terminal_v() == 0.0
 
 
 @pytest.mark.parametrize(

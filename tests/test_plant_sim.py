@@ -11,7 +11,7 @@ from plant.dynamics import derivatives, motor_currents
 from plant.gains import design_servo_gains
 from plant.params import RobotParams
 from firmware_py.timebase import TICK_US
-from plant.body import LYING_ANGLE_RAD
+from plant.body import LYING_ANGLE_RAD, Body
 from plant.sensors import GyroConfig
 from plant.sim import Plant
 from plant.truth import PlantTruth
@@ -220,3 +220,32 @@ def test_payload_and_wheel_friction_change_the_motion():
             p.step(0, 0)
     assert heavy.truth().psi_rad < base.truth().psi_rad  # a taller, heavier body falls more slowly
     assert abs(sticky.truth().theta_rad) < abs(base.truth().theta_rad)
+
+
+def test_the_body_alone_moves_exactly_as_inside_the_plant():
+    """The physics needs no sensors, battery or operator: fed the plant's battery voltage it follows bit for bit."""
+    p, body = Plant(seed=3), Body()
+    p.release(0.05)
+    body.place(0.05, 0.0)
+    for k in range(400):
+        p.read_sensors()
+        pwm = 40 if (k // 30) % 2 else -40
+        battery_v = p.battery_v()
+        p.step(pwm, -pwm)
+        body.step(pwm, -pwm, battery_v, False)
+    t = p.truth()
+    assert body.fallen == t.fallen
+    assert (body.theta_rad, body.psi_rad, body.theta_dot_rad_s, body.psi_dot_rad_s, body.phi_rad, body.phi_dot_rad_s,
+            body.x_m, body.y_m, body.i_l_a, body.i_r_a) == (t.theta_rad, t.psi_rad, t.theta_dot_rad_s, t.psi_dot_rad_s,
+                                                         t.phi_rad, t.phi_dot_rad_s, t.x_m, t.y_m, t.i_l_a, t.i_r_a)
+    assert t.phi_rad != 0.0 and t.x_m != 0.0
+
+
+def test_a_held_body_stays_put_while_its_stalled_motors_draw_power():
+    body = Body()
+    body.set_state(psi_rad=0.1, theta_rad=2.0, phi_rad=0.5)
+    power_w = body.step(100, -50, 8.0, True)
+    assert (body.psi_rad, body.theta_rad, body.phi_rad, body.x_m) == (0.1, 2.0, 0.5, 0.0)
+    assert (body.i_l_a, body.i_r_a) == (body.v_l_v / body.params.Rm, body.v_r_v / body.params.Rm)
+    assert body.v_l_v == pytest.approx(-2 * body.v_r_v) and body.v_l_v > 8.0
+    assert power_w == pytest.approx(body.v_l_v * body.i_l_a + body.v_r_v * body.i_r_a) and power_w > 10.0
