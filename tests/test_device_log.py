@@ -1,0 +1,118 @@
+"""The device emulator's log (`nxtway device --out`): the plant's truth, the samples sent and the commands applied of a HIL session,
+read by `nxtway info`, overlaid on the bridge's log by `nxtway plot --truth`, refused by replay with a clear message."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+
+import orjson
+import pytest
+
+from firmware_py.records import ActuatorCommand, SensorSample, StatusFlag
+from hil_testing.harness import NXTWAY, bridge_result, start_bridge, start_device
+from logs.plot import collect, device_truth
+from logs.reader import LogReader
+from logs.schemas import DEVICE_ACTUATOR_TOPIC, DEVICE_SENSOR_TOPIC, TRUTH_TOPIC
+
+DURATION_S = 3
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("device_log")
+    bridge_log, device_log = folder / "bridge.mcap", folder / "device.mcap"
+    device = start_device("--out", str(device_log))
+    # --stale-timeout 1: only a machine stall of 100 ms could otherwise make a tick stale, and this test is not about that
+    rc, result, err = bridge_result(start_bridge(device.port, "--out", str(bridge_log), "--duration", str(DURATION_S), "--stale-timeout", "1"))
+    drc, dres = device.result()
+    assert drc == 0 and dres["ended"] == "stopped: the host sent STOP", dres
+    assert result["ended"] == "completed", err
+    return {"bridge": bridge_log, "device": device_log, "result": result, "device_result": dres}
+
+
+def _device_messages(path, topic):
+    with LogReader(path) as r:
+        out = [orjson.loads(p) for _t, _lt, _s, p in r.raw_messages([topic])]
+        assert r.problems == [] and r.finished
+    return out
+
+
+def test_device_log_has_the_run_metadata_of_the_session(session):
+    with LogReader(session["device"]) as dev, LogReader(session["bridge"]) as br:
+        dmeta, bmeta = dev.metadata(), br.metadata()
+    run = dmeta["nxtway.run"]
+    assert run["kind"] == "device" and run["firmware_implementation"] is None and run["log_format_version"] == bmeta["nxtway.run"]["log_format_version"]
+    assert dmeta["nxtway.robot_params"] == bmeta["nxtway.robot_params"]
+    assert dmeta["nxtway.scenario"]["name"] == bmeta["nxtway.scenario"]["name"]
+    assert dmeta["nxtway.device"]["timing_mode"] == "lockstep" and dmeta["nxtway.device"]["device_id"] == "nxtway-emu"
+    assert dmeta["nxtway.device"]["link"].startswith("serial ")
+    assert dmeta["nxtway.result"]["ended"] == "stopped: the host sent STOP"
+    assert dmeta["nxtway.result"]["stats"]["ticks"] == session["device_result"]["ticks"]
+    assert "nxtway.range_report" not in dmeta  # no firmware ran on the device side
+
+
+def test_every_sample_the_firmware_read_is_the_one_the_device_logged(session):
+    sent = {m["device_time_us"]: m for m in _device_messages(session["device"], DEVICE_SENSOR_TOPIC)}
+    with LogReader(session["bridge"]) as r:
+        ticks = list(r.ticks())
+    fresh = [t for t in ticks if not t.sensor.status & StatusFlag.LINK_STALE]
+    assert len(ticks) == DURATION_S * 250 and len(fresh) == len(ticks)
+    for t in fresh:
+        logged = sent[t.sensor.device_time_us]
+        assert SensorSample.from_dict(logged) == t.sensor
+        assert logged["seq"] == logged["tick"] == t.tick  # lockstep: one plant tick and one sample per firmware tick
+
+
+def test_every_command_the_firmware_wrote_is_the_one_the_device_applied(session):
+    applied = _device_messages(session["device"], DEVICE_ACTUATOR_TOPIC)
+    with LogReader(session["bridge"]) as r:
+        written = [t.actuator for t in r.ticks()]
+    assert [m["seq"] for m in applied] == list(range(len(written)))
+    assert [ActuatorCommand.from_dict(m) for m in applied] == written
+
+
+def test_truth_is_logged_at_each_sample_on_the_device_tick(session):
+    truth = _device_messages(session["device"], TRUTH_TOPIC)
+    sent = _device_messages(session["device"], DEVICE_SENSOR_TOPIC)
+    assert [m["tick"] for m in truth] == [m["tick"] for m in sent] == list(range(len(sent)))
+    assert [m["time_us"] for m in truth] == [m["device_time_us"] for m in sent]
+    assert truth[0]["held"] and not truth[-1]["held"]  # held for calibration, then released to balance
+
+
+def test_plot_overlays_the_device_truth_on_the_bridge_log(session, tmp_path):
+    truth_by_time = {m["time_us"]: m for m in _device_messages(session["device"], TRUTH_TOPIC)}
+    with LogReader(session["bridge"]) as br, LogReader(session["device"]) as dev:
+        data = collect(br, device_truth(dev))
+    with LogReader(session["bridge"]) as br:
+        read = [t.sensor.device_time_us for t in br.ticks()]
+    psi = data["series"]["psi_true"]
+    assert psi.width == 1 and len(psi.t) == len(read)  # one truth point per firmware tick, none lost
+    assert psi.lo == [truth_by_time[us]["psi_rad"] * (180.0 / math.pi) for us in read]
+    png = tmp_path / "overlay.png"
+    res = subprocess.run([*NXTWAY, "plot", str(session["bridge"]), "--truth", str(session["device"]), "-o", str(png)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert png.stat().st_size > 10_000
+
+
+def test_info_reads_a_device_log(session):
+    res = subprocess.run([*NXTWAY, "info", str(session["device"]), "--json"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    info = json.loads(res.stdout)
+    assert info["complete"] and info["run"]["kind"] == "device" and info["ended"] == "stopped: the host sent STOP"
+    assert info["ticks"] == info["channels"][DEVICE_SENSOR_TOPIC] == session["device_result"]["ticks"] + 1  # the last sample, unanswered: STOP came
+    assert abs(info["duration_s"] - info["ticks"] * 0.004) < 1e-9
+    text = subprocess.run([*NXTWAY, "info", str(session["device"])], capture_output=True, text=True, timeout=60).stdout
+    assert "run: device, software" in text and "no firmware" in text and "device session ended (stopped: the host sent STOP)" in text
+
+
+def test_replay_and_plot_of_a_device_log_say_what_to_do_instead(session):
+    res = subprocess.run([*NXTWAY, "replay", str(session["device"])], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "device emulator's log" in res.stderr and "replay the bridge's log" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    res = subprocess.run([*NXTWAY, "plot", str(session["device"])], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and f"--truth {session['device']}" in res.stderr and "Traceback" not in res.stderr
+    res = subprocess.run([*NXTWAY, "plot", str(session["bridge"]), "--truth", str(session["bridge"])], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "not a device emulator's log" in res.stderr
