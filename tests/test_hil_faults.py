@@ -20,6 +20,7 @@ from hil_testing.harness import bridge_result, relay, start_bridge, start_device
 from hil.serial_protocol import FaultCode
 from firmware_py.records import Mode, StatusFlag
 from logs.reader import LogReader
+from logs.replay import replay_log
 from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 from nxtway.scenario import default_scenario
 from nxtway.sil import run_scenario
@@ -111,8 +112,13 @@ def test_on_link_loss_stop_ends_the_run_when_frames_come_back(tmp_path):
     assert rc == 1 and r["ended"] == "stopped after link loss" and not r["passed"]
     assert 1000 < r["ticks"] < 1100
     with LogReader(log) as reader:
-        last = list(reader.ticks())[-1]
+        ticks = list(reader.ticks())
+    last = ticks[-1]
     assert last.actuator.mode == Mode.STOPPED and last.actuator.pwm_l == last.actuator.pwm_r == 0
+    # the stop request is a logged input of the last tick only (the tick after the link came back), and the firmware's own doing
+    assert [t.tick for t in ticks if t.command.stop] == [last.tick]
+    assert [(e.tick, e.to_mode, e.reason) for e in last.events] == [(last.tick, Mode.STOPPED, "stop requested")]
+    assert replay_log(log).identical
     assert d["ended"] == "stopped: the host sent STOP"
 
 
