@@ -6,6 +6,7 @@ import argparse
 import json
 
 from firmware_py.errors import ConfigError
+from hil import transports
 from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_held
 from hil.device import DeviceResult, run_device
 from hil.link import DeviceLink, TimingMode
@@ -16,39 +17,26 @@ from nxtway.scenario import default_scenario, load_scenario
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of `nxtway device`."""
-    where = parser.add_mutually_exclusive_group(required=True)
-    where.add_argument("--serial", metavar="PORT", help="serial port path or pyserial URL; 'pty' creates a pseudo-terminal and prints its path")
-    where.add_argument("--listen", metavar="[HOST:]PORT", help="serve the serial protocol on TCP (HOST defaults to 127.0.0.1; port 0 picks one); "
-                       "the bridge connects with --serial socket://HOST:PORT")
-    where.add_argument("--can", metavar="IFACE:CHANNEL", help="python-can interface and channel, e.g. socketcan:can0, virtual:bench")
-    parser.add_argument("--baud", type=int, default=None, metavar="N", help="serial baud rate (default 460800)")
-    parser.add_argument("--bitrate", type=int, default=None, metavar="N", help="CAN bit rate (default: the interface's)")
+    transports.add_arguments(parser, device=True)
     parser.add_argument("--scenario", metavar="FILE", help="scenario TOML: robot, sensors, battery, disturbances, faults (default: built-in demo)")
     parser.add_argument("--mode", choices=("lockstep", "realtime", "any"), default="any", help="timing modes to accept (default any)")
     parser.add_argument("--handshake-timeout", type=float, default=None, metavar="S", help="give up when no host said HELLO within S seconds (default: wait)")
     parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
                         help="run under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE), for steadier real-time ticks")
+    parser.add_argument("--out", metavar="LOG.mcap", help="log the session: plant truth, samples sent, commands applied, link statistics "
+                        "(default: no log; the bridge logs the firmware's side)")
     parser.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     add_cpu_sleep_argument(parser)
 
 
 def open_link(args: argparse.Namespace) -> DeviceLink:
     """The DeviceLink the options ask for (a TCP listener waits for the host's connection up to --handshake-timeout)."""
-    if args.can is not None:
-        if args.baud is not None:
-            raise ConfigError("--baud is for --serial; use --bitrate with --can")
-        from hil import can_link
+    return transports.open_device(args, args.handshake_timeout)
 
-        return can_link.open_device_link(args.can, args.bitrate)
-    if args.bitrate is not None:
-        raise ConfigError("--bitrate is for --can; use --baud with --serial")
-    from hil.serial_link import DEFAULT_BAUD, open_device_link
 
-    baud = args.baud or DEFAULT_BAUD
-    if baud <= 0:
-        raise ConfigError(f"--baud must be positive, got {baud}")
-    return open_device_link(args.serial if args.serial is not None else f"listen:{args.listen}", baud,
-                            accept_timeout_s=args.handshake_timeout)
+def _link_name(args: argparse.Namespace) -> str:
+    """The link as the command line named it, for the log."""
+    return next((f"{option} {getattr(args, option)}" for option in ("serial", "listen", "can") if getattr(args, option, None)), "")
 
 
 def format_result(r: DeviceResult) -> str:
@@ -69,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         warn_if_not_held(hold, "nxtway device")
         link = open_link(args)
         try:
-            result = run_device(link, scenario, handshake_timeout_s=timeout, modes=modes)
+            result = run_device(link, scenario, handshake_timeout_s=timeout, modes=modes, log_path=args.out, link_name=_link_name(args))
         finally:
             link.close()
         result.stats["cpu_latency_held"] = int(hold.held)

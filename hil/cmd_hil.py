@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from firmware_py.errors import ConfigError
+from hil import transports
 from hil.bridge import ON_LINK_LOSS, BridgeResult, run_bridge
 from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_held
 from hil.link import LINK_LOST_S, LOCKSTEP_STALE_S, HostLink, TimingMode
@@ -22,11 +23,7 @@ EXIT_INTERRUPTED = 130
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of `nxtway hil`."""
-    where = parser.add_mutually_exclusive_group(required=True)
-    where.add_argument("--serial", metavar="PORT", help="serial port: a path (/dev/ttyUSB0) or a pyserial URL (socket://HOST:PORT, rfc2217://..., loop://)")
-    where.add_argument("--can", metavar="IFACE:CHANNEL", help="python-can interface and channel, e.g. socketcan:can0, virtual:bench")
-    parser.add_argument("--baud", type=int, default=None, metavar="N", help="serial baud rate (default 460800; ignored on ptys and TCP)")
-    parser.add_argument("--bitrate", type=int, default=None, metavar="N", help="CAN bit rate (default: the interface's)")
+    transports.add_arguments(parser, device=False)
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="timing mode (default lockstep)")
     parser.add_argument("--duration", type=float, metavar="S", help="run length in seconds (default: the scenario's)")
     parser.add_argument("--scenario", metavar="FILE", help="scenario TOML: command schedule, firmware settings, criteria (default: built-in demo)")
@@ -46,20 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def open_link(args: argparse.Namespace) -> tuple[HostLink, str]:
     """The HostLink the options ask for, and its name for the log."""
-    if args.serial is not None:
-        if args.bitrate is not None:
-            raise ConfigError("--bitrate is for --can; use --baud with --serial")
-        from hil.serial_link import DEFAULT_BAUD, open_host_link
-
-        baud = args.baud or DEFAULT_BAUD
-        if baud <= 0:
-            raise ConfigError(f"--baud must be positive, got {baud}")
-        return open_host_link(args.serial, baud), f"serial {args.serial} @ {baud} baud"
-    if args.baud is not None:
-        raise ConfigError("--baud is for --serial; use --bitrate with --can")
-    from hil import can_link
-
-    return can_link.open_host_link(args.can, args.bitrate), f"can {args.can}"
+    return transports.open_host(args)
 
 
 def format_result(r: BridgeResult) -> str:

@@ -1,106 +1,173 @@
-"""A minimal pyserial-like port over a raw file descriptor: a pty master or an accepted TCP socket.
+"""pyserial URL handlers for ports on a file descriptor: `fd://N`, `pty://` and `listen://HOST:PORT`.
 
-pyserial opens only paths and client URLs; the device emulator also needs
-to own a pseudo-terminal (and print its slave path) or to listen on TCP.
+pyserial opens device paths and client URLs only. The device side also needs
+an inherited descriptor (a pty master handed to a child process: `fd://N`),
+a pseudo-terminal of its own whose slave path it announces (`pty://`), and a
+TCP server that takes one connection (`listen://HOST:PORT`, port 0 picks one).
+All three are one pyserial posix port on a descriptor, so python-can's slcan
+and serial interfaces and the serial links use them like any tty. Importing
+this module registers the handlers.
 """
 
 from __future__ import annotations
 
-import errno
-import fcntl
 import os
-import select
 import socket
-import termios
+import sys
 import tty
+import types
 from typing import Callable
 
+import serial
+from serial.serialposix import Serial as _PosixSerial
 
-class FdPort:
-    """read/write/in_waiting/timeout/close on a file descriptor, the subset of pyserial the links use."""
 
-    def __init__(self, fd: int, name: str, keep: object = None):
-        self.fd = fd
-        self.name = name
-        self.timeout: float | None = 0.0
-        self._keep = keep  # an object (the socket) that must outlive the fd
-        self._buf = bytearray(4)
+class FdSerial(_PosixSerial):
+    """A pyserial port on a duplicate of descriptor N (`fd://N`); closing it leaves N open."""
+
+    announce: Callable[[str], None] | None = None  # told where the port can be reached, before open() waits
+    accept_timeout_s: float | None = None  # listen://: how long open() waits for the connection (None: forever)
+    _tty = False
 
     @property
-    def in_waiting(self) -> int:
-        """Bytes ready to read without blocking."""
-        fcntl.ioctl(self.fd, termios.FIONREAD, self._buf)
-        return int.from_bytes(self._buf, "little")
+    def label(self) -> str:
+        """What the port is, for messages."""
+        return f"serial {self.portstr}"
 
-    def read(self, size: int = 1) -> bytes:
-        """Up to `size` bytes, waiting at most `timeout` seconds for the first one."""
-        if size <= 0:
-            return b""
-        ready, _, _ = select.select([self.fd], [], [], self.timeout)
-        if not ready:
-            return b""
+    def session_opened(self) -> None:
+        """The peer has opened its end and a session is up (the pty drops the slave it held until then)."""
+
+    def _take_fd(self) -> int:
         try:
-            data = os.read(self.fd, size)
-        except OSError as exc:
-            if exc.errno in (errno.EAGAIN, errno.EINTR):
-                return b""
-            raise OSError(exc.errno, f"{self.name}: the other end closed ({exc.strerror})") from None
-        if not data:
-            raise OSError(errno.EPIPE, f"{self.name}: the other end closed the connection")
-        return data
+            return os.dup(int(str(self.portstr).split("://", 1)[1]))
+        except (ValueError, IndexError, OSError) as exc:
+            raise serial.SerialException(f"{self.portstr!r} is not an open file descriptor (fd://N): {exc}") from None
 
-    def write(self, data: bytes) -> int:
-        """Write all of `data` (blocking)."""
-        view = memoryview(data)
-        while view:
-            n = os.write(self.fd, view)
-            view = view[n:]
-        return len(data)
+    def open(self) -> None:
+        """Take the descriptor and, if it is a tty, configure it as pyserial would."""
+        if self.is_open:
+            raise serial.SerialException("port already open")
+        self.fd = self._take_fd()
+        self._tty = os.isatty(self.fd)
+        os.set_blocking(self.fd, False)
+        try:
+            self._reconfigure_port(force_update=True)
+            self.pipe_abort_read_r, self.pipe_abort_read_w = os.pipe()
+            self.pipe_abort_write_r, self.pipe_abort_write_w = os.pipe()
+            os.set_blocking(self.pipe_abort_read_r, False)
+            os.set_blocking(self.pipe_abort_write_r, False)
+        except BaseException:
+            os.close(self.fd)
+            self.fd = None
+            raise
+        self.is_open = True
+        self.reset_input_buffer()
+
+    def _reconfigure_port(self, force_update: bool = False) -> None:
+        if self._tty:
+            super()._reconfigure_port(force_update)
+
+    def _reset_input_buffer(self) -> None:
+        if self._tty:
+            super()._reset_input_buffer()
 
     def flush(self) -> None:
-        """Writes are unbuffered; nothing to do."""
+        """Wait until everything written has gone (a socket sends at once)."""
+        if self._tty:
+            super().flush()
+
+
+class PtySerial(FdSerial):
+    """`pty://`: the master of a new pseudo-terminal; its slave path is announced for the host to open."""
+
+    slave_path = ""
+    _slave = -1
+
+    @property
+    def label(self) -> str:
+        """What the port is, for messages."""
+        return f"pty {self.slave_path}"
+
+    def _take_fd(self) -> int:
+        master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo or line editing before the host's pyserial opens (and configures) it
+        tty.setraw(master)
+        self.slave_path = os.ttyname(self._slave)
+        if self.announce is not None:
+            self.announce(f"serial port {self.slave_path}")
+        return master
+
+    def session_opened(self) -> None:
+        """Close the slave held so far: until the host opened it, the master would read EIO."""
+        if self._slave >= 0:
+            try:
+                os.close(self._slave)
+            except OSError:
+                pass
+            self._slave = -1
 
     def close(self) -> None:
-        """Close the descriptor; safe to call twice."""
-        if self.fd >= 0:
-            try:
-                os.close(self.fd) if self._keep is None else self._keep.close()
-            finally:
-                self.fd = -1
+        """Close the master (and the slave, if still held)."""
+        self.session_opened()
+        super().close()
 
 
-def open_pty() -> tuple[FdPort, str, int]:
-    """A new pseudo-terminal: (port on its master, the slave's path, a raw slave fd to close once the host opened it)."""
-    master, slave = os.openpty()
-    tty.setraw(slave)  # no echo or line editing before the host's pyserial opens (and configures) it
-    tty.setraw(master)
-    return FdPort(master, f"pty {os.ttyname(slave)}"), os.ttyname(slave), slave
+class ListenSerial(FdSerial):
+    """`listen://HOST:PORT`: listen on TCP (HOST empty: 127.0.0.1), announce the address, take one connection."""
+
+    _where = ""
+
+    @property
+    def label(self) -> str:
+        """What the port is, for messages."""
+        return f"tcp {self._where}"
+
+    def _take_fd(self) -> int:
+        host, port = parse_host_port(str(self.portstr).split("://", 1)[1])
+        self._where = f"{host}:{port}"
+        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            server.bind((host, port))
+            server.listen(1)
+        except OSError as exc:
+            server.close()
+            raise serial.SerialException(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+        bound_host, bound_port = server.getsockname()[:2]
+        try:
+            if self.announce is not None:
+                self.announce(f"listening on socket://{bound_host}:{bound_port}")
+            server.settimeout(self.accept_timeout_s)
+            conn, _ = server.accept()
+        except TimeoutError:
+            raise serial.SerialException(f"no host connected to {bound_host}:{bound_port} "
+                                         f"within {self.accept_timeout_s:g} s") from None
+        finally:
+            server.close()
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return conn.detach()
 
 
-def open_tcp_server(host: str, port: int, announce: Callable[[str, int], None] | None = None,
-                    accept_timeout_s: float | None = None) -> FdPort:
-    """Listen on host:port (127.0.0.1 unless asked otherwise), accept one connection (waiting at most
-    accept_timeout_s, None: forever), return it as a port."""
-    from hil.link import LinkError
-
-    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+def parse_host_port(spec: str) -> tuple[str, int]:
+    """`[HOST:]PORT` as (host, port), host 127.0.0.1 unless given; ValueError if it is not one."""
+    host, _, port = spec.rpartition(":")
     try:
-        server.bind((host, port))
-    except OSError as exc:
-        server.close()
-        raise LinkError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
-    server.listen(1)
-    bound_host, bound_port = server.getsockname()[:2]
-    if announce is not None:
-        announce(bound_host, bound_port)
-    server.settimeout(accept_timeout_s)
-    try:
-        conn, _ = server.accept()
-    except TimeoutError:
-        raise LinkError(f"no host connected to {bound_host}:{bound_port} within {accept_timeout_s:g} s") from None
-    finally:
-        server.close()
-    conn.setblocking(True)
-    conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    return FdPort(conn.fileno(), f"tcp {host}:{port}", keep=conn)
+        port_no = int(port)
+    except ValueError:
+        raise ValueError(f"listen address {spec!r} must be [HOST:]PORT") from None
+    if not 0 <= port_no <= 65535:
+        raise ValueError(f"listen port {port_no} is outside 0..65535")
+    return host or "127.0.0.1", port_no
+
+
+def _register(scheme: str, cls: type[FdSerial]) -> None:
+    """pyserial imports `<package>.protocol_<scheme>` from each handler package: stand one in for it."""
+    handler = types.ModuleType(f"{__name__}.protocol_{scheme}")
+    handler.serial_class_for_url = lambda url: (url, cls)
+    sys.modules[handler.__name__] = handler
+
+
+for _scheme, _cls in (("fd", FdSerial), ("pty", PtySerial), ("listen", ListenSerial)):
+    _register(_scheme, _cls)
+if __name__ not in serial.protocol_handler_packages:
+    serial.protocol_handler_packages.append(__name__)

@@ -6,10 +6,10 @@ import os
 import tty
 
 import pytest
+import serial
 
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
-from hil.fd_port import FdPort
 from hil.link import PROTOCOL_VERSION, DeviceInfo, LinkError, StopRequested, TimingMode
 from hil.serial_link import SerialDeviceLink, open_host_link
 
@@ -59,9 +59,10 @@ def device():
     master, slave = os.openpty()
     tty.setraw(master)
     tty.setraw(slave)
-    link = SerialDeviceLink(FdPort(master, "test pty"), "test")
+    link = SerialDeviceLink(serial.serial_for_url(f"fd://{master}"), "test")  # hil.serial_link registered fd://
     yield link, RawEnd(slave)
     link.close()
+    os.close(master)
     os.close(slave)
 
 
@@ -184,7 +185,7 @@ def test_host_on_a_socket_url_has_nagle_off_and_takes_a_burst_of_frames_whole():
     conn, _ = server.accept()
     server.close()
     try:
-        sock = link._port._socket
+        sock = link._port.serial._socket
         assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
         conn.sendall(sp.encode(sp.HelloAck(PROTOCOL_VERSION, 1, INFO.capabilities, "tcp-dev")))
         assert link.handshake(TimingMode.LOCKSTEP, 2.0).device_id == "tcp-dev"
@@ -214,7 +215,7 @@ def test_device_sequence_numbers_wrap_at_2_pow_32_and_the_host_takes_the_wrap(de
     from nxtway.world import World
 
     link, raw = device
-    session = dev._Session(World(default_scenario()))
+    session = dev._Session(World(default_scenario()), link)
     session.seq = SEQ_MODULO - 1
     ended: list[str] = []
 

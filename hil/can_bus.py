@@ -1,0 +1,202 @@
+"""A python-can bus as the CAN links use it: open by "INTERFACE:CHANNEL", send, receive by deadline, shut down.
+
+This is the one place that knows python-can's insides. Its serial-line
+interfaces (slcan, serial) need the pyserial port under them, which python-can
+does not expose: slcan keeps it as `serialPortOrig`, serial as the private
+`_ser`. Every failure is a LinkError naming the spec; an unparsable frame on a
+serial line is a GarbledFrame, which the link counts and goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import struct
+import time
+from typing import Any
+
+import can
+import serial
+
+import hil.fd_port  # noqa: F401 - registers the fd:// serial URL handler (slcan:fd://N)
+from hil.link import LinkError
+
+SEND_TIMEOUT_S = 0.05
+SERIAL_FRAME_TIMEOUT_S = 0.05  # python-can serial interface: how long to wait for the rest of a frame once it began
+MAX_WAIT_S = 1.0  # the longest single wait on the bus, so that an infinite deadline works everywhere
+
+# SocketCAN error frame classes (linux/can/error.h) in the error frame's arbitration ID.
+_CAN_ERR_BUSOFF = 0x40
+_ERR_CLASSES = ((0x01, "TX timeout"), (0x02, "arbitration lost"), (0x04, "controller problem"),
+                (0x08, "protocol violation"), (0x10, "transceiver problem"), (0x20, "no ACK on transmission"),
+                (0x40, "bus-off"), (0x80, "bus error"), (0x100, "controller restarted"))
+
+
+class GarbledFrame(Exception):
+    """A serial-line interface received bytes python-can could not parse as a frame (it resyncs on its own)."""
+
+
+def _supported() -> str:
+    return ", ".join(sorted(can.interfaces.VALID_INTERFACES))
+
+
+def parse_spec(spec: str) -> tuple[str, str]:
+    """Split "INTERFACE:CHANNEL" into its parts; LinkError naming the supported interfaces if it is not one."""
+    interface, sep, channel = spec.partition(":")
+    interface = interface.strip().lower()
+    if not sep or not interface or not channel:
+        raise LinkError(f"CAN spec {spec!r} is not INTERFACE:CHANNEL (e.g. socketcan:can0, virtual:bench); "
+                        f"python-can interfaces: {_supported()}")
+    if interface not in can.interfaces.VALID_INTERFACES:
+        raise LinkError(f"unknown CAN interface {interface!r} in {spec!r}; python-can supports: {_supported()}")
+    return interface, channel
+
+
+def open_bus(spec: str, bitrate: int | None = None) -> can.BusABC:
+    """Open the python-can bus named by `spec`; LinkError with python-can's reason if it cannot."""
+    interface, channel = parse_spec(spec)
+    kwargs: dict[str, Any] = {}
+    if bitrate is not None:
+        if bitrate <= 0:
+            raise LinkError(f"CAN bitrate must be positive, got {bitrate}")
+        kwargs["bitrate"] = bitrate
+    if interface == "slcan":
+        kwargs["sleep_after_open"] = 0
+    with _CanLogCapture() as said:
+        try:
+            return can.Bus(interface=interface, channel=channel, **kwargs)
+        except can.CanInterfaceNotImplementedError as exc:
+            raise LinkError(f"CAN interface {interface!r} is not usable here (driver or library missing: {exc}"
+                            f"{said.text()}); python-can supports: {_supported()}") from None
+        except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
+            hint = " (no SocketCAN in this kernel, or the interface is not up?)" if interface == "socketcan" else ""
+            raise LinkError(f"cannot open CAN bus {spec!r}: {exc}{hint}{said.text()}") from None
+        except Exception as exc:  # some python-can backends fail this way when their vendor library is missing
+            raise LinkError(f"cannot open CAN bus {spec!r} (driver or vendor library missing?): "
+                            f"{type(exc).__name__}: {exc}{said.text()}") from None
+
+
+class _CanLogCapture(logging.Handler):
+    """Holds python-can's log warnings while a bus opens, so a failure is reported in one line, with them."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+        self._logger = logging.getLogger("can")
+
+    def emit(self, record: logging.LogRecord) -> None:
+        """Keep the message."""
+        self.messages.append(record.getMessage().strip())
+
+    def text(self) -> str:
+        """'; python-can: ...' or ''."""
+        return f"; python-can: {' '.join(self.messages)}" if self.messages else ""
+
+    def __enter__(self) -> "_CanLogCapture":
+        self._saved = (self._logger.propagate, self._logger.level)
+        self._logger.addHandler(self)
+        self._logger.propagate = False
+        if self._logger.level == logging.NOTSET or self._logger.level > logging.WARNING:
+            self._logger.setLevel(logging.WARNING)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._logger.removeHandler(self)
+        self._logger.propagate, level = self._saved
+        self._logger.setLevel(level)
+
+
+def _serial_line(bus: can.BusABC) -> serial.SerialBase | None:
+    """The pyserial port under python-can's slcan or serial interface (None for other interfaces)."""
+    from can.interfaces.serial.serial_can import SerialBus
+    from can.interfaces.slcan import slcanBus
+
+    if isinstance(bus, slcanBus):
+        return bus.serialPortOrig
+    if isinstance(bus, SerialBus):
+        bus._ser.timeout = SERIAL_FRAME_TIMEOUT_S  # its recv reads a frame with the port's timeout
+        return bus._ser
+    return None
+
+
+def error_frame_text(msg: can.Message, socketcan: bool) -> tuple[str, bool]:
+    """What an error frame says (SocketCAN's class bits decoded), and whether it reports bus-off."""
+    if not socketcan:
+        return str(msg), False
+    classes = msg.arbitration_id & 0x1FFFFFFF
+    names = ", ".join(name for bit, name in _ERR_CLASSES if classes & bit) or f"class 0x{classes:x}"
+    return names, bool(classes & _CAN_ERR_BUSOFF)
+
+
+class CanBus:
+    """One python-can bus: send a classic frame, receive the next message by a deadline, shut down once."""
+
+    def __init__(self, spec: str, bus: can.BusABC):
+        self.spec = spec
+        self.socketcan = spec.lower().startswith("socketcan:")
+        self._bus = bus
+        self._line = _serial_line(bus)
+        self.closed = False
+
+    def send(self, can_id: int, data: bytes) -> None:
+        """Send one classic frame; LinkError if it cannot go out."""
+        if self.closed:
+            raise LinkError(f"CAN link {self.spec} is closed")
+        # timestamp stays 0: python-can's serial interface packs it as 32-bit milliseconds
+        msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
+        try:
+            self._bus.send(msg, timeout=SEND_TIMEOUT_S)
+        except (can.CanError, serial.SerialException, OSError) as exc:
+            raise LinkError(f"CAN send failed on {self.spec}: {exc} (bus-off, no other node acknowledging, "
+                            "or the adapter disappeared?)") from None
+
+    def recv(self, deadline: float) -> can.Message | None:
+        """The next message, or None at `deadline` (monotonic); GarbledFrame for line noise, LinkError if the bus went away."""
+        if self.closed:
+            raise LinkError(f"CAN link {self.spec} is closed")
+        line = self._line
+        while True:
+            remaining = deadline - time.monotonic()
+            wait = min(remaining, MAX_WAIT_S) if remaining > 0 else 0  # bounded: the deadline may be infinite
+            try:
+                if line is None:
+                    msg = self._bus.recv(timeout=wait)
+                    if msg is None and remaining > MAX_WAIT_S:
+                        continue
+                    return msg
+                # serial-line interfaces: python-can's serial ignores recv's timeout and slcan's recv(0) still
+                # blocks 1 ms on an idle line, so wait for bytes here and let python-can parse what is there
+                if not line.in_waiting:
+                    if remaining <= 0:
+                        return None
+                    if not select.select([line], [], [], wait)[0]:
+                        if remaining > MAX_WAIT_S:
+                            continue
+                        return None
+                msg = self._bus.recv(timeout=0)
+                if msg is not None:
+                    return msg  # else: part of a line or frame so far
+            except can.CanOperationError as exc:
+                if isinstance(exc.__cause__, (serial.SerialException, OSError)) or line is None:
+                    raise LinkError(f"CAN receive failed on {self.spec}: {exc} (the adapter or the line went away?)") from None
+                raise GarbledFrame(f"serial-line framing: {exc}") from None  # a bad delimiter: python-can resyncs
+            except (can.CanError, serial.SerialException, OSError) as exc:
+                raise LinkError(f"CAN receive failed on {self.spec}: {exc} (the adapter or the line went away?)") from None
+            except (ValueError, TypeError, IndexError, struct.error) as exc:
+                raise GarbledFrame(f"unparsable frame from {self.spec}: {exc}") from None
+
+    def shutdown(self) -> str:
+        """Shut the bus down once; '' or what went wrong (slcan's closing "C\\r" fails when the peer has gone)."""
+        if self.closed:
+            return ""
+        self.closed = True
+        try:
+            self._bus.shutdown()
+        except (can.CanError, OSError, ValueError) as exc:
+            if self._line is not None:
+                try:
+                    self._line.close()
+                except (OSError, ValueError):
+                    pass
+            return f"shutdown: {exc}"
+        return ""
