@@ -8,6 +8,7 @@ import sys
 import orjson
 
 from logs.replay import ReplayReport, parse_overrides, replay_log
+from nxtway.run import add_firmware_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,6 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", dest="overrides",
                         help="override a firmware setting for a what-if run (e.g. k_i=-0.5, k_f.1=-30); reports the differences instead of failing")
+    add_firmware_argument(parser)
 
 
 EXIT_DIVERGED = 1
@@ -27,7 +29,7 @@ EXIT_INCOMPLETE = 3
 def run(args: argparse.Namespace) -> int:
     """Replay; exit 0 if identical (or a --set what-if run), 1 on a divergence, 3 if identical but the log was damaged."""
     overrides = parse_overrides(args.overrides)
-    report = replay_log(args.log, out=args.out, overrides=overrides)
+    report = replay_log(args.log, out=args.out, overrides=overrides, implementation=args.firmware)
     for problem in report.problems:
         print(f"nxtway replay: warning: {args.log}: {problem}", file=sys.stderr)
     if report.stopped_early:

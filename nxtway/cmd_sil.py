@@ -10,6 +10,7 @@ from pathlib import Path
 
 from nxtway.junit import write_junit
 from nxtway.progress import Progress
+from nxtway.run import add_firmware_argument
 from nxtway.scenario import Scenario, default_scenario, load_scenario
 from nxtway.sil import RunResult, run_scenario
 
@@ -22,6 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, metavar="N", help="override every scenario's seed")
     parser.add_argument("--json", action="store_true", help="print one JSON object per scenario on its own line")
     parser.add_argument("--junit", metavar="REPORT.xml", help="write a JUnit XML report")
+    add_firmware_argument(parser)
 
 
 def _log_path(out: str | None, scenario: Scenario, count: int) -> Path:
@@ -74,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     results: list[RunResult] = []
     for scenario, path in zip(scenarios, _log_paths(args.out, scenarios)):
         with Progress(scenario.name, scenario.ticks) as progress:
-            result = run_scenario(scenario, path, progress=progress.update)
+            result = run_scenario(scenario, path, progress=progress.update, implementation=args.firmware)
         results.append(result)
         if args.json:
             print(json.dumps(result.to_json()), flush=True)

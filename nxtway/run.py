@@ -10,6 +10,7 @@ HAL and the observers that are theirs alone.
 
 from __future__ import annotations
 
+import argparse
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +61,12 @@ def make_firmware(config: FirmwareConfig, implementation: str = DEFAULT_FIRMWARE
     except KeyError:
         raise ValueError(f"unknown firmware implementation {implementation!r} (known: {', '.join(FIRMWARES)})") from None
     return factory(config)
+
+
+def add_firmware_argument(parser: argparse.ArgumentParser) -> None:
+    """The --firmware option every command that runs the firmware takes (sil, replay, hil)."""
+    parser.add_argument("--firmware", choices=tuple(FIRMWARES), default=DEFAULT_FIRMWARE,
+                        help=f"firmware implementation to run (default {DEFAULT_FIRMWARE}: firmware_py)")
 
 
 def firmware_config_for(scenario: Scenario) -> FirmwareConfig:
