@@ -319,6 +319,19 @@ def test_faults_arrive_whole_and_a_broken_text_is_reported():
     host.close(), device.close()
 
 
+def test_unpolled_faults_keep_the_newest_64_and_count_the_rest():
+    host, device = CanHostLink("virtual:faultcap"), CanDeviceLink("virtual:faultcap")
+    for i in range(66):
+        device.send_fault(Fault.report(4, f"f{i}"))
+    for _ in range(40):
+        if host.stats()["frames_rx"] >= 2 * 66:  # FAULT + one FAULT_TEXT each
+            break
+        host.recv_sensor(0.05)
+    assert [f.detail for f in host.poll_faults()] == [f"f{i}" for i in range(2, 66)]
+    assert host.stats()["faults_dropped"] == 2
+    host.close(), device.close()
+
+
 @pytest.mark.parametrize("channel, info", [
     ("refuse", DeviceInfo(1, "rt", 0x01, TimingMode.REALTIME)),  # real time only
     ("nomode", DeviceInfo(1, "none", 0x0C, TimingMode.LOCKSTEP)),  # announces no timing mode: refuses both, as over serial

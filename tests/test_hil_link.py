@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import tty
 
 import pytest
 import serial
 
+from firmware_py.errors import ConfigError
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
+from hil import transports
 from hil.link import PROTOCOL_VERSION, DeviceInfo, LinkError, StopRequested, TimingMode
 from hil.serial_link import SerialDeviceLink, open_host_link
 
@@ -263,3 +266,99 @@ def test_device_outside_a_session_drops_everything_but_hello_and_says_not_ready_
     assert [type(f) for f in got] == [sp.FaultFrame, sp.HelloAck]
     assert got[0].code == sp.FaultCode.NOT_READY
     assert link.stats()["unexpected"] == 3
+
+
+def test_host_keeps_the_newest_64_faults_and_counts_the_dropped_ones(host):
+    """hil/session.py: an unpolled fault queue stays bounded on every transport; what it drops is counted."""
+    link, raw = host
+    raw.send(*(sp.FaultFrame(sp.FaultCode.SENSOR_HARDWARE, f"fault {i}") for i in range(70)))
+    assert link.recv_sensor(0.2) is None
+    faults = link.poll_faults()
+    assert [f.detail for f in faults] == [f"fault {i}" for i in range(6, 70)]
+    assert link.stats()["faults_dropped"] == 6
+
+
+@pytest.mark.parametrize("spelling", ["pty", "pty://"])
+def test_device_on_a_pty_url_announces_the_slave_and_serves_a_host_there(spelling):
+    """pty:// (and the old spelling `pty`) is a pyserial URL: the device tells where the host finds the slave."""
+    import threading
+
+    from hil.serial_link import open_device_link
+
+    said: list[str] = []
+    device = open_device_link(spelling, announce=said.append)
+    assert len(said) == 1 and said[0].startswith("serial port /dev/")
+    host = open_host_link(said[0].removeprefix("serial port "), 460800)
+    try:
+        t = threading.Thread(target=device.wait_handshake, args=(INFO, 2.0))
+        t.start()
+        assert host.handshake(TimingMode.LOCKSTEP, 2.0).device_id == "test-dev"
+        t.join()
+        device.send_sensor(0, SAMPLE)
+        assert host.recv_sensor(1.0) == (0, SAMPLE)
+    finally:
+        host.close(), device.close()
+
+
+def test_device_on_a_listen_url_takes_one_tcp_host():
+    """listen://HOST:PORT announces the bound address (port 0 picks one) and serves the host that connects."""
+    import threading
+
+    from hil.serial_link import open_device_link
+
+    said: list[str] = []
+    links: dict = {}
+
+    def connect() -> None:
+        while not said:
+            threading.Event().wait(0.01)
+        links["host"] = open_host_link(said[0].removeprefix("listening on "))
+
+    t = threading.Thread(target=connect)
+    t.start()
+    device = open_device_link("listen://127.0.0.1:0", announce=said.append, accept_timeout_s=5.0)
+    t.join()
+    host = links["host"]
+    try:
+        assert said[0].startswith("listening on socket://127.0.0.1:")
+        t = threading.Thread(target=device.wait_handshake, args=(INFO, 2.0))
+        t.start()
+        assert host.handshake(TimingMode.LOCKSTEP, 2.0).device_id == "test-dev"
+        t.join()
+        host.send_stop()
+        with pytest.raises(StopRequested):
+            device.recv_actuator(1.0)
+    finally:
+        host.close(), device.close()
+
+
+def _parse_options(device: bool, *argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    transports.add_arguments(parser, device=device)
+    return parser.parse_args(argv)
+
+
+def test_transport_table_offers_listen_on_the_device_only_by_the_device_only():
+    assert _parse_options(True, "--listen", "0").listen == "0"
+    with pytest.raises(SystemExit):
+        _parse_options(False, "--listen", "0")
+
+
+@pytest.mark.parametrize("device, argv, message", [
+    (False, ("--serial", "loop://", "--bitrate", "500000"), "--bitrate is for --can; use --baud with --serial"),
+    (False, ("--can", "virtual:x", "--baud", "9600"), "--baud is for --serial or --listen; use --bitrate with --can"),
+    (True, ("--listen", "0", "--bitrate", "500000"), "--bitrate is for --can; use --baud with --listen"),
+    (False, ("--serial", "loop://", "--baud", "0"), "--baud must be positive, got 0"),
+])
+def test_a_rate_option_of_another_transport_or_out_of_range_is_refused(device, argv, message):
+    args = _parse_options(device, *argv)
+    with pytest.raises(ConfigError, match=message):
+        transports.open_device(args, None) if device else transports.open_host(args)
+
+
+def test_transport_table_host_link_name_carries_the_default_baud():
+    link, name = transports.open_host(_parse_options(False, "--serial", "loop://"))
+    try:
+        assert name == "serial loop:// @ 460800 baud"
+    finally:
+        link.close()
