@@ -15,6 +15,7 @@ from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_
 from hil.link import LINK_LOST_S, LOCKSTEP_STALE_S, HostLink, TimingMode
 from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
+from nxtway.run import add_firmware_argument
 from nxtway.scenario import default_scenario, load_scenario
 
 EXIT_LINK_LOST = 3
@@ -39,6 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"lockstep: a tick with no fresh sample for S seconds is stale (default {LOCKSTEP_STALE_S:g})")
     parser.add_argument("--handshake-timeout", type=float, default=5.0, metavar="S", help="how long to wait for the device to answer HELLO (default 5)")
     add_cpu_sleep_argument(parser)
+    add_firmware_argument(parser)
 
 
 def open_link(args: argparse.Namespace) -> tuple[HostLink, str]:
@@ -88,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
             result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
                                 on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
                                 handshake_timeout_s=args.handshake_timeout, lockstep_stale_s=args.stale_timeout,
-                                cpu_latency_held=hold.held)
+                                cpu_latency_held=hold.held, implementation=args.firmware)
         finally:
             link.close()
     _print(result, args.json)

@@ -57,7 +57,7 @@ def test_an_unknown_implementation_is_named_with_the_known_ones():
         make_firmware(FirmwareConfig(), "c")
 
 
-@pytest.mark.parametrize("command", [["sil"], ["replay", "x.mcap"]])
+@pytest.mark.parametrize("command", [["sil"], ["replay", "x.mcap"], ["hil", "--serial", "/dev/null"]])
 def test_every_command_that_runs_firmware_takes_the_firmware_option(command):
     res = subprocess.run([*NXTWAY, *command, "--firmware", "nope"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "--firmware: invalid choice: 'nope' (choose from 'py')" in res.stderr
