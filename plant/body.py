@@ -68,18 +68,10 @@ class Body:
     ) -> None:
         """Put the body free (not fallen) in a given state; values not given are kept."""
         self.fallen = False
-        if psi_rad is not None:
-            self.psi_rad = float(psi_rad)
-        if psi_dot_rad_s is not None:
-            self.psi_dot_rad_s = float(psi_dot_rad_s)
-        if theta_rad is not None:
-            self.theta_rad = float(theta_rad)
-        if theta_dot_rad_s is not None:
-            self.theta_dot_rad_s = float(theta_dot_rad_s)
-        if phi_rad is not None:
-            self.phi_rad = float(phi_rad)
-        if phi_dot_rad_s is not None:
-            self.phi_dot_rad_s = float(phi_dot_rad_s)
+        for name, value in (("psi_rad", psi_rad), ("psi_dot_rad_s", psi_dot_rad_s), ("theta_rad", theta_rad),
+                            ("theta_dot_rad_s", theta_dot_rad_s), ("phi_rad", phi_rad), ("phi_dot_rad_s", phi_dot_rad_s)):
+            if value is not None:
+                setattr(self, name, float(value))
 
     def place(self, psi_rad: float, psi_dot_rad_s: float) -> None:
         """A hand sets the body's pitch and pitch rate, wheels and yaw still, off the floor (not fallen)."""

@@ -100,18 +100,10 @@ class Plant:
         """Pick the robot up: rotate it upright over STAND_UP_S (the gyro sees it), then hold it."""
         self.operator.stand_up()
 
-    def set_state(
-        self,
-        psi_rad: float | None = None,
-        psi_dot_rad_s: float | None = None,
-        theta_rad: float | None = None,
-        theta_dot_rad_s: float | None = None,
-        phi_rad: float | None = None,
-        phi_dot_rad_s: float | None = None,
-    ) -> None:
-        """Put the robot free in a given state (values not given are kept); for tests and scenarios."""
+    def set_state(self, **state: float) -> None:
+        """Put the robot free in a given state (Body.set_state()'s keywords; values not given are kept)."""
         self.operator.let_go()
-        self.body.set_state(psi_rad, psi_dot_rad_s, theta_rad, theta_dot_rad_s, phi_rad, phi_dot_rad_s)
+        self.body.set_state(**state)
 
     # --- disturbances and faults ---------------------------------------------------------------
 
