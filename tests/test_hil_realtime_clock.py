@@ -7,7 +7,7 @@ import signal
 import time
 
 from firmware_py.records import ActuatorCommand, SensorSample
-from hil.bridge import LinkHal
+from hil.link_hal import LinkHal
 from hil_testing.harness import start_device
 from firmware_py.timebase import TICK_US
 from hil.link import REALTIME_FOLLOW_NS, TimingMode

@@ -1,0 +1,197 @@
+"""LinkHal: the firmware's HAL when its sensors and motors are at the far end of a HostLink (HIL).
+
+read_sensors waits for this tick's sensor frame; when none comes in time it
+returns the last good sample with StatusFlag.LINK_STALE set, and the
+firmware goes to its safe output by itself. Lockstep: one tick per sample,
+as fast as the device answers. Real time: a drift-free 4 ms pacer locked to
+the device's sample stream (hil/pacer.py, hil/sample_clock.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, StatusFlag
+from firmware_py.timebase import TICK_NS, TICK_US
+from hil.link import (
+    LINK_LOST_S,
+    LOCKSTEP_STALE_S,
+    REALTIME_FOLLOW_NS,
+    REALTIME_LEAD_US,
+    REALTIME_STALE_US,
+    HostLink,
+    LinkError,
+    TimingMode,
+)
+from hil.pacer import Pacer
+from hil.sample_clock import SampleClock
+from hil.timing_stats import LatencyStats
+from nxtway.world import CommandSchedule
+
+PHASE_TARGET_NS = 100_000  # real time: a sample is expected this long after it is due (the device's send and the link)
+PHASE_GAIN_DIV = 64
+
+
+class LinkHal:
+    """A firmware HAL whose sensors and motors are at the far end of a HostLink."""
+
+    def __init__(self, link: HostLink, mode: TimingMode, schedule: CommandSchedule, link_lost_s: float = LINK_LOST_S,
+                 lockstep_stale_s: float | None = None):
+        self.link = link
+        self.lockstep_stale_s = LOCKSTEP_STALE_S if lockstep_stale_s is None else lockstep_stale_s
+        self.mode = mode
+        self.schedule = schedule
+        self.link_lost_s = link_lost_s
+        self.tick = 0
+        self.fresh = False
+        self.seq: int | None = None
+        self.last_sample: SensorSample | None = None
+        self.stale_ticks = 0
+        self.stale_run = 0  # consecutive stale ticks so far
+        self.last_stale_run = 0  # length of the stale run that the latest fresh sample ended
+        self.skipped = 0  # fresh samples passed over because a newer one was already there
+        self.late_samples = 0  # real time: samples that came after their tick gave up on them, passed over
+        self.sample_clock: SampleClock | None = None
+        self.deadline_misses = 0
+        self.round_trip = LatencyStats()
+        self.host_latency = LatencyStats()
+        self.pacer = Pacer(TICK_NS) if mode == TimingMode.REALTIME else None
+        self._pending: tuple[int, SensorSample] | None = None
+        self.stop_requested = False  # the runner asks the firmware to stop: DriveCommand.stop from the next tick on
+        self._tick_time_ns = 0  # the log time of the tick being run
+        self._t0_ns = 0
+        self._rx_ns = 0
+        self._tx_ns: int | None = None
+        self._last_fresh_ns = 0
+        self._due_ns = 0
+
+    def start(self, timeout_s: float) -> None:
+        """Take the first sample of the session (it also locks the real-time pacer to the device's stream)."""
+        got = self.link.recv_sensor(timeout_s)
+        if got is not None and self.pacer is not None:
+            # samples that queued up since the handshake say nothing of the device's phase: lock to one seen arriving
+            while self.link.recv_sensor(0.0) is not None:
+                self.skipped += 1
+            got = self.link.recv_sensor(timeout_s)
+        if got is None:
+            raise LinkError(f"the device sent no sensor frame within {timeout_s:g} s of the handshake")
+        now = time.perf_counter_ns()
+        self._t0_ns = self._rx_ns = self._last_fresh_ns = now
+        self._pending = got
+        if self.pacer is not None:
+            self.pacer.start(now + TICK_NS - REALTIME_LEAD_US * 1000)
+            self.sample_clock = SampleClock(now, got[1].device_time_us)
+
+    def read_sensors(self) -> SensorSample:
+        """This tick's sample; the last good one flagged LINK_STALE if the device did not deliver in time."""
+        got = self._pending
+        self._pending = None
+        if got is None:
+            got = self._receive()
+        self._tick_time_ns = self.tick * TICK_NS if self.pacer is None else time.perf_counter_ns() - self._t0_ns
+        if got is not None:
+            self.seq, sample = got
+            self.fresh = True
+            self.last_stale_run, self.stale_run = self.stale_run, 0
+            self.last_sample = sample
+            self._last_fresh_ns = self._rx_ns
+            return sample
+        self.fresh = False
+        self.stale_ticks += 1
+        self.stale_run += 1
+        if (time.perf_counter_ns() - self._last_fresh_ns) / 1e9 > self.link_lost_s:
+            raise LinkError(f"no valid sensor frame for {self.link_lost_s:g} s: the device stopped answering")
+        last = self.last_sample
+        return dataclasses.replace(last, status=last.status | StatusFlag.LINK_STALE)
+
+    def _receive(self) -> tuple[int, SensorSample] | None:
+        link = self.link
+        if self.pacer is None:
+            got = link.recv_sensor(self.lockstep_stale_s)
+            self._rx_ns = now = time.perf_counter_ns()
+            if got is not None and self._tx_ns is not None:
+                self.round_trip.add_ns(now - self._tx_ns)
+            return got
+        deadline_ns = self.pacer.wait()
+        self._due_ns = due_ns = deadline_ns + REALTIME_LEAD_US * 1000
+        clock = self.sample_clock
+        got = self._newest(link.recv_sensor(0.0))
+        if got is not None:
+            clock.bound(time.perf_counter_ns(), got[1].device_time_us)
+            if clock.is_late(due_ns, got[1].device_time_us):
+                self.late_samples += 1  # queued since an earlier tick gave up on it: answering it now would be a period late
+                got = None
+        seen_arriving = got is None
+        if seen_arriving:
+            wait_s = (due_ns + REALTIME_STALE_US * 1000 - time.perf_counter_ns()) / 1e9
+            got = self._newest(link.recv_sensor(max(wait_s, 0.0)))  # blocking: busy-polling here starved the pty's kernel worker
+        self._rx_ns = now = time.perf_counter_ns()
+        if got is not None:
+            if seen_arriving:
+                clock.observe(now, got[1].device_time_us)
+            self._track_phase(now - due_ns)
+        return got
+
+    def _newest(self, got: tuple[int, SensorSample] | None) -> tuple[int, SensorSample] | None:
+        """`got` or, if more samples are already queued behind it, the newest of them (the others are skipped)."""
+        while got is not None and (newer := self.link.recv_sensor(0.0)) is not None:
+            self.skipped += 1
+            got = newer
+        return got
+
+    def _track_phase(self, arrival_ns: int) -> None:
+        """Follow the device's clock: nudge the pacer so samples keep arriving about PHASE_TARGET after they are due.
+
+        Without this, a device clock 50 ppm off would walk out of the wait window
+        within a minute; the nudge (at most 2 us a tick, i.e. 500 ppm) keeps the
+        deadlines absolute and merely moves their phase.
+        """
+        error = max(arrival_ns, -REALTIME_LEAD_US * 1000) - PHASE_TARGET_NS
+        self.pacer.shift(max(-REALTIME_FOLLOW_NS, min(REALTIME_FOLLOW_NS, error // PHASE_GAIN_DIV)))
+
+    def read_command(self) -> DriveCommand:
+        """The scenario's drive command for this tick, with the runner's stop request."""
+        command = self.schedule.at(self.tick)
+        return dataclasses.replace(command, stop=1) if self.stop_requested else command
+
+    def write_actuators(self, command: ActuatorCommand) -> None:
+        """Answer this tick's sample; a stale tick sends nothing (answers are only ever for fresh samples)."""
+        if self.fresh:
+            self.link.send_actuator(self.seq, command)
+            now = self._tx_ns = time.perf_counter_ns()
+            self.host_latency.add_ns(now - self._rx_ns)
+            if self.pacer is not None and now > self._due_ns + TICK_NS - REALTIME_LEAD_US * 1000:
+                self.deadline_misses += 1
+        self.tick += 1
+
+    def now_us(self) -> int:
+        """Lockstep: tick * 4000 (the device's simulated time); real time: microseconds since the first sample."""
+        if self.pacer is None:
+            return self.tick * TICK_US
+        return (time.perf_counter_ns() - self._t0_ns) // 1000
+
+    def tick_time_ns(self) -> int:
+        """The log time of the tick being run (set when its sample was read)."""
+        return self._tick_time_ns
+
+    def time_ns(self) -> int:
+        """The log time of the current tick, as now_us in nanoseconds."""
+        if self.pacer is None:
+            return self.tick * TICK_NS
+        return time.perf_counter_ns() - self._t0_ns
+
+    def stats(self) -> dict[str, Any]:
+        """The bridge's own figures: stale ticks, skipped samples, deadline misses, timing percentiles."""
+        out: dict[str, Any] = {"ticks": self.tick, "stale_ticks": self.stale_ticks, "skipped_samples": self.skipped}
+        if self.pacer is not None:
+            out["late_samples"] = self.late_samples
+            out["device_time_trusted"] = int(self.sample_clock is None or self.sample_clock.trusted)
+            out["skipped_ticks"] = self.pacer.skipped_periods
+            out["deadline_misses"] = self.deadline_misses + self.pacer.skipped_periods
+            out.update(self.pacer.jitter.summary("period_jitter"))
+        else:
+            out.update(self.round_trip.summary("round_trip"))
+        out.update(self.host_latency.summary("host_latency"))
+        return out
