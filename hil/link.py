@@ -1,9 +1,11 @@
 """The transport-agnostic link interfaces that the HIL bridge and the device emulator use.
 
-A serial link (hil/serial_link.py, COBS + CRC frames) and a CAN link
-(hil/can_link.py, python-can + E2E-protected frames) both implement them,
-so the bridge and device loops (hil/bridge.py, hil/device.py) never know
-which wire they run on. Payloads are the shared records of firmware_py.records.
+The session layer (hil/session.py: HostSession, DeviceSession) implements
+them once; a serial link (hil/serial_link.py, COBS + CRC frames) and a CAN
+link (hil/can_link.py, python-can + E2E-protected frames) supply only the
+framing, so the bridge's HAL and the device loop (hil/link_hal.py,
+hil/device.py) never know which wire they run on. Payloads are the shared
+records of firmware_py.records.
 """
 
 from __future__ import annotations
