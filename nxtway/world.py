@@ -15,7 +15,6 @@ from typing import Iterator
 from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample
 from firmware_py.timebase import TICK_S, TICK_US
 from nxtway.scenario import Scenario
-from plant.params import RobotParams
 from plant.sim import BatteryConfig, GyroConfig, Plant
 from plant.truth import PlantTruth
 
@@ -71,7 +70,7 @@ class World:
     def __init__(self, scenario: Scenario):
         src = scenario.source
         self.scenario = scenario
-        self.params = RobotParams.from_mapping(scenario.robot, source=f"{src}: [robot]")
+        self.params = scenario.robot_params()
         self.plant = Plant(
             self.params,
             GyroConfig.from_mapping(scenario.gyro, source=f"{src}: [gyro]"),
