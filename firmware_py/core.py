@@ -132,14 +132,15 @@ class BalanceCore:
         turn = cmd_turn * g.turn_per_cmd_q16
         pl = u + turn
         pr = u - turn
-        if pl > PWM_MAX_Q16:
-            pl = PWM_MAX_Q16
-        elif pl < -PWM_MAX_Q16:
-            pl = -PWM_MAX_Q16
-        if pr > PWM_MAX_Q16:
-            pr = PWM_MAX_Q16
-        elif pr < -PWM_MAX_Q16:
-            pr = -PWM_MAX_Q16
+        top = PWM_MAX_Q16
+        if pl > top:
+            pl = top
+        elif pl < -top:
+            pl = -top
+        if pr > top:
+            pr = top
+        elif pr < -top:
+            pr = -top
         pwm_l = pl >> 16 if pl >= 0 else -((-pl) >> 16)
         pwm_r = pr >> 16 if pr >= 0 else -((-pr) >> 16)
 

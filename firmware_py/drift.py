@@ -40,12 +40,14 @@ class DriftTracker:
         rl += (((gyro << 20) - o - rl) * g.drift_rate_lpf_k_q30 + (1 << 29)) >> 30
         self.rate_lpf_q20 = rl
         dref = cmd_forward * g.rdot_per_cmd_q28 - r_dot_q28
-        if dref > g.drift_hold_rdot_q28 or dref < -g.drift_hold_rdot_q28:
+        hold_rdot = g.drift_hold_rdot_q28
+        if dref > hold_rdot or dref < -hold_rdot:
             held = self.hold_ticks
-            if held <= g.drift_hold_max_ticks:
+            hold_max = g.drift_hold_max_ticks
+            if held <= hold_max:
                 held += 1
                 self.hold_ticks = held
-            hold = held <= g.drift_hold_max_ticks
+            hold = held <= hold_max
         else:
             self.hold_ticks = 0
             hold = False

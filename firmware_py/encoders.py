@@ -13,7 +13,16 @@ class Encoders:
     def __init__(self, motor_l_slot: Slot, motor_r_slot: Slot) -> None:
         self._l_slot = motor_l_slot
         self._r_slot = motor_r_slot
-        self.enc_l = self.enc_r = 0
+        self.latch(0, 0)
+        self.zero()
+
+    def latch(self, enc_l: int, enc_r: int) -> None:
+        """Remember the counters without moving the motor angles (not balancing)."""
+        self.enc_l = enc_l
+        self.enc_r = enc_r
+
+    def zero(self) -> None:
+        """Motor angles back to 0: balancing starts."""
         self.motor_l_deg = self.motor_r_deg = 0
 
     def unwrap(self, enc_l: int, enc_r: int) -> tuple[int, int]:

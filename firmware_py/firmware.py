@@ -24,10 +24,8 @@ from firmware_py.ranges import RangeTracker
 from firmware_py.records import (
     ActuatorCommand,
     ControllerState,
-    DriveCommand,
     Mode,
     ModeEvent,
-    SensorSample,
     StatusFlag,
     TaskTiming,
     TickRecord,
@@ -122,7 +120,10 @@ class Firmware:
     # ------------------------------------------------------------------ tick
 
     def tick(self, hal: Hal) -> TickRecord:
-        """One 4 ms base tick: read, stop request, balance task, supervisor task at its multiple, write; returns the TickRecord."""
+        """One 4 ms base tick: read, stop request, balance task, supervisor task at its multiple, write; returns the TickRecord.
+
+        Balancing, the balance task is: encoders, balance step, drift tracking, fall checks (one call per step, the checks inline).
+        """
         t_start = hal.now_us()
         s = hal.read_sensors()
         c = hal.read_command()
@@ -141,11 +142,25 @@ class Firmware:
                 self._on_fresh(tick)
             mode = self._mode
             if mode == _BAL:
-                pwm_l, pwm_r = self._balance(tick, s, c)
+                ml, mr = self.encoders.unwrap(s.enc_l_deg, s.enc_r_deg)
+                core = self.core
+                drift = self.drift
+                gyro = s.gyro_adc
+                pwm_l, pwm_r = core.step(c.forward, c.turn, gyro, drift.offset_q20, ml, mr, self.battery.vmax_q16)
+                psi = core.psi_q24
+                drift.update(gyro, c.forward, core.r_dot_q28, psi)
+                if psi > g.fall_psi_q24 or psi < -g.fall_psi_q24:
+                    self._fall("pitch estimate beyond fall_psi_deg")
+                    pwm_l = pwm_r = 0
+                elif core.u_q16 >= _PWM_FULL_Q16 or core.u_q16 <= -_PWM_FULL_Q16:
+                    self._sat_run += 1
+                    if self._sat_run >= g.fall_saturation_ticks:
+                        self._fall("balancing PWM demand saturated for fall_saturation_s")
+                        pwm_l = pwm_r = 0
+                else:
+                    self._sat_run = 0
             else:
-                enc = self.encoders
-                enc.enc_l = s.enc_l_deg
-                enc.enc_r = s.enc_r_deg
+                self.encoders.latch(s.enc_l_deg, s.enc_r_deg)
                 if mode == _CAL:
                     self._calibrate(s.gyro_adc)
                 elif mode == _FALLEN:
@@ -193,29 +208,6 @@ class Firmware:
             events = ()
         return TickRecord(TaskTiming(tick, t_start, balance_us, supervisor_us, self._overruns), s, c, actuator, state, events)
 
-    def _balance(self, tick: int, s: SensorSample, c: DriveCommand) -> tuple[int, int]:
-        """BALANCING: encoders, the balance step, drift tracking, then the fall checks; returns the PWM (0, 0 on a fall)."""
-        ml, mr = self.encoders.unwrap(s.enc_l_deg, s.enc_r_deg)
-        core = self.core
-        drift = self.drift
-        gyro = s.gyro_adc
-        pwm_l, pwm_r = core.step(c.forward, c.turn, gyro, drift.offset_q20, ml, mr, self.battery.vmax_q16)
-        psi = core.psi_q24
-        drift.update(gyro, c.forward, core.r_dot_q28, psi)
-        g = self.gains
-        if psi > g.fall_psi_q24 or psi < -g.fall_psi_q24:
-            self._fall("pitch estimate beyond fall_psi_deg")
-            return 0, 0
-        u = core.u_q16
-        if u >= _PWM_FULL_Q16 or u <= -_PWM_FULL_Q16:
-            self._sat_run += 1
-            if self._sat_run >= g.fall_saturation_ticks:
-                self._fall("balancing PWM demand saturated for fall_saturation_s")
-                return 0, 0
-        else:
-            self._sat_run = 0
-        return pwm_l, pwm_r
-
     # ------------------------------------------------------------------ mode machine (called at most once a tick)
 
     def _transition(self, to_mode: int, reason: str) -> ModeEvent:
@@ -237,7 +229,7 @@ class Firmware:
         if offset is not None:
             self.drift.restart(offset)
             self.core.reset()
-            self.encoders.motor_l_deg = self.encoders.motor_r_deg = 0
+            self.encoders.zero()
             self._sat_run = 0
             self._transition(_BAL, f"calibrated: gyro offset {q20_text(offset)} counts over {cal.window_ticks} ticks")
 
