@@ -37,7 +37,7 @@ _CAL = int(Mode.CALIBRATING)
 _BAL = int(Mode.BALANCING)
 _FALLEN = int(Mode.FALLEN)
 _STOPPED = int(Mode.STOPPED)
-STOP_REQUESTED_REASON = "stop requested"  # the ModeEvent reason of a stop request; replay recognises the runner's stop by it
+STOP_REQUESTED_REASON = "stop requested"  # the ModeEvent reason of a stop request (DriveCommand.stop)
 _GYRO_MAX_Q20 = 1023 << 20
 _PWM_FULL_Q16 = 100 << 16
 _DRIFT_LIMIT_Q50 = 1 << 42  # learned offset drift rate limit: 2^-8 counts per tick = 0.98 counts/s
@@ -96,7 +96,8 @@ class Firmware:
     def request_stop(self) -> ModeEvent | None:
         """Go to STOPPED now, as DriveCommand.stop does at the start of the next tick (whose record carries the event).
 
-        Kept only for hil/bridge.py and logs/replay.py until they send the stop through the HAL; new callers use DriveCommand.stop.
+        Kept only while hil/bridge.py and logs/replay.py move to the HAL input (they no longer call it); delete it
+        with test_request_stop_and_the_hal_stop_give_the_same_records. New code sets DriveCommand.stop.
         """
         return self._stop()
 
