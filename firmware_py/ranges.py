@@ -33,12 +33,8 @@ class Slot:
 
     def track(self, v: int) -> int:
         """Slow path: saturate `v` to the declared range (counted here and in the tracker's total) and widen the seen range."""
-        if v > self.hi:
-            v = self.hi
-            self.sat += 1
-            self._owner.total += 1
-        elif v < self.lo:
-            v = self.lo
+        if not self.lo <= v <= self.hi:
+            v = self.hi if v > self.hi else self.lo
             self.sat += 1
             self._owner.total += 1
         if v < self.mn:
