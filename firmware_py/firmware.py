@@ -93,14 +93,6 @@ class Firmware:
         """The learned gyro offset drift rate now (Q50 counts per tick)."""
         return self.drift.drift_q50
 
-    def request_stop(self) -> ModeEvent | None:
-        """Go to STOPPED now, as DriveCommand.stop does at the start of the next tick (whose record carries the event).
-
-        Kept only while hil/bridge.py and logs/replay.py move to the HAL input (they no longer call it); delete it
-        with test_request_stop_and_the_hal_stop_give_the_same_records. New code sets DriveCommand.stop.
-        """
-        return self._stop()
-
     def range_report(self) -> dict[str, dict]:
         """{variable: {"min", "max", "saturations", "q", "unit"}} of every fixed-point variable since start."""
         return self.tracker.report()

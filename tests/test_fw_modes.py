@@ -146,7 +146,6 @@ def test_stop_request_through_the_hal():
     assert recs[613].events == (ModeEvent(613, Mode.BALANCING, Mode.STOPPED, STOP_REQUESTED_REASON),)
     assert all(r.actuator == ActuatorCommand(0, 0, Mode.STOPPED) for r in recs[613:])
     assert not any(r.events for r in recs[614:])  # a stop flag held on does not stop again
-    assert fw.request_stop() is None
 
 
 def _stale_from_600(samples: list[SensorSample]) -> list[SensorSample]:
@@ -171,25 +170,6 @@ def test_stop_request_on_a_stale_tick_is_honoured():
     )
     assert recs[605].events == (ModeEvent(605, Mode.STOPPED, Mode.STOPPED, "link fresh again after 5 stale ticks"),)
     assert all(r.actuator == ActuatorCommand(0, 0, Mode.STOPPED) for r in recs[600:])
-
-
-def test_request_stop_and_the_hal_stop_give_the_same_records():
-    """request_stop() between ticks k - 1 and k (kept for the bridge and replay) == DriveCommand.stop at tick k, record for record.
-
-    Calibrating, balancing, and on a stale tick. Delete with request_stop()."""
-    run, _, _ = closed_loop(800, seed=45)
-    for stop_at, samples in ((100, run.samples), (600, run.samples), (600, _stale_from_600(run.samples))):
-        by_call, by_hal = Firmware(), Firmware()
-        h_call = ReplayHal(samples, run.commands)
-        h_hal = ReplayHal(samples, _stop_from(run.commands, stop_at))
-        for k in range(len(samples)):
-            if k == stop_at:
-                by_call.request_stop()
-            a, b = by_call.tick(h_call), by_hal.tick(h_hal)
-            assert (a.timing, a.sensor, a.actuator, a.state, a.events) == (b.timing, b.sensor, b.actuator, b.state, b.events), k
-            assert (b.command.stop == 1) == (k >= stop_at)
-        assert by_call.mode == by_hal.mode == Mode.STOPPED
-        assert by_call.range_report() == by_hal.range_report() and by_call.link_report() == by_hal.link_report()
 
 
 def test_low_battery_stops_after_sustained_time():
