@@ -1,8 +1,9 @@
 """The HIL bridge: the unchanged firmware against a device, run by the run layer through a LinkHal over any HostLink.
 
-The bridge supplies the HAL (hil/link_hal.py) and its own observer: the
-device's and the link's faults into the log, link statistics once a
-second, and the stop request after a link loss (an input like any other).
+The bridge supplies the HAL (hil/link_hal.py, which also gives the firmware
+the stop request after a link loss, an input like any other) and its own
+observer: the device's and the link's faults into the log, link statistics
+once a second, and the end of the run on the tick that carried the stop.
 The run is logged like a SIL run.
 """
 
@@ -68,15 +69,14 @@ def observation_from_firmware(rec: TickRecord, params: RobotParams) -> Observati
 class _LinkObserver:
     """HIL's own observer: device and link faults into the log, link statistics once a second, the stop after a link loss."""
 
-    def __init__(self, link: HostLink, hal: LinkHal, recorder: Recorder, on_link_loss: str):
+    def __init__(self, link: HostLink, hal: LinkHal, recorder: Recorder):
         self._link = link
         self._hal = hal
         self._recorder = recorder
-        self._stop_on_restore = on_link_loss == "stop"
         self._was_stale = False
 
     def __call__(self, rec: TickRecord, time_ns: int) -> None:
-        """Take one tick; raises RunEnded on the tick that ran with the stop request."""
+        """Take one tick; raises RunEnded on the tick that ran with the stop request (the HAL's input, seen in the record)."""
         tick = rec.timing.tick
         hal, record_fault = self._hal, self._recorder.record_fault
         for fault in self._link.poll_faults():
@@ -87,13 +87,10 @@ class _LinkObserver:
         elif hal.fresh and self._was_stale:
             self._was_stale = False
             record_fault(Fault(tick, "link", int(FaultCode.LINK_RESTORED), f"sensor frames back after {hal.last_stale_run} stale ticks"), time_ns)
-            if self._stop_on_restore:
-                hal.stop_requested = True  # the next tick's DriveCommand carries it: an input, logged and replayed like any other
-                return
-        if hal.stop_requested:
-            raise RunEnded("stopped after link loss")
         if tick % STATS_EVERY_TICKS == STATS_EVERY_TICKS - 1:
             self._recorder.record_link_stats(_numeric({**self._link.stats(), **hal.stats()}), tick, time_ns)
+        if rec.command.stop:
+            raise RunEnded("stopped after link loss")
 
 
 def run_bridge(
@@ -124,7 +121,7 @@ def run_bridge(
         raise ValueError(f"on_link_loss must be one of {ON_LINK_LOSS}")
     info = link.handshake(mode, handshake_timeout_s)
     params = scenario.robot_params()
-    hal = LinkHal(link, mode, CommandSchedule(scenario), link_lost_s, lockstep_stale_s)
+    hal = LinkHal(link, mode, CommandSchedule(scenario), link_lost_s, lockstep_stale_s, stop_on_restore=on_link_loss == "stop")
     metrics = RunMetrics(params.R)
     total = scenario.ticks
     hil = {"link": link_name, "timing_mode": mode.name.lower(), "on_link_loss": on_link_loss, "link_lost_s": link_lost_s,
@@ -135,7 +132,7 @@ def run_bridge(
     with RunSession.for_scenario("hil", scenario, log_path, params.to_dict(), implementation, {"nxtway.hil": hil}, chunk_size=chunk) as run:
         recorder = run.recorder
         run.observe(MetricsObserver(metrics, lambda rec: observation_from_firmware(rec, params)))
-        run.observe(_LinkObserver(link, hal, recorder, on_link_loss))
+        run.observe(_LinkObserver(link, hal, recorder))
         if progress is not None:
             run.observe(ProgressObserver(progress, total))
         try:
@@ -148,6 +145,8 @@ def run_bridge(
             recorder.record_fault(Fault(hal.tick, "link", int(FaultCode.LINK_LOST), str(exc)), hal.time_ns())
         wall_s = time.perf_counter() - t0
         _safe_stop(link)
+        for fault in link.poll_faults():  # reported while STOP drained the link
+            recorder.record_fault(dataclasses.replace(fault, tick=hal.tick), hal.time_ns())
         stats = {**link.stats(), **hal.stats(), "cpu_latency_held": int(cpu_latency_held)}
         recorder.record_link_stats(_numeric(stats), hal.tick, hal.time_ns())
         verdict = run.judge(scenario, metrics.summary(), completed=ended == "completed")

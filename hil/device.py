@@ -45,7 +45,7 @@ from nxtway.world import World
 
 DEVICE_ID = "nxtway-emu"
 STATS_EVERY_TICKS = 250  # link statistics into the log once a second of plant time
-REALTIME_LOG_CHUNK_BYTES = 1 << 16  # small chunks: compressing one must not take a real-time period
+LOG_CHUNK_BYTES = 1 << 16  # small chunks: compressing one must not take a real-time period
 
 
 @dataclass
@@ -94,11 +94,11 @@ class _Session:
             recorder.record_sent_sample(world.tick, self.seq, s, world.tick * TICK_NS)
         return s
 
-    def apply(self, command: ActuatorCommand) -> None:
-        """Step the plant 4 ms under `command` (an answer to sample `seq`, or the last one held)."""
+    def apply(self, command: ActuatorCommand, answered: bool = True) -> None:
+        """Step the plant 4 ms under `command`: the host's answer to sample `seq`, or (not answered) the PWM held."""
         world, recorder = self.world, self.recorder
         if recorder is not None:
-            recorder.record_applied_command(world.tick, self.seq, command, world.tick * TICK_NS)
+            recorder.record_applied_command(world.tick, self.seq, answered, command, world.tick * TICK_NS)
         world.apply(command)
         if recorder is not None and world.tick % STATS_EVERY_TICKS == 0:
             recorder.record_link_stats(self.stats(), world.tick, world.tick * TICK_NS)
@@ -116,14 +116,14 @@ class _Session:
                 "host_silent_events": self.host_silent_events}
 
 
-def device_metadata(scenario: Scenario, world: World, info: DeviceInfo, mode: TimingMode, link_name: str) -> dict[str, dict]:
-    """The metadata a device emulator's log starts with: the run, the robot, the scenario and the session agreed."""
+def device_metadata(scenario: Scenario, world: World, info: DeviceInfo, link_name: str) -> dict[str, dict]:
+    """The metadata a device emulator's log starts with: the run, the robot, the scenario and the device (its session's mode follows)."""
     return {
         "nxtway.run": run_record("device", scenario.seed, scenario.name, implementation=None),
         "nxtway.robot_params": world.params.to_dict(),
         "nxtway.scenario": scenario.to_metadata(),
         "nxtway.device": {"device_id": info.device_id, "protocol_version": info.protocol_version, "capabilities": info.capabilities,
-                          "timing_mode": mode.name.lower(), "link": link_name},
+                          "link": link_name},
     }
 
 
@@ -135,11 +135,13 @@ def run_device(link: DeviceLink, scenario: Scenario, *, handshake_timeout_s: flo
     caps |= Capability.LOCKSTEP if TimingMode.LOCKSTEP in modes else 0
     caps |= Capability.REALTIME if TimingMode.REALTIME in modes else 0
     info = DeviceInfo(PROTOCOL_VERSION, device_id, int(caps), TimingMode.LOCKSTEP)
-    mode = link.wait_handshake(info, handshake_timeout_s)
     world = World(scenario)
-    chunk = REALTIME_LOG_CHUNK_BYTES if mode == TimingMode.REALTIME else None
     path = None if log_path is None else Path(log_path)
-    with RunSession("device", None, path, device_metadata(scenario, world, info, mode, link_name), None, chunk_size=chunk) as run:
+    # the log is open before the handshake: a bad path fails before a host's session is taken, and a wait cut short is logged
+    with RunSession("device", None, path, device_metadata(scenario, world, info, link_name), None, chunk_size=LOG_CHUNK_BYTES) as run:
+        mode = link.wait_handshake(info, handshake_timeout_s)
+        if run.recorder is not None:  # a later record of the same name wins: the device as the session found it
+            run.recorder.add_metadata("nxtway.device", {**run.metadata["nxtway.device"], "timing_mode": mode.name.lower()})
         session = _Session(world, link, run.recorder)
         try:
             if mode == TimingMode.LOCKSTEP:
@@ -227,7 +229,7 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
             k += 1
             deadline += period_ns
             s.stalled_periods += 1
-            s.apply(_held_command(s))
+            s.apply(_held_command(s), answered=False)
         s.seq = next_seq(s.seq)
         t_send = time.perf_counter_ns()
         link.send_sensor(s.seq, s.sample_now())
@@ -243,7 +245,7 @@ def _missed_period(link: DeviceLink, s: _Session) -> str | None:
         s.send_fault(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off")
     if time.monotonic() - s.last_valid > SESSION_TIMEOUT_S:
         return f"host silent for {SESSION_TIMEOUT_S:g} s"
-    s.apply(_held_command(s))
+    s.apply(_held_command(s), answered=False)
     return None
 
 

@@ -38,8 +38,9 @@ class LinkHal:
     """A firmware HAL whose sensors and motors are at the far end of a HostLink."""
 
     def __init__(self, link: HostLink, mode: TimingMode, schedule: CommandSchedule, link_lost_s: float = LINK_LOST_S,
-                 lockstep_stale_s: float | None = None):
+                 lockstep_stale_s: float | None = None, stop_on_restore: bool = False):
         self.link = link
+        self.stop_on_restore = stop_on_restore  # --on-link-loss stop: ask the firmware to stop on the tick after samples come back
         self.lockstep_stale_s = LOCKSTEP_STALE_S if lockstep_stale_s is None else lockstep_stale_s
         self.mode = mode
         self.schedule = schedule
@@ -59,7 +60,8 @@ class LinkHal:
         self.host_latency = LatencyStats()
         self.pacer = Pacer(TICK_NS) if mode == TimingMode.REALTIME else None
         self._pending: tuple[int, SensorSample] | None = None
-        self.stop_requested = False  # the runner asks the firmware to stop: DriveCommand.stop from the next tick on
+        self.stop_requested = False  # DriveCommand.stop of this tick and every later one
+        self._stop_next = False
         self._tick_time_ns = 0  # the log time of the tick being run
         self._t0_ns = 0
         self._rx_ns = 0
@@ -86,6 +88,8 @@ class LinkHal:
 
     def read_sensors(self) -> SensorSample:
         """This tick's sample; the last good one flagged LINK_STALE if the device did not deliver in time."""
+        if self._stop_next:
+            self.stop_requested = True
         got = self._pending
         self._pending = None
         if got is None:
@@ -94,6 +98,8 @@ class LinkHal:
         if got is not None:
             self.seq, sample = got
             self.fresh = True
+            if self.stale_run and self.stop_on_restore:
+                self._stop_next = True
             self.last_stale_run, self.stale_run = self.stale_run, 0
             self.last_sample = sample
             self._last_fresh_ns = self._rx_ns

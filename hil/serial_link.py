@@ -20,7 +20,6 @@ from hil.fd_port import FdSerial
 from hil.link import PROTOCOL_VERSION, DeviceInfo, TimingMode
 from hil.serial_port import DEFAULT_BAUD, BytePort, open_serial, start
 from hil.session import (
-    HANDLED,
     SESSION_COUNTERS,
     STOP,
     Answer,

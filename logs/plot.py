@@ -19,12 +19,13 @@ from typing import Any, Iterator
 import orjson
 
 from firmware_py.errors import NxtwayError
-from firmware_py.records import Mode
+from firmware_py.records import Mode, StatusFlag
 from logs.reader import LogReader
 from logs.schemas import DEVICE_SENSOR_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC
 
 MAX_BINS = 4000
 _DEG = 180.0 / math.pi
+_STALE = int(StatusFlag.LINK_STALE)
 _MODE_COLORS = {Mode.CALIBRATING: "#d9d9d9", Mode.FALLEN: "#f4b6b6", Mode.STOPPED: "#b6cdf4"}
 
 
@@ -143,7 +144,7 @@ def collect(reader: LogReader, truth: Iterator[tuple[int, dict]] | None = None) 
                     modes.append((t, act["mode"]))
             elif topic == INPUT_TOPIC:
                 series["battery_raw"].add(t, d["sensor"]["battery_mv"] / 1000.0)
-                if matched is not None:
+                if matched is not None and not d["sensor"]["status"] & _STALE:  # a stale tick's sample is an old one
                     stamp_us = unwrap(d["sensor"]["device_time_us"])
                     while matched is not None and matched[0] < stamp_us:
                         matched = next(truth, None)

@@ -147,7 +147,7 @@ class LogReader:
     def tick_payloads(self) -> Iterator[tuple[int, int, dict, dict, list[dict]]]:
         """(tick, time_ns, input, output, mode events) per recorded tick, as decoded JSON dicts.
 
-        The fast path for replay: one pass, no record objects. A tick is yielded
+        One pass, no record objects (timed_ticks builds the records from it). A tick is yielded
         once its input and output are read and the next tick begins (mode events
         follow their tick's output in the log); ticks missing either half are skipped.
         """
@@ -183,7 +183,11 @@ class LogReader:
             yield rec
 
     def timed_ticks(self) -> Iterator[tuple[int, TickRecord]]:
-        """(log time [ns], TickRecord) per recorded tick; ticks whose messages lack fields are skipped and named in problems."""
+        """(log time [ns], TickRecord) per recorded tick; ticks whose messages lack fields are skipped and named in problems.
+
+        The first such tick of each kind is named at once (a reader that stops
+        at the gap, as replay does, still learns why); the count when the scan ends.
+        """
         bad: dict[str, list[int]] = {}
         for tick, time_ns, inp, out, events in self.tick_payloads():
             try:
@@ -191,12 +195,16 @@ class LogReader:
                                  DriveCommand.from_dict(inp["command"]), ActuatorCommand.from_dict(out["actuator"]),
                                  ControllerState.from_dict(out["state"]), tuple(ModeEvent.from_dict(e) for e in events))
             except (KeyError, TypeError, AttributeError) as exc:
-                seen = bad.setdefault(str(exc).strip("'\""), [tick, 0])
-                seen[1] += 1
+                why = str(exc).strip("'\"")
+                if why not in bad:
+                    bad[why] = [tick, 0]
+                    self._problem(f"tick {tick}: the recorded messages do not hold the expected fields ({why}); the tick was skipped")
+                bad[why][1] += 1
                 continue
             yield time_ns, rec
         for why, (first, count) in bad.items():
-            self._problem(f"{count} tick(s) from tick {first} on could not be rebuilt as records: {why}")
+            if count > 1:
+                self._problem(f"{count} tick(s) from tick {first} on could not be rebuilt as records: {why}")
 
     def message_counts(self) -> dict[str, int]:
         """Messages per topic: from the summary when the log is intact, else by scanning the chunks."""

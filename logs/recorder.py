@@ -120,19 +120,21 @@ class Recorder:
 
     def record_sent_sample(self, tick: int, seq: int, sample: SensorSample, time_ns: int) -> None:
         """Log a sensor sample a device sent (the device emulator's log)."""
-        self._record_device(schemas.DEVICE_SENSOR_TOPIC, SensorSample, "a sensor sample the device sent", tick, seq, sample, time_ns)
+        encode = self._device_channel(schemas.DEVICE_SENSOR_TOPIC, SensorSample, "a sensor sample the device sent", schemas.DEVICE_SENSOR_ENVELOPE)
+        self._add(encode[0], time_ns, encode[1](tick, seq, sample), tick & 0xFFFFFFFF)
 
-    def record_applied_command(self, tick: int, seq: int, command: ActuatorCommand, time_ns: int) -> None:
-        """Log the actuator command a device applied for one plant step (an answer, or the last one held)."""
-        self._record_device(schemas.DEVICE_ACTUATOR_TOPIC, ActuatorCommand, "the actuator command the device applied for one 4 ms plant step",
-                            tick, seq, command, time_ns)
+    def record_applied_command(self, tick: int, seq: int, answered: bool, command: ActuatorCommand, time_ns: int) -> None:
+        """Log the actuator command a device applied for one plant step: the answer to sample `seq`, or (not answered) the PWM held."""
+        encode = self._device_channel(schemas.DEVICE_ACTUATOR_TOPIC, ActuatorCommand, "the actuator command the device applied for one 4 ms plant step",
+                                      schemas.DEVICE_ACTUATOR_ENVELOPE)
+        self._add(encode[0], time_ns, encode[1](tick, seq, int(answered), command), tick & 0xFFFFFFFF)
 
-    def _record_device(self, topic: str, cls: type[Record], what: str, tick: int, seq: int, rec: Record, time_ns: int) -> None:
+    def _device_channel(self, topic: str, cls: type[Record], what: str, envelope: tuple[str, ...]) -> tuple[int, Any]:
         channel = self._ch_device.get(topic)
         if channel is None:
-            channel = self._ch_device[topic] = (self._channel(topic, f"nxtway.Device{cls.__name__}", schemas.device_schema(cls, what)),
-                                                schemas.device_encoder(cls))
-        self._add(channel[0], time_ns, channel[1](tick, seq, rec), tick & 0xFFFFFFFF)
+            schema = schemas.device_schema(cls, what, envelope)
+            channel = self._ch_device[topic] = (self._channel(topic, f"nxtway.Device{cls.__name__}", schema), schemas.device_encoder(cls, envelope))
+        return channel
 
     def record_link_stats(self, stats: dict[str, int | float], tick: int, time_ns: int) -> None:
         """Log the link's counters (HIL), typically once a second."""

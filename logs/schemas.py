@@ -129,13 +129,22 @@ def truth_schema(cls: type[Record]) -> dict[str, Any]:
     return schema
 
 
-def device_schema(cls: type[Record], what: str) -> dict[str, Any]:
-    """Schema of a device emulator's /device/sensor or /device/actuator: its plant tick, the sample's sequence number, the record."""
+_DEVICE_ENVELOPE = {
+    "tick": _TICK_SCHEMA,
+    "seq": {"type": "integer", "minimum": 0, "description": "sequence number of the sensor sample sent, or of the last one sent before this plant step"},
+    "answered": {"type": "integer", "minimum": 0, "maximum": 1,
+                 "description": "1: this command is the host's answer to sample seq; 0: no answer came in this period, the last PWM was held (0 once the motors are off)"},
+}
+DEVICE_SENSOR_ENVELOPE = ("tick", "seq")
+DEVICE_ACTUATOR_ENVELOPE = ("tick", "seq", "answered")
+
+
+def device_schema(cls: type[Record], what: str, envelope: tuple[str, ...]) -> dict[str, Any]:
+    """Schema of a device emulator's /device/sensor or /device/actuator: the envelope's fields (plant tick, sample seq, ...), then the record."""
     schema = record_schema(cls, title=f"nxtway.Device{cls.__name__}")
     schema["description"] = what
-    seq = {"type": "integer", "minimum": 0, "description": "sequence number of the sensor sample (sent, or answered by this command)"}
-    schema["properties"] = {"tick": _TICK_SCHEMA, "seq": seq, **schema["properties"]}
-    schema["required"] = ["tick", "seq", *schema["required"]]
+    schema["properties"] = {**{name: _DEVICE_ENVELOPE[name] for name in envelope}, **schema["properties"]}
+    schema["required"] = [*envelope, *schema["required"]]
     return schema
 
 
@@ -196,9 +205,10 @@ def output_encoder() -> Callable[[int, ActuatorCommand, ControllerState, TaskTim
                     + ", 'phys': " + _phys_source(ControllerState, "s") + ", 'timing': " + _fields_source(TaskTiming, "t") + "}")
 
 
-def device_encoder(cls: type[Record]) -> Callable[[int, int, Record], bytes]:
-    """encode(tick, seq, rec) -> JSON bytes of {tick, seq, **fields}: a device emulator's sample sent or command applied."""
-    return _compile("tick, seq, r", "{'tick': tick, 'seq': seq, " + _fields_source(cls, "r")[1:])
+def device_encoder(cls: type[Record], envelope: tuple[str, ...]) -> Callable[..., bytes]:
+    """encode(*envelope, rec) -> JSON bytes of {envelope..., **fields}: a device emulator's sample sent or command applied."""
+    head = "".join(f"{name!r}: {name}, " for name in envelope)
+    return _compile(", ".join((*envelope, "r")), "{" + head + _fields_source(cls, "r")[1:])
 
 
 def mode_encoder() -> Callable[[ModeEvent], bytes]:

@@ -25,6 +25,7 @@ from firmware_py.timebase import TICK_NS, TICK_US
 from logs.recorder import LOG_FORMAT_VERSION, Recorder
 from nxtway import __version__
 from nxtway.criteria import Observation, RunMetrics, evaluate
+from nxtway.interrupts import between_ticks
 from nxtway.scenario import Scenario
 
 PROGRESS_EVERY_TICKS = 250
@@ -151,10 +152,10 @@ class RunSession:
     """
 
     kind: str
-    config: FirmwareConfig | None  # None: a run without firmware (the device emulator's)
+    config: FirmwareConfig | None  # None (and implementation None): a run without firmware, the device emulator's
     log_path: Path | None
     metadata: dict[str, dict]
-    implementation: str = DEFAULT_FIRMWARE
+    implementation: str | None = DEFAULT_FIRMWARE
     chunk_size: int | None = None
     observers: list[TickObserver] = field(default_factory=list)
 
@@ -186,20 +187,29 @@ class RunSession:
         self.observers.append(observer)
 
     def run(self, hal: TimedHal, ticks: int) -> str | None:
-        """Run up to `ticks` ticks against `hal`, each seen by every observer; None if all ran, else why an observer ended it."""
+        """Run up to `ticks` ticks against `hal`, each seen by every observer; None if all ran, else why an observer ended it.
+
+        Ctrl-C and SIGTERM take effect between ticks (KeyboardInterrupt after the
+        tick's observers), so the log holds every tick whose outputs went out.
+        """
         tick_fw, time_of, observers = self.firmware.tick, hal.tick_time_ns, self.observers
-        try:
-            for _ in range(ticks):
-                rec = tick_fw(hal)
-                time_ns = time_of()
-                for observer in observers:
-                    observer(rec, time_ns)
-        except RunEnded as ended:
-            return str(ended)
+        with between_ticks() as interrupted:
+            try:
+                for _ in range(ticks):
+                    rec = tick_fw(hal)
+                    time_ns = time_of()
+                    for observer in observers:
+                        observer(rec, time_ns)
+                    if interrupted:
+                        raise KeyboardInterrupt
+            except RunEnded as ended:
+                return str(ended)
         return None
 
     def judge(self, scenario: Scenario, summary: dict[str, Any], completed: bool = True) -> Verdict:
         """The scenario's criteria on the run's summary and the firmware's calibration; passes only if `completed`."""
+        if self.firmware is None:
+            raise TypeError(f"a {self.kind} run has no firmware to judge")
         calibration = self.firmware.calibration_report()
         criteria = evaluate(scenario.criteria, summary, bool(calibration.get("converged")))
         return Verdict(completed and all(c["passed"] for c in criteria), summary, criteria, calibration)

@@ -42,7 +42,7 @@ class SilHal:
     def read_sensors(self) -> SensorSample:
         """The World's sensor sample for this tick (due events applied first)."""
         world = self.world
-        self.truth = truth = world.truth()
+        self.truth = world.truth()
         self.in_hands = world.in_hands  # the operator's doing, not the controller's: not judged
         self._time_ns = world.tick * TICK_NS
         return world.read_sensors()

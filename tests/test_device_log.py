@@ -116,3 +116,92 @@ def test_replay_and_plot_of_a_device_log_say_what_to_do_instead(session):
     assert res.returncode == 2 and f"--truth {session['device']}" in res.stderr and "Traceback" not in res.stderr
     res = subprocess.run([*NXTWAY, "plot", str(session["bridge"]), "--truth", str(session["bridge"])], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "not a device emulator's log" in res.stderr
+
+
+@pytest.fixture(scope="module")
+def realtime_blackout(tmp_path_factory):
+    """A real-time session whose link goes dark for 0.3 s (both ways, at a relay): the device holds the PWM, then stops its motors."""
+    import os
+
+    from hil_testing.fault_injector import FaultPlan
+    from hil_testing.harness import relay
+
+    folder = tmp_path_factory.mktemp("device_log_rt")
+    bridge_log, device_log = folder / "bridge.mcap", folder / "device.mcap"
+    device = start_device("--out", str(device_log))
+    injector, port, fds = relay(device.port, FaultPlan(blackout_after_frames=500, blackout_s=0.3, seed=1))
+    try:
+        rc, result, err = bridge_result(start_bridge(port, "--out", str(bridge_log), "--mode", "realtime", "--duration", "3"))
+        drc, dres = device.result()
+    finally:
+        injector.stop()
+        for fd in fds:
+            os.close(fd)
+    assert result["ended"] == "completed", err
+    return {"bridge": bridge_log, "device": device_log, "result": result, "device_result": dres}
+
+
+def test_realtime_device_log_tells_answers_from_held_pwm(realtime_blackout):
+    applied = _device_messages(realtime_blackout["device"], DEVICE_ACTUATOR_TOPIC)
+    faults = _device_messages(realtime_blackout["device"], "/faults")
+    with LogReader(realtime_blackout["device"]) as r:
+        assert r.metadata()["nxtway.device"]["timing_mode"] == "realtime"  # the record written after the handshake wins
+    answered = [m for m in applied if m["answered"]]
+    held = [m for m in applied if not m["answered"]]
+    dev = realtime_blackout["device_result"]
+    assert len(answered) + len(held) == dev["ticks"]
+    # every period without an answer, and every period the device itself slept through, is a held step; the blackout made some
+    assert len(held) == dev["stats"]["deadline_misses"] + dev["stats"]["stalled_periods"] and len(held) >= 3
+    assert [m["tick"] for m in applied] == list(range(len(applied)))  # one message per plant step
+    assert all(b["seq"] > a["seq"] for a, b in zip(answered, answered[1:]))
+    last = None
+    for m in applied:
+        pwm = (m["pwm_l"], m["pwm_r"])
+        if m["answered"]:
+            last = pwm
+        else:
+            assert pwm in (last, (0, 0))  # the last PWM held, or the motors off
+    host_silent = [f for f in faults if f["code"] == 1]
+    assert host_silent and all(f["source"] == "device" for f in host_silent)
+    assert dev["stats"]["host_silent_events"] == len(host_silent)
+    for f in host_silent:  # the step the device reported HOST_SILENT in ran with its motors off, and was no answer
+        step = applied[f["tick"]]
+        assert not step["answered"] and (step["pwm_l"], step["pwm_r"]) == (0, 0)
+
+
+def test_plot_draws_no_frozen_truth_on_stale_ticks(realtime_blackout):
+    with LogReader(realtime_blackout["bridge"]) as br:
+        ticks = list(br.ticks())
+    fresh = [t for t in ticks if not t.sensor.status & StatusFlag.LINK_STALE]
+    assert len(fresh) < len(ticks)  # the blackout made ticks stale
+    sent = {m["device_time_us"] for m in _device_messages(realtime_blackout["device"], DEVICE_SENSOR_TOPIC)}
+    with LogReader(realtime_blackout["bridge"]) as br, LogReader(realtime_blackout["device"]) as dev:
+        data = collect(br, device_truth(dev))
+    psi = data["series"]["psi_true"]
+    assert psi.width == 1 and len(psi.t) == sum(1 for t in fresh if t.sensor.device_time_us in sent)
+
+
+def test_device_log_is_opened_before_any_host_is_served(tmp_path):
+    """A bad --out fails before a host's session is taken; a wait for a host cut short still leaves a finished log saying why."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    res = subprocess.run([*NXTWAY, "device", "--serial", "pty", "--out", str(blocker / "x.mcap"), "--handshake-timeout", "30"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and f"cannot write log {blocker / 'x.mcap'}" in res.stderr and "Traceback" not in res.stderr
+    log = tmp_path / "waited.mcap"
+    res = subprocess.run([*NXTWAY, "device", "--serial", "pty", "--out", str(log), "--handshake-timeout", "0.3"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "no host said HELLO within 0.3 s" in res.stderr
+    with LogReader(log) as r:
+        meta = r.metadata()
+        assert r.finished and r.problems == []
+    assert meta["nxtway.run"]["kind"] == "device" and "no host said HELLO" in meta["nxtway.aborted"]["reason"]
+    assert "timing_mode" not in meta["nxtway.device"]  # no session was agreed
+
+
+def test_device_time_stamps_unwrap_past_2_pow_32():
+    from logs.plot import _Unwrap32
+
+    unwrap = _Unwrap32()
+    stamps = [2**32 - 8000, 2**32 - 4000, 704, 4704, 4704, 8704]  # 32-bit microseconds wrap after 71 minutes; a stale repeat
+    assert [unwrap(s) for s in stamps] == [2**32 - 8000, 2**32 - 4000, 2**32 + 704, 2**32 + 4704, 2**32 + 4704, 2**32 + 8704]

@@ -179,6 +179,26 @@ def test_other_log_format_is_refused_naming_both_versions(sil_logs, tmp_path, lo
     shown = 1 if log_format is None else log_format
     assert res.returncode == 2 and "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert f"the log is in log format {shown}, this nxtway replays log format 2" in res.stderr
+    assert ("logged the runner's stop request only as a mode event" in res.stderr) == (shown == 1)
+
+
+def test_a_tick_with_a_missing_field_is_named_with_its_cause(sil_logs, tmp_path):
+    """A tick whose input lacks a field stops the replay there, and the report says which tick and why."""
+    dst = tmp_path / "malformed.mcap"
+
+    def drop_gyro(topic, data):
+        if topic == "/firmware/input":
+            msg = orjson.loads(data)
+            if msg["tick"] == 100:
+                del msg["sensor"]["gyro_adc"]
+                return orjson.dumps(msg)
+        return data
+
+    _rewrite(sil_logs["spin_360"], dst, change_message=drop_gyro)
+    report = replay_log(dst)
+    assert report.identical and report.ticks == 100
+    assert report.stopped_early == "ticks 100..100 are missing from the log; replay stopped at tick 100"
+    assert any(p.startswith("tick 100: the recorded messages do not hold the expected fields") and "gyro_adc" in p for p in report.problems)
 
 
 def test_missing_metadata_is_named(tmp_path):

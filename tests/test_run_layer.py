@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 
@@ -66,11 +68,14 @@ def test_every_command_that_runs_firmware_takes_the_firmware_option(command):
 class _ScriptedHal:
     """A HAL with a still robot, at simulated time."""
 
-    def __init__(self) -> None:
+    def __init__(self, interrupt_at: int | None = None) -> None:
         self.tick = 0
         self.written: list[ActuatorCommand] = []
+        self._read_tick = 0
+        self._interrupt_at = interrupt_at
 
     def read_sensors(self) -> SensorSample:
+        self._read_tick = self.tick
         return SensorSample(self.tick * TICK_US, 600, 0, 0, 8000, 0)
 
     def read_command(self) -> DriveCommand:
@@ -78,13 +83,15 @@ class _ScriptedHal:
 
     def write_actuators(self, command: ActuatorCommand) -> None:
         self.written.append(command)
+        if self.tick == self._interrupt_at:
+            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C after the motors were driven, before the tick is logged
         self.tick += 1
 
     def now_us(self) -> int:
         return self.tick * TICK_US
 
     def tick_time_ns(self) -> int:
-        return self.tick * TICK_NS
+        return self._read_tick * TICK_NS
 
 
 def test_observers_see_each_tick_in_order_and_one_can_end_the_run(tmp_path):
@@ -106,7 +113,7 @@ def test_observers_see_each_tick_in_order_and_one_can_end_the_run(tmp_path):
         assert run.run(hal, 100) == "enough"
         run.finish({"passed": True, "ended": "enough"})
     assert len(hal.written) == 6
-    assert seen[:4] == [("first", 0, TICK_NS), ("second", 0, TICK_NS), ("first", 1, 2 * TICK_NS), ("second", 1, 2 * TICK_NS)]
+    assert seen[:4] == [("first", 0, 0), ("second", 0, 0), ("first", 1, TICK_NS), ("second", 1, TICK_NS)]
     assert len(seen) == 12
     with LogReader(log) as r:
         assert [t.tick for t in r.ticks()] == list(range(6))  # the recorder saw every tick, the last one included
@@ -130,3 +137,18 @@ def test_an_exception_inside_a_session_marks_its_log_aborted_and_finishes_it(tmp
     with LogReader(log) as r:
         assert len(list(r.ticks())) == 4 and r.finished and r.problems == []
         assert "observer broke" in r.metadata()["nxtway.aborted"]["reason"]
+
+
+@pytest.mark.parametrize("interrupt_at", [0, 10, 99])
+def test_ctrl_c_takes_effect_between_ticks_so_the_log_holds_every_tick_driven(tmp_path, interrupt_at):
+    """SIGINT inside a tick (after the actuators were written) ends the run after that tick is logged, never before."""
+    log = tmp_path / "interrupted.mcap"
+    hal = _ScriptedHal(interrupt_at)
+    with pytest.raises(KeyboardInterrupt):
+        with RunSession("sil", FirmwareConfig(), log, {"nxtway.run": run_record("sil", 0, "scripted")}) as run:
+            run.run(hal, 100)
+    assert len(hal.written) == interrupt_at + 1
+    with LogReader(log) as r:
+        assert [t.tick for t in r.ticks()] == list(range(interrupt_at + 1)) and r.finished and r.problems == []
+        assert "interrupted" in r.metadata()["nxtway.aborted"]["reason"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the run's own handler is gone again
