@@ -18,9 +18,10 @@ from firmware_py.config import FirmwareConfig
 from firmware_py.core import BalanceCore
 from firmware_py.drift import DriftTracker
 from firmware_py.encoders import Encoders
-from firmware_py.gains import TICKS_PER_S, FixedGains
+from firmware_py.gains import FixedGains
 from firmware_py.hal import Hal
 from firmware_py.ranges import RangeTracker
+from firmware_py.timebase import TICKS_PER_S
 from firmware_py.records import (
     ActuatorCommand,
     ControllerState,

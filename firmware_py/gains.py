@@ -13,7 +13,6 @@ from firmware_py.config import FirmwareConfig
 from firmware_py.errors import ConfigError
 from firmware_py.timebase import TICK_S, TICKS_PER_S
 
-DT_S = TICK_S
 
 I32_MAX = 2**31 - 1
 
@@ -81,10 +80,10 @@ class FixedGains:
         kf = cfg.k_f
         deg = cfg.deg2rad
         rad_per_deg = 3.141592653589793 / 180.0
-        sup_dt = cfg.supervisor_period_ticks * DT_S
-        drift_rate_k = 0.0 if cfg.drift_tau_s == 0 else DT_S / cfg.drift_tau_s
-        drift_psi_k = 0.0 if cfg.drift_psi_tau_s == 0 else DT_S / (deg * cfg.drift_psi_tau_s**2) / 16.0
-        drift_ramp_k = 0.0 if cfg.drift_ramp_tau_s == 0 else DT_S * DT_S / (deg * cfg.drift_ramp_tau_s**3)
+        sup_dt = cfg.supervisor_period_ticks * TICK_S
+        drift_rate_k = 0.0 if cfg.drift_tau_s == 0 else TICK_S / cfg.drift_tau_s
+        drift_psi_k = 0.0 if cfg.drift_psi_tau_s == 0 else TICK_S / (deg * cfg.drift_psi_tau_s**2) / 16.0
+        drift_ramp_k = 0.0 if cfg.drift_ramp_tau_s == 0 else TICK_S * TICK_S / (deg * cfg.drift_ramp_tau_s**3)
         return cls(
             kf0_q16=to_fixed(kf[0], 16, "k_f[0]"),
             kf1_q16=to_fixed(kf[1], 16, "k_f[1]"),
@@ -95,17 +94,17 @@ class FixedGains:
             rdot_per_cmd_q28=to_fixed(cfg.k_thetadot / 100.0, 28, "k_thetadot"),
             one_minus_ar_q30=to_fixed(1.0 - cfg.a_r, 30, "a_r"),
             one_minus_ad_q30=to_fixed(1.0 - cfg.a_d, 30, "a_d"),
-            thetadot_gain_q20=to_fixed((1.0 - cfg.a_d) / DT_S, 20, "a_d"),
+            thetadot_gain_q20=to_fixed((1.0 - cfg.a_d) / TICK_S, 20, "a_d"),
             deg2rad_q30=to_fixed(deg, 30, "deg2rad"),
-            psi_per_count_tick_q36=to_fixed(deg * DT_S, 36, "deg2rad*dt"),
-            dt_q34=to_fixed(DT_S, 34, "dt"),
-            dt_q36=to_fixed(DT_S, 36, "dt"),
+            psi_per_count_tick_q36=to_fixed(deg * TICK_S, 36, "deg2rad*dt"),
+            dt_q34=to_fixed(TICK_S, 34, "dt"),
+            dt_q36=to_fixed(TICK_S, 36, "dt"),
             battery_gain_q30=to_fixed(cfg.battery_gain, 30, "battery_gain"),
             battery_offset_q16=to_fixed(cfg.battery_offset, 16, "battery_offset"),
             battery_k_q30=to_fixed(min(1.0, sup_dt / cfg.battery_filter_tau_s), 30, "battery_filter_tau_s"),
             drift_rate_k_q30=to_fixed(drift_rate_k, 30, "drift_tau_s"),
             drift_rate_clip_q20=cfg.drift_rate_clip_counts << 20,
-            drift_rate_lpf_k_q30=to_fixed(min(1.0, DT_S / cfg.drift_rate_filter_s) if cfg.drift_rate_filter_s > 0 else 1.0, 30, "drift_rate_filter_s"),
+            drift_rate_lpf_k_q30=to_fixed(min(1.0, TICK_S / cfg.drift_rate_filter_s) if cfg.drift_rate_filter_s > 0 else 1.0, 30, "drift_rate_filter_s"),
             drift_psi_k_q30=to_fixed(drift_psi_k, 30, "drift_psi_tau_s"),
             drift_hold_rdot_q28=to_fixed(cfg.drift_hold_rdot_rad_s, 28, "drift_hold_rdot_rad_s"),
             drift_hold_max_ticks=0 if cfg.drift_hold_rdot_rad_s == 0 else int(round(cfg.drift_hold_max_s * TICKS_PER_S)),

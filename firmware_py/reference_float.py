@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 
 from firmware_py.config import FirmwareConfig
-from firmware_py.gains import DT_S, TICKS_PER_S, seconds_to_ticks
+from firmware_py.gains import seconds_to_ticks
+from firmware_py.timebase import TICK_S, TICKS_PER_S
 from firmware_py.records import DriveCommand, Mode, SensorSample, StatusFlag
 
 _WRAP = 1 << 32
@@ -37,7 +38,7 @@ class FloatBalancerCore:
         r_dot = (cmd_forward / 100.0) * c.k_thetadot * (1.0 - c.a_r) + c.a_r * self.r_dot
         theta = ((d2r * theta_m_l + self.psi) + (d2r * theta_m_r + self.psi)) / 2.0
         lpf = (1.0 - c.a_d) * theta + c.a_d * self.theta_lpf
-        theta_dot = (lpf - self.theta_lpf) / DT_S
+        theta_dot = (lpf - self.theta_lpf) / TICK_S
         psi_dot = d2r * (gyro - gyro_offset)
         kf = c.k_f
         v = (
@@ -51,9 +52,9 @@ class FloatBalancerCore:
         turn = (cmd_turn / 100.0) * c.k_phidot
         pwm_l = math.trunc(min(100.0, max(-100.0, u + turn)))
         pwm_r = math.trunc(min(100.0, max(-100.0, u - turn)))
-        self.e += DT_S * (self.theta_ref - theta)
-        self.theta_ref += DT_S * r_dot
-        self.psi += DT_S * psi_dot
+        self.e += TICK_S * (self.theta_ref - theta)
+        self.theta_ref += TICK_S * r_dot
+        self.psi += TICK_S * psi_dot
         self.r_dot, self.theta_lpf = r_dot, lpf
         self.theta, self.theta_dot, self.psi_dot, self.u = theta, theta_dot, psi_dot, u
         return pwm_l, pwm_r
@@ -97,13 +98,13 @@ class FloatFirmware:
         c = self.cfg = config or FirmwareConfig()
         self.core = FloatBalancerCore(c)
         rad = math.pi / 180.0
-        sup_dt = c.supervisor_period_ticks * DT_S
-        self.k_rate = 0.0 if c.drift_tau_s == 0 else DT_S / c.drift_tau_s
-        self.k_psi = 0.0 if c.drift_psi_tau_s == 0 else DT_S / (c.deg2rad * c.drift_psi_tau_s**2)
-        self.k_ramp = 0.0 if c.drift_ramp_tau_s == 0 else DT_S * DT_S / (c.deg2rad * c.drift_ramp_tau_s**3)
+        sup_dt = c.supervisor_period_ticks * TICK_S
+        self.k_rate = 0.0 if c.drift_tau_s == 0 else TICK_S / c.drift_tau_s
+        self.k_psi = 0.0 if c.drift_psi_tau_s == 0 else TICK_S / (c.deg2rad * c.drift_psi_tau_s**2)
+        self.k_ramp = 0.0 if c.drift_ramp_tau_s == 0 else TICK_S * TICK_S / (c.deg2rad * c.drift_ramp_tau_s**3)
         self.hold_max = 0 if c.drift_hold_rdot_rad_s == 0 else int(round(c.drift_hold_max_s * TICKS_PER_S))
         self.hold_run = 0
-        self.k_rate_lpf = 1.0 if c.drift_rate_filter_s == 0 else min(1.0, DT_S / c.drift_rate_filter_s)
+        self.k_rate_lpf = 1.0 if c.drift_rate_filter_s == 0 else min(1.0, TICK_S / c.drift_rate_filter_s)
         self.k_batt = min(1.0, sup_dt / c.battery_filter_tau_s)
         self.cutoff_runs = max(1, int(round(c.battery_cutoff_s / sup_dt)))
         self.fall_psi = c.fall_psi_deg * rad
@@ -222,7 +223,7 @@ class FloatFirmware:
         c = self.cfg
         core = self.core
         rate = gyro - self.offset
-        core.psi += DT_S * c.deg2rad * rate
+        core.psi += TICK_S * c.deg2rad * rate
         if abs(rate) <= c.standup_still_counts:
             self.still_run += 1
         else:

@@ -19,11 +19,10 @@ import can
 import serial
 
 import hil.fd_port  # noqa: F401 - registers the fd:// serial URL handler (slcan:fd://N)
-from hil.link import LinkError
+from hil.link import MAX_WAIT_S, LinkError
 
 SEND_TIMEOUT_S = 0.05
 SERIAL_FRAME_TIMEOUT_S = 0.05  # python-can serial interface: how long to wait for the rest of a frame once it began
-MAX_WAIT_S = 1.0  # the longest single wait on the bus, so that an infinite deadline works everywhere
 
 # SocketCAN error frame classes (linux/can/error.h) in the error frame's arbitration ID.
 _CAN_ERR_BUSOFF = 0x40

@@ -29,14 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_cpu_sleep_argument(parser)
 
 
-def open_link(args: argparse.Namespace) -> DeviceLink:
-    """The DeviceLink the options ask for (a TCP listener waits for the host's connection up to --handshake-timeout)."""
+def open_link(args: argparse.Namespace) -> tuple[DeviceLink, str]:
+    """The DeviceLink the options ask for (a TCP listener waits for the host's connection up to --handshake-timeout), and its name."""
     return transports.open_device(args, args.handshake_timeout)
-
-
-def _link_name(args: argparse.Namespace) -> str:
-    """The link as the command line named it, for the log."""
-    return next((f"{option} {getattr(args, option)}" for option in ("serial", "listen", "can") if getattr(args, option, None)), "")
 
 
 def format_result(r: DeviceResult) -> str:
@@ -55,9 +50,9 @@ def run(args: argparse.Namespace) -> int:
         set_realtime_priority(args.rt_priority)
     with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold:
         warn_if_not_held(hold, "nxtway device")
-        link = open_link(args)
+        link, link_name = open_link(args)
         try:
-            result = run_device(link, scenario, handshake_timeout_s=timeout, modes=modes, log_path=args.out, link_name=_link_name(args))
+            result = run_device(link, scenario, handshake_timeout_s=timeout, modes=modes, log_path=args.out, link_name=link_name)
         finally:
             link.close()
         result.stats["cpu_latency_held"] = int(hold.held)

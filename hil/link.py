@@ -35,6 +35,7 @@ LINK_LOST_S = 2.0  # host (default): end the run after this long with no valid s
 STOP_REPEATS = 3  # STOP has no answer: the host sends it this many times
 STOP_DRAIN_QUIET_S = 0.1  # after STOP, the host reads until the link was quiet this long (longer than a lockstep re-send)
 STOP_DRAIN_MAX_S = 0.5
+MAX_WAIT_S = 1.0  # the longest single wait on a port or bus, so that an infinite deadline works on every transport
 
 # Little-endian integer types a wire field may have, smallest first: (struct code, lo, hi).
 INT_CODES = (("B", 0, 2**8 - 1), ("b", -(2**7), 2**7 - 1), ("H", 0, 2**16 - 1), ("h", -(2**15), 2**15 - 1),

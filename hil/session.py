@@ -20,6 +20,7 @@ from typing import Any, Generic, TypeVar
 from firmware_py.records import ActuatorCommand, Fault, SensorSample
 from hil.link import (
     HANDSHAKE_RETRY_S,
+    MAX_WAIT_S,
     PROTOCOL_VERSION,
     SEQ_MODULO,
     STOP_DRAIN_MAX_S,
@@ -35,7 +36,6 @@ from hil.link import (
 
 SESSION_COUNTERS = ("frames_tx", "unexpected", "lost", "duplicate", "out_of_order", "late", "retransmits", "faults_dropped")
 MAX_PENDING_FAULTS = 64  # nobody polling: keep the newest this many, count the rest in faults_dropped
-MAX_WAIT_S = 1.0  # the longest single wait, so an infinite deadline works on every transport
 REFUSALS = (FaultCode.UNSUPPORTED_VERSION, FaultCode.UNSUPPORTED_MODE)
 
 Wire = TypeVar("Wire")  # a transport's encoded frame(s), kept to be sent again byte for byte

@@ -35,10 +35,10 @@ def _serial_host(port: str, baud: int | None) -> tuple[HostLink, str]:
     return open_host_link(port, baud), f"serial {port} @ {baud} baud"
 
 
-def _serial_device(port: str, baud: int | None, accept_timeout_s: float | None) -> DeviceLink:
+def _serial_device(port: str, baud: int | None, accept_timeout_s: float | None) -> tuple[DeviceLink, str]:
     from hil.serial_link import open_device_link
 
-    return open_device_link(port, baud, accept_timeout_s=accept_timeout_s)
+    return open_device_link(port, baud, accept_timeout_s=accept_timeout_s), f"serial {port} @ {baud} baud"
 
 
 def _can_host(spec: str, bitrate: int | None) -> tuple[HostLink, str]:
@@ -47,10 +47,10 @@ def _can_host(spec: str, bitrate: int | None) -> tuple[HostLink, str]:
     return open_host_link(spec, bitrate), f"can {spec}"
 
 
-def _can_device(spec: str, bitrate: int | None, accept_timeout_s: float | None) -> DeviceLink:
+def _can_device(spec: str, bitrate: int | None, accept_timeout_s: float | None) -> tuple[DeviceLink, str]:
     from hil.can_link import open_device_link
 
-    return open_device_link(spec, bitrate)
+    return open_device_link(spec, bitrate), f"can {spec}"
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ class Transport:
     device_help: str
     rate: Rate
     open_host: Callable[[str, int | None], tuple[HostLink, str]] | None
-    open_device: Callable[[str, int | None, float | None], DeviceLink]
+    open_device: Callable[[str, int | None, float | None], tuple[DeviceLink, str]]
     to_url: Callable[[str], str] = str
 
     @property
@@ -122,7 +122,7 @@ def open_host(args: argparse.Namespace) -> tuple[HostLink, str]:
     return t.open_host(where, rate)
 
 
-def open_device(args: argparse.Namespace, accept_timeout_s: float | None) -> DeviceLink:
-    """The DeviceLink the options of `nxtway device` ask for (a TCP listener waits up to accept_timeout_s)."""
+def open_device(args: argparse.Namespace, accept_timeout_s: float | None) -> tuple[DeviceLink, str]:
+    """The DeviceLink the options of `nxtway device` ask for (a TCP listener waits up to accept_timeout_s), and its name for the log."""
     t, where, rate = _chosen(args)
     return t.open_device(where, rate, accept_timeout_s)

@@ -17,12 +17,12 @@ from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, Tic
 from firmware_py.timebase import TICK_NS
 from logs.recorder import Recorder
 from nxtway.criteria import Observation, RunMetrics
-from nxtway.run import DEFAULT_FIRMWARE, ProgressObserver, RunSession, firmware_config_for, saturations_of, sim_time_s
+from nxtway.run import DEFAULT_FIRMWARE, ProgressObserver, RunSession, saturations_of, sim_time_s
 from nxtway.scenario import Scenario
 from nxtway.world import CommandSchedule, World
 from plant.truth import PlantTruth
 
-__all__ = ["RunResult", "SilHal", "firmware_config_for", "run_scenario"]
+__all__ = ["RunResult", "SilHal", "run_scenario"]
 
 
 class SilHal:
@@ -65,7 +65,11 @@ class SilHal:
 
 
 class _TruthObserver:
-    """SIL's own observer: logs the plant's truth and judges the run by it."""
+    """SIL's own observer: logs the plant's truth and feeds the metrics with it.
+
+    One call for both, not a MetricsObserver beside a truth logger: SIL's tick
+    is the one sweeps will multiply, and each Python call in it costs.
+    """
 
     def __init__(self, hal: SilHal, recorder: Recorder | None, metrics: RunMetrics):
         self._hal = hal

@@ -9,7 +9,8 @@ import math
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from nxtway.scenario import default_scenario, parse_scenario
-from nxtway.sil import SilHal, firmware_config_for, run_scenario
+from nxtway.run import firmware_config_for
+from nxtway.sil import SilHal, run_scenario
 from nxtway.world import CommandSchedule, World
 
 # Documented bounds (docs/firmware.md, "Drift compensation"): pitch estimate minus true pitch in the default scenario.
