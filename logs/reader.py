@@ -189,11 +189,19 @@ class LogReader:
         at the gap, as replay does, still learns why); the count when the scan ends.
         """
         bad: dict[str, list[int]] = {}
+        commands: dict[tuple, DriveCommand] = {}  # a run holds few distinct commands: build each once
+        timing, sensor, actuator, state = TaskTiming.from_dict, SensorSample.from_dict, ActuatorCommand.from_dict, ControllerState.from_dict
         for tick, time_ns, inp, out, events in self.tick_payloads():
             try:
-                rec = TickRecord(TaskTiming.from_dict(out["timing"]), SensorSample.from_dict(inp["sensor"]),
-                                 DriveCommand.from_dict(inp["command"]), ActuatorCommand.from_dict(out["actuator"]),
-                                 ControllerState.from_dict(out["state"]), tuple(ModeEvent.from_dict(e) for e in events))
+                c = inp["command"]
+                key = tuple(c.items())
+                command = commands.get(key)
+                if command is None:
+                    if len(commands) >= 4096:
+                        commands.clear()
+                    command = commands[key] = DriveCommand.from_dict(c)
+                rec = TickRecord(timing(out["timing"]), sensor(inp["sensor"]), command, actuator(out["actuator"]), state(out["state"]),
+                                 tuple(ModeEvent.from_dict(e) for e in events) if events else ())
             except (KeyError, TypeError, AttributeError) as exc:
                 why = str(exc).strip("'\"")
                 if why not in bad:
