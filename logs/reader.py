@@ -20,7 +20,7 @@ from typing import Any, Iterable, Iterator, NamedTuple
 import orjson
 import zstandard
 
-from firmware_py.errors import NxtwayError
+from firmware_py.errors import NxtwayError, require_regular_file
 from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, ModeEvent, SensorSample, TaskTiming, TickRecord
 from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 
@@ -77,6 +77,7 @@ class LogReader:
         self._last_tick: int | None = None
         self._pending_gaps: list[str] = []
         self._json_errors: dict[str, int] = {}
+        require_regular_file(self.path, "a log")
         try:
             self.size = self.path.stat().st_size
             self._file = open(self.path, "rb")  # noqa: SIM115 - closed by close()/__exit__

@@ -15,7 +15,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
 
-from firmware_py.errors import ConfigError
+from firmware_py.errors import ConfigError, require_regular_file
 from firmware_py.timebase import TICK_S
 from plant.params import RobotParams
 
@@ -321,6 +321,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file."""
     p = Path(path)
+    require_regular_file(p, "a scenario")
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from firmware_py.errors import ConfigError
+from firmware_py.errors import ConfigError, require_regular_file
 
 # name -> (lower bound, bound is inclusive, meaning with unit)
 _BASE: dict[str, tuple[float, bool, str]] = {
@@ -145,6 +145,7 @@ def config_from_mapping(cls: type, table: Mapping[str, Any], source: str, limits
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Parse a TOML file; a missing file or bad syntax is a ConfigError naming the file."""
     path = Path(path)
+    require_regular_file(path, "a TOML file")
     try:
         with path.open("rb") as fh:
             return tomllib.load(fh)
