@@ -119,18 +119,21 @@ def run_bridge(
     """
     if on_link_loss not in ON_LINK_LOSS:
         raise ValueError(f"on_link_loss must be one of {ON_LINK_LOSS}")
-    info = link.handshake(mode, handshake_timeout_s)
     params = scenario.robot_params()
     hal = LinkHal(link, mode, CommandSchedule(scenario), link_lost_s, lockstep_stale_s, stop_on_restore=on_link_loss == "stop")
     metrics = RunMetrics(params.R)
     total = scenario.ticks
     hil = {"link": link_name, "timing_mode": mode.name.lower(), "on_link_loss": on_link_loss, "link_lost_s": link_lost_s,
-           "lockstep_stale_s": hal.lockstep_stale_s, "device": _device_dict(info), "cpu_latency_held": cpu_latency_held}
+           "lockstep_stale_s": hal.lockstep_stale_s, "cpu_latency_held": cpu_latency_held}
     ended = "completed"
     chunk = REALTIME_LOG_CHUNK_BYTES if mode == TimingMode.REALTIME else None
-    t0 = time.perf_counter()
+    # the log is open before the handshake: a bad path fails before the device's one session is used up
     with RunSession.for_scenario("hil", scenario, log_path, params.to_dict(), implementation, {"nxtway.hil": hil}, chunk_size=chunk) as run:
         recorder = run.recorder
+        info = link.handshake(mode, handshake_timeout_s)
+        hil["device"] = _device_dict(info)
+        recorder.add_metadata("nxtway.hil", hil)  # a later record of the same name wins: the link with the device it found
+        t0 = time.perf_counter()
         run.observe(MetricsObserver(metrics, lambda rec: observation_from_firmware(rec, params)))
         run.observe(_LinkObserver(link, hal, recorder))
         if progress is not None:

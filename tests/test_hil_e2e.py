@@ -127,6 +127,22 @@ def test_no_device_gives_a_one_line_error(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0 and "no answer from a device within 0.3 s" in proc.stderr
     assert "Traceback" not in proc.stderr
+    with LogReader(tmp_path / "x.mcap") as reader:  # the log was open before the handshake: finished, and saying why it ends there
+        assert reader.finished and reader.problems == []
+        assert "no answer from a device within 0.3 s" in reader.metadata()["nxtway.aborted"]["reason"]
+
+
+def test_a_bad_out_path_is_refused_before_the_handshake_so_the_device_keeps_its_session(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    device = start_device()
+    rc, _result, err = bridge_result(start_bridge(device.port, "--out", str(blocker / "x.mcap"), "--duration", "1"))
+    assert rc == 2 and f"cannot write log {blocker / 'x.mcap'}" in err and "Traceback" not in err
+    out = tmp_path / "ok.mcap"
+    rc, result, err = bridge_result(start_bridge(device.port, "--out", str(out), "--duration", "1", "--stale-timeout", "1"))
+    assert rc in (0, 1) and result["ended"] == "completed", err  # 1: the default scenario's criteria need more than 1 s
+    drc, dres = device.result()
+    assert drc == 0 and dres["ended"] == "stopped: the host sent STOP" and dres["ticks"] == 250
 
 
 def test_bad_port_and_bad_options_give_one_line_errors(tmp_path):
