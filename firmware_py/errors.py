@@ -29,3 +29,14 @@ def require_regular_file(path: str | os.PathLike, what: str) -> None:
     if not stat.S_ISREG(mode):
         kind = next((name for test, name in _KINDS if test(mode)), "not a regular file")
         raise NxtwayError(f"{os.fspath(path)}: {what} must be a regular file, this is {kind}")
+
+
+def refuse_output_over_input(output: str | os.PathLike, inputs: dict[str | os.PathLike, str], option: str) -> None:
+    """NxtwayError if `output` is one of `inputs` ({path: what it is}) by identity: same device and inode (a hard link, a symlink, another spelling)."""
+    for path, what in inputs.items():
+        try:
+            same = os.path.samefile(output, path)
+        except OSError:
+            continue  # the output does not exist yet (or the input does not): nothing to destroy
+        if same:
+            raise NxtwayError(f"{option} {os.fspath(output)}: that is {what} ({os.fspath(path)}, the same file); choose another file")

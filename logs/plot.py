@@ -18,7 +18,7 @@ from typing import Any, Iterator
 
 import orjson
 
-from firmware_py.errors import NxtwayError
+from firmware_py.errors import NxtwayError, refuse_output_over_input
 from firmware_py.records import Mode, StatusFlag
 from logs.reader import LogReader
 from logs.schemas import DEVICE_SENSOR_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC
@@ -171,6 +171,7 @@ def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None, trut
 
     path = Path(path)
     out = Path(out) if out is not None else path.with_suffix(".png")
+    refuse_output_over_input(out, {path: "the log being plotted", **({truth: "the device log"} if truth is not None else {})}, "-o")
     with LogReader(path) as reader:
         reader.require_readable()
         meta = reader.metadata()

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
-from firmware_py.errors import NxtwayError
+from firmware_py.errors import NxtwayError, refuse_output_over_input
 from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TickRecord
 from logs.reader import LogReader
 from logs.recorder import LOG_FORMAT_VERSION
@@ -148,8 +148,8 @@ def replay_log(path: str | os.PathLike, out: str | os.PathLike | None = None, ov
         config = config_from_log(metadata, log)
         if overrides:
             config = config.with_overrides(overrides)
-        if out is not None and Path(out).resolve() == Path(log).resolve():
-            raise NxtwayError(f"--out {out}: that is the log being replayed; choose another file")
+        if out is not None:
+            refuse_output_over_input(out, {log: "the log being replayed"}, "--out")
         out_metadata = _out_metadata(metadata, config, log, overrides, implementation)
         with RunSession("replay", config, None if out is None else Path(out), out_metadata, implementation) as run:
             hal = ReplayHal()

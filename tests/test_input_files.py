@@ -37,3 +37,34 @@ def test_a_non_regular_input_is_refused_at_once(inputs, kind, command, what):
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert f"{path}: {what} must be a regular file, this is {kind}" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def sil_log(tmp_path_factory):
+    from nxtway.scenario import default_scenario
+    from nxtway.sil import run_scenario
+
+    path = tmp_path_factory.mktemp("sil") / "run.mcap"
+    run_scenario(default_scenario().with_run_overrides(duration_s=2.0), path)
+    return path
+
+
+@pytest.mark.parametrize("alias", ["hard link", "symlink", "same path"])
+@pytest.mark.parametrize("command, option, what", [
+    (["replay", "{log}", "--out", "{out}"], "--out", "the log being replayed"),
+    (["plot", "{log}", "-o", "{out}"], "-o", "the log being plotted"),
+])
+def test_an_output_that_is_the_input_by_identity_is_refused_and_the_input_survives(sil_log, tmp_path, alias, command, option, what):
+    """`--out other.mcap` where other.mcap is a hard link to the input: refused before anything is written (the check was by name)."""
+    before = sil_log.read_bytes()
+    out = tmp_path / "other.mcap"
+    if alias == "hard link":
+        os.link(sil_log, out)
+    elif alias == "symlink":
+        out.symlink_to(sil_log)
+    else:
+        out = sil_log
+    argv = [a.format(log=sil_log, out=out) for a in command]
+    res = subprocess.run([*NXTWAY, *argv], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and f"{option} {out}: that is {what}" in res.stderr and "Traceback" not in res.stderr
+    assert sil_log.read_bytes() == before
