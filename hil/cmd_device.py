@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from firmware_py.errors import ConfigError
+from firmware_py.errors import ConfigError, refuse_output_over_input
 from hil import transports
 from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_held
 from hil.device import DeviceResult, run_device
@@ -42,6 +42,8 @@ def format_result(r: DeviceResult) -> str:
 def run(args: argparse.Namespace) -> int:
     """Serve one session; exit 0 when the host sent STOP, 1 when the host fell silent or vanished, 130 interrupted."""
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    if args.out and args.scenario:
+        refuse_output_over_input(args.out, {args.scenario: "the scenario file"}, "--out")
     modes = (TimingMode.LOCKSTEP, TimingMode.REALTIME) if args.mode == "any" else (TimingMode[args.mode.upper()],)
     timeout = float("inf") if args.handshake_timeout is None else args.handshake_timeout
     if not timeout > 0:

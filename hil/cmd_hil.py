@@ -8,7 +8,7 @@ import re
 import sys
 from pathlib import Path
 
-from firmware_py.errors import ConfigError
+from firmware_py.errors import ConfigError, refuse_output_over_input
 from hil import transports
 from hil.bridge import ON_LINK_LOSS, BridgeResult, run_bridge
 from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_held
@@ -81,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--{name.replace('_', '-')} must be a positive number of seconds")
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", scenario.name) or "run"
     out = Path(args.out) if args.out else Path("runs") / f"hil-{safe}.mcap"
+    if args.scenario:
+        refuse_output_over_input(out, {args.scenario: "the scenario file"}, "--out")
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
     with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold:

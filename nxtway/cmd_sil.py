@@ -8,6 +8,7 @@ import re
 import sys
 from pathlib import Path
 
+from firmware_py.errors import refuse_output_over_input
 from nxtway.junit import write_junit
 from nxtway.progress import Progress
 from nxtway.run import add_firmware_argument
@@ -74,7 +75,10 @@ def run(args: argparse.Namespace) -> int:
     scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else [default_scenario()]
     scenarios = [s.with_run_overrides(args.duration, args.seed) for s in scenarios]
     results: list[RunResult] = []
-    for scenario, path in zip(scenarios, _log_paths(args.out, scenarios)):
+    paths = _log_paths(args.out, scenarios)
+    for path in paths:
+        refuse_output_over_input(path, {p: "a scenario file" for p in args.scenarios}, "--out")
+    for scenario, path in zip(scenarios, paths):
         with Progress(scenario.name, scenario.ticks) as progress:
             result = run_scenario(scenario, path, progress=progress.update, implementation=args.firmware)
         results.append(result)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -68,3 +69,20 @@ def test_an_output_that_is_the_input_by_identity_is_refused_and_the_input_surviv
     res = subprocess.run([*NXTWAY, *argv], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and f"{option} {out}: that is {what}" in res.stderr and "Traceback" not in res.stderr
     assert sil_log.read_bytes() == before
+
+
+@pytest.mark.parametrize("command", [
+    ["sil", "{scenario}", "--out", "{out}"],
+    ["hil", "--serial", "loop://", "--scenario", "{scenario}", "--out", "{out}"],
+    ["device", "--serial", "loop://", "--scenario", "{scenario}", "--out", "{out}"],
+])
+def test_a_log_path_that_is_the_scenario_file_is_refused(tmp_path, command):
+    scenario = tmp_path / "slope.toml"
+    scenario.write_text((Path(__file__).parent.parent / "scenarios" / "slope.toml").read_text())
+    before = scenario.read_bytes()
+    out = tmp_path / "slope.mcap"
+    os.link(scenario, out)
+    argv = [a.format(scenario=scenario, out=out) for a in command]
+    res = subprocess.run([*NXTWAY, *argv], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and f"--out {out}: that is" in res.stderr and "scenario file" in res.stderr
+    assert scenario.read_bytes() == before
