@@ -79,7 +79,8 @@ def run_virtual(tmp_path, scenario, to_host=None, to_device=None, sniffer: list 
 
 def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(tmp_path, sil_outputs):
     sniffer: list = []
-    result, device = run_virtual(tmp_path, default_scenario(), sniffer=sniffer)
+    # stale_s 1: only a machine stall of 100 ms could otherwise make a tick stale, and this test is not about that
+    result, device = run_virtual(tmp_path, default_scenario(), sniffer=sniffer, stale_s=1.0)
     assert result.passed and result.ended == "completed", result.criteria
     assert device.ended == "stopped: the host sent STOP"
     s = result.stats
