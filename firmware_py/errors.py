@@ -13,7 +13,9 @@ _KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISDIR, "a directory"), (stat.S_ISCH
 
 
 class NxtwayError(Exception):
-    """A problem with what the user gave us, stated so that they can fix it."""
+    """A problem with what the user gave us, stated so that they can fix it; the command exits with `exit_code`."""
+
+    exit_code = 2
 
 
 class ConfigError(NxtwayError, ValueError):

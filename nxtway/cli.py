@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except NxtwayError as exc:
         print(f"nxtway {name}: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_code
     except KeyboardInterrupt:
         print(f"nxtway {name}: interrupted", file=sys.stderr)
         return 130
