@@ -63,7 +63,14 @@ def design_servo_gains(params: RobotParams | None = None) -> GainDesign:
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ConfigError(f"robot parameters: no stabilizing LQR design exists for this model ({exc})") from None
     K = np.linalg.solve(R, B_bar.T @ P)
+    if not np.all(np.isfinite(K)):
+        raise ConfigError("robot parameters: the LQR design gave non-finite gains (the model is numerically ill-conditioned)")
     poles_closed = np.linalg.eigvals(A_bar - B_bar @ K)
+    unstable = [z for z in _sorted(poles_closed) if not z.real < 0.0]
+    if unstable:
+        listed = ", ".join(f"{z.real:.6g}" if z.imag == 0 else f"{z.real:.6g}{z.imag:+.6g}j" for z in unstable)
+        raise ConfigError(f"robot parameters: the LQR design is not stable: closed-loop pole(s) {listed} not in the left half-plane "
+                          "(the model is numerically ill-conditioned for these parameters)")
     A1 = A_bar[:4, :4]
     return GainDesign(
         k_f=tuple(float(k) for k in K[0, :4]),

@@ -15,30 +15,36 @@ from typing import Any, Mapping
 
 from firmware_py.errors import ConfigError, require_regular_file
 
-# name -> (lower bound, bound is inclusive, meaning with unit)
-_BASE: dict[str, tuple[float, bool, str]] = {
-    "g": (0.0, False, "gravity acceleration [m/s^2]"),
-    "m": (0.0, False, "wheel mass [kg]"),
-    "R": (0.0, False, "wheel radius [m]"),
-    "M": (0.0, False, "body mass [kg]"),
-    "W": (0.0, False, "body width [m]"),
-    "D": (0.0, False, "body depth [m]"),
-    "H": (0.0, False, "body height [m]"),
-    "Jm": (0.0, True, "DC motor inertia [kg m^2]"),
-    "Rm": (0.0, False, "DC motor resistance [ohm]"),
-    "Kb": (0.0, True, "DC motor back-EMF constant [V s/rad]"),
-    "Kt": (0.0, True, "DC motor torque constant [N m/A]"),
-    "n": (0.0, False, "gear ratio"),
-    "fm": (0.0, True, "friction coefficient between body and DC motor [N m s/rad]"),
-    "fw": (0.0, True, "friction coefficient between wheel and floor [N m s/rad]"),
+# name -> (lowest, highest, unit, meaning): inclusive ranges wide enough for any small two-wheeled robot
+_BASE: dict[str, tuple[float, float, str, str]] = {
+    "g": (0.1, 100.0, "m/s^2", "gravity acceleration"),
+    "m": (1e-3, 100.0, "kg", "wheel mass"),
+    "R": (1e-3, 10.0, "m", "wheel radius"),
+    "M": (1e-3, 100.0, "kg", "body mass"),
+    "W": (1e-3, 10.0, "m", "body width"),
+    "D": (1e-3, 10.0, "m", "body depth"),
+    "H": (1e-3, 10.0, "m", "body height"),
+    "Jm": (0.0, 1.0, "kg m^2", "DC motor inertia"),
+    "Rm": (0.01, 1000.0, "ohm", "DC motor resistance"),
+    "Kb": (1e-3, 10.0, "V s/rad", "DC motor back-EMF constant"),
+    "Kt": (1e-3, 10.0, "N m/A", "DC motor torque constant"),
+    "n": (0.01, 1000.0, "1", "gear ratio"),
+    "fm": (0.0, 1.0, "N m s/rad", "friction coefficient between body and DC motor"),
+    "fw": (0.0, 1.0, "N m s/rad", "friction coefficient between wheel and floor"),
 }
-_DERIVED: dict[str, tuple[float, bool, str]] = {
-    "Jw": (0.0, False, "wheel inertia [kg m^2] (default m R^2 / 2)"),
-    "L": (0.0, False, "distance of the body's centre of mass from the axle [m] (default H / 2)"),
-    "Jpsi": (0.0, False, "body pitch inertia [kg m^2] (default M L^2 / 3)"),
-    "Jphi": (0.0, False, "body yaw inertia [kg m^2] (default M (W^2 + D^2) / 12)"),
+# the derived ranges hold every default computed from base values in range (tests/test_plant_params.py checks it)
+_DERIVED: dict[str, tuple[float, float, str, str]] = {
+    "Jw": (1e-10, 1e4, "kg m^2", "wheel inertia (default m R^2 / 2)"),
+    "L": (1e-4, 10.0, "m", "distance of the body's centre of mass from the axle (default H / 2)"),
+    "Jpsi": (1e-11, 1e4, "kg m^2", "body pitch inertia (default M L^2 / 3)"),
+    "Jphi": (1e-11, 1e4, "kg m^2", "body yaw inertia (default M (W^2 + D^2) / 12)"),
 }
 _LIMITS = {**_BASE, **_DERIVED}
+
+
+def parameter_ranges() -> dict[str, tuple[float, float, str, str]]:
+    """Every robot parameter's (lowest, highest, unit, meaning), base then derived: the table of docs/robot-parameters.md."""
+    return dict(_LIMITS)
 
 
 @dataclass(frozen=True)
@@ -109,16 +115,30 @@ class RobotParams:
             if key not in _LIMITS:
                 known = ", ".join(_LIMITS)
                 raise ConfigError(f"{source}: unknown robot parameter {key!r} (known: {known})")
-            lo, inclusive, meaning = _LIMITS[key]
-            values[key] = number_in_range(value, f"{source}: {key}", meaning, lo, inclusive)
-        return cls(**values)
+            values[key] = _parameter(value, f"{source}: {key}", *_LIMITS[key])
+        params = cls(**values)
+        for key in _DERIVED:
+            if key not in values:
+                _parameter(getattr(params, key), f"{source}: {key} (derived)", *_LIMITS[key])
+        return params
+
+
+def _parameter(value: Any, where: str, lo: float, hi: float, unit: str, meaning: str) -> float:
+    """A robot parameter from a TOML value, in lo..hi; anything else is a ConfigError naming `where`, the value and the range."""
+    number = number_in_range(value, where, f"{meaning}, {unit}", -math.inf, True)
+    if not lo <= number <= hi:
+        raise ConfigError(f"{where}: expected a value in {lo:g}..{hi:g} {unit} ({meaning}), got {value!r}")
+    return number
 
 
 def number_in_range(value: Any, where: str, meaning: str, lo: float, inclusive: bool) -> float:
     """A finite float >= (or >) lo from a TOML value; anything else is a ConfigError naming `where`."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{where}: expected a number ({meaning}), got {value!r}")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:
+        raise ConfigError(f"{where}: expected a finite number ({meaning}), got an integer of {len(str(abs(value)))} digits") from None
     if not math.isfinite(number):
         raise ConfigError(f"{where}: expected a finite number ({meaning}), got {value!r}")
     if number < lo or (number == lo and not inclusive):
@@ -155,6 +175,8 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a TOML file: byte {exc.start} is not UTF-8 text") from None
 
 
 def load_params_toml(path: str | Path) -> RobotParams:

@@ -10,6 +10,7 @@ them in order. Faults and disturbances go through its named set_* methods.
 
 from __future__ import annotations
 
+from firmware_py.errors import NxtwayError
 from firmware_py.records import SensorSample
 from firmware_py.timebase import TICK_US
 from plant.battery import Battery, BatteryConfig
@@ -19,7 +20,16 @@ from plant.params import RobotParams
 from plant.sensors import GyroConfig, NxtSensors
 from plant.truth import PlantTruth
 
-__all__ = ["BatteryConfig", "GyroConfig", "Plant"]
+__all__ = ["BatteryConfig", "GyroConfig", "Plant", "PlantDiverged"]
+
+MAX_RATE_RAD_S = 1e5  # a pitch, wheel or yaw rate beyond this (16,000 rev/s) is numerical blow-up, not motion
+_MAX_SQUARES = MAX_RATE_RAD_S**2
+
+
+class PlantDiverged(NxtwayError):
+    """The plant's state became non-finite or absurd: the model cannot be integrated with these parameters."""
+
+    exit_code = 3
 
 
 class Plant:
@@ -143,6 +153,24 @@ class Plant:
         operator = self.operator
         if operator.standing_up:
             self._stand_tick()
-        power_w = self._body_step(pwm_l, pwm_r, battery_v, operator.held or operator.standing_up)
+        try:
+            power_w = self._body_step(pwm_l, pwm_r, battery_v, operator.held or operator.standing_up)
+        except (ValueError, OverflowError, ZeroDivisionError) as exc:  # math.sin(inf), a float overflow inside a sub-step
+            self.time_us += TICK_US
+            raise self._diverged(f"{type(exc).__name__} ({exc}) inside the step") from None
         self.time_us += TICK_US
+        b = self.body
+        psi_dot, theta_dot, phi_dot = b.psi_dot_rad_s, b.theta_dot_rad_s, b.phi_dot_rad_s
+        # one comparison a tick; NaN fails it too, and a product that overflows is inf (x**2 would raise)
+        if not (psi_dot * psi_dot + theta_dot * theta_dot + phi_dot * phi_dot + power_w * power_w < _MAX_SQUARES):
+            rates = {"psi_dot_rad_s": psi_dot, "theta_dot_rad_s": theta_dot, "phi_dot_rad_s": phi_dot, "motor_power_w": power_w}
+            bad = ", ".join(f"{k} = {v:.3g}" for k, v in rates.items() if not abs(v) < MAX_RATE_RAD_S)
+            raise self._diverged(f"{bad} (limit {MAX_RATE_RAD_S:g})")
         self._battery_draw(power_w, battery_v)
+
+    def _diverged(self, what: str) -> PlantDiverged:
+        """The error saying what blew up, when, and the likely cause."""
+        return PlantDiverged(
+            f"the plant diverged at t = {self.time_us / 1e6:.3f} s: {what}; "
+            "the robot parameters make the model too stiff or unstable to integrate at 4 ms (see docs/robot-parameters.md)"
+        )

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from firmware_py.errors import ConfigError
 from nxtway.cli import main
 from plant.gains import Q_DIAG, R_WEIGHT, augmented, design_servo_gains
 from plant.linear import state_space
@@ -108,4 +109,13 @@ def test_gains_bad_params_file_is_one_line_error(tmp_path):
     assert done.stdout == ""
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1
-    assert "bad.toml [robot]: M: expected a value > 0" in lines[0]
+    assert "bad.toml [robot]: M: expected a value in 0.001..100 kg" in lines[0]
+
+
+def test_an_unstable_design_is_an_error_naming_the_poles():
+    # Kt = 1e9 (outside the parameter ranges, so only reachable by building RobotParams directly) once printed poles +2.11, +8.83 and exit 0
+    with pytest.raises(ConfigError) as info:
+        design_servo_gains(RobotParams(Kt=1e9))
+    text = str(info.value)
+    assert "not stable" in text and "2.11271" in text and "8.83204" in text
+    assert "\n" not in text
