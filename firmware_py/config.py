@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 from firmware_py.errors import ConfigError
 
-FIRMWARE_VERSION = "1.2.0"  # 1.2.0: the stop request is a HAL input (DriveCommand.stop)
+FIRMWARE_VERSION = "1.3.0"  # 1.3.0: the firmware acts on the device status bits (GYRO_FAULT, ENCODER_FAULT, BATTERY_LOW, MOTORS_DISABLED)
 
 # name -> (lower bound, upper bound, meaning with unit); None = unbounded.
 _LIMITS: dict[str, tuple[float | None, float | None, str]] = {

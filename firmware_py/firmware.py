@@ -16,6 +16,19 @@ from firmware_py.battery import BatteryFilter
 from firmware_py.calibration import GyroCalibration
 from firmware_py.config import FirmwareConfig
 from firmware_py.core import BalanceCore
+from firmware_py.device_status import (
+    BATTERY_LOW,
+    BATTERY_LOW_CLEAR_TICKS,
+    BATTERY_LOW_STANDSTILL_TICKS,
+    BATTERY_LOW_STOP_TICKS,
+    ENCODER_FAULT as _ENCODER_FAULT,
+    GYRO_FAULT as _GYRO_FAULT,
+    MOTORS_DISABLED,
+    SENSOR_FAULT_MAX_TICKS,
+    SENSOR_FAULT_SETTLE_TICKS,
+    TICK_FAULTS as _TICK_FAULTS,
+    fault_name,
+)
 from firmware_py.drift import DriftTracker
 from firmware_py.encoders import Encoders
 from firmware_py.gains import FixedGains
@@ -76,6 +89,14 @@ class Firmware:
         self._stale_run = 0
         self._stale_ticks = 0
         self._stale_episodes = 0
+        self._gyro_fault_run = 0  # consecutive fresh ticks with GYRO_FAULT
+        self._encoder_fault_run = 0  # ... with ENCODER_FAULT
+        self._motors_off_run = 0  # ... with MOTORS_DISABLED
+        self._status_active = False  # one of those runs is on, or the battery standstill: the balance task's rare path
+        self._watch_hold_ticks = 0  # FALLEN after a sensor fault: ticks until the stand-up watch starts (again)
+        self._standstill = False  # BATTERY_LOW lasted BATTERY_LOW_STANDSTILL_TICKS: the drive command is ignored from then on
+        self._low_since = -1  # tick of the supervisor run that started the BATTERY_LOW episode, -1: none
+        self._low_last = -1  # tick of the last supervisor run that saw BATTERY_LOW
 
     # ------------------------------------------------------------------ public
 
@@ -129,36 +150,58 @@ class Firmware:
         pwm_l = pwm_r = 0
 
         # ---- balance task
-        if s.status & _STALE:
+        status = s.status
+        if status & _STALE:
             self._on_stale(tick)
         else:
             if self._stale_run:
                 self._on_fresh(tick)
+            gyro = s.gyro_adc
+            enc_l = s.enc_l_deg
+            enc_r = s.enc_r_deg
+            fwd = c.forward
+            turn = c.turn
+            bits = 0
+            if status & _TICK_FAULTS or self._status_active:  # rare: a device fault, or the end of one, or a battery standstill
+                bits = self._device_faults(tick, status)
+                if bits & _GYRO_FAULT:
+                    gyro = (self.drift.offset_q20 + (1 << 19)) >> 20
+                if bits & _ENCODER_FAULT:
+                    enc_l = self.encoders.enc_l
+                    enc_r = self.encoders.enc_r
+                if self._standstill:
+                    fwd = turn = 0
             mode = self._mode
             if mode == _BAL:
-                ml, mr = self.encoders.unwrap(s.enc_l_deg, s.enc_r_deg)
-                core = self.core
-                drift = self.drift
-                gyro = s.gyro_adc
-                pwm_l, pwm_r = core.step(c.forward, c.turn, gyro, drift.offset_q20, ml, mr, self.battery.vmax_q16)
-                psi = core.psi_q24
-                drift.update(gyro, c.forward, core.r_dot_q28, psi)
-                if psi > g.fall_psi_q24 or psi < -g.fall_psi_q24:
-                    self._fall("pitch estimate beyond fall_psi_deg")
-                    pwm_l = pwm_r = 0
-                elif core.u_q16 >= _PWM_FULL_Q16 or core.u_q16 <= -_PWM_FULL_Q16:
-                    self._sat_run += 1
-                    if self._sat_run >= g.fall_saturation_ticks:
-                        self._fall("balancing PWM demand saturated for fall_saturation_s")
-                        pwm_l = pwm_r = 0
+                ml, mr = self.encoders.unwrap(enc_l, enc_r)
+                if bits:
+                    pwm_l, pwm_r = self._balance_degraded(bits, fwd, turn, gyro, ml, mr)
                 else:
-                    self._sat_run = 0
+                    core = self.core
+                    drift = self.drift
+                    pwm_l, pwm_r = core.step(fwd, turn, gyro, drift.offset_q20, ml, mr, self.battery.vmax_q16)
+                    psi = core.psi_q24
+                    drift.update(gyro, fwd, core.r_dot_q28, psi)
+                    if psi > g.fall_psi_q24 or psi < -g.fall_psi_q24:
+                        self._fall("pitch estimate beyond fall_psi_deg")
+                        pwm_l = pwm_r = 0
+                    elif core.u_q16 >= _PWM_FULL_Q16 or core.u_q16 <= -_PWM_FULL_Q16:
+                        self._sat_run += 1
+                        if self._sat_run >= g.fall_saturation_ticks:
+                            self._fall("balancing PWM demand saturated for fall_saturation_s")
+                            pwm_l = pwm_r = 0
+                    else:
+                        self._sat_run = 0
             else:
-                self.encoders.latch(s.enc_l_deg, s.enc_r_deg)
+                self.encoders.latch(enc_l, enc_r)
                 if mode == _CAL:
-                    self._calibrate(s.gyro_adc)
+                    if not bits:
+                        self._calibrate(gyro)
                 elif mode == _FALLEN:
-                    self._fallen(s.gyro_adc)
+                    if self._watch_hold_ticks:
+                        self._hold_stand_up_watch(tick)
+                    else:
+                        self._fallen(gyro)
         tb1 = hal.now_us()
         balance_us = tb1 - tb0
         if balance_us > g.balance_deadline_us:
@@ -167,8 +210,8 @@ class Firmware:
         # ---- supervisor task
         supervisor_us = 0
         if tick % g.supervisor_period_ticks == 0:
-            if not s.status & _STALE:
-                self._supervise(s.battery_mv)
+            if not status & _STALE:
+                self._supervise(tick, s.battery_mv, status)
             supervisor_us = hal.now_us() - tb1
             if supervisor_us > g.supervisor_deadline_us:
                 self._overruns += 1
@@ -287,8 +330,95 @@ class Firmware:
         else:
             self._pending.append(ModeEvent(tick, _BAL, _BAL, f"link fresh again after {run} stale ticks: balancing resumed"))
 
-    def _supervise(self, battery_mv: int) -> None:
-        """Supervisor task: the battery filter (Vmax for the PWM compensation), then the low-battery stop."""
+    def _episode(self, tick: int, on: int, bit: int, run: int, onset_text: str) -> int:
+        """One tick of a device fault episode: an event when it starts and when it ends; returns the new run length."""
+        mode = self._mode
+        if on:
+            if run == 0:
+                self._pending.append(ModeEvent(tick, mode, mode, f"{fault_name(bit)} reported by the device: {onset_text}"))
+            return run + 1
+        if run:
+            self._pending.append(ModeEvent(tick, mode, mode, f"{fault_name(bit)} clear again after {run} ticks"))
+        return 0
+
+    def _device_faults(self, tick: int, status: int) -> int:
+        """GYRO_FAULT, ENCODER_FAULT, MOTORS_DISABLED on a fresh tick: episode events and the mode's reaction; the bits to honour."""
+        episode = self._episode
+        self._gyro_fault_run = gyro_run = episode(tick, status & _GYRO_FAULT, _GYRO_FAULT, self._gyro_fault_run, "gyro reading not used")
+        self._encoder_fault_run = enc_run = episode(tick, status & _ENCODER_FAULT, _ENCODER_FAULT, self._encoder_fault_run, "encoder counts not used")
+        was_off = self._motors_off_run
+        self._motors_off_run = off_run = episode(
+            tick, status & MOTORS_DISABLED, MOTORS_DISABLED, was_off, "PWM 0, integrator and drive reference frozen"
+        )
+        bits = status & _TICK_FAULTS
+        mode = self._mode
+        if mode == _BAL:
+            if was_off and not off_run:
+                core = self.core  # the robot may have rolled while its motors were off: hold it where it is now
+                core.theta_ref_q32 = core.theta_q16 << 16
+            if gyro_run > SENSOR_FAULT_MAX_TICKS:
+                self._sensor_fault_stop(_GYRO_FAULT, gyro_run)
+            elif enc_run > SENSOR_FAULT_MAX_TICKS:
+                self._sensor_fault_stop(_ENCODER_FAULT, enc_run)
+        elif mode == _CAL:
+            if bits:
+                self.calibration.restart()
+        elif mode == _FALLEN and bits & _GYRO_FAULT:
+            self._watch_hold_ticks = SENSOR_FAULT_SETTLE_TICKS
+        self._status_active = bool(gyro_run or enc_run or off_run or self._standstill)
+        return bits
+
+    def _sensor_fault_stop(self, bit: int, run: int) -> None:
+        """A gyro or encoder fault lasting past SENSOR_FAULT_MAX_TICKS while balancing: motors off (FALLEN) until stood up again.
+
+        The robot is still up when its motors go off: the stand-up watch waits SENSOR_FAULT_SETTLE_TICKS for it to fall and lie
+        still, or the fall itself (still, rotated, still) would look like a stand-up.
+        """
+        self._watch_hold_ticks = SENSOR_FAULT_SETTLE_TICKS
+        self._transition(
+            _FALLEN, f"{fault_name(bit)} reported for {run} ticks (> SENSOR_FAULT_MAX_TICKS = {SENSOR_FAULT_MAX_TICKS}): motors off until stood up again"
+        )
+
+    def _hold_stand_up_watch(self, tick: int) -> None:
+        """FALLEN after a sensor fault: no stand-up watch yet (and no rest pitch) until the robot had time to fall and lie still."""
+        self._still_run = 0
+        self._at_rest = False
+        self._rotated = False
+        self._watch_hold_ticks -= 1
+        if not self._watch_hold_ticks:
+            self._pending.append(ModeEvent(tick, _FALLEN, _FALLEN, f"stand-up watch on: {SENSOR_FAULT_SETTLE_TICKS} ticks to lie still since the fault stop or the last GYRO_FAULT"))
+
+    def _balance_degraded(self, bits: int, fwd: int, turn: int, gyro: int, ml: int, mr: int) -> tuple[int, int]:
+        """A balancing tick with a tolerated sensor fault (its reading replaced) or the device's motors disabled (PWM 0, e, theta_ref, r_dot frozen)."""
+        g = self.gains
+        core = self.core
+        off = bits & MOTORS_DISABLED
+        e, tref, r = core.e_q32, core.theta_ref_q32, core.r_dot_q28
+        pwm_l, pwm_r = core.step(fwd, turn, gyro, self.drift.offset_q20, ml, mr, self.battery.vmax_q16)
+        psi = core.psi_q24
+        if off:
+            core.e_q32 = e
+            core.theta_ref_q32 = tref
+            core.r_dot_q28 = r
+            pwm_l = pwm_r = 0
+        elif not bits & _GYRO_FAULT:
+            self.drift.update(gyro, fwd, core.r_dot_q28, psi)
+        if psi > g.fall_psi_q24 or psi < -g.fall_psi_q24:
+            self._fall("pitch estimate beyond fall_psi_deg")
+            return 0, 0
+        if off:
+            self._sat_run = 0
+        elif core.u_q16 >= _PWM_FULL_Q16 or core.u_q16 <= -_PWM_FULL_Q16:
+            self._sat_run += 1
+            if self._sat_run >= g.fall_saturation_ticks:
+                self._fall("balancing PWM demand saturated for fall_saturation_s")
+                return 0, 0
+        else:
+            self._sat_run = 0
+        return pwm_l, pwm_r
+
+    def _supervise(self, tick: int, battery_mv: int, status: int) -> None:
+        """Supervisor task: the battery filter (Vmax for the PWM compensation), the low-battery stop, the device's BATTERY_LOW."""
         g = self.gains
         if self.battery.update(battery_mv) < g.battery_cutoff_mv << 16:
             self._low_runs += 1
@@ -296,3 +426,30 @@ class Firmware:
                 self._transition(_STOPPED, f"battery below battery_cutoff_mv for {self._low_runs} supervisor runs")
         else:
             self._low_runs = 0
+        if status & BATTERY_LOW or self._low_since >= 0:
+            self._battery_low(tick, battery_mv, status & BATTERY_LOW)
+
+    def _battery_low(self, tick: int, battery_mv: int, low: int) -> None:
+        """The device's BATTERY_LOW, once per supervisor run: reported, then a standstill, then STOPPED if it persists."""
+        mode = self._mode
+        if low:
+            if self._low_since < 0:
+                self._low_since = tick
+                self._pending.append(ModeEvent(
+                    tick, mode, mode,
+                    f"BATTERY_LOW reported by the device (reading {battery_mv} mV): standstill in "
+                    f"{BATTERY_LOW_STANDSTILL_TICKS} ticks, stop in {BATTERY_LOW_STOP_TICKS} ticks if it persists",
+                ))
+            self._low_last = tick
+        elif tick - self._low_last >= BATTERY_LOW_CLEAR_TICKS:
+            self._pending.append(ModeEvent(tick, mode, mode, f"BATTERY_LOW clear for {tick - self._low_last} ticks: episode over"))
+            self._low_since = -1
+            return
+        held = tick - self._low_since
+        if mode == _STOPPED:
+            return
+        if held >= BATTERY_LOW_STOP_TICKS:
+            self._transition(_STOPPED, f"BATTERY_LOW reported for {held} ticks (BATTERY_LOW_STOP_TICKS): stopped before the battery reaches battery_floor_mv")
+        elif held >= BATTERY_LOW_STANDSTILL_TICKS and not self._standstill:
+            self._standstill = self._status_active = True
+            self._pending.append(ModeEvent(tick, mode, mode, f"BATTERY_LOW reported for {held} ticks: drive command ignored from now on (standstill before the stop)"))

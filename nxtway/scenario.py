@@ -22,7 +22,8 @@ from plant.params import RobotParams
 MAX_DURATION_S = 86400.0
 
 DISTURBANCE_KINDS = ("push", "slope")
-FAULT_KINDS = ("gyro_stuck", "gyro_noise", "encoder_glitch", "battery_dip")
+STATUS_FAULT_KINDS = ("gyro_fault", "encoder_fault", "battery_low", "motors_disabled")  # the device reports a status bit (motors_disabled: and its motors get 0 V)
+FAULT_KINDS = ("gyro_stuck", "gyro_noise", "encoder_glitch", "battery_dip", *STATUS_FAULT_KINDS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,7 +49,7 @@ class Disturbance:
 
 @dataclass(frozen=True, slots=True)
 class Fault:
-    """A sensor fault active from `t_s` for `duration_s` (an encoder glitch is a one-off jump)."""
+    """A sensor or device fault active from `t_s` for `duration_s` (an encoder glitch is a one-off jump; a status fault has no value)."""
 
     kind: str
     t_s: float
@@ -241,6 +242,8 @@ def _fault(data: Any, where: str) -> Fault:
             value = float(t.integer("counts", _REQUIRED, lo=0, hi=1023))
         elif kind == "gyro_noise":
             value = t.number("noise_counts", _REQUIRED, lo=0.0, lo_open=True, hi=500.0)
+        elif kind in STATUS_FAULT_KINDS:
+            value = 0.0
         else:
             value = t.number("dip_mv", _REQUIRED, lo=0.0, lo_open=True, hi=10000.0)
         f = Fault(kind, t_s, duration, value)

@@ -12,13 +12,19 @@ from __future__ import annotations
 import math
 from typing import Iterator
 
-from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample
+from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample, StatusFlag
 from firmware_py.timebase import TICK_S, TICK_US
 from nxtway.scenario import Scenario
 from plant.sim import BatteryConfig, GyroConfig, Plant
 from plant.truth import PlantTruth
 
-
+# the status bit each status fault kind (nxtway.scenario.STATUS_FAULT_KINDS) makes the device report
+STATUS_BITS = {
+    "gyro_fault": int(StatusFlag.GYRO_FAULT),
+    "encoder_fault": int(StatusFlag.ENCODER_FAULT),
+    "battery_low": int(StatusFlag.BATTERY_LOW),
+    "motors_disabled": int(StatusFlag.MOTORS_DISABLED),
+}
 
 def _tick_of(t_s: float) -> int:
     return int(round(t_s / TICK_S))
@@ -83,6 +89,7 @@ class World:
         self._stand_up_ticks = None if scenario.stand_up_after_s is None else _tick_of(scenario.stand_up_after_s)
         self._timeline = _Timeline(self._events(scenario))
         self._active: dict[str, dict[int, object]] = {}  # kind -> {index: value} of the disturbances and faults on now
+        self._motors_disabled = False  # a motors_disabled fault is on: the plant's motors get 0 V whatever the firmware writes
         # looked up once for the per-tick path: read_sensors() and apply() only read these
         self._read_sensors, self._operator, self._body = self.plant.read_sensors, self.plant.operator, self.plant.body
         self.plant.hold()
@@ -110,7 +117,8 @@ class World:
 
     def _apply_event(self, event: tuple) -> None:
         """Start or end one disturbance or fault, then set the plant from every one still active of that kind:
-        pushes and battery dips add up, gyro noises add in quadrature, the latest slope or stuck value wins."""
+        pushes and battery dips add up, gyro noises add in quadrature, the latest slope or stuck value wins; a status
+        bit is reported while any fault of its kind is on."""
         action, kind, index, value = event
         plant = self.plant
         if action == "glitch":
@@ -132,6 +140,10 @@ class World:
             plant.set_gyro_extra_noise(values[0] if len(values) == 1 else math.sqrt(sum(v * v for v in values)))
         elif kind == "battery_dip":
             plant.set_battery_dip(sum(values) if values else 0.0)
+        elif kind in STATUS_BITS:
+            on = self._active
+            plant.sensors.set_forced_status(sum(bit for k, bit in STATUS_BITS.items() if on.get(k)))
+            self._motors_disabled = bool(on.get("motors_disabled"))
 
     def read_sensors(self) -> SensorSample:
         """The NXT sensor readings at the start of the current tick (applies due events first)."""
@@ -146,7 +158,7 @@ class World:
         return self.plant.truth()
 
     def apply(self, actuator: ActuatorCommand) -> None:
-        """Drive the motors with the firmware's command for one tick; the operator reacts to the mode."""
+        """Drive the motors with the firmware's command for one tick (0 V while a motors_disabled fault is on); the operator reacts to the mode."""
         plant = self.plant
         if self._operator.held and actuator.mode == Mode.BALANCING:
             plant.release(self._release_tilt_rad)
@@ -156,7 +168,10 @@ class World:
             elif self._stand_up_ticks is not None and self.tick - self._fallen_since >= self._stand_up_ticks:
                 plant.stand_up()
                 self._fallen_since = None
-        plant.step(actuator.pwm_l, actuator.pwm_r)
+        if self._motors_disabled:
+            plant.step(0, 0)
+        else:
+            plant.step(actuator.pwm_l, actuator.pwm_r)
         self.tick += 1
 
     @property

@@ -1,7 +1,7 @@
 """The NXT's sensor models, reading the body's state: HiTechnic gyro ADC, motor encoders, battery ADC.
 
-Their faults (a stuck gyro, extra gyro noise, encoder jumps) live here, not in
-the physics. Noise is deterministic: one SeedSequence per seed spawns three
+Their faults (a stuck gyro, extra gyro noise, encoder jumps, status bits the
+device reports) live here, not in the physics. Noise is deterministic: one SeedSequence per seed spawns three
 independent streams (gyro, extra gyro, battery reading), in that order.
 """
 
@@ -71,7 +71,7 @@ class NxtSensors:
 
     __slots__ = ("gyro", "battery", "_body", "_hw", "_offset_counts", "_drift_counts_per_s", "_counts_per_rad_s",
                  "_noise_counts", "_reading_noise_mv", "_low_mv", "_gyro_noise", "_extra_noise", "_battery_noise",
-                 "gyro_stuck_counts", "gyro_extra_noise_counts", "_enc_glitch_l", "_enc_glitch_r")
+                 "gyro_stuck_counts", "gyro_extra_noise_counts", "_enc_glitch_l", "_enc_glitch_r", "forced_status")
 
     def __init__(self, body: Body, gyro: GyroConfig | None = None, battery: BatteryConfig | None = None,
                  seed: int = 0) -> None:
@@ -95,6 +95,7 @@ class NxtSensors:
         self.gyro_stuck_counts: int | None = None
         self.gyro_extra_noise_counts = 0.0
         self._enc_glitch_l = self._enc_glitch_r = 0
+        self.forced_status = 0
 
     # --- faults --------------------------------------------------------------------------------
 
@@ -110,6 +111,12 @@ class NxtSensors:
         """A one-off jump added to the left and right encoder counters."""
         self._enc_glitch_l += int(dl_counts)
         self._enc_glitch_r += int(dr_counts)
+
+    def set_forced_status(self, bits: int) -> None:
+        """Status bits (StatusFlag) the device reports on every sample until set back to 0: a fault the device itself detected."""
+        if isinstance(bits, bool) or not isinstance(bits, int) or not 0 <= bits <= 255 or bits & StatusFlag.LINK_STALE:
+            raise ConfigError(f"forced status: expected device StatusFlag bits (0..255, not LINK_STALE), got {bits!r}")
+        self.forced_status = bits
 
     # --- readings ------------------------------------------------------------------------------
 
@@ -141,4 +148,5 @@ class NxtSensors:
             mv = 0
         elif mv > 65535:
             mv = 65535
-        return SensorSample(time_us & 0xFFFFFFFF, adc, enc_l, enc_r, mv, _BATTERY_LOW if mv < self._low_mv else 0)
+        return SensorSample(time_us & 0xFFFFFFFF, adc, enc_l, enc_r, mv,
+                            (_BATTERY_LOW if mv < self._low_mv else 0) | self.forced_status)
