@@ -24,6 +24,7 @@ from logs.reader import LogReader
 from logs.schemas import DEVICE_SENSOR_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC
 
 MAX_BINS = 4000
+FIGURE_FORMATS = ("png", "svg", "pdf", "jpg", "jpeg")  # the -o extensions; a name without one gets .png
 _DEG = 180.0 / math.pi
 _STALE = int(StatusFlag.LINK_STALE)
 _MODE_COLORS = {Mode.CALIBRATING: "#d9d9d9", Mode.FALLEN: "#f4b6b6", Mode.STOPPED: "#b6cdf4"}
@@ -170,7 +171,7 @@ def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None, trut
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    out = Path(out) if out is not None else path.with_suffix(".png")
+    out = figure_path(out if out is not None else path.with_suffix(".png"))
     refuse_output_over_input(out, {path: "the log being plotted", **({truth: "the device log"} if truth is not None else {})}, "-o")
     with LogReader(path) as reader:
         reader.require_readable()
@@ -236,12 +237,33 @@ def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None, trut
     _mode_legend(axes[0], data["modes"])
     fig.suptitle(_title(path, meta, problems), fontsize=11)
     try:
-        fig.savefig(out, dpi=100)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=100, format=out.suffix[1:].lower())
     except OSError as exc:
         raise NxtwayError(f"cannot write {out}: {exc.strerror or exc}") from exc
     finally:
         plt.close(fig)
     return out, problems
+
+
+def figure_path(out: str | os.PathLike) -> Path:
+    """The file the figure goes to: `out`, with .png added when it has no extension.
+
+    Checked before anything is drawn: an extension not in FIGURE_FORMATS, a directory or a path under a file is an
+    NxtwayError; missing folders are created when the figure is written, as for logs."""
+    out = Path(out)
+    if out.is_dir():
+        raise NxtwayError(f"cannot write {out}: it is a directory; give a file name")
+    if not out.suffix:
+        out = out.with_name(out.name + ".png")
+    if out.suffix[1:].lower() not in FIGURE_FORMATS:
+        raise NxtwayError(f"-o {out}: cannot write a {out.suffix} figure; give a file ending in " + ", ".join(f".{f}" for f in FIGURE_FORMATS))
+    if out.is_dir():
+        raise NxtwayError(f"cannot write {out}: it is a directory; give a file name")
+    existing = next((p for p in out.parents if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise NxtwayError(f"cannot write {out}: {existing} is not a directory")
+    return out
 
 
 def _line(ax, env: Envelope, label: str, color: str, lw: float = 1.2, ls: str = "-") -> None:

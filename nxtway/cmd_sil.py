@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from firmware_py.errors import refuse_output_over_input
-from nxtway.junit import write_junit
+from nxtway.junit import check_junit_path, write_junit
 from nxtway.progress import Progress
 from nxtway.run import add_firmware_argument
 from nxtway.scenario import Scenario, default_scenario, load_scenario
@@ -78,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
     paths = _log_paths(args.out, scenarios)
     for path in paths:
         refuse_output_over_input(path, {p: "a scenario file" for p in args.scenarios}, "--out")
+    if args.junit:
+        check_junit_path(args.junit, args.scenarios, paths)
     for scenario, path in zip(scenarios, paths):
         with Progress(scenario.name, scenario.ticks) as progress:
             result = run_scenario(scenario, path, progress=progress.update, implementation=args.firmware)

@@ -2,9 +2,31 @@
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Iterable
+
+from firmware_py.errors import NxtwayError, refuse_output_over_input
+
+
+def check_junit_path(path: str | os.PathLike, scenario_files: Iterable[str | os.PathLike] = (),
+                     log_paths: Iterable[str | os.PathLike] = ()) -> None:
+    """NxtwayError now, before any run, if the report could not be written at `path` (a directory, under a file, no
+    permission) or would overwrite a scenario file or a run's log; missing folders are created when it is written, as for logs."""
+    path = Path(path)
+    refuse_output_over_input(path, {p: "a scenario file" for p in scenario_files}, "--junit")
+    if any(os.path.abspath(path) == os.path.abspath(p) for p in log_paths):
+        raise NxtwayError(f"--junit {path}: that is also a run's log; choose another file")
+    if path.is_dir():
+        raise NxtwayError(f"--junit {path}: it is a directory; give a file name such as {path / 'report.xml'}")
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise NxtwayError(f"--junit {path}: {ancestor} is not a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise NxtwayError(f"--junit {path}: permission denied")
 
 
 def write_junit(path: str | Path, results: Iterable) -> None:
@@ -27,5 +49,8 @@ def write_junit(path: str | Path, results: Iterable) -> None:
         ET.SubElement(case, "system-out").text = f"log: {r.log}\n" + "\n".join(
             f"{c['name']}: {'pass' if c['passed'] else 'FAIL'} value={c['value']} limit={c['limit']}" for c in r.criteria
         )
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    ET.ElementTree(suite).write(path, encoding="utf-8", xml_declaration=True)
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        ET.ElementTree(suite).write(path, encoding="utf-8", xml_declaration=True)
+    except OSError as exc:
+        raise NxtwayError(f"--junit {path}: cannot write the report: {exc.strerror or exc}") from exc

@@ -109,3 +109,25 @@ def test_in_range_parameters_that_diverge_end_sil_with_exit_3_and_a_finished_log
     assert summary["aborted"].startswith("PlantDiverged: the plant diverged")
     assert summary["passed"] is None
     assert summary["ticks"] > 1000
+
+
+@pytest.mark.parametrize("where", ["folder", "file/report.xml", "scenario"])
+def test_a_junit_path_that_cannot_be_written_is_refused_before_any_run(tmp_path, capsys, where):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text('name = "short"\nduration_s = 0.5\n')
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "file").write_text("x")
+    junit = {"folder": tmp_path / "folder", "file/report.xml": tmp_path / "file" / "report.xml", "scenario": scenario}[where]
+    log = tmp_path / "run.mcap"
+    error = _one_error_line(_in_process(capsys, "sil", str(scenario), "--out", str(log), "--junit", str(junit)))
+    assert f"--junit {junit}" in error
+    assert not log.exists()
+    assert scenario.read_text().startswith('name = "short"')
+
+
+def test_a_junit_report_in_a_missing_folder_is_written_there(tmp_path, capsys):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text('name = "short"\nduration_s = 0.5\n')
+    junit = tmp_path / "new" / "sub" / "report.xml"
+    _in_process(capsys, "sil", str(scenario), "--out", str(tmp_path / "run.mcap"), "--junit", str(junit))
+    assert junit.read_text().startswith("<?xml") and 'name="short"' in junit.read_text()

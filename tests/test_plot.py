@@ -90,3 +90,26 @@ def test_plot_to_an_unwritable_place_is_a_clear_error(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(NxtwayError, match="cannot write"):
         plot_log(log, tmp_path / "file" / "x.png")
+
+
+@pytest.mark.parametrize("name", ["x.xyz", "x.mcap", "x.png.bak"])
+def test_an_unsupported_extension_is_refused_before_the_log_is_read(tmp_path, capsys, name):
+    assert main(["plot", str(tmp_path / "no-such-log.mcap"), "-o", str(tmp_path / name)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot write a ." in err and ".png, .svg, .pdf, .jpg, .jpeg" in err
+    assert not (tmp_path / name).exists()
+
+
+def test_a_name_without_extension_gets_png_and_the_real_path_is_reported(tmp_path, capsys):
+    log = tmp_path / "run.mcap"
+    run_scenario(load_scenario(ROOT / "scenarios/spin_360.toml").with_run_overrides(2.0, None), log)
+    capsys.readouterr()
+    assert main(["plot", str(log), "-o", str(tmp_path / "p")]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {tmp_path / 'p.png'}"
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (tmp_path / "p").exists()
+    out, _problems = plot_log(log, tmp_path / "new" / "folder" / "f.svg")
+    assert out == tmp_path / "new" / "folder" / "f.svg" and b"<svg" in out.read_bytes()[:400]
+    (tmp_path / "adir").mkdir()
+    with pytest.raises(NxtwayError, match="adir: it is a directory"):
+        plot_log(log, tmp_path / "adir")
