@@ -31,13 +31,13 @@ from hil.bridge import run_bridge
 from hil.cpu_latency import CpuLatencyHold
 from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link
 from hil.device import run_device
-from hil.link import DeviceInfo, StopRequested, TimingMode
+from hil.link import PROTOCOL_VERSION, DeviceInfo, StopRequested, TimingMode
 from hil.timing_stats import LatencyStats
 from nxtway.scenario import default_scenario
 from nxtway.sil import run_scenario
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
-INFO = DeviceInfo(1, "bench-echo", 3, TimingMode.LOCKSTEP)
+INFO = DeviceInfo(PROTOCOL_VERSION, "bench-echo", 3, TimingMode.LOCKSTEP)
 SAMPLE = SensorSample(0, 600, 0, 0, 8000, 0)
 
 

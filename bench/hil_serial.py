@@ -65,10 +65,10 @@ def hil_run(mode: str, duration_s: float, out: Path, rt_priority: int | None = N
 
 ECHO_DEVICE = """
 from hil.serial_link import open_device_link
-from hil.link import DeviceInfo, TimingMode, StopRequested
+from hil.link import PROTOCOL_VERSION, DeviceInfo, TimingMode, StopRequested
 from firmware_py.records import SensorSample
 link = open_device_link("pty")
-link.wait_handshake(DeviceInfo(1, "echo", 3, TimingMode.LOCKSTEP), float("inf"))
+link.wait_handshake(DeviceInfo(PROTOCOL_VERSION, "echo", 3, TimingMode.LOCKSTEP), float("inf"))
 sample, seq = SensorSample(0, 600, 0, 0, 8000, 0), 0
 link.send_sensor(0, sample)
 try:

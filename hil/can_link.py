@@ -10,6 +10,7 @@ whatever is dropped is counted in stats() (docs/protocol.md, "## CAN").
 
 from __future__ import annotations
 
+import secrets
 import time
 
 import can
@@ -119,13 +120,15 @@ class CanHostLink(_CanFraming, HostSession[Frames]):
         self._hello_counter = self._nonce = 0
         self._assembler = cp.SensorAssembler()
         self._answer_head: tuple[int, ...] | None = None
+        self._answer_counter = -1
+        self._caps = 0
         self._ident: cp.TextAssembler | None = None
         self._fault_text: cp.TextAssembler | None = None
         self._fault_code = 0
         self._fault_counter = -1
 
     def _begin_handshake(self, mode: TimingMode) -> None:
-        self._nonce = (time.monotonic_ns() >> 10) & 0xFF
+        self._nonce = secrets.randbits(32)  # 32 bits: a restarted host is told from the running session (1 in 2**32 is not)
         self._hello_counter = 0
         self._assembler = cp.SensorAssembler()
         self._answer_head, self._ident = None, None
@@ -152,7 +155,15 @@ class CanHostLink(_CanFraming, HostSession[Frames]):
             if values[2] != self._nonce or self._answer_head is not None:
                 self._counters["unexpected"] += 1
                 return HANDLED
-            self._answer_head, self._ident = values, cp.TextAssembler(counter, values[3])
+            self._answer_head, self._answer_counter, self._caps, self._ident = values, counter, None, None
+        elif msg is cp.DEVICE_INFO:
+            if self._answer_head is None or counter != self._answer_counter:
+                self._counters["incomplete"] += 1  # its ANSWER was lost, or it belongs to another one
+                return HANDLED
+            if self._ident is not None:
+                self._counters["duplicate"] += 1
+                return HANDLED
+            self._caps, self._ident = values[1], cp.TextAssembler(counter, values[0])
         elif msg is cp.DEVICE_ID:
             dropped = self._ident.feed(counter, values) if self._ident is not None else "incomplete"  # no header: lost
             if dropped:
@@ -166,8 +177,8 @@ class CanHostLink(_CanFraming, HostSession[Frames]):
             self._counters["malformed"] += 1
             self._answer_head, self._ident = None, None  # wait for the answer to the next HELLO
             return HANDLED
-        version, timing_mode, _, _, capabilities = self._answer_head
-        return Welcome(version, timing_mode, capabilities, device_id)
+        version, timing_mode, _ = self._answer_head
+        return Welcome(version, timing_mode, self._caps, device_id)
 
     def _decode(self, frame: Received) -> Sample | Fault | object | None:
         msg, counter, values = frame
@@ -226,12 +237,14 @@ class CanDeviceLink(_CanFraming, DeviceSession[Frames]):
         self._last_actuator_counter = -1
 
     def _encode_welcome(self, info: DeviceInfo, mode: TimingMode, hello: Hello) -> Frames:
-        ident = cp.text_bytes(info.device_id, cp.ANSWER.signals[3].hi)
+        ident = cp.text_bytes(info.device_id, cp.DEVICE_INFO.signals[0].hi)
         self._answer_counter = c = (self._answer_counter + 1) & 0xFF
         self._nonce = hello.nonce
         self._last_actuator_counter = -1
-        head = cp.encode(cp.ANSWER, c, (info.protocol_version, int(mode), hello.nonce, len(ident), info.capabilities))
-        return ((cp.ANSWER.can_id, head), *((cp.DEVICE_ID.can_id, f) for f in cp.encode_text(cp.DEVICE_ID, c, ident)))
+        head = cp.encode(cp.ANSWER, c, (info.protocol_version, int(mode), hello.nonce))
+        caps = cp.encode(cp.DEVICE_INFO, c, (len(ident), info.capabilities))
+        return ((cp.ANSWER.can_id, head), (cp.DEVICE_INFO.can_id, caps),
+                *((cp.DEVICE_ID.can_id, f) for f in cp.encode_text(cp.DEVICE_ID, c, ident)))
 
     def _same_session(self, hello: Hello) -> bool:
         return hello.nonce == self._nonce

@@ -21,6 +21,7 @@ HEADER_BYTES = 2  # CRC, counter
 TEXT_CHARS_PER_FRAME = 5
 TEXT_MAX_BYTES = 64
 SEQ_WIRE_MODULO = 2**16
+NONCE_MODULO = 2**32  # protocol version 2: 8 bits let a restarted host draw the running session's nonce 1 time in 256
 HOST = "HOST"
 DEVICE = "DEVICE"
 
@@ -83,16 +84,18 @@ _TEXT_SIGNALS = (_sig("segment", 2, "B", 0, (TEXT_MAX_BYTES - 1) // TEXT_CHARS_P
 HELLO = MessageDef("HELLO", 0x7E0, 0x1001, HOST, "open a session (host -> device), repeated until answered", (
     _sig("protocol_version", 2, "B", 1, 255, "", "protocol version the host speaks"),
     _sig("timing_mode", 3, "B", 0, 1, "enum", "requested TimingMode: 0 realtime, 1 lockstep"),
-    _sig("nonce", 4, "B", 0, 255, "", "session nonce, echoed by ANSWER so that stale answers are ignored"),
+    _sig("nonce", 4, "I", 0, NONCE_MODULO - 1, "", "session nonce, new for each session: tells a new session from a repeat"),
 ))
-ANSWER = MessageDef("ANSWER", 0x7E8, 0x1002, DEVICE, "answer to HELLO; followed by DEVICE_ID segments with the same counter", (
+ANSWER = MessageDef("ANSWER", 0x7E8, 0x1002, DEVICE, "answer to HELLO; followed by DEVICE_INFO and DEVICE_ID segments with the same counter", (
     _sig("protocol_version", 2, "B", 1, 255, "", "protocol version the device speaks"),
     _sig("timing_mode", 3, "B", 0, 1, "enum", "accepted TimingMode"),
-    _sig("nonce", 4, "B", 0, 255, "", "the nonce of the HELLO answered"),
-    _sig("id_len", 5, "B", 0, 16, "B", "length of the device id text in bytes"),
-    _sig("capabilities", 6, "H", 0, 65535, "flags", "capability bits (as in the serial protocol)"),
+    _sig("nonce", 4, "I", 0, NONCE_MODULO - 1, "", "the nonce of the HELLO answered"),
 ))
-DEVICE_ID = MessageDef("DEVICE_ID", 0x7E9, 0x1003, DEVICE, "one segment of the device id text (ASCII)", _TEXT_SIGNALS)
+DEVICE_INFO = MessageDef("DEVICE_INFO", 0x7E9, 0x1004, DEVICE, "the answer's second frame: device id length and capabilities", (
+    _sig("id_len", 2, "B", 0, 16, "B", "length of the device id text in bytes"),
+    _sig("capabilities", 3, "H", 0, 65535, "flags", "capability bits (as in the serial protocol)"),
+))
+DEVICE_ID = MessageDef("DEVICE_ID", 0x7EA, 0x1003, DEVICE, "one segment of the device id text (ASCII)", _TEXT_SIGNALS)
 STOP = MessageDef("STOP", 0x080, 0x1010, HOST, "stop the motors and end the session (highest priority)", ())
 FAULT = MessageDef("FAULT", 0x081, 0x1011, DEVICE, "fault report; followed by FAULT_TEXT segments with the same counter", (
     _sig("code", 2, "H", 0, 65535, "enum", "fault code (as in the serial protocol)"),
@@ -119,7 +122,7 @@ SENSOR_C = MessageDef("SENSOR_C", 0x122, 0x1032, DEVICE, "sensor sample part 3 o
     _sig("seq_hi", 7, "B", 0, 255, "count", "sequence number bits 8..15"),
 ))
 
-MESSAGES: tuple[MessageDef, ...] = (HELLO, ANSWER, DEVICE_ID, STOP, FAULT, FAULT_TEXT, ACTUATOR, SENSOR_A, SENSOR_B, SENSOR_C)
+MESSAGES: tuple[MessageDef, ...] = (HELLO, ANSWER, DEVICE_INFO, DEVICE_ID, STOP, FAULT, FAULT_TEXT, ACTUATOR, SENSOR_A, SENSOR_B, SENSOR_C)
 BY_ID: dict[int, MessageDef] = {m.can_id: m for m in MESSAGES}
 SENSOR_PARTS: tuple[MessageDef, ...] = (SENSOR_A, SENSOR_B, SENSOR_C)
 

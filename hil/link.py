@@ -18,7 +18,7 @@ from typing import Protocol
 from firmware_py.errors import NxtwayError
 from firmware_py.records import ActuatorCommand, Fault, SensorSample
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: the CAN session nonce is 32 bits (1: 8 bits); the serial frames are unchanged
 SEQ_MODULO = 2**32  # sample sequence numbers, 0, 1, 2, ... per session (CAN sends the low 16 bits)
 
 # Timing rules of docs/protocol.md ('Timing'), shared by every transport.

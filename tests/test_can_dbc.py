@@ -14,7 +14,7 @@ from hil import can_protocol as cp
 from hil.can_dbc import DBC_PATH, dbc_text
 from hil.can_e2e import frame_crc
 from hil.can_link import CanDeviceLink, CanHostLink
-from hil.link import DeviceInfo, Fault, StopRequested, TimingMode
+from hil.link import PROTOCOL_VERSION, DeviceInfo, Fault, StopRequested, TimingMode
 
 DB = cantools.database.load_file(str(DBC_PATH))
 
@@ -70,7 +70,7 @@ def test_cantools_decodes_real_link_traffic_like_the_links_do():
     got: list[tuple[int, ActuatorCommand]] = []
 
     def run_device():
-        device.wait_handshake(DeviceInfo(1, "nxtway-emu", 3, TimingMode.LOCKSTEP), 2.0)
+        device.wait_handshake(DeviceInfo(PROTOCOL_VERSION, "nxtway-emu", 3, TimingMode.LOCKSTEP), 2.0)
         for seq in range(20):
             device.send_sensor(seq, SensorSample(seq * 4000, 600 + seq, -seq * 7, seq * 5, 8100 - seq, seq % 3))
             got.append(device.recv_actuator(2.0))

@@ -16,9 +16,9 @@ from hil import can_protocol as cp
 from hil.can_e2e import frame_crc
 from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link
 from hil_testing.can_relay import CanRelay
-from hil.link import DeviceInfo, Fault, LinkError, StopRequested, TimingMode
+from hil.link import PROTOCOL_VERSION, DeviceInfo, Fault, LinkError, StopRequested, TimingMode
 
-INFO = DeviceInfo(1, "nxtway-emu", 0x0F, TimingMode.LOCKSTEP)
+INFO = DeviceInfo(PROTOCOL_VERSION, "nxtway-emu", 0x0F, TimingMode.LOCKSTEP)
 WAIT_S = 0.5  # how long a test waits for something that must NOT arrive; arrivals return at once
 _names = itertools.count()
 
@@ -115,7 +115,7 @@ def test_lockstep_session_on_one_virtual_bus():
         device.recv_actuator(1.0)
     assert counters(host, *ERRORS) == dict.fromkeys(ERRORS, 0)
     assert counters(device, *ERRORS) == dict.fromkeys(ERRORS, 0)
-    assert host.stats()["frames_rx"] == device.stats()["frames_tx"] == 3 + 300 * 3  # ANSWER, 2 DEVICE_ID, samples
+    assert host.stats()["frames_rx"] == device.stats()["frames_tx"] == 4 + 300 * 3  # ANSWER, DEVICE_INFO, 2 DEVICE_ID, samples
     assert host.stats()["frames_tx"] == 1 + 300 + 3  # HELLO, answers, STOP x 3
     assert device.stats()["frames_rx"] == 1 + 300 + 1  # it acted on the first STOP; the repeats wait unread
     host.close(), host.close(), device.close(), device.close()
@@ -302,7 +302,7 @@ def test_lost_answer_is_repeated_for_the_next_hello():
         t.start()
         assert host.handshake(TimingMode.LOCKSTEP, 2.0) == INFO
         t.join()
-        assert host.stats()["incomplete"] == 2  # the two id segments of the lost answer
+        assert host.stats()["incomplete"] == 3  # the DEVICE_INFO and the two id segments of the lost answer
     finally:
         host.close(), device.close(), relay.close()
 
@@ -333,8 +333,8 @@ def test_unpolled_faults_keep_the_newest_64_and_count_the_rest():
 
 
 @pytest.mark.parametrize("channel, info", [
-    ("refuse", DeviceInfo(1, "rt", 0x01, TimingMode.REALTIME)),  # real time only
-    ("nomode", DeviceInfo(1, "none", 0x0C, TimingMode.LOCKSTEP)),  # announces no timing mode: refuses both, as over serial
+    ("refuse", DeviceInfo(PROTOCOL_VERSION, "rt", 0x01, TimingMode.REALTIME)),  # real time only
+    ("nomode", DeviceInfo(PROTOCOL_VERSION, "none", 0x0C, TimingMode.LOCKSTEP)),  # announces no timing mode: refuses both, as over serial
 ], ids=["realtime-only device", "device announcing no timing mode"])
 def test_a_lockstep_hello_to_a_device_without_lockstep_is_refused_with_a_fault(channel, info):
     host, device = CanHostLink(f"virtual:{channel}"), CanDeviceLink(f"virtual:{channel}")

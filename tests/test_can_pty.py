@@ -15,9 +15,9 @@ import pytest
 
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil.can_link import open_device_link, open_host_link
-from hil.link import DeviceInfo, LinkError, StopRequested, TimingMode
+from hil.link import PROTOCOL_VERSION, DeviceInfo, LinkError, StopRequested, TimingMode
 
-INFO = DeviceInfo(1, "pty-dev", 3, TimingMode.LOCKSTEP)
+INFO = DeviceInfo(PROTOCOL_VERSION, "pty-dev", 3, TimingMode.LOCKSTEP)
 INTERFACES = ["slcan", "serial"]
 
 
