@@ -2,8 +2,9 @@
 
 This is the part of the plant a sweep batches: its state is plain floats
 (theta, psi, their rates, yaw, floor position, motor voltages and currents),
-and `Body.step()` knows nothing of sensors or of the operator. The body is
-integrated with classic RK4 at SUBSTEPS sub-steps per 4 ms tick, or
+and `Body.step()` knows nothing of sensors or of the operator. The body, its
+floor position x, y (eq. 3.2) included, is integrated with classic RK4 at
+SUBSTEPS sub-steps per 4 ms tick, or
 SUBSTEPS_FAST while it pitches or yaws faster than FAST_RATE_RAD_S
 (docs/plant.md gives the error and the cost). Once |psi| passes the fall
 angle it lies on the floor until an outside hand (plant.operator) places it.
@@ -35,7 +36,7 @@ class Body:
         "params", "fall_angle_rad", "fallen",
         "theta_rad", "psi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m",
         "v_l_v", "v_r_v", "i_l_a", "i_r_a", "pitch_torque_nm", "force_n", "slope_rad",
-        "_accel", "_inputs", "_hw", "_kb", "_rm",
+        "_accel", "_inputs", "_hw", "_kb", "_rm", "_radius",
     )
 
     def __init__(self, params: RobotParams | None = None, fall_angle_rad: float = 0.9) -> None:
@@ -48,6 +49,7 @@ class Body:
         self._hw = p.W / (2 * p.R)
         self._kb = p.Kb
         self._rm = p.Rm
+        self._radius = p.R
         self.theta_rad = self.psi_rad = self.theta_dot_rad_s = self.psi_dot_rad_s = 0.0
         self.phi_rad = self.phi_dot_rad_s = self.x_m = self.y_m = 0.0
         self.v_l_v = self.v_r_v = self.i_l_a = self.i_r_a = 0.0
@@ -129,11 +131,13 @@ class Body:
             sg, cg = 0.0, 1.0
         ut, up, uf, fl = self._inputs(v_l, v_r, self.pitch_torque_nm, self.force_n, sg)
         th, ps, td, pd, fd = self.theta_rad, self.psi_rad, self.theta_dot_rad_s, self.psi_dot_rad_s, self.phi_dot_rad_s
-        th0, ph0 = th, phi
+        x, y = self.x_m, self.y_m
         n = SUBSTEPS if -FAST_RATE_RAD_S < pd < FAST_RATE_RAD_S and -FAST_RATE_RAD_S < fd < FAST_RATE_RAD_S else SUBSTEPS_FAST
         h = TICK_S / n
         h2 = 0.5 * h
         h6 = h / 6.0
+        h6r = h6 * self._radius
+        cos, sin = math.cos, math.sin
         for _ in range(n):
             a1t, a1p, a1f = acc(ps, td, pd, fd, ut, up, uf, fl, sg, cg)
             td2, pd2, fd2 = td + h2 * a1t, pd + h2 * a1p, fd + h2 * a1f
@@ -142,6 +146,9 @@ class Body:
             a3t, a3p, a3f = acc(ps + h2 * pd2, td3, pd3, fd3, ut, up, uf, fl, sg, cg)
             td4, pd4, fd4 = td + h * a3t, pd + h * a3p, fd + h * a3f
             a4t, a4p, a4f = acc(ps + h * pd3, td4, pd4, fd4, ut, up, uf, fl, sg, cg)
+            f2, f3, f4 = phi + h2 * fd, phi + h2 * fd2, phi + h * fd3
+            x += h6r * (td * cos(phi) + 2.0 * (td2 * cos(f2) + td3 * cos(f3)) + td4 * cos(f4))
+            y += h6r * (td * sin(phi) + 2.0 * (td2 * sin(f2) + td3 * sin(f3)) + td4 * sin(f4))
             th += h6 * (td + 2.0 * (td2 + td3) + td4)
             ps += h6 * (pd + 2.0 * (pd2 + pd3) + pd4)
             phi += h6 * (fd + 2.0 * (fd2 + fd3) + fd4)
@@ -150,17 +157,20 @@ class Body:
             fd += h6 * (a1f + 2.0 * (a2f + a3f) + a4f)
         self.theta_rad, self.psi_rad, self.theta_dot_rad_s, self.psi_dot_rad_s = th, ps, td, pd
         self.phi_rad, self.phi_dot_rad_s = phi, fd
-        self._advance_floor(th - th0, ph0, phi)
+        self.x_m, self.y_m = x, y
 
-    def _advance_floor(self, d_theta_rad: float, phi0_rad: float, phi1_rad: float) -> None:
-        """Move the axle centre on the floor by the wheel roll, along the mean heading of the tick."""
-        ds = self.params.R * d_theta_rad
-        mid = 0.5 * (phi0_rad + phi1_rad)
-        self.x_m += ds * math.cos(mid)
-        self.y_m += ds * math.sin(mid)
+    def _roll_arc(self, d_theta_rad: float, phi0_rad: float, phi1_rad: float) -> None:
+        """Move the axle centre along the circular arc of eq. 3.2 when theta_dot / phi_dot is constant over the
+        tick: the chord at the mean heading, of length R d_theta sin(d_phi/2) / (d_phi/2)."""
+        half = 0.5 * (phi1_rad - phi0_rad)
+        chord = self._radius * d_theta_rad * (math.sin(half) / half if half else 1.0)
+        mid = phi0_rad + half
+        self.x_m += chord * math.cos(mid)
+        self.y_m += chord * math.sin(mid)
 
     def _stop_wheels(self) -> None:
-        """Wheel and yaw rates decay with WHEEL_STOP_TAU_S (the lying body drags on the floor)."""
+        """Wheel and yaw rates decay with WHEEL_STOP_TAU_S (the lying body drags on the floor); theta and phi
+        decay together, so the axle centre moves on a circular arc, rolled exactly by _roll_arc()."""
         decay = math.exp(-TICK_S / WHEEL_STOP_TAU_S)
         gain = WHEEL_STOP_TAU_S * (1.0 - decay)
         th0, ph0 = self.theta_rad, self.phi_rad
@@ -168,7 +178,7 @@ class Body:
         self.phi_rad += self.phi_dot_rad_s * gain
         self.theta_dot_rad_s *= decay
         self.phi_dot_rad_s *= decay
-        self._advance_floor(self.theta_rad - th0, ph0, self.phi_rad)
+        self._roll_arc(self.theta_rad - th0, ph0, self.phi_rad)
 
     def _lie_down(self) -> None:
         """Critically damped settling of the body onto the floor at the lying angle; wheels stop."""

@@ -11,6 +11,9 @@ from plant.params import RobotParams
 from plant.sim import Plant
 
 TICKS_10_S = 2500
+# Kb = 0 (no back-EMF) is below the range a parameters file may set (docs/robot-parameters.md), so the
+# loss-free models are built directly, not through the validating with_changes().
+LOSS_FREE = RobotParams(Kb=0.0, fm=0.0, fw=0.0)
 
 
 def _swing(params: RobotParams) -> list[float]:
@@ -26,14 +29,14 @@ def _swing(params: RobotParams) -> list[float]:
 
 
 def test_energy_is_conserved_without_friction_and_back_emf():
-    params = RobotParams().with_changes(Kb=0.0, fm=0.0, fw=0.0)
+    params = LOSS_FREE
     energies = _swing(params)
     e0 = energies[0]
     assert max(abs(e - e0) for e in energies) <= 1e-6 * abs(e0)
 
 
 def test_swing_goes_through_large_angles():
-    params = RobotParams().with_changes(Kb=0.0, fm=0.0, fw=0.0)
+    params = LOSS_FREE
     plant = Plant(params, fall_angle_rad=math.inf)
     plant.set_state(psi_rad=0.3, theta_dot_rad_s=1.0, phi_dot_rad_s=2.0)
     psis = []
@@ -49,7 +52,7 @@ def test_swing_goes_through_large_angles():
     ids=["seed", "wheel friction only", "motor friction only", "back-EMF only"],
 )
 def test_energy_only_decreases_with_losses(changes):
-    params = RobotParams().with_changes(**changes)
+    params = RobotParams(**changes)
     energies = _swing(params)
     rounding = 1e-12 * abs(energies[0])
     assert all(b <= a + rounding for a, b in zip(energies, energies[1:]))
