@@ -1,8 +1,11 @@
-"""A summary of one MCAP log, computed in one streaming pass: what `nxtway info` prints.
+"""A summary of one MCAP log, computed in one streaming pass, and its verdict: what `nxtway info` prints.
 
 A run's ticks are those of its firmware (/firmware/input); a device
 emulator's log has no firmware, and its ticks are the samples it sent
-(/device/sensor).
+(/device/sensor). The verdict (docs/logs.md, "What `nxtway info` says") is
+one of VERDICT_EXIT's; a file with nothing of an nxtway log to summarise
+(empty, not MCAP, another program's MCAP file, nothing readable after the
+magic) is an NxtwayError instead.
 """
 
 from __future__ import annotations
@@ -12,12 +15,22 @@ from typing import Any
 
 import orjson
 
+from firmware_py.errors import NxtwayError
 from firmware_py.records import Mode
-from logs.reader import LogReader
-from logs.schemas import DEVICE_SENSOR_TOPIC, FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
+from logs.reader import MAGIC, LogReader
+from logs.schemas import (DEVICE_ACTUATOR_TOPIC, DEVICE_SENSOR_TOPIC, FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC,
+                          OUTPUT_TOPIC)
 
 MAX_LISTED = 100  # events and faults kept for the report (the counts are always complete)
 _MODE_NAMES = {m.value: m.name for m in Mode}
+# the verdicts of a log with something to summarise -> the exit code of `nxtway info` (2 is for the NxtwayErrors)
+VERDICT_EXIT = {"finished": 0, "truncated": 3, "corrupt": 3}
+_NXTWAY_TOPICS = {INPUT_TOPIC, OUTPUT_TOPIC, MODE_TOPIC, DEVICE_SENSOR_TOPIC, DEVICE_ACTUATOR_TOPIC}
+_FOOTER = b"\x02" + (20).to_bytes(8, "little")  # opcode and length of the footer record
+_TAIL_BYTES = 9 + 20 + len(MAGIC)
+_TRUNCATION_SAID = "(truncated: the writer was probably killed)"
+_NO_FOOTER = "the log has no footer"
+_NO_MAGIC = "the closing MCAP magic is damaged (the footer record before it is intact): the file was finished, then corrupted"
 
 
 def summarize(path: str | os.PathLike) -> dict[str, Any]:
@@ -82,12 +95,17 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
         ranges = meta.get("nxtway.range_report") or {}
         period_s = run.get("tick_period_us", 4000) / 1e6
         ticks = counts.get(INPUT_TOPIC, 0) or counts.get(DEVICE_SENSOR_TOPIC, 0)
+        problems = list(reader.problems) + [f"{n} message(s) on {topic} do not have the fields nxtway writes and were skipped"
+                                            for topic, n in misshapen.items()]
+        _require_nxtway(reader, meta, path)
+        verdict, problems = _verdict(reader, problems)
         return {
             "log": str(path),
             "size_bytes": reader.size,
             "profile": reader.profile,
             "library": reader.library,
-            "complete": reader.finished and not reader.problems,
+            "verdict": verdict,
+            "complete": verdict == "finished",
             "finished": reader.finished,
             "run": run,
             "scenario": (meta.get("nxtway.scenario") or {}).get("name", run.get("scenario_name")),
@@ -113,15 +131,57 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
             "saturations": {k: v.get("saturations", 0) for k, v in ranges.items() if isinstance(v, dict)},
             "link_stats": _loads(link_stats_payload) if link_stats_payload is not None else None,
             "metadata": sorted(meta),
-            "problems": list(reader.problems) + [f"{n} message(s) on {topic} do not have the fields nxtway writes and were skipped"
-                                                 for topic, n in misshapen.items()],
+            "problems": problems,
         }
+
+
+def _require_nxtway(reader: LogReader, meta: dict, path: str | os.PathLike) -> None:
+    """NxtwayError unless the file holds something of an nxtway log: its profile, an nxtway.* metadata record or a firmware/device channel."""
+    if reader.profile == "nxtway" or any(name.startswith("nxtway.") for name in meta):
+        return
+    if any(c.topic in _NXTWAY_TOPICS for c in reader.channels.values()):
+        return
+    if reader.profile is None and not reader.channels:
+        what = "it ends before its first record (truncated)" if reader.size <= len(MAGIC) + 9 else "no valid MCAP record follows (corrupt)"
+        raise NxtwayError(f"{path}: nothing readable: the file starts with the MCAP magic but {what}")
+    topics = ", ".join(sorted(c.topic for c in reader.channels.values())[:5]) or "none"
+    raise NxtwayError(f"{path}: not an nxtway log: an MCAP file with profile {reader.profile or '(none)'!r}, "
+                      f"no nxtway metadata and no nxtway channel (channels: {topics})")
+
+
+def _closed(reader: LogReader) -> bool:
+    """The file ends with a footer record or with the closing magic: its writer finished it."""
+    if reader.size < len(MAGIC) + _TAIL_BYTES:
+        return False
+    try:
+        with open(reader.path, "rb") as fh:
+            fh.seek(reader.size - _TAIL_BYTES)
+            tail = fh.read(_TAIL_BYTES)
+    except OSError:
+        return False
+    return tail[:9] == _FOOTER or tail[-len(MAGIC):] == MAGIC
+
+
+def _verdict(reader: LogReader, problems: list[str]) -> tuple[str, list[str]]:
+    """finished, truncated or corrupt, and the problems in those terms.
+
+    A file that ends with its footer record and closing magic was finished by its writer: whatever cannot be read in it
+    is corruption, even where the reader's scan ran off the end (a bit-flipped length). A file without them is
+    truncated if the only damage is where it stops, corrupt if there is damage before that."""
+    if not problems:
+        return "finished", problems
+    if _closed(reader):
+        said = "(corrupt: the file was finished by its writer, so this length is damaged, not cut short)"
+        return "corrupt", [_NO_MAGIC if p.startswith(_NO_FOOTER) else p.replace(_TRUNCATION_SAID, said) for p in problems]
+    truncation_only = all(p.startswith(_NO_FOOTER) or "(truncated" in p for p in problems)
+    return ("truncated" if truncation_only else "corrupt"), problems
 
 
 def format_summary(s: dict[str, Any]) -> list[str]:
     """The human-readable `nxtway info` lines."""
     run = s["run"]
-    lines = [f"log: {s['log']} ({s['size_bytes'] / 1e6:.2f} MB, {'complete' if s['complete'] else 'INCOMPLETE'})"]
+    verdict = _VERDICT_TEXT[s["verdict"]] + (", the run aborted" if s["aborted"] and s["verdict"] == "finished" else "")
+    lines = [f"log: {s['log']} ({s['size_bytes'] / 1e6:.2f} MB, {verdict})"]
     if run:
         firmware = "no firmware" if run.get("kind") == "device" else f"firmware {run.get('firmware_version', '?')} ({run.get('firmware_implementation', 'py')})"
         lines.append(f"run: {run.get('kind', '?')}, software {run.get('software_version', '?')}, {firmware}, seed {run.get('seed', '?')}")
@@ -165,6 +225,13 @@ def format_summary(s: dict[str, Any]) -> list[str]:
     for p in s["problems"]:
         lines.append(f"problem: {p}")
     return lines
+
+
+_VERDICT_TEXT = {
+    "finished": "finished",
+    "truncated": "TRUNCATED: the recording did not finish; what was written before the cut is summarised",
+    "corrupt": "CORRUPT: damaged after it was written; what can be read is summarised",
+}
 
 
 def _more(lines: list[str], total: int, shown: int, what: str) -> None:

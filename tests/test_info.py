@@ -10,6 +10,7 @@ import orjson
 import pytest
 from mcap.reader import make_reader
 
+from logs.recorder import Recorder
 from nxtway.scenario import load_scenario
 from nxtway.sil import run_scenario
 
@@ -52,7 +53,7 @@ def test_info_text_of_a_passing_run(logs):
     res = cli("info", str(path))
     assert res.returncode == 0 and res.stderr == ""
     out = res.stdout
-    assert "complete" in out.splitlines()[0]
+    assert out.splitlines()[0].endswith("MB, finished)")
     assert "scenario: drive-1m: PASSED" in out
     assert "duration: 12.000 s, 3000 ticks, ticks 0..2999" in out
     assert "/firmware/input" in out and "3000 messages" in out
@@ -76,22 +77,23 @@ def test_info_json_of_a_failing_run_with_a_fall(logs):
 
 def test_info_truncated_log(logs):
     res = cli("info", str(logs["truncated"]))
-    assert res.returncode == 0 and "Traceback" not in res.stderr
-    assert "INCOMPLETE" in res.stdout
+    assert res.returncode == 3 and "Traceback" not in res.stderr
+    assert "TRUNCATED: the recording did not finish" in res.stdout.splitlines()[0]
     assert "no result recorded (the run did not finish)" in res.stdout
     assert "no footer" in res.stderr and "truncated" in res.stderr
     s = orjson.loads(cli("info", str(logs["truncated"]), "--json").stdout)
-    assert 0 < s["ticks"] < 3000 and s["finished"] is False
+    assert 0 < s["ticks"] < 3000 and s["finished"] is False and s["verdict"] == "truncated"
 
 
 def test_info_corrupt_chunk(logs):
     res = cli("info", "--json", str(logs["corrupt"]))
-    assert res.returncode == 0 and "Traceback" not in res.stderr
+    assert res.returncode == 3 and "Traceback" not in res.stderr
     s = orjson.loads(res.stdout)
     c = logs["chunk1"]
     assert len(s["problems"]) == 1 and s["problems"][0].startswith(f"chunk at byte {c.chunk_start_offset}: ")
     assert "ticks after tick" in s["problems"][0] and "could not be read" in s["problems"][0]
     assert s["passed"] is True and s["complete"] is False  # the metadata at the end survived
+    assert s["verdict"] == "corrupt"
     assert 0 < s["ticks"] < 3000
 
 
@@ -161,7 +163,103 @@ def test_info_on_messages_of_another_shape_reports_them_without_a_traceback(tmp_
         message_start_time=0, message_end_time=0, uncompressed_size=len(inner), uncompressed_crc=0, compression="", data=inner)))
     for args in ((), ("--json",)):
         res = cli("info", str(path), *args)
-        assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
+        assert res.returncode == 3 and "Traceback" not in res.stderr, res.stderr  # misshapen messages: corrupt
         assert "1 message(s) on /firmware/output do not have the fields nxtway writes" in res.stdout + res.stderr
     s = orjson.loads(cli("info", str(path), "--json").stdout)
     assert s["channels"]["/firmware/output"] == 1 and s["fault_count"] == 1
+
+
+def _info_in_process(capsys, path) -> tuple[int, str, str]:
+    from nxtway.cli import main
+
+    code = main(["info", str(path)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _other_programs_log(path: Path) -> None:
+    import json
+
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start(profile="ros2", library="someone-else")
+        sid = writer.register_schema(name="Imu", encoding="jsonschema", data=b"{}")
+        for topic in ("/imu", "/camera/info", "/tf"):
+            cid = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            for i in range(10):
+                writer.add_message(cid, log_time=i * 1000, publish_time=i * 1000, data=json.dumps({"tick": i}).encode())
+        writer.add_metadata("calibration", {"a": "1"})
+        writer.finish()
+
+
+def _footer_start(data: bytes) -> int:
+    return len(data) - (9 + 20 + 8)
+
+
+@pytest.mark.parametrize("case, code, words", [
+    ("finished", 0, ["MB, finished)"]),
+    ("aborted", 0, ["MB, finished, the run aborted)", "aborted: interrupted"]),
+    ("cut in a chunk", 3, ["TRUNCATED"]),
+    ("cut after the header", 3, ["TRUNCATED"]),
+    ("chunk bytes flipped", 3, ["CORRUPT"]),
+    ("footer length flipped", 3, ["CORRUPT"]),
+    ("summary CRC flipped", 3, ["CORRUPT"]),
+    ("closing magic flipped", 3, ["CORRUPT"]),
+    ("magic only", 2, ["nothing readable", "ends before its first record"]),
+    ("magic and zeros", 2, ["nothing readable", "no valid MCAP record follows"]),
+    ("four bytes", 2, ["too short to be an MCAP log"]),
+    ("text", 2, ["not an MCAP log"]),
+    ("empty", 2, ["empty file (0 bytes)"]),
+    ("another program's", 2, ["not an nxtway log", "'ros2'", "/camera/info"]),
+    ("/dev/zero", 2, ["must be a regular file", "character device"]),
+])
+def test_info_verdicts_and_exit_codes_agree(logs, tmp_path, capsys, case, code, words):
+    """One table (docs/logs.md, What `nxtway info` says): 0 finished, 3 truncated or corrupt with a summary, 2 nothing to summarise."""
+    data = logs["drive"][0].read_bytes()
+    c = logs["chunk1"]
+    path = tmp_path / "case.mcap"
+    footer = _footer_start(data)
+    flips = {"footer length flipped": footer + 7, "summary CRC flipped": footer + 9 + 16 + 1, "closing magic flipped": len(data) - 3,
+             "chunk bytes flipped": c.chunk_start_offset + 200}
+    if case == "finished":
+        path = logs["drive"][0]
+    elif case == "aborted":
+        path = tmp_path / "aborted.mcap"
+        with pytest.raises(KeyboardInterrupt):
+            with Recorder(path, {"nxtway.run": {"kind": "sil"}}):
+                raise KeyboardInterrupt
+    elif case == "cut in a chunk":
+        path.write_bytes(data[:c.chunk_start_offset + c.chunk_length // 2])
+    elif case == "cut after the header":
+        path.write_bytes(data[:200])
+    elif case in flips:
+        bad = bytearray(data)
+        bad[flips[case]] ^= 0xFF
+        path.write_bytes(bytes(bad))
+    elif case == "magic only":
+        path.write_bytes(data[:8])
+    elif case == "magic and zeros":
+        path.write_bytes(data[:8] + bytes(100))
+    elif case == "four bytes":
+        path.write_bytes(data[:4])
+    elif case in ("text", "empty"):
+        path = logs[case]
+    elif case == "another program's":
+        _other_programs_log(path)
+    else:
+        path = Path(case)
+    got, out, err = _info_in_process(capsys, path)
+    assert got == code, (out, err)
+    assert "Traceback" not in err
+    text = out.splitlines()[0] + "\n" + out if out else err
+    for word in words:
+        assert word in text, (word, text)
+    if code == 2:
+        assert out == "" and len(err.strip().splitlines()) == 1 and err.startswith("nxtway info: error: ")
+    if case == "footer length flipped":
+        assert "71776119061217309" not in err or "truncated" not in err.lower()
+        assert "(corrupt: the file was finished by its writer" in err
+    if code == 3:
+        assert err and all(line.startswith("nxtway info: warning: ") for line in err.strip().splitlines())
