@@ -253,6 +253,19 @@ def test_the_sensors_read_a_bare_body_at_a_given_time_and_battery_voltage():
     assert sensors.read(0, 6.0).status & StatusFlag.BATTERY_LOW
 
 
+def test_forced_status_bits_are_reported_with_the_battery_low_flag_until_cleared():
+    sensors = NxtSensors(Body(), QUIET_GYRO, QUIET_BATTERY)
+    gyro, motors = int(StatusFlag.GYRO_FAULT), int(StatusFlag.MOTORS_DISABLED)
+    sensors.set_forced_status(gyro | motors)
+    assert sensors.read(0, 8.0).status == gyro | motors
+    assert sensors.read(0, 6.0).status == gyro | motors | StatusFlag.BATTERY_LOW
+    sensors.set_forced_status(0)
+    assert sensors.read(0, 8.0).status == 0
+    for bad in (-1, 256, True, 1.0, int(StatusFlag.LINK_STALE)):
+        with pytest.raises(ConfigError, match="forced status"):
+            sensors.set_forced_status(bad)
+
+
 def test_battery_current_is_idle_plus_motor_power_over_voltage_and_sags_the_terminal():
     battery = Battery(BatteryConfig(internal_resistance_ohm=0.5, idle_current_ma=60.0, drop_mv_per_mah=1.0))
     assert battery.terminal_v() == pytest.approx(8.0 - 0.5 * 0.06)

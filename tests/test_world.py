@@ -3,9 +3,11 @@ releases and stands up the robot; the command schedule holds each step until the
 
 from __future__ import annotations
 
-from firmware_py.records import ActuatorCommand, DriveCommand, Mode
-from nxtway.scenario import parse_scenario
-from nxtway.world import CommandSchedule, World
+import pytest
+
+from firmware_py.records import ActuatorCommand, DriveCommand, Mode, StatusFlag
+from nxtway.scenario import STATUS_FAULT_KINDS, parse_scenario
+from nxtway.world import STATUS_BITS, CommandSchedule, World
 
 BASE = "duration_s = 10.0\nseed = 4\n"
 CAL = ActuatorCommand(0, 0, Mode.CALIBRATING)
@@ -60,6 +62,47 @@ def test_gyro_stuck_fault_holds_the_adc_for_its_duration_only():
         w.apply(CAL)
     assert all(r == 900 for r in readings[100:150])
     assert all(r != 900 for r in readings[:100]) and all(r != 900 for r in readings[150:])
+
+
+@pytest.mark.parametrize("kind", STATUS_FAULT_KINDS)
+def test_a_status_fault_sets_its_bit_for_its_duration_only(kind):
+    w = _world(f"[[faults]]\nkind = '{kind}'\nt_s = 0.4\nduration_s = 0.2\n")
+    status = []
+    for _ in range(200):
+        status.append(w.read_sensors().status)
+        w.apply(CAL)
+    bit = STATUS_BITS[kind]
+    assert bit == int(StatusFlag[kind.upper()])
+    assert all(s == bit for s in status[100:150]) and all(s == 0 for s in status[:100] + status[150:])
+
+
+def test_overlapping_status_faults_set_both_bits_and_each_ends_on_its_own_tick():
+    w = _world("[[faults]]\nkind = 'gyro_fault'\nt_s = 0.1\nduration_s = 0.2\n[[faults]]\nkind = 'encoder_fault'\nt_s = 0.2\nduration_s = 0.2\n"
+               "[[faults]]\nkind = 'gyro_fault'\nt_s = 0.15\nduration_s = 0.02\n")
+    status = []
+    for _ in range(120):
+        status.append(w.read_sensors().status)
+        w.apply(CAL)
+    g, e = int(StatusFlag.GYRO_FAULT), int(StatusFlag.ENCODER_FAULT)
+    assert status[24] == 0 and status[25] == g and status[50] == g | e and status[74] == g | e and status[75] == e
+    assert status[99] == e and status[100] == 0
+
+
+def test_motors_disabled_gives_the_plant_0_v_whatever_the_firmware_writes():
+    """The same released robot driven at PWM 60: with the fault its motors get no voltage, without it (and after it) they do."""
+    volts = []
+    for extra in ("", "[[faults]]\nkind = 'motors_disabled'\nt_s = 0.2\nduration_s = 0.1\n"):
+        w = _world(extra)
+        _advance_to(w, 10)
+        drive = ActuatorCommand(60, 60, Mode.BALANCING)
+        _advance_to(w, 70, drive)  # the fault is on from tick 50 to tick 74
+        t = w.truth()
+        volts.append((t.v_l_v, t.v_r_v))
+        _advance_to(w, 76, drive)
+        volts.append((w.truth().v_l_v,))
+    (free_vl, free_vr), _after_free, (off_vl, off_vr), (after_vl,) = volts
+    assert free_vl > 3.0 and free_vr > 3.0 and off_vl == off_vr == 0.0
+    assert after_vl > 3.0  # the motors get the firmware's PWM again once the fault ends
 
 
 def test_push_starts_and_ends_on_its_ticks():
