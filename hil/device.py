@@ -1,8 +1,8 @@
 """The device emulator: the SIL runner's scenario-driven plant and NXT sensor models behind a DeviceLink.
 
 Lockstep: one 4 ms plant step per actuator answer, the unanswered sample
-re-sent every 20 ms. Real time: the device's own drift-free 4 ms clock; a
-missing answer keeps the previous PWM for two ticks, then the motors stop
+re-sent every 20 ms. Real time: the device's own drift-free 4 ms clock, the
+answer to sample k driving the period from tick k+1 to k+2; a missing answer keeps the previous PWM for two ticks, then the motors stop
 (HOST_SILENT fault) until answers come back. Both: a host silent for 5 s
 ends the session with the motors off.
 
@@ -94,11 +94,11 @@ class _Session:
             recorder.record_sent_sample(world.tick, self.seq, s, world.tick * TICK_NS)
         return s
 
-    def apply(self, command: ActuatorCommand, answered: bool = True) -> None:
-        """Step the plant 4 ms under `command`: the host's answer to sample `seq`, or (not answered) the PWM held."""
+    def apply(self, command: ActuatorCommand, answered: bool = True, seq: int | None = None) -> None:
+        """Step the plant 4 ms under `command`: the host's answer to sample `seq` (default: the latest), or (not answered) the PWM held."""
         world, recorder = self.world, self.recorder
         if recorder is not None:
-            recorder.record_applied_command(world.tick, self.seq, answered, command, world.tick * TICK_NS)
+            recorder.record_applied_command(world.tick, self.seq if seq is None else seq, answered, command, world.tick * TICK_NS)
         world.apply(command)
         if recorder is not None and world.tick % STATS_EVERY_TICKS == 0:
             recorder.record_link_stats(self.stats(), world.tick, world.tick * TICK_NS)
@@ -190,7 +190,14 @@ def _lockstep(link: DeviceLink, s: _Session) -> str:
 
 
 def _realtime(link: DeviceLink, s: _Session) -> str:
-    """Own 4 ms clock: an answer is applied (one plant step) when it comes; a missing one at the next tick.
+    """Own 4 ms clock: the answer to sample k, if it came before tick k+1, drives the motors from tick k+1 to k+2.
+
+    Each tick samples first (the state the previous period left), then steps
+    the plant one period under the PWM latched at that tick: the answer to the
+    previous sample if it came in time, else the PWM held (or 0 once the motors
+    are off). So sample k+1 never shows the answer to k; sample k+2 does. An
+    answer that comes after tick k+1 is late and dropped (the device already
+    sent sample k+1 and takes only its answer).
 
     The device does not spin: its wake-ups may be some 100 us late, which only
     gives the host more time; the host's own pacer is what holds 4 ms precisely.
@@ -203,6 +210,7 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
     t_send = t0 = time.perf_counter_ns()
     link.send_sensor(s.seq, s.sample_now())
     s.last_valid = time.monotonic()
+    s.apply(_held_command(s), answered=False)  # the first period: no answer can have come yet
     k = 0
     while True:
         k += 1
@@ -217,26 +225,34 @@ def _realtime(link: DeviceLink, s: _Session) -> str:
             s.round_trip.add_ns(time.perf_counter_ns() - t_send)
             s.missing = 0
             s.last_valid = time.monotonic()
-            s.motors_disabled = False
-            s.last_command = got[1]
-            s.apply(got[1])
             remaining_ns = deadline - time.perf_counter_ns()
             if remaining_ns > 0:
                 time.sleep(remaining_ns / 1e9)
         elif (ended := _missed_period(link, s)) is not None:
             return ended
         while time.perf_counter_ns() >= deadline + period_ns:  # the device itself stalled: not the host's miss
+            _latch(s, got)  # the period from the tick it slept through runs the answer that came in time, then held
+            s.apply(_held_command(s), answered=got is not None, seq=None if got is None else got[0])
+            got = None
             k += 1
             deadline += period_ns
             s.stalled_periods += 1
-            s.apply(_held_command(s), answered=False)
         s.seq = next_seq(s.seq)
         t_send = time.perf_counter_ns()
         link.send_sensor(s.seq, s.sample_now())
+        _latch(s, got)
+        s.apply(_held_command(s), answered=got is not None, seq=None if got is None else got[0])
+
+
+def _latch(s: _Session, got: tuple[int, ActuatorCommand] | None) -> None:
+    """Tick k+1: the answer to sample k, if it came, becomes the PWM (and re-enables motors the host's silence stopped)."""
+    if got is not None:
+        s.motors_disabled = False
+        s.last_command = got[1]
 
 
 def _missed_period(link: DeviceLink, s: _Session) -> str | None:
-    """A period with no valid answer: hold the last PWM, motors off after HOST_SILENT_TICKS; why the session ends, or None."""
+    """A period with no valid answer: the PWM is held, motors off after HOST_SILENT_TICKS; why the session ends, or None."""
     s.missing += 1
     s.deadline_misses += 1
     if s.missing >= HOST_SILENT_TICKS and not s.motors_disabled:
@@ -245,7 +261,6 @@ def _missed_period(link: DeviceLink, s: _Session) -> str | None:
         s.send_fault(FaultCode.HOST_SILENT, f"no answer for {HOST_SILENT_TICKS} ticks: motors off")
     if time.monotonic() - s.last_valid > SESSION_TIMEOUT_S:
         return f"host silent for {SESSION_TIMEOUT_S:g} s"
-    s.apply(_held_command(s), answered=False)
     return None
 
 

@@ -151,7 +151,9 @@ def test_realtime_device_log_tells_answers_from_held_pwm(realtime_blackout):
     dev = realtime_blackout["device_result"]
     assert len(answered) + len(held) == dev["ticks"]
     # every period without an answer, and every period the device itself slept through, is a held step; the blackout made some
-    assert len(held) == dev["stats"]["deadline_misses"] + dev["stats"]["stalled_periods"] and len(held) >= 3
+    # (and the first period, before any answer can have come: the answer to sample k drives the period from tick k+1)
+    assert len(held) == dev["stats"]["deadline_misses"] + dev["stats"]["stalled_periods"] + 1 and len(held) >= 3
+    assert not applied[0]["answered"] and all(m["seq"] == m["tick"] - 1 for m in answered if not dev["stats"]["stalled_periods"])
     assert [m["tick"] for m in applied] == list(range(len(applied)))  # one message per plant step
     assert all(b["seq"] > a["seq"] for a, b in zip(answered, answered[1:]))
     last = None
