@@ -279,7 +279,7 @@ def test_sil_battery_low_scenario_stops_the_robot_at_rest(sil_battery):
 
 
 def test_sil_gyro_fault_too_long_is_an_expected_failure(tmp_path):
-    result = run_scenario(load_scenario(SCENARIOS / "expected_fail" / "gyro_fault_too_long.toml"), tmp_path / "x.mcap")
+    result = run_scenario(load_scenario(SCENARIOS / "expected_fail" / "too_long_a_gyro_fault.toml"), tmp_path / "x.mcap")
     assert not result.passed
     assert {c["name"]: c["passed"] for c in result.criteria}["upright"] is False
 
