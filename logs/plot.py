@@ -171,8 +171,11 @@ def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None, trut
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    out = figure_path(out if out is not None else path.with_suffix(".png"))
-    refuse_output_over_input(out, {path: "the log being plotted", **({truth: "the device log"} if truth is not None else {})}, "-o")
+    inputs = {path: "the log being plotted", **({truth: "the device log"} if truth is not None else {})}
+    given = Path(out) if out is not None else path.with_suffix(".png")
+    refuse_output_over_input(given, inputs, "-o")  # an input named as the output: say so, whatever its extension
+    out = figure_path(given)
+    refuse_output_over_input(out, inputs, "-o")
     with LogReader(path) as reader:
         reader.require_readable()
         meta = reader.metadata()
