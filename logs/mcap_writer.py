@@ -7,13 +7,16 @@ for everything written rarely (header, schemas, channels, metadata, chunk
 and summary records) and packs only the per-message path by hand (about
 0.7 us). Records go straight to the file descriptor as each chunk completes
 (no user-space buffer), so a process killed hard leaves every completed
-chunk readable.
+chunk readable. The file is written as `NAME.partial.mcap` and renamed into
+place when finished (logs.log_file). Every write and the bookkeeping around
+it run under `nxtway.interrupts.held()`, so Ctrl-C or SIGTERM never lands in
+the middle of one; a failed write (a full disk) ends the writing with one
+clear error, and what was written stays readable.
 """
 
 from __future__ import annotations
 
 import os
-import signal
 import struct
 import sys
 import zlib
@@ -22,6 +25,8 @@ from array import array
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
+from logs.log_file import LogFile, LogWriteError
+from nxtway.interrupts import held
 from mcap.records import (
     Channel,
     Chunk,
@@ -43,27 +48,14 @@ _NO_TIME = 2**64 - 1
 _SWAP = sys.byteorder != "little"
 
 
-class _signals_held:
-    """Context manager: SIGINT/SIGTERM are delivered only after the block (where the platform allows)."""
-
-    _SIGNALS = {signal.SIGINT, signal.SIGTERM}
-
-    def __enter__(self) -> None:
-        try:
-            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, self._SIGNALS)
-        except (AttributeError, OSError, ValueError):
-            self._old = None
-
-    def __exit__(self, *exc) -> None:
-        if self._old is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
-
-
 class McapFileWriter:
     """Writes one MCAP file: zstd chunks with message indexes, then summary, chunk indexes and statistics."""
 
     def __init__(self, path: str | os.PathLike, *, profile: str = "", library: str = "", chunk_size: int = 1 << 20, zstd_level: int = 1) -> None:
-        self._fd: int | None = os.open(os.fspath(path), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._file = LogFile(path)
+        self.path = self._file.path
+        self._fd: int | None = self._file.fd
+        self._failed: LogWriteError | None = None
         self._pos = 0
         self._data_crc = 0
         self._chunk_size = chunk_size
@@ -79,8 +71,9 @@ class McapFileWriter:
         self._message_end = 0
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
-        self._write(MAGIC)
-        self._write_record(Header(profile=profile, library=library))
+        with held():
+            self._write(MAGIC)
+            self._write_record(Header(profile=profile, library=library))
 
     @property
     def closed(self) -> bool:
@@ -90,60 +83,69 @@ class McapFileWriter:
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         """Add a schema (written at once, outside any chunk, and again in the summary); returns its id."""
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
-        self._schemas.append(schema)
-        self._write_record(schema)
+        with held():
+            self._write_record(schema)
+            self._schemas.append(schema)
         return schema.id
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str] | None = None) -> int:
         """Add a channel (written at once, outside any chunk, so a damaged chunk never hides it); returns its id."""
         channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding, schema_id=schema_id, metadata=dict(metadata or {}))
-        self._channels.append(channel)
-        self._message_counts[channel.id] = 0
-        self._chunk_index[channel.id] = array("Q")
-        self._write_record(channel)
+        with held():
+            self._write_record(channel)
+            self._channels.append(channel)
+            self._message_counts[channel.id] = 0
+            self._chunk_index[channel.id] = array("Q")
         return channel.id
 
     def add_message(self, channel_id: int, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
-        """Append one message to the chunk in progress (publish time = log time)."""
+        """Append one message to the chunk in progress (publish time = log time); call it inside `held()` (the recorder does)."""
         chunk = self._chunk
         offset = len(chunk)
-        chunk += _MESSAGE_HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time_ns, log_time_ns)
-        chunk += data
+        chunk += _MESSAGE_HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time_ns, log_time_ns) + data
         self._chunk_index[channel_id].extend((log_time_ns, offset))
         if offset >= self._chunk_size:
             self._finish_chunk()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Write a metadata record now (outside the chunks) and index it in the summary."""
-        offset = self._pos
-        length = self._write_record(Metadata(name=name, metadata=data))
-        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+        with held():
+            offset = self._pos
+            length = self._write_record(Metadata(name=name, metadata=data))
+            self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
 
     def flush(self) -> None:
         """Close the chunk in progress and write it, so everything logged so far is on disk."""
-        self._finish_chunk()
+        with held():
+            self._finish_chunk()
 
     def finish(self) -> None:
-        """Write the last chunk, data end, summary, footer and closing magic; safe to call twice."""
+        """Write the last chunk, data end, summary, footer and closing magic, then put the file in place; safe to call twice.
+
+        After a failed write only the renaming is done: the log keeps what was written and reads as incomplete.
+        """
         if self._fd is None:
             return
-        try:
-            self._finish_chunk()
-            self._write_record(DataEnd(data_section_crc=self._data_crc))
-            self._write_summary()
-        finally:
-            os.close(self._fd)
-            self._fd = None
+        with held():
+            try:
+                if self._failed is None:
+                    self._finish_chunk()
+                    self._write_record(DataEnd(data_section_crc=self._data_crc))
+                    self._write_summary()
+            finally:
+                self._fd = None
+                self._file.commit()
 
     def _finish_chunk(self) -> None:
-        """Write the chunk in progress and its message indexes as one write, with Ctrl-C/SIGTERM held off.
+        """Write the chunk in progress and its message indexes as one write (callers hold Ctrl-C/SIGTERM off).
 
-        Everything is built first; the write and the bookkeeping then happen with
-        the signals blocked, so an interrupt can never leave a half-written chunk
-        or one that is on disk but missing from the summary (or written twice).
+        An interrupt can therefore never leave a half-written chunk or one that is
+        on disk but missing from the summary (or written twice).
         """
         if not self._chunk:
             return
+        if self._failed is not None:
+            raise self._failed
         times = [entries[0::2] for entries in self._chunk_index.values() if entries]
         self._chunk_start = min(min(t) for t in times)
         self._chunk_end = max(max(t) for t in times)
@@ -172,17 +174,16 @@ class McapFileWriter:
             message_start_time=self._chunk_start, message_end_time=self._chunk_end, chunk_start_offset=chunk_offset,
             chunk_length=len(chunk_record), message_index_offsets=index_offsets, message_index_length=pos - index_start,
             compression="zstd", compressed_size=len(compressed), uncompressed_size=len(data))
-        with _signals_held():
-            self._write(b"".join(parts))
-            self._chunk_indexes.append(index)
-            self._message_start = min(self._message_start, self._chunk_start)
-            self._message_end = max(self._message_end, self._chunk_end)
-            self._chunk.clear()
-            for channel_id, entries in self._chunk_index.items():
-                self._message_counts[channel_id] += len(entries) // 2
-                del entries[:]
-            self._chunk_start = _NO_TIME
-            self._chunk_end = 0
+        self._write(b"".join(parts))
+        self._chunk_indexes.append(index)
+        self._message_start = min(self._message_start, self._chunk_start)
+        self._message_end = max(self._message_end, self._chunk_end)
+        self._chunk.clear()
+        for channel_id, entries in self._chunk_index.items():
+            self._message_counts[channel_id] += len(entries) // 2
+            del entries[:]
+        self._chunk_start = _NO_TIME
+        self._chunk_end = 0
 
     def _write_summary(self) -> None:
         summary_start = self._pos
@@ -226,10 +227,16 @@ class McapFileWriter:
         return len(data)
 
     def _write(self, data: bytes, data_section: bool = True) -> None:
+        if self._failed is not None:
+            raise self._failed
+        view = memoryview(data)
+        try:
+            while view:
+                written = os.write(self._fd, view)
+                view = view[written:]
+        except OSError as exc:
+            self._failed = LogWriteError(f"cannot write log {self.path}: {exc.strerror or exc}; it holds what was written before")
+            raise self._failed from exc
         if data_section:
             self._data_crc = zlib.crc32(data, self._data_crc)
-        view = memoryview(data)
-        while view:
-            written = os.write(self._fd, view)
-            view = view[written:]
         self._pos += len(data)

@@ -10,6 +10,7 @@ describes them.
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 from types import TracebackType
@@ -23,6 +24,7 @@ from firmware_py.records import ActuatorCommand, Fault, ModeEvent, Record, Senso
 from logs import schemas
 from logs.foxglove3d import FRAMES_SCHEMA_NAME, SCENE_SCHEMA_NAME, TRUTH_FIELDS, FrameEncoder, frames_schema, robot_size_m, scene_schema
 from logs.mcap_writer import McapFileWriter
+from nxtway import interrupts
 
 PROFILE = "nxtway"
 LOG_FORMAT_VERSION = 2  # 2: the stop request is a logged input (DriveCommand.stop); 1 had it only as a mode event
@@ -43,17 +45,25 @@ def encode_metadata(data: dict[str, Any]) -> dict[str, str]:
     return {str(k): orjson.dumps(v, option=opt, default=str).decode() for k, v in data.items()}
 
 
+def _atomic(method):
+    """Run a logging method with Ctrl-C/SIGTERM held off (unless the caller already holds them, as the run loop does)."""
+    held, is_held = interrupts.held, interrupts.is_held
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        if is_held():
+            return method(self, *args, **kwargs)
+        with held():
+            return method(self, *args, **kwargs)
+    return wrapper
+
+
 class Recorder:
     """Context manager writing one MCAP log; finalizes it on close, exceptions and Ctrl-C."""
 
     def __init__(self, path: str | os.PathLike, metadata: dict[str, dict] | None = None, *, chunk_size: int = 1 << 20) -> None:
         self.path = Path(path)
-        try:
-            if self.path.parent and not self.path.parent.exists():
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = McapFileWriter(self.path, profile=PROFILE, library=library_string(), chunk_size=chunk_size)
-        except OSError as exc:
-            raise NxtwayError(f"cannot write log {self.path}: {exc.strerror or exc}") from exc
+        self._writer = McapFileWriter(self.path, profile=PROFILE, library=library_string(), chunk_size=chunk_size)
         w = self._writer
         self._ch_input = self._channel(schemas.INPUT_TOPIC, "nxtway.FirmwareInput", schemas.input_schema())
         self._ch_output = self._channel(schemas.OUTPUT_TOPIC, "nxtway.FirmwareOutput", schemas.output_schema())
@@ -80,6 +90,7 @@ class Recorder:
     def __enter__(self) -> "Recorder":
         return self
 
+    @_atomic
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         if exc_type is not None and not self._closed:
             reason = "interrupted (Ctrl-C or SIGTERM)" if issubclass(exc_type, KeyboardInterrupt) else f"{exc_type.__name__}: {exc}"
@@ -94,6 +105,7 @@ class Recorder:
         """True once the log has been finalized."""
         return self._closed
 
+    @_atomic
     def record_tick(self, rec: TickRecord, time_ns: int) -> None:
         """Log one firmware tick: its inputs, its outputs and any mode transitions."""
         tick = rec.timing.tick
@@ -103,10 +115,12 @@ class Recorder:
         for event in rec.events:
             self.record_mode(event, time_ns)
 
+    @_atomic
     def record_mode(self, event: ModeEvent, time_ns: int) -> None:
         """Log one mode transition (record_tick does this for the events of a tick)."""
         self._add(self._ch_mode, time_ns, self._encode_mode(event), event.tick & 0xFFFFFFFF)
 
+    @_atomic
     def record_truth(self, truth: Record, tick: int, time_ns: int) -> None:
         """Log the plant's true state (SIL); any Record class, fixed at the first call."""
         if self._truth_cls is not type(truth):
@@ -118,11 +132,13 @@ class Recorder:
             if tick % SCENE_DECIMATION == 0:
                 self._add(self._ch_scene, time_ns, self._frames.scene(time_ns), seq)
 
+    @_atomic
     def record_sent_sample(self, tick: int, seq: int, sample: SensorSample, time_ns: int) -> None:
         """Log a sensor sample a device sent (the device emulator's log)."""
         encode = self._device_channel(schemas.DEVICE_SENSOR_TOPIC, SensorSample, "a sensor sample the device sent", schemas.DEVICE_SENSOR_ENVELOPE)
         self._add(encode[0], time_ns, encode[1](tick, seq, sample), tick & 0xFFFFFFFF)
 
+    @_atomic
     def record_applied_command(self, tick: int, seq: int, answered: bool, command: ActuatorCommand, time_ns: int) -> None:
         """Log the actuator command a device applied for one plant step: the answer to sample `seq`, or (not answered) the PWM held."""
         encode = self._device_channel(schemas.DEVICE_ACTUATOR_TOPIC, ActuatorCommand, "the actuator command the device applied for one 4 ms plant step",
@@ -136,16 +152,19 @@ class Recorder:
             channel = self._ch_device[topic] = (self._channel(topic, f"nxtway.Device{cls.__name__}", schema), schemas.device_encoder(cls, envelope))
         return channel
 
+    @_atomic
     def record_link_stats(self, stats: dict[str, int | float], tick: int, time_ns: int) -> None:
         """Log the link's counters (HIL), typically once a second."""
         if self._ch_link is None:
             self._ch_link = self._channel(schemas.LINK_TOPIC, "nxtway.LinkStats", schemas.link_schema())
         self._add(self._ch_link, time_ns, orjson.dumps({"tick": tick, **stats}, option=orjson.OPT_SERIALIZE_NUMPY), tick & 0xFFFFFFFF)
 
+    @_atomic
     def record_fault(self, fault: Fault, time_ns: int) -> None:
         """Log a fault reported by the runner, the link or the device."""
         self._add(self._ch_fault, time_ns, self._encode_fault(fault), fault.tick & 0xFFFFFFFF)
 
+    @_atomic
     def add_metadata(self, name: str, data: dict) -> None:
         """Write a metadata record now; values are JSON-encoded into MCAP's str -> str map."""
         if self._closed:
@@ -156,11 +175,13 @@ class Recorder:
             self._robot_params = data
         self._writer.add_metadata(name, encode_metadata(data))
 
+    @_atomic
     def flush(self) -> None:
         """Write the chunk in progress now (it is readable even if the process dies later)."""
         if not self._closed:
             self._writer.flush()
 
+    @_atomic
     def close(self) -> None:
         """Finalize the file (last chunk, summary, indexes, footer); safe to call twice."""
         if self._closed:

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import signal
 import sys
 
 from firmware_py.errors import NxtwayError
+from nxtway import interrupts
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -51,21 +51,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser(only=name)
     args = parser.parse_args(argv)
     module = importlib.import_module(COMMANDS[name][0])
-    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     try:
-        return int(module.run(args) or 0)
+        with interrupts.routed():
+            return int(module.run(args) or 0)
     except NxtwayError as exc:
         print(f"nxtway {name}: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
+        interrupts.ignore_further()  # a second Ctrl-C while saying so is not a traceback
         print(f"nxtway {name}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 1
-
-
-def _raise_keyboard_interrupt(signum, frame):  # noqa: ARG001 - signal handler signature
-    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

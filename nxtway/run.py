@@ -25,7 +25,7 @@ from firmware_py.timebase import TICK_NS, TICK_US
 from logs.recorder import LOG_FORMAT_VERSION, Recorder
 from nxtway import __version__
 from nxtway.criteria import Observation, RunMetrics, evaluate
-from nxtway.interrupts import between_ticks
+from nxtway import interrupts
 from nxtway.scenario import Scenario
 
 PROGRESS_EVERY_TICKS = 250
@@ -192,15 +192,15 @@ class RunSession:
         Ctrl-C and SIGTERM take effect between ticks (KeyboardInterrupt after the
         tick's observers), so the log holds every tick whose outputs went out.
         """
-        tick_fw, time_of, observers = self.firmware.tick, hal.tick_time_ns, self.observers
-        with between_ticks() as interrupted:
+        tick_fw, time_of, observers, pending = self.firmware.tick, hal.tick_time_ns, self.observers, interrupts.pending
+        with interrupts.held():
             try:
                 for _ in range(ticks):
                     rec = tick_fw(hal)
                     time_ns = time_of()
                     for observer in observers:
                         observer(rec, time_ns)
-                    if interrupted:
+                    if pending() is not None:
                         raise KeyboardInterrupt
             except RunEnded as ended:
                 return str(ended)

@@ -16,6 +16,7 @@ from mcap.reader import make_reader
 
 from firmware_py.errors import NxtwayError
 from firmware_py.records import Fault
+from logs.log_file import partial_path
 from logs.reader import LogReader
 from logs.recorder import Recorder
 from logs.synthetic import random_ticks
@@ -165,7 +166,7 @@ def test_unwritable_path_is_a_clear_error(tmp_path):
         Recorder(tmp_path / "file" / "run.mcap", {})
 
 
-def test_sigkill_leaves_completed_chunks_readable(tmp_path):
+def test_sigkill_leaves_completed_chunks_readable_in_the_partial_file_never_at_the_logs_name(tmp_path):
     path = tmp_path / "killed.mcap"
     script = textwrap.dedent(f"""
         import sys
@@ -184,7 +185,8 @@ def test_sigkill_leaves_completed_chunks_readable(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
-    with LogReader(path) as r:
+    assert not path.exists()  # an unfinished log is never mistaken for a finished one
+    with LogReader(tmp_path / "killed.partial.mcap") as r:
         ticks = [t.tick for t in r.ticks()]
         meta = r.metadata()
         assert not r.finished
@@ -213,7 +215,8 @@ def test_sil_command_interrupted_leaves_a_finished_log(tmp_path, sig):
     proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sil", "--duration", "3600", "--out", str(log)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=os.getcwd())
     try:
-        while not (log.exists() and log.stat().st_size > 400_000):  # a few chunks written
+        partial = partial_path(log)
+        while not (partial.exists() and partial.stat().st_size > 400_000):  # a few chunks written
             if proc.poll() is not None:
                 raise AssertionError(f"nxtway sil ended early: {proc.stderr.read()}")
             time.sleep(0.05)

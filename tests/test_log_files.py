@@ -1,0 +1,159 @@
+"""Where a log is written: a locked partial file renamed into place, so no log is ever a mix of two runs or a run in progress."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from logs.log_file import LogFile, LogWriteError, partial_path
+from logs.reader import LogReader
+from logs.recorder import Recorder
+from logs.synthetic import random_ticks
+
+NXTWAY = [sys.executable, "-m", "nxtway.cli"]
+
+
+def _write_log(path, ticks: int = 50, **metadata) -> None:
+    with Recorder(path, {"nxtway.run": {"kind": "sil", **metadata}}) as rec:
+        for t in random_ticks(ticks, 1):
+            rec.record_tick(t, t.timing.tick * 4_000_000)
+
+
+def test_a_log_is_written_beside_its_name_and_appears_there_only_when_finished(tmp_path):
+    path = tmp_path / "run.mcap"
+    rec = Recorder(path, {"nxtway.run": {"kind": "sil"}})
+    for t in random_ticks(10, 1):
+        rec.record_tick(t, t.timing.tick * 4_000_000)
+    rec.flush()
+    assert not path.exists() and partial_path(path).exists()
+    rec.close()
+    assert path.exists() and not partial_path(path).exists()
+    with LogReader(path) as r:
+        assert r.finished and [t.tick for t in r.ticks()] == list(range(10))
+
+
+def test_a_second_writer_of_the_same_path_is_refused_and_the_first_log_is_whole(tmp_path):
+    path = tmp_path / "same.mcap"
+    first = Recorder(path, {"nxtway.run": {"kind": "sil", "who": "first"}})
+    with pytest.raises(LogWriteError, match="another run is writing it now"):
+        Recorder(path, {"nxtway.run": {"kind": "sil", "who": "second"}})
+    for t in random_ticks(20, 1):
+        first.record_tick(t, t.timing.tick * 4_000_000)
+    first.close()
+    with LogReader(path) as r:
+        assert r.finished and r.problems == [] and r.metadata()["nxtway.run"]["who"] == "first"
+        assert len(list(r.ticks())) == 20
+
+
+def test_a_second_nxtway_sil_writing_the_same_path_is_refused_clearly(tmp_path):
+    """Two processes, one destination: the second gets one line and exit 2, the first's log is its own, whole."""
+    path = tmp_path / "shared.mcap"
+    first = subprocess.Popen([*NXTWAY, "sil", "--duration", "60", "--out", str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        for _ in range(600):
+            if partial_path(path).exists() and partial_path(path).stat().st_size > 0:
+                break
+            first.poll()
+            assert first.returncode is None
+            subprocess.run(["sleep", "0.05"])
+        second = subprocess.run([*NXTWAY, "sil", "--duration", "1", "--out", str(path)], capture_output=True, text=True, timeout=120)
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.wait(timeout=120)
+    assert second.returncode == 2
+    assert "another run is writing it now" in second.stderr and "Traceback" not in second.stderr
+    assert first.returncode == 130
+    with LogReader(path) as r:
+        assert r.finished and r.problems == []
+        assert "interrupted" in r.metadata()["nxtway.aborted"]["reason"]
+        assert "--duration 60" in r.metadata()["nxtway.run"]["command_line"]
+
+
+def test_the_partial_file_of_a_killed_run_is_taken_over_by_the_next(tmp_path):
+    path = tmp_path / "again.mcap"
+    script = textwrap.dedent(f"""
+        import os
+        from logs.recorder import Recorder
+        rec = Recorder({str(path)!r}, {{"nxtway.run": {{"kind": "sil"}}}})
+        rec.flush()
+        os.kill(os.getpid(), 9)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script])
+    assert proc.returncode == -signal.SIGKILL and partial_path(path).exists() and not path.exists()
+    _write_log(path, who="next")
+    with LogReader(path) as r:
+        assert r.finished and r.metadata()["nxtway.run"]["who"] == "next"
+    assert not partial_path(path).exists()
+
+
+def test_a_symlinked_destination_is_written_through_not_replaced(tmp_path):
+    target = tmp_path / "real" / "log.mcap"
+    target.parent.mkdir()
+    target.write_bytes(b"old")
+    link = tmp_path / "link.mcap"
+    link.symlink_to(target)
+    _write_log(link)
+    assert link.is_symlink()
+    with LogReader(target) as r:
+        assert r.finished
+
+
+def test_dev_null_and_a_fifo_are_written_straight(tmp_path):
+    _write_log("/dev/null")
+    fifo = tmp_path / "pipe.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(LogWriteError, match="FIFO and no process is reading it"):
+        _write_log(fifo)
+    reader = subprocess.Popen(["cat", str(fifo)], stdout=subprocess.PIPE)
+    for _ in range(200):  # wait until cat has the FIFO open for reading
+        try:
+            fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+            os.close(fd)
+            break
+        except OSError:
+            subprocess.run(["sleep", "0.02"])
+    _write_log(fifo, ticks=30)
+    data = reader.communicate(timeout=30)[0]
+    copy = tmp_path / "copy.mcap"
+    copy.write_bytes(data)
+    with LogReader(copy) as r:
+        assert r.finished and len(list(r.ticks())) == 30
+
+
+@pytest.mark.parametrize("make, expected", [
+    (lambda d: (d / "file").write_text("x") and d / "file" / "x.mcap", "(?i)not a directory"),
+    (lambda d: d, "it is a directory"),
+])
+def test_an_impossible_log_path_is_one_clear_error(tmp_path, make, expected):
+    with pytest.raises(LogWriteError, match=expected):
+        LogFile(make(tmp_path))
+
+
+def test_nxtway_sil_with_an_out_under_a_file_says_so_without_a_traceback(tmp_path):
+    (tmp_path / "FILE").write_text("x")
+    proc = subprocess.run([*NXTWAY, "sil", "--duration", "1", "--out", "FILE/x.mcap"], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "cannot write log" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_full_disk_ends_the_run_with_one_line_and_a_readable_log(tmp_path):
+    """RLIMIT_FSIZE makes writes past 200 kB fail (EFBIG) as a full disk would (ENOSPC): one error, what was written stays readable."""
+    path = tmp_path / "full.mcap"
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    proc = subprocess.run([*NXTWAY, "sil", "--duration", "60", "--out", str(path)], capture_output=True, text=True, preexec_fn=limit, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    assert "cannot write log" in proc.stderr and "Traceback" not in proc.stderr
+    assert path.exists() and not partial_path(path).exists()
+    with LogReader(path) as r:
+        ticks = [t.tick for t in r.ticks()]
+        assert not r.finished
+        assert ticks and ticks == list(range(len(ticks)))
