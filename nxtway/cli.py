@@ -48,11 +48,11 @@ def main(argv: list[str] | None = None) -> int:
         what = f"unknown command '{name}'" if name else f"unknown option '{argv[0]}'"
         print(f"nxtway: error: {what} (commands: {', '.join(COMMANDS)}; see nxtway --help)", file=sys.stderr)
         return 2
-    parser = build_parser(only=name)
-    args = parser.parse_args(argv)
-    module = importlib.import_module(COMMANDS[name][0])
     try:
-        with interrupts.routed():
+        with interrupts.routed():  # from here on a signal is a clean "interrupted", even while the command's modules load
+            parser = build_parser(only=name)
+            args = parser.parse_args(argv)
+            module = importlib.import_module(COMMANDS[name][0])
             return int(module.run(args) or 0)
     except NxtwayError as exc:
         print(f"nxtway {name}: error: {exc}", file=sys.stderr)
