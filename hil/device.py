@@ -45,6 +45,7 @@ from nxtway.world import World
 
 DEVICE_ID = "nxtway-emu"
 STATS_EVERY_TICKS = 250  # link statistics into the log once a second of plant time
+STOPPED_BY_HOST = "stopped: the host sent STOP"
 LOG_CHUNK_BYTES = 1 << 16  # small chunks: compressing one must not take a real-time period
 
 
@@ -154,6 +155,7 @@ def run_device(link: DeviceLink, scenario: Scenario, *, handshake_timeout_s: flo
             ended = f"link lost: {exc}"
         except KeyboardInterrupt:
             ended = "interrupted"
+        ended = _motors_off(session, ended)
         stats = session.stats()
         if mode == TimingMode.REALTIME:
             stats["stalled_periods"] = session.stalled_periods
@@ -162,6 +164,12 @@ def run_device(link: DeviceLink, scenario: Scenario, *, handshake_timeout_s: flo
             run.recorder.record_link_stats({k: v for k, v in stats.items() if isinstance(v, (int, float))}, world.tick, world.tick * TICK_NS)
         run.finish({"passed": ended.startswith("stopped"), "ended": ended, "stats": stats})
     return DeviceResult(mode.name.lower(), world.tick, ended, stats)
+
+
+def _motors_off(s: _Session, ended: str) -> str:
+    """Whatever ended the session, the motors are off now: say so (in the result and the log's) unless the host's STOP asked for it."""
+    s.motors_disabled = True
+    return ended if ended in (STOPPED_BY_HOST, "interrupted") else f"{ended}: motors off"
 
 
 def _lockstep(link: DeviceLink, s: _Session) -> str:

@@ -17,7 +17,7 @@ import serial
 from firmware_py.records import ActuatorCommand, Fault, SensorSample
 from hil import serial_protocol as sp
 from hil.fd_port import FdSerial
-from hil.link import PROTOCOL_VERSION, DeviceInfo, TimingMode
+from hil.link import PROTOCOL_VERSION, STOP_DRAIN_MAX_S, DeviceInfo, TimingMode
 from hil.serial_port import DEFAULT_BAUD, BytePort, open_serial, start
 from hil.session import (
     SESSION_COUNTERS,
@@ -30,7 +30,7 @@ from hil.session import (
     Welcome,
 )
 
-LINK_COUNTERS = (*SESSION_COUNTERS, "bytes_tx")
+LINK_COUNTERS = (*SESSION_COUNTERS, "bytes_tx", "tx_dropped")
 
 
 class _SerialFraming:
@@ -46,7 +46,9 @@ class _SerialFraming:
         self._closed = False
 
     def _transmit(self, wire: bytes) -> None:
-        self._port.write(wire)
+        if not self._port.write(wire):
+            self._counters["tx_dropped"] += 1  # the link is full (the peer stopped reading): never wait for it
+            return
         self._counters["frames_tx"] += 1
         self._counters["bytes_tx"] += len(wire)
 
@@ -93,7 +95,7 @@ class SerialHostLink(_SerialFraming, HostSession[bytes]):
         return sp.encode(sp.StopFrame())
 
     def _flush(self) -> None:
-        self._port.flush()
+        self._port.flush(STOP_DRAIN_MAX_S)
 
     def _welcome(self, frame: sp.Frame) -> Welcome | None:
         if isinstance(frame, sp.HelloAck):

@@ -9,10 +9,13 @@ pyserial. Every failure is a LinkError naming the port.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import select
 import socket
+import struct
 import termios
+import time
 
 import serial
 from serial import serialposix
@@ -23,6 +26,7 @@ from hil.link import LinkError
 
 DEFAULT_BAUD = 460800
 READ_CHUNK_BYTES = 4096
+FLUSH_POLL_S = 0.001
 
 
 def open_serial(url: str, baud: int = DEFAULT_BAUD, do_not_open: bool = False) -> serial.SerialBase:
@@ -57,32 +61,68 @@ def _descriptor(port: serial.SerialBase) -> int | None:
     return fd if isinstance(fd, int) and fd >= 0 and isinstance(port, serialposix.Serial) else None
 
 
+def _output_queued(fd: int) -> int:
+    """Bytes written to `fd` that have not left yet (a tty's output queue, a socket's unsent data); 0 if unknown."""
+    try:
+        return struct.unpack("i", fcntl.ioctl(fd, termios.TIOCOUTQ, b"\0\0\0\0"))[0]
+    except OSError:
+        return 0
+
+
 class BytePort:
-    """Bytes in and out of one pyserial port, with LinkError for a port that went away."""
+    """Bytes in and out of one pyserial port, with LinkError for a port that went away.
+
+    Writes never block (docs/protocol.md, 'Link full'): on a descriptor a
+    frame is written at once, or, if the link is full, dropped whole and
+    reported so; a frame the kernel took only part of keeps its tail in a
+    backlog (at most one frame) that goes out before anything else, so the
+    receiver never sees a frame cut short. Every write, read and flush first
+    pushes the backlog on.
+    """
 
     def __init__(self, port: serial.SerialBase, name: str):
         self.serial = port
         self.name = name
         self._fd = _descriptor(port)
+        self._backlog = b""
 
-    def write(self, data: bytes) -> None:
-        """Write all of `data`."""
+    def write(self, data: bytes) -> bool:
+        """Send all of `data` now or later (a partial write's tail), or none of it: False when the link is full."""
         try:
             if self._fd is None:
                 self.serial.write(data)
-                return
+                return True
+            if self._backlog and not self._push():
+                return False
             try:
                 written = os.write(self._fd, data)
-            except BlockingIOError:  # pyserial's fds are non-blocking: let it wait (up to its write timeout)
-                written = 0
-            if written != len(data):
-                self.serial.write(data[written:])
+            except BlockingIOError:
+                return False
+            self._backlog = data[written:]
+            return True
         except (serial.SerialException, OSError) as exc:
             raise LinkError(f"{self.name}: write failed, the other end closed the port or vanished ({exc})") from None
+
+    def _push(self) -> bool:
+        """Write what is left of a partly written frame; True when nothing is left. OSError if the port is gone."""
+        try:
+            written = os.write(self._fd, self._backlog)
+        except BlockingIOError:
+            return False
+        self._backlog = self._backlog[written:]
+        return not self._backlog
+
+    def _push_backlog(self) -> None:
+        if self._backlog:
+            try:
+                self._push()
+            except OSError as exc:
+                raise LinkError(f"{self.name}: write failed, the other end closed the port or vanished ({exc})") from None
 
     def read(self, timeout_s: float) -> bytes:
         """What has arrived, waiting up to `timeout_s` for the first byte; b"" if nothing came."""
         if self._fd is not None:
+            self._push_backlog()
             return self._read_fd(timeout_s)
         port = self.serial
         try:
@@ -116,11 +156,28 @@ class BytePort:
             raise LinkError(f"{self.name}: the other end closed the port or vanished (end of file)")
         return data
 
-    def flush(self) -> None:
-        """Wait until what was written has left; a peer that already closed its end is no error here."""
+    def flush(self, timeout_s: float) -> None:
+        """Wait at most `timeout_s` until what was written has left; a peer that closed or froze is no error here.
+
+        On a descriptor this polls the kernel's output queue (TIOCOUTQ) rather
+        than calling tcdrain, which waits for good when the peer stopped reading.
+        """
+        if self._fd is None:
+            try:
+                self.serial.flush()
+            except (serial.SerialException, OSError, termios.error):
+                pass
+            return
+        deadline = time.monotonic() + timeout_s
         try:
-            self.serial.flush()
-        except (serial.SerialException, OSError, termios.error):
+            while True:
+                self._push()
+                if not self._backlog and _output_queued(self._fd) == 0:
+                    return
+                if time.monotonic() >= deadline:
+                    return
+                time.sleep(FLUSH_POLL_S)
+        except OSError:
             pass
 
     def close(self) -> None:
