@@ -108,7 +108,7 @@ def _outcome(proc: subprocess.Popen, name: str, timeout_s: float, signalled: boo
     """(said it was interrupted, died in the interpreter's start-up, problems) for one process.
 
     The signalled process must exit 0, 1 (a criterion failed) or 130; its peer may
-    also exit 2 (the other side vanished), as long as it says so without a traceback.
+    also exit 2 or 3 (the other side vanished), as long as it says so without a traceback.
     Before nxtway's own code runs (the interpreter's start-up) a signal still kills
     Python its own way: counted apart, and only where no log was opened yet.
     """
@@ -124,7 +124,7 @@ def _outcome(proc: subprocess.Popen, name: str, timeout_s: float, signalled: boo
     problems = []
     if "Traceback" in err:
         problems.append(f"{name}: traceback: {err.strip().splitlines()[-1]}")
-    if proc.returncode not in ((0, 1, 130) if signalled else (0, 1, 2, 130)):
+    if proc.returncode not in ((0, 1, 130) if signalled else (0, 1, 2, 3, 130)):
         problems.append(f"{name}: exit {proc.returncode}: {err.strip()[-200:]}")
     return proc.returncode == 130, False, problems
 

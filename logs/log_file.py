@@ -101,6 +101,15 @@ class LogFile:
                 return fd
             os.close(fd)  # the run we waited on renamed it into place just now: start a new partial file
 
+    def discard(self) -> None:
+        """Close and remove the partial file: the log could not even be started."""
+        fd, self.fd = self.fd, None
+        if fd is None:
+            return
+        os.close(fd)
+        if self.partial is not None:
+            self.partial.unlink(missing_ok=True)
+
     def commit(self) -> None:
         """Rename the partial file to the log's name (when it has one) and close; safe to call twice."""
         fd, self.fd = self.fd, None

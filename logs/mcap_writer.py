@@ -72,8 +72,13 @@ class McapFileWriter:
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         with held():
-            self._write(MAGIC)
-            self._write_record(Header(profile=profile, library=library))
+            try:
+                self._write(MAGIC)
+                self._write_record(Header(profile=profile, library=library))
+            except BaseException:
+                self._fd = None
+                self._file.discard()
+                raise
 
     @property
     def closed(self) -> bool:

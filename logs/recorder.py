@@ -28,6 +28,7 @@ from nxtway import interrupts
 
 PROFILE = "nxtway"
 LOG_FORMAT_VERSION = 2  # 2: the stop request is a logged input (DriveCommand.stop); 1 had it only as a mode event
+INTERRUPTED = "interrupted (Ctrl-C or SIGTERM)"
 TF_DECIMATION = 10  # one 3D frame every 10 ticks: 25 Hz at 4 ms
 SCENE_DECIMATION = 250  # the robot's shape again every second, so seeking in Foxglove keeps it
 
@@ -62,8 +63,21 @@ class Recorder:
     """Context manager writing one MCAP log; finalizes it on close, exceptions and Ctrl-C."""
 
     def __init__(self, path: str | os.PathLike, metadata: dict[str, dict] | None = None, *, chunk_size: int = 1 << 20) -> None:
+        """Open the log and write its channels and `metadata`; an interrupt meanwhile still leaves a finished log, marked aborted."""
         self.path = Path(path)
-        self._writer = McapFileWriter(self.path, profile=PROFILE, library=library_string(), chunk_size=chunk_size)
+        self._closed = True
+        self._aborted = False
+        try:
+            with interrupts.held():
+                self._writer = McapFileWriter(self.path, profile=PROFILE, library=library_string(), chunk_size=chunk_size)
+                self._closed = False
+                _OPEN.add(self)
+                self._open_channels(metadata)
+        except BaseException as exc:
+            self.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+
+    def _open_channels(self, metadata: dict[str, dict] | None) -> None:
         w = self._writer
         self._ch_input = self._channel(schemas.INPUT_TOPIC, "nxtway.FirmwareInput", schemas.input_schema())
         self._ch_output = self._channel(schemas.OUTPUT_TOPIC, "nxtway.FirmwareOutput", schemas.output_schema())
@@ -82,7 +96,6 @@ class Recorder:
         self._encode_truth = None
         self._frames: FrameEncoder | None = None
         self._robot_params: dict | None = None
-        self._closed = False
         self._add = w.add_message
         for name, data in (metadata or {}).items():
             self.add_metadata(name, data)
@@ -93,12 +106,17 @@ class Recorder:
     @_atomic
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         if exc_type is not None and not self._closed:
-            reason = "interrupted (Ctrl-C or SIGTERM)" if issubclass(exc_type, KeyboardInterrupt) else f"{exc_type.__name__}: {exc}"
             try:
-                self.add_metadata("nxtway.aborted", {"reason": reason})
+                self.mark_aborted(INTERRUPTED if issubclass(exc_type, KeyboardInterrupt) else f"{exc_type.__name__}: {exc}")
             except Exception:  # noqa: BLE001 - never mask the original exception; close() below still finalizes
                 pass
         self.close()
+
+    def mark_aborted(self, reason: str) -> None:
+        """Say in the log why the run ended early (`nxtway.aborted`); the first reason given is the one kept."""
+        if not self._aborted:
+            self._aborted = True
+            self.add_metadata("nxtway.aborted", {"reason": reason})
 
     @property
     def closed(self) -> bool:
@@ -187,6 +205,7 @@ class Recorder:
         if self._closed:
             return
         self._closed = True
+        _OPEN.discard(self)
         self._add = _closed_add
         self._writer.finish()
 
@@ -204,6 +223,19 @@ class Recorder:
             self._frames = FrameEncoder(robot_size_m(self._robot_params))
             self._ch_tf = self._channel(schemas.TF_TOPIC, FRAMES_SCHEMA_NAME, frames_schema())
             self._ch_scene = self._channel(schemas.SCENE_TOPIC, SCENE_SCHEMA_NAME, scene_schema())
+
+
+_OPEN: set[Recorder] = set()
+
+
+def close_open_logs(reason: str) -> None:
+    """Finish every log still open, marked aborted for `reason`: the last net before the process ends, so a live process never leaves a partial log."""
+    for recorder in list(_OPEN):
+        try:
+            recorder.mark_aborted(reason)
+        except NxtwayError:
+            pass
+        recorder.close()
 
 
 def _closed_add(*_args) -> None:

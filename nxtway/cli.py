@@ -50,10 +50,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         with interrupts.routed():  # from here on a signal is a clean "interrupted", even while the command's modules load
-            parser = build_parser(only=name)
+            with interrupts.held():  # a signal in the middle of an import leaves broken modules (even a crash): it waits for the end
+                parser = build_parser(only=name)
+                module = importlib.import_module(COMMANDS[name][0])
             args = parser.parse_args(argv)
-            module = importlib.import_module(COMMANDS[name][0])
-            return int(module.run(args) or 0)
+            try:
+                return int(module.run(args) or 0)
+            finally:
+                _close_open_logs(sys.exc_info()[1])
     except NxtwayError as exc:
         print(f"nxtway {name}: error: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -63,6 +67,15 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 1
+
+
+def _close_open_logs(exc: BaseException | None) -> None:
+    """Finish any log the command left open (an interrupt between opening a log and guarding it): never a partial log from a live process."""
+    recorder = sys.modules.get("logs.recorder")
+    if recorder is not None:
+        reason = recorder.INTERRUPTED if isinstance(exc, KeyboardInterrupt) else \
+            f"{type(exc).__name__}: {exc}" if exc is not None else "the command ended without closing its log"
+        recorder.close_open_logs(reason)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from firmware_py.firmware import Firmware
 from firmware_py.hal import Hal
 from firmware_py.records import ControllerState, TickRecord
 from firmware_py.timebase import TICK_NS, TICK_US
-from logs.recorder import LOG_FORMAT_VERSION, Recorder
+from logs.recorder import INTERRUPTED, LOG_FORMAT_VERSION, Recorder
 from nxtway import __version__
 from nxtway.criteria import Observation, RunMetrics, evaluate
 from nxtway import interrupts
@@ -161,6 +161,7 @@ class RunSession:
 
     def __post_init__(self) -> None:
         self.firmware = make_firmware(self.config, self.implementation) if self.config is not None else None
+        self.interrupted = False
         self.recorder: Recorder | None = None
         if self.log_path is not None:
             kwargs = {} if self.chunk_size is None else {"chunk_size": self.chunk_size}
@@ -204,6 +205,9 @@ class RunSession:
                         raise KeyboardInterrupt
             except RunEnded as ended:
                 return str(ended)
+            except KeyboardInterrupt:
+                self.interrupted = True  # a runner that catches it and finishes the run still gets a log marked aborted
+                raise
         return None
 
     def judge(self, scenario: Scenario, summary: dict[str, Any], completed: bool = True) -> Verdict:
@@ -218,6 +222,8 @@ class RunSession:
         """Write the range report (of a run with firmware), any further metadata records and the result; returns the range report."""
         report = self.firmware.range_report() if self.firmware is not None else {}
         if self.recorder is not None:
+            if self.interrupted:
+                self.recorder.mark_aborted(INTERRUPTED)
             if self.firmware is not None:
                 self.recorder.add_metadata("nxtway.range_report", report)
             for name, data in metadata.items():

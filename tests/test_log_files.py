@@ -157,3 +157,43 @@ def test_a_full_disk_ends_the_run_with_one_line_and_a_readable_log(tmp_path):
         ticks = [t.tick for t in r.ticks()]
         assert not r.finished
         assert ticks and ticks == list(range(len(ticks)))
+
+
+def test_signals_from_another_thread_never_corrupt_a_log(tmp_path):
+    """SIGINT sent while a thread of the process runs (as numpy's do) lands between writes, never inside one: 60 logs, all sound.
+
+    With the old per-thread signal mask the kernel handed the signal to the
+    unmasked thread and KeyboardInterrupt fired inside the protected write.
+    """
+    script = textwrap.dedent(f"""
+        import os, random, signal, threading, time
+        from logs.recorder import Recorder
+        from logs.synthetic import random_ticks
+        rng = random.Random(7)
+        ticks = list(random_ticks(400, 3))
+        for i in range(60):
+            delay = rng.uniform(0.0, 0.02)
+            try:
+                threading.Thread(target=lambda d=delay: (time.sleep(d), os.kill(os.getpid(), signal.SIGINT))).start()
+                with Recorder({str(tmp_path)!r} + f"/{{i}}.mcap", {{"nxtway.run": {{"kind": "sil"}}}}, chunk_size=256) as rec:
+                    while True:
+                        for t in ticks:
+                            rec.record_tick(t, t.timing.tick * 4000000)
+            except KeyboardInterrupt:
+                pass
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    from mcap.reader import make_reader
+    assert not list(tmp_path.glob("*.partial.mcap"))
+    logs = sorted(tmp_path.glob("*.mcap"))
+    assert len(logs) >= 40  # the others were interrupted before their Recorder was made
+    for path in logs:
+        with open(path, "rb") as f:
+            reader = make_reader(f, validate_crcs=True)
+            count = sum(1 for _ in reader.iter_messages())
+            assert count == reader.get_summary().statistics.message_count
+        with LogReader(path) as r:
+            assert r.finished and r.problems == [] and "interrupted" in r.metadata()["nxtway.aborted"]["reason"]
+            counts = r.message_counts()
+            assert counts["/firmware/input"] == counts["/firmware/output"]
