@@ -12,8 +12,8 @@ signal shortly after the first. Then every log the trial wrote is checked:
 - Foxglove's TypeScript reader (`logs/conformance/check_mcap.mjs`, @mcap/core)
   reads it indexed and streaming;
 - nxtway's reader finds it finished, its ticks consecutive from 0, as many
-  /firmware/input as /firmware/output messages, and `nxtway.aborted` exactly
-  when the process said it was interrupted.
+  /firmware/input as /firmware/output messages, `nxtway.aborted` when the
+  process exited 130 (interrupted) and none when it exited 0.
 
     python3 bench/log_interrupt_stress.py [--trials 1000] [--jobs 2] [--seed 12] [--json]
 
@@ -50,7 +50,7 @@ CHECKER = ROOT / "logs" / "conformance" / "check_mcap.mjs"
 KINDS = ("sil", "sil", "replay", "hil")
 
 
-def check_log(path: Path, interrupted: bool, use_node: bool) -> list[str]:
+def check_log(path: Path, exit_code: int | None, use_node: bool) -> list[str]:
     """Every problem the independent readers find in one log (empty: the log is sound)."""
     problems: list[str] = []
     if partial_path(path).exists():
@@ -87,8 +87,9 @@ def check_log(path: Path, interrupted: bool, use_node: bool) -> list[str]:
             kind = meta.get("nxtway.run", {}).get("kind")
             if kind != "device" and counts is not None and counts.get("/firmware/input") != counts.get("/firmware/output"):
                 problems.append(f"input/output counts differ: {counts}")
-            if interrupted != ("nxtway.aborted" in meta) and kind != "device":
-                problems.append(f"interrupted={interrupted} but aborted metadata {'present' if 'nxtway.aborted' in meta else 'missing'}")
+            aborted = meta.get("nxtway.aborted", {}).get("reason")
+            if kind != "device" and ((exit_code == 130 and not aborted) or (exit_code == 0 and aborted)):
+                problems.append(f"exit {exit_code} but aborted metadata {aborted!r}")
     except Exception as exc:  # noqa: BLE001
         problems.append(f"nxtway reader: {type(exc).__name__}: {exc}")
     return problems
@@ -164,8 +165,8 @@ def trial(index: int, kind: str, rng: random.Random, work: Path, replay_input: P
     _signal_later(target, delay, signum, second)
     said, startup = {}, False
     for proc, name in procs:
-        interrupted, in_startup, found = _outcome(proc, name, 120.0, proc is target)
-        said[name] = interrupted
+        _, in_startup, found = _outcome(proc, name, 120.0, proc is target)
+        said[name] = proc.returncode
         startup |= in_startup
         problems += found
     for path, name in logs:
@@ -175,7 +176,7 @@ def trial(index: int, kind: str, rng: random.Random, work: Path, replay_input: P
     for path, _ in logs:
         path.unlink(missing_ok=True)
     return {"index": index, "kind": kind, "signal": signal.Signals(signum).name, "delay_s": round(delay, 3),
-            "second_signal": second is not None, "interrupted": any(said.values()), "startup": startup, "problems": problems}
+            "second_signal": second is not None, "interrupted": 130 in said.values(), "startup": startup, "problems": problems}
 
 
 def main() -> int:
