@@ -95,7 +95,7 @@ def test_log_has_every_tick_and_the_run_metadata(tmp_path):
 def test_cli_json_and_junit(tmp_path):
     good = tmp_path / "good.toml"
     good.write_text(SHORT)
-    bad = EXPECTED_FAIL[0]
+    bad = ROOT / "scenarios" / "expected_fail" / "push_too_hard.toml"
     report = tmp_path / "report.xml"
     proc = subprocess.run(
         [sys.executable, "-m", "nxtway.cli", "sil", str(good), str(bad), "--out", str(tmp_path / "logs"), "--json", "--junit", str(report)],
