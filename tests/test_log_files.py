@@ -197,3 +197,29 @@ def test_signals_from_another_thread_never_corrupt_a_log(tmp_path):
             assert r.finished and r.problems == [] and "interrupted" in r.metadata()["nxtway.aborted"]["reason"]
             counts = r.message_counts()
             assert counts["/firmware/input"] == counts["/firmware/output"]
+
+
+def test_an_interrupted_replay_marks_its_log_aborted_and_its_counts_agree(tmp_path):
+    """SIGINT in the middle of `nxtway replay --out`: exit 130, the replayed log finished, aborted, as many inputs as outputs."""
+    recorded = tmp_path / "long.mcap"
+    subprocess.run([*NXTWAY, "sil", "--duration", "120", "--out", str(recorded)], stdout=subprocess.DEVNULL, timeout=600)
+    out = tmp_path / "replayed.mcap"
+    proc = subprocess.Popen([*NXTWAY, "replay", str(recorded), "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(1200):
+            if partial_path(out).exists() and partial_path(out).stat().st_size > 300_000:
+                break
+            assert proc.poll() is None, proc.stderr.read()
+            subprocess.run(["sleep", "0.05"])
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    with LogReader(out) as r:
+        assert r.finished and r.problems == []
+        assert "interrupted" in r.metadata()["nxtway.aborted"]["reason"]
+        counts = r.message_counts()
+        ticks = [t.tick for t in r.ticks()]
+    assert counts["/firmware/input"] == counts["/firmware/output"] == len(ticks) and ticks == list(range(len(ticks)))
+    with LogReader(recorded) as r:
+        assert len(ticks) < r.message_counts()["/firmware/input"]
