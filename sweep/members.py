@@ -1,0 +1,114 @@
+"""A sweep's members: member k's varied values and its exact scenario file, the same whatever the chunking or the engine.
+
+Member k sits at grid point k // members_per_point (the grid in file order,
+the last grid axis fastest) and takes draw k % members_per_point there; its
+random values come from numpy's default_rng seeded with [sweep seed, k],
+drawn axis by axis in file order. Members are made one at a time (`members`
+is a generator), so no sweep ever holds a list of all of them.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import dataclass
+from typing import Any, Iterator
+
+import numpy as np
+
+from firmware_py.errors import ConfigError
+from nxtway.scenario import Scenario, parse_scenario
+from sweep import tomlw
+from sweep.spec import Axis, SweepSpec, set_path
+
+
+@dataclass(frozen=True)
+class Member:
+    """One member: its number, each axis's choice by column (for scale: the factor), and its scenario file's text."""
+
+    index: int
+    choices: dict[str, Any]
+    seed: int
+    text: str
+    source: str
+
+    def scenario(self) -> Scenario:
+        """The member's scenario, validated exactly as `nxtway sil` validates a file (a bad value names the member)."""
+        try:
+            return parse_scenario(self.text, self.source)
+        except ConfigError as exc:
+            varied = ", ".join(f"{k} = {json.dumps(v)}" for k, v in self.choices.items())
+            raise ConfigError(f"{exc} (member {self.index}: {varied})") from None
+
+
+def _draw(axis: Axis, rng: np.random.Generator) -> Any:
+    if axis.kind == "per_member":
+        return int(rng.integers(0, 2**63 - 1))
+    value = float(rng.uniform(axis.low, axis.high)) if axis.kind == "uniform" else float(rng.normal(axis.low, axis.high))
+    if axis.clip is not None:
+        value = min(max(value, axis.clip[0]), axis.clip[1])
+    return int(round(value)) if axis.integer else value
+
+
+def _scaled(base: Any, factor: float) -> Any:
+    """The base value times the factor, elementwise for a list."""
+    if isinstance(base, list):
+        return [float(x) * factor for x in base]
+    return float(base) * factor
+
+
+def member_choices(spec: SweepSpec, index: int) -> dict[str, Any]:
+    """Each axis's choice for member `index`, by column, in file order."""
+    if not 0 <= index < spec.members:
+        raise ConfigError(f"{spec.source}: no member {index} (the sweep has members 0 to {spec.members - 1})")
+    point, draws = divmod(index, spec.members_per_point)
+    grid = spec.grid_axes
+    picks: dict[str, Any] = {}
+    for axis in reversed(grid):
+        point, i = divmod(point, len(axis.values))
+        picks[axis.column] = axis.values[i]
+    randoms = spec.random_axes
+    if randoms:
+        rng = np.random.default_rng([spec.seed, index])
+        for axis in randoms:
+            picks[axis.column] = _draw(axis, rng)
+    return {a.column: picks[a.column] for a in spec.axes}
+
+
+def member_name(spec: SweepSpec, index: int) -> str:
+    """The member's scenario name (and file stem): the sweep's name and its number."""
+    return f"{spec.name}-{index:0{spec.index_width}d}"
+
+
+def build_member(spec: SweepSpec, index: int) -> Member:
+    """Member `index` of the sweep, with its scenario file's text."""
+    choices = member_choices(spec, index)
+    data = copy.deepcopy(spec.base)
+    data["name"] = member_name(spec, index)
+    data.pop("description", None)
+    for axis in spec.axes:
+        choice = choices[axis.column]
+        value = _scaled(axis.base_value, choice) if axis.scale else copy.deepcopy(choice)
+        set_path(data, axis.path, value, f"{spec.source}: member {index}: {axis.key}")
+    varied = "".join(f"\n  {k} = {json.dumps(v)}" for k, v in choices.items())
+    header = (f"member {index} of {spec.members} of the sweep {spec.name!r} ({spec.source}; base {spec.base_source})"
+              f"\nvaried:{varied or ' nothing'}\nrun it alone: nxtway sil THIS_FILE")
+    seed = data.get("seed", 0)
+    return Member(index, choices, seed if isinstance(seed, int) else 0, tomlw.dumps(data, header), f"{spec.source}: member {index}")
+
+
+def members(spec: SweepSpec, start: int, stop: int) -> Iterator[Member]:
+    """Members start .. stop - 1, made one at a time."""
+    for index in range(start, min(stop, spec.members)):
+        yield build_member(spec, index)
+
+
+def check_axes(spec: SweepSpec) -> None:
+    """Validate every grid value (and member 0) now, before any run: a bad value names the member, the key and the value."""
+    build_member(spec, 0).scenario()
+    grid = spec.grid_axes
+    stride = spec.members_per_point
+    for axis in reversed(grid):
+        for i in range(1, len(axis.values)):
+            build_member(spec, i * stride).scenario()
+        stride *= len(axis.values)

@@ -1,0 +1,319 @@
+"""The sweep file: a base scenario, settings fixed for all members and the axes to vary, validated before anything runs.
+
+Errors are ConfigErrors in the scenario files' style: "FILE: key: expected ..., got ...".
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from firmware_py.errors import ConfigError, require_regular_file
+from nxtway.scenario import _REQUIRED, _Table
+
+MAX_MEMBERS = 10**9
+AXIS_KINDS = ("values", "uniform", "normal", "scale", "per_member")
+SCALE_KINDS = ("values", "uniform", "normal")
+PathPart = str | int
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One [[vary]] table: a dotted key of the scenario and how its value is chosen per member."""
+
+    key: str
+    path: tuple[PathPart, ...]
+    kind: str  # values (a grid axis), uniform, normal, per_member (the seed)
+    scale: bool = False  # the chosen number is a factor on the base value
+    values: tuple[Any, ...] = ()
+    low: float = 0.0  # uniform [low, high] / normal [mean, std]
+    high: float = 0.0
+    clip: tuple[float, float] | None = None
+    integer: bool = False
+    base_value: Any = None  # the base scenario's value (for scale)
+
+    @property
+    def is_grid(self) -> bool:
+        """A grid axis (values): the sweep is the product of all of them."""
+        return self.kind == "values"
+
+    @property
+    def column(self) -> str:
+        """The results column holding this axis's choice (for scale: the factor)."""
+        return f"scale({self.key})" if self.scale else self.key
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep: `base` is the base scenario's raw table with [set] applied."""
+
+    source: str
+    name: str
+    description: str
+    base: dict[str, Any]
+    base_source: str
+    members_per_point: int
+    seed: int
+    axes: tuple[Axis, ...]
+
+    @property
+    def grid_axes(self) -> tuple[Axis, ...]:
+        """The grid axes, in file order (the last one varies fastest)."""
+        return tuple(a for a in self.axes if a.is_grid)
+
+    @property
+    def random_axes(self) -> tuple[Axis, ...]:
+        """The axes drawn at random per member, in file order (the order of the draws)."""
+        return tuple(a for a in self.axes if not a.is_grid)
+
+    @property
+    def grid_points(self) -> int:
+        """The number of grid points (1 without grid axes)."""
+        return math.prod(len(a.values) for a in self.grid_axes)
+
+    @property
+    def members(self) -> int:
+        """The number of members: each grid point times the random draws per point."""
+        return self.grid_points * self.members_per_point
+
+    @property
+    def index_width(self) -> int:
+        """Digits of a member's number in file names (NNNNNN.toml)."""
+        return max(6, len(str(self.members - 1)))
+
+
+def parse_path(key: str) -> tuple[PathPart, ...]:
+    """A dotted key as its parts; a part made of digits is a list index (disturbances.0.force_n)."""
+    return tuple(int(p) if p.isdigit() else p for p in key.split("."))
+
+
+def _section_defaults(data: dict[str, Any], section: str) -> dict[str, Any] | None:
+    """The full table of a plant/firmware section with the defaults filled in, for values the base does not set."""
+    from firmware_py.config import FirmwareConfig
+    from plant.params import RobotParams
+    from plant.sim import BatteryConfig, GyroConfig
+
+    table = data.get(section, {})
+    if section == "robot":
+        return RobotParams.from_mapping(table, source="[robot]").to_dict()
+    if section == "gyro":
+        return dataclasses.asdict(GyroConfig.from_mapping(table, source="[gyro]"))
+    if section == "battery":
+        return dataclasses.asdict(BatteryConfig.from_mapping(table, source="[battery]"))
+    if section == "firmware":
+        return FirmwareConfig.from_mapping(table, source="[firmware]").to_dict()
+    return None
+
+
+_TOP_DEFAULTS = {"seed": 0}
+_SECTIONS = ("robot", "gyro", "battery", "firmware")
+
+
+def get_path(data: dict[str, Any], path: tuple[PathPart, ...], where: str) -> Any:
+    """The value at `path` in a scenario's table, the default where the table leaves it out."""
+    node: Any = data
+    for i, part in enumerate(path):
+        if isinstance(node, list):
+            if not isinstance(part, int) or part >= len(node):
+                raise ConfigError(f"{where}: {'.'.join(map(str, path[:i]))} has {len(node)} item(s), no item {part}")
+            node = node[part]
+        elif isinstance(node, dict) and part in node:
+            node = node[part]
+        elif i == 0 and part in _SECTIONS:
+            node = {}
+        elif i == 0 and part in _TOP_DEFAULTS:
+            node = _TOP_DEFAULTS[part]
+        elif i == 1 and isinstance(path[0], str) and (defaults := _section_defaults(data, path[0])) is not None and part in defaults:
+            node = defaults[part]
+        else:
+            raise ConfigError(f"{where}: the base scenario has no value at '{'.'.join(map(str, path[: i + 1]))}' (and no default)")
+    return node
+
+
+def set_path(data: dict[str, Any], path: tuple[PathPart, ...], value: Any, where: str) -> None:
+    """Set the value at `path` in a scenario's table, creating tables (and lists from their defaults) on the way."""
+    node: Any = data
+    for i, part in enumerate(path[:-1]):
+        nxt = path[i + 1]
+        if isinstance(node, list):
+            if not isinstance(part, int) or part >= len(node):
+                raise ConfigError(f"{where}: {'.'.join(map(str, path[:i]))} has {len(node)} item(s), no item {part}")
+            node = node[part]
+            continue
+        if not isinstance(node, dict) or isinstance(part, int):
+            raise ConfigError(f"{where}: '{'.'.join(map(str, path[:i + 1]))}' is not a table")
+        if part not in node:
+            node[part] = copy.deepcopy(get_path(data, path[: i + 1], where)) if isinstance(nxt, int) else {}
+        node = node[part]
+    last = path[-1]
+    if isinstance(node, list):
+        if not isinstance(last, int) or last >= len(node):
+            raise ConfigError(f"{where}: {'.'.join(map(str, path[:-1]))} has {len(node)} item(s), no item {last}")
+        node[last] = value
+    elif isinstance(node, dict) and isinstance(last, str):
+        node[last] = value
+    else:
+        raise ConfigError(f"{where}: '{'.'.join(map(str, path[:-1]))}' is not a table")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _pair(t: _Table, key: str, expected: str, ok: Any) -> tuple[float, float] | None:
+    value = t._get(key, None, expected, lambda v: isinstance(v, list) and len(v) == 2 and all(map(_is_number, v)) and ok(*v))
+    return None if value is None else (float(value[0]), float(value[1]))
+
+
+def _choice(t: _Table, where: str, allowed: tuple[str, ...]) -> tuple[str, dict[str, Any]]:
+    """Which one of `allowed` the table gives, and its fields."""
+    given = [k for k in allowed if k in t.data]
+    if len(given) != 1:
+        raise ConfigError(f"{where}: expected exactly one of {', '.join(allowed)}, got {', '.join(given) or 'none'}")
+    kind = given[0]
+    fields: dict[str, Any] = {}
+    if kind == "values":
+        values = t._get("values", None, "a non-empty array of values", lambda v: isinstance(v, list) and len(v) > 0)
+        fields["values"] = tuple(values)
+    elif kind == "uniform":
+        fields["low"], fields["high"] = _pair(t, "uniform", "a range [low, high] of two numbers with low <= high", lambda a, b: a <= b)
+    elif kind == "normal":
+        fields["low"], fields["high"] = _pair(t, "normal", "[mean, std] with std >= 0", lambda a, b: b >= 0)
+    if kind in ("uniform", "normal"):
+        fields["clip"] = _pair(t, "clip", "a range [low, high] of two numbers with low <= high", lambda a, b: a <= b)
+        fields["integer"] = t.boolean("integer", False)
+    for extra in ("clip", "integer"):
+        if kind not in ("uniform", "normal") and extra in t.data:
+            raise ConfigError(f"{where}: key '{extra}' goes with uniform or normal, not {kind}")
+    return kind, fields
+
+
+def _axis(data: Any, where: str, base: dict[str, Any]) -> Axis:
+    t = _Table(data, where)
+    key = t.string("key", _REQUIRED)
+    path = parse_path(key)
+    if not key or any(p == "" for p in path) or isinstance(path[0], int):
+        raise ConfigError(f"{where}: key 'key': expected a dotted path into the scenario (robot.M, disturbances.0.force_n), got {key!r}")
+    if path[0] in ("name", "description"):
+        raise ConfigError(f"{where}: key 'key': the member's {path[0]} is the sweep's, it cannot be varied")
+    kind, fields = _choice(t, where, AXIS_KINDS)
+    if kind == "per_member":
+        t._get("per_member", None, "true", lambda v: v is True)
+        if path != ("seed",):
+            raise ConfigError(f"{where}: per_member draws the scenario seed: it needs key = \"seed\", got {key!r}")
+        axis = Axis(key, path, "per_member")
+    elif kind == "scale":
+        sub = _Table(t.table("scale"), f"{where}: scale")
+        scale_kind, fields = _choice(sub, f"{where}: scale", SCALE_KINDS)
+        sub.done()
+        if scale_kind == "values" and not all(map(_is_number, fields["values"])):
+            raise ConfigError(f"{where}: scale: key 'values': expected an array of numbers (factors), got {list(fields['values'])!r}")
+        base_value = get_path(base, path, where)
+        numbers = base_value if isinstance(base_value, list) else [base_value]
+        if not numbers or not all(map(_is_number, numbers)):
+            raise ConfigError(f"{where}: scale needs a number (or a list of numbers) at '{key}', the base scenario has {base_value!r}")
+        axis = Axis(key, path, scale_kind, scale=True, base_value=copy.deepcopy(base_value), **fields)
+    else:
+        if kind != "values" and path == ("seed",):
+            raise ConfigError(f"{where}: the seed is an integer: vary it with values = [...] or per_member = true")
+        axis = Axis(key, path, kind, **fields)
+    t.done()
+    return axis
+
+
+def _load_base(top: _Table, sweep_path: Path, where: str) -> tuple[dict[str, Any], str]:
+    """The base scenario's raw table and its source: a file relative to the sweep file, or the inline [base] table."""
+    value = top._get("base", _REQUIRED, 'a scenario file name ("scenarios/push_recover.toml", relative to the sweep file) or a [base] table',
+                     lambda v: isinstance(v, (str, dict)))
+    if isinstance(value, dict):
+        return copy.deepcopy(value), f"{where}: [base]"
+    path = (sweep_path.parent / value)
+    require_regular_file(path, "a base scenario")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{where}: key 'base': no such scenario file {str(path)!r}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{where}: key 'base': cannot read {str(path)!r}: {exc}") from None
+    try:
+        return tomllib.loads(text), str(path)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def parse_set_option(text: str) -> tuple[str, Any]:
+    """A --set KEY=VALUE option: the dotted key and its TOML value."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set: expected KEY=VALUE (a dotted scenario key and a TOML value, e.g. duration_s=2.0), got {text!r}")
+    try:
+        return key.strip(), tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        raise ConfigError(f"--set {key.strip()}: expected a TOML value (a number, true/false, \"text\" or [a list]), got {raw!r}") from None
+
+
+def parse_sweep(text: str, source: str, *, members: int | None = None, settings: list[tuple[str, Any]] = ()) -> SweepSpec:
+    """Parse and validate a sweep file's text; `members` and `settings` are the command line's --members/--set overrides."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    top = _Table(data, source)
+    base, base_source = _load_base(top, Path(source), source)
+    name = top.string("name", Path(source).stem)
+    description = top.string("description", "")
+    seed = top.integer("seed", 0, lo=0, hi=2**63 - 1)
+    count = top.integer("members", None, lo=1, hi=MAX_MEMBERS)
+    fixed = top.table("set")
+    for key, value in _flatten(fixed):
+        set_path(base, parse_path(key), value, f"{source}: [set] {key}")
+    for key, value in settings:
+        set_path(base, parse_path(key), value, f"--set {key}")
+    axes = tuple(_axis(v, f"{source}: [[vary]] #{i + 1}", base) for i, v in enumerate(top.array_of_tables("vary")))
+    top.done()
+    seen: dict[str, int] = {}
+    for i, axis in enumerate(axes):
+        if axis.key in seen:
+            raise ConfigError(f"{source}: [[vary]] #{i + 1}: key {axis.key!r} is already varied by [[vary]] #{seen[axis.key] + 1}")
+        seen[axis.key] = i
+    if members is not None:
+        count = members
+    has_random = any(not a.is_grid for a in axes)
+    if has_random and count is None:
+        raise ConfigError(f"{source}: missing key 'members' (the number of random draws per grid point; the sweep has random axes)")
+    if not has_random and count not in (None, 1):
+        raise ConfigError(f"{source}: key 'members': {count} members would repeat identical runs: add a random [[vary]] "
+                          "(uniform, normal, or key = \"seed\" with per_member = true)")
+    spec = SweepSpec(source, name, description, base, base_source, count or 1, seed, axes)
+    if spec.members > MAX_MEMBERS:
+        raise ConfigError(f"{source}: the sweep has {spec.members} members ({spec.grid_points} grid points x {spec.members_per_point}), at most {MAX_MEMBERS}")
+    return spec
+
+
+def _flatten(table: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """[set]'s entries as (dotted key, value): `robot.M = 0.9` and `[set.robot] M = 0.9` alike."""
+    items: list[tuple[str, Any]] = []
+    for key, value in table.items():
+        if isinstance(value, dict):
+            items.extend(_flatten(value, f"{prefix}{key}."))
+        else:
+            items.append((f"{prefix}{key}", value))
+    return items
+
+
+def load_sweep(path: str | Path, *, members: int | None = None, settings: list[tuple[str, Any]] = ()) -> SweepSpec:
+    """Read and validate a sweep file."""
+    p = Path(path)
+    require_regular_file(p, "a sweep")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such sweep file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: cannot read the sweep: {exc}") from None
+    return parse_sweep(text, str(p), members=members, settings=list(settings))
