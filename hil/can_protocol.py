@@ -82,8 +82,8 @@ _TEXT_SIGNALS = (_sig("segment", 2, "B", 0, (TEXT_MAX_BYTES - 1) // TEXT_CHARS_P
                    for i in range(TEXT_CHARS_PER_FRAME)))
 
 HELLO = MessageDef("HELLO", 0x7E0, 0x1001, HOST, "open a session (host -> device), repeated until answered", (
-    _sig("protocol_version", 2, "B", 1, 255, "", "protocol version the host speaks"),
-    _sig("timing_mode", 3, "B", 0, 1, "enum", "requested TimingMode: 0 realtime, 1 lockstep"),
+    _sig("protocol_version", 2, "B", 0, 255, "", "protocol version the host speaks (another than the device's: FAULT 2)"),
+    _sig("timing_mode", 3, "B", 0, 255, "enum", "requested TimingMode: 0 realtime, 1 lockstep (any other: FAULT 3)"),
     _sig("nonce", 4, "I", 0, NONCE_MODULO - 1, "", "session nonce, new for each session: tells a new session from a repeat"),
 ))
 ANSWER = MessageDef("ANSWER", 0x7E8, 0x1002, DEVICE, "answer to HELLO; followed by DEVICE_INFO and DEVICE_ID segments with the same counter", (

@@ -12,7 +12,7 @@ from firmware_py.errors import ConfigError, refuse_output_over_input
 from hil import transports
 from hil.bridge import ON_LINK_LOSS, BridgeResult, run_bridge
 from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_held
-from hil.link import LINK_LOST_S, LOCKSTEP_STALE_S, HostLink, TimingMode
+from hil.link import LINK_LOST_S, LOCKSTEP_STALE_S, HostLink, LinkError, TimingMode
 from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
 from nxtway.run import add_firmware_argument
@@ -87,14 +87,19 @@ def run(args: argparse.Namespace) -> int:
         set_realtime_priority(args.rt_priority)
     with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold:
         warn_if_not_held(hold, "nxtway hil")
-        link, link_name = open_link(args)
         try:
-            result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
-                                on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
-                                handshake_timeout_s=args.handshake_timeout, lockstep_stale_s=args.stale_timeout,
-                                cpu_latency_held=hold.held, implementation=args.firmware)
-        finally:
-            link.close()
+            link, link_name = open_link(args)
+            try:
+                result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
+                                    on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
+                                    handshake_timeout_s=args.handshake_timeout, lockstep_stale_s=args.stale_timeout,
+                                    cpu_latency_held=hold.held, implementation=args.firmware)
+            finally:
+                link.close()
+        except LinkError as exc:  # the port would not open, or the handshake failed: no session ran
+            if args.json:
+                print(json.dumps(_no_session_json(scenario.name, args.mode, out, exc)), flush=True)
+            raise
     _print(result, args.json)
     if result.ended == "interrupted":
         print(f"nxtway hil: interrupted; STOP sent, the log {result.log} is complete up to there", file=sys.stderr)
@@ -103,6 +108,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"nxtway hil: {result.ended}; the log {result.log} is complete up to there", file=sys.stderr)
         return EXIT_LINK_LOST
     return 0 if result.passed else 1
+
+
+def _no_session_json(scenario: str, mode: str, log: Path, exc: LinkError) -> dict:
+    """The --json object of a run that never got a session: BridgeResult's keys, with the error and the exit status."""
+    return {"scenario": scenario, "mode": mode, "device": {}, "ticks": 0, "wall_time_s": 0.0, "log": str(log), "passed": False,
+            "ended": f"no session: {exc}", "stats": {}, "summary": {}, "criteria": [], "error": str(exc),
+            "exit_code": exc.exit_code}
 
 
 def _print(result: BridgeResult, as_json: bool) -> None:

@@ -91,3 +91,33 @@ def test_fault_codes_and_status_bits_match():
     assert faults == {int(c): c.name for c in sp.FaultCode if c < 0x100}
     bits = {int(r[1], 16): r[2] for r in _table_rows(_section("SENSOR (0x82)")) if r[0].isdigit() and len(r) == 4}
     assert bits == {int(f): f.name for f in StatusFlag if f}
+
+
+def test_every_physical_signal_has_a_row_in_signals_and_axes():
+    rows = {r[0].strip("`") for r in _table_rows(_section("Signals and axes"))}
+    physical = {"gyro_adc", "battery_mv", "pwm_l", "pwm_r", "mode"}
+    names = set()
+    for row in rows:
+        names.update(n.strip().strip("`") for n in row.split(","))
+    assert physical | {"enc_l_deg", "enc_r_deg"} <= names
+    assert names <= set(SensorSample._NAMES) | set(ActuatorCommand._NAMES)
+
+
+def test_the_protocol_version_the_document_states_is_the_codes():
+    from hil.link import PROTOCOL_VERSION
+
+    assert f"Protocol version: **{PROTOCOL_VERSION}**" in DOC
+    assert f"| protocol version the host speaks ({PROTOCOL_VERSION}) |" in DOC
+
+
+def test_the_timeouts_the_document_states_are_the_codes():
+    from hil import link
+
+    stated = {
+        f"re-sends SENSOR `k` unchanged (byte for byte), and keeps\ndoing so every {link.LOCKSTEP_RESEND_S * 1000:g} ms",
+        f"accepts no ACTUATOR for **{link.SESSION_TIMEOUT_S:g} s**",
+        f"SENSOR frame for **{link.LINK_LOST_S:g} s** (by default)",
+        f"no accepted ACTUATOR for {link.HOST_SILENT_TICKS} ticks (real-time) or {link.LOCKSTEP_HOST_SILENT_S * 1000:g} ms (lockstep)",
+    }
+    for text in stated:
+        assert text in DOC, text
