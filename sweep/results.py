@@ -94,7 +94,8 @@ def columns(spec: SweepSpec) -> list[tuple[str, str]]:
 def schema(spec: SweepSpec):
     """The Arrow schema of the sweep's table."""
     pa = require("pyarrow")
-    return pa.schema([(name, getattr(pa, kind)()) for name, kind in columns(spec)])
+    types = {"bool": pa.bool_(), "int64": pa.int64(), "float64": pa.float64(), "string": pa.string()}
+    return pa.schema([(name, types[kind]) for name, kind in columns(spec)])
 
 
 def _cell(value: Any, kind: str) -> Any:

@@ -1,0 +1,138 @@
+"""`nxtway sweep`: run every member of a sweep file, stream the results table, write the summary and the report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from firmware_py.errors import ConfigError, refuse_output_over_input
+from nxtway import interrupts
+from sweep.engines import DEFAULT_ENGINE, ENGINES, PLANNED_ENGINES, EngineOptions, chunk_tasks, default_chunk, default_workers, make_engine
+from sweep.members import build_member, check_axes
+from sweep.runner import LOG_CHOICES
+from sweep.spec import SweepSpec, load_sweep, parse_set_option
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `nxtway sweep`."""
+    engines = [*ENGINES, *(e for e in PLANNED_ENGINES if e not in ENGINES)]
+    parser.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (docs/sweeps.md)")
+    parser.add_argument("--out", metavar="DIR", help="results folder (default: runs/sweep-NAME)")
+    parser.add_argument("--engine", choices=engines, default=DEFAULT_ENGINE,
+                        help=f"where members run (default {DEFAULT_ENGINE}: single-run SIL on a process pool; dask: a Dask cluster; "
+                             "vector, the vectorized engine, is coming and will become the default)")
+    parser.add_argument("--workers", type=int, metavar="N", help="worker processes (default: the number of cores)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="dask: an existing cluster's scheduler, tcp://HOST:8786 (default: a LocalCluster of --workers)")
+    parser.add_argument("--chunk", type=int, metavar="N", help="members per task (default: about 4 tasks per worker, at most 64)")
+    parser.add_argument("--logs", choices=LOG_CHOICES, default="none", help="MCAP logs of no, the failing or all members, in DIR/logs/ (default none)")
+    parser.add_argument("--members", type=int, metavar="N", help="override the sweep file's members (random draws per grid point)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="set a scenario key for every member, like the sweep file's [set] (e.g. duration_s=2.0); repeatable")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.add_argument("--require-all-pass", action="store_true", help="exit 1 if any member failed")
+    parser.add_argument("--member", type=int, metavar="K", help="with --export: the member to export")
+    parser.add_argument("--export", metavar="FILE.toml", help="write member K's scenario file (nxtway sil FILE.toml runs it alone) and stop")
+
+
+def _positive(value: int | None, option: str) -> int | None:
+    if value is not None and value < 1:
+        raise ConfigError(f"{option}: expected an integer >= 1, got {value}")
+    return value
+
+
+def _export(spec: SweepSpec, args: argparse.Namespace) -> int:
+    if args.member is None or args.export is None:
+        raise ConfigError("--member and --export go together: --member K --export FILE.toml")
+    target = Path(args.export)
+    refuse_output_over_input(target, {args.sweep: "the sweep file", spec.base_source: "the base scenario"}, "--export")
+    member = build_member(spec, args.member)
+    member.scenario()
+    target.write_text(member.text, encoding="utf-8")
+    print(f"member {member.index}: {target}")
+    return 0
+
+
+def _write_member_files(spec: SweepSpec, out: Path, numbers: list[int]) -> None:
+    folder = out / "members"
+    folder.mkdir(exist_ok=True)
+    for k in numbers:
+        (folder / f"{k:0{spec.index_width}d}.toml").write_text(build_member(spec, k).text, encoding="utf-8")
+
+
+def _human(summary: dict[str, Any]) -> str:
+    lines = [f"sweep {summary['sweep']}: {summary['passed']} of {summary['completed']} members passed"
+             + (f" (incomplete: {summary['completed']} of {summary['members']} run)" if summary["incomplete"] else ""),
+             f"  {summary['robot_ticks']} robot-ticks in {summary['wall_time_s']:.2f} s "
+             f"({summary['robot_ticks_per_s'] or 0:.0f} per s) on {summary['engine']} x {summary['workers']}"]
+    for w in summary["worst"][:5]:
+        what = f"fell at {w['fall_time_s']:.2f} s" if w["fell"] else f"max |psi| {w['max_abs_psi_deg']:.2f} deg"
+        varied = ", ".join(f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}" for k, v in w["varied"].items())
+        lines.append(f"  worst: member {w['member']} {'passed' if w['passed'] else 'FAILED'}, {what} ({varied})")
+    lines.append(f"  results: {summary['out']}/results.parquet, results.csv, summary.json, report.png")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the sweep (or export one member); 0 when it ran to the end, 1 with --require-all-pass and a failure, 130 interrupted."""
+    from sweep.report import write_report
+    from sweep.results import ResultWriter
+    from sweep.summary import Tracker
+
+    settings = [parse_set_option(s) for s in args.set]
+    spec = load_sweep(args.sweep, members=_positive(args.members, "--members"), settings=settings)
+    check_axes(spec)
+    if args.member is not None or args.export is not None:
+        return _export(spec, args)
+    workers = _positive(args.workers, "--workers") or default_workers()
+    chunk = _positive(args.chunk, "--chunk") or default_chunk(spec.members, workers)
+    engine = make_engine(args.engine, EngineOptions(workers, args.scheduler))
+    if args.scheduler and args.engine != "dask":
+        raise ConfigError("--scheduler: only the dask engine takes a scheduler")
+    out = Path(args.out or f"runs/sweep-{spec.name}")
+    refuse_output_over_input(out / "results.csv", {args.sweep: "the sweep file"}, "--out")
+    out.mkdir(parents=True, exist_ok=True)
+    log_dir = None
+    if args.logs != "none":
+        log_dir = out / "logs"
+        log_dir.mkdir(exist_ok=True)
+    writer = ResultWriter(out, spec)
+    tracker = Tracker(spec)
+    from tqdm import tqdm
+
+    bar = tqdm(total=spec.members, desc=spec.name, unit="member", disable=not sys.stderr.isatty(), mininterval=0.2)
+    interrupted = False
+    t0 = time.perf_counter()
+    try:
+        for result in engine.run(spec, chunk_tasks(spec, chunk, args.logs, str(log_dir) if log_dir else None)):
+            with interrupts.held():
+                writer.write(result.rows)
+                tracker.add(result)
+            elapsed = time.perf_counter() - t0
+            bar.set_postfix_str(f"{tracker.robot_ticks / elapsed:.3g} robot-ticks/s" if elapsed > 0 else "", refresh=False)
+            bar.update(len(result.rows))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        with interrupts.held():
+            bar.close()
+            engine.close()
+            writer.close()
+    wall_s = time.perf_counter() - t0
+    with interrupts.held():
+        summary = tracker.summary(engine=engine.name, workers=engine.workers, out=str(out), wall_time_s=wall_s)
+        _write_member_files(spec, out, sorted(set(tracker.failing()) | {w["member"] for w in summary["worst"]}))
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        write_report(spec, writer.parquet_path, out / "report.png", summary)
+    print(json.dumps(summary) if args.json else _human(summary), flush=True)
+    if interrupted:
+        print(f"nxtway sweep: interrupted: {tracker.completed} of {spec.members} members written to {out}", file=sys.stderr)
+        return 130
+    if args.require_all_pass and tracker.failed:
+        return 1
+    return 0
+
+

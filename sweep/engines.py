@@ -1,0 +1,194 @@
+"""Sweep engines: where the chunks of members run. Each yields a ChunkResult per chunk as it completes, whatever the order.
+
+An engine pairs an executor (a local process pool, a Dask cluster) with a
+chunk runner (`sweep.runner.run_chunk`, the single-run SIL; the vectorized
+runner joins as its own engine). Only a bounded number of chunks is in
+flight at once, so the members are made lazily, a few chunks ahead.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Callable, Iterable, Iterator, Protocol
+
+from firmware_py.errors import NxtwayError
+from sweep.deps import require
+from sweep.runner import ChunkResult, ChunkTask, run_chunk
+from sweep.spec import SweepSpec
+
+ChunkRunner = Callable[[SweepSpec, ChunkTask], ChunkResult]
+IN_FLIGHT_PER_WORKER = 2
+
+
+@dataclass(frozen=True)
+class EngineOptions:
+    """What the command line says of the engine: --workers, --scheduler."""
+
+    workers: int
+    scheduler: str | None = None
+
+
+class Engine(Protocol):
+    """Runs a sweep's chunks and yields each one's result once, as it completes."""
+
+    name: str
+    workers: int
+
+    def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
+        """Run every task; yield each result once (in completion order)."""
+        ...
+
+    def close(self) -> None:
+        """Stop the workers (also after an interrupt, with chunks still running)."""
+        ...
+
+
+def default_workers() -> int:
+    """The default --workers: the number of cores."""
+    return os.cpu_count() or 1
+
+
+class ProcessEngine:
+    """The chunks on a local pool of `workers` processes (forkserver: no fork of a process with threads)."""
+
+    name = "process"
+
+    def __init__(self, options: EngineOptions, runner: ChunkRunner = run_chunk):
+        self.workers = options.workers
+        self._runner = runner
+        self._pool: ProcessPoolExecutor | None = None
+
+    def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
+        """Keep IN_FLIGHT_PER_WORKER chunks per worker submitted; yield each as it completes."""
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload(["sweep.runner"])
+        self._pool = pool = ProcessPoolExecutor(self.workers, mp_context=context)
+        todo = iter(tasks)
+        pending: set[Future] = set()
+
+        def fill() -> None:
+            while len(pending) < IN_FLIGHT_PER_WORKER * self.workers and (task := next(todo, None)) is not None:
+                pending.add(pool.submit(self._runner, spec, task))
+
+        fill()
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                yield future.result()
+            fill()
+
+    def close(self) -> None:
+        """Cancel what has not started and end the workers."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            if process.is_alive():
+                process.terminate()
+        for process in processes:
+            process.join(timeout=10)
+
+
+class DaskEngine:
+    """The chunks as tasks on a Dask distributed cluster: --scheduler ADDRESS, or a LocalCluster of `workers` processes.
+
+    A chunk whose worker is lost is recomputed by the scheduler; its result is
+    taken once, when its future completes.
+    """
+
+    name = "dask"
+
+    def __init__(self, options: EngineOptions, runner: ChunkRunner = run_chunk):
+        self.workers = options.workers
+        self.scheduler = options.scheduler
+        self._runner = runner
+        self._client = None
+        self._cluster = None
+
+    def connect(self):
+        """The client: connected to --scheduler, or to a new LocalCluster."""
+        distributed = require("distributed")
+        if self._client is not None:
+            return self._client
+        try:
+            if self.scheduler:
+                self._client = distributed.Client(self.scheduler, timeout="20s")
+                self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
+            else:
+                self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                         dashboard_address=None, silence_logs=logging.ERROR)
+                self._client = distributed.Client(self._cluster)
+        except OSError as exc:
+            raise NxtwayError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler: {exc}") from None
+        return self._client
+
+    def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
+        """Keep IN_FLIGHT_PER_WORKER chunks per worker submitted; yield each as its future completes."""
+        distributed = require("distributed")
+        client = self.connect()
+        todo = iter(tasks)
+        completed = distributed.as_completed()
+        in_flight = 0
+
+        def fill() -> None:
+            nonlocal in_flight
+            while in_flight < IN_FLIGHT_PER_WORKER * self.workers and (task := next(todo, None)) is not None:
+                completed.add(client.submit(self._runner, spec, task, pure=False, key=f"sweep-chunk-{task.start}-{os.getpid()}-{id(spec)}"))
+                in_flight += 1
+
+        fill()
+        for future in completed:
+            try:
+                result = future.result()
+            except distributed.KilledWorker as exc:
+                raise NxtwayError(f"dask: a chunk killed its workers again and again, given up: {exc}") from None
+            in_flight -= 1
+            future.release()
+            yield result
+            fill()
+
+    def close(self) -> None:
+        """Close the client (and the LocalCluster it started)."""
+        client, cluster = self._client, self._cluster
+        self._client = self._cluster = None
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+    @property
+    def worker_pids(self) -> list[int]:
+        """The process ids of the cluster's workers (for tests that kill one)."""
+        return list(self.connect().run(os.getpid).values())
+
+
+# engine name -> factory; the vectorized engine joins this table as "vector"
+ENGINES: dict[str, Callable[[EngineOptions], Engine]] = {"process": ProcessEngine, "dask": DaskEngine}
+DEFAULT_ENGINE = "process"
+PLANNED_ENGINES = ("vector",)
+
+
+def make_engine(name: str, options: EngineOptions) -> Engine:
+    """The engine called `name`; one not built yet is a clear error."""
+    if name not in ENGINES:
+        if name in PLANNED_ENGINES:
+            raise NxtwayError(f"--engine {name}: the vectorized engine is not built yet (issue 13): use --engine process or dask")
+        raise NxtwayError(f"--engine {name}: unknown engine (known: {', '.join(ENGINES)})")
+    return ENGINES[name](options)
+
+
+def chunk_tasks(spec: SweepSpec, chunk: int, logs: str, log_dir: str | None) -> Iterator[ChunkTask]:
+    """The sweep's members in chunks of `chunk`, made as they are asked for."""
+    for start in range(0, spec.members, chunk):
+        yield ChunkTask(start, min(start + chunk, spec.members), logs, log_dir)
+
+
+def default_chunk(members: int, workers: int) -> int:
+    """The default --chunk: about 4 chunks per worker, between 1 and 64 members."""
+    return max(1, min(64, -(-members // (4 * workers))))
