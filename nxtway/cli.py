@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("logs.cmd_plot", "plot an MCAP log to a PNG"),
     "hil": ("hil.cmd_hil", "run the firmware against a device over a serial or CAN link"),
     "device": ("hil.cmd_device", "emulate the device side of the HIL link (plant + NXT sensors)"),
+    "sweep": ("sweep.cmd_sweep", "run a sweep: many scenario variants at once, one results table (docs/sweeps.md)"),
 }
 
 
