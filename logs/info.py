@@ -17,7 +17,7 @@ import orjson
 
 from firmware_py.errors import NxtwayError
 from firmware_py.records import Mode
-from logs.reader import MAGIC, LogReader
+from logs.reader import MAGIC, TRUNCATION_SAID, LogReader
 from logs.schemas import (DEVICE_ACTUATOR_TOPIC, DEVICE_SENSOR_TOPIC, FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC,
                           OUTPUT_TOPIC)
 
@@ -26,9 +26,6 @@ _MODE_NAMES = {m.value: m.name for m in Mode}
 # the verdicts of a log with something to summarise -> the exit code of `nxtway info` (2 is for the NxtwayErrors)
 VERDICT_EXIT = {"finished": 0, "truncated": 3, "corrupt": 3}
 _NXTWAY_TOPICS = {INPUT_TOPIC, OUTPUT_TOPIC, MODE_TOPIC, DEVICE_SENSOR_TOPIC, DEVICE_ACTUATOR_TOPIC}
-_FOOTER = b"\x02" + (20).to_bytes(8, "little")  # opcode and length of the footer record
-_TAIL_BYTES = 9 + 20 + len(MAGIC)
-_TRUNCATION_SAID = "(truncated: the writer was probably killed)"
 _NO_FOOTER = "the log has no footer"
 _NO_MAGIC = "the closing MCAP magic is damaged (the footer record before it is intact): the file was finished, then corrupted"
 
@@ -149,19 +146,6 @@ def _require_nxtway(reader: LogReader, meta: dict, path: str | os.PathLike) -> N
                       f"no nxtway metadata and no nxtway channel (channels: {topics})")
 
 
-def _closed(reader: LogReader) -> bool:
-    """The file ends with a footer record or with the closing magic: its writer finished it."""
-    if reader.size < len(MAGIC) + _TAIL_BYTES:
-        return False
-    try:
-        with open(reader.path, "rb") as fh:
-            fh.seek(reader.size - _TAIL_BYTES)
-            tail = fh.read(_TAIL_BYTES)
-    except OSError:
-        return False
-    return tail[:9] == _FOOTER or tail[-len(MAGIC):] == MAGIC
-
-
 def _verdict(reader: LogReader, problems: list[str]) -> tuple[str, list[str]]:
     """finished, truncated or corrupt, and the problems in those terms.
 
@@ -170,10 +154,9 @@ def _verdict(reader: LogReader, problems: list[str]) -> tuple[str, list[str]]:
     truncated if the only damage is where it stops, corrupt if there is damage before that."""
     if not problems:
         return "finished", problems
-    if _closed(reader):
-        said = "(corrupt: the file was finished by its writer, so this length is damaged, not cut short)"
-        return "corrupt", [_NO_MAGIC if p.startswith(_NO_FOOTER) else p.replace(_TRUNCATION_SAID, said) for p in problems]
-    truncation_only = all(p.startswith(_NO_FOOTER) or "(truncated" in p for p in problems)
+    if reader.closed_by_writer:
+        return "corrupt", [_NO_MAGIC if p.startswith(_NO_FOOTER) else p for p in problems]
+    truncation_only = all(p.startswith(_NO_FOOTER) or TRUNCATION_SAID in p for p in problems)
     return ("truncated" if truncation_only else "corrupt"), problems
 
 

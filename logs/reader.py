@@ -31,6 +31,9 @@ except ImportError:  # lz4 is optional: our writer uses zstd
 
 MAGIC = b"\x89MCAP0\r\n"
 MAX_PROBLEMS = 50
+TRUNCATION_SAID = "(truncated: the writer was probably killed)"
+_FOOTER_HEAD = b"\x02" + (20).to_bytes(8, "little")  # opcode and length of the footer record
+_TAIL_BYTES = 9 + 20 + len(MAGIC)  # footer record + closing magic
 _OPNAMES = {1: "header", 2: "footer", 3: "schema", 4: "channel", 5: "message", 6: "chunk", 7: "message index", 8: "chunk index",
             9: "attachment", 10: "attachment index", 11: "statistics", 12: "metadata", 13: "metadata index", 14: "summary offset", 15: "data end"}
 _REC = struct.Struct("<BQ")
@@ -65,6 +68,7 @@ class LogReader:
         self.path = Path(path)
         self.problems: list[str] = []
         self.fatal: str | None = None
+        self.closed_by_writer = False
         self.profile: str | None = None
         self.library: str | None = None
         self.channels: dict[int, ChannelInfo] = {}
@@ -231,6 +235,7 @@ class LogReader:
             self.fatal = "empty file (0 bytes): not an MCAP log"
             return
         head = self._file.read(8)
+        self.closed_by_writer = self._ends_closed()
         if head != MAGIC:
             kind = "too short to be" if len(head) < 8 else "not"
             self.fatal = f"{kind} an MCAP log (the file starts with {head[:8]!r}, an MCAP file with {MAGIC!r})"
@@ -285,6 +290,19 @@ class LogReader:
         self._metadata_offsets = metadata_offsets
         self._summary_counts = counts
 
+    def _ends_closed(self) -> bool:
+        """The file ends with a footer record or with the closing magic: its writer finished it, so damage in it is corruption."""
+        if self.size < len(MAGIC) + _TAIL_BYTES:
+            return False
+        tail = self._read_at(self.size - _TAIL_BYTES, _TAIL_BYTES)
+        return tail is not None and (tail[:9] == _FOOTER_HEAD or tail[-len(MAGIC):] == MAGIC)
+
+    def _cut_short(self) -> str:
+        """How a record running off the end is described: the file was cut short, unless its writer finished it."""
+        if self.closed_by_writer:
+            return "(corrupt: the file was finished by its writer, so this length is damaged, not cut short)"
+        return TRUNCATION_SAID
+
     # ---------------------------------------------------------------- scanning
 
     def _top_records(self, skip_chunks: bool) -> Iterator[tuple[int, int, bytes | None]]:
@@ -300,7 +318,7 @@ class LogReader:
             if rec is None:
                 if pos + 8 == end and self._read_at(pos, 8) == MAGIC:
                     return
-                gap(f"file ends at byte {end} inside a record header at byte {pos} (truncated: the writer was probably killed)")
+                gap(f"file ends at byte {end} inside a record header at byte {pos} {self._cut_short()}")
                 return
             op, length = rec
             if not 1 <= op <= 15 and op < 0x80:
@@ -314,7 +332,7 @@ class LogReader:
                 nxt = self._resync(pos + 1)
                 if nxt is None:
                     gap(f"file ends at byte {end} inside a {_OPNAMES.get(op, 'private')} record that starts at byte {pos} "
-                              f"and should be {length + 9} bytes long (truncated: the writer was probably killed)")
+                              f"and should be {length + 9} bytes long {self._cut_short()}")
                     return
                 gap(f"record at byte {pos} claims {length} bytes, past the end of the file (corrupt length); skipped to byte {nxt}")
                 pos = nxt
