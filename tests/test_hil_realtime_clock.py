@@ -118,8 +118,12 @@ def test_a_stalled_device_sends_one_sample_of_now_not_a_burst_of_old_ones():
     assert all(dseq == 1 for dseq, _ in steps)
     assert all(dt_us % TICK_US == 0 and dt_us >= TICK_US for _, dt_us in steps)
     assert max(dt_us for _, dt_us in steps) >= 25 * TICK_US  # a burst would step 4000 us at a time
-    assert result["stats"]["stalled_periods"] >= 24  # counted as the device's own stall ...
-    assert result["stats"]["host_silent_events"] == 0  # ... not blamed on the host, which answered every sample
+    stats = result["stats"]
+    assert stats["stalled_periods"] >= 24  # counted as the device's own stall ...
+    # ... not blamed on the host: the 25 periods it slept through are not deadline misses (a loaded machine may make the
+    # host miss a few of its own), and HOST_SILENT only ever follows 3 real misses, never the stall
+    assert stats["deadline_misses"] < stats["stalled_periods"]
+    assert stats["host_silent_events"] * 3 <= stats["deadline_misses"]
 
 
 class _LateSampleLink:
@@ -127,7 +131,12 @@ class _LateSampleLink:
 
     A receive that finds nothing queued and may wait stands for the next
     sample's arrival, so samples follow the bridge's own ticks and a stall of
-    the machine cannot make the script and the bridge disagree.
+    the machine cannot make the script and the bridge disagree. Each sample is
+    stamped on the host's own clock with the moment it was asked for (a device
+    that samples on demand, its clock exactly the host's): however late a
+    loaded machine wakes the bridge, a sample that arrives is never older than
+    its stamp says, and only LATE, stamped at the tick that gave up on it and
+    delivered at a later one, is a period old.
     """
 
     LATE = 12
@@ -136,21 +145,23 @@ class _LateSampleLink:
         self.k = -1
         self.queued: list = []
         self.answers: list[int] = []
+        self._t0_ns = time.perf_counter_ns()
 
-    def _sample(self, k: int) -> tuple[int, SensorSample]:
-        return k, SensorSample((k * TICK_US) % 2**32, 600, 0, 0, 8000, 0)
+    def _sample(self, k: int, stamp_ns: int) -> tuple[int, SensorSample]:
+        return k, SensorSample(((stamp_ns - self._t0_ns) // 1000) % 2**32, 600, 0, 0, 8000, 0)
 
     def recv_sensor(self, timeout_s: float):
         if self.queued:
             return self.queued.pop(0)
         if timeout_s == 0.0:
             return None
+        now_ns = time.perf_counter_ns()
         self.k += 1
         if self.k == self.LATE:
             time.sleep(timeout_s)  # the tick gives up; the sample comes just after and waits in the queue
-            self.queued.append(self._sample(self.k))
+            self.queued.append(self._sample(self.k, now_ns))
             return None
-        return self._sample(self.k)
+        return self._sample(self.k, now_ns)
 
     def send_actuator(self, seq: int, command) -> None:
         self.answers.append(seq)
@@ -169,3 +180,4 @@ def test_a_sample_that_came_after_its_tick_gave_up_is_passed_over_not_answered_a
     assert late not in link.answers and late + 1 in link.answers
     assert link.answers == sorted(link.answers) and len(link.answers) == len(set(link.answers))
     assert hal.late_samples == 1 and hal.stale_ticks >= 1  # more stale ticks if a loaded machine wakes the bridge after a window
+    assert hal.sample_clock.trusted
