@@ -89,7 +89,7 @@ def write_report(spec: SweepSpec, parquet_path: Path, png_path: Path, summary: d
     ax = cells[-1]
     if len(psi):
         ax.hist([psi[passed], psi[~passed]], bins=30, stacked=True, label=["passed", "failed"], color=["tab:green", "tab:red"])
-        ax.legend()
+        ax.legend(loc="upper right")
     ax.set_xlabel("max |pitch| after release (deg)")
     ax.set_ylabel("members")
     ax.set_title("distribution of max |pitch|")
