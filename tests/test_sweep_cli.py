@@ -1,0 +1,200 @@
+"""`nxtway sweep`: the summary, exported members that `nxtway sil` reproduces bit for bit, logs that replay, Ctrl-C, the examples (issue 13)."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+from mcap.reader import make_reader
+
+from nxtway.cli import main
+from sweep.results import read_table, saturation_variables
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SWEEP = """
+name = "cli"
+[base]
+duration_s = 3.0
+seed = 3
+[[base.disturbances]]
+kind = "push"
+t_s = 2.0
+duration_s = 0.1
+force_n = 1.0
+[base.criteria]
+upright = true
+max_abs_psi_deg = 20.0
+[[vary]]
+key = "disturbances.0.force_n"
+values = [1.0, 9.0]
+[[vary]]
+key = "seed"
+values = [3, 4]
+"""
+
+TINY = """
+name = "tiny"
+members = 3
+seed = 1
+[base]
+duration_s = 0.4
+[[vary]]
+key = "battery.initial_mv"
+values = [6800, 8000]
+[[vary]]
+key = "gyro.noise_counts"
+uniform = [0.2, 3.0]
+[[vary]]
+key = "seed"
+per_member = true
+"""
+
+
+def nxtway(*argv: str) -> tuple[int, str, str]:
+    """Run the command in this process (imports are paid once): exit code, stdout, stderr."""
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        code = main([str(a) for a in argv])
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sweep")
+    (folder / "cli.toml").write_text(SWEEP)
+    out = folder / "out"
+    code, stdout, stderr = nxtway("sweep", folder / "cli.toml", "--out", out, "--workers", 2, "--chunk", 1, "--logs", "all", "--json")
+    assert code == 0, stderr
+    return folder, out, json.loads(stdout)
+
+
+def test_summary_and_files(swept):
+    folder, out, summary = swept
+    assert (summary["members"], summary["completed"], summary["passed"], summary["failed"]) == (4, 4, 2, 2)
+    assert summary["incomplete"] is False and summary["pass_rate"] == 0.5 and summary["engine"] == "process" and summary["workers"] == 2
+    assert summary["robot_ticks"] == 4 * 750 and summary["robot_ticks_per_s"] > 0
+    assert json.loads((out / "summary.json").read_text()) == summary
+    assert [w["member"] for w in summary["worst"][:2]] == [2, 3] and summary["worst"][0]["fell"]  # the 9 N pushes fall
+    assert summary["worst"][0]["varied"] == {"disturbances.0.force_n": 9.0, "seed": 3}
+    assert sorted(p.name for p in (out / "members").iterdir()) == [f"{k:06d}.toml" for k in range(4)]
+    assert sorted(p.name for p in (out / "logs").iterdir()) == [f"{k:06d}.mcap" for k in range(4)]
+    assert (out / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = read_table(out / "results.parquet")
+    assert table.column("passed").to_pylist() == [True, True, False, False]
+    assert table.column("fell").to_pylist() == [False, False, True, True]
+    assert (out / "results.csv").read_text().count("\n") == 5
+
+
+def _firmware_messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    with open(path, "rb") as f:
+        found: dict[str, list[tuple[int, bytes]]] = {}
+        for _, channel, message in make_reader(f).iter_messages(topics=["/firmware/input", "/firmware/output"], log_time_order=True):
+            found.setdefault(channel.topic, []).append((message.log_time, message.data))
+    return found
+
+
+@pytest.mark.parametrize("member", [1, 2])
+def test_exported_member_reproduces_alone(swept, member, tmp_path):
+    folder, out, _ = swept
+    exported = tmp_path / "m.toml"
+    code, stdout, stderr = nxtway("sweep", folder / "cli.toml", "--member", member, "--export", exported)
+    assert code == 0, stderr
+    assert exported.read_text() == (out / "members" / f"{member:06d}.toml").read_text()
+    log = tmp_path / "alone.mcap"
+    proc = subprocess.run([sys.executable, "-m", "nxtway.cli", "sil", str(exported), "--json", "--out", str(log)],
+                          capture_output=True, text=True, cwd=tmp_path)
+    alone = json.loads(proc.stdout)
+    row = read_table(out / "results.parquet").to_pylist()[member]
+    assert proc.returncode == (0 if row["passed"] else 1)
+    assert alone["passed"] == row["passed"] and alone["ticks"] == row["ticks"] and alone["fell"] == row["fell"]
+    assert alone["fall_time_s"] == row["fall_time_s"]
+    for key, digits in (("max_abs_psi_deg", 3), ("distance_m", 4), ("heading_deg", 2), ("upright_time_s", 3), ("pwm_saturation_pct", 3)):
+        assert alone[key] == round(row[key], digits), key
+    assert [(c["name"], c["passed"], c["value"]) for c in alone["criteria"]] == \
+           [(c["name"], row[f"criterion.{c['name']}.passed"], row[f"criterion.{c['name']}"]) for c in alone["criteria"]]
+    assert alone["firmware_saturations"] == {v: row[f"saturations.{v}"] for v in saturation_variables() if row[f"saturations.{v}"]}
+    assert alone["calibration"]["converged"] == row["calibration_converged"]
+    swept_log = _firmware_messages(out / "logs" / f"{member:06d}.mcap")
+    assert len(swept_log["/firmware/output"]) == row["ticks"]
+    assert _firmware_messages(log) == swept_log
+
+
+def test_sweep_logs_replay_bit_identical(swept):
+    _, out, _ = swept
+    for k in range(4):
+        code, stdout, stderr = nxtway("replay", out / "logs" / f"{k:06d}.mcap")
+        assert code == 0 and stdout.startswith("identical: 750 ticks"), (stdout, stderr)
+
+
+def test_same_table_whatever_workers_and_chunk_and_failure_logs(tmp_path):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert nxtway("sweep", tmp_path / "tiny.toml", "--out", a, "--workers", 1, "--chunk", 1, "--logs", "failures")[0] == 0
+    code, stdout, _ = nxtway("sweep", tmp_path / "tiny.toml", "--out", b, "--workers", 2, "--chunk", 4, "--require-all-pass", "--json")
+    assert code == 1 and json.loads(stdout)["failed"] == 6  # 0.4 s: never released, so never upright
+    assert read_table(a / "results.parquet").equals(read_table(b / "results.parquet"))
+    assert sorted(p.name for p in (a / "logs").iterdir()) == [f"{k:06d}.mcap" for k in range(6)]
+
+
+def test_failure_logs_only_for_failing_members(swept, tmp_path):
+    folder, _, _ = swept
+    out = tmp_path / "f"
+    code, stdout, _ = nxtway("sweep", folder / "cli.toml", "--out", out, "--workers", 2, "--logs", "failures", "--require-all-pass")
+    assert code == 1 and "2 of 4 members passed" in stdout
+    assert sorted(p.name for p in (out / "logs").iterdir()) == ["000002.mcap", "000003.mcap"]
+
+
+def test_ctrl_c_keeps_the_rows_done(tmp_path):
+    (tmp_path / "long.toml").write_text(TINY.replace("members = 3", "members = 400"))
+    out = tmp_path / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sweep", str(tmp_path / "long.toml"), "--out", str(out),
+                             "--workers", "1", "--chunk", "1", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    csv = out / "results.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if csv.exists() and csv.read_text().count("\n") >= 4:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "interrupted" in stderr and "Traceback" not in stderr
+    summary = json.loads(stdout)
+    assert summary == json.loads((out / "summary.json").read_text())
+    assert summary["incomplete"] is True and 3 <= summary["completed"] < summary["members"] == 800
+    table = read_table(out / "results.parquet")
+    members = table.column("member").to_pylist()
+    assert len(members) == len(set(members)) == summary["completed"]
+    assert (out / "results.csv").read_text().count("\n") == summary["completed"] + 1
+    assert (out / "report.png").exists()
+
+
+EXAMPLES = {  # each example at a small size: fewer draws, shorter runs (events moved inside them)
+    "battery_payload.toml": ["--set", "duration_s=1.0", "--set", "commands.0.t_s=0.5", "--set", "commands.1.t_s=0.8"],
+    "push_monte_carlo.toml": ["--members", "3", "--set", "duration_s=1.5", "--set", "disturbances.0.t_s=1.2"],
+    "gyro_drift_noise.toml": ["--set", "duration_s=0.5"],
+    "gain_robustness.toml": ["--members", "3", "--set", "duration_s=1.5", "--set", "disturbances.0.t_s=1.2"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(EXAMPLES))
+def test_example_sweeps_run_small(name, tmp_path):
+    sweep_file = ROOT / "sweeps" / name
+    code, stdout, stderr = nxtway("sweep", sweep_file, "--out", tmp_path, "--workers", 2, "--json", *EXAMPLES[name])
+    assert code == 0, stderr
+    summary = json.loads(stdout)
+    assert summary["completed"] == summary["members"] > 0 and not summary["incomplete"]
+    assert pq.ParquetFile(tmp_path / "results.parquet").metadata.num_rows == summary["members"]
+    expected = {"battery_payload.toml": 30, "push_monte_carlo.toml": 3, "gyro_drift_noise.toml": 16, "gain_robustness.toml": 3}[name]
+    assert summary["members"] == expected
