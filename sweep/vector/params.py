@@ -18,17 +18,23 @@ class MemberParams:
 
     def __init__(self, gains: Sequence[FixedGains]) -> None:
         self.gains = list(gains)
+        distinct = set(self.gains)
         for name in FIELDS:
-            values = [getattr(g, name) for g in gains]
-            first = values[0] if values else 0  # an empty batch: any value
-            setattr(self, name, first if all(v == first for v in values) else np.array(values, dtype=np.int64))
+            if len(distinct) <= 1:
+                value = getattr(self.gains[0], name) if self.gains else 0  # an empty batch: any value
+            else:
+                values = [getattr(g, name) for g in self.gains]
+                first = values[0]
+                value = first if all(v == first for v in values) else np.array(values, dtype=np.int64)
+            setattr(self, name, value)
         self.battery_lo_q16 = _shift(self.battery_floor_mv, 16)
         self.battery_hi_q16 = _shift(self.battery_ceiling_mv, 16)
 
     @classmethod
     def from_configs(cls, configs: Sequence[FirmwareConfig]) -> MemberParams:
         """Convert each member's FirmwareConfig once (the same integers firmware_py uses)."""
-        return cls([FixedGains.from_config(c) for c in configs])
+        cache: dict[FirmwareConfig, FixedGains] = {}
+        return cls([cache[c] if c in cache else cache.setdefault(c, FixedGains.from_config(c)) for c in configs])
 
     def keep(self, keep: np.ndarray) -> MemberParams:
         """The parameters of the members where `keep` is True, in order."""
