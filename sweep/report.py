@@ -34,9 +34,9 @@ def _binned(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def write_report(spec: SweepSpec, parquet_path: Path, png_path: Path, summary: dict[str, Any]) -> Path:
     """Draw the report from the results file (only the columns it needs are read)."""
-    matplotlib = require("matplotlib")
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    require("matplotlib")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     axes = _numeric_axes(spec)
     table = read_table(parquet_path, columns=["member", "passed", "max_abs_psi_deg", *axes])
@@ -45,8 +45,9 @@ def write_report(spec: SweepSpec, parquet_path: Path, png_path: Path, summary: d
     psi = table.column("max_abs_psi_deg").to_numpy(zero_copy_only=False).astype(float)
     ranked = sorted(axes, key=lambda a: -_spread(data[a]))
     panels = 2 + max(1, len(axes))
-    fig, grid = plt.subplots(1, panels, figsize=(4.6 * panels, 4.2), squeeze=False)
-    cells = grid[0]
+    fig = Figure(figsize=(4.6 * panels, 4.2))
+    FigureCanvasAgg(fig)
+    cells = fig.subplots(1, panels, squeeze=False)[0]
     title = (f"sweep {spec.name}: {summary['passed']} of {summary['completed']} members passed"
              + (f" (incomplete: {summary['completed']} of {summary['members']} run)" if summary["incomplete"] else ""))
     fig.suptitle(title)
@@ -93,7 +94,6 @@ def write_report(spec: SweepSpec, parquet_path: Path, png_path: Path, summary: d
     ax.set_xlabel("max |pitch| after release (deg)")
     ax.set_ylabel("members")
     ax.set_title("distribution of max |pitch|")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.05, right=0.98, bottom=0.2, top=0.86, wspace=0.35)
     fig.savefig(png_path, dpi=90)
-    plt.close(fig)
     return png_path

@@ -1,0 +1,97 @@
+"""The dask engine: the same table as the process engine, and a lost worker's chunk recomputed with no row lost or written twice (issue 13)."""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+import signal
+import time
+from contextlib import redirect_stderr, redirect_stdout
+
+import pyarrow as pa
+import pyarrow.csv
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from nxtway.cli import main  # noqa: E402
+from sweep.engines import DaskEngine, EngineOptions, chunk_tasks  # noqa: E402
+from sweep.results import read_table  # noqa: E402
+from sweep.runner import ChunkTask, run_chunk  # noqa: E402
+from sweep.spec import parse_sweep  # noqa: E402
+
+SWEEP = """
+name = "dask"
+members = 2
+seed = 12
+[base]
+duration_s = {duration}
+[[vary]]
+key = "robot.M"
+values = [0.6, 1.1]
+[[vary]]
+key = "gyro.noise_counts"
+uniform = [0.2, 3.0]
+[[vary]]
+key = "seed"
+per_member = true
+"""
+
+
+def nxtway(*argv) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        code = main([str(a) for a in argv])
+    return code, out.getvalue(), err.getvalue()
+
+
+def _csv_bytes(table: pa.Table) -> bytes:
+    sink = io.BytesIO()
+    pyarrow.csv.write_csv(table, sink)
+    return sink.getvalue()
+
+
+def test_local_cluster_gives_the_process_engines_table(tmp_path):
+    sweep_file = tmp_path / "d.toml"
+    sweep_file.write_text(SWEEP.format(duration=1.2))
+    code, stdout, stderr = nxtway("sweep", sweep_file, "--out", tmp_path / "p", "--engine", "process", "--workers", 1, "--chunk", 3)
+    assert code == 0, stderr
+    code, stdout, stderr = nxtway("sweep", sweep_file, "--out", tmp_path / "d", "--engine", "dask", "--workers", 2, "--chunk", 1, "--json")
+    assert code == 0, stderr
+    summary = json.loads(stdout)
+    assert (summary["engine"], summary["workers"], summary["completed"]) == ("dask", 2, 4)
+    a, b = read_table(tmp_path / "p" / "results.parquet"), read_table(tmp_path / "d" / "results.parquet")
+    assert a.num_rows == 4 and a.equals(b)
+    assert _csv_bytes(a) == _csv_bytes(b)
+
+
+def test_a_killed_workers_chunk_is_recomputed_once(tmp_path):
+    spec = parse_sweep(SWEEP.format(duration=2.0).replace("members = 2", "members = 4"), str(tmp_path / "k.toml"))
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
+    engine = DaskEngine(EngineOptions(workers=1, scheduler=cluster.scheduler_address))
+    try:
+        client = engine.connect()
+        assert engine.workers == 2
+        results, killed = [], None
+        for result in engine.run(spec, chunk_tasks(spec, 1, "none", None)):
+            results.append(result)
+            if killed is None:
+                deadline = time.monotonic() + 60
+                while killed is None and time.monotonic() < deadline:
+                    busy = [addr for addr, keys in client.processing().items() if keys]
+                    if busy:
+                        pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+                        os.kill(pid, signal.SIGKILL)
+                        killed = pid
+                assert killed is not None, "no worker was running a chunk"
+        members = [row["member"] for r in results for row in r.rows]
+        assert sorted(members) == list(range(spec.members)) and len(results) == spec.members
+        assert killed not in client.run(os.getpid).values()  # the nanny replaced the killed worker
+    finally:
+        engine.close()
+        cluster.close()
+    rows = {row["member"]: row for r in results for row in r.rows}
+    for k in range(spec.members):
+        assert rows[k] == run_chunk(spec, ChunkTask(k, k + 1)).rows[0]
