@@ -121,10 +121,13 @@ def row_of(member: Member, run: RunResult) -> dict[str, Any]:
     return row
 
 
-class ResultWriter:
-    """DIR/results.parquet (a row group per chunk) and DIR/results.csv, appended as chunks finish; each row written once."""
+ROW_GROUP_ROWS = 16384  # rows per Parquet row group: few groups (the footer keeps metadata per group) and a few MB buffered
 
-    def __init__(self, out_dir: Path, spec: SweepSpec):
+
+class ResultWriter:
+    """DIR/results.csv appended as each chunk finishes, DIR/results.parquet a row group per ROW_GROUP_ROWS rows; each row written once."""
+
+    def __init__(self, out_dir: Path, spec: SweepSpec, row_group_rows: int = ROW_GROUP_ROWS):
         pa = require("pyarrow")
         import pyarrow.csv
         import pyarrow.parquet
@@ -137,6 +140,9 @@ class ResultWriter:
         self._parquet = pyarrow.parquet.ParquetWriter(self.parquet_path, self.schema)
         self._csv = pyarrow.csv.CSVWriter(self.csv_path, self.schema)
         self.rows = 0
+        self._row_group_rows = row_group_rows
+        self._pending: list = []
+        self._pending_rows = 0
 
     def write(self, rows: list[dict[str, Any]]) -> None:
         """Append one chunk's rows."""
@@ -144,12 +150,21 @@ class ResultWriter:
             return
         data = {name: [_cell(r.get(name), kind) for r in rows] for name, kind in self._columns}
         table = self._pa.Table.from_pydict(data, schema=self.schema)
-        self._parquet.write_table(table)
         self._csv.write_table(table)
-        self.rows += len(rows)
+        self._pending.append(table)
+        self._pending_rows += table.num_rows
+        self.rows += table.num_rows
+        if self._pending_rows >= self._row_group_rows:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._pending:
+            self._parquet.write_table(self._pa.concat_tables(self._pending), row_group_size=max(self._pending_rows, 1))
+            self._pending, self._pending_rows = [], 0
 
     def close(self) -> None:
         """Finish both files (a readable table of the rows written so far)."""
+        self._flush()
         self._parquet.close()
         self._csv.close()
 

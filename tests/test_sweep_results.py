@@ -65,11 +65,12 @@ def test_row_holds_what_sil_reports(spec):
         assert row[f"saturations.{v}"] == alone.firmware_saturations.get(v, 0)
 
 
-def test_writer_streams_a_row_group_per_chunk(spec, tmp_path):
-    writer = ResultWriter(tmp_path, spec)
+def test_writer_streams_rows_as_chunks_finish(spec, tmp_path):
+    writer = ResultWriter(tmp_path, spec, row_group_rows=2)
     parts = [run_chunk(spec, ChunkTask(2, 4)), run_chunk(spec, ChunkTask(0, 2))]
     for part in parts:
         writer.write(part.rows)
+        assert (tmp_path / "results.csv").read_text().count("\n") == 1 + writer.rows  # the CSV has each chunk at once
     writer.close()
     meta = pq.ParquetFile(tmp_path / "results.parquet").metadata
     assert meta.num_row_groups == 2 and meta.num_rows == 4
