@@ -28,9 +28,8 @@ from sweep.vector.params import MemberParams
 
 STALE = int(StatusFlag.LINK_STALE)
 
-STATE = (
-    "mode", "enc_l", "enc_r", "motor_l", "motor_r", "psi", "psi_dot", "theta", "lpf", "theta_dot", "r_dot", "theta_ref", "e", "u",
-    "offset", "drift", "rate_lpf", "rem", "hold_ticks", "battery_q16", "vmax", "cal_n", "cal_sum", "cal_min", "cal_max",
+STATE = (  # besides the balancing block's rows (balance.BLOCK_STATE)
+    "mode", "enc_l", "enc_r", "battery_q16", "vmax", "vmax_half", "cal_n", "cal_sum", "cal_min", "cal_max",
     "cal_restarts", "cal_windows", "cal_converged", "cal_offset", "low_runs", "sat_run", "still_run", "rest_psi", "at_rest", "rotated",
     "stale_run", "stale_ticks", "stale_episodes", "gyro_fault_run", "enc_fault_run", "off_run", "status_active", "watch_hold",
     "standstill", "low_since", "low_last",
@@ -52,15 +51,36 @@ class VectorFirmware:
         self.members = np.arange(n, dtype=np.int64) if members is None else np.asarray(members, dtype=np.int64)
         for name in STATE:
             setattr(self, name, np.zeros(n, dtype=np.int64))
+        self.block = np.zeros((balance.BLOCK_ROWS, n), dtype=np.int64)
+        self._scratch(n)
         self.mode[:] = modes.CAL
         self.vmax[:] = 1 << 16
+        self.vmax_half[:] = 1 << 15
         self.low_since[:] = -1
         self.low_last[:] = -1
         self.ranges = rows.VectorRanges(n, self.p)
-        self.rows = np.zeros((rows.BALANCE_ROWS, n), dtype=np.int64)
         self.tick_count = 0
         self.rare = False  # some member is in a stale episode or on the status path: the tick checks the masks
         self.events: list[tuple[int, int, int, int, str]] = []
+
+    def _scratch(self, n: int) -> None:
+        """The second block and the temporaries of a balancing pass, for n members."""
+        self.work = np.zeros_like(self.block)
+        self.temp_rows = list(np.zeros((balance.TEMP_ROWS, n), dtype=np.int64))
+        self.bool_rows = list(np.zeros((3, n), dtype=bool))
+        self.float_row = np.zeros(n, dtype=np.float64)
+        self._bind()
+
+    def _bind(self) -> None:
+        self.block_rows = list(self.block)
+        self.work_rows = list(self.work)
+        for name, row in balance.BLOCK_STATE:
+            setattr(self, name, self.block_rows[row])
+
+    def swap(self) -> None:
+        """The work block (every member's next balancing state) becomes the state."""
+        self.block, self.work = self.work, self.block
+        self._bind()
 
     def __len__(self) -> int:
         return len(self.members)
@@ -203,7 +223,8 @@ class VectorFirmware:
             self.members = self.members[keep]
             self.p = self.p.keep(keep)
             self.ranges.keep(keep)
-            self.rows = np.zeros((rows.BALANCE_ROWS, len(self.members)), dtype=np.int64)
+            self.block = self.block[:, keep]
+            self._scratch(len(self.members))
         return out
 
 
