@@ -63,6 +63,14 @@ def _write_member_files(spec: SweepSpec, out: Path, numbers: list[int]) -> None:
         (folder / f"{k:0{spec.index_width}d}.toml").write_text(build_member(spec, k).text, encoding="utf-8")
 
 
+def _remove_earlier_member_files(out: Path) -> None:
+    """An earlier sweep's member files and logs in DIR would pass for this one's: remove them (only names NNNNNN.toml/.mcap)."""
+    for folder, suffix in (("members", ".toml"), ("logs", ".mcap")):
+        for path in (out / folder).glob(f"*{suffix}") if (out / folder).is_dir() else ():
+            if path.stem.isdigit() and len(path.stem) >= 6:
+                path.unlink()
+
+
 def _human(summary: dict[str, Any]) -> str:
     lines = [f"sweep {summary['sweep']}: {summary['passed']} of {summary['completed']} members passed"
              + (f" (incomplete: {summary['completed']} of {summary['members']} run)" if summary["incomplete"] else ""),
@@ -95,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/sweep-{spec.name}")
     refuse_output_over_input(out / "results.csv", {args.sweep: "the sweep file"}, "--out")
     out.mkdir(parents=True, exist_ok=True)
+    _remove_earlier_member_files(out)
     log_dir = None
     if args.logs != "none":
         log_dir = out / "logs"
