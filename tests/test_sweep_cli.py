@@ -48,6 +48,8 @@ members = 3
 seed = 1
 [base]
 duration_s = 0.4
+[base.criteria]
+calibration_converged = false         # 0.4 s is too short to calibrate
 [[vary]]
 key = "battery.initial_mv"
 values = [6800, 8000]
@@ -57,6 +59,9 @@ uniform = [0.2, 3.0]
 [[vary]]
 key = "seed"
 per_member = true
+[[vary]]
+key = "criteria.upright"              # 0.4 s: never released, so only the members that expect no upright robot pass
+values = [true, false]
 """
 
 
@@ -139,23 +144,20 @@ def test_sweep_logs_replay_bit_identical(swept):
 def test_same_table_whatever_workers_and_chunk_and_failure_logs(tmp_path):
     (tmp_path / "tiny.toml").write_text(TINY)
     a, b = tmp_path / "a", tmp_path / "b"
-    assert nxtway("sweep", tmp_path / "tiny.toml", "--out", a, "--workers", 1, "--chunk", 1, "--logs", "failures")[0] == 0
-    code, stdout, _ = nxtway("sweep", tmp_path / "tiny.toml", "--out", b, "--workers", 2, "--chunk", 4, "--require-all-pass", "--json")
-    assert code == 1 and json.loads(stdout)["failed"] == 6  # 0.4 s: never released, so never upright
-    assert read_table(a / "results.parquet").equals(read_table(b / "results.parquet"))
-    assert sorted(p.name for p in (a / "logs").iterdir()) == [f"{k:06d}.mcap" for k in range(6)]
-
-
-def test_failure_logs_only_for_failing_members(swept, tmp_path):
-    folder, _, _ = swept
-    out = tmp_path / "f"
-    code, stdout, _ = nxtway("sweep", folder / "cli.toml", "--out", out, "--workers", 2, "--logs", "failures", "--require-all-pass")
-    assert code == 1 and "2 of 4 members passed" in stdout
-    assert sorted(p.name for p in (out / "logs").iterdir()) == ["000002.mcap", "000003.mcap"]
+    code, stdout, _ = nxtway("sweep", tmp_path / "tiny.toml", "--out", a, "--workers", 1, "--chunk", 1, "--logs", "failures", "--json")
+    assert code == 0 and (json.loads(stdout)["passed"], json.loads(stdout)["failed"]) == (6, 6)
+    code, stdout, _ = nxtway("sweep", tmp_path / "tiny.toml", "--out", b, "--workers", 2, "--chunk", 5, "--require-all-pass", "--json")
+    assert code == 1 and json.loads(stdout)["failed"] == 6
+    table = read_table(a / "results.parquet")
+    assert table.equals(read_table(b / "results.parquet"))
+    failing = [k for k, ok in zip(table.column("member").to_pylist(), table.column("passed").to_pylist()) if not ok]
+    assert failing == [0, 1, 2, 6, 7, 8]  # grid points 0 and 2 (criteria.upright = true, the last grid axis), 3 draws each
+    assert sorted(p.name for p in (a / "logs").iterdir()) == [f"{k:06d}.mcap" for k in failing]
+    assert sorted(p.name for p in (a / "members").iterdir()) == [f"{k:06d}.toml" for k in range(10)]  # failing, and the 10 worst (all 0 deg: by number)
 
 
 def test_ctrl_c_keeps_the_rows_done(tmp_path):
-    (tmp_path / "long.toml").write_text(TINY.replace("members = 3", "members = 400"))
+    (tmp_path / "long.toml").write_text(TINY.replace("members = 3", "members = 200"))
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sweep", str(tmp_path / "long.toml"), "--out", str(out),
                              "--workers", "1", "--chunk", "1", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
