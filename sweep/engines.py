@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import signal
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -53,12 +54,16 @@ def default_workers() -> int:
     return os.cpu_count() or 1
 
 
+def _ignore_interrupts() -> None:
+    """A pool worker leaves Ctrl-C (sent to the whole terminal's process group) to the main process, which ends the pool."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class ProcessEngine:
     """The chunks on a local pool of `workers` processes (forkserver: no fork of a process with threads)."""
 
-    name = "process"
-
-    def __init__(self, options: EngineOptions, runner: ChunkRunner = run_chunk):
+    def __init__(self, options: EngineOptions, runner: ChunkRunner = run_chunk, name: str = "process"):
+        self.name = name
         self.workers = options.workers
         self._runner = runner
         self._pool: ProcessPoolExecutor | None = None
@@ -67,7 +72,7 @@ class ProcessEngine:
         """Keep IN_FLIGHT_PER_WORKER chunks per worker submitted; yield each as it completes."""
         context = multiprocessing.get_context("forkserver")
         context.set_forkserver_preload(["sweep.runner"])
-        self._pool = pool = ProcessPoolExecutor(self.workers, mp_context=context)
+        self._pool = pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_ignore_interrupts)
         todo = iter(tasks)
         pending: set[Future] = set()
 
@@ -173,7 +178,7 @@ class DaskEngine:
         return list(self.connect().run(os.getpid).values())
 
 
-# engine name -> factory; the vectorized engine joins this table as "vector"
+# engine name -> factory; the vectorized engine joins as "vector": functools.partial(ProcessEngine, runner=<its chunk runner>, name="vector")
 ENGINES: dict[str, Callable[[EngineOptions], Engine]] = {"process": ProcessEngine, "dask": DaskEngine}
 DEFAULT_ENGINE = "process"
 PLANNED_ENGINES = ("vector",)

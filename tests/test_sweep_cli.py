@@ -160,7 +160,8 @@ def test_ctrl_c_keeps_the_rows_done(tmp_path):
     (tmp_path / "long.toml").write_text(TINY.replace("members = 3", "members = 200"))
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sweep", str(tmp_path / "long.toml"), "--out", str(out),
-                             "--workers", "1", "--chunk", "1", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--workers", "2", "--chunk", "1", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     csv = out / "results.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
@@ -168,7 +169,7 @@ def test_ctrl_c_keeps_the_rows_done(tmp_path):
             break
         time.sleep(0.05)
     assert proc.poll() is None, proc.communicate()
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C on a terminal: the whole process group, the pool's workers too
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
     assert "interrupted" in stderr and "Traceback" not in stderr
