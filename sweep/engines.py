@@ -12,6 +12,7 @@ import logging
 import multiprocessing
 import os
 import signal
+import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -145,11 +146,12 @@ class DaskEngine:
         todo = iter(tasks)
         completed = distributed.as_completed()
         in_flight = 0
+        token = uuid.uuid4().hex[:12]
 
         def fill() -> None:
             nonlocal in_flight
             while in_flight < IN_FLIGHT_PER_WORKER * self.workers and (task := next(todo, None)) is not None:
-                completed.add(client.submit(self._runner, spec, task, pure=False, key=f"sweep-chunk-{task.start}-{os.getpid()}-{id(spec)}"))
+                completed.add(client.submit(self._runner, spec, task, pure=False, key=f"sweep-{spec.name}-{token}-chunk-{task.start}"))
                 in_flight += 1
 
         fill()

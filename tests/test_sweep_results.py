@@ -102,3 +102,13 @@ def test_worst_members_earliest_fall_then_largest_pitch(spec):
     assert s["worst"][0]["varied"] == {"battery.initial_mv": 7000, "disturbances.0.force_n": 1.0}
     assert set(s) >= {"sweep", "members", "completed", "passed", "failed", "pass_rate", "robot_ticks", "wall_time_s",
                       "robot_ticks_per_s", "engine", "workers", "out", "worst", "incomplete"}
+
+
+def test_a_missing_extra_is_named(monkeypatch, spec, tmp_path):
+    import sys
+
+    from firmware_py.errors import NxtwayError
+
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow now fails as if it were not installed
+    with pytest.raises(NxtwayError, match=r"sweeps need pyarrow .*pip install 'nxtway\[sweep\]'"):
+        ResultWriter(tmp_path, spec)
