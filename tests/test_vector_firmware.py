@@ -318,3 +318,17 @@ def test_an_accumulator_near_int64_stops_the_run_clearly() -> None:
     vf.e[1] = bounds.ACCUMULATOR_LIMIT
     with pytest.raises(NxtwayError, match="member 8: e_q32"):
         bounds.check_accumulators(vf)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.one_of(st.integers(0, 2**63 - 1), st.sampled_from([0, 1, 2**53 - 1, 2**53, 2**53 + 1, 2**62, 2**63 - 1])),
+                          st.one_of(st.integers(2**14, 2**31 - 1), st.sampled_from([2**14, 32767, 32768, 2**31 - 1]))), min_size=1, max_size=50))
+def test_the_float_assisted_division_is_exact(pairs) -> None:
+    """balance._floor_divide equals Python's // over the whole range the u division can see."""
+    from sweep.vector.balance import _floor_divide
+
+    x = np.array([a for a, _ in pairs], dtype=np.int64)
+    d = np.array([b for _, b in pairs], dtype=np.int64)
+    out = np.empty_like(x)
+    _floor_divide(x, d, d.astype(np.float64), out, np.empty_like(x), np.empty(len(x)), np.empty(len(x), dtype=bool))
+    assert out.tolist() == [a // b for a, b in pairs]

@@ -164,7 +164,7 @@ def _pass(f: VectorFirmware, m, offset_m, gyro, enc_l, enc_r, fwd, turn, pwm_l, 
     np.abs(n, out=n)
     n += f.vmax_half
     u = W[U]
-    np.floor_divide(n, f.vmax, out=u)
+    _floor_divide(n, f.vmax, f.vmax_float, u, t3, fl, b1)
     np.negative(u, out=u, where=neg)
     lim(U)
     tt = t3
@@ -248,6 +248,23 @@ def _pass(f: VectorFirmware, m, offset_m, gyro, enc_l, enc_r, fwd, turn, pwm_l, 
                 (tracked.min(axis=1, keepdims=True) < tr.lo_col[: rows.BALANCE_ROWS]).any():
             return False, None
     return True, (hold if hold is None else hold.copy())
+
+
+def _floor_divide(x: np.ndarray, d: np.ndarray, d_float: np.ndarray, out: np.ndarray, tmp: np.ndarray, tmp_float: np.ndarray,
+                  tmp_bool: np.ndarray) -> None:
+    """out = x // d for 0 <= x < 2^63, 2^14 <= d < 2^31 (Vmax: at least 0.5 V in Q16, FirmwareConfig checks it), exactly, at a third of the cost.
+
+    The float64 quotient is within 2^-4 of x / d (x rounds by at most 2^9 and
+    x / d <= 2^49 by 2^-53 relative), so its floor is off by at most
+    one, which the integer remainder x - q d then corrects.
+    """
+    np.copyto(tmp_float, x, casting="unsafe")
+    tmp_float /= d_float
+    np.copyto(out, tmp_float, casting="unsafe")  # truncation = floor: the quotient is >= 0
+    np.multiply(out, d, out=tmp)
+    np.subtract(x, tmp, out=tmp)  # the remainder, in -d .. 2d
+    out -= np.less(tmp, 0, out=tmp_bool)
+    out += np.greater_equal(tmp, d, out=tmp_bool)
 
 
 def _commit(f: VectorFirmware, m, off, offset_m, hold, pwm_l, pwm_r, tick: int) -> None:

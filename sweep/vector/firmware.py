@@ -56,6 +56,7 @@ class VectorFirmware:
         self.mode[:] = modes.CAL
         self.vmax[:] = 1 << 16
         self.vmax_half[:] = 1 << 15
+        self.vmax_float = np.full(n, float(1 << 16))  # vmax as float64, for the exact division (balance._floor_divide)
         self.low_since[:] = -1
         self.low_last[:] = -1
         self.ranges = rows.VectorRanges(n, self.p)
@@ -224,6 +225,7 @@ class VectorFirmware:
             self.p = self.p.keep(keep)
             self.ranges.keep(keep)
             self.block = self.block[:, keep]
+            self.vmax_float = self.vmax_float[keep]
             self._scratch(len(self.members))
         return out
 

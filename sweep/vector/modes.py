@@ -223,6 +223,7 @@ def supervise(f: VectorFirmware, mask: np.ndarray, battery_mv: np.ndarray, statu
     vmax = tr.track(rows.VMAX, vmax, mask)
     np.copyto(f.vmax, vmax, where=mask)
     np.right_shift(f.vmax, 1, out=f.vmax_half)
+    np.copyto(f.vmax_float, f.vmax, casting="unsafe")
     low = b < (p.battery_cutoff_mv << 16)
     np.copyto(f.low_runs, np.where(low, f.low_runs + 1, 0), where=mask)
     stop = mask & low & (f.low_runs >= p.battery_cutoff_runs) & (f.mode != STOPPED)
