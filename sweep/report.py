@@ -64,8 +64,8 @@ def write_report(spec: SweepSpec, parquet_path: Path, png_path: Path, summary: d
                     rate[j, i] = passed[sel].mean()
         image = ax.imshow(rate, origin="lower", aspect="auto", cmap="RdYlGn", vmin=0.0, vmax=1.0,
                           extent=(-0.5, len(xc) - 0.5, -0.5, len(yc) - 0.5))
-        ax.set_xticks(range(len(xc)), [f"{v:.3g}" for v in xc], rotation=60, fontsize=7)
-        ax.set_yticks(range(len(yc)), [f"{v:.3g}" for v in yc], fontsize=7)
+        ax.set_xticks(range(len(xc)), [f"{v:.4g}" for v in xc], rotation=60, fontsize=7)
+        ax.set_yticks(range(len(yc)), [f"{v:.4g}" for v in yc], fontsize=7)
         ax.set_xlabel(xs)
         ax.set_ylabel(ys)
         ax.set_title("pass rate (green: all pass, red: all fail)")
