@@ -332,3 +332,20 @@ def test_the_float_assisted_division_is_exact(pairs) -> None:
     out = np.empty_like(x)
     _floor_divide(x, d, d.astype(np.float64), out, np.empty_like(x), np.empty(len(x)), np.empty(len(x), dtype=bool))
     assert out.tolist() == [a // b for a, b in pairs]
+
+
+def test_inputs_outside_their_declared_ranges_are_refused_clearly() -> None:
+    """The int64 bounds assume inputs within the record fields' ranges: anything else is one clear error naming field and position."""
+    from firmware_py.errors import NxtwayError
+
+    vf = VectorFirmware([FirmwareConfig()] * 3)
+    ok = SensorBatch([600] * 3, [0] * 3, [0] * 3, [7500] * 3, [0] * 3)
+    with pytest.raises(NxtwayError, match=r"SensorSample.gyro_adc = 1024 at position 2 is outside 0..1023"):
+        vf.tick(SensorBatch([600, 600, 1024], [0] * 3, [0] * 3, [7500] * 3, [0] * 3), CommandBatch([0] * 3, [0] * 3, [0] * 3))
+    with pytest.raises(NxtwayError, match=r"DriveCommand.forward = 101"):
+        vf.tick(ok, CommandBatch([0, 101, 0], [0] * 3, [0] * 3))
+    with pytest.raises(NxtwayError, match=r"DriveCommand.turn: \(2,\) values for 3 members"):
+        vf.tick(ok, CommandBatch([0] * 3, [0] * 2, [0] * 3))
+    assert vf.tick_count == 0
+    vf.tick(ok, CommandBatch(np.zeros(3, dtype=np.int32), [0] * 3, [0] * 3))  # any integer dtype: made int64
+    assert vf.tick_count == 1

@@ -1,16 +1,46 @@
-"""The per-tick inputs and outputs of N firmware instances, struct of arrays (one int64 element per member)."""
+"""The per-tick inputs and outputs of N firmware instances, struct of arrays (one int64 element per member).
+
+The inputs are made int64 on construction (no copy if they already are):
+the overflow bounds (sweep/vector/bounds.py) hold for int64 arithmetic on
+values within the record fields' declared ranges, which `check` verifies.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from firmware_py.errors import NxtwayError
+from firmware_py.records import DriveCommand, SensorSample
+
+
+class _Batch:
+    RECORD: type
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            setattr(self, f.name, np.asarray(getattr(self, f.name), dtype=np.int64))
+
+    def check(self, n: int) -> None:
+        """NxtwayError unless every field has n members and lies in its record field's declared range (lo..hi)."""
+        specs = {s.name: s for s in self.RECORD.FIELDS}
+        for f in fields(self):
+            values = getattr(self, f.name)
+            if values.shape != (n,):
+                raise NxtwayError(f"vector firmware: {self.RECORD.__name__}.{f.name}: {values.shape} values for {n} members")
+            spec = specs[f.name]
+            if n and ((spec.lo is not None and values.min() < spec.lo) or (spec.hi is not None and values.max() > spec.hi)):
+                i = int(np.argmax((values < spec.lo) | (values > spec.hi)))
+                raise NxtwayError(f"vector firmware: {self.RECORD.__name__}.{f.name} = {int(values[i])} at position {i} "
+                                  f"is outside {spec.lo}..{spec.hi}")
+
 
 @dataclass
-class SensorBatch:
+class SensorBatch(_Batch):
     """SensorSample of every member this tick (gyro 0..1023, encoders int32, battery 0..65535 mV, status bits 0..255)."""
 
+    RECORD = SensorSample
     gyro_adc: np.ndarray
     enc_l_deg: np.ndarray
     enc_r_deg: np.ndarray
@@ -19,9 +49,10 @@ class SensorBatch:
 
 
 @dataclass
-class CommandBatch:
+class CommandBatch(_Batch):
     """DriveCommand of every member this tick (forward and turn -100..100, stop 0/1)."""
 
+    RECORD = DriveCommand
     forward: np.ndarray
     turn: np.ndarray
     stop: np.ndarray

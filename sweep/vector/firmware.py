@@ -45,8 +45,9 @@ CONTROLLER_STATE = (
 class VectorFirmware:
     """The state of N firmware instances (int64 arrays) and their common tick; `members` maps positions to the caller's member ids."""
 
-    def __init__(self, configs: Sequence[FirmwareConfig], members: Sequence[int] | None = None) -> None:
+    def __init__(self, configs: Sequence[FirmwareConfig], members: Sequence[int] | None = None, check_inputs: bool = True) -> None:
         n = len(configs)
+        self.check_inputs = check_inputs  # each tick's inputs: n members, within their declared ranges (16 reductions a tick)
         self.p = MemberParams.from_configs(configs)
         self.members = np.arange(n, dtype=np.int64) if members is None else np.asarray(members, dtype=np.int64)
         for name in STATE:
@@ -93,6 +94,9 @@ class VectorFirmware:
             check_accumulators(self)
         self.events = events = []
         n = len(self.members)
+        if self.check_inputs:
+            s.check(n)
+            c.check(n)
         stop = c.stop
         if stop.any():
             modes.transition(self, (stop != 0) & (self.mode != modes.STOPPED), modes.STOPPED, tick, STOP_REQUESTED_REASON)
