@@ -5,8 +5,8 @@ balance, drive, turn), recorded once; every member gets that stream (and,
 with --mixed, its own gains), so the batch runs the real balancing path.
 Filling the input arrays is not counted. Rates are per CPU second of this
 process (time.process_time), so a busy shared machine does not skew them. Throughput is given separately
-for the calibration ticks and the balancing ticks, and a profile of one
-N says where the time goes.
+for the calibration ticks and the balancing ticks, and a breakdown by
+section of one N says where the time goes.
 
 Usage: python bench/vector_firmware.py [--sizes 1,100,1000,10000,100000] [--ticks 1000] [--mixed] [--profile N]
 """
@@ -14,10 +14,9 @@ Usage: python bench/vector_firmware.py [--sizes 1,100,1000,10000,100000] [--tick
 from __future__ import annotations
 
 import argparse
-import cProfile
 import dataclasses
-import pstats
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -29,6 +28,7 @@ from nxtway.scenario import default_scenario
 from nxtway.sil import SilHal
 from nxtway.world import CommandSchedule, World
 from sweep.vector import CommandBatch, SensorBatch, VectorFirmware
+from sweep.vector import balance, firmware as vector_firmware, modes
 
 CALIBRATION_TICKS = 260  # the default window is 250 ticks: from here on every member balances
 
@@ -114,12 +114,68 @@ def vector_run(n: int, sensors: np.ndarray, commands: np.ndarray, mixed: bool) -
     return n * CALIBRATION_TICKS / spent[0], n * (len(sensors) - CALIBRATION_TICKS) / spent[1], vf
 
 
+# the sections of a tick, as the functions that run them
+SECTIONS = (("balance pass (encoders, core step, drift tracker, range check)", balance, "_pass"),
+            ("commit (seen ranges, state, fall checks)", balance, "_commit"),
+            ("calibration", modes, "calibrate"),
+            ("supervisor (battery filter, cutoff)", modes, "supervise"))
+
+
+@contextmanager
+def _timed_sections(spent: dict[str, float]):
+    """Accumulate CPU time per section while the block runs (each section's function wrapped, restored after)."""
+    saved = []
+    for label, module, name in SECTIONS:
+        original = getattr(module, name)
+
+        def timed(*a, _original=original, _label=label, **k):
+            t0 = time.process_time()
+            try:
+                return _original(*a, **k)
+            finally:
+                spent[_label] = spent.get(_label, 0.0) + time.process_time() - t0
+
+        saved.append((module, name, original))
+        setattr(module, name, timed)
+    try:
+        yield
+    finally:
+        for module, name, original in saved:
+            setattr(module, name, original)
+
+
+def breakdown(n: int, sensors: np.ndarray, commands: np.ndarray, mixed: bool) -> None:
+    """Print where the CPU time of a run at n members goes."""
+    spent: dict[str, float] = {}
+    vf = VectorFirmware(configs(n, mixed), check_inputs=False)
+    sb = SensorBatch(*(np.zeros(n, dtype=np.int64) for _ in range(5)))
+    cb = CommandBatch(*(np.zeros(n, dtype=np.int64) for _ in range(3)))
+    fields = (sb.gyro_adc, sb.enc_l_deg, sb.enc_r_deg, sb.battery_mv, sb.status)
+    total = 0.0
+    with _timed_sections(spent):
+        assert vector_firmware.balance is balance
+        for t in range(len(sensors)):
+            for k, arr in enumerate(fields):
+                arr.fill(sensors[t][k + 1])
+            cb.forward.fill(commands[t][0])
+            cb.turn.fill(commands[t][1])
+            cb.stop.fill(commands[t][2])
+            t0 = time.process_time()
+            vf.tick(sb, cb)
+            total += time.process_time() - t0
+    print(f"\nwhere the time goes at N = {n}, {len(sensors)} ticks ({CALIBRATION_TICKS} calibrating): {total:.2f} CPU s, "
+          f"{n * len(sensors) / total:,.0f} member-ticks/s")
+    rest = total - sum(spent.values())
+    for label, seconds in list(spent.items()) + [("scheduler, masks, events, outputs", rest)]:
+        print(f"  {seconds / total:6.1%}  {seconds / len(sensors) * 1e3:7.3f} ms/tick  {label}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1,100,1000,10000,100000")
     ap.add_argument("--ticks", type=int, default=1000, help="ticks per size (the first 260 calibrate)")
     ap.add_argument("--mixed", action="store_true", help="every member its own gains (per-member parameter arrays)")
-    ap.add_argument("--profile", type=int, default=10000, help="members of the profiled run (0: none)")
+    ap.add_argument("--profile", type=int, default=10000, help="members of the run whose time is broken down by section (0: none)")
     args = ap.parse_args()
     sensors, commands = record(args.ticks)
     cal1, bal1 = single_ticks_per_s(sensors, commands)
@@ -130,12 +186,7 @@ def main() -> None:
         cal, bal, _ = vector_run(n, sensors[:ticks], commands[:ticks], args.mixed)
         print(f"{n:>8} {cal:>14,.0f} {bal:>14,.0f} {bal / bal1:>14.1f}")
     if args.profile:
-        prof = cProfile.Profile()
-        prof.enable()
-        vector_run(args.profile, sensors, commands, args.mixed)
-        prof.disable()
-        print(f"\nwhere the time goes at N = {args.profile} (cProfile, tottime = own time):")
-        pstats.Stats(prof).sort_stats("tottime").print_stats(12)
+        breakdown(args.profile, sensors, commands, args.mixed)
 
 
 if __name__ == "__main__":

@@ -293,28 +293,35 @@ def _commit(f: VectorFirmware, m, off, offset_m, hold, pwm_l, pwm_r, tick: int) 
     else:
         np.copyto(f.block[:OFFSET], work[:OFFSET], where=m)
         np.copyto(f.block[DRIFT_ROWS], work[DRIFT_ROWS], where=offset_m)
-    psi = f.psi
-    u = f.u
     # fall checks
-    tilted = np.abs(psi) > p.fall_psi_q24
-    saturated = (u >= PWM_FULL_Q16) | (u <= -PWM_FULL_Q16)
-    saturated &= ~tilted
+    t0, t1 = f.temp_rows[:2]
+    tilted = np.greater(np.abs(f.psi, out=t0), p.fall_psi_q24, out=f.bool_rows[0])
+    saturated = np.greater_equal(np.abs(f.u, out=t1), PWM_FULL_Q16, out=f.bool_rows[1])
     if off is not None:
         saturated &= ~off
-    sat_run = np.where(tilted, f.sat_run, np.where(saturated, f.sat_run + 1, 0))
+    any_tilted = bool(tilted.any())
+    if any_tilted:
+        saturated &= ~tilted
+    sat_run = np.add(f.sat_run, 1, out=t0)
+    sat_run *= saturated
+    if any_tilted:
+        np.copyto(sat_run, f.sat_run, where=tilted)  # a fall by pitch leaves the run as it was
     np.copyto(f.sat_run, sat_run, where=m)
-    gave_up = saturated & (sat_run >= p.fall_saturation_ticks)
-    stopped = tilted | gave_up
-    if off is not None:
-        stopped |= off
+    gave_up = np.greater_equal(f.sat_run, p.fall_saturation_ticks, out=f.bool_rows[2])
+    gave_up &= saturated
     if m is not True:
-        stopped |= ~m
         tilted &= m
         gave_up &= m
-    if stopped.any():
+        pwm_l[~m] = 0
+        pwm_r[~m] = 0
+    if off is not None:
+        pwm_l[off] = 0
+        pwm_r[off] = 0
+    if gave_up.any() or (any_tilted and tilted.any()):
+        stopped = tilted | gave_up
         pwm_l[stopped] = 0
         pwm_r[stopped] = 0
         if tilted.any():
-            modes.fall(f, tilted, tick, "pitch estimate beyond fall_psi_deg")
+            modes.fall(f, tilted.copy(), tick, "pitch estimate beyond fall_psi_deg")
         if gave_up.any():
-            modes.fall(f, gave_up, tick, "balancing PWM demand saturated for fall_saturation_s")
+            modes.fall(f, gave_up.copy(), tick, "balancing PWM demand saturated for fall_saturation_s")
