@@ -28,7 +28,6 @@ if TYPE_CHECKING:
     from sweep.vector.firmware import VectorFirmware
 
 PWM_FULL_Q16 = 100 << 16
-_MASK32 = (1 << 32) - 1
 RATE_LPF, REM, HOLD = 17, 18, 19  # untracked drift tracker state
 BLOCK_ROWS = 20
 TEMP_ROWS = 5
@@ -80,13 +79,10 @@ def _pass(f: VectorFirmware, m, offset_m, gyro, enc_l, enc_r, fwd, turn, pwm_l, 
             W[row][...] = tr.clamp(row, W[row], where)
 
     # Encoders.unwrap
+    step32 = f.int32_row
     for row, enc, last in ((MOTOR_L, enc_l, f.enc_l), (MOTOR_R, enc_r, f.enc_r)):
-        v = W[row]
-        np.subtract(enc, last, out=v)
-        v += 1 << 31
-        v &= _MASK32
-        v -= 1 << 31
-        v += S[row]
+        np.subtract(enc, last, out=step32, casting="unsafe")  # int64 to int32 keeps the low 32 bits: the step modulo 2^32, signed
+        np.add(S[row], step32, out=W[row])
         lim(row)
     ml, mr = W[MOTOR_L], W[MOTOR_R]
     # BalanceCore.step

@@ -71,6 +71,7 @@ class VectorFirmware:
         self.temp_rows = list(np.zeros((balance.TEMP_ROWS, n), dtype=np.int64))
         self.bool_rows = list(np.zeros((3, n), dtype=bool))
         self.float_row = np.zeros(n, dtype=np.float64)
+        self.int32_row = np.zeros(n, dtype=np.int32)
         self._bind()
 
     def _bind(self) -> None:
