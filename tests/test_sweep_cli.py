@@ -24,11 +24,11 @@ ROOT = Path(__file__).resolve().parents[1]
 SWEEP = """
 name = "cli"
 [base]
-duration_s = 3.0
+duration_s = 2.5
 seed = 3
 [[base.disturbances]]
 kind = "push"
-t_s = 2.0
+t_s = 1.6
 duration_s = 0.1
 force_n = 1.0
 [base.criteria]
@@ -87,7 +87,7 @@ def test_summary_and_files(swept):
     folder, out, summary = swept
     assert (summary["members"], summary["completed"], summary["passed"], summary["failed"]) == (4, 4, 2, 2)
     assert summary["incomplete"] is False and summary["pass_rate"] == 0.5 and summary["engine"] == "process" and summary["workers"] == 2
-    assert summary["robot_ticks"] == 4 * 750 and summary["robot_ticks_per_s"] > 0
+    assert summary["robot_ticks"] == 4 * 625 and summary["robot_ticks_per_s"] > 0
     assert json.loads((out / "summary.json").read_text()) == summary
     assert [w["member"] for w in summary["worst"][:2]] == [2, 3] and summary["worst"][0]["fell"]  # the 9 N pushes fall
     assert summary["worst"][0]["varied"] == {"disturbances.0.force_n": 9.0, "seed": 3}
@@ -138,7 +138,7 @@ def test_sweep_logs_replay_bit_identical(swept):
     _, out, _ = swept
     for k in range(4):
         code, stdout, stderr = nxtway("replay", out / "logs" / f"{k:06d}.mcap")
-        assert code == 0 and stdout.startswith("identical: 750 ticks"), (stdout, stderr)
+        assert code == 0 and stdout.startswith("identical: 625 ticks"), (stdout, stderr)
 
 
 def test_same_table_whatever_workers_and_chunk_and_failure_logs(tmp_path):

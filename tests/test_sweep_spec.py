@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
@@ -170,10 +168,12 @@ def test_a_bad_varied_value_names_the_member_key_and_value(tmp_path):
     assert "member 1" in text and "robot.M = -2.5" in text and "M: expected a value in" in text
 
 
-def test_cli_bad_sweep_exits_2_with_one_line(tmp_path):
+def test_cli_bad_sweep_exits_2_with_one_line(tmp_path, capsys):
+    from nxtway.cli import main
+
     path = tmp_path / "bad.toml"
     path.write_text(f'base = "{PUSH}"\n[[vary]]\nkey = "robot.M"\nvalues = [0.7, -2.5]\n')
-    proc = subprocess.run([sys.executable, "-m", "nxtway.cli", "sweep", str(path), "--out", str(tmp_path / "o")], capture_output=True, text=True)
-    assert proc.returncode == 2
-    assert proc.stderr.count("\n") == 1 and "member 1" in proc.stderr and "Traceback" not in proc.stderr
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("nxtway sweep: error: ") and "member 1" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
