@@ -131,6 +131,8 @@ def run_vector(streams: list[Stream]) -> tuple[list[np.ndarray], list[list], dic
         if done.any():
             reports.update(vf.finish(done))
     assert len(vf) == 0
+    empty = np.zeros(0, dtype=np.int64)
+    assert vf.tick(SensorBatch(*[empty] * 5), CommandBatch(*[empty] * 3)).events == []  # an empty batch still ticks
     return outputs, events, reports
 
 

@@ -98,6 +98,10 @@ class VectorFirmware:
         if self.check_inputs:
             s.check(n)
             c.check(n)
+        if not n:  # every member has left
+            self.tick_count = tick + 1
+            empty = np.zeros(0, dtype=np.int64)
+            return VectorTick(tick, empty, empty, self.mode, self.controller_state(), [])
         stop = c.stop
         if stop.any():
             modes.transition(self, (stop != 0) & (self.mode != modes.STOPPED), modes.STOPPED, tick, STOP_REQUESTED_REASON)
