@@ -186,13 +186,15 @@ def test_every_scenario_side_by_side_with_other_configs(sil_streams: list[Stream
 FAST_CONFIG = dict(calib_window_ticks=16, standup_still_s=0.02, fall_saturation_s=0.05, stale_max_s=0.02, drift_hold_max_s=0.1)
 
 configs = st.builds(
-    lambda period, window, spread, scale, ki, stale, fall_deg, cutoff, hold: FirmwareConfig(
+    lambda period, window, spread, scale, ki, stale, fall_deg, cutoff, hold, floor, ceiling, tau: FirmwareConfig(
         **{**FAST_CONFIG, "supervisor_period_ticks": period, "calib_window_ticks": window, "calib_max_spread_counts": spread,
            "k_f": tuple(scale * k for k in FirmwareConfig().k_f), "k_i": ki, "stale_max_s": stale, "fall_psi_deg": fall_deg,
-           "battery_cutoff_mv": cutoff, "drift_hold_rdot_rad_s": hold}),
+           "battery_cutoff_mv": cutoff, "drift_hold_rdot_rad_s": hold, "battery_floor_mv": floor, "battery_ceiling_mv": ceiling,
+           "battery_filter_tau_s": tau}),
     st.sampled_from([1, 3, 25]), st.sampled_from([16, 20]), st.sampled_from([0, 8, 200]), st.sampled_from([0.5, 1.0, 40.0, 300.0]),
     st.sampled_from([-0.44721, -1e4, 1e4]), st.sampled_from([0.0, 0.02, 0.1]), st.sampled_from([5.0, 45.0, 89.0]),
-    st.sampled_from([0, 5800, 7000]), st.sampled_from([0.0, 0.5, 7.9]),
+    st.sampled_from([0, 5800, 7000]), st.sampled_from([0.0, 0.5, 7.9]), st.sampled_from([5000, 5500]), st.sampled_from([9000, 12000]),
+    st.sampled_from([0.1, 1.0]),
 )
 
 _GYRO = st.one_of(st.sampled_from([0, 1, 600, 1022, 1023]), st.integers(0, 1023))
