@@ -53,8 +53,12 @@ def start_device(*extra: str, env: dict[str, str] | None = None, cpus: set[int] 
 
 
 def start_bridge(port: str, *extra: str, cpus: set[int] | None = None) -> subprocess.Popen:
-    """`nxtway hil --serial PORT --json ...` in a new process (pinned to `cpus` if given)."""
-    return subprocess.Popen([*NXTWAY, "hil", "--serial", port, "--json", *extra], stdout=subprocess.PIPE,
+    """`nxtway hil --serial PORT --json ...` in a new process (pinned to `cpus` if given).
+
+    The handshake may take 60 s (a loaded machine can take seconds to get a new device process to its loop);
+    a test of the handshake's own timeout passes --handshake-timeout in `extra`, which wins.
+    """
+    return subprocess.Popen([*NXTWAY, "hil", "--serial", port, "--json", "--handshake-timeout", "60", *extra], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, preexec_fn=pinned_to(cpus))
 
 

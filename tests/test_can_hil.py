@@ -30,6 +30,7 @@ from hil.device import run_device
 from logs.reader import LogReader
 from nxtway.scenario import default_scenario
 from nxtway.sil import run_scenario
+from logs.log_file import partial_path
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
 DB = cantools.database.load_file(str(DBC_PATH))
@@ -239,8 +240,8 @@ def wait_until_logging(path, timeout_s: float = 60.0) -> None:
 
     The log's header, schemas and metadata are about 16 kB; 100 kB means chunks of ticks have been written.
     """
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and not (path.exists() and path.stat().st_size > 100_000):
+    deadline, partial = time.monotonic() + timeout_s, partial_path(path)  # the log takes its own name only when finished
+    while time.monotonic() < deadline and not (partial.exists() and partial.stat().st_size > 100_000):
         time.sleep(0.02)
 
 

@@ -24,6 +24,7 @@ from logs.replay import replay_log
 from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 from nxtway.scenario import default_scenario
 from nxtway.sil import run_scenario
+from logs.log_file import partial_path
 
 REJECTIONS = ("crc_errors", "malformed", "truncated", "oversized", "unknown_type")
 
@@ -126,7 +127,8 @@ def _wait_for_ticks(path, proc, timeout_s: float = 30.0) -> None:
     """Until the bridge has logged a first chunk (so it is mid-run), or it exited."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end and proc.poll() is None:
-        if path.exists() and path.stat().st_size > 200_000:
+        partial = partial_path(path)  # the log being written; it takes its own name when finished
+        if partial.exists() and partial.stat().st_size > 200_000:
             return
         time.sleep(0.05)
 
