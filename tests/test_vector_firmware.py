@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from firmware_py.gains import FixedGains
-from firmware_py.records import ControllerState, DriveCommand, Mode, SensorSample, StatusFlag
+from firmware_py.records import ControllerState, DriveCommand, Mode, SensorSample
 from nxtway.run import firmware_config_for
 from nxtway.scenario import load_scenario
 from nxtway.sil import SilHal
