@@ -25,8 +25,6 @@ from array import array
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from logs.log_file import LogFile, LogWriteError
-from nxtway.interrupts import held
 from mcap.records import (
     Channel,
     Chunk,
@@ -40,6 +38,9 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
+
+from logs.log_file import LogFile, LogWriteError
+from nxtway.interrupts import held
 
 MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
