@@ -14,8 +14,8 @@ host or the device. It then checks that:
   own too, and its log is finished;
 - every log present at its destination is readable by two independent
   readers: mcap's python reader (summary and every message) and
-  `node logs/conformance/check_mcap.mjs FILE` (Foxglove's @mcap/core: npm
-  install @mcap/core @mcap/support in this folder or one above it).
+  `node logs/conformance/check_mcap.mjs FILE` (Foxglove's @mcap/core:
+  `npm install --prefix logs/conformance`, versions pinned in its package.json).
 
 A log of a SIGKILLed process is never finished (the process had no chance);
 those are counted apart and not required to be readable.

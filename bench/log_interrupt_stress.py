@@ -18,7 +18,7 @@ signal shortly after the first. Then every log the trial wrote is checked:
     python3 bench/log_interrupt_stress.py [--trials 1000] [--jobs 2] [--seed 12] [--json]
 
 Needs node with @mcap/core and @mcap/support resolvable from logs/conformance
-(`npm install --prefix .. @mcap/core @mcap/support`), or --no-node to skip that reader.
+(`npm install --prefix logs/conformance`, versions pinned in its package.json), or --no-node to skip that reader.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 // Independent conformance check of an MCAP file with Foxglove's TypeScript reader (@mcap/core).
-// Usage: npm install @mcap/core @mcap/support && node check_mcap.mjs LOG.mcap
+// Usage: npm install --prefix logs/conformance (once; package.json pins the versions) && node logs/conformance/check_mcap.mjs LOG.mcap
 // Reads the file twice: indexed (footer, summary, chunk + message indexes, CRCs) and streaming (every record, CRCs).
 import { readFile } from "node:fs/promises";
 import { McapIndexedReader, McapStreamReader } from "@mcap/core";
