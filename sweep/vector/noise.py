@@ -1,0 +1,66 @@
+"""Each member's seeded standard normals, the very stream plant.sensors draws, served a tick's row at a time.
+
+A numpy Generator's standard_normal stream does not depend on how many values
+each call draws, so each member's values are drawn in blocks of `block` ticks
+(one call per member per block) and served as one row per tick.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+NOISE_BUDGET_BYTES = 32 << 20  # per stream: the block length shrinks as members grow
+MAX_BLOCK = 1024
+MIN_BLOCK = 16
+
+
+def block_ticks(members: int) -> int:
+    """Ticks of noise drawn per refill for `members` members: within MIN_BLOCK..MAX_BLOCK, NOISE_BUDGET_BYTES per stream."""
+    return max(MIN_BLOCK, min(MAX_BLOCK, NOISE_BUDGET_BYTES // (8 * max(members, 1))))
+
+
+class NoiseRows:
+    """One standard normal per member per tick from per-member Generators, drawn block by block."""
+
+    def __init__(self, seed_seqs: Sequence[np.random.SeedSequence], block: int | None = None) -> None:
+        self._gens = [np.random.Generator(np.random.PCG64(ss)) for ss in seed_seqs]
+        self.block = block or block_ticks(len(self._gens))
+        self._rows = np.empty((self.block, len(self._gens)), dtype=np.float64)
+        self._fill = np.empty((len(self._gens), self.block), dtype=np.float64)
+        self._i = self.block
+
+    def next(self) -> np.ndarray:
+        """This tick's value of every member (a row valid until the next block is drawn)."""
+        i = self._i
+        if i == self.block:
+            fill = self._fill
+            for j, gen in enumerate(self._gens):
+                gen.standard_normal(out=fill[j])
+            np.copyto(self._rows, fill.T)
+            i = 0
+        self._i = i + 1
+        return self._rows[i]
+
+    def keep(self, keep: np.ndarray) -> None:
+        """Only the members where keep is True remain (their streams where they were)."""
+        self._gens = [g for g, k in zip(self._gens, keep.tolist()) if k]
+        self._rows = self._rows[:, keep]
+        self._fill = np.empty((len(self._gens), self.block), dtype=np.float64)
+
+
+class LazyNoise:
+    """One member's stream drawn one value at a time, its Generator made on first use (a rare fault's stream)."""
+
+    __slots__ = ("_seed_seq", "_gen")
+
+    def __init__(self, seed_seq: np.random.SeedSequence) -> None:
+        self._seed_seq = seed_seq
+        self._gen: np.random.Generator | None = None
+
+    def next(self) -> float:
+        """The stream's next standard normal value."""
+        if self._gen is None:
+            self._gen = np.random.Generator(np.random.PCG64(self._seed_seq))
+        return float(self._gen.standard_normal())

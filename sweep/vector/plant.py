@@ -1,0 +1,246 @@
+"""The robot body of N members as float64 arrays: plant.body.Body's step, RK4 integration, fall and lie-down, bit for bit.
+
+Every expression keeps the scalar code's operation order (floating point is
+not associative), and the per-member constants are taken from the scalar
+model's own closures (plant.dynamics.make_model), so each element is exactly
+what Body computes for that member. sin/cos are numpy's, which on this
+platform are the C library's (the ones math.sin/math.cos call; tests check it).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from firmware_py.errors import ConfigError
+from firmware_py.timebase import TICK_S
+from plant import body as scalar_body
+from plant.dynamics import make_model
+from plant.params import RobotParams
+
+_ACCEL_NAMES = ("e11", "e22", "mlr", "c2", "mgl", "ml2", "two_ml2", "i0", "two_beta", "two_fw", "yaw_damp")
+_INPUT_NAMES = ("alpha", "radius", "mgr_total", "hw", "length")
+STATE = ("theta_rad", "psi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m",
+         "v_l_v", "v_r_v", "i_l_a", "i_r_a", "pitch_torque_nm", "force_n", "slope_rad")
+_VMAX_GAIN = scalar_body.BATTERY_GAIN * 1000.0
+_STOP_DECAY = math.exp(-TICK_S / scalar_body.WHEEL_STOP_TAU_S)
+_STOP_GAIN = scalar_body.WHEEL_STOP_TAU_S * (1.0 - _STOP_DECAY)
+_LIE_DECAY = math.exp(-scalar_body.LIE_DOWN_OMEGA_RAD_S * TICK_S)
+
+
+def _closure(fn) -> dict[str, float]:
+    """The free variables of a closure by name: the scalar model's constants, exactly as it computed them."""
+    return dict(zip(fn.__code__.co_freevars, (c.cell_contents for c in fn.__closure__)))
+
+
+class ModelConstants:
+    """The per-member constants of the equations of motion (one float64 element per member)."""
+
+    NAMES = _ACCEL_NAMES + _INPUT_NAMES + ("hwa", "kb", "rm", "fall_angle_rad")
+
+    def __init__(self, params: Sequence[RobotParams], fall_angle_rad: Sequence[float]) -> None:
+        columns: dict[str, list[float]] = {name: [] for name in self.NAMES}
+        cache: dict[RobotParams, tuple[float, ...]] = {}
+        for p, fall in zip(params, fall_angle_rad):
+            if not fall > 0.0:
+                raise ConfigError(f"fall_angle_rad: expected a value > 0, got {fall!r}")
+            row = cache.get(p)
+            if row is None:
+                accel, inputs = make_model(p)
+                a, i = _closure(accel), _closure(inputs)
+                missing = [n for n in _ACCEL_NAMES if n not in a] + [n for n in _INPUT_NAMES if n not in i]
+                if missing:
+                    raise ConfigError(f"vector plant: plant.dynamics.make_model no longer has {', '.join(missing)}")
+                row = cache[p] = (*(a[n] for n in _ACCEL_NAMES), *(i[n] for n in _INPUT_NAMES),
+                                  i["hw"] * i["alpha"], p.Kb, p.Rm)
+            for name, value in zip(self.NAMES, (*row, float(fall))):
+                columns[name].append(value)
+        for name, values in columns.items():
+            setattr(self, name, np.array(values, dtype=np.float64))
+        self.h6r = {n: (TICK_S / n / 6.0) * self.radius for n in (scalar_body.SUBSTEPS, scalar_body.SUBSTEPS_FAST)}
+
+    def keep(self, keep: np.ndarray) -> None:
+        """Only the members where keep is True remain."""
+        for name in self.NAMES:
+            setattr(self, name, getattr(self, name)[keep])
+        self.h6r = {n: v[keep] for n, v in self.h6r.items()}
+
+    def take(self, idx: np.ndarray) -> "ModelConstants":
+        """The constants of the members at positions idx (a copy)."""
+        sub = object.__new__(ModelConstants)
+        for name in self.NAMES:
+            setattr(sub, name, getattr(self, name)[idx])
+        sub.h6r = {n: v[idx] for n, v in self.h6r.items()}
+        return sub
+
+
+def _accel(k: ModelConstants, psi, thd, psd, phd, u_th, u_ps, u_ph, force_l, sg, cg):
+    """plant.dynamics' accel(), elementwise, in its operation order."""
+    s = np.sin(psi)
+    c = np.cos(psi)
+    cs = c * cg - s * sg
+    damp = k.two_beta * (psd - thd)
+    b = k.mlr * cs - k.c2
+    r1 = u_th + damp - k.two_fw * thd + k.mlr * psd * psd * (s * cg + c * sg)
+    r2 = u_ps - damp + force_l * cs + k.mgl * s + k.ml2 * phd * phd * s * c
+    det = k.e11 * k.e22 - b * b
+    return (
+        (k.e22 * r1 - b * r2) / det,
+        (k.e11 * r2 - b * r1) / det,
+        (u_ph - k.yaw_damp * phd - k.two_ml2 * psd * phd * s * c) / (k.i0 + k.ml2 * s * s),
+    )
+
+
+def rk4(k: ModelConstants, n: int, v_l, v_r, torque, force, slope, th, ps, td, pd, phi, fd, x, y):
+    """Body.integrate() for members all using n sub-steps: the new (theta, psi, theta_dot, psi_dot, phi, phi_dot, x, y)."""
+    sloped = slope != 0.0
+    if sloped.any():
+        sg = np.where(sloped, np.sin(slope) * np.cos(phi), 0.0)
+        cg = np.where(sloped, np.sqrt(1.0 - sg * sg), 1.0)
+    else:
+        sg, cg = 0.0, 1.0
+    av = k.alpha * (v_l + v_r)
+    ut = av + force * k.radius - k.mgr_total * sg
+    up = torque - av
+    uf = k.hwa * (v_r - v_l)
+    fl = force * k.length
+    h = TICK_S / n
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    h6r = k.h6r[n]
+    # no yaw rate and no yaw input: the yaw rate stays zero all tick, so every stage's heading is phi itself
+    yaw_still = not (fd.any() or uf.any())
+    if yaw_still:
+        c1 = c2 = c3 = c4 = np.cos(phi)
+        s1 = s2 = s3 = s4 = np.sin(phi)
+    for _ in range(n):
+        a1t, a1p, a1f = _accel(k, ps, td, pd, fd, ut, up, uf, fl, sg, cg)
+        td2, pd2, fd2 = td + h2 * a1t, pd + h2 * a1p, fd + h2 * a1f
+        a2t, a2p, a2f = _accel(k, ps + h2 * pd, td2, pd2, fd2, ut, up, uf, fl, sg, cg)
+        td3, pd3, fd3 = td + h2 * a2t, pd + h2 * a2p, fd + h2 * a2f
+        a3t, a3p, a3f = _accel(k, ps + h2 * pd2, td3, pd3, fd3, ut, up, uf, fl, sg, cg)
+        td4, pd4, fd4 = td + h * a3t, pd + h * a3p, fd + h * a3f
+        a4t, a4p, a4f = _accel(k, ps + h * pd3, td4, pd4, fd4, ut, up, uf, fl, sg, cg)
+        if not yaw_still:
+            f2, f3, f4 = phi + h2 * fd, phi + h2 * fd2, phi + h * fd3
+            c1, c2, c3, c4 = np.cos(phi), np.cos(f2), np.cos(f3), np.cos(f4)
+            s1, s2, s3, s4 = np.sin(phi), np.sin(f2), np.sin(f3), np.sin(f4)
+        x = x + h6r * (td * c1 + 2.0 * (td2 * c2 + td3 * c3) + td4 * c4)
+        y = y + h6r * (td * s1 + 2.0 * (td2 * s2 + td3 * s3) + td4 * s4)
+        th = th + h6 * (td + 2.0 * (td2 + td3) + td4)
+        ps = ps + h6 * (pd + 2.0 * (pd2 + pd3) + pd4)
+        phi = phi + h6 * (fd + 2.0 * (fd2 + fd3) + fd4)
+        td = td + h6 * (a1t + 2.0 * (a2t + a3t) + a4t)
+        pd = pd + h6 * (a1p + 2.0 * (a2p + a3p) + a4p)
+        fd = fd + h6 * (a1f + 2.0 * (a2f + a3f) + a4f)
+    return th, ps, td, pd, phi, fd, x, y
+
+
+_FREE_STATE = ("theta_rad", "psi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m")
+
+
+class VectorBody:
+    """The body state of N members (plant.body.Body's attributes as arrays) and its 4 ms step."""
+
+    def __init__(self, params: Sequence[RobotParams], fall_angle_rad: Sequence[float]) -> None:
+        self.k = ModelConstants(params, fall_angle_rad)
+        n = len(params)
+        for name in STATE:
+            setattr(self, name, np.zeros(n, dtype=np.float64))
+        self.fallen = np.zeros(n, dtype=bool)
+
+    def keep(self, keep: np.ndarray) -> None:
+        """Only the members where keep is True remain."""
+        self.k.keep(keep)
+        for name in STATE + ("fallen",):
+            setattr(self, name, getattr(self, name)[keep])
+
+    def place(self, where: np.ndarray, psi_rad, psi_dot_rad_s) -> None:
+        """Body.place() for the members where `where` is True (psi values broadcast or per member)."""
+        self.fallen[where] = False
+        np.copyto(self.psi_rad, psi_rad, where=where)
+        np.copyto(self.psi_dot_rad_s, psi_dot_rad_s, where=where)
+        self.theta_dot_rad_s[where] = 0.0
+        self.phi_dot_rad_s[where] = 0.0
+
+    def step(self, pwm_l: np.ndarray, pwm_r: np.ndarray, battery_v: np.ndarray, held: np.ndarray) -> np.ndarray:
+        """Body.step() of every member: PWM (any integers) at battery_v [V]; held members do not move. Returns the motor power [W]."""
+        pwm_l = np.clip(pwm_l, -100, 100).astype(np.float64)
+        pwm_r = np.clip(pwm_r, -100, 100).astype(np.float64)
+        vmax = _VMAX_GAIN * battery_v - scalar_body.BATTERY_OFFSET_V
+        np.maximum(vmax, 0.0, out=vmax)
+        v_l = pwm_l * 0.01 * vmax
+        v_r = pwm_r * 0.01 * vmax
+        moving = ~held
+        lying = moving & self.fallen
+        free = moving & ~self.fallen
+        if lying.any():
+            self._lie_down(np.flatnonzero(lying))
+        if free.all():
+            self._integrate(None, v_l, v_r)
+        elif free.any():
+            self._integrate(np.flatnonzero(free), v_l, v_r)
+        self.v_l_v, self.v_r_v = v_l, v_r
+        k = self.k
+        psd_thd = self.psi_dot_rad_s - self.theta_dot_rad_s
+        hwp = k.hw * self.phi_dot_rad_s
+        i_l = (v_l + k.kb * (psd_thd + hwp)) / k.rm
+        i_r = (v_r + k.kb * (psd_thd - hwp)) / k.rm
+        self.i_l_a, self.i_r_a = i_l, i_r
+        return v_l * i_l + v_r * i_r
+
+    def _integrate(self, idx: np.ndarray | None, v_l: np.ndarray, v_r: np.ndarray) -> None:
+        """Integrate the free members (idx: their positions, None: all) and mark those past the fall angle fallen."""
+        k = self.k if idx is None else self.k.take(idx)
+        pick = (lambda a: a) if idx is None else (lambda a: a[idx])
+        state = [pick(getattr(self, name)) for name in _FREE_STATE]
+        inputs = [pick(a) for a in (v_l, v_r, self.pitch_torque_nm, self.force_n, self.slope_rad)]
+        pd, fd = state[3], state[5]
+        lim = scalar_body.FAST_RATE_RAD_S
+        fast = ~((-lim < pd) & (pd < lim) & (-lim < fd) & (fd < lim))
+        if not fast.any():
+            new = rk4(k, scalar_body.SUBSTEPS, *inputs, *state)
+        else:
+            new = [np.empty_like(a) for a in state]
+            for n, sel in ((scalar_body.SUBSTEPS, np.flatnonzero(~fast)), (scalar_body.SUBSTEPS_FAST, np.flatnonzero(fast))):
+                if sel.size:
+                    out = rk4(k.take(sel), n, *(a[sel] for a in inputs), *(a[sel] for a in state))
+                    for dst, src in zip(new, out):
+                        dst[sel] = src
+        psi = new[1]
+        falls = np.abs(psi) > k.fall_angle_rad
+        if idx is None:
+            for name, value in zip(_FREE_STATE, new):
+                setattr(self, name, value)
+            self.fallen |= falls
+        else:
+            for name, value in zip(_FREE_STATE, new):
+                getattr(self, name)[idx] = value
+            self.fallen[idx] |= falls
+
+    def _lie_down(self, idx: np.ndarray) -> None:
+        """Body._lie_down() (and _stop_wheels, _roll_arc) for the fallen free members at positions idx."""
+        w = scalar_body.LIE_DOWN_OMEGA_RAD_S
+        psi, psd = self.psi_rad[idx], self.psi_dot_rad_s[idx]
+        target = np.copysign(scalar_body.LYING_ANGLE_RAD, psi)
+        e0, de0 = psi - target, psd
+        b = de0 + w * e0
+        self.psi_rad[idx] = target + (e0 + b * TICK_S) * _LIE_DECAY
+        self.psi_dot_rad_s[idx] = (de0 - w * b * TICK_S) * _LIE_DECAY
+        th0, ph0 = self.theta_rad[idx], self.phi_rad[idx]
+        td, fd = self.theta_dot_rad_s[idx], self.phi_dot_rad_s[idx]
+        th1 = th0 + td * _STOP_GAIN
+        ph1 = ph0 + fd * _STOP_GAIN
+        self.theta_rad[idx] = th1
+        self.phi_rad[idx] = ph1
+        self.theta_dot_rad_s[idx] = td * _STOP_DECAY
+        self.phi_dot_rad_s[idx] = fd * _STOP_DECAY
+        half = 0.5 * (ph1 - ph0)
+        turning = half != 0.0
+        safe = np.where(turning, half, 1.0)
+        chord = self.k.radius[idx] * (th1 - th0) * np.where(turning, np.sin(safe) / safe, 1.0)
+        mid = ph0 + half
+        self.x_m[idx] += chord * np.cos(mid)
+        self.y_m[idx] += chord * np.sin(mid)

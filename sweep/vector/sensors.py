@@ -1,0 +1,91 @@
+"""The NXT sensors of N members: plant.sensors.NxtSensors' gyro ADC, encoders and battery ADC as arrays, noise and faults included.
+
+Each member's noise comes from its own streams, spawned from its seed as the
+scalar code spawns them (gyro, extra gyro, battery reading, in that order).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from firmware_py.records import StatusFlag
+from plant.battery import BatteryConfig
+from plant.sensors import _RAD2DEG, GyroConfig
+from sweep.vector.batch import SensorBatch
+from sweep.vector.noise import LazyNoise, NoiseRows
+from sweep.vector.plant import VectorBody
+
+_BATTERY_LOW = int(StatusFlag.BATTERY_LOW)
+_WRAP = 0x80000000
+_CONFIG = ("offset_counts", "drift_counts_per_s", "counts_per_rad_s", "noise_counts", "reading_noise_mv", "low_mv", "hw")
+STATE = ("stuck", "stuck_counts", "extra_noise_counts", "glitch_l", "glitch_r", "forced_status")
+
+
+class VectorSensors:
+    """What each member's NXT reads from its body: one SensorBatch per tick, with seeded noise and injectable faults."""
+
+    def __init__(self, body: VectorBody, gyros: Sequence[GyroConfig], batteries: Sequence[BatteryConfig],
+                 seeds: Sequence[int], noise_block: int | None = None) -> None:
+        n = len(seeds)
+        self._body = body
+        f64 = np.float64
+        self.offset_counts = np.array([g.offset_counts for g in gyros], dtype=f64)
+        self.drift_counts_per_s = np.array([g.drift_counts_per_s for g in gyros], dtype=f64)
+        self.counts_per_rad_s = np.array([g.counts_per_dps * _RAD2DEG for g in gyros], dtype=f64)
+        self.noise_counts = np.array([g.noise_counts for g in gyros], dtype=f64)
+        self.reading_noise_mv = np.array([b.reading_noise_mv for b in batteries], dtype=f64)
+        self.low_mv = np.array([b.low_mv for b in batteries], dtype=f64)
+        self.hw = body.k.hw.copy()
+        spawned = [np.random.SeedSequence(seed).spawn(3) for seed in seeds]
+        self._gyro_noise = NoiseRows([s[0] for s in spawned], noise_block)
+        self._extra_noise = [LazyNoise(s[1]) for s in spawned]
+        self._battery_noise = NoiseRows([s[2] for s in spawned], noise_block)
+        self.stuck = np.zeros(n, dtype=bool)
+        self.stuck_counts = np.zeros(n, dtype=np.int64)
+        self.extra_noise_counts = np.zeros(n, dtype=f64)
+        self.glitch_l = np.zeros(n, dtype=np.int64)
+        self.glitch_r = np.zeros(n, dtype=np.int64)
+        self.forced_status = np.zeros(n, dtype=np.int64)
+        self.any_extra = False
+
+    def keep(self, keep: np.ndarray) -> None:
+        """Only the members where keep is True remain."""
+        for name in _CONFIG + STATE:
+            setattr(self, name, getattr(self, name)[keep])
+        self._gyro_noise.keep(keep)
+        self._battery_noise.keep(keep)
+        self._extra_noise = [e for e, k in zip(self._extra_noise, keep.tolist()) if k]
+        self.any_extra = bool(self.extra_noise_counts.any())
+
+    def set_gyro_extra_noise(self, i: int, counts: float) -> None:
+        """Member i's extra gyro noise std [counts] (0: none)."""
+        self.extra_noise_counts[i] = counts
+        self.any_extra = bool(self.extra_noise_counts.any())
+
+    def gyro_offset_counts(self, time_us: int) -> np.ndarray:
+        """NxtSensors.gyro_offset_counts(): the true offset with drift [counts], in its operation order."""
+        return self.offset_counts + self.drift_counts_per_s * float(time_us) * 1e-6
+
+    def read(self, time_us: int, battery_v: np.ndarray) -> SensorBatch:
+        """NxtSensors.read() of every member at time_us; draws this tick's noise, so once per tick."""
+        body = self._body
+        raw = (self.offset_counts + self.drift_counts_per_s * (time_us * 1e-6)
+               + self.counts_per_rad_s * body.psi_dot_rad_s + self.noise_counts * self._gyro_noise.next())
+        if self.any_extra:
+            extra = self.extra_noise_counts
+            for i in np.flatnonzero(extra).tolist():
+                raw[i] += extra[i] * self._extra_noise[i].next()
+        adc = np.floor(raw + 0.5)
+        np.clip(adc, 0.0, 1023.0, out=adc)
+        gyro_adc = adc.astype(np.int64)
+        np.copyto(gyro_adc, np.clip(self.stuck_counts, 0, 1023), where=self.stuck)
+        motor_deg = (body.theta_rad - body.psi_rad) * _RAD2DEG
+        wheel_deg = self.hw * body.phi_rad * _RAD2DEG
+        enc_l = ((np.floor(motor_deg - wheel_deg).astype(np.int64) + self.glitch_l + _WRAP) & 0xFFFFFFFF) - _WRAP
+        enc_r = ((np.floor(motor_deg + wheel_deg).astype(np.int64) + self.glitch_r + _WRAP) & 0xFFFFFFFF) - _WRAP
+        mv = np.floor(battery_v * 1000.0 + self.reading_noise_mv * self._battery_noise.next() + 0.5)
+        np.clip(mv, 0.0, 65535.0, out=mv)
+        status = np.where(mv < self.low_mv, _BATTERY_LOW, 0) | self.forced_status
+        return SensorBatch(gyro_adc, enc_l, enc_r, mv.astype(np.int64), status)

@@ -1,0 +1,208 @@
+"""The vector plant (sweep.vector.world.VectorWorld) against nxtway.world.World, tolerance zero.
+
+Each member's scalar World is driven by a PWM and mode sequence (the one its
+SIL run produced, or a random one); the VectorWorld, with every member side by
+side, gets the same sequences. Every tick, every member: the SensorSample
+fields and every PlantTruth field must be equal (==, floats included), and each
+member leaves the batch when its run ends.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from firmware_py.firmware import Firmware
+from firmware_py.records import ActuatorCommand, Mode
+from nxtway.run import firmware_config_for
+from nxtway.scenario import Scenario, load_scenario, parse_scenario
+from nxtway.sil import SilHal
+from nxtway.world import CommandSchedule, World
+from sweep.vector.noise import NoiseRows
+from sweep.vector.world import TRUTH_FIELDS, VectorWorld
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))
+MAX_TICKS = 6000  # the first 24 s of each scenario: longer ones' later ticks repeat what these exercise
+SAMPLE_FIELDS = ("time_us", "gyro_adc", "enc_l_deg", "enc_r_deg", "battery_mv", "status")
+
+
+@dataclasses.dataclass
+class Run:
+    """One member's scenario, the PWM and mode it was driven with, and what the scalar World gave on every tick."""
+
+    scenario: Scenario
+    actuators: np.ndarray  # T x 3: pwm_l, pwm_r, mode
+    samples: np.ndarray  # T x 6 (SAMPLE_FIELDS)
+    truths: list  # T PlantTruth value tuples, at each tick's start (before its events)
+    commands: np.ndarray  # T x 2: forward, turn
+
+
+def _limited(scenario: Scenario, max_ticks: int) -> int:
+    return min(scenario.ticks, max_ticks)
+
+
+def record_sil(scenario: Scenario, max_ticks: int = MAX_TICKS) -> Run:
+    """The scenario under the scalar SIL (World + SilHal + firmware_py): its actuators, samples, truths and commands."""
+    world = World(scenario)
+    hal = SilHal(world, CommandSchedule(scenario))
+    fw = Firmware(firmware_config_for(scenario))
+    ticks = _limited(scenario, max_ticks)
+    act, samples, cmds, truths = np.empty((ticks, 3), np.int64), np.empty((ticks, 6), np.int64), np.empty((ticks, 2), np.int64), []
+    for t in range(ticks):
+        rec = fw.tick(hal)
+        truths.append(hal.truth.values())
+        samples[t] = rec.sensor.values()
+        cmds[t] = (rec.command.forward, rec.command.turn)
+        a = rec.actuator
+        act[t] = (a.pwm_l, a.pwm_r, a.mode)
+    return Run(scenario, act, samples, truths, cmds)
+
+
+def record_driven(scenario: Scenario, actuators: np.ndarray) -> Run:
+    """The scalar World driven by a given actuator sequence (T x 3) instead of the firmware."""
+    world = World(scenario)
+    schedule = CommandSchedule(scenario)
+    ticks = len(actuators)
+    samples, cmds, truths = np.empty((ticks, 6), np.int64), np.empty((ticks, 2), np.int64), []
+    for t in range(ticks):
+        truths.append(world.truth().values())
+        samples[t] = world.read_sensors().values()
+        c = schedule.at(world.tick)
+        cmds[t] = (c.forward, c.turn)
+        world.apply(ActuatorCommand(*map(int, actuators[t])))
+    return Run(scenario, actuators, samples, truths, cmds)
+
+
+def random_actuators(ticks: int, seed: int, release_tick: int, amplitude: int = 120) -> np.ndarray:
+    """PWM in -amplitude..amplitude (beyond the saturation) in random-length runs; CALIBRATING then BALANCING from release_tick,
+    with a CALIBRATING spell in the middle (the operator does not grab a released robot)."""
+    rng = np.random.default_rng(seed)
+    act = np.zeros((ticks, 3), np.int64)
+    t = 0
+    while t < ticks:
+        run = int(rng.integers(1, 40))
+        act[t:t + run, 0] = rng.integers(-amplitude, amplitude + 1)
+        act[t:t + run, 1] = act[t:t + run, 0] if rng.random() < 0.5 else rng.integers(-amplitude, amplitude + 1)
+        t += run
+    act[:, 2] = int(Mode.CALIBRATING)
+    act[release_tick:, 2] = int(Mode.BALANCING)
+    act[(ticks * 2) // 3:(ticks * 2) // 3 + 25, 2] = int(Mode.FALLEN)
+    return act
+
+
+def run_vector(runs: list[Run], noise_block: int | None = None) -> int:
+    """Drive a VectorWorld of every run side by side, members leaving at their own end; assert every tick equal. Returns ticks compared."""
+    world = VectorWorld([r.scenario for r in runs], noise_block=noise_block)
+    ends = np.array([len(r.actuators) for r in runs])
+    compared = 0
+    tick = 0
+    while len(world):
+        ids = world.members.tolist()
+        truth = world.truth()
+        sample = world.read_sensors()
+        cmd = world.commands()
+        for i, m in enumerate(ids):
+            run = runs[m]
+            got = tuple(truth[name][i].item() for name in TRUTH_FIELDS)
+            if got != tuple(run.truths[tick]):
+                diff = {n: (g, e) for n, g, e in zip(TRUTH_FIELDS, got, run.truths[tick]) if g != e}
+                raise AssertionError(f"member {m} ({run.scenario.name}) tick {tick}: truth differs: {diff}")
+            got_s = (world.time_us & 0xFFFFFFFF, int(sample.gyro_adc[i]), int(sample.enc_l_deg[i]), int(sample.enc_r_deg[i]),
+                     int(sample.battery_mv[i]), int(sample.status[i]))
+            if got_s != tuple(run.samples[tick].tolist()):
+                raise AssertionError(f"member {m} ({run.scenario.name}) tick {tick}: sample {got_s} != {tuple(run.samples[tick])}")
+            assert (int(cmd.forward[i]), int(cmd.turn[i])) == tuple(run.commands[tick].tolist()), (m, tick)
+            compared += 1
+        act = np.array([runs[m].actuators[tick] for m in ids], dtype=np.int64).reshape(len(ids), 3)
+        bad = world.apply(act[:, 0], act[:, 1], act[:, 2])
+        assert not bad.any(), f"members {world.members[bad].tolist()} diverged at tick {tick}"
+        tick += 1
+        world.finish(ends[world.members] <= tick)
+    return compared
+
+
+def _variant(scenario: Scenario, name: str, **changes) -> Scenario:
+    """The scenario with tables merged (robot, gyro, battery: dicts) and fields replaced (seed, operator settings)."""
+    for table in ("robot", "gyro", "battery"):
+        if table in changes:
+            changes[table] = {**getattr(scenario, table), **changes[table]}
+    return dataclasses.replace(scenario, name=name, **changes)
+
+
+@pytest.fixture(scope="module")
+def sil_runs() -> list[Run]:
+    return [record_sil(load_scenario(p)) for p in SCENARIOS]
+
+
+def test_numpy_sin_cos_sqrt_are_the_c_librarys_on_the_plants_range():
+    """The vector plant uses np.sin/np.cos/np.sqrt where the scalar one uses math's: they must agree to the bit."""
+    rng = np.random.default_rng(13)
+    for lo, hi in ((-1.5, 1.5), (-4.0, 4.0), (-200.0, 200.0)):
+        x = rng.uniform(lo, hi, 200_000)
+        for f_np, f_m in ((np.sin, math.sin), (np.cos, math.cos)):
+            assert f_np(x).tolist() == [f_m(v) for v in x.tolist()], (f_np.__name__, lo, hi)
+    y = rng.uniform(0.0, 1.0, 200_000)
+    assert np.sqrt(y).tolist() == [math.sqrt(v) for v in y.tolist()]
+
+
+def test_noise_rows_are_each_members_scalar_stream_whatever_the_block():
+    seqs = [np.random.SeedSequence(s).spawn(3)[0] for s in (0, 1, 99)]
+    expected = np.stack([np.random.Generator(np.random.PCG64(s)).standard_normal(100) for s in seqs], axis=1)
+    for block in (1, 7, 16, 100, 1024):
+        rows = NoiseRows([np.random.SeedSequence(s).spawn(3)[0] for s in (0, 1, 99)], block)
+        got = np.stack([rows.next().copy() for _ in range(100)])
+        assert np.array_equal(got, expected), block
+
+
+def test_every_scenario_side_by_side_with_its_sil_run(sil_runs):
+    """Each scenario's SIL PWM, all scenarios in one batch (different lengths, events, seeds, robots)."""
+    assert run_vector(sil_runs) == sum(len(r.actuators) for r in sil_runs)
+
+
+def test_varied_members_under_random_pwm():
+    """Members differing in robot, gyro, battery, seed, operator and events, under random saturating PWM."""
+    variants = [
+        {"robot": {"M": 0.9, "L": 0.1}, "battery": {"initial_mv": 7100.0, "internal_resistance_ohm": 1.1}},
+        {"gyro": {"drift_counts_per_s": -0.7, "noise_counts": 3.0, "offset_counts": 590.5}, "seed": 77},
+        {"stand_up_after_s": 0.3, "release_tilt_deg": -5.0, "robot": {"R": 0.028, "fw": 0.01}},
+        {"battery": {"initial_mv": 6300.0, "floor_mv": 6100.0, "low_mv": 6400.0, "reading_noise_mv": 40.0}, "seed": 2**63 - 1},
+    ]
+    runs = []
+    for k, path in enumerate(SCENARIOS):
+        scenario = _variant(load_scenario(path), f"{Path(path).stem}-v{k}", **variants[k % len(variants)])
+        ticks = min(scenario.ticks, 1500 + 250 * k)
+        runs.append(record_driven(scenario, random_actuators(ticks, seed=k, release_tick=100 + 37 * k)))
+    assert run_vector(runs, noise_block=16) == sum(len(r.actuators) for r in runs)
+
+
+def test_falling_standing_up_and_sloped_members_with_faults_in_one_batch():
+    """Falls (free and pushed), stand-ups, slopes, stuck/noisy gyros, glitches, dips and status faults overlapping in time."""
+    base = "duration_s = 6.0\nseed = {seed}\n[operator]\nstand_up_after_s = 0.4\n"
+    events = [
+        "[[disturbances]]\nkind = 'push'\nt_s = 1.0\nduration_s = 0.3\nforce_n = 30.0\n"
+        "[[disturbances]]\nkind = 'push'\nt_s = 1.1\nduration_s = 0.5\npitch_torque_nm = -0.4\n",
+        "[[disturbances]]\nkind = 'slope'\nt_s = 0.8\nangle_deg = 8.0\n[[disturbances]]\nkind = 'slope'\nt_s = 2.0\nduration_s = 1.0\nangle_deg = -12.0\n",
+        "[[faults]]\nkind = 'gyro_noise'\nt_s = 0.5\nduration_s = 2.0\nnoise_counts = 9.0\n"
+        "[[faults]]\nkind = 'gyro_noise'\nt_s = 1.0\nduration_s = 0.5\nnoise_counts = 4.0\n"
+        "[[faults]]\nkind = 'gyro_stuck'\nt_s = 1.2\nduration_s = 0.3\ncounts = 1000\n",
+        "[[faults]]\nkind = 'encoder_glitch'\nt_s = 0.9\ncounts = -2147483648\n[[faults]]\nkind = 'encoder_glitch'\nt_s = 1.9\ncounts = 2147483647\n"
+        "[[faults]]\nkind = 'battery_dip'\nt_s = 1.0\nduration_s = 2.0\ndip_mv = 3000\n[[faults]]\nkind = 'battery_dip'\nt_s = 1.5\nduration_s = 2.0\ndip_mv = 6000\n",
+        "[[faults]]\nkind = 'motors_disabled'\nt_s = 1.0\nduration_s = 0.5\n[[faults]]\nkind = 'gyro_fault'\nt_s = 1.2\nduration_s = 0.5\n"
+        "[[faults]]\nkind = 'battery_low'\nt_s = 1.3\nduration_s = 0.1\n[[faults]]\nkind = 'encoder_fault'\nt_s = 0.2\nduration_s = 3.0\n",
+    ]
+    runs = []
+    for k in range(10):
+        text = base.format(seed=k) + events[k % len(events)]
+        scenario = parse_scenario(text, f"mixed{k}.toml")
+        act = random_actuators(scenario.ticks - 50 * k, seed=100 + k, release_tick=60 + 10 * k, amplitude=100 + 10 * k)
+        if k % 2:
+            act[:, 1] = act[:, 0]  # straight: no yaw input at all (the plant's yaw-still path)
+        runs.append(record_driven(scenario, act))
+    assert any(t[TRUTH_FIELDS.index("fallen")] for r in runs for t in r.truths)
+    assert run_vector(runs) == sum(len(r.actuators) for r in runs)
