@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     t0 = time.perf_counter()
     try:
-        for result in engine.run(spec, chunk_tasks(spec, chunk, args.logs, str(log_dir) if log_dir else None)):
+        for result in engine.run(spec, chunk_tasks(spec, chunk, args.logs, str(log_dir.resolve()) if log_dir else None)):
             with interrupts.held():
                 writer.write(result.rows)
                 tracker.add(result)
