@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import glob
 import math
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +97,11 @@ def random_actuators(ticks: int, seed: int, release_tick: int, amplitude: int = 
     return act
 
 
+def _bits(values) -> tuple:
+    """Values as compared: floats by their 64 bits (so -0.0 != 0.0 and a NaN equals itself), the rest as they are."""
+    return tuple(struct.pack("<d", v) if isinstance(v, float) else v for v in values)
+
+
 def run_vector(runs: list[Run], noise_block: int | None = None) -> int:
     """Drive a VectorWorld of every run side by side, members leaving at their own end; assert every tick equal. Returns ticks compared."""
     world = VectorWorld([r.scenario for r in runs], noise_block=noise_block)
@@ -110,7 +116,7 @@ def run_vector(runs: list[Run], noise_block: int | None = None) -> int:
         for i, m in enumerate(ids):
             run = runs[m]
             got = tuple(truth[name][i].item() for name in TRUTH_FIELDS)
-            if got != tuple(run.truths[tick]):
+            if _bits(got) != _bits(run.truths[tick]):
                 diff = {n: (g, e) for n, g, e in zip(TRUTH_FIELDS, got, run.truths[tick]) if g != e}
                 raise AssertionError(f"member {m} ({run.scenario.name}) tick {tick}: truth differs: {diff}")
             got_s = (world.time_us & 0xFFFFFFFF, int(sample.gyro_adc[i]), int(sample.enc_l_deg[i]), int(sample.enc_r_deg[i]),

@@ -38,7 +38,7 @@ def _closure(fn) -> dict[str, float]:
 class ModelConstants:
     """The per-member constants of the equations of motion (one float64 element per member)."""
 
-    NAMES = _ACCEL_NAMES + _INPUT_NAMES + ("hwa", "kb", "rm", "fall_angle_rad")
+    NAMES = _ACCEL_NAMES + _INPUT_NAMES + ("hwa", "e11e22", "kb", "rm", "fall_angle_rad")
 
     def __init__(self, params: Sequence[RobotParams], fall_angle_rad: Sequence[float]) -> None:
         columns: dict[str, list[float]] = {name: [] for name in self.NAMES}
@@ -54,7 +54,7 @@ class ModelConstants:
                 if missing:
                     raise ConfigError(f"vector plant: plant.dynamics.make_model no longer has {', '.join(missing)}")
                 row = cache[p] = (*(a[n] for n in _ACCEL_NAMES), *(i[n] for n in _INPUT_NAMES),
-                                  i["hw"] * i["alpha"], p.Kb, p.Rm)
+                                  i["hw"] * i["alpha"], a["e11"] * a["e22"], p.Kb, p.Rm)
             for name, value in zip(self.NAMES, (*row, float(fall))):
                 columns[name].append(value)
         for name, values in columns.items():
@@ -85,7 +85,7 @@ def _accel(k: ModelConstants, psi, thd, psd, phd, u_th, u_ps, u_ph, force_l, sg,
     b = k.mlr * cs - k.c2
     r1 = u_th + damp - k.two_fw * thd + k.mlr * psd * psd * (s * cg + c * sg)
     r2 = u_ps - damp + force_l * cs + k.mgl * s + k.ml2 * phd * phd * s * c
-    det = k.e11 * k.e22 - b * b
+    det = k.e11e22 - b * b
     return (
         (k.e22 * r1 - b * r2) / det,
         (k.e11 * r2 - b * r1) / det,
@@ -93,8 +93,51 @@ def _accel(k: ModelConstants, psi, thd, psd, phd, u_th, u_ps, u_ph, force_l, sg,
     )
 
 
-def rk4(k: ModelConstants, n: int, v_l, v_r, torque, force, slope, th, ps, td, pd, phi, fd, x, y):
-    """Body.integrate() for members all using n sub-steps: the new (theta, psi, theta_dot, psi_dot, phi, phi_dot, x, y)."""
+def _accel_flat_still(k: ModelConstants, psi, thd, psd, u_th, u_ps, force_l):
+    """_accel() on a flat floor (sin_slope 0.0, cos_slope 1.0) with no yaw rate or input, to the bit: x * 1.0 is x,
+    c - s * 0.0 is c (a cosine is never zero), (ml2 phd) phd is +0 whatever the zero's sign, and phi_ddot is +0."""
+    s = np.sin(psi)
+    c = np.cos(psi)
+    damp = k.two_beta * (psd - thd)
+    b = k.mlr * c - k.c2
+    r1 = u_th + damp - k.two_fw * thd + k.mlr * psd * psd * (s + c * 0.0)
+    r2 = u_ps - damp + force_l * c + k.mgl * s + s * 0.0 * c
+    det = k.e11e22 - b * b
+    return (k.e22 * r1 - b * r2) / det, (k.e11 * r2 - b * r1) / det
+
+
+def _rk4_flat_still(k: ModelConstants, n: int, ut, up, fl, th, ps, td, pd, phi, x, y):
+    """rk4() when every member is on a flat floor and neither turns nor is driven to: the yaw rate is +0 from the first
+    stage on and phi, hence every stage's heading, does not change (phi is never -0: it starts at +0 and only adds)."""
+    h = TICK_S / n
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    h6r = k.h6r[n]
+    cp, sp = np.cos(phi), np.sin(phi)
+    for _ in range(n):
+        a1t, a1p = _accel_flat_still(k, ps, td, pd, ut, up, fl)
+        td2, pd2 = td + h2 * a1t, pd + h2 * a1p
+        a2t, a2p = _accel_flat_still(k, ps + h2 * pd, td2, pd2, ut, up, fl)
+        td3, pd3 = td + h2 * a2t, pd + h2 * a2p
+        a3t, a3p = _accel_flat_still(k, ps + h2 * pd2, td3, pd3, ut, up, fl)
+        td4, pd4 = td + h * a3t, pd + h * a3p
+        a4t, a4p = _accel_flat_still(k, ps + h * pd3, td4, pd4, ut, up, fl)
+        x = x + h6r * (td * cp + 2.0 * (td2 * cp + td3 * cp) + td4 * cp)
+        y = y + h6r * (td * sp + 2.0 * (td2 * sp + td3 * sp) + td4 * sp)
+        th = th + h6 * (td + 2.0 * (td2 + td3) + td4)
+        ps = ps + h6 * (pd + 2.0 * (pd2 + pd3) + pd4)
+        td = td + h6 * (a1t + 2.0 * (a2t + a3t) + a4t)
+        pd = pd + h6 * (a1p + 2.0 * (a2p + a3p) + a4p)
+    return th, ps, td, pd, phi, np.zeros_like(phi), x, y
+
+
+def rk4(k: ModelConstants, n: int, still: bool, v_l, v_r, torque, force, slope, th, ps, td, pd, phi, fd, x, y):
+    """Body.integrate() for members all using n sub-steps (still: all on a flat floor, yaw rate and yaw input zero, uf +0):
+    the new (theta, psi, theta_dot, psi_dot, phi, phi_dot, x, y)."""
+    if still:
+        av = k.alpha * (v_l + v_r)
+        return _rk4_flat_still(k, n, av + force * k.radius - k.mgr_total * 0.0, torque - av, force * k.length,
+                               th, ps, td, pd, phi, x, y)
     sloped = slope != 0.0
     if sloped.any():
         sg = np.where(sloped, np.sin(slope) * np.cos(phi), 0.0)
@@ -138,6 +181,7 @@ def rk4(k: ModelConstants, n: int, v_l, v_r, torque, force, slope, th, ps, td, p
     return th, ps, td, pd, phi, fd, x, y
 
 
+_SUBSTEPS = (scalar_body.SUBSTEPS, scalar_body.SUBSTEPS, scalar_body.SUBSTEPS_FAST, scalar_body.SUBSTEPS_FAST)  # by group code
 _FREE_STATE = ("theta_rad", "psi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m")
 
 
@@ -200,15 +244,19 @@ class VectorBody:
         pd, fd = state[3], state[5]
         lim = scalar_body.FAST_RATE_RAD_S
         fast = ~((-lim < pd) & (pd < lim) & (-lim < fd) & (fd < lim))
-        if not fast.any():
-            new = rk4(k, scalar_body.SUBSTEPS, *inputs, *state)
+        uf = k.hwa * (inputs[1] - inputs[0])
+        general = (inputs[4] != 0.0) | (fd != 0.0) | (uf != 0.0) | np.signbit(uf)
+        code = fast.view(np.int8) * 2 + general.view(np.int8)
+        first = int(code[0])
+        if (code == first).all():
+            new = rk4(k, _SUBSTEPS[first], not first & 1, *inputs, *state)
         else:
             new = [np.empty_like(a) for a in state]
-            for n, sel in ((scalar_body.SUBSTEPS, np.flatnonzero(~fast)), (scalar_body.SUBSTEPS_FAST, np.flatnonzero(fast))):
-                if sel.size:
-                    out = rk4(k.take(sel), n, *(a[sel] for a in inputs), *(a[sel] for a in state))
-                    for dst, src in zip(new, out):
-                        dst[sel] = src
+            for c in np.unique(code).tolist():
+                sel = np.flatnonzero(code == c)
+                out = rk4(k.take(sel), _SUBSTEPS[c], not c & 1, *(a[sel] for a in inputs), *(a[sel] for a in state))
+                for dst, src in zip(new, out):
+                    dst[sel] = src
         psi = new[1]
         falls = np.abs(psi) > k.fall_angle_rad
         if idx is None:
