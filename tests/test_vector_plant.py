@@ -24,7 +24,7 @@ from nxtway.run import firmware_config_for
 from nxtway.scenario import Scenario, load_scenario, parse_scenario
 from nxtway.sil import SilHal
 from nxtway.world import CommandSchedule, World
-from sweep.vector.noise import NoiseRows
+from sweep.vector.noise import LazyNoise, NoiseRows, spawned
 from sweep.vector.world import TRUTH_FIELDS, VectorWorld
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -158,12 +158,16 @@ def test_numpy_sin_cos_sqrt_are_the_c_librarys_on_the_plants_range():
 
 
 def test_noise_rows_are_each_members_scalar_stream_whatever_the_block():
-    seqs = [np.random.SeedSequence(s).spawn(3)[0] for s in (0, 1, 99)]
-    expected = np.stack([np.random.Generator(np.random.PCG64(s)).standard_normal(100) for s in seqs], axis=1)
-    for block in (1, 7, 16, 100, 1024):
-        rows = NoiseRows([np.random.SeedSequence(s).spawn(3)[0] for s in (0, 1, 99)], block)
-        got = np.stack([rows.next().copy() for _ in range(100)])
-        assert np.array_equal(got, expected), block
+    seeds = (0, 1, 99, 2**63 - 1)
+    for child in range(3):
+        seqs = [np.random.SeedSequence(s).spawn(3)[child] for s in seeds]
+        expected = np.stack([np.random.Generator(np.random.PCG64(s)).standard_normal(100) for s in seqs], axis=1)
+        for block in (1, 7, 16, 100, 1024):
+            rows = NoiseRows([spawned(s, child) for s in seeds], block)
+            got = np.stack([rows.next().copy() for _ in range(100)])
+            assert got.tobytes() == expected.tobytes(), (child, block)
+        lazy = [LazyNoise(s, child) for s in seeds]
+        assert np.array([[z.next() for z in lazy] for _ in range(100)]).tobytes() == expected.tobytes()
 
 
 def test_every_scenario_side_by_side_with_its_sil_run(sil_runs):

@@ -16,6 +16,11 @@ MAX_BLOCK = 1024
 MIN_BLOCK = 16
 
 
+def spawned(seed: int, child: int) -> np.random.SeedSequence:
+    """SeedSequence(seed).spawn(n)[child] without the parent and its other children (the same entropy and spawn key)."""
+    return np.random.SeedSequence(seed, spawn_key=(child,))
+
+
 def block_ticks(members: int) -> int:
     """Ticks of noise drawn per refill for `members` members: within MIN_BLOCK..MAX_BLOCK, NOISE_BUDGET_BYTES per stream."""
     return max(MIN_BLOCK, min(MAX_BLOCK, NOISE_BUDGET_BYTES // (8 * max(members, 1))))
@@ -53,14 +58,14 @@ class NoiseRows:
 class LazyNoise:
     """One member's stream drawn one value at a time, its Generator made on first use (a rare fault's stream)."""
 
-    __slots__ = ("_seed_seq", "_gen")
+    __slots__ = ("_seed", "_child", "_gen")
 
-    def __init__(self, seed_seq: np.random.SeedSequence) -> None:
-        self._seed_seq = seed_seq
+    def __init__(self, seed: int, child: int) -> None:
+        self._seed, self._child = seed, child
         self._gen: np.random.Generator | None = None
 
     def next(self) -> float:
         """The stream's next standard normal value."""
         if self._gen is None:
-            self._gen = np.random.Generator(np.random.PCG64(self._seed_seq))
+            self._gen = np.random.Generator(np.random.PCG64(spawned(self._seed, self._child)))
         return float(self._gen.standard_normal())

@@ -14,7 +14,7 @@ from firmware_py.records import StatusFlag
 from plant.battery import BatteryConfig
 from plant.sensors import _RAD2DEG, GyroConfig
 from sweep.vector.batch import SensorBatch
-from sweep.vector.noise import LazyNoise, NoiseRows
+from sweep.vector.noise import LazyNoise, NoiseRows, spawned
 from sweep.vector.plant import VectorBody
 
 _BATTERY_LOW = int(StatusFlag.BATTERY_LOW)
@@ -38,10 +38,9 @@ class VectorSensors:
         self.reading_noise_mv = np.array([b.reading_noise_mv for b in batteries], dtype=f64)
         self.low_mv = np.array([b.low_mv for b in batteries], dtype=f64)
         self.hw = body.k.hw.copy()
-        spawned = [np.random.SeedSequence(seed).spawn(3) for seed in seeds]
-        self._gyro_noise = NoiseRows([s[0] for s in spawned], noise_block)
-        self._extra_noise = [LazyNoise(s[1]) for s in spawned]
-        self._battery_noise = NoiseRows([s[2] for s in spawned], noise_block)
+        self._gyro_noise = NoiseRows([spawned(seed, 0) for seed in seeds], noise_block)
+        self._extra_noise = [LazyNoise(seed, 1) for seed in seeds]
+        self._battery_noise = NoiseRows([spawned(seed, 2) for seed in seeds], noise_block)
         self.stuck = np.zeros(n, dtype=bool)
         self.stuck_counts = np.zeros(n, dtype=np.int64)
         self.extra_noise_counts = np.zeros(n, dtype=f64)
@@ -49,6 +48,7 @@ class VectorSensors:
         self.glitch_r = np.zeros(n, dtype=np.int64)
         self.forced_status = np.zeros(n, dtype=np.int64)
         self.any_extra = False
+        self.any_stuck = False
 
     def keep(self, keep: np.ndarray) -> None:
         """Only the members where keep is True remain."""
@@ -58,6 +58,13 @@ class VectorSensors:
         self._battery_noise.keep(keep)
         self._extra_noise = [e for e, k in zip(self._extra_noise, keep.tolist()) if k]
         self.any_extra = bool(self.extra_noise_counts.any())
+        self.any_stuck = bool(self.stuck.any())
+
+    def set_gyro_stuck(self, i: int, counts: int | None) -> None:
+        """Member i's gyro ADC reads `counts` until set back to None."""
+        self.stuck[i] = counts is not None
+        self.stuck_counts[i] = 0 if counts is None else int(counts)
+        self.any_stuck = bool(self.stuck.any())
 
     def set_gyro_extra_noise(self, i: int, counts: float) -> None:
         """Member i's extra gyro noise std [counts] (0: none)."""
@@ -80,7 +87,8 @@ class VectorSensors:
         adc = np.floor(raw + 0.5)
         np.clip(adc, 0.0, 1023.0, out=adc)
         gyro_adc = adc.astype(np.int64)
-        np.copyto(gyro_adc, np.clip(self.stuck_counts, 0, 1023), where=self.stuck)
+        if self.any_stuck:
+            np.copyto(gyro_adc, np.clip(self.stuck_counts, 0, 1023), where=self.stuck)
         motor_deg = (body.theta_rad - body.psi_rad) * _RAD2DEG
         wheel_deg = self.hw * body.phi_rad * _RAD2DEG
         enc_l = ((np.floor(motor_deg - wheel_deg).astype(np.int64) + self.glitch_l + _WRAP) & 0xFFFFFFFF) - _WRAP

@@ -123,12 +123,11 @@ class VectorWorld:
         elif kind == "slope":
             body.slope_rad[i] = float(values[-1] if values else 0.0)
         elif kind == "gyro_stuck":
-            sensors.stuck[i] = bool(values)
-            sensors.stuck_counts[i] = int(values[-1]) if values else 0
+            sensors.set_gyro_stuck(i, values[-1] if values else None)
         elif kind == "gyro_noise":
             sensors.set_gyro_extra_noise(i, float(values[0] if len(values) == 1 else math.sqrt(sum(v * v for v in values))))
         elif kind == "battery_dip":
-            self.battery.dip_mv[i] = float(sum(values) if values else 0.0)
+            self.battery.set_dip(i, float(sum(values) if values else 0.0))
         elif kind in STATUS_BITS:
             sensors.forced_status[i] = sum(bit for k, bit in STATUS_BITS.items() if member_active.get(k))
             self.motors_disabled[i] = bool(member_active.get("motors_disabled"))
