@@ -24,6 +24,7 @@ from nxtway.run import firmware_config_for
 from nxtway.scenario import Scenario, load_scenario, parse_scenario
 from nxtway.sil import SilHal
 from nxtway.world import CommandSchedule, World
+from plant.sim import PlantDiverged
 from sweep.vector.noise import LazyNoise, NoiseRows, spawned
 from sweep.vector.world import TRUTH_FIELDS, VectorWorld
 
@@ -42,6 +43,7 @@ class Run:
     samples: np.ndarray  # T x 6 (SAMPLE_FIELDS)
     truths: list  # T PlantTruth value tuples, at each tick's start (before its events)
     commands: np.ndarray  # T x 2: forward, turn
+    diverged_tick: int | None = None  # the scalar Plant raised PlantDiverged in this tick's step (its last)
 
 
 def _limited(scenario: Scenario, max_ticks: int) -> int:
@@ -66,7 +68,7 @@ def record_sil(scenario: Scenario, max_ticks: int = MAX_TICKS) -> Run:
 
 
 def record_driven(scenario: Scenario, actuators: np.ndarray) -> Run:
-    """The scalar World driven by a given actuator sequence (T x 3) instead of the firmware."""
+    """The scalar World driven by a given actuator sequence (T x 3) instead of the firmware (up to its tick that diverges)."""
     world = World(scenario)
     schedule = CommandSchedule(scenario)
     ticks = len(actuators)
@@ -76,7 +78,10 @@ def record_driven(scenario: Scenario, actuators: np.ndarray) -> Run:
         samples[t] = world.read_sensors().values()
         c = schedule.at(world.tick)
         cmds[t] = (c.forward, c.turn)
-        world.apply(ActuatorCommand(*map(int, actuators[t])))
+        try:
+            world.apply(ActuatorCommand(*map(int, actuators[t])))
+        except PlantDiverged:
+            return Run(scenario, actuators[:t + 1], samples[:t + 1], truths, cmds[:t + 1], diverged_tick=t)
     return Run(scenario, actuators, samples, truths, cmds)
 
 
@@ -127,9 +132,10 @@ def run_vector(runs: list[Run], noise_block: int | None = None) -> int:
             compared += 1
         act = np.array([runs[m].actuators[tick] for m in ids], dtype=np.int64).reshape(len(ids), 3)
         bad = world.apply(act[:, 0], act[:, 1], act[:, 2])
-        assert not bad.any(), f"members {world.members[bad].tolist()} diverged at tick {tick}"
+        expected = [m for m in ids if runs[m].diverged_tick == tick]
+        assert world.members[bad].tolist() == expected, f"tick {tick}: diverged {world.members[bad].tolist()}, expected {expected}"
         tick += 1
-        world.finish(ends[world.members] <= tick)
+        world.finish((ends[world.members] <= tick) | bad)
     return compared
 
 
@@ -215,4 +221,14 @@ def test_falling_standing_up_and_sloped_members_with_faults_in_one_batch():
             act[:, 1] = act[:, 0]  # straight: no yaw input at all (the plant's yaw-still path)
         runs.append(record_driven(scenario, act))
     assert any(t[TRUTH_FIELDS.index("fallen")] for r in runs for t in r.truths)
+    assert run_vector(runs) == sum(len(r.actuators) for r in runs)
+
+
+def test_a_diverging_member_is_flagged_on_the_scalar_plants_tick_and_leaves_alone():
+    """A robot too stiff to integrate: flagged in the tick where Plant.step raises PlantDiverged; the others go on unchanged."""
+    stiff = parse_scenario("duration_s = 2.0\n[robot]\nM = 0.001\nm = 0.001\nJpsi = 1e-11\nJw = 1e-10\nJphi = 1e-11\n"
+                           "Kt = 10.0\nKb = 10.0\nRm = 0.01\nL = 0.0001\n", "stiff.toml")
+    act = random_actuators(500, seed=5, release_tick=6)
+    runs = [record_driven(stiff, act), record_driven(load_scenario(SCENARIOS[0]), act), record_driven(stiff, act[::-1].copy())]
+    assert runs[0].diverged_tick is not None and runs[1].diverged_tick is None
     assert run_vector(runs) == sum(len(r.actuators) for r in runs)

@@ -108,12 +108,14 @@ def _accel_flat_still(k: ModelConstants, psi, thd, psd, u_th, u_ps, force_l):
 
 def _rk4_flat_still(k: ModelConstants, n: int, ut, up, fl, th, ps, td, pd, phi, x, y):
     """rk4() when every member is on a flat floor and neither turns nor is driven to: the yaw rate is +0 from the first
-    stage on and phi, hence every stage's heading, does not change (phi is never -0: it starts at +0 and only adds)."""
+    stage on and phi, hence every stage's heading, does not change (phi, x and y are never -0: they start at +0 and only add)."""
     h = TICK_S / n
     h2 = 0.5 * h
     h6 = h / 6.0
     h6r = k.h6r[n]
-    cp, sp = np.cos(phi), np.sin(phi)
+    heading_zero = not phi.any()  # phi +0: cos 1.0 and sin +0, so x's sum is theta's and y does not move
+    if not heading_zero:
+        cp, sp = np.cos(phi), np.sin(phi)
     for _ in range(n):
         a1t, a1p = _accel_flat_still(k, ps, td, pd, ut, up, fl)
         td2, pd2 = td + h2 * a1t, pd + h2 * a1p
@@ -122,9 +124,13 @@ def _rk4_flat_still(k: ModelConstants, n: int, ut, up, fl, th, ps, td, pd, phi, 
         a3t, a3p = _accel_flat_still(k, ps + h2 * pd2, td3, pd3, ut, up, fl)
         td4, pd4 = td + h * a3t, pd + h * a3p
         a4t, a4p = _accel_flat_still(k, ps + h * pd3, td4, pd4, ut, up, fl)
-        x = x + h6r * (td * cp + 2.0 * (td2 * cp + td3 * cp) + td4 * cp)
-        y = y + h6r * (td * sp + 2.0 * (td2 * sp + td3 * sp) + td4 * sp)
-        th = th + h6 * (td + 2.0 * (td2 + td3) + td4)
+        wheel_sum = td + 2.0 * (td2 + td3) + td4
+        if heading_zero:
+            x = x + h6r * wheel_sum
+        else:
+            x = x + h6r * (td * cp + 2.0 * (td2 * cp + td3 * cp) + td4 * cp)
+            y = y + h6r * (td * sp + 2.0 * (td2 * sp + td3 * sp) + td4 * sp)
+        th = th + h6 * wheel_sum
         ps = ps + h6 * (pd + 2.0 * (pd2 + pd3) + pd4)
         td = td + h6 * (a1t + 2.0 * (a2t + a3t) + a4t)
         pd = pd + h6 * (a1p + 2.0 * (a2p + a3p) + a4p)
