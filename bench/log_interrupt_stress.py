@@ -13,7 +13,9 @@ signal shortly after the first. Then every log the trial wrote is checked:
   reads it indexed and streaming;
 - nxtway's reader finds it finished, its ticks consecutive from 0, as many
   /firmware/input as /firmware/output messages, `nxtway.aborted` when the
-  process exited 130 (interrupted) and none when it exited 0.
+  process exited 130 (interrupted) unless the log holds its whole run (a
+  result and no abort: the signal came after the log was finished), and none
+  when it exited 0.
 
     python3 bench/log_interrupt_stress.py [--trials 1000] [--jobs 2] [--seed 12] [--json]
 
@@ -88,7 +90,9 @@ def check_log(path: Path, exit_code: int | None, use_node: bool) -> list[str]:
             if kind != "device" and counts is not None and counts.get("/firmware/input") != counts.get("/firmware/output"):
                 problems.append(f"input/output counts differ: {counts}")
             aborted = meta.get("nxtway.aborted", {}).get("reason")
-            if kind != "device" and ((exit_code == 130 and not aborted) or (exit_code == 0 and aborted)):
+            # exit 130 with a log that holds its whole run (a result, no abort): the signal came after the log was finished
+            finished_first = aborted is None and "nxtway.result" in meta
+            if kind != "device" and ((exit_code == 130 and not aborted and not finished_first) or (exit_code == 0 and aborted)):
                 problems.append(f"exit {exit_code} but aborted metadata {aborted!r}")
     except Exception as exc:  # noqa: BLE001
         problems.append(f"nxtway reader: {type(exc).__name__}: {exc}")
