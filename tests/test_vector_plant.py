@@ -232,3 +232,17 @@ def test_a_diverging_member_is_flagged_on_the_scalar_plants_tick_and_leaves_alon
     runs = [record_driven(stiff, act), record_driven(load_scenario(SCENARIOS[0]), act), record_driven(stiff, act[::-1].copy())]
     assert runs[0].diverged_tick is not None and runs[1].diverged_tick is None
     assert run_vector(runs) == sum(len(r.actuators) for r in runs)
+
+
+def test_a_batch_every_member_has_left_still_ticks():
+    world = VectorWorld([load_scenario(SCENARIOS[0])] * 3)
+    for _ in range(3):
+        world.read_sensors()
+        world.apply(np.zeros(3, np.int64), np.zeros(3, np.int64), np.zeros(3, np.int64))
+    assert world.finish(np.array([True, False, True])).tolist() == [0, 2]
+    assert world.finish(np.array([True])).tolist() == [1]
+    for _ in range(2):
+        s = world.read_sensors()
+        assert s.gyro_adc.shape == (0,) and world.commands().forward.shape == (0,)
+        assert world.apply(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)).shape == (0,)
+    assert all(v.shape == (0,) for v in world.truth().values()) and world.tick == 5

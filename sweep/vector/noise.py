@@ -11,7 +11,8 @@ from typing import Sequence
 
 import numpy as np
 
-NOISE_BUDGET_BYTES = 32 << 20  # per stream: the block length shrinks as members grow
+NOISE_BUDGET_BYTES = 64 << 20  # per stream: the block length shrinks as members grow
+FILL_MEMBERS = 1024  # members drawn into one contiguous scratch block before it is transposed into the rows
 MAX_BLOCK = 1024
 MIN_BLOCK = 16
 
@@ -33,26 +34,33 @@ class NoiseRows:
         self._gens = [np.random.Generator(np.random.PCG64(ss)) for ss in seed_seqs]
         self.block = block or block_ticks(len(self._gens))
         self._rows = np.empty((self.block, len(self._gens)), dtype=np.float64)
-        self._fill = np.empty((len(self._gens), self.block), dtype=np.float64)
+        self._fill = np.empty((min(FILL_MEMBERS, len(self._gens)), self.block), dtype=np.float64)
         self._i = self.block
 
     def next(self) -> np.ndarray:
         """This tick's value of every member (a row valid until the next block is drawn)."""
         i = self._i
         if i == self.block:
-            fill = self._fill
-            for j, gen in enumerate(self._gens):
-                gen.standard_normal(out=fill[j])
-            np.copyto(self._rows, fill.T)
+            self._draw()
             i = 0
         self._i = i + 1
         return self._rows[i]
+
+    def _draw(self) -> None:
+        """The next `block` values of every member's stream into the rows, FILL_MEMBERS members at a time."""
+        fill, gens = self._fill, self._gens
+        if not gens:
+            return
+        for start in range(0, len(gens), len(fill)):
+            part = gens[start:start + len(fill)]
+            for j, gen in enumerate(part):
+                gen.standard_normal(out=fill[j])
+            self._rows[:, start:start + len(part)] = fill[:len(part)].T
 
     def keep(self, keep: np.ndarray) -> None:
         """Only the members where keep is True remain (their streams where they were)."""
         self._gens = [g for g, k in zip(self._gens, keep.tolist()) if k]
         self._rows = self._rows[:, keep]
-        self._fill = np.empty((len(self._gens), self.block), dtype=np.float64)
 
 
 class LazyNoise:

@@ -228,7 +228,7 @@ class VectorBody:
         free = moving & ~self.fallen
         if lying.any():
             self._lie_down(np.flatnonzero(lying))
-        if free.all():
+        if free.size and free.all():
             self._integrate(None, v_l, v_r)
         elif free.any():
             self._integrate(np.flatnonzero(free), v_l, v_r)
