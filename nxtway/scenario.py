@@ -120,7 +120,7 @@ class Scenario:
         return {"name": self.name, "source": self.source, "duration_s": self.duration_s, "seed": self.seed, "toml": self.toml_text}
 
 
-class _Table:
+class Table:
     """Reads one TOML table, checking each key once and remembering which were read."""
 
     def __init__(self, data: Any, where: str):
@@ -133,7 +133,7 @@ class _Table:
     def _get(self, key: str, default: Any, expected: str, check: Callable[[Any], bool]) -> Any:
         self.seen.add(key)
         if key not in self.data:
-            if default is _REQUIRED:
+            if default is REQUIRED:
                 raise ConfigError(f"{self.where}: missing key '{key}' ({expected})")
             return default
         value = self.data[key]
@@ -151,7 +151,7 @@ class _Table:
             return (v > lo if lo_open else v >= lo) and v <= hi
 
         value = self._get(key, default, expected, ok)
-        return float(value) if value is not None and value is not _REQUIRED else value
+        return float(value) if value is not None and value is not REQUIRED else value
 
     def integer(self, key: str, default: Any = None, *, lo: int | None = None, hi: int | None = None) -> Any:
         expected = "an integer" + (f" from {lo} to {hi}" if lo is not None and hi is not None else f" >= {lo}" if lo is not None else "")
@@ -200,59 +200,59 @@ class _Table:
             raise ConfigError(f"{self.where}: unknown key(s): {', '.join(unknown)} (known: {', '.join(sorted(self.seen))})")
 
 
-_REQUIRED = object()
+REQUIRED = object()
 
 
 def _command(data: Any, where: str) -> CommandStep:
-    t = _Table(data, where)
-    step = CommandStep(t.number("t_s", _REQUIRED, lo=0.0), t.integer("forward", 0, lo=-100, hi=100), t.integer("turn", 0, lo=-100, hi=100))
+    t = Table(data, where)
+    step = CommandStep(t.number("t_s", REQUIRED, lo=0.0), t.integer("forward", 0, lo=-100, hi=100), t.integer("turn", 0, lo=-100, hi=100))
     t.done()
     return step
 
 
 def _disturbance(data: Any, where: str) -> Disturbance:
-    t = _Table(data, where)
-    kind = t.string("kind", _REQUIRED, DISTURBANCE_KINDS)
-    t_s = t.number("t_s", _REQUIRED, lo=0.0)
+    t = Table(data, where)
+    kind = t.string("kind", REQUIRED, DISTURBANCE_KINDS)
+    t_s = t.number("t_s", REQUIRED, lo=0.0)
     if kind == "push":
         d = Disturbance(
             kind,
             t_s,
-            t.number("duration_s", _REQUIRED, lo=0.0, lo_open=True),
+            t.number("duration_s", REQUIRED, lo=0.0, lo_open=True),
             force_n=t.number("force_n", 0.0, lo=-1000.0, hi=1000.0),
             pitch_torque_nm=t.number("pitch_torque_nm", 0.0, lo=-100.0, hi=100.0),
         )
         if d.force_n == 0.0 and d.pitch_torque_nm == 0.0:
             raise ConfigError(f"{where}: a push needs 'force_n' or 'pitch_torque_nm' (non-zero)")
     else:
-        d = Disturbance(kind, t_s, t.number("duration_s", math.inf, lo=0.0, lo_open=True), angle_deg=t.number("angle_deg", _REQUIRED, lo=-30.0, hi=30.0))
+        d = Disturbance(kind, t_s, t.number("duration_s", math.inf, lo=0.0, lo_open=True), angle_deg=t.number("angle_deg", REQUIRED, lo=-30.0, hi=30.0))
     t.done()
     return d
 
 
 def _fault(data: Any, where: str) -> Fault:
-    t = _Table(data, where)
-    kind = t.string("kind", _REQUIRED, FAULT_KINDS)
-    t_s = t.number("t_s", _REQUIRED, lo=0.0)
+    t = Table(data, where)
+    kind = t.string("kind", REQUIRED, FAULT_KINDS)
+    t_s = t.number("t_s", REQUIRED, lo=0.0)
     if kind == "encoder_glitch":
-        f = Fault(kind, t_s, 0.0, float(t.integer("counts", _REQUIRED, lo=-(2**31), hi=2**31 - 1)))
+        f = Fault(kind, t_s, 0.0, float(t.integer("counts", REQUIRED, lo=-(2**31), hi=2**31 - 1)))
     else:
-        duration = t.number("duration_s", _REQUIRED, lo=0.0, lo_open=True)
+        duration = t.number("duration_s", REQUIRED, lo=0.0, lo_open=True)
         if kind == "gyro_stuck":
-            value = float(t.integer("counts", _REQUIRED, lo=0, hi=1023))
+            value = float(t.integer("counts", REQUIRED, lo=0, hi=1023))
         elif kind == "gyro_noise":
-            value = t.number("noise_counts", _REQUIRED, lo=0.0, lo_open=True, hi=500.0)
+            value = t.number("noise_counts", REQUIRED, lo=0.0, lo_open=True, hi=500.0)
         elif kind in STATUS_FAULT_KINDS:
             value = 0.0
         else:
-            value = t.number("dip_mv", _REQUIRED, lo=0.0, lo_open=True, hi=10000.0)
+            value = t.number("dip_mv", REQUIRED, lo=0.0, lo_open=True, hi=10000.0)
         f = Fault(kind, t_s, duration, value)
     t.done()
     return f
 
 
 def _criteria(data: Any, where: str) -> Criteria:
-    t = _Table(data, where)
+    t = Table(data, where)
     c = Criteria(
         upright=t.boolean("upright", True),
         max_abs_psi_deg=t.number("max_abs_psi_deg", None, lo=0.0, lo_open=True, hi=180.0),
@@ -287,9 +287,9 @@ def parse_scenario(text: str, source: str) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    top = _Table(data, source)
-    duration_s = t_max = top.number("duration_s", _REQUIRED, lo=TICK_S, hi=MAX_DURATION_S)
-    operator = _Table(top.table("operator"), f"{source}: [operator]")
+    top = Table(data, source)
+    duration_s = t_max = top.number("duration_s", REQUIRED, lo=TICK_S, hi=MAX_DURATION_S)
+    operator = Table(top.table("operator"), f"{source}: [operator]")
     scenario = Scenario(
         name=top.string("name", Path(source).stem),
         description=top.string("description", ""),

@@ -94,7 +94,7 @@ class RunResult:
     ticks: int
     sim_time_s: float
     wall_time_s: float
-    log: str
+    log: str | None
     summary: dict[str, Any]
     criteria: list[dict[str, Any]]
     firmware_saturations: dict[str, int] = field(default_factory=dict)
@@ -152,7 +152,7 @@ def run_scenario(
         ticks=total,
         sim_time_s=sim_time_s(total),
         wall_time_s=wall_s,
-        log=str(log_path),
+        log=None if log_path is None else str(log_path),
         summary=verdict.summary,
         criteria=verdict.criteria,
         firmware_saturations=saturations_of(report),

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_py.errors import ConfigError, require_regular_file
-from nxtway.scenario import _REQUIRED, _Table
+from nxtway.scenario import REQUIRED, Table
 
 MAX_MEMBERS = 10**9
 AXIS_KINDS = ("values", "uniform", "normal", "scale", "per_member")
@@ -165,12 +165,12 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _pair(t: _Table, key: str, expected: str, ok: Any) -> tuple[float, float] | None:
+def _pair(t: Table, key: str, expected: str, ok: Any) -> tuple[float, float] | None:
     value = t._get(key, None, expected, lambda v: isinstance(v, list) and len(v) == 2 and all(map(_is_number, v)) and ok(*v))
     return None if value is None else (float(value[0]), float(value[1]))
 
 
-def _choice(t: _Table, where: str, allowed: tuple[str, ...]) -> tuple[str, dict[str, Any]]:
+def _choice(t: Table, where: str, allowed: tuple[str, ...]) -> tuple[str, dict[str, Any]]:
     """Which one of `allowed` the table gives, and its fields."""
     given = [k for k in allowed if k in t.data]
     if len(given) != 1:
@@ -194,8 +194,8 @@ def _choice(t: _Table, where: str, allowed: tuple[str, ...]) -> tuple[str, dict[
 
 
 def _axis(data: Any, where: str, base: dict[str, Any]) -> Axis:
-    t = _Table(data, where)
-    key = t.string("key", _REQUIRED)
+    t = Table(data, where)
+    key = t.string("key", REQUIRED)
     path = parse_path(key)
     if not key or any(p == "" for p in path) or isinstance(path[0], int):
         raise ConfigError(f"{where}: key 'key': expected a dotted path into the scenario (robot.M, disturbances.0.force_n), got {key!r}")
@@ -208,7 +208,7 @@ def _axis(data: Any, where: str, base: dict[str, Any]) -> Axis:
             raise ConfigError(f"{where}: per_member draws the scenario seed: it needs key = \"seed\", got {key!r}")
         axis = Axis(key, path, "per_member")
     elif kind == "scale":
-        sub = _Table(t.table("scale"), f"{where}: scale")
+        sub = Table(t.table("scale"), f"{where}: scale")
         scale_kind, fields = _choice(sub, f"{where}: scale", SCALE_KINDS)
         sub.done()
         if scale_kind == "values" and not all(map(_is_number, fields["values"])):
@@ -226,9 +226,9 @@ def _axis(data: Any, where: str, base: dict[str, Any]) -> Axis:
     return axis
 
 
-def _load_base(top: _Table, sweep_path: Path, where: str) -> tuple[dict[str, Any], str]:
+def _load_base(top: Table, sweep_path: Path, where: str) -> tuple[dict[str, Any], str]:
     """The base scenario's raw table and its source: a file relative to the sweep file, or the inline [base] table."""
-    value = top._get("base", _REQUIRED, 'a scenario file name ("scenarios/push_recover.toml", relative to the sweep file) or a [base] table',
+    value = top._get("base", REQUIRED, 'a scenario file name ("scenarios/push_recover.toml", relative to the sweep file) or a [base] table',
                      lambda v: isinstance(v, (str, dict)))
     if isinstance(value, dict):
         return copy.deepcopy(value), f"{where}: [base]"
@@ -263,7 +263,7 @@ def parse_sweep(text: str, source: str, *, members: int | None = None, settings:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    top = _Table(data, source)
+    top = Table(data, source)
     base, base_source = _load_base(top, Path(source), source)
     name = top.string("name", Path(source).stem)
     description = top.string("description", "")
