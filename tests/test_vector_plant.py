@@ -25,6 +25,7 @@ from nxtway.scenario import Scenario, load_scenario, parse_scenario
 from nxtway.sil import SilHal
 from nxtway.world import CommandSchedule, World
 from plant.sim import PlantDiverged
+from sweep.vector import plant as vector_plant
 from sweep.vector.noise import LazyNoise, NoiseRows, spawned
 from sweep.vector.world import TRUTH_FIELDS, VectorWorld
 
@@ -197,8 +198,10 @@ def test_varied_members_under_random_pwm():
     assert run_vector(runs, noise_block=16) == sum(len(r.actuators) for r in runs)
 
 
-def test_falling_standing_up_and_sloped_members_with_faults_in_one_batch():
-    """Falls (free and pushed), stand-ups, slopes, stuck/noisy gyros, glitches, dips and status faults overlapping in time."""
+def test_falling_standing_up_and_sloped_members_with_faults_in_one_batch(monkeypatch):
+    """Falls (free and pushed), stand-ups, slopes, stuck/noisy gyros, glitches, dips and status faults overlapping in time;
+    the body integrated in tiles of 3 members."""
+    monkeypatch.setattr(vector_plant, "TILE_MEMBERS", 3)
     base = "duration_s = 6.0\nseed = {seed}\n[operator]\nstand_up_after_s = 0.4\n"
     events = [
         "[[disturbances]]\nkind = 'push'\nt_s = 1.0\nduration_s = 0.3\nforce_n = 30.0\n"

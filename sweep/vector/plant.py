@@ -67,8 +67,8 @@ class ModelConstants:
             setattr(self, name, getattr(self, name)[keep])
         self.h6r = {n: v[keep] for n, v in self.h6r.items()}
 
-    def take(self, idx: np.ndarray) -> "ModelConstants":
-        """The constants of the members at positions idx (a copy)."""
+    def take(self, idx: np.ndarray | slice) -> "ModelConstants":
+        """The constants of the members at positions idx (a copy; views for a slice)."""
         sub = object.__new__(ModelConstants)
         for name in self.NAMES:
             setattr(sub, name, getattr(self, name)[idx])
@@ -187,8 +187,22 @@ def rk4(k: ModelConstants, n: int, still: bool, v_l, v_r, torque, force, slope, 
     return th, ps, td, pd, phi, fd, x, y
 
 
+TILE_MEMBERS = 8192  # rk4 runs on slices of this many members: its ~40 live arrays stay in cache (20% at 100,000 members)
 _SUBSTEPS = (scalar_body.SUBSTEPS, scalar_body.SUBSTEPS, scalar_body.SUBSTEPS_FAST, scalar_body.SUBSTEPS_FAST)  # by group code
 _FREE_STATE = ("theta_rad", "psi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m")
+
+
+def _tiled(k: ModelConstants, n: int, still: bool, inputs: list, state: list) -> list:
+    """rk4() of every member, TILE_MEMBERS at a time (slices are views: nothing is copied in)."""
+    size = len(state[0])
+    if size <= TILE_MEMBERS:
+        return rk4(k, n, still, *inputs, *state)
+    new = [np.empty_like(a) for a in state]
+    for start in range(0, size, TILE_MEMBERS):
+        tile = slice(start, start + TILE_MEMBERS)
+        for dst, src in zip(new, rk4(k.take(tile), n, still, *(a[tile] for a in inputs), *(a[tile] for a in state))):
+            dst[tile] = src
+    return new
 
 
 class VectorBody:
@@ -255,7 +269,7 @@ class VectorBody:
         code = fast.view(np.int8) * 2 + general.view(np.int8)
         first = int(code[0])
         if (code == first).all():
-            new = rk4(k, _SUBSTEPS[first], not first & 1, *inputs, *state)
+            new = _tiled(k, _SUBSTEPS[first], not first & 1, inputs, state)
         else:
             new = [np.empty_like(a) for a in state]
             for c in np.unique(code).tolist():
