@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from firmware_py.errors import NxtwayError
 from firmware_py.firmware import Firmware
 from firmware_py.records import ActuatorCommand, Mode
 from nxtway.run import firmware_config_for
@@ -162,6 +163,17 @@ def test_numpy_sin_cos_sqrt_are_the_c_librarys_on_the_plants_range():
             assert f_np(x).tolist() == [f_m(v) for v in x.tolist()], (f_np.__name__, lo, hi)
     y = rng.uniform(0.0, 1.0, 200_000)
     assert np.sqrt(y).tolist() == [math.sqrt(v) for v in y.tolist()]
+
+
+def test_the_trig_check_passes_here_and_names_a_differing_function(monkeypatch):
+    vector_plant.check_trig_agreement()
+    libm_cos = np.cos
+
+    def cos(a):  # a SIMD build's cosine, one ulp off
+        return np.nextafter(libm_cos(a), np.inf)
+    monkeypatch.setattr(np, "cos", cos)
+    with pytest.raises(NxtwayError, match=r"numpy cos\(.*differs from math.cos"):
+        vector_plant.check_trig_agreement(samples=10)
 
 
 def test_noise_rows_are_each_members_scalar_stream_whatever_the_block():

@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from firmware_py.errors import ConfigError
+from firmware_py.errors import ConfigError, NxtwayError
 from firmware_py.timebase import TICK_S
 from plant import body as scalar_body
 from plant.dynamics import make_model
@@ -28,6 +28,20 @@ _VMAX_GAIN = scalar_body.BATTERY_GAIN * 1000.0
 _STOP_DECAY = math.exp(-TICK_S / scalar_body.WHEEL_STOP_TAU_S)
 _STOP_GAIN = scalar_body.WHEEL_STOP_TAU_S * (1.0 - _STOP_DECAY)
 _LIE_DECAY = math.exp(-scalar_body.LIE_DOWN_OMEGA_RAD_S * TICK_S)
+
+
+def check_trig_agreement(samples: int = 20_000, seed: int = 13) -> None:
+    """NxtwayError unless numpy's sin/cos/sqrt give math's results to the bit on the plant's range (pitch, heading, slope):
+    the vector plant's bit-identity rests on it, and a numpy build with SIMD float64 sin/cos would break it."""
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.uniform(-1.6, 1.6, samples), rng.uniform(-200.0, 200.0, samples)])
+    for f_np, f_math in ((np.sin, math.sin), (np.cos, math.cos), (np.sqrt, math.sqrt)):
+        arg = np.abs(x) if f_np is np.sqrt else x
+        got, want = f_np(arg).tolist(), list(map(f_math, arg.tolist()))
+        if got != want:
+            bad = next(v for v, g, w in zip(arg.tolist(), got, want) if g != w)
+            raise NxtwayError(f"vector plant: numpy {f_np.__name__}({bad!r}) differs from math.{f_math.__name__} in the last bit "
+                              f"(numpy {np.__version__}): this numpy cannot reproduce the single-run plant; use --engine process")
 
 
 def _closure(fn) -> dict[str, float]:
