@@ -111,15 +111,14 @@ def test_dev_null_and_a_fifo_are_written_straight(tmp_path):
     with pytest.raises(LogWriteError, match="FIFO and no process is reading it"):
         _write_log(fifo)
     reader = subprocess.Popen(["cat", str(fifo)], stdout=subprocess.PIPE)
-    for _ in range(200):  # wait until cat has the FIFO open for reading
+    for _ in range(1500):  # until cat has the FIFO open (a probe that opened and closed it would give cat its EOF)
         try:
-            fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
-            os.close(fd)
+            _write_log(fifo, ticks=30)
             break
-        except OSError:
+        except LogWriteError as exc:
+            assert "no process is reading it" in str(exc)
             subprocess.run(["sleep", "0.02"])
-    _write_log(fifo, ticks=30)
-    data = reader.communicate(timeout=30)[0]
+    data = reader.communicate(timeout=60)[0]
     copy = tmp_path / "copy.mcap"
     copy.write_bytes(data)
     with LogReader(copy) as r:
