@@ -108,7 +108,10 @@ def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(
         frames.append(DB.decode_message(m.arbitration_id, m.data, decode_choices=False) | {"id": m.arbitration_id})
     bus.shutdown()
     parts = [f for f in frames if 0x120 <= f["id"] <= 0x122]
-    samples = [SensorSample.from_dict(a | b | c) for a, b, c in zip(parts[0::3], parts[1::3], parts[2::3])]
+    sent = [SensorSample.from_dict(a | b | c) for a, b, c in zip(parts[0::3], parts[1::3], parts[2::3])]
+    # a lockstep re-send (a machine stall left a sample unanswered 20 ms) is the same sample again on the bus: taken once
+    samples = [x for i, x in enumerate(sent) if i == 0 or x != sent[i - 1]]
+    assert len(sent) - len(samples) == resends
     answers = [f for f in frames if f["id"] == 0x110]
     assert samples[:len(ticks)] == [t.sensor for t in ticks]
     assert [ActuatorCommand.from_dict(f) for f in answers] == [t.actuator for t in ticks]
