@@ -10,6 +10,7 @@ import pytest
 import serial
 
 from firmware_py.errors import ConfigError
+from hil_testing.raw_end import RawEnd
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil import transports
@@ -19,25 +20,6 @@ from hil.serial_link import SerialDeviceLink, open_host_link
 SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
 CMD = ActuatorCommand(10, -10, 1)
 INFO = DeviceInfo(PROTOCOL_VERSION, "test-dev", int(sp.Capability.LOCKSTEP | sp.Capability.FAULT_REPORTS), TimingMode.LOCKSTEP)
-
-
-class RawEnd:
-    """The far end of a pty, written and read as raw frames."""
-
-    def __init__(self, fd: int):
-        self.fd = fd
-        self.decoder = sp.StreamDecoder()
-
-    def send(self, *frames) -> None:
-        os.write(self.fd, b"".join(sp.encode(f) for f in frames))
-
-    def frames(self) -> list:
-        import select
-
-        out = []
-        while select.select([self.fd], [], [], 0.05)[0]:
-            out += self.decoder.feed(os.read(self.fd, 4096))
-        return out
 
 
 @pytest.fixture

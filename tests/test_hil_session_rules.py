@@ -18,30 +18,13 @@ from hil.can_link import CanDeviceLink
 from hil.link import PROTOCOL_VERSION, DeviceInfo, FaultCode, LinkError, StopRequested, TimingMode
 from hil.serial_link import SerialDeviceLink, open_host_link
 from hil.session import Hello, check_hello
+from hil_testing.raw_end import RawEnd
 from hil_testing.harness import NXTWAY
 
 SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
-
-
-class RawEnd:
-    """The far end of a pty, written and read as raw frames."""
-
-    def __init__(self, fd: int):
-        self.fd = fd
-        self.decoder = sp.StreamDecoder()
-
-    def send(self, *frames) -> None:
-        os.write(self.fd, b"".join(sp.encode(f) for f in frames))
-
-    def frames(self) -> list:
-        out = []
-        while select.select([self.fd], [], [], 0.05)[0]:
-            out += self.decoder.feed(os.read(self.fd, 4096))
-        return out
 CMD = ActuatorCommand(10, -10, 1)
 CAPS = int(sp.Capability.LOCKSTEP | sp.Capability.REALTIME | sp.Capability.FAULT_REPORTS | sp.Capability.LOCKSTEP_RESEND)
 INFO = DeviceInfo(PROTOCOL_VERSION, "test-dev", CAPS, TimingMode.LOCKSTEP)
-
 
 @pytest.fixture
 def pty_pair():
