@@ -73,6 +73,19 @@ class RunMetrics:
         if a > self.max_abs_psi_rad:
             self.max_abs_psi_rad = a
 
+    @classmethod
+    def from_totals(cls, wheel_radius_m: float, *, ticks: int, upright_ticks: int, balancing_ticks: int, saturated_ticks: int,
+                    max_abs_psi_rad: float, first_fall_tick: int | None, start: Observation | None, last: Observation | None,
+                    overruns: int, last_mode: int, recent_theta: list[float]) -> RunMetrics:
+        """The metrics a run with these totals accumulated (the vector engine's members): summary() is then that run's."""
+        metrics = cls(wheel_radius_m)
+        metrics.ticks, metrics.upright_ticks, metrics.balancing_ticks = ticks, upright_ticks, balancing_ticks
+        metrics.saturated_ticks, metrics.max_abs_psi_rad = saturated_ticks, max_abs_psi_rad
+        metrics.fell, metrics.first_fall_tick = first_fall_tick is not None, first_fall_tick
+        metrics._start, metrics.last, metrics.overruns, metrics.last_mode = start, last, overruns, Mode(last_mode)
+        metrics._recent_theta.extend(recent_theta)
+        return metrics
+
     @property
     def released(self) -> bool:
         """Whether the operator ever let the robot go."""

@@ -116,6 +116,12 @@ class Verdict:
         return {"passed": self.passed, **extra, "summary": self.summary, "criteria": self.criteria, "calibration": self.calibration}
 
 
+def judge(scenario: Scenario, summary: dict[str, Any], calibration: dict[str, Any], completed: bool = True) -> Verdict:
+    """The scenario's criteria on a run's summary and its firmware's calibration report; passes only if `completed`."""
+    criteria = evaluate(scenario.criteria, summary, bool(calibration.get("converged")))
+    return Verdict(completed and all(c["passed"] for c in criteria), summary, criteria, calibration)
+
+
 class MetricsObserver:
     """Feeds the scenario's run metrics one Observation per tick (the truth in SIL, the firmware's estimates in HIL)."""
 
@@ -214,9 +220,7 @@ class RunSession:
         """The scenario's criteria on the run's summary and the firmware's calibration; passes only if `completed`."""
         if self.firmware is None:
             raise TypeError(f"a {self.kind} run has no firmware to judge")
-        calibration = self.firmware.calibration_report()
-        criteria = evaluate(scenario.criteria, summary, bool(calibration.get("converged")))
-        return Verdict(completed and all(c["passed"] for c in criteria), summary, criteria, calibration)
+        return judge(scenario, summary, self.firmware.calibration_report(), completed)
 
     def finish(self, result: dict[str, Any], **metadata: dict) -> dict[str, dict]:
         """Write the range report (of a run with firmware), any further metadata records and the result; returns the range report."""

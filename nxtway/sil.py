@@ -17,12 +17,12 @@ from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, Tic
 from firmware_py.timebase import TICK_NS
 from logs.recorder import Recorder
 from nxtway.criteria import Observation, RunMetrics
-from nxtway.run import DEFAULT_FIRMWARE, ProgressObserver, RunSession, saturations_of, sim_time_s
+from nxtway.run import DEFAULT_FIRMWARE, ProgressObserver, RunSession, Verdict, saturations_of, sim_time_s
 from nxtway.scenario import Scenario
 from nxtway.world import CommandSchedule, World
 from plant.truth import PlantTruth
 
-__all__ = ["RunResult", "SilHal", "run_scenario"]
+__all__ = ["RunResult", "SilHal", "run_result", "run_scenario"]
 
 
 class SilHal:
@@ -146,15 +146,21 @@ def run_scenario(
         wall_s = time.perf_counter() - t0
         verdict = run.judge(scenario, metrics.summary())
         report = run.finish(verdict.result())
+    return run_result(scenario, total, verdict, report, wall_s, log_path)
+
+
+def run_result(scenario: Scenario, ticks: int, verdict: Verdict, range_report: dict[str, dict], wall_time_s: float,
+               log_path: str | Path | None = None) -> RunResult:
+    """The RunResult of a judged scenario run of `ticks` ticks (the vector engine makes its members' results here too)."""
     return RunResult(
         scenario=scenario.name,
         passed=verdict.passed,
-        ticks=total,
-        sim_time_s=sim_time_s(total),
-        wall_time_s=wall_s,
+        ticks=ticks,
+        sim_time_s=sim_time_s(ticks),
+        wall_time_s=wall_time_s,
         log=None if log_path is None else str(log_path),
         summary=verdict.summary,
         criteria=verdict.criteria,
-        firmware_saturations=saturations_of(report),
+        firmware_saturations=saturations_of(range_report),
         calibration=verdict.calibration,
     )

@@ -27,9 +27,16 @@ _MAX_SQUARES = MAX_RATE_RAD_S**2
 
 
 class PlantDiverged(NxtwayError):
-    """The plant's state became non-finite or absurd: the model cannot be integrated with these parameters."""
+    """The plant's state became non-finite or absurd: the model cannot be integrated with these parameters.
+
+    time_us: the end of the step that diverged (its tick is time_us // TICK_US - 1).
+    """
 
     exit_code = 3
+
+    def __init__(self, message: str, time_us: int = 0):
+        super().__init__(message)
+        self.time_us = time_us
 
 
 class Plant:
@@ -172,5 +179,6 @@ class Plant:
         """The error saying what blew up, when, and the likely cause."""
         return PlantDiverged(
             f"the plant diverged at t = {self.time_us / 1e6:.3f} s: {what}; "
-            "the robot parameters make the model too stiff or unstable to integrate at 4 ms (see docs/robot-parameters.md)"
+            "the robot parameters make the model too stiff or unstable to integrate at 4 ms (see docs/robot-parameters.md)",
+            time_us=self.time_us,
         )

@@ -11,7 +11,7 @@ from typing import Any
 
 from firmware_py.errors import ConfigError, refuse_output_over_input
 from nxtway import interrupts
-from sweep.engines import DEFAULT_ENGINE, ENGINES, PLANNED_ENGINES, EngineOptions, chunk_tasks, default_chunk, default_workers, make_engine
+from sweep.engines import DEFAULT_ENGINE, ENGINES, EngineOptions, chunk_tasks, default_chunk, default_workers, make_engine
 from sweep.members import build_member, check_axes
 from sweep.runner import LOG_CHOICES
 from sweep.spec import SweepSpec, load_sweep, parse_set_option
@@ -19,15 +19,14 @@ from sweep.spec import SweepSpec, load_sweep, parse_set_option
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `nxtway sweep`."""
-    engines = [*ENGINES, *(e for e in PLANNED_ENGINES if e not in ENGINES)]
     parser.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (docs/sweeps.md)")
     parser.add_argument("--out", metavar="DIR", help="results folder (default: runs/sweep-NAME)")
-    parser.add_argument("--engine", choices=engines, default=DEFAULT_ENGINE,
-                        help=f"where members run (default {DEFAULT_ENGINE}: single-run SIL on a process pool; dask: a Dask cluster; "
-                             "vector, the vectorized engine, is coming and will become the default)")
+    parser.add_argument("--engine", choices=tuple(ENGINES), default=DEFAULT_ENGINE,
+                        help=f"where members run (default {DEFAULT_ENGINE}: each chunk's members advanced together, on a process pool; "
+                             "process: each member alone, the single-run SIL, on a process pool; dask: vector chunks on a Dask cluster)")
     parser.add_argument("--workers", type=int, metavar="N", help="worker processes (default: the number of cores)")
     parser.add_argument("--scheduler", metavar="ADDRESS", help="dask: an existing cluster's scheduler, tcp://HOST:8786 (default: a LocalCluster of --workers)")
-    parser.add_argument("--chunk", type=int, metavar="N", help="members per task (default: about 4 tasks per worker, at most 64)")
+    parser.add_argument("--chunk", type=int, metavar="N", help="members per task (default: about 4 tasks per worker, at most 4096 for vector and dask, 64 for process)")
     parser.add_argument("--logs", choices=LOG_CHOICES, default="none", help="MCAP logs of no, the failing or all members, in DIR/logs/ (default none)")
     parser.add_argument("--members", type=int, metavar="N", help="override the sweep file's members (random draws per grid point)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -77,7 +76,8 @@ def _human(summary: dict[str, Any]) -> str:
              f"  {summary['robot_ticks']} robot-ticks in {summary['wall_time_s']:.2f} s "
              f"({summary['robot_ticks_per_s'] or 0:.0f} per s) on {summary['engine']} x {summary['workers']}"]
     for w in summary["worst"][:5]:
-        what = f"fell at {w['fall_time_s']:.2f} s" if w["fell"] else f"max |psi| {w['max_abs_psi_deg']:.2f} deg"
+        what = ("the plant diverged" if w["diverged"] else f"fell at {w['fall_time_s']:.2f} s" if w["fell"]
+                else f"max |psi| {w['max_abs_psi_deg']:.2f} deg")
         varied = ", ".join(f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}" for k, v in w["varied"].items())
         lines.append(f"  worst: member {w['member']} {'passed' if w['passed'] else 'FAILED'}, {what} ({varied})")
     lines.append(f"  results: {summary['out']}/results.parquet, results.csv, summary.json, report.png")
@@ -96,8 +96,8 @@ def run(args: argparse.Namespace) -> int:
     if args.member is not None or args.export is not None:
         return _export(spec, args)
     workers = _positive(args.workers, "--workers") or default_workers()
-    chunk = _positive(args.chunk, "--chunk") or default_chunk(spec.members, workers)
     engine = make_engine(args.engine, EngineOptions(workers, args.scheduler))
+    chunk = _positive(args.chunk, "--chunk") or default_chunk(spec.members, workers, engine.chunk_max)
     if args.scheduler and args.engine != "dask":
         raise ConfigError("--scheduler: only the dask engine takes a scheduler")
     out = Path(args.out or f"runs/sweep-{spec.name}")

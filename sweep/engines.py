@@ -1,9 +1,11 @@
 """Sweep engines: where the chunks of members run. Each yields a ChunkResult per chunk as it completes, whatever the order.
 
 An engine pairs an executor (a local process pool, a Dask cluster) with a
-chunk runner (`sweep.runner.run_chunk`, the single-run SIL; the vectorized
-runner joins as its own engine). Only a bounded number of chunks is in
-flight at once, so the members are made lazily, a few chunks ahead.
+chunk runner: `sweep.vector.engine.run_vector_chunk` (a chunk's members
+advanced together in numpy) for `vector` and `dask`, `sweep.runner.run_chunk`
+(each member alone, the single-run SIL) for `process`. Only a bounded number
+of chunks is in flight at once, so the members are made lazily, a few chunks
+ahead.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import logging
 import multiprocessing
 import os
 import signal
+import functools
 import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -22,9 +25,12 @@ from firmware_py.errors import NxtwayError
 from sweep.deps import require
 from sweep.runner import ChunkResult, ChunkTask, run_chunk
 from sweep.spec import SweepSpec
+from sweep.vector.engine import run_vector_chunk
 
 ChunkRunner = Callable[[SweepSpec, ChunkTask], ChunkResult]
 IN_FLIGHT_PER_WORKER = 2
+SINGLE_RUN_CHUNK_MAX = 64  # members per chunk by default when each runs alone: fine-grained, for an even spread
+VECTOR_CHUNK_MAX = 4096  # members per chunk by default when a chunk is one batch: throughput grows with the batch to about here
 
 
 @dataclass(frozen=True)
@@ -40,6 +46,7 @@ class Engine(Protocol):
 
     name: str
     workers: int
+    chunk_max: int  # the default --chunk is at most this
 
     def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
         """Run every task; yield each result once (in completion order)."""
@@ -63,16 +70,18 @@ def _ignore_interrupts() -> None:
 class ProcessEngine:
     """The chunks on a local pool of `workers` processes (forkserver: no fork of a process with threads)."""
 
-    def __init__(self, options: EngineOptions, runner: ChunkRunner = run_chunk, name: str = "process"):
+    def __init__(self, options: EngineOptions, runner: ChunkRunner = run_chunk, name: str = "process",
+                 chunk_max: int = SINGLE_RUN_CHUNK_MAX):
         self.name = name
         self.workers = options.workers
+        self.chunk_max = chunk_max
         self._runner = runner
         self._pool: ProcessPoolExecutor | None = None
 
     def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
         """Keep IN_FLIGHT_PER_WORKER chunks per worker submitted; yield each as it completes."""
         context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload(["sweep.runner"])
+        context.set_forkserver_preload(["sweep.runner", "sweep.vector.engine"])
         self._pool = pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_ignore_interrupts)
         todo = iter(tasks)
         pending: set[Future] = set()
@@ -114,8 +123,9 @@ class DaskEngine:
     """
 
     name = "dask"
+    chunk_max = VECTOR_CHUNK_MAX
 
-    def __init__(self, options: EngineOptions, runner: ChunkRunner = run_chunk):
+    def __init__(self, options: EngineOptions, runner: ChunkRunner = run_vector_chunk):
         self.workers = options.workers
         self.scheduler = options.scheduler
         self._runner = runner
@@ -180,17 +190,18 @@ class DaskEngine:
         return list(self.connect().run(os.getpid).values())
 
 
-# engine name -> factory; the vectorized engine joins as "vector": functools.partial(ProcessEngine, runner=<its chunk runner>, name="vector")
-ENGINES: dict[str, Callable[[EngineOptions], Engine]] = {"process": ProcessEngine, "dask": DaskEngine}
-DEFAULT_ENGINE = "process"
-PLANNED_ENGINES = ("vector",)
+# engine name -> factory
+ENGINES: dict[str, Callable[[EngineOptions], Engine]] = {
+    "vector": functools.partial(ProcessEngine, runner=run_vector_chunk, name="vector", chunk_max=VECTOR_CHUNK_MAX),
+    "process": ProcessEngine,
+    "dask": DaskEngine,
+}
+DEFAULT_ENGINE = "vector"
 
 
 def make_engine(name: str, options: EngineOptions) -> Engine:
-    """The engine called `name`; one not built yet is a clear error."""
+    """The engine called `name`; an unknown one is a clear error."""
     if name not in ENGINES:
-        if name in PLANNED_ENGINES:
-            raise NxtwayError(f"--engine {name}: the vectorized engine is not built yet (issue 13): use --engine process or dask")
         raise NxtwayError(f"--engine {name}: unknown engine (known: {', '.join(ENGINES)})")
     return ENGINES[name](options)
 
@@ -201,6 +212,10 @@ def chunk_tasks(spec: SweepSpec, chunk: int, logs: str, log_dir: str | None) -> 
         yield ChunkTask(start, min(start + chunk, spec.members), logs, log_dir)
 
 
-def default_chunk(members: int, workers: int) -> int:
-    """The default --chunk: about 4 chunks per worker, between 1 and 64 members."""
-    return max(1, min(64, -(-members // (4 * workers))))
+def default_chunk(members: int, workers: int, chunk_max: int = SINGLE_RUN_CHUNK_MAX) -> int:
+    """The default --chunk: single runs about 4 chunks per worker (at most 64 members); a vector batch is as large as it
+    may be (`chunk_max`), in a whole number of equal chunks per worker, since its cost per tick is mostly per batch."""
+    if chunk_max <= SINGLE_RUN_CHUNK_MAX:
+        return max(1, min(chunk_max, -(-members // (4 * workers))))
+    chunks = workers * -(-members // (workers * chunk_max))
+    return max(1, -(-members // chunks))

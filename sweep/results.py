@@ -31,6 +31,7 @@ METRICS: list[tuple[str, str, Callable[[RunResult], Any]]] = [
     ("overruns", "int64", lambda r: r.summary["overruns"]),
     ("final_mode", "string", lambda r: r.summary["final_mode"]),
     ("calibration_converged", "bool", lambda r: bool(r.calibration.get("converged"))),
+    ("diverged", "bool", lambda r: False),
 ]
 
 # the type of each criterion's value as nxtway.criteria.evaluate reports it
@@ -106,11 +107,16 @@ def _cell(value: Any, kind: str) -> Any:
     return value
 
 
-def row_of(member: Member, run: RunResult) -> dict[str, Any]:
-    """One member's row: its number, choices, seed, the run's figures, each criterion and saturation count."""
+def _member_columns(member: Member) -> dict[str, Any]:
     row: dict[str, Any] = {"member": member.index}
     row.update(member.choices)
     row.setdefault("seed", member.seed)
+    return row
+
+
+def row_of(member: Member, run: RunResult) -> dict[str, Any]:
+    """One member's row: its number, choices, seed, the run's figures, each criterion and saturation count."""
+    row = _member_columns(member)
     for name, _, get in METRICS:
         row[name] = get(run)
     for c in run.criteria:
@@ -118,6 +124,13 @@ def row_of(member: Member, run: RunResult) -> dict[str, Any]:
         row[f"criterion.{c['name']}.passed"] = c["passed"]
     for v in saturation_variables():
         row[f"saturations.{v}"] = run.firmware_saturations.get(v, 0)
+    return row
+
+
+def diverged_row(member: Member, ticks: int) -> dict[str, Any]:
+    """The row of a member whose plant diverged in its tick `ticks` (`nxtway sil` exits 3 there): failed, no figures."""
+    row = _member_columns(member)
+    row.update(passed=False, ticks=ticks, diverged=True)
     return row
 
 

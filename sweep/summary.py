@@ -13,7 +13,9 @@ MAX_FAILING_FILES = 1000  # DIR/members/ holds the first failing members by numb
 
 
 def badness(row: dict[str, Any]) -> tuple:
-    """Sort key, smallest worst: fallen members first (earliest fall first), then by largest max |pitch|, then by number."""
+    """Sort key, smallest worst: diverged plants first, then fallen members (earliest fall first), then by largest max |pitch|, then by number."""
+    if row.get("diverged"):
+        return (-1, row["ticks"], row["member"])
     if row["fell"]:
         return (0, row["fall_time_s"] if row["fall_time_s"] is not None else 0.0, row["member"])
     return (1, -row["max_abs_psi_deg"], row["member"])
@@ -43,9 +45,10 @@ class Tracker:
             entry = {
                 "member": row["member"],
                 "passed": row["passed"],
-                "fell": row["fell"],
-                "fall_time_s": row["fall_time_s"],
-                "max_abs_psi_deg": row["max_abs_psi_deg"],
+                "diverged": bool(row.get("diverged")),
+                "fell": row.get("fell"),
+                "fall_time_s": row.get("fall_time_s"),
+                "max_abs_psi_deg": row.get("max_abs_psi_deg"),
                 "varied": {c: row[c] for c in self._columns},
             }
             if len(self._worst) < WORST_COUNT:

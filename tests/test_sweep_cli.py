@@ -86,7 +86,7 @@ def swept(tmp_path_factory):
 def test_summary_and_files(swept):
     folder, out, summary = swept
     assert (summary["members"], summary["completed"], summary["passed"], summary["failed"]) == (4, 4, 2, 2)
-    assert summary["incomplete"] is False and summary["pass_rate"] == 0.5 and summary["engine"] == "process" and summary["workers"] == 2
+    assert summary["incomplete"] is False and summary["pass_rate"] == 0.5 and summary["engine"] == "vector" and summary["workers"] == 2
     assert summary["robot_ticks"] == 4 * 625 and summary["robot_ticks_per_s"] > 0
     assert json.loads((out / "summary.json").read_text()) == summary
     assert [w["member"] for w in summary["worst"][:2]] == [2, 3] and summary["worst"][0]["fell"]  # the 9 N pushes fall

@@ -1,0 +1,122 @@
+"""The vector engine's chunk: every member of a chunk advanced together (VectorFirmware + VectorWorld), judged as `nxtway sil` judges.
+
+Each tick is a single run's tick for all members at once: the world's sensor
+sample (due events first) and drive command, the firmware's tick, the run
+metrics on the truth as it was when the sensors were read, then the PWM into
+the plant. A member leaves the batch after its own last tick, or on the tick
+its plant diverges (where `nxtway sil` would exit 3). Its RunResult is built
+by the single run's own code (RunMetrics.summary, judge, run_result), so its
+row is that run's row. A member whose log is asked for is run again alone
+with its log, and the two rows must agree to the bit.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from firmware_py.errors import NxtwayError
+from nxtway.run import firmware_config_for, judge
+from nxtway.scenario import Scenario
+from nxtway.sil import RunResult, run_result
+from sweep.members import members
+from sweep.results import diverged_row, row_of
+from sweep.runner import ChunkResult, ChunkTask, member_log_path, run_chunk, run_member
+from sweep.spec import SweepSpec
+from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
+from sweep.vector.firmware import VectorFirmware
+from sweep.vector.metrics import VectorMetrics
+from sweep.vector.plant import check_trig_agreement
+from sweep.vector.world import VectorWorld
+
+
+@dataclass(frozen=True)
+class Diverged:
+    """A member whose plant diverged in its tick `ticks` (counted from 1), as plant.sim.PlantDiverged says."""
+
+    ticks: int
+
+
+@functools.cache
+def check_numpy() -> None:
+    """Once per process: numpy's sin/cos/sqrt must be the ones the single-run plant uses (NxtwayError otherwise)."""
+    check_trig_agreement()
+
+
+TickHook = Callable[[np.ndarray, SensorBatch, CommandBatch, VectorTick], None]
+
+
+def run_batch(scenarios: Sequence[Scenario], on_tick: TickHook | None = None) -> list[RunResult | Diverged]:
+    """Every scenario run as `nxtway sil` runs it (no logs), all at once; their results in order.
+
+    on_tick(members, sensors, commands, outputs): each tick's firmware inputs and outputs, the members in the batch's order
+    (for tests that compare every tick with single runs)."""
+    check_numpy()
+    world = VectorWorld(scenarios)
+    firmware = VectorFirmware([firmware_config_for(s) for s in scenarios])
+    metrics = VectorMetrics([p.R for p in world.params])
+    results: list[RunResult | Diverged | None] = [None] * len(scenarios)
+    body = world.body
+    t0 = time.perf_counter()
+    tick = 0
+    while len(world):
+        observed = {"psi": body.psi_rad, "theta": body.theta_rad, "phi": body.phi_rad, "fallen": body.fallen,
+                    "held": world.in_hands}
+        sensors, commands = world.read_sensors(), world.commands()
+        out = firmware.tick(sensors, commands)
+        if on_tick is not None:
+            on_tick(world.members, sensors, commands, out)
+        metrics.update(out.pwm_l, out.pwm_r, out.mode, observed, tick)
+        ending = world.ticks <= tick + 1
+        last = {name: values.copy() for name, values in observed.items()} if ending.any() else None
+        diverged = world.apply(out.pwm_l, out.pwm_r, out.mode)
+        tick += 1
+        done = ending | diverged
+        if done.any():
+            reports = firmware.finish(done)
+            for i in np.flatnonzero(done).tolist():
+                j = int(world.members[i])
+                if diverged[i]:
+                    results[j] = Diverged(tick)
+                    continue
+                report = reports[j]
+                scenario = scenarios[j]
+                verdict = judge(scenario, metrics.member(i, last).summary(), report["calibration"])
+                results[j] = run_result(scenario, tick, verdict, report["range"], time.perf_counter() - t0)
+            metrics.keep(~done)
+            world.finish(done)
+    return results  # type: ignore[return-value]
+
+
+SMALLEST_BATCH = 8  # below this many members a batch costs more than running them alone (bench/sweep_speed.py)
+
+
+def run_vector_chunk(spec: SweepSpec, task: ChunkTask) -> ChunkResult:
+    """The chunk's members as one batch; a member whose log is asked for is run again alone, and must give the same row.
+    A chunk of fewer than SMALLEST_BATCH members runs them alone (the rows are the same; it is only faster)."""
+    if task.stop - task.start < SMALLEST_BATCH:
+        return run_chunk(spec, task)
+    batch = list(members(spec, task.start, task.stop))
+    scenarios = [m.scenario() for m in batch]
+    result = ChunkResult(task.start, task.stop)
+    for member, scenario, outcome in zip(batch, scenarios, run_batch(scenarios)):
+        row = diverged_row(member, outcome.ticks) if isinstance(outcome, Diverged) else row_of(member, outcome)
+        path = member_log_path(spec, task, member)
+        if path is not None and (task.logs == "all" or not row["passed"]):
+            _same_row(member.index, row, run_member(member, scenario, path, task.logs))
+        result.rows.append(row)
+        result.robot_ticks += row["ticks"]
+    return result
+
+
+def _same_row(index: int, vector: dict[str, Any], single: dict[str, Any]) -> None:
+    """NxtwayError unless the vector engine's row is the single run's, value for value (no tolerance)."""
+    for name in sorted(set(vector) | set(single)):
+        a, b = vector.get(name), single.get(name)
+        if not (a == b or (a != a and b != b)):
+            raise NxtwayError(f"vector engine: member {index}: {name} is {a!r}, but {b!r} when the member runs alone "
+                              "(a bit-identity bug: please report it; --engine process gives the single runs' results)")
