@@ -53,29 +53,32 @@ def _csv_bytes(table: pa.Table) -> bytes:
     return sink.getvalue()
 
 
-def test_local_cluster_gives_the_process_engines_table(tmp_path):
+def test_local_cluster_gives_the_vector_and_process_engines_table(tmp_path):
+    """16 members: dask in vector chunks of 8 on 2 workers, the vector engine as one batch of 16, and each member alone."""
     sweep_file = tmp_path / "d.toml"
-    sweep_file.write_text(SWEEP.format(duration=1.2))
-    code, stdout, stderr = nxtway("sweep", sweep_file, "--out", tmp_path / "p", "--engine", "process", "--workers", 1, "--chunk", 3)
-    assert code == 0, stderr
-    code, stdout, stderr = nxtway("sweep", sweep_file, "--out", tmp_path / "d", "--engine", "dask", "--workers", 2, "--chunk", 1, "--json")
-    assert code == 0, stderr
-    summary = json.loads(stdout)
-    assert (summary["engine"], summary["workers"], summary["completed"]) == ("dask", 2, 4)
-    a, b = read_table(tmp_path / "p" / "results.parquet"), read_table(tmp_path / "d" / "results.parquet")
-    assert a.num_rows == 4 and a.equals(b)
-    assert _csv_bytes(a) == _csv_bytes(b)
+    sweep_file.write_text(SWEEP.format(duration=1.2).replace("members = 2", "members = 8"))
+    tables = {}
+    for name, engine, workers, chunk in (("v", "vector", 1, 16), ("p", "process", 1, 3), ("d", "dask", 2, 8)):
+        code, stdout, stderr = nxtway("sweep", sweep_file, "--out", tmp_path / name, "--engine", engine, "--workers", workers,
+                                      "--chunk", chunk, "--json")
+        assert code == 0, stderr
+        summary = json.loads(stdout)
+        assert (summary["engine"], summary["workers"], summary["completed"]) == (engine, workers, 16)
+        tables[name] = read_table(tmp_path / name / "results.parquet")
+    assert tables["d"].num_rows == 16 and tables["d"].equals(tables["v"]) and tables["d"].equals(tables["p"])
+    assert _csv_bytes(tables["d"]) == _csv_bytes(tables["v"])
 
 
 def test_a_killed_workers_chunk_is_recomputed_once(tmp_path):
-    spec = parse_sweep(SWEEP.format(duration=1.2).replace("members = 2", "members = 4"), str(tmp_path / "k.toml"))
+    spec = parse_sweep(SWEEP.format(duration=1.2).replace("members = 2", "members = 8"), str(tmp_path / "k.toml"))
+    chunk = 8  # vector batches (sweep.vector.engine.SMALLEST_BATCH members or more)
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
     engine = DaskEngine(EngineOptions(workers=1, scheduler=cluster.scheduler_address))
     try:
         client = engine.connect()
         assert engine.workers == 2
         results, killed = [], None
-        for result in engine.run(spec, chunk_tasks(spec, 1, "none", None)):
+        for result in engine.run(spec, chunk_tasks(spec, chunk, "none", None)):
             results.append(result)
             if killed is None:
                 deadline = time.monotonic() + 60
@@ -87,7 +90,7 @@ def test_a_killed_workers_chunk_is_recomputed_once(tmp_path):
                         killed = pid
                 assert killed is not None, "no worker was running a chunk"
         members = [row["member"] for r in results for row in r.rows]
-        assert sorted(members) == list(range(spec.members)) and len(results) == spec.members
+        assert sorted(members) == list(range(spec.members)) and len(results) == spec.members // chunk
         assert killed not in client.run(os.getpid).values()  # the nanny replaced the killed worker
     finally:
         engine.close()
