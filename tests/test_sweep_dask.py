@@ -54,24 +54,24 @@ def _csv_bytes(table: pa.Table) -> bytes:
 
 
 def test_local_cluster_gives_the_vector_and_process_engines_table(tmp_path):
-    """16 members: dask in vector chunks of 8 on 2 workers, the vector engine as one batch of 16, and each member alone."""
+    """64 members: dask in vector chunks of 32 on 2 workers, the vector engine as one batch of 64, and each member alone."""
     sweep_file = tmp_path / "d.toml"
-    sweep_file.write_text(SWEEP.format(duration=1.2).replace("members = 2", "members = 8"))
+    sweep_file.write_text(SWEEP.format(duration=1.2).replace("members = 2", "members = 32"))
     tables = {}
-    for name, engine, workers, chunk in (("v", "vector", 1, 16), ("p", "process", 1, 3), ("d", "dask", 2, 8)):
+    for name, engine, workers, chunk in (("v", "vector", 1, 64), ("p", "process", 2, 8), ("d", "dask", 2, 32)):
         code, stdout, stderr = nxtway("sweep", sweep_file, "--out", tmp_path / name, "--engine", engine, "--workers", workers,
                                       "--chunk", chunk, "--json")
         assert code == 0, stderr
         summary = json.loads(stdout)
-        assert (summary["engine"], summary["workers"], summary["completed"]) == (engine, workers, 16)
+        assert (summary["engine"], summary["workers"], summary["completed"]) == (engine, workers, 64)
         tables[name] = read_table(tmp_path / name / "results.parquet")
-    assert tables["d"].num_rows == 16 and tables["d"].equals(tables["v"]) and tables["d"].equals(tables["p"])
+    assert tables["d"].num_rows == 64 and tables["d"].equals(tables["v"]) and tables["d"].equals(tables["p"])
     assert _csv_bytes(tables["d"]) == _csv_bytes(tables["v"])
 
 
 def test_a_killed_workers_chunk_is_recomputed_once(tmp_path):
-    spec = parse_sweep(SWEEP.format(duration=1.2).replace("members = 2", "members = 8"), str(tmp_path / "k.toml"))
-    chunk = 8  # vector batches (sweep.vector.engine.SMALLEST_BATCH members or more)
+    spec = parse_sweep(SWEEP.format(duration=1.2).replace("members = 2", "members = 32"), str(tmp_path / "k.toml"))
+    chunk = 32  # vector batches (sweep.vector.engine.SMALLEST_BATCH members or more)
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
     engine = DaskEngine(EngineOptions(workers=1, scheduler=cluster.scheduler_address))
     try:

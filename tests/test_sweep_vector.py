@@ -133,16 +133,18 @@ def test_a_diverging_member_leaves_on_the_tick_its_single_run_raises(batch):
 
 
 def test_chunks_of_a_sweep_give_the_process_engines_rows(monkeypatch):
+    monkeypatch.setattr(vector_engine, "SMALLEST_BATCH", 4)
     spec = load_sweep(ROOT / "sweeps" / "gain_robustness.toml", members=10, settings=[("duration_s", 6.0)])
     vector = run_vector_chunk(spec, ChunkTask(0, 10))
     assert vector.rows == run_chunk(spec, ChunkTask(0, 10)).rows and vector.robot_ticks == 10 * 1500
     batches = []
     monkeypatch.setattr(vector_engine, "run_batch", lambda scenarios: batches.append(len(scenarios)) or run_batch(scenarios))
-    assert [r["member"] for r in run_vector_chunk(spec, ChunkTask(1, 9)).rows] == list(range(1, 9)) and batches == [8]
-    assert run_vector_chunk(spec, ChunkTask(2, 9)).rows == vector.rows[2:9] and batches == [8]  # 7 members: run alone
+    assert [r["member"] for r in run_vector_chunk(spec, ChunkTask(1, 5)).rows] == list(range(1, 5)) and batches == [4]
+    assert run_vector_chunk(spec, ChunkTask(2, 5)).rows == vector.rows[2:5] and batches == [4]  # 3 members: run alone
 
 
 def test_failure_logs_are_checked_against_the_members_single_run(tmp_path, monkeypatch):
+    monkeypatch.setattr(vector_engine, "SMALLEST_BATCH", 8)
     spec = load_sweep(ROOT / "sweeps" / "battery_payload.toml")
     task = ChunkTask(12, 20, "failures", str(tmp_path))  # 6500 mV (all fail) and 7000 mV
     rows = run_vector_chunk(spec, task).rows

@@ -92,7 +92,7 @@ def run_batch(scenarios: Sequence[Scenario], on_tick: TickHook | None = None) ->
     return results  # type: ignore[return-value]
 
 
-SMALLEST_BATCH = 8  # below this many members a batch costs more than running them alone (bench/sweep_speed.py)
+SMALLEST_BATCH = 32  # below this many members a batch (about 2 ms of Python a tick) costs more than running them alone
 
 
 def run_vector_chunk(spec: SweepSpec, task: ChunkTask) -> ChunkResult:
