@@ -31,6 +31,7 @@ from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
 from sweep.vector.firmware import VectorFirmware
 from sweep.vector.metrics import VectorMetrics
 from sweep.vector.plant import check_trig_agreement
+from sweep.vector.shared import SharedConfigs
 from sweep.vector.world import VectorWorld
 
 
@@ -57,7 +58,8 @@ def run_batch(scenarios: Sequence[Scenario], on_tick: TickHook | None = None) ->
     (for tests that compare every tick with single runs)."""
     check_numpy()
     world = VectorWorld(scenarios)
-    firmware = VectorFirmware([firmware_config_for(s) for s in scenarios])
+    shared = SharedConfigs()
+    firmware = VectorFirmware([shared.get("firmware", s.firmware, lambda s=s: firmware_config_for(s)) for s in scenarios])
     metrics = VectorMetrics([p.R for p in world.params])
     results: list[RunResult | Diverged | None] = [None] * len(scenarios)
     body = world.body

@@ -67,8 +67,8 @@ class VectorMetrics:
     def member(self, i: int, last: dict[str, np.ndarray], overruns: int = 0) -> RunMetrics:
         """Position i's RunMetrics, with `last` its final observation (the arrays update() was given on its last tick)."""
         count = int(self.recent_count[i])
-        kept = min(count, _WINDOW)
-        recent = [float(self.recent_theta[k % _WINDOW, i]) for k in range(count - kept, count)]
+        window = self.recent_theta[:, i].tolist()
+        recent = window[count % _WINDOW:] + window[:count % _WINDOW] if count >= _WINDOW else window[:count]
         fall = int(self.first_fall_tick[i])
         return RunMetrics.from_totals(
             float(self.wheel_radius_m[i]), ticks=self.ticks, upright_ticks=int(self.upright_ticks[i]),

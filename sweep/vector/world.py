@@ -24,6 +24,7 @@ from sweep.vector.battery import VectorBattery
 from sweep.vector.operator import VectorOperator
 from sweep.vector.plant import VectorBody
 from sweep.vector.sensors import VectorSensors
+from sweep.vector.shared import SharedConfigs
 
 _MAX_SQUARES = MAX_RATE_RAD_S**2
 _BALANCING = int(Mode.BALANCING)
@@ -57,9 +58,11 @@ class VectorWorld:
                  noise_block: int | None = None) -> None:
         n = len(scenarios)
         self.members = np.arange(n, dtype=np.int64) if members is None else np.asarray(members, dtype=np.int64)
-        params = [s.robot_params() for s in scenarios]
-        gyros = [GyroConfig.from_mapping(s.gyro, source=f"{s.source}: [gyro]") for s in scenarios]
-        batteries = [BatteryConfig.from_mapping(s.battery, source=f"{s.source}: [battery]") for s in scenarios]
+        shared = SharedConfigs()
+        params = [shared.get("robot", s.robot, s.robot_params) for s in scenarios]
+        gyros = [shared.get("gyro", s.gyro, lambda s=s: GyroConfig.from_mapping(s.gyro, source=f"{s.source}: [gyro]")) for s in scenarios]
+        batteries = [shared.get("battery", s.battery, lambda s=s: BatteryConfig.from_mapping(s.battery, source=f"{s.source}: [battery]"))
+                     for s in scenarios]
         self.params = params
         self.body = VectorBody(params, [0.9] * n)
         self.battery = VectorBattery(batteries)

@@ -1,0 +1,29 @@
+"""Each distinct scenario table validated once per batch: members that share a [robot], [gyro], [battery] or [firmware] table share its config.
+
+Validating a table costs 0.1-0.8 ms, as much as hundreds of the member's
+ticks; a sweep's members mostly share the tables it does not vary. A table
+is known by its content (JSON, keys sorted: 1 and 1.0 stay apart), and the
+first member with a bad table raises the error, naming itself.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Callable, TypeVar
+
+T = TypeVar("T")
+
+
+class SharedConfigs:
+    """The configs made so far, by kind and table content."""
+
+    def __init__(self) -> None:
+        self._made: dict[tuple[str, str], Any] = {}
+
+    def get(self, kind: str, table: dict[str, Any], make: Callable[[], T]) -> T:
+        """The config of this kind made from an equal table, or make() now."""
+        key = (kind, json.dumps(table, sort_keys=True, default=repr))
+        made = self._made.get(key)
+        if made is None:
+            made = self._made[key] = make()
+        return made
