@@ -58,7 +58,7 @@ def _descendants(pid: int) -> list[int]:
     return found
 
 
-def measure(members: int, duration_s: float, workers: int, chunk: int | None) -> dict:
+def measure(members: int, duration_s: float, workers: int, chunk: int | None, engine: str | None = None) -> dict:
     """Run one sweep; the main process's and the largest worker's peak RSS (MiB), and the sweep's summary."""
     with tempfile.TemporaryDirectory() as folder:
         sweep = Path(folder) / "memory.toml"
@@ -66,6 +66,8 @@ def measure(members: int, duration_s: float, workers: int, chunk: int | None) ->
         cmd = [sys.executable, "-m", "nxtway.cli", "sweep", str(sweep), "--out", str(Path(folder) / "out"), "--workers", str(workers), "--json"]
         if chunk:
             cmd += ["--chunk", str(chunk)]
+        if engine:
+            cmd += ["--engine", engine]
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         main_peak, worker_peak = 0, 0
@@ -89,8 +91,9 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=0.1, help="each member's run, seconds")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--chunk", type=int, help="members per chunk (default: the command's)")
+    parser.add_argument("--engine", help="vector, process or dask (default: the command's, vector)")
     args = parser.parse_args()
-    results = [measure(n, args.duration, args.workers, args.chunk) for n in args.members]
+    results = [measure(n, args.duration, args.workers, args.chunk, args.engine) for n in args.members]
     for r in results:
         print(f"{r['members']:>9} members: main process peak RSS {r['main_peak_mib']:7.1f} MiB, largest worker {r['worker_peak_mib']:7.1f} MiB, "
               f"{r['wall_s']:7.1f} s, {r['robot_ticks_per_s']:.0f} robot-ticks/s")
