@@ -156,11 +156,12 @@ def test_same_table_whatever_workers_and_chunk_and_failure_logs(tmp_path):
     assert sorted(p.name for p in (a / "members").iterdir()) == [f"{k:06d}.toml" for k in range(10)]  # failing, and the 10 worst (all 0 deg: by number)
 
 
-def test_ctrl_c_keeps_the_rows_done(tmp_path):
-    (tmp_path / "long.toml").write_text(TINY.replace("members = 3", "members = 200"))
+@pytest.mark.parametrize("chunk, members", [(1, 200), (32, 2000)], ids=["single-runs", "vector-batches"])
+def test_ctrl_c_keeps_the_rows_done(tmp_path, chunk, members):
+    (tmp_path / "long.toml").write_text(TINY.replace("members = 3", f"members = {members}"))
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sweep", str(tmp_path / "long.toml"), "--out", str(out),
-                             "--workers", "2", "--chunk", "1", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             "--workers", "2", "--chunk", str(chunk), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     csv = out / "results.csv"
     deadline = time.monotonic() + 120
@@ -175,7 +176,8 @@ def test_ctrl_c_keeps_the_rows_done(tmp_path):
     assert "interrupted" in stderr and "Traceback" not in stderr
     summary = json.loads(stdout)
     assert summary == json.loads((out / "summary.json").read_text())
-    assert summary["incomplete"] is True and 3 <= summary["completed"] < summary["members"] == 800
+    assert summary["incomplete"] is True and 3 <= summary["completed"] < summary["members"] == 4 * members
+    assert summary["completed"] % chunk == 0  # whole chunks: a chunk's rows are written together or not at all
     table = read_table(out / "results.parquet")
     members = table.column("member").to_pylist()
     assert len(members) == len(set(members)) == summary["completed"]
