@@ -8,6 +8,7 @@ the file, the key and what was expected.
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -268,17 +269,25 @@ def _criteria(data: Any, where: str) -> Criteria:
     return c
 
 
+_VALID_TABLES: set[tuple[str, str]] = set()  # (table, content) already validated: a sweep's members share most tables
+_VALID_TABLES_MAX = 4096
+
+
 def _check_plant_tables(scenario: Scenario) -> None:
-    """Let the plant and firmware validate their own tables now, before the run."""
+    """Let the plant and firmware validate their own tables now, before the run (each distinct table once per process)."""
     from firmware_py.config import FirmwareConfig
     from plant.params import RobotParams
     from plant.sim import BatteryConfig, GyroConfig
 
     src = scenario.source
-    RobotParams.from_mapping(scenario.robot, source=f"{src}: [robot]")
-    GyroConfig.from_mapping(scenario.gyro, source=f"{src}: [gyro]")
-    BatteryConfig.from_mapping(scenario.battery, source=f"{src}: [battery]")
-    FirmwareConfig.from_mapping(scenario.firmware, source=f"{src}: [firmware]")
+    for name, table, config in (("robot", scenario.robot, RobotParams), ("gyro", scenario.gyro, GyroConfig),
+                                ("battery", scenario.battery, BatteryConfig), ("firmware", scenario.firmware, FirmwareConfig)):
+        key = (name, json.dumps(table, sort_keys=True, default=repr))
+        if key not in _VALID_TABLES:
+            config.from_mapping(table, source=f"{src}: [{name}]")
+            if len(_VALID_TABLES) >= _VALID_TABLES_MAX:
+                _VALID_TABLES.clear()
+            _VALID_TABLES.add(key)
 
 
 def parse_scenario(text: str, source: str) -> Scenario:
