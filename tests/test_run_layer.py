@@ -55,14 +55,14 @@ def test_sil_and_replay_run_the_firmware_the_one_table_names(tmp_path, counting)
 
 
 def test_an_unknown_implementation_is_named_with_the_known_ones():
-    with pytest.raises(ValueError, match=r"unknown firmware implementation 'c' \(known: py\)"):
-        make_firmware(FirmwareConfig(), "c")
+    with pytest.raises(ValueError, match=r"unknown firmware implementation 'fortran' \(known: py, c\)"):
+        make_firmware(FirmwareConfig(), "fortran")
 
 
 @pytest.mark.parametrize("command", [["sil"], ["replay", "x.mcap"], ["hil", "--serial", "/dev/null"]])
 def test_every_command_that_runs_firmware_takes_the_firmware_option(command):
     res = subprocess.run([*NXTWAY, *command, "--firmware", "nope"], capture_output=True, text=True, timeout=60)
-    assert res.returncode == 2 and "--firmware: invalid choice: 'nope' (choose from 'py')" in res.stderr
+    assert res.returncode == 2 and "--firmware: invalid choice: 'nope' (choose from 'py', 'c')" in res.stderr
 
 
 class _ScriptedHal:

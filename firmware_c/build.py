@@ -1,0 +1,164 @@
+"""Build the C firmware's cffi extension (API mode) on demand, into a cache directory keyed by the sources' hash.
+
+`load()` returns the extension module (its `ffi` and `lib`), compiling it first if this exact source set, compiler
+flags and Python ABI have not been built yet. The cache is `$NXTWAY_C_CACHE` or `~/.cache/nxtway/firmware_c`;
+a build happens in a temporary directory renamed into place, so concurrent processes never see half a build.
+Building at `pip install .` is a later step (issue 14): for now it happens here, on first use.
+
+`python -m firmware_c.build` builds (if needed) and prints where.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import shutil
+import sys
+import sysconfig
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SOURCES = [HERE / "src" / "nxf_firmware.c"]
+HEADERS = [HERE / "include" / "nxf_firmware.h", HERE / "src" / "nxf_arith.h"]
+MODULE = "_nxf_cffi"
+CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wconversion", "-Wshadow", "-Werror"]
+
+# What Python sees of the C types: the functions, the gains (every field), and the firmware fields the wrapper reads.
+CDEF = """
+typedef struct {
+    int64_t kf0_q16, kf1_q16, kf2_q16, kf3_q16, ki_q16;
+    int64_t turn_per_cmd_q16, rdot_per_cmd_q28, one_minus_ar_q30, one_minus_ad_q30, thetadot_gain_q20;
+    int64_t deg2rad_q30, psi_per_count_tick_q36, dt_q34, dt_q36;
+    int64_t battery_gain_q30, battery_offset_q16, battery_k_q30;
+    int64_t drift_rate_k_q30, drift_rate_clip_q20, drift_rate_lpf_k_q30, drift_psi_k_q30, drift_hold_rdot_q28;
+    int64_t drift_hold_max_ticks, drift_ramp_k_q36;
+    int64_t battery_floor_mv, battery_ceiling_mv, battery_cutoff_mv, battery_cutoff_runs;
+    int64_t calib_window_ticks, calib_max_spread_counts;
+    int64_t fall_psi_q24, fall_saturation_ticks, standup_rotation_q24, standup_still_q20, standup_still_ticks;
+    int64_t stale_max_ticks, supervisor_period_ticks, balance_deadline_us, supervisor_deadline_us;
+} nxf_gains;
+typedef struct { int64_t lo, hi, mn, mx, sat; } nxf_slot;
+typedef struct { int64_t tick; int32_t from_mode, to_mode, code; int64_t a, b; } nxf_event;
+typedef struct { int32_t gyro_adc, enc_l_deg, enc_r_deg, battery_mv, status; } nxf_sample;
+typedef struct { int32_t forward, turn, stop; } nxf_command;
+typedef struct {
+    nxf_slot slots[19];
+    int64_t psi_q24, theta_ref_q32, e_q32;  /* read and set by the tests (to reach int64's end) */
+    int64_t offset_q20, drift_q50;
+    int64_t cal_restarts, cal_windows, cal_offset_q20;
+    bool cal_converged;
+    int32_t mode;
+    int64_t tick;
+    int64_t stale_ticks, stale_episodes;
+    bool supervisor_due;
+    int32_t n_events;
+    nxf_event events[16];
+    ...;
+} nxf_firmware;
+#define NXF_N_SLOTS ...
+#define NXF_N_OUT ...
+#define NXF_MAX_EVENTS ...
+void nxf_init(nxf_firmware *fw, const nxf_gains *g);
+void nxf_balance(nxf_firmware *fw, const nxf_sample *s, const nxf_command *c);
+void nxf_balance_args(nxf_firmware *fw, int32_t gyro_adc, int32_t enc_l_deg, int32_t enc_r_deg, int32_t battery_mv, int32_t status,
+                      int32_t forward, int32_t turn, int32_t stop);
+bool nxf_supervisor_due(const nxf_firmware *fw);
+void nxf_supervise(nxf_firmware *fw);
+void nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out);
+"""
+
+
+class BuildError(RuntimeError):
+    """The extension could not be built or loaded (no cffi, no C compiler, a compile error): the message says which."""
+
+
+def source_hash() -> str:
+    """Hash of everything the extension depends on: the C sources and headers, this script, the Python ABI and platform."""
+    h = hashlib.sha256()
+    for path in [*SOURCES, *HEADERS, Path(__file__).resolve()]:
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    h.update(sys.implementation.cache_tag.encode())
+    h.update(str(sysconfig.get_config_var("EXT_SUFFIX")).encode())
+    h.update(sysconfig.get_platform().encode())
+    return h.hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    """Where built extensions live: $NXTWAY_C_CACHE, else ~/.cache/nxtway/firmware_c (XDG_CACHE_HOME honoured)."""
+    env = os.environ.get("NXTWAY_C_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "nxtway" / "firmware_c"
+
+
+def _built(directory: Path) -> Path | None:
+    found = sorted(directory.glob(MODULE + "*" + str(sysconfig.get_config_var("EXT_SUFFIX"))))
+    return found[0] if found else None
+
+
+def build(directory: Path | None = None) -> Path:
+    """The compiled extension's path, compiling it first if needed; BuildError if it cannot be built."""
+    target = directory or cache_root() / source_hash()
+    ext = _built(target) if target.is_dir() else None
+    if ext is not None:
+        return ext
+    try:
+        import cffi
+    except ImportError as exc:
+        raise BuildError(f"cffi is not installed ({exc}); pip install cffi (it is in the 'test' and 'c' extras)") from None
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=target.name + ".", dir=target.parent))
+    try:
+        ffi = cffi.FFI()
+        ffi.cdef(CDEF)
+        ffi.set_source(MODULE, '#include "nxf_firmware.h"', sources=[str(p) for p in SOURCES],
+                       include_dirs=[str(HERE / "include"), str(HERE / "src")], extra_compile_args=CFLAGS)
+        try:
+            ffi.compile(tmpdir=str(tmp), verbose=False)
+        except Exception as exc:  # distutils' CompileError, LinkError, a missing compiler: all say why
+            raise BuildError(f"compiling {', '.join(p.name for p in SOURCES)} failed: {exc}") from None
+        built = _built(tmp)
+        if built is None:
+            raise BuildError(f"the cffi build in {tmp} produced no {MODULE} extension")
+        for junk in tmp.iterdir():  # keep only the extension
+            if junk != built:
+                shutil.rmtree(junk) if junk.is_dir() else junk.unlink()
+        try:
+            os.rename(tmp, target)
+        except OSError:  # another process finished the same build first: use its copy
+            if _built(target) is None:
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    ext = _built(target)
+    assert ext is not None
+    return ext
+
+
+_module = None
+
+
+def load():
+    """The extension module (`.ffi`, `.lib`), built if needed and loaded once per process."""
+    global _module
+    if _module is None:
+        path = build()
+        spec = importlib.util.spec_from_file_location(MODULE, path)
+        if spec is None or spec.loader is None:
+            raise BuildError(f"cannot load {path}")
+        module = importlib.util.module_from_spec(spec)
+        try:
+            spec.loader.exec_module(module)
+        except ImportError as exc:
+            raise BuildError(f"cannot load {path}: {exc}") from None
+        _module = module
+    return _module
+
+
+if __name__ == "__main__":
+    print(build())

@@ -1,0 +1,412 @@
+"""The C firmware (firmware_c/) against firmware_py, tolerance zero.
+
+- Every scenario (scenarios/ and scenarios/expected_fail/) through `nxtway.sil.run_scenario` with each implementation:
+  byte-identical /firmware/output and /firmware/mode payloads, the same range report; each log replays identical
+  with the other implementation.
+- Generated sensor/command streams (hypothesis) and hand-made corners, with a jittery clock and other configs: the same
+  TickRecord on every tick (timing, actuator, state, events with their reasons) and the same reports at the end; the
+  corners do reach every event the C code can report, saturations and int64's end of the accumulators.
+- The C sources: warning-free under -std=c99 -Wall -Wextra -Wconversion -Wshadow -pedantic -Werror (gcc, and clang if
+  installed), integers only, nothing from libc beyond stdint/stdbool/string; a host driver built under
+  -fsanitize=undefined,address runs the corner and generated streams with the same outputs as firmware_py.
+
+The extension is built on first use into the cache (firmware_c/build.py); the sanitizer driver into a temporary directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from firmware_py.config import FirmwareConfig
+from firmware_py.errors import NxtwayError
+from firmware_py.firmware import Firmware
+from firmware_py.gains import FixedGains
+from firmware_py.records import DriveCommand, Mode, SensorSample
+from logs.reader import LogReader
+from logs.replay import replay_log
+from nxtway.run import FIRMWARES, make_firmware
+from nxtway.scenario import load_scenario
+from nxtway.sil import run_scenario
+
+pytest.importorskip("cffi", reason="the C firmware needs cffi (pip install '.[test]')")
+
+from firmware_c import build as c_build  # noqa: E402
+from firmware_c.firmware import _REASONS, CFirmware  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+FIRMWARE_C = ROOT / "firmware_c"
+C_SOURCES = [FIRMWARE_C / "src" / "nxf_firmware.c"]
+SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Wshadow", "-pedantic", "-Werror"]
+SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-g", "-O1"]
+COMPARED_TOPICS = ["/firmware/output", "/firmware/mode"]
+I64_MAX = 2**63 - 1
+
+
+# ---------------------------------------------------------------------------------------------- scenarios, logged and replayed
+
+
+@pytest.fixture(scope="module")
+def scenario_logs(tmp_path_factory) -> dict[str, dict[str, Path]]:
+    """{scenario stem: {"py": log, "c": log}}, each scenario run once per implementation by the SIL runner."""
+    out = tmp_path_factory.mktemp("sil")
+    logs: dict[str, dict[str, Path]] = {}
+    for path in SCENARIOS:
+        stem = Path(path).parent.name + "." + Path(path).stem if "expected_fail" in path else Path(path).stem
+        scenario = load_scenario(path)
+        logs[stem] = {}
+        for impl in ("py", "c"):
+            log = out / f"{stem}.{impl}.mcap"
+            run_scenario(scenario, log, implementation=impl)
+            logs[stem][impl] = log
+    return logs
+
+
+def _payloads(log: Path) -> tuple[list, dict, dict]:
+    with LogReader(log) as r:
+        msgs = [(topic, log_ns, pub_ns, bytes(payload)) for topic, log_ns, pub_ns, payload in r.raw_messages(COMPARED_TOPICS)]
+        meta = r.metadata()
+    return msgs, meta["nxtway.range_report"], meta["nxtway.run"]
+
+
+def test_every_scenario_logs_identical_outputs_and_ranges_with_either_firmware(scenario_logs) -> None:
+    assert len(scenario_logs) == len(SCENARIOS) >= 14
+    for stem, logs in scenario_logs.items():
+        py_msgs, py_ranges, py_run = _payloads(logs["py"])
+        c_msgs, c_ranges, c_run = _payloads(logs["c"])
+        assert py_run["firmware_implementation"] == "py" and c_run["firmware_implementation"] == "c", stem
+        assert c_run["firmware_version"] == py_run["firmware_version"], stem
+        assert len(c_msgs) == len(py_msgs) > 0, stem
+        for a, b in zip(py_msgs, c_msgs):
+            assert a == b, f"{stem}: first differing message: py {a!r}, c {b!r}"
+        assert c_ranges == py_ranges, stem
+    # the scenarios reach the mode machine's corners (with both, as the payloads are identical)
+    topics = {t for logs in scenario_logs.values() for t, *_ in _payloads(logs["c"])[0]}
+    assert topics == set(COMPARED_TOPICS)
+
+
+def test_a_log_of_either_firmware_replays_identical_with_the_other(scenario_logs, tmp_path) -> None:
+    for stem, logs in scenario_logs.items():
+        for recorded, other in (("py", "c"), ("c", "py")):
+            out = tmp_path / f"{stem}.{recorded}-by-{other}.mcap"
+            report = replay_log(logs[recorded], out=out, implementation=other)
+            assert report.identical and report.diverged_ticks == 0, (stem, recorded, other, report.first_divergence)
+            with LogReader(out) as r:
+                assert r.metadata()["nxtway.run"]["firmware_implementation"] == other
+            assert _payloads(out)[0] == _payloads(logs[recorded])[0], (stem, recorded, other)
+
+
+def test_the_run_layer_names_the_c_firmware_and_says_why_it_cannot_be_had(monkeypatch) -> None:
+    assert isinstance(make_firmware(FirmwareConfig(), "c"), CFirmware)
+    assert "c" in FIRMWARES
+
+    def no_compiler(directory=None):
+        raise c_build.BuildError("compiling nxf_firmware.c failed: gcc not found")
+
+    monkeypatch.setattr(c_build, "load", no_compiler)
+    monkeypatch.setattr("firmware_c.firmware.load", no_compiler)
+    with pytest.raises(NxtwayError, match=r"^the C firmware was not built: compiling nxf_firmware.c failed: gcc not found$"):
+        make_firmware(FirmwareConfig(), "c")
+
+
+def test_the_nxtway_command_runs_the_c_firmware(tmp_path) -> None:
+    """`nxtway sil --firmware c` (a 2 s run of the demo: its criteria fail, exit 1) says what `--firmware py` says."""
+    said = {}
+    for impl in ("py", "c"):
+        log = tmp_path / f"sil_{impl}.mcap"
+        res = subprocess.run([sys.executable, "-m", "nxtway.cli", "sil", "--firmware", impl, "--duration", "2", "--out", str(log)],
+                             capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert res.returncode in (0, 1) and res.stderr == "", res.stderr
+        said[impl] = (res.returncode, re.sub(r"simulated in .*? real time\)", "", res.stdout.replace(str(log), "LOG")))
+        with LogReader(log) as r:
+            assert r.metadata()["nxtway.run"]["firmware_implementation"] == impl
+    assert said["c"] == said["py"]
+
+
+# ---------------------------------------------------------------------------------------------- lockstep streams
+
+
+class StreamHal:
+    """Recorded-style samples and commands one pair per tick, and a jittery clock (some task times beyond their deadline)."""
+
+    def __init__(self, sensors: np.ndarray, commands: np.ndarray, clock_seed: int = 0):
+        self.sensors = [SensorSample(*map(int, row)) for row in sensors]
+        self.commands = [DriveCommand(*map(int, row)) for row in commands]
+        self.i = 0
+        self._t = 1_000_000
+        self._calls = 0
+        self._seed = clock_seed
+        self.written = []
+
+    def read_sensors(self) -> SensorSample:
+        return self.sensors[self.i]
+
+    def read_command(self) -> DriveCommand:
+        return self.commands[self.i]
+
+    def write_actuators(self, command) -> None:
+        self.written.append(command)
+        self.i += 1
+
+    def now_us(self) -> int:
+        self._calls += 1
+        if self._seed:
+            self._t += (self._calls * 7919 + self._seed) % 4500 + (4000 if self._calls % 97 == 0 else 0)
+        return self._t
+
+
+def _reports(fw) -> dict:
+    return {"range": fw.range_report(), "calibration": fw.calibration_report(), "link": fw.link_report(), "mode": fw.mode,
+            "offset": fw.offset_q20, "drift": fw.drift_q50}
+
+
+def lockstep(config: FirmwareConfig, sensors: np.ndarray, commands: np.ndarray, clock_seed: int = 0, pokes: dict | None = None,
+             codes: set | None = None) -> tuple[list, Firmware]:
+    """Both firmwares on the same stream, tick by tick: every TickRecord and the final reports identical; (records, firmware_py's firmware).
+
+    `pokes` {tick: {"e_q32": v, "theta_ref_q32": v, "psi_q24": v}} overwrites state in both before that tick;
+    `codes` collects the C event codes seen.
+    """
+    py, c = Firmware(config), CFirmware(config)
+    hal_py, hal_c = StreamHal(sensors, commands, clock_seed), StreamHal(sensors, commands, clock_seed)
+    records = []
+    for t in range(len(sensors)):
+        for name, value in (pokes or {}).get(t, {}).items():
+            setattr(py.core, name, value)
+            setattr(c._fw, name, value)
+        rp, rc = py.tick(hal_py), c.tick(hal_c)
+        assert rc == rp, f"tick {t}:\n py {rp}\n  c {rc}"
+        if codes is not None and c._fw.n_events:
+            codes.update(e.code for e in c._fw.events[0:c._fw.n_events])
+        records.append(rp)
+    assert hal_c.written == hal_py.written
+    assert _reports(c) == _reports(py)
+    return records, py
+
+
+FAST_CONFIG = dict(calib_window_ticks=16, standup_still_s=0.02, fall_saturation_s=0.05, stale_max_s=0.02, drift_hold_max_s=0.1)
+
+configs = st.builds(
+    lambda period, window, spread, scale, ki, stale, fall_deg, cutoff, hold, floor, ceiling, tau: FirmwareConfig(
+        **{**FAST_CONFIG, "supervisor_period_ticks": period, "calib_window_ticks": window, "calib_max_spread_counts": spread,
+           "k_f": tuple(scale * k for k in FirmwareConfig().k_f), "k_i": ki, "stale_max_s": stale, "fall_psi_deg": fall_deg,
+           "battery_cutoff_mv": cutoff, "drift_hold_rdot_rad_s": hold, "battery_floor_mv": floor, "battery_ceiling_mv": ceiling,
+           "battery_filter_tau_s": tau}),
+    st.sampled_from([1, 3, 25]), st.sampled_from([16, 20]), st.sampled_from([0, 8, 200]), st.sampled_from([0.5, 1.0, 40.0, 300.0]),
+    st.sampled_from([-0.44721, -1e4, 1e4]), st.sampled_from([0.0, 0.02, 0.1]), st.sampled_from([5.0, 45.0, 89.0]),
+    st.sampled_from([0, 5800, 7000]), st.sampled_from([0.0, 0.5, 7.9]), st.sampled_from([5000, 5500]), st.sampled_from([9000, 12000]),
+    st.sampled_from([0.1, 1.0]),
+)
+
+_GYRO = st.one_of(st.sampled_from([0, 1, 600, 1022, 1023]), st.integers(0, 1023))
+_ENC_STEP = st.one_of(st.sampled_from([0, 1, -1, 2**31 - 1, -(2**31), 2**30]), st.integers(-2000, 2000))
+_STATUS = st.one_of(st.just(0), st.sampled_from([1, 2, 4, 8, 16, 3, 9, 12, 15, 31]), st.integers(0, 255))
+segment = st.tuples(
+    st.integers(1, 80),  # ticks
+    _GYRO, st.sampled_from([0, 1, 3, 50]),  # gyro level and noise amplitude (0: a stuck gyro)
+    _ENC_STEP, _ENC_STEP,  # encoder steps per tick (32-bit wrap)
+    st.one_of(st.sampled_from([0, 4999, 5000, 5799, 5800, 7000, 12000, 12001, 65535]), st.integers(0, 65535)),
+    _STATUS,
+    st.sampled_from([-100, -50, 0, 30, 100]), st.sampled_from([-100, 0, 40, 100]),
+    st.sampled_from([0, 0, 0, 0, 1]),
+)
+
+
+def expand(segments, seed: int, start_enc: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, np.ndarray]:
+    """Piecewise streams: each segment holds its values (the gyro with bounded noise, the encoders stepping, 32-bit wrap)."""
+    rng = np.random.default_rng(seed)
+    sensors, commands = [], []
+    enc_l, enc_r = start_enc
+    for ticks, gyro, noise, dl, dr, battery, status, fwd, turn, stop in segments:
+        for _ in range(ticks):
+            g = int(np.clip(gyro + rng.integers(-noise, noise + 1), 0, 1023))
+            enc_l = (enc_l + dl + 2**31) % 2**32 - 2**31
+            enc_r = (enc_r + dr + 2**31) % 2**32 - 2**31
+            sensors.append((len(sensors) * 4000 % 2**32, g, enc_l, enc_r, battery, status))
+            commands.append((fwd, turn, stop))
+    return np.array(sensors, dtype=np.int64), np.array(commands, dtype=np.int64)
+
+
+def calm(ticks: int, gyro: int = 600) -> list:
+    """A still gyro, no status: the firmware calibrates and balances first, so the later corners hit every mode."""
+    return [(ticks, gyro, 0, 0, 0, 7500, 0, 0, 0, 0)]
+
+
+member = st.tuples(configs, st.lists(segment, min_size=1, max_size=12), st.integers(0, 2**32 - 1), st.integers(0, 60),
+                   st.sampled_from([(0, 0), (2**31 - 5, -(2**31) + 5)]), st.sampled_from([0, 1, 12345]))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(member)
+def test_generated_streams_give_identical_records_on_every_tick(case) -> None:
+    config, segments, seed, calm_ticks, enc0, clock_seed = case
+    sensors, commands = expand(calm(calm_ticks) + segments, seed, enc0)
+    lockstep(config, sensors, commands, clock_seed)
+
+
+# ---------------------------------------------------------------------------------------------- corners, made sure of
+
+FAST = FirmwareConfig(**FAST_CONFIG)
+STILL = calm(40)
+CORNERS: dict[str, tuple[FirmwareConfig, list, dict]] = {
+    # balancing, then the encoders jump by 2^31 - 1 each tick: motor angles, theta, theta_dot, lpf and the demand saturate; the
+    # saturated demand is a fall
+    "encoder jumps": (FAST, STILL + [(200, 600, 0, 2**31 - 1, 2**31 - 1, 7500, 0, 0, 0, 0)], {}),
+    # the gyro pinned at 1023 then 0 with full commands: the pitch runs away, a fall; the watch sees no stillness
+    "gyro rails": (dataclasses.replace(FAST, fall_saturation_s=1.0), STILL + [(60, 1023, 0, 0, 0, 7500, 0, 100, 100, 0), (200, 0, 0, 0, 0, 7500, 0, -100, -100, 0)], {}),
+    # a stuck gyro after a fall: still, a rest pitch; a rotation and stillness again: stood up, calibrating, balancing
+    "stand up": (FAST, STILL + [(60, 1023, 0, 0, 0, 7500, 0, 0, 0, 0), (20, 600, 0, 0, 0, 7500, 0, 0, 0, 0),
+                                (60, 900, 0, 0, 0, 7500, 0, 0, 0, 0), (100, 600, 0, 0, 0, 7500, 0, 0, 0, 0)], {}),
+    # the battery at and beyond its clamps, then below the cutoff until STOPPED
+    "battery cutoff": (dataclasses.replace(FAST, battery_filter_tau_s=0.1),
+                       STILL + [(30, 600, 0, 1, 1, 0, 0, 50, 0, 0), (30, 600, 0, 1, 1, 65535, 0, 50, 0, 0), (700, 600, 1, 1, 1, 5000, 0, 50, 0, 0)],
+                       {}),
+    # a gyro fault, then an encoder fault, each lasting past SENSOR_FAULT_MAX_TICKS while balancing: motors off, the watch later
+    "fault stops": (FAST, STILL + [(8, 600, 1, 1, 1, 7500, 1, 30, 0, 0), (520, 600, 0, 0, 0, 7500, 0, 0, 0, 0), (40, 900, 0, 0, 0, 7500, 0, 0, 0, 0),
+                                   (60, 600, 0, 0, 0, 7500, 0, 0, 0, 0), (8, 600, 1, 1, 1, 7500, 2, 30, 0, 0)], {}),
+    # BATTERY_LOW: reported, a short episode clears; a long one: standstill, then STOPPED
+    "battery low": (FAST, STILL + [(100, 600, 1, 1, 1, 7500, 4, 50, 0, 0), (300, 600, 1, 1, 1, 7500, 0, 50, 0, 0),
+                                   (1400, 600, 1, 1, 1, 7500, 4, 50, 0, 0)], {}),
+    # link-stale runs short and long, status bits of every kind, a fault stop and the stand-up watch, a stop request
+    "status": (FAST, STILL + [(3, 600, 1, 1, 1, 7500, 16, 0, 0, 0), (10, 600, 1, 1, 1, 7500, 0, 0, 0, 0), (40, 600, 1, 1, 1, 7500, 16, 0, 0, 0),
+                              (30, 600, 0, 0, 0, 7500, 0, 0, 0, 0), (10, 600, 1, 5, 5, 7500, 8, 100, 0, 0), (10, 600, 1, 5, 5, 7500, 0, 0, 0, 0),
+                              (3, 600, 1, 5, 5, 7500, 2, 0, 0, 0), (8, 600, 1, 5, 5, 7500, 1, 0, 0, 0), (600, 600, 1, 0, 0, 7500, 0, 0, 0, 0),
+                              (5, 600, 1, 0, 0, 7500, 16, 0, 0, 0), (5, 600, 1, 0, 0, 7500, 0, 0, 0, 0),
+                              (5, 600, 1, 0, 0, 7500, 0, 0, 0, 1)], {}),
+    # a short stale episode while balancing, the pitch estimate beyond fall_psi set during it (no input can do that: the
+    # pitch is checked every balancing tick and a stale tick integrates nothing): the fall after a stale link
+    "stale, pitch beyond": (FAST, STILL + [(20, 600, 0, 0, 0, 7500, 0, 0, 0, 0), (2, 600, 0, 0, 0, 7500, 16, 0, 0, 0),
+                                           (20, 600, 0, 0, 0, 7500, 0, 0, 0, 0)], {62: {"psi_q24": 2**31 - 1}}),
+    # the two int64 accumulators put at int64's ends while balancing: e and theta_ref saturate exactly as unbounded ints do
+    "int64 top": (FAST, STILL + [(60, 600, 0, 1, 1, 7500, 0, 100, 0, 0)], {45: {"e_q32": I64_MAX - 5, "theta_ref_q32": I64_MAX - 5}}),
+    "int64 bottom": (FAST, STILL + [(60, 600, 0, -1, -1, 7500, 0, -100, 0, 0)], {45: {"e_q32": -I64_MAX, "theta_ref_q32": -I64_MAX}}),
+}
+
+
+def test_corners_are_identical_and_reach_every_event_saturations_and_int64s_ends() -> None:
+    codes: set[int] = set()
+    reports = {}
+    for name, (config, segments, pokes) in CORNERS.items():
+        sensors, commands = expand(segments, 1)
+        records, fw = lockstep(config, sensors, commands, clock_seed=7, pokes=pokes, codes=codes)
+        reports[name] = (fw.range_report(), records)
+    assert codes == set(_REASONS), f"event codes never reached: {sorted(set(_REASONS) - codes)}"
+    saturated = {n for n, v in reports["encoder jumps"][0].items() if v["saturations"]}
+    assert {"motor_l_deg", "theta_q16", "u_q16"} <= saturated
+    for name, end in (("int64 top", I64_MAX), ("int64 bottom", -I64_MAX - 1)):
+        for var in ("e_q32", "theta_ref_q32"):
+            r = reports[name][0][var]
+            assert r["saturations"] >= 1 and end in (r["min"], r["max"]), (name, var, r)
+    assert any(r.timing.overruns for r in reports["status"][1])  # the jittery clock made overruns, counted alike
+    assert reports["battery low"][1][-1].actuator.mode == int(Mode.STOPPED)
+    assert reports["battery cutoff"][1][-1].actuator.mode == int(Mode.STOPPED)
+    assert [e.reason.split(" reported for")[0] for r in reports["fault stops"][1] for e in r.events if "SENSOR_FAULT_MAX" in e.reason] == \
+        ["GYRO_FAULT", "ENCODER_FAULT"]
+
+
+# ---------------------------------------------------------------------------------------------- the C sources
+
+
+def test_the_c_sources_build_warning_free_under_strict_flags(tmp_path) -> None:
+    compilers = [cc for cc in ("gcc", "clang") if shutil.which(cc)]
+    assert "gcc" in compilers
+    for cc in compilers:
+        for src in [*C_SOURCES, FIRMWARE_C / "test" / "stream_driver.c"]:
+            for opt in ("-O0", "-O2", "-Os"):
+                proc = subprocess.run([cc, *STRICT, opt, f"-I{FIRMWARE_C / 'include'}", "-c", str(src), "-o", str(tmp_path / "x.o")],
+                                      capture_output=True, text=True, timeout=120)
+                assert proc.returncode == 0 and proc.stderr == "", f"{cc} {opt} {src.name}:\n{proc.stderr}"
+
+
+def _code_of(path: Path) -> tuple[str, set[str]]:
+    """The source without comments and string literals, and the headers it includes."""
+    text = re.sub(r"/\*.*?\*/", " ", path.read_text(), flags=re.S)
+    includes = set(re.findall(r"#include\s+[<\"]([^>\"]+)[>\"]", text))
+    return re.sub(r'"(\\.|[^"\\])*"', '""', text), includes
+
+
+def test_the_firmware_source_is_integers_only_without_heap_or_libc() -> None:
+    for path in [*C_SOURCES, FIRMWARE_C / "include" / "nxf_firmware.h", FIRMWARE_C / "src" / "nxf_arith.h"]:
+        code, includes = _code_of(path)
+        assert not re.search(r"\b(float|double|long\s+double)\b", code), path.name
+        assert not re.search(r"\b(malloc|calloc|realloc|free|printf|abort|exit)\b", code), path.name
+        assert not re.search(r"\b(int|long|short|unsigned)\b(?!\w)", re.sub(r"\b(u?int(8|16|32|64)_t)\b", "", code)), \
+            f"{path.name}: plain C integer types (use the exact-width ones)"
+        assert includes <= {"stdint.h", "stdbool.h", "string.h", "nxf_firmware.h", "nxf_arith.h"}, (path.name, includes)
+
+
+@pytest.fixture(scope="module")
+def sanitized_driver(tmp_path_factory) -> Path:
+    exe = tmp_path_factory.mktemp("asan") / "stream_driver"
+    proc = subprocess.run(["gcc", *STRICT, *SANITIZE, f"-I{FIRMWARE_C / 'include'}", *map(str, C_SOURCES),
+                           str(FIRMWARE_C / "test" / "stream_driver.c"), "-o", str(exe)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    return exe
+
+
+def _driver_script(config: FirmwareConfig, sensors: np.ndarray, commands: np.ndarray, pokes: dict, clock_seed: int) -> tuple[str, list[str]]:
+    """The driver's input for a stream and the output lines firmware_py's run of it says the driver must print."""
+    g = FixedGains.from_config(config)
+    lines = ["G " + " ".join(str(getattr(g, n)) for n in g.__slots__)]
+    expected = []
+    fw = Firmware(config)
+    hal = StreamHal(sensors, commands, clock_seed)
+    for t in range(len(sensors)):
+        p = pokes.get(t)
+        if p:
+            for k, v in p.items():
+                setattr(fw.core, k, v)
+            lines.append(f"A {fw.core.e_q32} {fw.core.theta_ref_q32} {fw.core.psi_q24}")
+        rec = fw.tick(hal)
+        s, c, tm = rec.sensor, rec.command, rec.timing
+        lines.append(f"T {s.gyro_adc} {s.enc_l_deg} {s.enc_r_deg} {s.battery_mv} {s.status} {c.forward} {c.turn} {c.stop} "
+                     f"{tm.balance_exec_us} {tm.supervisor_exec_us}")
+        a = rec.actuator
+        expected.append("O " + " ".join(map(str, (a.pwm_l, a.pwm_r, a.mode, tm.overruns, *rec.state.values()))))
+        expected.extend(f"E {e.tick} {e.from_mode} {e.to_mode} {e.reason}" for e in rec.events)
+    lines.append("R")
+    expected.extend(f"S {v['min']} {v['max']} {v['saturations']}" for v in fw.range_report().values())
+    return "\n".join(lines) + "\n", expected
+
+
+def _driver_output(exe: Path, script: str) -> list[str]:
+    proc = subprocess.run([str(exe)], input=script, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr[-3000:]
+    out = []
+    for line in proc.stdout.splitlines():
+        f = line.split()
+        if f[0] == "V":
+            out.append(f"E {f[1]} {f[2]} {f[3]} {_REASONS[int(f[4])](int(f[5]), int(f[6]))}")
+        elif f[0] == "S":
+            seen = int(f[3]) <= int(f[4])
+            out.append(f"S {f[3] if seen else None} {f[4] if seen else None} {f[5]}")
+        else:
+            out.append(line)
+    return out
+
+
+def test_under_the_sanitizers_the_c_firmware_runs_the_corners_as_firmware_py_does(sanitized_driver) -> None:
+    rng = np.random.default_rng(5)
+    cases = list(CORNERS.values())
+    for k in range(6):  # and some generated streams of every kind of segment
+        segs = [(int(rng.integers(1, 80)), int(rng.integers(0, 1024)), int(rng.choice([0, 1, 50])), int(rng.choice([0, 2**31 - 1, -7])),
+                 int(rng.integers(-2000, 2000)), int(rng.choice([0, 5000, 7000, 65535])), int(rng.choice([0, 1, 2, 4, 8, 16, 31])),
+                 int(rng.choice([-100, 0, 100])), int(rng.choice([-100, 0, 100])), int(rng.random() < 0.1)) for _ in range(12)]
+        cases.append((dataclasses.replace(FAST, supervisor_period_ticks=[1, 3, 25][k % 3]), calm(30) + segs, {}))
+    for config, segments, pokes in cases:
+        sensors, commands = expand(segments, 3)
+        script, expected = _driver_script(config, sensors, commands, pokes, clock_seed=11)
+        got = _driver_output(sanitized_driver, script)
+        assert len(got) == len(expected)
+        for i, (a, b) in enumerate(zip(got, expected)):
+            assert a == b, f"line {i}: C {a!r}, firmware_py {b!r}"
