@@ -5,10 +5,21 @@ interfaces (slcan, serial) need the pyserial port under them, which python-can
 does not expose: slcan keeps it as `serialPortOrig`, serial as the private
 `_ser`. Every failure is a LinkError naming the spec; an unparsable frame on a
 serial line is a GarbledFrame, which the link counts and goes on.
+
+Sends never block the 4 ms loop (docs/protocol.md, 'Link full'): every
+backend is asked with timeout 0, and a frame it cannot take at once is
+refused (send returns False, the link counts it in tx_dropped). python-can's
+serial-line interfaces would otherwise wait: slcan writes with the port's
+write timeout and then drains it (tcdrain, which waits for good on a peer
+that stopped reading), serial writes with no timeout at all. So on a serial
+line the pyserial port's write goes through hil/serial_port.py's BytePort
+(one non-blocking write, a partly written line's tail kept in a one-frame
+backlog) and its flush does nothing.
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import select
 import struct
@@ -20,8 +31,9 @@ import serial
 
 import hil.fd_port  # noqa: F401 - registers the fd:// serial URL handler (slcan:fd://N)
 from hil.link import MAX_WAIT_S, LinkError
+from hil.serial_port import BytePort
 
-SEND_TIMEOUT_S = 0.05
+SEND_TIMEOUT_S = 0.0  # never wait for room: a frame the interface cannot take now is dropped and counted
 SERIAL_FRAME_TIMEOUT_S = 0.05  # python-can serial interface: how long to wait for the rest of a frame once it began
 
 # SocketCAN error frame classes (linux/can/error.h) in the error frame's arbitration ID.
@@ -33,6 +45,20 @@ _ERR_CLASSES = ((0x01, "TX timeout"), (0x02, "arbitration lost"), (0x04, "contro
 
 class GarbledFrame(Exception):
     """A serial-line interface received bytes python-can could not parse as a frame (it resyncs on its own)."""
+
+
+class _LineFull(Exception):
+    """A serial line had no room for a whole frame: python-can's send is abandoned, the frame dropped."""
+
+
+def _is_full(exc: BaseException) -> bool:
+    """Whether a python-can send failed only because the interface had no room now (the frame can be dropped)."""
+    cause = exc.__cause__
+    if isinstance(exc, _LineFull) or isinstance(cause, _LineFull) or isinstance(exc, can.CanTimeoutError):
+        return True
+    if isinstance(cause, OSError) and cause.errno in (errno.ENOBUFS, errno.EAGAIN):
+        return True  # socketcan: the transmit queue is full
+    return isinstance(exc, can.CanOperationError) and "buffer full" in str(exc).lower()  # socketcan's select timed out
 
 
 def _supported() -> str:
@@ -135,25 +161,48 @@ class CanBus:
         self.socketcan = spec.lower().startswith("socketcan:")
         self._bus = bus
         self._line = _serial_line(bus)
+        self._writer: BytePort | None = None
+        if self._line is not None:
+            self._writer = BytePort(self._line, f"CAN {spec}")
+            if self._writer.nonblocking:
+                self._line.write = self._write_line  # python-can's send ends in port.write (and slcan's in flush)
+                self._line.flush = lambda: None
+            else:  # a port with no descriptor (e.g. socket://): pyserial's own write, with no wait
+                self._line.write_timeout = 0
         self.closed = False
 
-    def send(self, can_id: int, data: bytes) -> None:
-        """Send one classic frame; LinkError if it cannot go out."""
+    def _write_line(self, data: bytes) -> int:
+        """python-can's serial-line write: the whole line now (or its tail in the backlog), else _LineFull."""
+        if not self._writer.write(bytes(data)):
+            raise _LineFull(f"{self.spec}: the line is full (the peer stopped reading)")
+        return len(data)
+
+    def send(self, can_id: int, data: bytes) -> bool:
+        """Send one classic frame now; False if the interface has no room for it (never waits); LinkError if it cannot go out."""
         if self.closed:
             raise LinkError(f"CAN link {self.spec} is closed")
         # timestamp stays 0: python-can's serial interface packs it as 32-bit milliseconds
         msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
         try:
             self._bus.send(msg, timeout=SEND_TIMEOUT_S)
-        except (can.CanError, serial.SerialException, OSError) as exc:
-            raise LinkError(f"CAN send failed on {self.spec}: {exc} (bus-off, no other node acknowledging, "
+        except (can.CanError, serial.SerialException, OSError, _LineFull, LinkError) as exc:
+            if _is_full(exc):
+                return False
+            reason = exc.__cause__ if isinstance(exc.__cause__, LinkError) else exc  # the line's writer found the port gone
+            raise LinkError(f"CAN send failed on {self.spec}: {reason} (bus-off, no other node acknowledging, "
                             "or the adapter disappeared?)") from None
+        return True
 
     def recv(self, deadline: float) -> can.Message | None:
         """The next message, or None at `deadline` (monotonic); GarbledFrame for line noise, LinkError if the bus went away."""
         if self.closed:
             raise LinkError(f"CAN link {self.spec} is closed")
         line = self._line
+        if self._writer is not None:
+            try:
+                self._writer.push_backlog()  # a partly written line goes on as room frees
+            except LinkError as exc:
+                raise LinkError(f"CAN send failed on {self.spec}: {exc}") from None
         while True:
             remaining = deadline - time.monotonic()
             wait = min(remaining, MAX_WAIT_S) if remaining > 0 else 0  # bounded: the deadline may be infinite

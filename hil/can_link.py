@@ -32,7 +32,7 @@ from hil.session import (
     Welcome,
 )
 
-COUNTERS = (*SESSION_COUNTERS, "frames_rx", "crc_errors", "malformed", "incomplete", "foreign", "error_frames")
+COUNTERS = (*SESSION_COUNTERS, "frames_rx", "crc_errors", "malformed", "incomplete", "foreign", "error_frames", "tx_dropped")
 
 Frames = tuple[tuple[int, bytes], ...]  # (CAN ID, 8 data bytes) in sending order
 Received = tuple[cp.MessageDef, int, tuple[int, ...]]  # (message, counter, signal values) of a checked frame
@@ -66,9 +66,14 @@ class _CanFraming:
         self.close()
 
     def _transmit(self, wire: Frames) -> None:
-        for can_id, data in wire:
-            self._bus.send(can_id, data)
-            self._counters["frames_tx"] += 1
+        """Send a message's frames in order; once the interface refuses one (it is full), the rest are dropped too
+        (a receiver could not complete the message without it): each counted in tx_dropped, nothing waits."""
+        counters = self._counters
+        for i, (can_id, data) in enumerate(wire):
+            if not self._bus.send(can_id, data):
+                counters["tx_dropped"] += len(wire) - i
+                return
+            counters["frames_tx"] += 1
 
     def _recv_frame(self, deadline: float) -> Received | None:
         """The next frame of ours that passes the CRC and layout checks, or None at `deadline` (monotonic)."""

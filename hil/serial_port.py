@@ -86,6 +86,11 @@ class BytePort:
         self._fd = _descriptor(port)
         self._backlog = b""
 
+    @property
+    def nonblocking(self) -> bool:
+        """Whether writes go to a descriptor (never wait); else through pyserial's own write."""
+        return self._fd is not None
+
     def write(self, data: bytes) -> bool:
         """Send all of `data` now or later (a partial write's tail), or none of it: False when the link is full."""
         try:
@@ -112,7 +117,8 @@ class BytePort:
         self._backlog = self._backlog[written:]
         return not self._backlog
 
-    def _push_backlog(self) -> None:
+    def push_backlog(self) -> None:
+        """Write on what is left of a partly written frame, if there is room; LinkError if the port is gone."""
         if self._backlog:
             try:
                 self._push()
@@ -122,7 +128,7 @@ class BytePort:
     def read(self, timeout_s: float) -> bytes:
         """What has arrived, waiting up to `timeout_s` for the first byte; b"" if nothing came."""
         if self._fd is not None:
-            self._push_backlog()
+            self.push_backlog()
             return self._read_fd(timeout_s)
         port = self.serial
         try:

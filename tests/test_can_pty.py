@@ -8,7 +8,10 @@ shutdowns must all end in counted drops or one clear LinkError.
 from __future__ import annotations
 
 import os
+import re
+import select
 import threading
+import time
 import tty
 
 import pytest
@@ -119,4 +122,60 @@ def test_device_waits_without_a_time_limit_on_a_serial_line(iface):
         assert result["mode"] is TimingMode.LOCKSTEP
     finally:
         host.close(), device.close()
+        os.close(master), os.close(slave)
+
+
+# one whole frame on the line, as each interface writes it (slcan: "t" ID DLC DATA CR; serial: 0xAA ... 0xBB, 18 bytes)
+WHOLE_FRAME = {"slcan": re.compile(rb"t[0-9A-F]{3}8[0-9A-F]{16}\r"), "serial": re.compile(rb"\xaa.{4}\x08.{4}.{8}\xbb", re.S)}
+HANG_BOUND_S = 60.0  # a send that blocks on the full line shows as a thread still sending after this long
+MAX_SENDS = 20_000  # some 400 kB of frames: far more than a pty holds
+
+
+def read_all(fd: int, quiet_s: float = 0.5) -> bytes:
+    """What the line holds for `fd`, read until it has been quiet for `quiet_s`."""
+    data = b""
+    while select.select((fd,), (), (), quiet_s)[0]:
+        data += os.read(fd, 65536)
+    return data
+
+
+@pytest.mark.parametrize("iface", INTERFACES)
+def test_sends_to_a_peer_that_stopped_reading_never_wait_and_never_cut_a_frame(iface):
+    """A frozen peer (nobody reads the pty): every send returns at once; frames that found no room are dropped whole and
+    counted in tx_dropped, as on the serial link. Before: slcan waited 50 ms, then ended the link; serial waited for good."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    host = open_host_link(f"{iface}:{os.ttyname(slave)}")
+    read_all(master, 0.1)  # slcan's opening "O\r"
+    done: dict[str, object] = {}
+
+    def flood() -> None:
+        try:
+            seq, slowest = 0, 0.0
+            while host.stats().get("tx_dropped", 0) < 200 and seq < MAX_SENDS:
+                t0 = time.monotonic()
+                host.send_actuator(seq, ActuatorCommand(seq % 100, -(seq % 100), 1))
+                slowest = max(slowest, time.monotonic() - t0)
+                seq += 1
+            done["sends"], done["slowest_s"] = seq, slowest
+        except Exception as exc:  # noqa: BLE001 - the test reports whatever ended the flood
+            done["error"] = exc
+
+    t = threading.Thread(target=flood, daemon=True)
+    t.start()
+    t.join(HANG_BOUND_S)
+    try:
+        assert not t.is_alive(), f"a send blocked on the full line ({host.stats()})"
+        assert "error" not in done, done.get("error")
+        s = host.stats()
+        assert s["tx_dropped"] >= 200 and s["frames_tx"] + s["tx_dropped"] == done["sends"] and s["frames_tx"] > 10
+        # the peer reads again: the backlog goes out as room frees, and every frame sent arrives whole
+        received = read_all(master)
+        host.recv_sensor(0.0)  # pushes a partly written frame's tail on
+        received += read_all(master)
+        frames = WHOLE_FRAME[iface].findall(received)
+        assert len(frames) == s["frames_tx"] and len(b"".join(frames)) == len(received)
+    finally:
+        host.close()
         os.close(master), os.close(slave)
