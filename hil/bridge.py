@@ -131,6 +131,7 @@ def run_bridge(
     with RunSession.for_scenario("hil", scenario, log_path, params.to_dict(), implementation, {"nxtway.hil": hil}, chunk_size=chunk) as run:
         recorder = run.recorder
         info = link.handshake(mode, handshake_timeout_s)
+        hal.capabilities = info.capabilities
         hil["device"] = _device_dict(info)
         recorder.add_metadata("nxtway.hil", hil)  # a later record of the same name wins: the link with the device it found
         t0 = time.perf_counter()

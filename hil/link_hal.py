@@ -17,6 +17,7 @@ from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, Sta
 from firmware_py.timebase import TICK_NS, TICK_US
 from hil.link import (
     LINK_LOST_S,
+    Capability,
     LOCKSTEP_STALE_S,
     REALTIME_FOLLOW_NS,
     REALTIME_LEAD_US,
@@ -43,6 +44,7 @@ class LinkHal:
         self.stop_on_restore = stop_on_restore  # --on-link-loss stop: ask the firmware to stop on the tick after samples come back
         self.lockstep_stale_s = LOCKSTEP_STALE_S if lockstep_stale_s is None else lockstep_stale_s
         self.mode = mode
+        self.capabilities: int | None = None  # the device's, once the handshake told them (run_bridge sets them)
         self.schedule = schedule
         self.link_lost_s = link_lost_s
         self.tick = 0
@@ -108,9 +110,17 @@ class LinkHal:
         self.stale_ticks += 1
         self.stale_run += 1
         if (time.perf_counter_ns() - self._last_fresh_ns) / 1e9 > self.link_lost_s:
-            raise LinkError(f"no valid sensor frame for {self.link_lost_s:g} s: the device stopped answering")
+            raise LinkError(f"no valid sensor frame for {self.link_lost_s:g} s: the device stopped answering" + self._why_stalled())
         last = self.last_sample
         return dataclasses.replace(last, status=last.status | StatusFlag.LINK_STALE)
+
+    def _why_stalled(self) -> str:
+        """Lockstep with a device that does not re-send: what a lost SENSOR frame does to the session, for the link-lost error."""
+        caps = self.capabilities
+        if self.pacer is not None or caps is None or caps & Capability.LOCKSTEP_RESEND:
+            return ""
+        return (f"; it does not re-send in lockstep (capabilities 0x{caps:04x}, bit 3 clear), so a lost SENSOR frame "
+                "stalls the session for good (the host re-sent its answer, which recovers only a lost ACTUATOR)")
 
     def _receive(self) -> tuple[int, SensorSample] | None:
         link = self.link

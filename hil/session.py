@@ -122,6 +122,7 @@ class HostSession(_End[Wire]):
         self._last_seq: int | None = None
         self._answer: tuple[int, Wire] | None = None
         self._faults: list[Fault] = []
+        self._resend_answer_on_timeout = False  # lockstep with a device that does not re-send (capability bit 3 clear)
 
     def _begin_handshake(self, mode: TimingMode) -> None:
         """Called before the first HELLO: reset the transport's own session state."""
@@ -150,6 +151,7 @@ class HostSession(_End[Wire]):
         """Send HELLO every 100 ms until the device answers; LinkError if it refuses, answers wrong or stays silent."""
         deadline = time.monotonic() + timeout_s
         self._in_session, self._last_seq, self._answer = False, None, None
+        self._resend_answer_on_timeout = False
         self._begin_handshake(mode)
         next_hello = 0.0
         while (now := time.monotonic()) < deadline:
@@ -180,11 +182,20 @@ class HostSession(_End[Wire]):
         if w.version != PROTOCOL_VERSION or w.mode != mode:
             raise LinkError(f"{self.name}: device answered version {w.version} mode {w.mode}, "
                             f"expected version {PROTOCOL_VERSION} mode {int(mode)}")
+        if not w.capabilities & MODE_CAPABILITY[mode]:
+            raise LinkError(f"{self.name}: device acknowledged {mode.name.lower()} mode but its capabilities "
+                            f"0x{w.capabilities:04x} do not include it (bit {MODE_CAPABILITY[mode].bit_length() - 1})")
         self._in_session = True
+        self._resend_answer_on_timeout = mode == TimingMode.LOCKSTEP and not w.capabilities & Capability.LOCKSTEP_RESEND
         return DeviceInfo(w.version, w.device_id, w.capabilities, TimingMode(w.mode))
 
     def recv_sensor(self, timeout_s: float) -> tuple[int, SensorSample] | None:
-        """The next whole sample newer than the last one taken, or None on timeout; re-sends the answer to a repeat."""
+        """The next whole sample newer than the last one taken, or None on timeout; re-sends the answer to a repeat.
+
+        Lockstep with a device that does not re-send (capability bit 3 clear): a wait of `timeout_s` > 0 that
+        brought no new sample re-sends the latest answer itself (docs/protocol.md, 'Capabilities'), since
+        the device would wait for a lost answer for good; the device drops it if it already had it.
+        """
         deadline = time.monotonic() + timeout_s
         while (frame := self._recv_frame(deadline)) is not None:
             event = self._decode(frame)
@@ -196,6 +207,9 @@ class HostSession(_End[Wire]):
                 self._push_fault(event)
             elif event is not HANDLED:
                 self._counters["unexpected"] += 1
+        if self._resend_answer_on_timeout and timeout_s > 0 and self._in_session and self._answer is not None:
+            self._transmit(self._answer[1])  # byte for byte, as for a re-sent sample
+            self._counters["retransmits"] += 1
         return None
 
     def _take(self, s: Sample) -> tuple[int, SensorSample] | None:
@@ -254,12 +268,14 @@ class HostSession(_End[Wire]):
         self._faults.append(fault)
 
 
+MODE_CAPABILITY = {TimingMode.REALTIME: Capability.REALTIME, TimingMode.LOCKSTEP: Capability.LOCKSTEP}
+
+
 def check_hello(hello: Hello, info: DeviceInfo) -> TimingMode | Fault:
     """The timing mode a HELLO opens with this device, or the refusal to send back (docs/protocol.md, 'Session')."""
     if hello.version != info.protocol_version:
         return Fault.report(FaultCode.UNSUPPORTED_VERSION, f"host speaks version {hello.version}, device {info.protocol_version}")
-    needed = {TimingMode.REALTIME: Capability.REALTIME, TimingMode.LOCKSTEP: Capability.LOCKSTEP}
-    if hello.mode not in (0, 1) or not info.capabilities & needed[TimingMode(hello.mode)]:
+    if hello.mode not in (0, 1) or not info.capabilities & MODE_CAPABILITY[TimingMode(hello.mode)]:
         name = TimingMode(hello.mode).name.lower() if hello.mode in (0, 1) else str(hello.mode)
         return Fault.report(FaultCode.UNSUPPORTED_MODE, f"timing mode {name} not supported")
     return TimingMode(hello.mode)
