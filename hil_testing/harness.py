@@ -11,21 +11,34 @@ import json
 import os
 import subprocess
 import sys
+import time
 import tty
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 from hil_testing.fault_injector import FaultInjector, FaultPlan
+from logs.log_file import partial_path
+
+LOGGING_BYTES = 100_000  # a log's header, schemas and metadata are some 16 kB: past this, chunks of ticks were written
+START_BOUND_S = 60.0  # a loaded machine may take seconds to get a new process to its loop, never this long
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
 
 
 @dataclass
 class DeviceProcess:
-    """A running `nxtway device` and the path of the pty it serves."""
+    """A running `nxtway device` and the path of the pty it serves (with a descriptor on it held, if asked for)."""
 
     proc: subprocess.Popen
     port: str
+    held_fd: int = -1
+
+    def release_port(self) -> None:
+        """Close the descriptor start_device(hold_port=True) keeps on the pty; safe to call twice."""
+        if self.held_fd >= 0:
+            os.close(self.held_fd)
+            self.held_fd = -1
 
     def result(self, timeout_s: float = 30.0) -> tuple[int, dict[str, Any]]:
         """Wait for the process; (exit code, its --json statistics)."""
@@ -40,8 +53,16 @@ def pinned_to(cpus: set[int] | None) -> Callable[[], None] | None:
     return lambda: os.sched_setaffinity(0, cpus)
 
 
-def start_device(*extra: str, env: dict[str, str] | None = None, cpus: set[int] | None = None) -> DeviceProcess:
-    """`nxtway device --serial pty --json` in a new process (pinned to `cpus` if given); returns once its pty exists."""
+def start_device(*extra: str, env: dict[str, str] | None = None, cpus: set[int] | None = None,
+                 hold_port: bool = False) -> DeviceProcess:
+    """`nxtway device --serial pty --json` in a new process (pinned to `cpus` if given); returns once its pty exists.
+
+    With hold_port, a descriptor on the pty's slave is opened at once and kept until release_port(): while it is
+    open the pty's number stays taken, even if the device dies before the bridge opened the path. Without it,
+    a device killed that early frees the number, the next pty made on the machine (another test's, another
+    session's) gets the same /dev/pts/N, and a bridge started for the dead device opens and talks to that one.
+    A bridge opening the slave of a dead device's held pty fails at once (EIO) instead.
+    """
     proc = subprocess.Popen([*NXTWAY, "device", "--serial", "pty", "--json", *extra], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, preexec_fn=pinned_to(cpus))
     line = proc.stdout.readline()
@@ -49,7 +70,24 @@ def start_device(*extra: str, env: dict[str, str] | None = None, cpus: set[int] 
         proc.kill()
         _, err = proc.communicate()
         raise RuntimeError(f"the device did not start: {line!r} {err}")
-    return DeviceProcess(proc, line.rsplit("serial port ", 1)[1].strip())
+    port = line.rsplit("serial port ", 1)[1].strip()
+    held = os.open(port, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK) if hold_port else -1  # the device still holds it too
+    return DeviceProcess(proc, port, held)
+
+
+def has_open(pid: int, path: str) -> bool:
+    """Whether process `pid` has `path` open (/proc/PID/fd); False once it has ended."""
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return False
+    for fd in fds:
+        try:
+            if os.readlink(f"/proc/{pid}/fd/{fd}") == path:
+                return True
+        except OSError:
+            continue
+    return False
 
 
 def start_bridge(port: str, *extra: str, cpus: set[int] | None = None) -> subprocess.Popen:
@@ -60,6 +98,17 @@ def start_bridge(port: str, *extra: str, cpus: set[int] | None = None) -> subpro
     """
     return subprocess.Popen([*NXTWAY, "hil", "--serial", port, "--json", "--handshake-timeout", "60", *extra], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, preexec_fn=pinned_to(cpus))
+
+
+def wait_until_logging(log: str | Path, proc: subprocess.Popen, timeout_s: float = START_BOUND_S) -> None:
+    """Wait (an event, with a generous bound) until the run writing `log` has logged chunks of ticks: its session is under way,
+    the host answering samples. AssertionError if `proc` ended first or the bound passed."""
+    partial = partial_path(Path(log))  # the log takes its own name only when finished
+    deadline = time.monotonic() + timeout_s
+    while not (partial.exists() and partial.stat().st_size > LOGGING_BYTES):
+        assert proc.poll() is None, f"the run ended before it logged its ticks (exit {proc.returncode})"
+        assert time.monotonic() < deadline, f"the run logged no ticks within {timeout_s:g} s"
+        time.sleep(0.01)
 
 
 def bridge_result(proc: subprocess.Popen, timeout_s: float = 120.0) -> tuple[int, dict[str, Any], str]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -299,3 +300,42 @@ def test_bridge_killed_mid_run_ends_the_device_with_a_clear_message(tmp_path):
     assert dev.returncode == 1 and "Traceback" not in err
     result = json.loads(out.strip().splitlines()[-1])
     assert "CAN receive failed on slcan:fd://" in result["ended"] and result["ticks"] > 0
+
+
+@pytest.mark.parametrize("interface", ["serial"])  # slcan: see tests/test_can_pty.py (in-process, the same frozen line)
+def test_a_frozen_bridge_does_not_hang_the_device_on_a_serial_line(tmp_path, interface):
+    """A bridge frozen (SIGSTOP) mid-run stops reading the line, which fills: the real-time device's CAN sends must not
+    wait (frames dropped and counted in tx_dropped) and it ends on its 5 s host silence, motors off, on time.
+
+    Not slcan here: a real-time slcan session between two processes on a loaded machine loses its pty now and
+    then before any freeze (the bridge's slave reads EIO, POLLHUP, while the device runs on; cause not found yet)."""
+    from hil.link import SESSION_TIMEOUT_S
+    from hil_testing.device_log import session_end
+    from hil_testing.harness import wait_until_logging as wait_until_ticking
+
+    dev_log = tmp_path / "device.mcap"
+    with _DeviceOnPty(interface, "--json", "--mode", "realtime", "--handshake-timeout", "60", "--out", str(dev_log)) as device:
+        dev = device.proc
+        log = tmp_path / "hil.mcap"
+        br = subprocess.Popen([*NXTWAY, "hil", "--can", f"{interface}:{device.slave_path}", "--mode", "realtime", "--out", str(log),
+                               "--duration", "600"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            wait_until_ticking(log, br)  # the host is running ticks: it answers the device
+            device.close_slave()
+            os.kill(br.pid, signal.SIGSTOP)
+            frozen_at = time.monotonic()
+            out, err = dev.communicate(timeout=SESSION_TIMEOUT_S + 10)  # generous: a loaded machine schedules it late
+            took_s = time.monotonic() - frozen_at
+        finally:
+            os.kill(br.pid, signal.SIGCONT)
+            br.kill()
+            br.wait(30)
+    assert dev.returncode == 1 and "Traceback" not in err, err
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["ended"] == f"host silent for {SESSION_TIMEOUT_S:g} s: motors off", result["ended"]
+    assert SESSION_TIMEOUT_S - 0.5 < took_s
+    stats = result["stats"]
+    assert stats["tx_dropped"] > 0 and stats["ticks"] >= 1000, stats  # 5 s of samples fill the line: frames were dropped
+    end = session_end(dev_log)  # the freeze: one HOST_SILENT after the last answer, motors off from there (see test_hil_hangs)
+    assert end.last_answer_tick > 0 and len(end.host_silent_after) == 1 and end.nonzero_after == 0, end
+    assert stats["host_silent_events"] == end.host_silent_total, (stats, end)

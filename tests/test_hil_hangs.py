@@ -20,8 +20,9 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from hil.link import LINK_LOST_S, SESSION_TIMEOUT_S
-from hil_testing.harness import DeviceProcess, bridge_result, start_bridge, start_device
+from hil.link import HOST_SILENT_TICKS, LINK_LOST_S, SESSION_TIMEOUT_S
+from hil_testing.device_log import session_end
+from hil_testing.harness import DeviceProcess, bridge_result, start_bridge, start_device, wait_until_logging
 from logs.reader import LogReader
 
 MARGIN_S = 10.0  # generous: a loaded machine may be slow to schedule the survivor, never this slow
@@ -72,10 +73,9 @@ def assert_finished_log(path: Path) -> dict:
 @pytest.mark.parametrize("mode", ["realtime", "lockstep"])
 def test_a_frozen_host_does_not_hang_the_device(tmp_path, mode):
     device = start_device("--mode", mode, "--out", str(tmp_path / "device.mcap"))
-    before = log_opened(device)
     bridge = start_bridge(device.port, "--out", str(tmp_path / "hil.mcap"), "--mode", mode, "--duration", "120")
     try:
-        wait_until_running(device, before)
+        wait_until_logging(tmp_path / "hil.mcap", bridge)  # the host is running ticks: it answers the device
         os.kill(bridge.pid, signal.SIGSTOP)
         frozen_at = time.monotonic()
         rc, result = device.result(timeout_s=SESSION_TIMEOUT_S + MARGIN_S)
@@ -87,10 +87,17 @@ def test_a_frozen_host_does_not_hang_the_device(tmp_path, mode):
     assert rc == 1 and result["ended"] == f"host silent for {SESSION_TIMEOUT_S:g} s: motors off", result
     assert SESSION_TIMEOUT_S - 0.5 < took_s < SESSION_TIMEOUT_S + MARGIN_S
     stats = result["stats"]
-    assert stats["host_silent_events"] == 1
     if mode == "realtime":  # 5 s of 28-byte samples is far more than a pty holds: the link filled, frames were dropped
         assert stats["tx_dropped"] > 0 and stats["ticks"] >= 1000
     assert assert_finished_log(tmp_path / "device.mcap")["ended"] == result["ended"]
+    # The freeze caused exactly one HOST_SILENT, after the host's last answer, and the motors stayed off from there on.
+    # (A real-time host on a loaded machine may also miss 3 ticks while it runs, answered again afterwards: a real
+    # HOST_SILENT each, reported and counted, but not the freeze's; the log tells them apart.)
+    end = session_end(tmp_path / "device.mcap")
+    assert end.last_answer_tick > 0 and len(end.host_silent_after) == 1 and end.nonzero_after == 0, end
+    if mode == "realtime":
+        assert end.host_silent_after[0] >= end.last_answer_tick + HOST_SILENT_TICKS, end  # 3 ticks without an answer first
+    assert stats["host_silent_events"] == end.host_silent_total >= 1, (stats, end)
 
 
 @pytest.mark.parametrize("mode", ["realtime", "lockstep"])
