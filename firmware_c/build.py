@@ -66,7 +66,7 @@ void nxf_balance_args(nxf_firmware *fw, int32_t gyro_adc, int32_t enc_l_deg, int
                       int32_t forward, int32_t turn, int32_t stop);
 bool nxf_supervisor_due(const nxf_firmware *fw);
 void nxf_supervise(nxf_firmware *fw);
-void nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out);
+int32_t nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out);
 """
 
 

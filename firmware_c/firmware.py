@@ -86,6 +86,8 @@ class CFirmware:
         self._supervise = lib.nxf_supervise
         self._finish = lib.nxf_finish
         self._unpack = ffi.unpack
+        self._tick = 0
+        self._period = g.supervisor_period_ticks
 
     # ------------------------------------------------------------------ public
 
@@ -136,22 +138,22 @@ class CFirmware:
         s = hal.read_sensors()
         c = hal.read_command()
         tb0 = now()
-        tick = fw.tick
+        tick = self._tick  # the C firmware's tick count, kept here too (no struct read per tick)
         self._balance(fw, s.gyro_adc, s.enc_l_deg, s.enc_r_deg, s.battery_mv, s.status, c.forward, c.turn, c.stop)
         tb1 = now()
         balance_us = tb1 - tb0
         supervisor_us = 0
-        if fw.supervisor_due:
+        if tick % self._period == 0:
             self._supervise(fw)
             supervisor_us = now() - tb1
         out = self._out
-        self._finish(fw, balance_us, supervisor_us, out)
+        n_events = self._finish(fw, balance_us, supervisor_us, out)
+        self._tick = tick + 1
         v = self._unpack(out, 17)
         actuator = ActuatorCommand(v[0], v[1], v[2])
         hal.write_actuators(actuator)
-        events = self._events() if fw.n_events else ()
+        events = self._events(n_events) if n_events else ()
         return TickRecord(TaskTiming(tick, t_start, balance_us, supervisor_us, v[3]), s, c, actuator, ControllerState(*v[4:]), events)
 
-    def _events(self) -> tuple[ModeEvent, ...]:
-        fw = self._fw
-        return tuple(ModeEvent(e.tick, e.from_mode, e.to_mode, _REASONS[e.code](e.a, e.b)) for e in fw.events[0:fw.n_events])
+    def _events(self, n: int) -> tuple[ModeEvent, ...]:
+        return tuple(ModeEvent(e.tick, e.from_mode, e.to_mode, _REASONS[e.code](e.a, e.b)) for e in self._fw.events[0:n])

@@ -149,8 +149,8 @@ bool nxf_supervisor_due(const nxf_firmware *fw);
 /* The supervisor task (call only when due): nothing on a stale tick. */
 void nxf_supervise(nxf_firmware *fw);
 /* The end of a tick: overruns from the tasks' times (supervisor_us: 0 if it did not run), the PWM, the tick count;
-   out (may be NULL) receives NXF_N_OUT values. */
-void nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out);
+   out (may be NULL) receives NXF_N_OUT values; returns the number of events this tick (fw->events). */
+int32_t nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out);
 /* A whole tick with a clock (microseconds) for the task times; out as for nxf_finish. */
 void nxf_tick(nxf_firmware *fw, const nxf_sample *s, const nxf_command *c, int64_t (*now_us)(void *ctx), void *ctx, int64_t *out);
 

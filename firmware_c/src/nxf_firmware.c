@@ -637,7 +637,7 @@ void nxf_supervise(nxf_firmware *fw)
     }
 }
 
-void nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out)
+int32_t nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out)
 {
     if (balance_us > fw->g.balance_deadline_us) {
         fw->overruns++;
@@ -671,6 +671,7 @@ void nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int
         st[11] = fw->u_q16;
         st[12] = fw->saturations;
     }
+    return fw->n_events;
 }
 
 void nxf_tick(nxf_firmware *fw, const nxf_sample *s, const nxf_command *c, int64_t (*now_us)(void *ctx), void *ctx, int64_t *out)
