@@ -2,7 +2,8 @@
 
 - Every scenario (scenarios/ and scenarios/expected_fail/) through `nxtway.sil.run_scenario` with each implementation:
   byte-identical /firmware/output and /firmware/mode payloads, the same range report; each log replays identical
-  with the other implementation.
+  with the other implementation. `nxtway sil --firmware c` says what `--firmware py` says; `nxtway hil --firmware c`
+  against the device emulator logs the SIL run's mode events and its log replays identical with either firmware.
 - Generated sensor/command streams (hypothesis) and hand-made corners, with a jittery clock and other configs: the same
   TickRecord on every tick (timing, actuator, state, events with their reasons) and the same reports at the end; the
   corners do reach every event the C code can report, saturations and int64's end of the accumulators.
@@ -131,6 +132,29 @@ def test_the_nxtway_command_runs_the_c_firmware(tmp_path) -> None:
         with LogReader(log) as r:
             assert r.metadata()["nxtway.run"]["firmware_implementation"] == impl
     assert said["c"] == said["py"]
+
+
+def test_over_hil_the_c_firmware_reacts_as_in_sil_and_its_log_replays_identical_with_firmware_py(scenario_logs, tmp_path) -> None:
+    """`nxtway hil --firmware c` against `nxtway device --scenario` behind a pty (the device faults scenario): the mode
+    payloads of the SIL runs, and the log replays identical with either firmware."""
+    from hil_testing.harness import bridge_result, start_bridge, start_device
+
+    scenario = ROOT / "scenarios" / "device_faults.toml"
+    out = tmp_path / "hil_c.mcap"
+    device = start_device("--scenario", str(scenario))
+    rc, result, err = bridge_result(start_bridge(device.port, "--scenario", str(scenario), "--out", str(out), "--stale-timeout", "1",
+                                                 "--firmware", "c"), timeout_s=300)
+    drc, _ = device.result(timeout_s=60)
+    assert rc == 0 and result["ended"] == "completed" and drc == 0, err
+    with LogReader(out) as r:
+        assert r.metadata()["nxtway.run"]["firmware_implementation"] == "c"
+        hil_modes = [bytes(p) for topic, _, _, p in r.raw_messages(["/firmware/mode"])]
+    with LogReader(scenario_logs["device_faults"]["py"]) as r:
+        sil_modes = [bytes(p) for topic, _, _, p in r.raw_messages(["/firmware/mode"])]
+    assert hil_modes == sil_modes and len(hil_modes) > 10
+    for impl in ("py", "c"):
+        report = replay_log(out, implementation=impl)
+        assert report.identical and report.ticks > 7000, (impl, report.first_divergence)
 
 
 # ---------------------------------------------------------------------------------------------- lockstep streams
@@ -410,3 +434,13 @@ def test_under_the_sanitizers_the_c_firmware_runs_the_corners_as_firmware_py_doe
         assert len(got) == len(expected)
         for i, (a, b) in enumerate(zip(got, expected)):
             assert a == b, f"line {i}: C {a!r}, firmware_py {b!r}"
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                                                   HealthCheck.function_scoped_fixture])
+@given(member)
+def test_under_the_sanitizers_generated_streams_give_firmware_pys_outputs(sanitized_driver, case) -> None:
+    config, segments, seed, calm_ticks, enc0, clock_seed = case
+    sensors, commands = expand(calm(calm_ticks) + segments, seed, enc0)
+    script, expected = _driver_script(config, sensors, commands, {}, clock_seed)
+    assert _driver_output(sanitized_driver, script) == expected
