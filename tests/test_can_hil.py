@@ -113,7 +113,11 @@ def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(
     # a lockstep re-send (a machine stall left a sample unanswered 20 ms) is the same sample again on the bus: taken once
     samples = [x for i, x in enumerate(sent) if i == 0 or x != sent[i - 1]]
     assert len(sent) - len(samples) == resends
-    answers = [f for f in frames if f["id"] == 0x110]
+    on_bus = [f for f in frames if f["id"] == 0x110]
+    # the host answers a re-sent sample again, byte for byte (hil/session.py: counted in retransmits): taken once
+    answers = [f for i, f in enumerate(on_bus) if i == 0 or f["seq"] != on_bus[i - 1]["seq"]]
+    again = [(f, on_bus[i - 1]) for i, f in enumerate(on_bus) if i and f["seq"] == on_bus[i - 1]["seq"]]
+    assert all(f == g for f, g in again) and len(again) == s["retransmits"]
     assert samples[:len(ticks)] == [t.sensor for t in ticks]
     assert [ActuatorCommand.from_dict(f) for f in answers] == [t.actuator for t in ticks]
     assert [f["seq"] for f in answers] == list(range(len(ticks)))
