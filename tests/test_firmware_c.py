@@ -369,6 +369,53 @@ def test_the_firmware_source_is_integers_only_without_heap_or_libc() -> None:
         assert includes <= {"stdint.h", "stdbool.h", "string.h", "nxf_firmware.h", "nxf_arith.h"}, (path.name, includes)
 
 
+ARM_GCC = "arm-none-eabi-gcc"
+NXT_FLAGS = ["-mcpu=arm7tdmi", "-mthumb", "-Os", "-ffunction-sections", "-fdata-sections"]
+# a floating-point helper of libgcc (soft float): __aeabi_f*/__aeabi_d*, conversions like __aeabi_i2d, __addsf3, __floatsidf ...
+FLOAT_HELPER = re.compile(r"^__aeabi_(f|d|u?[il]2[fd]$)|^__\w*[sd]f[23]$|^__(float|fix|extend|trunc)\w*[sd]f")
+
+
+def _arm_links() -> bool:
+    if not shutil.which(ARM_GCC):
+        return False
+    probe = subprocess.run([ARM_GCC, "-print-file-name=libc_nano.a"], capture_output=True, text=True)
+    return probe.returncode == 0 and Path(probe.stdout.strip()).is_file()
+
+
+@pytest.mark.skipif(not _arm_links(), reason="no arm-none-eabi-gcc with newlib (Debian: gcc-arm-none-eabi libnewlib-arm-none-eabi)")
+def test_for_the_nxts_processor_the_image_uses_no_floating_point_helper(tmp_path) -> None:
+    """ARM7TDMI Thumb -Os, warning-free under the strict flags; the firmware object needs only integer helpers and
+    memcpy/memset, and a linked image around it (test/arm_image.c, newlib nano) has no soft-float routine."""
+    inc = f"-I{FIRMWARE_C / 'include'}"
+    obj, elf = tmp_path / "nxf.o", tmp_path / "nxf.elf"
+    for args in (["-c", str(C_SOURCES[0]), "-o", str(obj)],
+                 ["--specs=nano.specs", "--specs=nosys.specs", "-Wl,--gc-sections", str(C_SOURCES[0]), str(FIRMWARE_C / "test" / "arm_image.c"),
+                  "-o", str(elf)]):
+        proc = subprocess.run([ARM_GCC, *STRICT, *NXT_FLAGS, inc, *args], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    nm = ARM_GCC.replace("gcc", "nm")
+    undefined = set(subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout.split()) - {"U"}
+    assert undefined <= {"__aeabi_ldivmod", "__aeabi_lmul", "__aeabi_uldivmod", "__aeabi_llsl", "__aeabi_llsr", "__aeabi_lasr",
+                         "__aeabi_idiv", "__aeabi_idivmod", "__aeabi_uidiv", "__aeabi_uidivmod", "memcpy", "memset"}, undefined
+    symbols = [line.split()[-1] for line in subprocess.run([nm, str(elf)], capture_output=True, text=True, check=True).stdout.splitlines()]
+    assert "nxf_balance" in symbols
+    floats = [name for name in symbols if FLOAT_HELPER.search(name)]
+    assert not floats, f"floating-point helpers in the image: {floats}"
+    size = ARM_GCC.replace("gcc", "size")
+    text, data, bss = map(int, subprocess.run([size, str(obj)], capture_output=True, text=True, check=True).stdout.splitlines()[1].split()[:3])
+    assert text < 16_384 and data == 0 and bss == 0, (text, data, bss)  # 7.8 kB of Thumb code, all state in the caller's struct
+
+
+@pytest.mark.skipif(not shutil.which("cppcheck"), reason="cppcheck not installed (Debian: cppcheck)")
+def test_cppcheck_finds_nothing() -> None:
+    """cppcheck with every check on; unusedFunction off (the entry points are the library's API, called by its users)."""
+    proc = subprocess.run(["cppcheck", "--enable=all", "--std=c99", "--error-exitcode=1", "--quiet", f"-I{FIRMWARE_C / 'include'}",
+                           f"-I{FIRMWARE_C / 'src'}", "--suppress=missingIncludeSystem", "--suppress=unusedFunction",
+                           *map(str, C_SOURCES), str(FIRMWARE_C / "test" / "stream_driver.c"), str(FIRMWARE_C / "test" / "arm_image.c")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stderr.strip() == "", proc.stderr
+
+
 @pytest.fixture(scope="module")
 def sanitized_driver(tmp_path_factory) -> Path:
     exe = tmp_path_factory.mktemp("asan") / "stream_driver"

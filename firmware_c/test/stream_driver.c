@@ -21,7 +21,7 @@ int main(void)
     while (scanf("%3s", op) == 1) {
         if (strcmp(op, "G") == 0) {
             nxf_gains g;
-            int64_t v[N_GAINS];
+            int64_t v[N_GAINS] = {0};
             int i;
             for (i = 0; i < N_GAINS; i++) {
                 long long x;
