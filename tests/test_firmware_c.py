@@ -406,6 +406,64 @@ def test_for_the_nxts_processor_the_image_uses_no_floating_point_helper(tmp_path
     assert text < 16_384 and data == 0 and bss == 0, (text, data, bss)  # 7.8 kB of Thumb code, all state in the caller's struct
 
 
+PIL = FIRMWARE_C / "test" / "pil"
+QEMU = ["qemu-system-arm", "-M", "lm3s6965evb", "-nographic", "-monitor", "none", "-serial", "none",
+        "-semihosting-config", "enable=on,target=native", "-icount", "shift=7"]
+NXT_BUDGET_CYCLES = 192_000  # 4 ms at 48 MHz
+
+
+def _sil_stream(path: Path, ticks: int) -> tuple[FirmwareConfig, np.ndarray, np.ndarray]:
+    """A scenario's first `ticks` SIL inputs (plant and sensor models closed around firmware_py), as the driver takes them."""
+    from nxtway.run import firmware_config_for
+    from nxtway.sil import SilHal
+    from nxtway.world import CommandSchedule, World
+
+    scenario = load_scenario(path)
+    config = firmware_config_for(scenario)
+    fw, hal = Firmware(config), SilHal(World(scenario), CommandSchedule(scenario))
+    recs = [fw.tick(hal) for _ in range(min(ticks, scenario.ticks))]
+    return (config, np.array([r.sensor.values() for r in recs], dtype=np.int64), np.array([r.command.values() for r in recs], dtype=np.int64))
+
+
+@pytest.mark.skipif(not (_arm_links() and shutil.which("qemu-system-arm")),
+                    reason="needs arm-none-eabi-gcc with newlib and qemu-system-arm (Debian: gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
+def test_processor_in_the_loop_on_an_emulated_cortex_m3_gives_firmware_pys_outputs(tmp_path) -> None:
+    """The stream driver built for a Cortex-M3 (lm3s6965evb under QEMU, semihosting for its I/O, -icount so that SysTick
+    counts instructions): the corners and a SIL-recorded drive give firmware_py's outputs line for line, and each tick's
+    instructions stay far inside the NXT's budget."""
+    elf = tmp_path / "pil.elf"
+    proc = subprocess.run([ARM_GCC, *STRICT, "-mcpu=cortex-m3", "-mthumb", "-Os", "-DNXF_PIL_SYSTICK", f"-I{FIRMWARE_C / 'include'}",
+                           "--specs=rdimon.specs", "-T", str(PIL / "cm3.ld"), str(PIL / "startup_cm3.c"), str(C_SOURCES[0]),
+                           str(FIRMWARE_C / "test" / "stream_driver.c"), "-o", str(elf)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    cases = [(name, *case) for name, case in CORNERS.items()]
+    cases.append(("drive_1m, SIL", *_sil_stream(ROOT / "scenarios" / "drive_1m.toml", 5000), {}))
+    per_tick: dict[str, list[float]] = {}
+    for name, config, *stream in cases:
+        if len(stream) == 2:  # (segments, pokes): a corner
+            segments, pokes = stream
+            sensors, commands = expand(segments, 3)
+        else:
+            sensors, commands, pokes = stream
+        script, expected = _driver_script(config, sensors, commands, pokes, clock_seed=11)
+        run = subprocess.run([*QEMU, "-kernel", str(elf)], input=script, capture_output=True, text=True, timeout=600)
+        assert run.returncode == 0, run.stderr
+        lines = run.stdout.splitlines()
+        k = lines[0].split()
+        assert k[0] == "K"
+        empty, nop1000 = int(k[1]), int(k[2])
+        counts_per_instruction = (nop1000 - empty) / 1000
+        assert 1.5 < counts_per_instruction < 1.7  # 128 ns per instruction (shift 7) on a 12.5 MHz SysTick
+        per_tick[name] = [(int(line.split()[1]) - empty) / counts_per_instruction for line in lines if line.startswith("C ")]
+        got = _driver_output_lines([line for line in lines[1:] if not line.startswith("C ")])
+        assert got == expected, name
+    everything = [x for v in per_tick.values() for x in v]
+    drive = per_tick["drive_1m, SIL"]
+    assert len(drive) == 5000 and max(everything) < NXT_BUDGET_CYCLES / 20, (sum(drive) / len(drive), max(everything))
+    print(f"PIL instructions per tick (Cortex-M3 Thumb-2 -Os): drive_1m mean {sum(drive) / len(drive):.0f}, worst {max(drive):.0f}; "
+          f"corners worst {max(everything):.0f}")
+
+
 @pytest.mark.skipif(not shutil.which("cppcheck"), reason="cppcheck not installed (Debian: cppcheck)")
 def test_cppcheck_finds_nothing() -> None:
     """cppcheck with every check on; unusedFunction off (the entry points are the library's API, called by its users)."""
@@ -453,8 +511,13 @@ def _driver_script(config: FirmwareConfig, sensors: np.ndarray, commands: np.nda
 def _driver_output(exe: Path, script: str) -> list[str]:
     proc = subprocess.run([str(exe)], input=script, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr[-3000:]
+    return _driver_output_lines(proc.stdout.splitlines())
+
+
+def _driver_output_lines(lines: list[str]) -> list[str]:
+    """The driver's lines in firmware_py's terms: events with their reason texts, slots as the range report has them."""
     out = []
-    for line in proc.stdout.splitlines():
+    for line in lines:
         f = line.split()
         if f[0] == "V":
             out.append(f"E {f[1]} {f[2]} {f[3]} {_REASONS[int(f[4])](int(f[5]), int(f[6]))}")
