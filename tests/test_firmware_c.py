@@ -352,6 +352,14 @@ def test_the_c_sources_build_warning_free_under_strict_flags(tmp_path) -> None:
                 assert proc.returncode == 0 and proc.stderr == "", f"{cc} {opt} {src.name}:\n{proc.stderr}"
 
 
+def test_the_c_firmware_implements_firmware_pys_version() -> None:
+    """NXF_VERSION (what the C code implements) is FIRMWARE_VERSION, which the logs of both record and replay checks."""
+    from firmware_py.config import FIRMWARE_VERSION
+
+    header = (FIRMWARE_C / "include" / "nxf_firmware.h").read_text()
+    assert re.search(r'#define NXF_VERSION "([^"]+)"', header).group(1) == FIRMWARE_VERSION
+
+
 def _code_of(path: Path) -> tuple[str, set[str]]:
     """The source without comments and string literals, and the headers it includes."""
     text = re.sub(r"/\*.*?\*/", " ", path.read_text(), flags=re.S)
