@@ -11,7 +11,6 @@ HAL and the observers that are theirs alone.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,21 +32,12 @@ from nxtway.scenario import Scenario
 PROGRESS_EVERY_TICKS = 250
 
 def _c_firmware(config: FirmwareConfig) -> Firmware:
-    """firmware_c's CFirmware (its extension built on first use); NxtwayError saying why when it cannot be had.
-
-    firmware_c is not packaged yet (issue 14): outside the source tree's root it is found beside the nxtway package.
-    """
+    """firmware_c's CFirmware (its extension compiled on first use); NxtwayError saying why when it cannot be had."""
     try:
-        import firmware_c  # noqa: F401
-    except ImportError:
-        init = Path(__file__).resolve().parent.parent / "firmware_c" / "__init__.py"
-        spec = importlib.util.spec_from_file_location("firmware_c", init, submodule_search_locations=[str(init.parent)])
-        if not init.is_file() or spec is None or spec.loader is None:
-            raise NxtwayError(f"the C firmware was not built: the firmware_c package is not installed and not at {init.parent}") from None
-        sys.modules["firmware_c"] = module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-    from firmware_c.build import BuildError
-    from firmware_c.firmware import CFirmware
+        from firmware_c.build import BuildError
+        from firmware_c.firmware import CFirmware
+    except ImportError as exc:
+        raise NxtwayError(f"the C firmware was not built: {exc} (pip install '.[c]' installs cffi)") from None
     try:
         return CFirmware(config)  # type: ignore[return-value]  # the interface of Firmware
     except BuildError as exc:
