@@ -26,35 +26,13 @@ from pathlib import Path
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import DriveCommand, Mode
+from firmware_py.records import Mode
 from nxtway.run import make_firmware
 from nxtway.scenario import default_scenario
 from nxtway.sil import run_scenario
 from plant.sim import Plant
+from firmware_tick import _MemHal, _drive  # the same in-memory HAL and drive schedule as the firmware_py benchmark
 from plant_hal import PlantHal
-
-
-def _drive(tick: int) -> DriveCommand:
-    return DriveCommand(50 if 1000 < tick < 3000 else 0, 30 if 3500 < tick < 4500 else 0)
-
-
-class _MemHal:
-    __slots__ = ("samples", "commands", "i", "n")
-
-    def __init__(self, samples, commands):
-        self.samples, self.commands, self.i, self.n = samples, commands, 0, len(samples)
-
-    def read_sensors(self):
-        return self.samples[self.i]
-
-    def read_command(self):
-        return self.commands[self.i]
-
-    def write_actuators(self, cmd):
-        self.i = (self.i + 1) % self.n
-
-    def now_us(self):
-        return 0
 
 
 def _per_tick_us(make, samples, commands, passes: int) -> list[float]:

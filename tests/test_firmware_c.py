@@ -43,6 +43,8 @@ pytest.importorskip("cffi", reason="the C firmware needs cffi (pip install '.[te
 
 from firmware_c import build as c_build  # noqa: E402
 from firmware_c.firmware import _REASONS, CFirmware  # noqa: E402
+from firmware_streams import FAST_CONFIG, calm, configs, segment  # noqa: E402
+from firmware_streams import expand as expand_segments  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 FIRMWARE_C = ROOT / "firmware_c"
@@ -218,52 +220,9 @@ def lockstep(config: FirmwareConfig, sensors: np.ndarray, commands: np.ndarray, 
     return records, py
 
 
-FAST_CONFIG = dict(calib_window_ticks=16, standup_still_s=0.02, fall_saturation_s=0.05, stale_max_s=0.02, drift_hold_max_s=0.1)
-
-configs = st.builds(
-    lambda period, window, spread, scale, ki, stale, fall_deg, cutoff, hold, floor, ceiling, tau: FirmwareConfig(
-        **{**FAST_CONFIG, "supervisor_period_ticks": period, "calib_window_ticks": window, "calib_max_spread_counts": spread,
-           "k_f": tuple(scale * k for k in FirmwareConfig().k_f), "k_i": ki, "stale_max_s": stale, "fall_psi_deg": fall_deg,
-           "battery_cutoff_mv": cutoff, "drift_hold_rdot_rad_s": hold, "battery_floor_mv": floor, "battery_ceiling_mv": ceiling,
-           "battery_filter_tau_s": tau}),
-    st.sampled_from([1, 3, 25]), st.sampled_from([16, 20]), st.sampled_from([0, 8, 200]), st.sampled_from([0.5, 1.0, 40.0, 300.0]),
-    st.sampled_from([-0.44721, -1e4, 1e4]), st.sampled_from([0.0, 0.02, 0.1]), st.sampled_from([5.0, 45.0, 89.0]),
-    st.sampled_from([0, 5800, 7000]), st.sampled_from([0.0, 0.5, 7.9]), st.sampled_from([5000, 5500]), st.sampled_from([9000, 12000]),
-    st.sampled_from([0.1, 1.0]),
-)
-
-_GYRO = st.one_of(st.sampled_from([0, 1, 600, 1022, 1023]), st.integers(0, 1023))
-_ENC_STEP = st.one_of(st.sampled_from([0, 1, -1, 2**31 - 1, -(2**31), 2**30]), st.integers(-2000, 2000))
-_STATUS = st.one_of(st.just(0), st.sampled_from([1, 2, 4, 8, 16, 3, 9, 12, 15, 31]), st.integers(0, 255))
-segment = st.tuples(
-    st.integers(1, 80),  # ticks
-    _GYRO, st.sampled_from([0, 1, 3, 50]),  # gyro level and noise amplitude (0: a stuck gyro)
-    _ENC_STEP, _ENC_STEP,  # encoder steps per tick (32-bit wrap)
-    st.one_of(st.sampled_from([0, 4999, 5000, 5799, 5800, 7000, 12000, 12001, 65535]), st.integers(0, 65535)),
-    _STATUS,
-    st.sampled_from([-100, -50, 0, 30, 100]), st.sampled_from([-100, 0, 40, 100]),
-    st.sampled_from([0, 0, 0, 0, 1]),
-)
-
-
 def expand(segments, seed: int, start_enc: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, np.ndarray]:
-    """Piecewise streams: each segment holds its values (the gyro with bounded noise, the encoders stepping, 32-bit wrap)."""
-    rng = np.random.default_rng(seed)
-    sensors, commands = [], []
-    enc_l, enc_r = start_enc
-    for ticks, gyro, noise, dl, dr, battery, status, fwd, turn, stop in segments:
-        for _ in range(ticks):
-            g = int(np.clip(gyro + rng.integers(-noise, noise + 1), 0, 1023))
-            enc_l = (enc_l + dl + 2**31) % 2**32 - 2**31
-            enc_r = (enc_r + dr + 2**31) % 2**32 - 2**31
-            sensors.append((len(sensors) * 4000 % 2**32, g, enc_l, enc_r, battery, status))
-            commands.append((fwd, turn, stop))
-    return np.array(sensors, dtype=np.int64), np.array(commands, dtype=np.int64)
-
-
-def calm(ticks: int, gyro: int = 600) -> list:
-    """A still gyro, no status: the firmware calibrates and balances first, so the later corners hit every mode."""
-    return [(ticks, gyro, 0, 0, 0, 7500, 0, 0, 0, 0)]
+    """The segments' streams, the sample clock stepping 4 ms a tick."""
+    return expand_segments(segments, seed, start_enc, period_us=4000)
 
 
 member = st.tuples(configs, st.lists(segment, min_size=1, max_size=12), st.integers(0, 2**32 - 1), st.integers(0, 60),

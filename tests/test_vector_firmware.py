@@ -26,6 +26,7 @@ from nxtway.sil import SilHal
 from nxtway.world import CommandSchedule, World
 from sweep.vector import CommandBatch, SensorBatch, VectorFirmware
 from sweep.vector import bounds
+from firmware_streams import FAST_CONFIG, calm, configs, expand, segment
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))
@@ -183,54 +184,6 @@ def test_every_scenario_side_by_side_with_other_configs(sil_streams: list[Stream
 
 # ---------------------------------------------------------------------------------------------- generated streams
 
-FAST_CONFIG = dict(calib_window_ticks=16, standup_still_s=0.02, fall_saturation_s=0.05, stale_max_s=0.02, drift_hold_max_s=0.1)
-
-configs = st.builds(
-    lambda period, window, spread, scale, ki, stale, fall_deg, cutoff, hold, floor, ceiling, tau: FirmwareConfig(
-        **{**FAST_CONFIG, "supervisor_period_ticks": period, "calib_window_ticks": window, "calib_max_spread_counts": spread,
-           "k_f": tuple(scale * k for k in FirmwareConfig().k_f), "k_i": ki, "stale_max_s": stale, "fall_psi_deg": fall_deg,
-           "battery_cutoff_mv": cutoff, "drift_hold_rdot_rad_s": hold, "battery_floor_mv": floor, "battery_ceiling_mv": ceiling,
-           "battery_filter_tau_s": tau}),
-    st.sampled_from([1, 3, 25]), st.sampled_from([16, 20]), st.sampled_from([0, 8, 200]), st.sampled_from([0.5, 1.0, 40.0, 300.0]),
-    st.sampled_from([-0.44721, -1e4, 1e4]), st.sampled_from([0.0, 0.02, 0.1]), st.sampled_from([5.0, 45.0, 89.0]),
-    st.sampled_from([0, 5800, 7000]), st.sampled_from([0.0, 0.5, 7.9]), st.sampled_from([5000, 5500]), st.sampled_from([9000, 12000]),
-    st.sampled_from([0.1, 1.0]),
-)
-
-_GYRO = st.one_of(st.sampled_from([0, 1, 600, 1022, 1023]), st.integers(0, 1023))
-_ENC_STEP = st.one_of(st.sampled_from([0, 1, -1, 2**31 - 1, -(2**31), 2**30]), st.integers(-2000, 2000))
-_STATUS = st.one_of(st.just(0), st.sampled_from([1, 2, 4, 8, 16, 3, 9, 12, 15, 31]), st.integers(0, 255))
-segment = st.tuples(
-    st.integers(1, 80),  # ticks
-    _GYRO, st.sampled_from([0, 1, 3, 50]),  # gyro level and noise amplitude
-    _ENC_STEP, _ENC_STEP,  # encoder steps per tick
-    st.one_of(st.sampled_from([0, 4999, 5000, 5799, 5800, 7000, 12000, 12001, 65535]), st.integers(0, 65535)),
-    _STATUS,
-    st.sampled_from([-100, -50, 0, 30, 100]), st.sampled_from([-100, 0, 40, 100]),
-    st.sampled_from([0, 0, 0, 0, 1]),
-)
-
-
-def _expand(segments, seed: int, start_enc: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Piecewise streams: each segment holds its values (the gyro with bounded noise, the encoders stepping, 32-bit wrap)."""
-    rng = np.random.default_rng(seed)
-    sensors, commands = [], []
-    enc_l, enc_r = start_enc
-    for ticks, gyro, noise, dl, dr, battery, status, fwd, turn, stop in segments:
-        for _ in range(ticks):
-            g = int(np.clip(gyro + rng.integers(-noise, noise + 1), 0, 1023))
-            enc_l = (enc_l + dl + 2**31) % 2**32 - 2**31
-            enc_r = (enc_r + dr + 2**31) % 2**32 - 2**31
-            sensors.append((0, g, enc_l, enc_r, battery, status))
-            commands.append((fwd, turn, stop))
-    return np.array(sensors, dtype=np.int64), np.array(commands, dtype=np.int64)
-
-
-def _calm(ticks: int, gyro: int = 600) -> list:
-    """Segments that let a member calibrate and balance first (a still gyro, no status), so the later corners hit every mode."""
-    return [(ticks, gyro, 0, 0, 0, 7500, 0, 0, 0, 0)]
-
-
 member = st.tuples(configs, st.lists(segment, min_size=1, max_size=12), st.integers(0, 2**32 - 1), st.integers(0, 60),
                    st.sampled_from([(0, 0), (2**31 - 5, -(2**31) + 5)]))
 
@@ -240,8 +193,8 @@ member = st.tuples(configs, st.lists(segment, min_size=1, max_size=12), st.integ
 def test_generated_streams_match_firmware_py(members) -> None:
     """Generated sensor/command streams reaching the corners, several members with their own configs, identical to firmware_py."""
     streams = []
-    for k, (config, segments, seed, calm, enc0) in enumerate(members):
-        sensors, commands = _expand(_calm(calm) + segments, seed, enc0)
+    for k, (config, segments, seed, calm_ticks, enc0) in enumerate(members):
+        sensors, commands = expand(calm(calm_ticks) + segments, seed, enc0)
         streams.append(reference(Stream(f"member {k}", config, sensors, commands)))
     assert_identical(streams)
 
@@ -251,7 +204,7 @@ def test_generated_streams_match_firmware_py(members) -> None:
 
 def _corner_streams() -> list[Stream]:
     fast = FirmwareConfig(**FAST_CONFIG)
-    still = _calm(40)
+    still = calm(40)
     cases = {
         # balancing, then the encoders jump by 2^31 - 1 each tick: motor angles, theta, theta_dot, lpf and the demand saturate
         "encoder jumps": still + [(200, 600, 0, 2**31 - 1, 2**31 - 1, 7500, 0, 0, 0, 0)],
@@ -270,7 +223,7 @@ def _corner_streams() -> list[Stream]:
                            (5, 600, 1, 0, 0, 7500, 0, 0, 0, 1)],
     }
     config = {"battery": dataclasses.replace(fast, battery_filter_tau_s=0.1)}  # the filter follows each reading: the clamps show in the range
-    return [reference(Stream(name, config.get(name, fast), *_expand(segs, 1, (0, 0)))) for name, segs in cases.items()]
+    return [reference(Stream(name, config.get(name, fast), *expand(segs, 1, (0, 0)))) for name, segs in cases.items()]
 
 
 def test_corners_saturate_and_visit_every_transition() -> None:
