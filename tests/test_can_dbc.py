@@ -93,6 +93,7 @@ def test_cantools_decodes_real_link_traffic_like_the_links_do():
             assert host.recv_sensor(0.2) is None
         host.send_stop()
         t.join(5)
+        retransmits = host.stats()["retransmits"]
         frames = []
         while (m := sniffer.recv(0)) is not None:
             frames.append(m)
@@ -108,7 +109,13 @@ def test_cantools_decodes_real_link_traffic_like_the_links_do():
     # the sensor samples cantools sees are the ones the host link delivered
     sensor = [{**a, **b, **c} for a, b, c in zip(by_name["SENSOR_A"], by_name["SENSOR_B"], by_name["SENSOR_C"])]
     assert [((s["seq_hi"] << 8) | s["counter"], SensorSample.from_dict(s)) for s in sensor] == host_samples
-    assert [(a["seq"], ActuatorCommand.from_dict(a)) for a in by_name["ACTUATOR"]] == got
+    # the host re-sends its latest answer, byte for byte, after a 100 ms wait with no new sample from a device that does not
+    # re-send (capabilities 3: bit 3 clear), as a loaded machine can make it wait here: each repeat taken once
+    on_bus = by_name["ACTUATOR"]
+    answers = [a for i, a in enumerate(on_bus) if i == 0 or a["seq"] != on_bus[i - 1]["seq"]]
+    assert all(a == on_bus[i - 1] for i, a in enumerate(on_bus) if i and a["seq"] == on_bus[i - 1]["seq"])
+    assert len(on_bus) - len(answers) == retransmits
+    assert [(a["seq"], ActuatorCommand.from_dict(a)) for a in answers] == got
     ident = bytes(b for seg in by_name["DEVICE_ID"] for b in (seg[f"text{i}"] for i in range(5)))
     assert ident.rstrip(b"\x00").decode() == info.device_id == "nxtway-emu"
     text = bytes(b for seg in by_name["FAULT_TEXT"] for b in (seg[f"text{i}"] for i in range(5)))
