@@ -34,18 +34,9 @@ static void slot_init(nxf_firmware *fw, int32_t i, int64_t lo, int64_t hi)
     s->sat = 0;
 }
 
-/* ranges.Slot: inside the seen range, nothing to do; else saturate to the declared range (counted) and widen */
-static int64_t track(nxf_firmware *fw, int32_t i, int64_t v)
+/* v taken into the slot's seen range (min and max) */
+static int64_t widen(nxf_slot *s, int64_t v)
 {
-    nxf_slot *s = &fw->slots[i];
-    if (v >= s->mn && v <= s->mx) {
-        return v;
-    }
-    if (v < s->lo || v > s->hi) {
-        v = v > s->hi ? s->hi : s->lo;
-        s->sat++;
-        fw->saturations++;
-    }
     if (v < s->mn) {
         s->mn = v;
     }
@@ -55,23 +46,35 @@ static int64_t track(nxf_firmware *fw, int32_t i, int64_t v)
     return v;
 }
 
+/* a saturation: the value clamped to v, counted in the slot and in the total, and taken into the seen range */
+static int64_t saturated(nxf_firmware *fw, nxf_slot *s, int64_t v)
+{
+    s->sat++;
+    fw->saturations++;
+    return widen(s, v);
+}
+
+/* ranges.Slot: inside the seen range, nothing to do; else saturate to the declared range (counted) and widen */
+static int64_t track(nxf_firmware *fw, int32_t i, int64_t v)
+{
+    nxf_slot *s = &fw->slots[i];
+    if (v >= s->mn && v <= s->mx) {
+        return v;
+    }
+    if (v < s->lo || v > s->hi) {
+        return saturated(fw, s, v > s->hi ? s->hi : s->lo);
+    }
+    return widen(s, v);
+}
+
 /* track() of a sum from nxf_add_checked: over != 0 means the exact value lies beyond int64, so beyond the declared range */
 static int64_t track_sum(nxf_firmware *fw, int32_t i, int64_t v, int32_t over)
 {
-    nxf_slot *s = &fw->slots[i];
     if (!over) {
         return track(fw, i, v);
     }
-    v = over > 0 ? s->hi : s->lo;
-    s->sat++;
-    fw->saturations++;
-    if (v < s->mn) {
-        s->mn = v;
-    }
-    if (v > s->mx) {
-        s->mx = v;
-    }
-    return v;
+    nxf_slot *s = &fw->slots[i];
+    return saturated(fw, s, over > 0 ? s->hi : s->lo);
 }
 
 /* ------------------------------------------------------------------------------------------ events */
