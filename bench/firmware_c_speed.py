@@ -31,25 +31,11 @@ from nxtway.run import make_firmware
 from nxtway.scenario import default_scenario
 from nxtway.sil import run_scenario
 from plant.sim import Plant
-from firmware_tick import _MemHal, _drive  # the same in-memory HAL and drive schedule as the firmware_py benchmark
+from firmware_tick import _MemHal, _drive, per_tick_us  # the in-memory HAL, drive schedule and timing of the firmware_py benchmark
 from plant_hal import PlantHal
 
 
-def _per_tick_us(make, samples, commands, passes: int) -> list[float]:
-    out = []
-    for _ in range(passes):
-        fw = make()
-        hal = _MemHal(samples, commands)
-        tick = fw.tick
-        t0 = time.perf_counter()
-        for _ in range(len(samples)):
-            tick(hal)
-        out.append((time.perf_counter() - t0) / len(samples) * 1e6)
-        assert fw.mode == Mode.BALANCING
-    return sorted(out)
-
-
-def _bare_c_per_tick_us(samples, commands, passes: int) -> list[float]:
+def _bare_cper_tick_us(samples, commands, passes: int) -> list[float]:
     """The C calls alone: the inputs as plain ints (unpacked beforehand), the outputs into a C array, nothing built."""
     from firmware_c.build import load
 
@@ -170,9 +156,9 @@ def main() -> None:
     balancing = sum(r.actuator.mode == Mode.BALANCING for r in recs)
     print(f"recorded sequence: {len(samples)} ticks ({balancing} balancing), identical records with both firmwares")
 
-    py_us = _per_tick_us(Firmware, samples, commands, args.passes)
-    c_us = _per_tick_us(lambda: make_firmware(FirmwareConfig(), "c"), samples, commands, args.passes)
-    bare_us = _bare_c_per_tick_us(samples, commands, args.passes)
+    py_us = per_tick_us(Firmware, samples, commands, args.passes)
+    c_us = per_tick_us(lambda: make_firmware(FirmwareConfig(), "c"), samples, commands, args.passes)
+    bare_us = _bare_cper_tick_us(samples, commands, args.passes)
     print(_stats("firmware_py Firmware.tick       ", py_us))
     print(_stats("firmware_c  CFirmware.tick      ", c_us))
     print(_stats("firmware_c  bare C calls (cffi) ", bare_us))

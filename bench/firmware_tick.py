@@ -39,6 +39,21 @@ class _MemHal:
         return 0
 
 
+def per_tick_us(make, samples, commands, passes: int) -> list[float]:
+    """us per tick of a firmware made by make(), replaying the recorded inputs from memory, each pass; sorted."""
+    out = []
+    for _ in range(passes):
+        fw = make()
+        hal = _MemHal(samples, commands)
+        tick = fw.tick
+        t0 = time.perf_counter()
+        for _ in range(len(samples)):
+            tick(hal)
+        out.append((time.perf_counter() - t0) / len(samples) * 1e6)
+        assert fw.mode == Mode.BALANCING
+    return sorted(out)
+
+
 def main(passes: int) -> None:
     fw = Firmware()
     hal = PlantHal(Plant(seed=1), _drive)
@@ -46,17 +61,7 @@ def main(passes: int) -> None:
     samples = [r.sensor for r in recs]
     commands = [r.command for r in recs]
     balancing = sum(r.actuator.mode == Mode.BALANCING for r in recs)
-    per_tick = []
-    for _ in range(passes):
-        fw2 = Firmware()
-        mem = _MemHal(samples, commands)
-        tick = fw2.tick
-        t0 = time.perf_counter()
-        for _ in range(len(samples)):
-            tick(mem)
-        per_tick.append((time.perf_counter() - t0) / len(samples) * 1e6)
-        assert fw2.mode == Mode.BALANCING
-    per_tick.sort()
+    per_tick = per_tick_us(Firmware, samples, commands, passes)
     print(f"Firmware.tick, in-memory HAL, {len(samples)} ticks ({balancing} balancing) x {passes} passes: "
           f"best {per_tick[0]:.2f} us, median {per_tick[len(per_tick) // 2]:.2f} us per tick")
 
