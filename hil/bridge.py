@@ -19,6 +19,7 @@ from typing import Any, Callable
 from firmware_py.records import Fault, Mode, TickRecord
 from hil.link import LINK_LOST_S, DeviceInfo, FaultCode, HostLink, LinkError, TimingMode
 from hil.link_hal import LinkHal
+from logs.live import LiveServer
 from logs.recorder import Recorder
 from nxtway.criteria import Observation, RunMetrics
 from nxtway.run import DEFAULT_FIRMWARE, MetricsObserver, ProgressObserver, RunEnded, RunSession
@@ -107,11 +108,13 @@ def run_bridge(
     progress: Callable[[int, int], None] | None = None,
     cpu_latency_held: bool = False,
     implementation: str = DEFAULT_FIRMWARE,
+    live: LiveServer | None = None,
 ) -> BridgeResult:
     """Handshake, then run the scenario's ticks through the link, logging every tick; always finalizes the log.
 
     `cpu_latency_held` says whether the caller holds idle CPUs quick to wake
-    (hil.cpu_latency); it goes into the log and the statistics.
+    (hil.cpu_latency); it goes into the log and the statistics. With `live`,
+    the log's messages also go to that live view (the device paces the run).
 
     KeyboardInterrupt (Ctrl-C, SIGTERM via the CLI) during the run sends STOP,
     finalizes the log and returns with ended == "interrupted"; a lost link
@@ -128,7 +131,8 @@ def run_bridge(
     ended = "completed"
     chunk = REALTIME_LOG_CHUNK_BYTES if mode == TimingMode.REALTIME else None
     # the log is open before the handshake: a bad path fails before the device's one session is used up
-    with RunSession.for_scenario("hil", scenario, log_path, params.to_dict(), implementation, {"nxtway.hil": hil}, chunk_size=chunk) as run:
+    with RunSession.for_scenario("hil", scenario, log_path, params.to_dict(), implementation, {"nxtway.hil": hil}, chunk_size=chunk,
+                                live=live) as run:
         recorder = run.recorder
         info = link.handshake(mode, handshake_timeout_s)
         hal.capabilities = info.capabilities

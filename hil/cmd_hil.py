@@ -15,6 +15,7 @@ from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_
 from hil.link import LINK_LOST_S, LOCKSTEP_STALE_S, HostLink, LinkError, TimingMode
 from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
+from nxtway.live_options import add_live_arguments, open_live
 from nxtway.run import add_firmware_argument
 from nxtway.scenario import default_scenario, load_scenario
 
@@ -41,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--handshake-timeout", type=float, default=5.0, metavar="S", help="how long to wait for the device to answer HELLO (default 5)")
     add_cpu_sleep_argument(parser)
     add_firmware_argument(parser)
+    add_live_arguments(parser, paced=False)
 
 
 def open_link(args: argparse.Namespace) -> tuple[HostLink, str]:
@@ -85,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         refuse_output_over_input(out, {args.scenario: "the scenario file"}, "--out")
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
-    with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold:
+    with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold, open_live(args, "hil") as live:
         warn_if_not_held(hold, "nxtway hil")
         try:
             link, link_name = open_link(args)
@@ -93,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
                 result = run_bridge(link, scenario, out, mode=TimingMode[args.mode.upper()], link_name=link_name,
                                     on_link_loss=args.on_link_loss, link_lost_s=args.link_timeout,
                                     handshake_timeout_s=args.handshake_timeout, lockstep_stale_s=args.stale_timeout,
-                                    cpu_latency_held=hold.held, implementation=args.firmware)
+                                    cpu_latency_held=hold.held, implementation=args.firmware, live=live)
             finally:
                 link.close()
         except LinkError as exc:  # the port would not open, or the handshake failed: no session ran

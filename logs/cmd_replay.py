@@ -1,4 +1,4 @@
-"""`nxtway replay LOG.mcap [--out REPLAY.mcap] [--json] [--set KEY=VALUE ...]`: rerun the firmware on a log, bit for bit."""
+"""`nxtway replay LOG.mcap [--out REPLAY.mcap] [--json] [--set KEY=VALUE ...] [--live [HOST:]PORT] [--speed X|max]`: rerun the firmware on a log, bit for bit."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import sys
 import orjson
 
 from logs.replay import ReplayReport, parse_overrides, replay_log
+from nxtway.live_options import add_live_arguments, open_live, speed_of
 from nxtway.run import add_firmware_argument
 
 
@@ -20,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", dest="overrides",
                         help="override a firmware setting for a what-if run (e.g. k_i=-0.5, k_f.1=-30); reports the differences instead of failing")
     add_firmware_argument(parser)
+    add_live_arguments(parser, paced=True)
 
 
 EXIT_DIVERGED = 1
@@ -29,7 +31,9 @@ EXIT_INCOMPLETE = 3
 def run(args: argparse.Namespace) -> int:
     """Replay; exit 0 if identical (or a --set what-if run), 1 on a divergence, 3 if identical but the log was damaged."""
     overrides = parse_overrides(args.overrides)
-    report = replay_log(args.log, out=args.out, overrides=overrides, implementation=args.firmware)
+    speed = speed_of(args)
+    with open_live(args, "replay") as live:
+        report = replay_log(args.log, out=args.out, overrides=overrides, implementation=args.firmware, live=live, speed=speed)
     for problem in report.problems:
         print(f"nxtway replay: warning: {args.log}: {problem}", file=sys.stderr)
     if report.stopped_early:

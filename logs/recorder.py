@@ -23,6 +23,7 @@ from firmware_py.errors import NxtwayError
 from firmware_py.records import ActuatorCommand, Fault, ModeEvent, Record, SensorSample, TickRecord
 from logs import schemas
 from logs.foxglove3d import FRAMES_SCHEMA_NAME, SCENE_SCHEMA_NAME, TRUTH_FIELDS, FrameEncoder, frames_schema, robot_size_m, scene_schema
+from logs.live import LiveServer, LiveWriter, TeeWriter
 from logs.mcap_writer import McapFileWriter
 from nxtway import interrupts
 
@@ -62,20 +63,32 @@ def _atomic(method):
 class Recorder:
     """Context manager writing one MCAP log; finalizes it on close, exceptions and Ctrl-C."""
 
-    def __init__(self, path: str | os.PathLike, metadata: dict[str, dict] | None = None, *, chunk_size: int = 1 << 20) -> None:
-        """Open the log and write its channels and `metadata`; an interrupt meanwhile still leaves a finished log, marked aborted."""
-        self.path = Path(path)
+    def __init__(self, path: str | os.PathLike | None, metadata: dict[str, dict] | None = None, *, chunk_size: int = 1 << 20,
+                 live: LiveServer | None = None) -> None:
+        """Open the log and write its channels and `metadata`; an interrupt meanwhile still leaves a finished log, marked aborted.
+
+        With `live`, every message also goes to that live view; with `live` and no `path`, only there.
+        """
+        if path is None and live is None:
+            raise TypeError("a Recorder needs a log path, a live view or both")
+        self.path = None if path is None else Path(path)
         self._closed = True
         self._aborted = False
         try:
             with interrupts.held():
-                self._writer = McapFileWriter(self.path, profile=PROFILE, library=library_string(), chunk_size=chunk_size)
+                self._writer = self._open_writer(chunk_size, live)
                 self._closed = False
                 _OPEN.add(self)
                 self._open_channels(metadata)
         except BaseException as exc:
             self.__exit__(type(exc), exc, exc.__traceback__)
             raise
+
+    def _open_writer(self, chunk_size: int, live: LiveServer | None) -> McapFileWriter | LiveWriter | TeeWriter:
+        if self.path is None:
+            return live.writer()
+        file_writer = McapFileWriter(self.path, profile=PROFILE, library=library_string(), chunk_size=chunk_size)
+        return file_writer if live is None else TeeWriter(file_writer, live.writer())
 
     def _open_channels(self, metadata: dict[str, dict] | None) -> None:
         w = self._writer

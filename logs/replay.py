@@ -22,6 +22,8 @@ from typing import Any, Iterator, Mapping
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.errors import NxtwayError, refuse_output_over_input
 from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TickRecord
+from logs.live import LiveServer
+from logs.live_replay import RecordedChannels
 from logs.reader import LogReader
 from logs.recorder import LOG_FORMAT_VERSION
 from nxtway.run import DEFAULT_FIRMWARE, RunEnded, RunSession, run_record
@@ -138,8 +140,11 @@ def parse_overrides(items: list[str] | None) -> dict[str, str]:
 
 
 def replay_log(path: str | os.PathLike, out: str | os.PathLike | None = None, overrides: Mapping[str, str] | None = None,
-               implementation: str = DEFAULT_FIRMWARE) -> ReplayReport:
-    """Replay a log; with `overrides` (a what-if run) measure the differences instead of failing on them."""
+               implementation: str = DEFAULT_FIRMWARE, live: LiveServer | None = None, speed: float | None = None) -> ReplayReport:
+    """Replay a log; with `overrides` (a what-if run) measure the differences instead of failing on them.
+
+    With `live`, the replay and the recording's other channels go to that live view; `speed` paces it (1: the recorded pace).
+    """
     log = str(path)
     overrides = dict(overrides or {})
     with LogReader(path) as reader:
@@ -151,12 +156,19 @@ def replay_log(path: str | os.PathLike, out: str | os.PathLike | None = None, ov
         if out is not None:
             refuse_output_over_input(out, {log: "the log being replayed"}, "--out")
         out_metadata = _out_metadata(metadata, config, log, overrides, implementation)
-        with RunSession("replay", config, None if out is None else Path(out), out_metadata, implementation) as run:
+        with RunSession("replay", config, None if out is None else Path(out), out_metadata, implementation, live=live, speed=speed) as run:
             hal = ReplayHal()
             replayer = _Replayer(hal, reader, log, bool(overrides))
             run.observe(replayer)
+            recorded = RecordedChannels(path, live) if live is not None else None
+            if recorded is not None:
+                run.observe(recorded)
             replayer.load_first()
-            run.run(hal, sys.maxsize)
+            try:
+                run.run(hal, sys.maxsize)
+            finally:
+                if recorded is not None:
+                    recorded.close()
             report = replayer.report()
             report.overrides = overrides
             report.out = str(out) if out is not None else None

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from firmware_py.errors import refuse_output_over_input
 from nxtway.junit import check_junit_path, write_junit
+from nxtway.live_options import add_live_arguments, open_live, speed_of
 from nxtway.progress import Progress
 from nxtway.run import add_firmware_argument
 from nxtway.scenario import Scenario, default_scenario, load_scenario
@@ -25,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object per scenario on its own line")
     parser.add_argument("--junit", metavar="REPORT.xml", help="write a JUnit XML report")
     add_firmware_argument(parser)
+    add_live_arguments(parser, paced=True)
 
 
 def _log_path(out: str | None, scenario: Scenario, count: int) -> Path:
@@ -80,14 +82,16 @@ def run(args: argparse.Namespace) -> int:
         refuse_output_over_input(path, {p: "a scenario file" for p in args.scenarios}, "--out")
     if args.junit:
         check_junit_path(args.junit, args.scenarios, paths)
-    for scenario, path in zip(scenarios, paths):
-        with Progress(scenario.name, scenario.ticks) as progress:
-            result = run_scenario(scenario, path, progress=progress.update, implementation=args.firmware)
-        results.append(result)
-        if args.json:
-            print(json.dumps(result.to_json()), flush=True)
-        else:
-            print(format_summary(result), flush=True)
+    speed = speed_of(args)
+    with open_live(args, "sil") as live:
+        for scenario, path in zip(scenarios, paths):
+            with Progress(scenario.name, scenario.ticks) as progress:
+                result = run_scenario(scenario, path, progress=progress.update, implementation=args.firmware, live=live, speed=speed)
+            results.append(result)
+            if args.json:
+                print(json.dumps(result.to_json()), flush=True)
+            else:
+                print(format_summary(result), flush=True)
     if args.junit:
         write_junit(args.junit, results)
     if not args.json and len(results) > 1:

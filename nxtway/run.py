@@ -15,7 +15,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Callable, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.errors import NxtwayError
@@ -27,7 +27,11 @@ from logs.recorder import INTERRUPTED, LOG_FORMAT_VERSION, Recorder
 from nxtway import __version__
 from nxtway.criteria import Observation, RunMetrics, evaluate
 from nxtway import interrupts
+from nxtway.pacing import PaceObserver
 from nxtway.scenario import Scenario
+
+if TYPE_CHECKING:
+    from logs.live import LiveServer
 
 PROGRESS_EVERY_TICKS = 250
 
@@ -178,14 +182,16 @@ class RunSession:
     implementation: str | None = DEFAULT_FIRMWARE
     chunk_size: int | None = None
     observers: list[TickObserver] = field(default_factory=list)
+    live: LiveServer | None = None  # the live view the log's messages also go to
+    speed: float | None = None  # pace at this multiple of real time (by the HAL's log time); None: as fast as it runs
 
     def __post_init__(self) -> None:
         self.firmware = make_firmware(self.config, self.implementation) if self.config is not None else None
         self.interrupted = False
         self.recorder: Recorder | None = None
-        if self.log_path is not None:
+        if self.log_path is not None or self.live is not None:
             kwargs = {} if self.chunk_size is None else {"chunk_size": self.chunk_size}
-            self.recorder = Recorder(self.log_path, self.metadata, **kwargs)
+            self.recorder = Recorder(self.log_path, self.metadata, live=self.live, **kwargs)
             self.observers.insert(0, self.recorder.record_tick)
 
     @classmethod
@@ -212,8 +218,11 @@ class RunSession:
 
         Ctrl-C and SIGTERM take effect between ticks (KeyboardInterrupt after the
         tick's observers), so the log holds every tick whose outputs went out.
+        A paced session's last observer waits for each tick's moment.
         """
         tick_fw, time_of, observers, pending = self.firmware.tick, hal.tick_time_ns, self.observers, interrupts.pending
+        if self.speed is not None:
+            observers = [*observers, PaceObserver(self.speed)]
         with interrupts.held():
             try:
                 for _ in range(ticks):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, TickRecord
 from firmware_py.timebase import TICK_NS
@@ -21,6 +21,9 @@ from nxtway.run import DEFAULT_FIRMWARE, ProgressObserver, RunSession, Verdict, 
 from nxtway.scenario import Scenario
 from nxtway.world import CommandSchedule, World
 from plant.truth import PlantTruth
+
+if TYPE_CHECKING:
+    from logs.live import LiveServer
 
 __all__ = ["RunResult", "SilHal", "run_result", "run_scenario"]
 
@@ -131,14 +134,16 @@ def run_scenario(
     log_path: str | Path,
     progress: Callable[[int, int], None] | None = None,
     implementation: str = DEFAULT_FIRMWARE,
+    live: LiveServer | None = None,
+    speed: float | None = None,
 ) -> RunResult:
-    """Run one scenario in SIL, logging to `log_path`; returns its result with the criteria evaluated."""
+    """Run one scenario in SIL, logging to `log_path` (and to `live`), paced at `speed` x real time if given; returns its result judged."""
     world = World(scenario)
     hal = SilHal(world, CommandSchedule(scenario))
     metrics = RunMetrics(world.params.R)
     total = scenario.ticks
     t0 = time.perf_counter()
-    with RunSession.for_scenario("sil", scenario, log_path, world.params.to_dict(), implementation) as run:
+    with RunSession.for_scenario("sil", scenario, log_path, world.params.to_dict(), implementation, live=live, speed=speed) as run:
         run.observe(_TruthObserver(hal, run.recorder, metrics))
         if progress is not None:
             run.observe(ProgressObserver(progress, total))

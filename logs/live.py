@@ -1,0 +1,219 @@
+"""The live view: a run's log messages served to Foxglove over WebSocket as they are written (foxglove-sdk).
+
+`LiveWriter` has the message-writing interface of `McapFileWriter`, so the
+Recorder hands Foxglove exactly the topics, schemas and encoded bytes it
+writes to the file (`TeeWriter` feeds both). The SDK keeps a bounded queue per
+client and drops the oldest data message when a client does not keep up, so
+no client, late, gone or stalled, can hold up the run; a failure of the live
+side ends the live view with a warning, never the run or its log.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+from firmware_py.errors import ConfigError, NxtwayError
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+DEFAULT_ADDRESS = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
+LIVE_EXTRA = "pip install 'nxtway[live]' (from a checkout: pip install '.[live]')"
+DRAIN_S = 0.5  # at the end, how long subscribed clients get to receive what is still queued for them
+
+LogFunction = Callable[..., None]
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """'[HOST:]PORT' -> (host, port); the host defaults to the loopback address, port 0 picks a free one."""
+    host, sep, port_text = text.rpartition(":")
+    if not sep:
+        host = DEFAULT_HOST
+    host = host.strip("[]") or DEFAULT_HOST
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ConfigError(f"--live {text!r}: expected [HOST:]PORT, e.g. 8765 or 0.0.0.0:8765") from None
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"--live {text!r}: the port must be in 0..65535")
+    return host, port
+
+
+class _Subscriptions:
+    """The SDK's server listener: counts the subscriptions clients hold (the drain at the end waits only when some exist)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.count = 0
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        with self._lock:
+            self.count += 1
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        with self._lock:
+            self.count = max(0, self.count - 1)
+
+
+class LiveServer:
+    """A Foxglove WebSocket server with its own SDK context; `channel()` makes a topic, `close()` drains and stops it."""
+
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, name: str = "nxtway") -> None:
+        try:
+            import foxglove
+        except ImportError:
+            raise NxtwayError(f"--live needs the Foxglove SDK (foxglove-sdk), which is not installed: {LIVE_EXTRA}") from None
+        self._fox = foxglove
+        self._context = foxglove.Context()
+        self._subscriptions = _Subscriptions()
+        try:
+            self._server = foxglove.start_server(name=name, host=host, port=port, context=self._context,
+                                                 server_listener=self._subscriptions)
+        except Exception as exc:  # noqa: BLE001 - the SDK raises RuntimeError (address in use, bad host) and others
+            raise NxtwayError(f"--live {host}:{port}: cannot serve the live view: {exc}") from None
+        self.host = host
+        self.port: int = self._server.port
+        self._topics: dict[str, tuple[str, LogFunction]] = {}
+        self._channels: list[Any] = []
+        self._closed = False
+
+    @property
+    def url(self) -> str:
+        """The address a Foxglove client opens."""
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"ws://{host}:{self.port}"
+
+    @property
+    def subscriptions(self) -> int:
+        """How many channel subscriptions clients hold now."""
+        return self._subscriptions.count
+
+    def channel(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes, message_encoding: str) -> LogFunction:
+        """log(data: bytes, log_time=ns) for `topic`; a topic already served with the same schema name is shared, not advertised twice."""
+        known = self._topics.get(topic)
+        if known is not None and known[0] == schema_name:
+            return known[1]
+        fox = self._fox
+        schema = fox.Schema(name=schema_name, encoding=schema_encoding, data=schema_data)
+        channel = fox.Channel(topic, schema=schema, message_encoding=message_encoding, context=self._context)
+        self._channels.append(channel)
+        self._topics[topic] = (schema_name, channel.log)
+        return channel.log
+
+    def writer(self) -> LiveWriter:
+        """A writer with McapFileWriter's message interface publishing on this server."""
+        return LiveWriter(self)
+
+    def close_channels(self) -> None:
+        """Unadvertise every channel (the end of one run; the server stays up for the next)."""
+        for channel in self._channels:
+            try:
+                channel.close()
+            except Exception:  # noqa: BLE001 - closing the live view must never fail a run
+                pass
+        self._channels.clear()
+        self._topics.clear()
+
+    def close(self) -> None:
+        """Give subscribed clients DRAIN_S to receive what is queued, then stop the server; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.subscriptions:
+            time.sleep(DRAIN_S)
+        self.close_channels()
+        try:
+            self._server.stop()
+        except Exception:  # noqa: BLE001
+            pass
+
+    def __enter__(self) -> LiveServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class LiveWriter:
+    """McapFileWriter's schema/channel/message calls, published live; metadata has no live form and is skipped."""
+
+    def __init__(self, server: LiveServer) -> None:
+        self._server = server
+        self._schemas: list[tuple[str, str, bytes]] = []
+        self._logs: list[LogFunction] = []
+        self._failed = False
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Remember a schema; its id (from 1, as in MCAP) is what register_channel takes."""
+        self._schemas.append((name, encoding, data))
+        return len(self._schemas)
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str] | None = None) -> int:
+        """Advertise a topic; its id (from 0) is what add_message takes."""
+        name, encoding, data = self._schemas[schema_id - 1]
+        self._logs.append(self._server.channel(topic, name, encoding, data, message_encoding))
+        return len(self._logs) - 1
+
+    def add_message(self, channel_id: int, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
+        """Publish one message; the first failure ends the live view with a warning and is never raised into the run."""
+        if self._failed:
+            return
+        try:
+            self._logs[channel_id](data, log_time=log_time_ns)
+        except Exception as exc:  # noqa: BLE001 - the stream observes the run, it never stops it
+            self._failed = True
+            print(f"nxtway: warning: the live view stopped: {exc}", file=sys.stderr)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Metadata is the file's alone."""
+
+    def flush(self) -> None:
+        """Nothing is held back: each message is queued to the clients as it comes."""
+
+    def finish(self) -> None:
+        """Unadvertise this run's channels."""
+        self._server.close_channels()
+
+
+class TeeWriter:
+    """A file writer and a live writer as one: every schema, channel and message goes to both; the file's ids are the ones returned."""
+
+    def __init__(self, file_writer: Any, live_writer: LiveWriter) -> None:
+        self._file = file_writer
+        self._live = live_writer
+        self._live_schema: dict[int, int] = {}
+        self._live_channel: dict[int, int] = {}
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Register in both; the file's schema id."""
+        sid = self._file.register_schema(name, encoding, data)
+        self._live_schema[sid] = self._live.register_schema(name, encoding, data)
+        return sid
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str] | None = None) -> int:
+        """Register in both; the file's channel id."""
+        cid = self._file.register_channel(topic, message_encoding, schema_id, metadata)
+        self._live_channel[cid] = self._live.register_channel(topic, message_encoding, self._live_schema[schema_id], metadata)
+        return cid
+
+    def add_message(self, channel_id: int, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
+        """Write to the file, then publish."""
+        self._file.add_message(channel_id, log_time_ns, data, sequence)
+        self._live.add_message(self._live_channel[channel_id], log_time_ns, data, sequence)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Metadata goes to the file."""
+        self._file.add_metadata(name, data)
+
+    def flush(self) -> None:
+        """Flush the file."""
+        self._file.flush()
+
+    def finish(self) -> None:
+        """Finish the file, then end the live channels (whatever happened to the file)."""
+        try:
+            self._file.finish()
+        finally:
+            self._live.finish()

@@ -1,0 +1,41 @@
+"""The --live and --speed options of `nxtway sil`, `hil` and `replay`, and the live view they open."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+from typing import ContextManager
+
+from logs.live import DEFAULT_ADDRESS, LiveServer, parse_address
+from nxtway.pacing import parse_speed
+
+LAYOUT = "docs/foxglove/nxtway-layout.json"
+
+
+def add_live_arguments(parser: argparse.ArgumentParser, paced: bool) -> None:
+    """--live [HOST:]PORT, and (`paced`: runs that are not paced by a device) --speed X|max."""
+    parser.add_argument("--live", nargs="?", const=DEFAULT_ADDRESS, metavar="[HOST:]PORT",
+                        help=f"serve the run live to Foxglove over WebSocket (default {DEFAULT_ADDRESS}, loopback only; port 0 picks a free one); "
+                             "needs the live extra")
+    if paced:
+        parser.add_argument("--speed", metavar="X|max",
+                            help="pace the run at X times real time, or 'max' for as fast as it runs (default: 1 with --live, else max)")
+
+
+def speed_of(args: argparse.Namespace) -> float | None:
+    """The pace the options ask for: None runs as fast as it can."""
+    if getattr(args, "speed", None) is not None:
+        return parse_speed(args.speed)
+    return 1.0 if args.live is not None else None
+
+
+def open_live(args: argparse.Namespace, command: str) -> ContextManager[LiveServer | None]:
+    """The live view the options ask for (a context that stops it), announced on stderr; a null context without --live."""
+    if args.live is None:
+        return contextlib.nullcontext()
+    host, port = parse_address(args.live)
+    server = LiveServer(host, port, name=f"nxtway {command}")
+    print(f"nxtway {command}: live view on {server.url} (Foxglove: Open connection, Foxglove WebSocket, this URL; layout {LAYOUT})",
+          file=sys.stderr, flush=True)
+    return server
