@@ -106,8 +106,7 @@ class LiveServer:
         """A writer with McapFileWriter's message interface publishing on this server."""
         return LiveWriter(self)
 
-    def close_channels(self) -> None:
-        """Unadvertise every channel (the end of one run; the server stays up for the next)."""
+    def _close_channels(self) -> None:
         for channel in self._channels:
             try:
                 channel.close()
@@ -123,7 +122,7 @@ class LiveServer:
         self._closed = True
         if self.subscriptions:
             time.sleep(DRAIN_S)
-        self.close_channels()
+        self._close_channels()
         try:
             self._server.stop()
         except Exception:  # noqa: BLE001
@@ -173,8 +172,7 @@ class LiveWriter:
         """Nothing is held back: each message is queued to the clients as it comes."""
 
     def finish(self) -> None:
-        """Unadvertise this run's channels."""
-        self._server.close_channels()
+        """Nothing: the channels stay advertised until the server closes (after its drain), and a next run on the same server shares them."""
 
 
 class TeeWriter:

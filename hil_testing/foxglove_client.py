@@ -1,0 +1,141 @@
+"""A Foxglove WebSocket client for the tests and benchmarks of the live view (the `websockets` package, not the SDK).
+
+It speaks the protocol as the Foxglove SDK documents it (subprotocol
+"foxglove.sdk.v1"): JSON text ops (serverInfo, advertise, unadvertise,
+subscribe) and binary message-data frames (opcode 1, subscription id u32,
+log time u64, payload), independently of the server side it checks.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+import struct
+import subprocess
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+MESSAGE_DATA = 1
+_MESSAGE_HEAD = struct.Struct("<BIQ")
+_URL = re.compile(r"live view on (ws://\S+)")
+_UNKNOWN_CHANNEL = re.compile(r"Unknown channel ID: (\d+)")
+
+
+@dataclass
+class Received:
+    """One message as the client got it."""
+
+    topic: str
+    log_time_ns: int
+    payload: bytes
+
+
+def live_url(proc: subprocess.Popen, timeout_s: float = 60.0) -> str:
+    """Read a command's stderr until it announces its live view; the URL (AssertionError if it ends or stays silent)."""
+    deadline = time.monotonic() + timeout_s
+    seen = []
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            raise AssertionError(f"the command ended without a live view (exit {proc.wait()}): {''.join(seen)}")
+        seen.append(line)
+        found = _URL.search(line)
+        if found:
+            return found.group(1)
+    raise AssertionError(f"no live view announced within {timeout_s:g} s: {''.join(seen)}")
+
+
+@dataclass
+class FoxgloveClient:
+    """One connection: the channels advertised so far, subscriptions by id, and the messages received."""
+
+    url: str
+    max_queue: int | None = 4096
+    channels: dict[int, dict[str, Any]] = field(default_factory=dict)
+    server_info: dict[str, Any] | None = None
+    advertised: dict[str, dict[str, Any]] = field(default_factory=dict)  # every channel ever advertised, by topic
+    _subscriptions: dict[int, str] = field(default_factory=dict)
+    _sub_of_channel: dict[int, int] = field(default_factory=dict)
+    _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
+    _ws: ClientConnection | None = None
+
+    def connect(self, timeout_s: float = 30.0) -> FoxgloveClient:
+        """Open the connection, retrying while the server is not listening yet."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._ws = self._stack.enter_context(connect(self.url, subprotocols=[SUBPROTOCOL], max_queue=self.max_queue, open_timeout=timeout_s))
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+        assert self._ws.subprotocol == SUBPROTOCOL, self._ws.subprotocol
+        return self
+
+    def close(self) -> None:
+        """Close the connection."""
+        self._stack.close()
+
+    def subscribe(self, topics: list[str], timeout_s: float = 30.0) -> dict[str, dict[str, Any]]:
+        """Wait until every topic is advertised, subscribe to them; {topic: its advertised channel}."""
+        deadline = time.monotonic() + timeout_s
+        while not set(topics) <= {c["topic"] for c in self.channels.values()}:
+            remaining = deadline - time.monotonic()
+            assert remaining > 0, f"not advertised within {timeout_s:g} s: {set(topics) - {c['topic'] for c in self.channels.values()}}"
+            self._handle(self._ws.recv(timeout=remaining))
+        wanted = {c["topic"]: c for c in self.channels.values() if c["topic"] in topics}
+        for channel in wanted.values():
+            sub_id = len(self._subscriptions) + 1
+            self._subscriptions[sub_id] = channel["topic"]
+            self._sub_of_channel[channel["id"]] = sub_id
+            self._send_subscribe(channel["id"])
+        return wanted
+
+    def _send_subscribe(self, channel_id: int) -> None:
+        self._ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": self._sub_of_channel[channel_id], "channelId": channel_id}]}))
+
+    def receive_all(self, timeout_s: float = 120.0) -> list[Received]:
+        """Every message until the server closes the connection (the run ended), in arrival order."""
+        got: list[Received] = []
+        deadline = time.monotonic() + timeout_s
+        try:
+            while True:
+                remaining = deadline - time.monotonic()
+                assert remaining > 0, f"the server did not close the connection within {timeout_s:g} s"
+                message = self._handle(self._ws.recv(timeout=remaining))
+                if message is not None:
+                    got.append(message)
+        except ConnectionClosed:
+            return got
+
+    def _handle(self, frame: str | bytes) -> Received | None:
+        if isinstance(frame, str):
+            op = json.loads(frame)
+            if op.get("op") == "serverInfo":
+                self.server_info = op
+            elif op.get("op") == "advertise":
+                for channel in op["channels"]:
+                    self.channels[channel["id"]] = channel
+                    self.advertised[channel["topic"]] = channel
+            elif op.get("op") == "status" and (unknown := _UNKNOWN_CHANNEL.match(op.get("message", ""))):
+                # foxglove-sdk 0.30: a subscribe sent right after the advertise of a channel created while the client
+                # was connected can reach the server before it counts the channel as advertised to that client
+                channel_id = int(unknown.group(1))
+                if channel_id in self._sub_of_channel and channel_id in self.channels:
+                    time.sleep(0.02)
+                    self._send_subscribe(channel_id)
+            elif op.get("op") == "unadvertise":
+                for cid in op["channelIds"]:
+                    self.channels.pop(cid, None)
+            return None
+        if frame[0] != MESSAGE_DATA:
+            return None
+        _op, sub_id, log_time = _MESSAGE_HEAD.unpack_from(frame)
+        return Received(self._subscriptions[sub_id], log_time, bytes(frame[_MESSAGE_HEAD.size:]))

@@ -1,0 +1,186 @@
+"""The live view (--live): a real WebSocket client speaking Foxglove's protocol gets the run's own log messages, in order, none missing."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("foxglove", reason="the live extra (foxglove-sdk) is part of the test extra")
+pytest.importorskip("websockets")
+
+from hil_testing.foxglove_client import FoxgloveClient, Received, live_url  # noqa: E402
+from hil_testing.harness import NXTWAY, bridge_result, start_device  # noqa: E402
+from logs.reader import LogReader  # noqa: E402
+from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, TF_TOPIC, TRUTH_TOPIC  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def start(*args: str) -> subprocess.Popen:
+    """An nxtway command with its live view on a free loopback port; stdout and stderr piped."""
+    return subprocess.Popen([*NXTWAY, *args, "--live", "127.0.0.1:0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+
+
+def logged(path: Path, topics: set[str]) -> list[Received]:
+    """The log's messages on `topics`, in file order, as the client's records."""
+    with LogReader(path) as reader:
+        return [Received(topic, t, bytes(data)) for topic, t, _seq, data in reader.raw_messages(topics)]
+
+
+def assert_tail_of(received: list[Received], log: list[Received], at_least: int) -> None:
+    """The client got a contiguous run of the log's messages from where it joined to the very end, byte for byte and time for time."""
+    assert len(received) >= at_least, f"only {len(received)} messages received"
+    start = next((i for i, m in enumerate(log) if m == received[0]), None)
+    assert start is not None, f"the first message received is not in the log: {received[0]}"
+    assert received == log[start:], f"received {len(received)} messages, the log has {len(log) - start} from where the client joined"
+    assert [json.loads(m.payload) for m in received] == [json.loads(m.payload) for m in log[start:]]
+
+
+def finished(proc: subprocess.Popen, timeout_s: float = 300.0) -> tuple[int, str, str]:
+    out, err = proc.communicate(timeout=timeout_s)
+    return proc.returncode, out, err
+
+
+def test_sil_live_client_gets_the_logs_messages_in_order(tmp_path):
+    log = tmp_path / "live.mcap"
+    proc = start("sil", "--duration", "3", "--out", str(log))  # paced at real time: the client joins while it runs
+    try:
+        client = FoxgloveClient(live_url(proc)).connect()
+        advertised = client.subscribe([OUTPUT_TOPIC])
+        received = client.receive_all()
+        code, out, err = finished(proc)
+    finally:
+        proc.kill()
+    assert code in (0, 1), err
+    with LogReader(log) as reader:
+        reader.require_readable()
+        schema_id = next(c.schema_id for c in reader.channels.values() if c.topic == OUTPUT_TOPIC)
+        name, encoding, data = reader.schemas[schema_id]
+    channel = advertised[OUTPUT_TOPIC]
+    assert (channel["encoding"], channel["schemaName"], channel["schemaEncoding"], channel["schema"]) == ("json", name, encoding, data.decode())
+    assert {m.topic for m in received} == {OUTPUT_TOPIC}
+    assert_tail_of(received, logged(log, {OUTPUT_TOPIC}), at_least=300)  # of 750 ticks, 3 s at real time
+
+
+def test_every_log_topic_is_advertised_with_the_logs_schema(tmp_path):
+    log = tmp_path / "topics.mcap"
+    proc = start("sil", "--duration", "1.2", "--out", str(log))
+    try:
+        client = FoxgloveClient(live_url(proc)).connect()
+        client.subscribe([OUTPUT_TOPIC, TRUTH_TOPIC, TF_TOPIC])
+        client.receive_all()
+        code, _, err = finished(proc)
+    finally:
+        proc.kill()
+    assert code in (0, 1), err
+    with LogReader(log) as reader:
+        in_log = {c.topic: (c.message_encoding, *reader.schemas[c.schema_id]) for c in reader.channels.values()}
+    live = {c["topic"]: (c["encoding"], c["schemaName"], c["schemaEncoding"], c["schema"].encode()) for c in client.advertised.values()}
+    assert live == in_log
+
+
+def test_a_client_that_never_reads_does_not_hold_up_the_run(tmp_path):
+    """It subscribes to everything, then reads nothing: the SDK drops its oldest messages, the run ends on its own and its log is whole."""
+    log = tmp_path / "stalled.mcap"
+    proc = start("sil", "--duration", "40", "--speed", "max", "--out", str(log), "--json")
+    try:
+        client = FoxgloveClient(live_url(proc), max_queue=1).connect()
+        client.subscribe([INPUT_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC, TF_TOPIC])
+        code, out, err = finished(proc)  # the client reads nothing from here on
+        client.close()
+    finally:
+        proc.kill()
+    assert code in (0, 1), err
+    assert json.loads(out.splitlines()[-1])["ticks"] == 10_000
+    with LogReader(log) as reader:
+        assert reader.message_counts()[OUTPUT_TOPIC] == 10_000
+        assert not reader.problems
+
+
+def test_replay_live_sends_the_replay_and_the_recorded_truth(tmp_path):
+    source = tmp_path / "source.mcap"
+    subprocess.run([*NXTWAY, "sil", "--duration", "3", "--out", str(source)], check=False, capture_output=True, cwd=ROOT)
+    proc = start("replay", str(source))  # at the recorded pace
+    try:
+        client = FoxgloveClient(live_url(proc)).connect()
+        client.subscribe([OUTPUT_TOPIC, TRUTH_TOPIC])
+        received = client.receive_all()
+        code, out, err = finished(proc)
+    finally:
+        proc.kill()
+    assert code == 0, err
+    assert "identical: 750 ticks" in out
+    by_topic = {t: [m for m in received if m.topic == t] for t in (OUTPUT_TOPIC, TRUTH_TOPIC)}
+    for topic, got in by_topic.items():
+        assert_tail_of(got, logged(source, {topic}), at_least=300)
+
+
+def test_hil_live_client_gets_the_logs_messages(tmp_path):
+    log = tmp_path / "hil.mcap"
+    device = start_device(hold_port=True)
+    try:
+        bridge = start("hil", "--serial", device.port, "--json", "--duration", "3", "--handshake-timeout", "60", "--out", str(log))
+        try:
+            client = FoxgloveClient(live_url(bridge)).connect()
+            client.subscribe([OUTPUT_TOPIC, MODE_TOPIC])
+            received = client.receive_all()
+            code, _result, err = bridge_result(bridge)
+        finally:
+            bridge.kill()
+    finally:
+        device.release_port()
+        device.proc.kill()
+        device.proc.communicate()
+    assert code in (0, 1), err
+    got = [m for m in received if m.topic == OUTPUT_TOPIC]
+    assert_tail_of(got, logged(log, {OUTPUT_TOPIC}), at_least=100)
+
+
+def test_the_port_in_use_is_a_clear_error(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        r = subprocess.run([*NXTWAY, "sil", "--duration", "0.4", "--out", str(tmp_path / "x.mcap"), "--live", str(port)],
+                           capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 2
+    assert f"--live 127.0.0.1:{port}: cannot serve the live view" in r.stderr and "Address already in use" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--live", "localhost:http"], "expected [HOST:]PORT"),
+    (["--live", "70000"], "the port must be in 0..65535"),
+    (["--speed", "0"], "--speed '0': expected a positive factor"),
+    (["--speed", "fast"], "--speed 'fast': expected a positive factor"),
+])
+def test_bad_live_options_are_clear_errors(tmp_path, args, message):
+    r = subprocess.run([*NXTWAY, "sil", "--duration", "0.4", "--out", str(tmp_path / "x.mcap"), *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+
+
+def test_without_the_sdk_the_message_names_the_extra(tmp_path):
+    code = ("import sys; sys.modules['foxglove'] = None; from nxtway.cli import main; "
+            f"sys.argv = ['nxtway', 'sil', '--duration', '0.4', '--out', {str(tmp_path / 'x.mcap')!r}, '--live', '0']; sys.exit(main())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 2
+    assert "foxglove-sdk" in r.stderr and "[live]" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_speed_paces_a_run_without_live_too(tmp_path):
+    """--speed 2 on a 1 s run takes at least half a second of wall time; the same run at max speed gives the same log payloads."""
+    runs = {}
+    for speed in ("2", "max"):
+        out = tmp_path / f"{speed}.mcap"
+        r = subprocess.run([*NXTWAY, "sil", "--duration", "1", "--speed", speed, "--json", "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=120)
+        assert r.returncode in (0, 1), r.stderr
+        runs[speed] = (json.loads(r.stdout.splitlines()[-1]), logged(out, {INPUT_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC, FAULT_TOPIC}))
+    assert runs["2"][0]["wall_time_s"] >= 0.5
+    assert runs["2"][1] == runs["max"][1]
