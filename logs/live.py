@@ -42,19 +42,32 @@ def parse_address(text: str) -> tuple[str, int]:
 
 
 class _Subscriptions:
-    """The SDK's server listener: counts the subscriptions clients hold (the drain at the end waits only when some exist)."""
+    """The SDK's server listener: how many client subscriptions each channel (by SDK channel id) has now.
+
+    Publishing checks this first: the SDK's own log() costs some 2 us a message
+    even with nobody subscribed, a dict lookup here 0.05 us.
+    """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self.count = 0
+        self.by_channel: dict[int, int] = {}
+
+    @property
+    def count(self) -> int:
+        """All subscriptions, over every channel."""
+        return sum(self.by_channel.values())
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
         with self._lock:
-            self.count += 1
+            self.by_channel[channel.id] = self.by_channel.get(channel.id, 0) + 1
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         with self._lock:
-            self.count = max(0, self.count - 1)
+            left = self.by_channel.get(channel.id, 0) - 1
+            if left > 0:
+                self.by_channel[channel.id] = left
+            else:
+                self.by_channel.pop(channel.id, None)
 
 
 class LiveServer:
@@ -90,8 +103,13 @@ class LiveServer:
         """How many channel subscriptions clients hold now."""
         return self._subscriptions.count
 
+    @property
+    def subscribed_channels(self) -> dict[int, int]:
+        """{SDK channel id: subscriptions} of the channels some client subscribes to now (the live dict, empty while none does)."""
+        return self._subscriptions.by_channel
+
     def channel(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes, message_encoding: str) -> LogFunction:
-        """log(data: bytes, log_time=ns) for `topic`; a topic already served with the same schema name is shared, not advertised twice."""
+        """publish(data: bytes, log_time=ns) for `topic`; a topic already served with the same schema name is shared, not advertised twice."""
         known = self._topics.get(topic)
         if known is not None and known[0] == schema_name:
             return known[1]
@@ -99,8 +117,9 @@ class LiveServer:
         schema = fox.Schema(name=schema_name, encoding=schema_encoding, data=schema_data)
         channel = fox.Channel(topic, schema=schema, message_encoding=message_encoding, context=self._context)
         self._channels.append(channel)
-        self._topics[topic] = (schema_name, channel.log)
-        return channel.log
+        publish = _publisher(channel.log, channel.id(), self._subscriptions.by_channel)
+        self._topics[topic] = (schema_name, publish)
+        return publish
 
     def writer(self) -> LiveWriter:
         """A writer with McapFileWriter's message interface publishing on this server."""
@@ -135,11 +154,21 @@ class LiveServer:
         self.close()
 
 
+def _publisher(log: LogFunction, channel_id: int, subscribed: dict[int, int]) -> LogFunction:
+    """log(data, log_time=ns) that hands the message to the SDK only while some client subscribes to the channel."""
+
+    def publish(data: bytes, log_time: int) -> None:
+        if channel_id in subscribed:
+            log(data, log_time=log_time)
+    return publish
+
+
 class LiveWriter:
     """McapFileWriter's schema/channel/message calls, published live; metadata has no live form and is skipped."""
 
     def __init__(self, server: LiveServer) -> None:
         self._server = server
+        self.subscribed = server.subscribed_channels
         self._schemas: list[tuple[str, str, bytes]] = []
         self._logs: list[LogFunction] = []
         self._failed = False
@@ -180,7 +209,10 @@ class TeeWriter:
 
     def __init__(self, file_writer: Any, live_writer: LiveWriter) -> None:
         self._file = file_writer
+        self._file_add = file_writer.add_message
         self._live = live_writer
+        self._live_add = live_writer.add_message
+        self._subscribed = live_writer.subscribed
         self._live_schema: dict[int, int] = {}
         self._live_channel: dict[int, int] = {}
 
@@ -197,9 +229,10 @@ class TeeWriter:
         return cid
 
     def add_message(self, channel_id: int, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
-        """Write to the file, then publish."""
-        self._file.add_message(channel_id, log_time_ns, data, sequence)
-        self._live.add_message(self._live_channel[channel_id], log_time_ns, data, sequence)
+        """Write to the file, then publish (skipped at once while no client subscribes to anything)."""
+        self._file_add(channel_id, log_time_ns, data, sequence)
+        if self._subscribed:
+            self._live_add(self._live_channel[channel_id], log_time_ns, data, sequence)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Metadata goes to the file."""

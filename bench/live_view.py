@@ -1,0 +1,144 @@
+"""Live view cost: SIL real-time factor and HIL lockstep speed with and without --live, measured in one run.
+
+SIL (`nxtway sil --speed max`, the default scenario): no --live; --live and no
+client; --live and one client reading every topic; --live and a client that
+subscribed and then never reads. HIL (lockstep against the device emulator on
+a pty): without --live, and with --live and one client reading. Each case runs
+--repeat times, interleaved, and the best and median wall times are reported
+(the commands' own wall_time_s, so process start-up is not counted); the cost
+per tick is the difference to the run without --live, divided by the ticks.
+
+    python3 bench/live_view.py [--duration 20] [--hil-duration 10] [--repeat 3] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from hil_testing.foxglove_client import FoxgloveClient, live_url  # noqa: E402
+from hil_testing.harness import NXTWAY, bridge_result, start_device  # noqa: E402
+from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, SCENE_TOPIC, TF_TOPIC, TRUTH_TOPIC  # noqa: E402
+
+SIL_TOPICS = [INPUT_TOPIC, OUTPUT_TOPIC, MODE_TOPIC, TRUTH_TOPIC, TF_TOPIC, SCENE_TOPIC]
+HIL_TOPICS = [INPUT_TOPIC, OUTPUT_TOPIC, MODE_TOPIC]
+
+
+def _client(proc: subprocess.Popen, topics: list[str], reading: bool) -> tuple[threading.Thread, dict]:
+    """A client on the command's live view, in a thread: reading everything, or subscribing and then reading nothing."""
+    got: dict = {"messages": 0}
+    url = live_url(proc)
+
+    def serve() -> None:
+        client = FoxgloveClient(url, max_queue=None if reading else 1).connect()
+        client.subscribe(topics)
+        if reading:
+            got["messages"] = len(client.receive_all(timeout_s=600))
+        else:
+            proc.wait()
+        client.close()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    return thread, got
+
+
+def sil_case(case: str, duration_s: float, out: Path) -> dict:
+    """One `nxtway sil --speed max` run in `case`: 'none' (no --live), 'idle' (no client), 'reading', 'stalled'."""
+    cmd = [*NXTWAY, "sil", "--duration", str(duration_s), "--speed", "max", "--json", "--out", str(out)]
+    if case != "none":
+        cmd += ["--live", "127.0.0.1:0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    thread, got = _client(proc, SIL_TOPICS, case == "reading") if case in ("reading", "stalled") else (None, {})
+    if case == "idle":
+        live_url(proc)
+    out_text, err = proc.communicate(timeout=1200)
+    if thread is not None:
+        thread.join(timeout=60)
+    if proc.returncode not in (0, 1):
+        raise SystemExit(f"sil {case}: exit {proc.returncode}: {err}")
+    result = json.loads(out_text.splitlines()[-1])
+    return {"wall_s": result["wall_time_s"], "ticks": result["ticks"], **got}
+
+
+def hil_case(with_live: bool, duration_s: float, out: Path) -> dict:
+    """One lockstep HIL run against the device emulator, with or without --live and a reading client."""
+    device = start_device(hold_port=True)
+    try:
+        cmd = [*NXTWAY, "hil", "--serial", device.port, "--json", "--handshake-timeout", "60", "--duration", str(duration_s), "--out", str(out)]
+        if with_live:
+            cmd += ["--live", "127.0.0.1:0"]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        thread, got = _client(proc, HIL_TOPICS, True) if with_live else (None, {})
+        code, result, err = bridge_result(proc, timeout_s=1200)
+        if thread is not None:
+            thread.join(timeout=60)
+    finally:
+        device.release_port()
+        device.proc.kill()
+        device.proc.communicate()
+    if code not in (0, 1):
+        raise SystemExit(f"hil: exit {code}: {err}")
+    return {"wall_s": result["wall_time_s"], "ticks": result["ticks"], **got}
+
+
+def _summary(runs: list[dict]) -> dict:
+    walls = [r["wall_s"] for r in runs]
+    ticks = runs[0]["ticks"]
+    best = min(walls)
+    out = {"ticks": ticks, "best_wall_s": best, "median_wall_s": statistics.median(walls), "best_realtime_factor": round(ticks * 0.004 / best, 1),
+           "best_us_per_tick": round(best / ticks * 1e6, 2)}
+    if "messages" in runs[0]:
+        out["messages_received"] = [r["messages"] for r in runs]
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds per SIL run")
+    ap.add_argument("--hil-duration", type=float, default=10.0, help="run seconds per HIL run (0: skip HIL)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    sil_cases = ("none", "idle", "reading", "stalled")
+    sil: dict[str, list[dict]] = {c: [] for c in sil_cases}
+    hil: dict[str, list[dict]] = {"without": [], "with_client": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(args.repeat):
+            for case in sil_cases:
+                sil[case].append(sil_case(case, args.duration, Path(tmp) / f"sil-{case}-{k}.mcap"))
+            if args.hil_duration > 0:
+                hil["without"].append(hil_case(False, args.hil_duration, Path(tmp) / f"hil-{k}.mcap"))
+                hil["with_client"].append(hil_case(True, args.hil_duration, Path(tmp) / f"hil-live-{k}.mcap"))
+    report = {"load_average": os.getloadavg(), "sil": {c: _summary(r) for c, r in sil.items()}}
+    base = report["sil"]["none"]["best_us_per_tick"]
+    for case in sil_cases[1:]:
+        report["sil"][case]["extra_us_per_tick"] = round(report["sil"][case]["best_us_per_tick"] - base, 2)
+    if args.hil_duration > 0:
+        report["hil_lockstep"] = {c: _summary(r) for c, r in hil.items()}
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"load average {report['load_average'][0]:.2f}; best of {args.repeat}, SIL {args.duration:g} s simulated, --speed max")
+    for case, s in report["sil"].items():
+        extra = f", +{s['extra_us_per_tick']} us/tick" if "extra_us_per_tick" in s else ""
+        got = f", messages received {s['messages_received']}" if "messages_received" in s else ""
+        print(f"  sil live={case:<8} {s['best_realtime_factor']:>7}x real time ({s['best_us_per_tick']} us/tick{extra}; median wall {s['median_wall_s']:.2f} s){got}")
+    for case, s in report.get("hil_lockstep", {}).items():
+        got = f", messages received {s['messages_received']}" if "messages_received" in s else ""
+        print(f"  hil lockstep {case:<12} {s['best_us_per_tick']} us/tick ({s['best_realtime_factor']}x real time; median wall {s['median_wall_s']:.2f} s){got}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
