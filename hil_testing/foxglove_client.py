@@ -56,7 +56,8 @@ class FoxgloveClient:
     """One connection: the channels advertised so far, subscriptions by id, and the messages received."""
 
     url: str
-    max_queue: int | None = 4096
+    max_queue: int | None = 4096  # 1 and keepalive False: a client that stops reading (its library reads one frame ahead, then nothing)
+    keepalive: bool = True
     channels: dict[int, dict[str, Any]] = field(default_factory=dict)
     server_info: dict[str, Any] | None = None
     advertised: dict[str, dict[str, Any]] = field(default_factory=dict)  # every channel ever advertised, by topic
@@ -70,7 +71,8 @@ class FoxgloveClient:
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                self._ws = self._stack.enter_context(connect(self.url, subprotocols=[SUBPROTOCOL], max_queue=self.max_queue, open_timeout=timeout_s))
+                self._ws = self._stack.enter_context(connect(self.url, subprotocols=[SUBPROTOCOL], max_queue=self.max_queue, open_timeout=timeout_s,
+                                                              ping_interval=20 if self.keepalive else None))
                 break
             except OSError:
                 if time.monotonic() > deadline:

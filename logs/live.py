@@ -22,6 +22,7 @@ DEFAULT_PORT = 8765
 DEFAULT_ADDRESS = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
 LIVE_EXTRA = "pip install 'nxtway[live]' (from a checkout: pip install '.[live]')"
 DRAIN_S = 0.5  # at the end, how long subscribed clients get to receive what is still queued for them
+STOP_S = 2.0  # then how long the server gets to close its connections
 
 LogFunction = Callable[..., None]
 
@@ -71,7 +72,7 @@ class _Subscriptions:
 
 
 class LiveServer:
-    """A Foxglove WebSocket server with its own SDK context; `channel()` makes a topic, `close()` drains and stops it."""
+    """A Foxglove WebSocket server with its own SDK context; `channel()` makes a topic, `close()` drains and stops it (bounded in time)."""
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, name: str = "nxtway") -> None:
         try:
@@ -142,9 +143,18 @@ class LiveServer:
         if self.subscriptions:
             time.sleep(DRAIN_S)
         self._close_channels()
+        # foxglove-sdk 0.30's stop() waits for every client's pending writes: with a client that stopped reading it never returns
+        stopping = threading.Thread(target=self._stop_server, name="nxtway-live-stop", daemon=True)
+        stopping.start()
+        stopping.join(STOP_S)
+        if stopping.is_alive():
+            print(f"nxtway: warning: the live view did not close within {STOP_S:g} s (a client stopped reading); left to the process exit",
+                  file=sys.stderr)
+
+    def _stop_server(self) -> None:
         try:
             self._server.stop()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - closing the live view must never fail a run
             pass
 
     def __enter__(self) -> LiveServer:

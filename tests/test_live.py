@@ -86,17 +86,18 @@ def test_every_log_topic_is_advertised_with_the_logs_schema(tmp_path):
 
 
 def test_a_client_that_never_reads_does_not_hold_up_the_run(tmp_path):
-    """It subscribes to everything, then reads nothing: the SDK drops its oldest messages, the run ends on its own and its log is whole."""
+    """It subscribes to everything, then reads nothing, nor answers pings: the SDK drops its oldest messages, the run ends on its own,
+    the command exits (the server's close is bounded) and the log is whole."""
     log = tmp_path / "stalled.mcap"
     proc = start("sil", "--duration", "40", "--speed", "max", "--out", str(log), "--json")
     try:
-        client = FoxgloveClient(live_url(proc), max_queue=1).connect()
+        client = FoxgloveClient(live_url(proc), max_queue=1, keepalive=False).connect()
         client.subscribe([INPUT_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC, TF_TOPIC])
-        code, out, err = finished(proc)  # the client reads nothing from here on
+        code, out, err = finished(proc, timeout_s=120)  # the client reads nothing from here on; it is still connected when the run ends
         client.close()
     finally:
         proc.kill()
-    assert code in (0, 1), err
+    assert code in (0, 1), err  # it exited: foxglove-sdk 0.30's own stop() never returns with such a client (logs.live bounds it)
     assert json.loads(out.splitlines()[-1])["ticks"] == 10_000
     with LogReader(log) as reader:
         assert reader.message_counts()[OUTPUT_TOPIC] == 10_000
