@@ -118,7 +118,7 @@ class LiveServer:
         schema = fox.Schema(name=schema_name, encoding=schema_encoding, data=schema_data)
         channel = fox.Channel(topic, schema=schema, message_encoding=message_encoding, context=self._context)
         self._channels.append(channel)
-        publish = _publisher(channel.log, channel.id(), self._subscriptions.by_channel)
+        publish = _publisher(channel.log, channel.id(), topic, self._subscriptions.by_channel)
         self._topics[topic] = (schema_name, publish)
         return publish
 
@@ -164,12 +164,21 @@ class LiveServer:
         self.close()
 
 
-def _publisher(log: LogFunction, channel_id: int, subscribed: dict[int, int]) -> LogFunction:
-    """log(data, log_time=ns) that hands the message to the SDK only while some client subscribes to the channel."""
+def _publisher(log: LogFunction, channel_id: int, topic: str, subscribed: dict[int, int]) -> LogFunction:
+    """log(data, log_time=ns) that hands the message to the SDK only while some client subscribes to the channel.
+
+    Its first failure ends this channel's live stream with a warning; it is never raised into the run.
+    """
+    failed = False
 
     def publish(data: bytes, log_time: int) -> None:
-        if channel_id in subscribed:
-            log(data, log_time=log_time)
+        nonlocal failed
+        if channel_id in subscribed and not failed:
+            try:
+                log(data, log_time=log_time)
+            except Exception as exc:  # noqa: BLE001 - the stream observes the run, it never stops it
+                failed = True
+                print(f"nxtway: warning: the live view stopped sending {topic}: {exc}", file=sys.stderr)
     return publish
 
 
@@ -181,7 +190,6 @@ class LiveWriter:
         self.subscribed = server.subscribed_channels
         self._schemas: list[tuple[str, str, bytes]] = []
         self._logs: list[LogFunction] = []
-        self._failed = False
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         """Remember a schema; its id (from 1, as in MCAP) is what register_channel takes."""
@@ -195,14 +203,8 @@ class LiveWriter:
         return len(self._logs) - 1
 
     def add_message(self, channel_id: int, log_time_ns: int, data: bytes, sequence: int = 0) -> None:
-        """Publish one message; the first failure ends the live view with a warning and is never raised into the run."""
-        if self._failed:
-            return
-        try:
-            self._logs[channel_id](data, log_time=log_time_ns)
-        except Exception as exc:  # noqa: BLE001 - the stream observes the run, it never stops it
-            self._failed = True
-            print(f"nxtway: warning: the live view stopped: {exc}", file=sys.stderr)
+        """Publish one message (to the clients subscribed to its channel; never raises into the run)."""
+        self._logs[channel_id](data, log_time=log_time_ns)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Metadata is the file's alone."""
