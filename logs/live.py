@@ -140,16 +140,18 @@ class LiveServer:
         if self._closed:
             return
         self._closed = True
-        if self.subscriptions:
-            time.sleep(DRAIN_S)
-        self._close_channels()
-        # foxglove-sdk 0.30's stop() waits for every client's pending writes: with a client that stopped reading it never returns
-        stopping = threading.Thread(target=self._stop_server, name="nxtway-live-stop", daemon=True)
-        stopping.start()
-        stopping.join(STOP_S)
-        if stopping.is_alive():
-            print(f"nxtway: warning: the live view did not close within {STOP_S:g} s (a client stopped reading); left to the process exit",
-                  file=sys.stderr)
+        try:
+            if self.subscriptions:
+                time.sleep(DRAIN_S)
+        finally:  # Ctrl-C in the drain still closes the server
+            self._close_channels()
+            # foxglove-sdk 0.30's stop() waits for every client's pending writes: with a client that stopped reading it never returns
+            stopping = threading.Thread(target=self._stop_server, name="nxtway-live-stop", daemon=True)
+            stopping.start()
+            stopping.join(STOP_S)
+            if stopping.is_alive():
+                print(f"nxtway: warning: the live view did not close within {STOP_S:g} s (a client stopped reading); left to the process exit",
+                      file=sys.stderr)
 
     def _stop_server(self) -> None:
         try:
