@@ -5,6 +5,8 @@ client; --live and one client reading every topic; --live and a client that
 subscribed and then never reads. HIL (lockstep against the device emulator on
 a pty): without --live, and with --live and one client reading. Each case runs
 --repeat times, interleaved, and the best and median wall times are reported
+The cost of an unwatched live view is also measured in-process, where it is
+not lost in the noise: the Recorder's per-tick logging with and without it.
 (the commands' own wall_time_s, so process start-up is not counted); the cost
 per tick is the difference to the run without --live, divided by the ticks.
 
@@ -21,12 +23,16 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench.log_write import make_ticks  # noqa: E402
 from hil_testing.foxglove_client import FoxgloveClient, live_url  # noqa: E402
+from logs.live import LiveServer  # noqa: E402
+from logs.recorder import Recorder  # noqa: E402
 from hil_testing.harness import NXTWAY, bridge_result, start_device  # noqa: E402
 from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, SCENE_TOPIC, TF_TOPIC, TRUTH_TOPIC  # noqa: E402
 
@@ -92,6 +98,25 @@ def hil_case(with_live: bool, duration_s: float, out: Path) -> dict:
     return {"wall_s": result["wall_time_s"], "ticks": result["ticks"], **got}
 
 
+def recorder_cost(ticks: int, repeat: int, tmp: Path) -> dict:
+    """In-process, interleaved: us per tick of Recorder.record_tick + record_truth without --live and with a live view nobody watches."""
+    samples = make_ticks(1000)
+    best = {"without_live": float("inf"), "live_no_client": float("inf")}
+    with LiveServer("127.0.0.1", 0) as live:
+        for _ in range(repeat):
+            for case in best:
+                t0 = time.perf_counter()
+                with Recorder(tmp / f"rec-{case}.mcap", {"nxtway.run": {"kind": "sil"}}, live=live if case == "live_no_client" else None) as rec:
+                    for k in range(ticks):
+                        tick_rec, truth = samples[k % 1000]
+                        rec.record_tick(tick_rec, k * 4_000_000)
+                        rec.record_truth(truth, k, k * 4_000_000)
+                best[case] = min(best[case], time.perf_counter() - t0)
+    out = {case: round(s / ticks * 1e6, 3) for case, s in best.items()}
+    out["extra_us_per_tick"] = round(out["live_no_client"] - out["without_live"], 3)
+    return out
+
+
 def _summary(runs: list[dict]) -> dict:
     walls = [r["wall_s"] for r in runs]
     ticks = runs[0]["ticks"]
@@ -114,13 +139,14 @@ def main() -> int:
     sil: dict[str, list[dict]] = {c: [] for c in sil_cases}
     hil: dict[str, list[dict]] = {"without": [], "with_client": []}
     with tempfile.TemporaryDirectory() as tmp:
+        logging = recorder_cost(30_000, max(args.repeat, 5), Path(tmp))
         for k in range(args.repeat):
             for case in sil_cases:
                 sil[case].append(sil_case(case, args.duration, Path(tmp) / f"sil-{case}-{k}.mcap"))
             if args.hil_duration > 0:
                 hil["without"].append(hil_case(False, args.hil_duration, Path(tmp) / f"hil-{k}.mcap"))
                 hil["with_client"].append(hil_case(True, args.hil_duration, Path(tmp) / f"hil-live-{k}.mcap"))
-    report = {"load_average": os.getloadavg(), "sil": {c: _summary(r) for c, r in sil.items()}}
+    report = {"load_average": os.getloadavg(), "recorder_us_per_tick": logging, "sil": {c: _summary(r) for c, r in sil.items()}}
     base = report["sil"]["none"]["best_us_per_tick"]
     for case in sil_cases[1:]:
         report["sil"][case]["extra_us_per_tick"] = round(report["sil"][case]["best_us_per_tick"] - base, 2)
@@ -130,6 +156,8 @@ def main() -> int:
         print(json.dumps(report))
         return 0
     print(f"load average {report['load_average'][0]:.2f}; best of {args.repeat}, SIL {args.duration:g} s simulated, --speed max")
+    print(f"  logging one SIL tick in-process (Recorder, 30000 ticks, best of {max(args.repeat, 5)}): {logging['without_live']} us without --live, "
+          f"{logging['live_no_client']} us with a live view and no client (+{logging['extra_us_per_tick']} us/tick)")
     for case, s in report["sil"].items():
         extra = f", +{s['extra_us_per_tick']} us/tick" if "extra_us_per_tick" in s else ""
         got = f", messages received {s['messages_received']}" if "messages_received" in s else ""
