@@ -15,7 +15,7 @@ pytest.importorskip("foxglove", reason="the live extra (foxglove-sdk) is part of
 pytest.importorskip("websockets")
 
 from hil_testing.foxglove_client import FoxgloveClient, Received, live_url  # noqa: E402
-from hil_testing.harness import NXTWAY, bridge_result, start_device  # noqa: E402
+from hil_testing.harness import NXTWAY, start_device  # noqa: E402
 from logs.reader import LogReader  # noqa: E402
 from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, TF_TOPIC, TRUTH_TOPIC  # noqa: E402
 
@@ -47,22 +47,28 @@ def finished(proc: subprocess.Popen, timeout_s: float = 300.0) -> tuple[int, str
     return proc.returncode, out, err
 
 
-def test_sil_live_client_gets_the_logs_messages_in_order(tmp_path):
-    log = tmp_path / "live.mcap"
-    proc = start("sil", "--duration", "3", "--out", str(log))  # paced at real time: the client joins while it runs
+def watch(proc: subprocess.Popen, topics: list[str]) -> tuple[FoxgloveClient, list[Received], int, str, str]:
+    """Connect a client to the command's live view, subscribe to `topics`, read until the command ends; the client, its messages, exit, stdout, stderr."""
     try:
         client = FoxgloveClient(live_url(proc)).connect()
-        advertised = client.subscribe([OUTPUT_TOPIC])
+        client.subscribe(topics)
         received = client.receive_all()
         code, out, err = finished(proc)
     finally:
         proc.kill()
+    return client, received, code, out, err
+
+
+def test_sil_live_client_gets_the_logs_messages_in_order(tmp_path):
+    log = tmp_path / "live.mcap"
+    # paced at real time: the client joins while it runs
+    client, received, code, _out, err = watch(start("sil", "--duration", "3", "--out", str(log)), [OUTPUT_TOPIC])
     assert code in (0, 1), err
     with LogReader(log) as reader:
         reader.require_readable()
         schema_id = next(c.schema_id for c in reader.channels.values() if c.topic == OUTPUT_TOPIC)
         name, encoding, data = reader.schemas[schema_id]
-    channel = advertised[OUTPUT_TOPIC]
+    channel = client.advertised[OUTPUT_TOPIC]
     assert (channel["encoding"], channel["schemaName"], channel["schemaEncoding"], channel["schema"]) == ("json", name, encoding, data.decode())
     assert {m.topic for m in received} == {OUTPUT_TOPIC}
     assert_tail_of(received, logged(log, {OUTPUT_TOPIC}), at_least=300)  # of 750 ticks, 3 s at real time
@@ -70,14 +76,7 @@ def test_sil_live_client_gets_the_logs_messages_in_order(tmp_path):
 
 def test_every_log_topic_is_advertised_with_the_logs_schema(tmp_path):
     log = tmp_path / "topics.mcap"
-    proc = start("sil", "--duration", "1.2", "--out", str(log))
-    try:
-        client = FoxgloveClient(live_url(proc)).connect()
-        client.subscribe([OUTPUT_TOPIC, TRUTH_TOPIC, TF_TOPIC])
-        client.receive_all()
-        code, _, err = finished(proc)
-    finally:
-        proc.kill()
+    client, _received, code, _out, err = watch(start("sil", "--duration", "1.2", "--out", str(log)), [OUTPUT_TOPIC, TRUTH_TOPIC, TF_TOPIC])
     assert code in (0, 1), err
     with LogReader(log) as reader:
         in_log = {c.topic: (c.message_encoding, *reader.schemas[c.schema_id]) for c in reader.channels.values()}
@@ -107,14 +106,7 @@ def test_a_client_that_never_reads_does_not_hold_up_the_run(tmp_path):
 def test_replay_live_sends_the_replay_and_the_recorded_truth(tmp_path):
     source = tmp_path / "source.mcap"
     subprocess.run([*NXTWAY, "sil", "--duration", "3", "--out", str(source)], check=False, capture_output=True, cwd=ROOT)
-    proc = start("replay", str(source))  # at the recorded pace
-    try:
-        client = FoxgloveClient(live_url(proc)).connect()
-        client.subscribe([OUTPUT_TOPIC, TRUTH_TOPIC])
-        received = client.receive_all()
-        code, out, err = finished(proc)
-    finally:
-        proc.kill()
+    _client, received, code, out, err = watch(start("replay", str(source)), [OUTPUT_TOPIC, TRUTH_TOPIC])  # at the recorded pace
     assert code == 0, err
     assert "identical: 750 ticks" in out
     by_topic = {t: [m for m in received if m.topic == t] for t in (OUTPUT_TOPIC, TRUTH_TOPIC)}
@@ -127,13 +119,7 @@ def test_hil_live_client_gets_the_logs_messages(tmp_path):
     device = start_device(hold_port=True)
     try:
         bridge = start("hil", "--serial", device.port, "--json", "--duration", "3", "--handshake-timeout", "60", "--out", str(log))
-        try:
-            client = FoxgloveClient(live_url(bridge)).connect()
-            client.subscribe([OUTPUT_TOPIC, MODE_TOPIC])
-            received = client.receive_all()
-            code, _result, err = bridge_result(bridge)
-        finally:
-            bridge.kill()
+        _client, received, code, _out, err = watch(bridge, [OUTPUT_TOPIC, MODE_TOPIC])
     finally:
         device.release_port()
         device.proc.kill()
