@@ -1,11 +1,16 @@
-"""Build the C firmware's cffi extension (API mode) on demand, into a cache directory keyed by the sources' hash.
+"""Build and load the C firmware's cffi extension (API mode): built at install, else on demand into a cache.
 
-`load()` returns the extension module (its `ffi` and `lib`), compiling it first if this exact source set, compiler
-flags and Python ABI have not been built yet. The cache is `$NXTWAY_C_CACHE` or `~/.cache/nxtway/firmware_c`;
-a build happens in a temporary directory renamed into place, so concurrent processes never see half a build.
-Building at `pip install .` is a later step (issue 14): for now it happens here, on first use.
+`load()` returns the extension module (its `ffi` and `lib`), the first that fits of
+1. the one built when the package was installed (`pip install .`: setup.py builds `firmware_c._nxf_cffi` into the
+   package with `make_ffi`), used only if the source hash compiled into it is the hash of the sources shipped beside
+   it (a module of other sources is refused, not loaded); where that build failed, setup.py ships its reason in
+   `_nxf_not_built.txt` instead;
+2. one compiled on first use, for this exact source set, compiler flags and Python ABI, in the cache
+   `$NXTWAY_C_CACHE` or `~/.cache/nxtway/firmware_c/<hash>` (a source checkout has no installed module: this is its
+   way). A build happens in a temporary directory renamed into place, so concurrent processes never see half a build.
+If neither can be had, BuildError says why, for both ways.
 
-`python -m firmware_c.build` builds (if needed) and prints where.
+`python -m firmware_c.build` loads (building if needed) and prints which module it uses.
 """
 
 from __future__ import annotations
@@ -22,8 +27,12 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 SOURCES = [HERE / "src" / "nxf_firmware.c"]
 HEADERS = [HERE / "include" / "nxf_firmware.h", HERE / "src" / "nxf_arith.h"]
-MODULE = "_nxf_cffi"
-CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wconversion", "-Wshadow", "-Werror"]
+MODULE = "_nxf_cffi"  # the cache's module; the installed one is PACKAGE_MODULE, beside this file
+PACKAGE_MODULE = "firmware_c." + MODULE
+NOT_BUILT_NOTE = "_nxf_not_built.txt"  # shipped by setup.py instead of the module when the build at install failed
+# No -Werror here: a warning of a compiler never tried must not cost the C firmware (the tests hold the sources to
+# -Werror under the strict flags with gcc and clang).
+CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wconversion", "-Wshadow"]
 
 # What Python sees of the C types: the functions, the gains (every field), and the firmware fields the wrapper reads.
 CDEF = """
@@ -67,6 +76,7 @@ void nxf_balance_args(nxf_firmware *fw, int32_t gyro_adc, int32_t enc_l_deg, int
 bool nxf_supervisor_due(const nxf_firmware *fw);
 void nxf_supervise(nxf_firmware *fw);
 int32_t nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out);
+const char *nxf_source_hash(void);
 """
 
 
@@ -100,6 +110,20 @@ def _built(directory: Path) -> Path | None:
     return found[0] if found else None
 
 
+def make_ffi(module_name: str, digest: str | None = None):
+    """The cffi builder of the extension `module_name` (MODULE or PACKAGE_MODULE), the source hash `digest` compiled in."""
+    import cffi
+
+    ffi = cffi.FFI()
+    ffi.cdef(CDEF)
+    ffi.set_source(module_name,
+                   '#include "nxf_firmware.h"\n'
+                   f'static const char *nxf_source_hash(void) {{ return "{digest or source_hash()}"; }}\n',
+                   sources=[str(p) for p in SOURCES], include_dirs=[str(HERE / "include"), str(HERE / "src")],
+                   extra_compile_args=CFLAGS)
+    return ffi
+
+
 def build(directory: Path | None = None) -> Path:
     """The compiled extension's path, compiling it first if needed; BuildError if it cannot be built."""
     target = directory or cache_root() / source_hash()
@@ -107,16 +131,13 @@ def build(directory: Path | None = None) -> Path:
     if ext is not None:
         return ext
     try:
-        import cffi
+        import cffi  # noqa: F401
     except ImportError as exc:
-        raise BuildError(f"cffi is not installed ({exc}); pip install cffi (it is in the 'test' and 'c' extras)") from None
+        raise BuildError(f"cffi is not installed ({exc}); pip install cffi") from None
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=target.name + ".", dir=target.parent))
     try:
-        ffi = cffi.FFI()
-        ffi.cdef(CDEF)
-        ffi.set_source(MODULE, '#include "nxf_firmware.h"', sources=[str(p) for p in SOURCES],
-                       include_dirs=[str(HERE / "include"), str(HERE / "src")], extra_compile_args=CFLAGS)
+        ffi = make_ffi(MODULE)
         try:
             ffi.compile(tmpdir=str(tmp), verbose=False)
         except Exception as exc:  # distutils' CompileError, LinkError, a missing compiler: all say why
@@ -141,24 +162,71 @@ def build(directory: Path | None = None) -> Path:
 
 
 _module = None
+origin: str | None = None  # after load(): "installed PATH" or "cache PATH"
+
+
+def packaged_path() -> Path:
+    """Where the extension built at install lives: beside this file."""
+    return HERE / (MODULE + str(sysconfig.get_config_var("EXT_SUFFIX")))
+
+
+def _exec(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise BuildError(f"cannot load {path}")
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except ImportError as exc:
+        raise BuildError(f"cannot load {path}: {exc}") from None
+    return module
+
+
+def _compiled_hash(module) -> str:
+    try:
+        return module.ffi.string(module.lib.nxf_source_hash()).decode()
+    except AttributeError:  # a module older than the hash in it
+        return "none"
+
+
+def _installed():
+    """(the module built at install, None) if it is there and of these sources, else (None, why not)."""
+    path = packaged_path()
+    if not path.is_file():
+        note = HERE / NOT_BUILT_NOTE
+        if note.is_file():
+            first = (note.read_text().splitlines() or ["(no reason recorded)"])[0]  # the rest: the full error, for a reader
+            return None, f"the build at install failed: {first}"
+        return None, None  # a source checkout, or an install from before setup.py: nothing to say
+    try:
+        module = _exec(PACKAGE_MODULE, path)
+    except BuildError as exc:
+        return None, f"the extension built at install is unusable: {exc}"
+    compiled, here = _compiled_hash(module), source_hash()
+    if compiled != here:
+        return None, f"the extension built at install ({path}) is of other sources (hash {compiled}, the sources beside it: {here}): not used"
+    return module, None
 
 
 def load():
-    """The extension module (`.ffi`, `.lib`), built if needed and loaded once per process."""
-    global _module
+    """The extension module (`.ffi`, `.lib`): the one built at install if it fits, else the cache's (built if needed); once per process."""
+    global _module, origin
     if _module is None:
-        path = build()
-        spec = importlib.util.spec_from_file_location(MODULE, path)
-        if spec is None or spec.loader is None:
-            raise BuildError(f"cannot load {path}")
-        module = importlib.util.module_from_spec(spec)
+        module, why_not = _installed()
+        if module is not None:
+            _module, origin = module, f"installed {packaged_path()}"
+            return _module
         try:
-            spec.loader.exec_module(module)
-        except ImportError as exc:
-            raise BuildError(f"cannot load {path}: {exc}") from None
-        _module = module
+            path = build()
+        except BuildError as exc:
+            raise BuildError(f"{why_not}; on first use: {exc}" if why_not else str(exc)) from None
+        module = _exec(MODULE, path)
+        if _compiled_hash(module) != source_hash():
+            raise BuildError(f"{path} is not of the sources beside {__file__} (hash {_compiled_hash(module)}, not {source_hash()})")
+        _module, origin = module, f"cache {path}" + (f" ({why_not})" if why_not else "")
     return _module
 
 
 if __name__ == "__main__":
-    print(build())
+    load()
+    print(origin)

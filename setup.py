@@ -1,0 +1,78 @@
+"""The one thing pyproject.toml cannot say: build the C firmware's cffi extension at install, and survive its failure.
+
+`pip install .` builds `firmware_c._nxf_cffi` (cffi API mode, firmware_c/build.py's `make_ffi`: the same C code,
+flags and source hash as the build on first use) into the package. Where that cannot be done (no cffi, no C
+compiler, a compile error) the install still succeeds: the build prints a warning and ships the reason in
+`firmware_c/_nxf_not_built.txt`, and `--firmware c` then says that the C firmware was not built and why (after trying
+to build it on first use, in case a compiler has come since). Everything else is in pyproject.toml.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import sys
+from pathlib import Path
+
+from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
+
+HERE = Path(__file__).resolve().parent
+
+
+def _firmware_c_build():
+    """firmware_c/build.py as a module of its own (it imports only the standard library; the package is not importable yet)."""
+    spec = importlib.util.spec_from_file_location("_firmware_c_build", HERE / "firmware_c" / "build.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+fcb = _firmware_c_build()
+
+
+class BuildFirmwareC(build_ext):
+    """build_ext whose failure is a warning: the reason goes into firmware_c/_nxf_not_built.txt instead of the module."""
+
+    def run(self) -> None:
+        try:
+            super().run()
+        except Exception as exc:  # noqa: BLE001  # before any extension: the compiler set-up itself
+            for ext in self.extensions:
+                self._not_built(ext, exc)
+
+    def build_extension(self, ext: Extension) -> None:
+        note = Path(self.get_ext_fullpath(ext.name)).parent / fcb.NOT_BUILT_NOTE
+        try:
+            ffi = fcb.make_ffi(fcb.PACKAGE_MODULE)
+            # the generated C file, and the sources, include dirs and flags of make_ffi
+            generated = ffi.distutils_extension(tmpdir=os.path.join(self.build_temp, "cffi"), verbose=False)
+            for name in ("sources", "include_dirs", "extra_compile_args"):
+                setattr(ext, name, getattr(generated, name))
+            super().build_extension(ext)
+        except Exception as exc:  # noqa: BLE001  # no cffi, no compiler (spawn), a compile or link error: all say why
+            self._not_built(ext, exc)
+        else:
+            if note.exists():
+                note.unlink()
+
+    def _not_built(self, ext: Extension, exc: BaseException) -> None:
+        full = f"{type(exc).__name__}: {exc}".strip()
+        # the one-line reason (first line of the note, what --firmware c says): a failed compiler command by its name
+        m = re.search(r"Command '\['([^']+)', .*?'-c', '([^']+)'.*?\]' returned non-zero exit status (\d+)", full, re.S)
+        reason = f"{type(exc).__name__}: {m.group(1)} failed with exit code {m.group(3)} compiling {Path(m.group(2)).name}" if m \
+            else full.splitlines()[0].rstrip(".")
+        note = Path(self.get_ext_fullpath(ext.name)).parent / fcb.NOT_BUILT_NOTE
+        note.parent.mkdir(parents=True, exist_ok=True)
+        note.write_text(reason + "\n" + (full + "\n" if full != reason else ""))
+        print(f"WARNING: the C firmware ({ext.name}) was not built: {reason}\n"
+              "  nxtway is installed without it; --firmware c will try to compile it on first use", file=sys.stderr)
+
+
+setup(
+    # sources are set by BuildFirmwareC from firmware_c/build.py (the cffi-generated file is made at build time)
+    ext_modules=[Extension(fcb.PACKAGE_MODULE, sources=["firmware_c/src/nxf_firmware.c"])],
+    cmdclass={"build_ext": BuildFirmwareC},
+)

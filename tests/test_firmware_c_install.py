@@ -1,0 +1,133 @@
+"""`pip install .` builds the C firmware's extension (setup.py), and without a C compiler the install still succeeds.
+
+Each test copies the source tree to a temporary directory, installs it with pip (no dependencies: those come from the
+interpreter running the tests) into a new venv, and runs the installed `nxtway` from outside the checkout, with
+PYTHONPATH unset and NXTWAY_C_CACHE pointing at an empty directory:
+- with the C compiler: the package holds the compiled extension, `nxtway sil --firmware c` runs it and compiles
+  nothing (the cache stays empty); once a shipped C source is changed, the installed extension is refused (its source
+  hash differs) and the firmware is compiled on first use instead;
+- with CC=/bin/false: the install succeeds with a warning, the package ships the reason instead of the extension, and
+  `nxtway sil --firmware c` exits 2 saying that the C firmware was not built and why.
+The venv is made without pip and sees the test interpreter's site-packages through a .pth file (its own site-packages
+come first), so the installed nxtway is the one imported; pip is the test interpreter's. The build runs without build
+isolation where setuptools can build a wheel here (setuptools >= 70.1, or the wheel package), else pip sets up the
+isolated build environment from the index (setuptools and cffi).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import site
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+from logs.reader import LogReader
+
+pytest.importorskip("cffi", reason="the C firmware needs cffi")
+
+ROOT = Path(__file__).resolve().parent.parent
+SKIP = shutil.ignore_patterns(".git", "build", "dist", "*.egg-info", "runs", "__pycache__", ".pytest_cache", ".hypothesis",
+                              "node_modules", "*.mcap", "*.so", "_nxf_not_built.txt")
+
+
+def _no_isolation_possible() -> bool:
+    try:
+        import setuptools
+    except ImportError:
+        return False
+    version = tuple(int(x) for x in setuptools.__version__.split(".")[:2] if x.isdigit())
+    if version >= (70, 1):
+        return True
+    try:
+        import wheel  # noqa: F401  # bdist_wheel of older setuptools
+    except ImportError:
+        return False
+    return version >= (61, 0)
+
+
+def _install(tmp: Path, extra_env: dict[str, str]) -> tuple[Path, Path, subprocess.CompletedProcess, dict[str, str]]:
+    """(venv, its site-packages, pip's result, the environment to run it with): the source tree installed into a new venv."""
+    src = tmp / "src"
+    shutil.copytree(ROOT, src, ignore=SKIP)
+    venv = tmp / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    python = venv / "bin" / "python"
+    purelib = Path(subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_path('platlib'))"],
+                                  capture_output=True, text=True, check=True).stdout.strip())
+    ours = [p for p in [*site.getsitepackages(), site.getusersitepackages(), sysconfig.get_path("platlib"), sysconfig.get_path("purelib")]
+            if Path(p).is_dir()]
+    (purelib / "zz_test_interpreter.pth").write_text("\n".join(dict.fromkeys(ours)) + "\n")
+    cache = tmp / "c_cache"
+    cache.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "PIP_REQUIRE_VIRTUALENV")}
+    env.update(NXTWAY_C_CACHE=str(cache), **extra_env)
+    args = [str(python), "-m", "pip", "install", "-v", "--no-deps", "--ignore-installed", "--disable-pip-version-check"]
+    if _no_isolation_possible():
+        args.append("--no-build-isolation")
+    pip = subprocess.run([*args, str(src)], capture_output=True, text=True, timeout=900, env=env, cwd=tmp)
+    assert pip.returncode == 0, pip.stdout[-4000:] + pip.stderr[-4000:]
+    where = subprocess.run([str(python), "-c", "import firmware_c, nxtway; print(firmware_c.__file__); print(nxtway.__file__)"],
+                           capture_output=True, text=True, env=env, cwd=tmp, check=True).stdout.split()
+    assert all(Path(p).is_relative_to(purelib) for p in where), where  # the installed package, not the checkout
+    return venv, purelib, pip, env
+
+
+def _files(directory: Path) -> list[Path]:
+    return sorted(p for p in directory.rglob("*"))
+
+
+def test_pip_install_builds_the_c_firmware_and_the_installed_package_compiles_nothing_at_run_time(tmp_path) -> None:
+    if not shutil.which(os.environ.get("CC", "cc")) and not shutil.which("gcc"):
+        pytest.skip("no C compiler")
+    venv, purelib, _, env = _install(tmp_path, {})
+    cache = Path(env["NXTWAY_C_CACHE"])
+    ext = purelib / "firmware_c" / ("_nxf_cffi" + sysconfig.get_config_var("EXT_SUFFIX"))
+    assert ext.is_file() and not (purelib / "firmware_c" / "_nxf_not_built.txt").exists()
+
+    log = tmp_path / "sil_c.mcap"
+    run = subprocess.run([str(venv / "bin" / "nxtway"), "sil", "--firmware", "c", "--duration", "2", "--out", str(log)],
+                         capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    assert run.returncode in (0, 1) and run.stderr == "", run.stderr  # a 2 s demo fails its criteria: exit 1
+    with LogReader(log) as r:
+        assert r.metadata()["nxtway.run"]["firmware_implementation"] == "c"
+    assert _files(cache) == []  # nothing compiled at run time
+    which = subprocess.run([str(venv / "bin" / "python"), "-m", "firmware_c.build"], capture_output=True, text=True, env=env,
+                           cwd=tmp_path, timeout=300)
+    assert which.returncode == 0 and which.stdout.strip() == f"installed {ext}", which.stdout + which.stderr
+    assert _files(cache) == []
+
+    # a shipped source changed after the install: the installed extension is refused, the firmware compiled on first use
+    source = purelib / "firmware_c" / "src" / "nxf_firmware.c"
+    source.write_text(source.read_text() + "/* changed after the install */\n")
+    which = subprocess.run([str(venv / "bin" / "python"), "-m", "firmware_c.build"], capture_output=True, text=True, env=env,
+                           cwd=tmp_path, timeout=300)
+    assert which.returncode == 0, which.stderr
+    assert which.stdout.startswith(f"cache {cache}/") and f"the extension built at install ({ext}) is of other sources" in which.stdout, \
+        which.stdout
+    assert [p.name for p in _files(cache) if p.is_file()] == [ext.name]
+
+
+def test_without_a_c_compiler_pip_install_succeeds_and_the_c_firmware_says_it_was_not_built(tmp_path) -> None:
+    venv, purelib, pip, env = _install(tmp_path, {"CC": "/bin/false"})
+    assert "WARNING: the C firmware (firmware_c._nxf_cffi) was not built" in pip.stdout + pip.stderr
+    assert not list((purelib / "firmware_c").glob("_nxf_cffi*"))
+    note = (purelib / "firmware_c" / "_nxf_not_built.txt").read_text()
+    assert "/bin/false" in note, note
+
+    log = tmp_path / "sil_c.mcap"
+    run = subprocess.run([str(venv / "bin" / "nxtway"), "sil", "--firmware", "c", "--duration", "2", "--out", str(log)],
+                         capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    assert run.returncode == 2, (run.returncode, run.stdout, run.stderr)
+    said = run.stderr.strip()
+    assert said.startswith("nxtway sil: error: the C firmware was not built: the build at install failed: ") and "/bin/false" in said, said
+    assert "on first use: compiling nxf_firmware.c failed" in said and said.count("\n") == 0, said
+    assert not log.exists()
+    # the Python firmware is unaffected
+    run = subprocess.run([str(venv / "bin" / "nxtway"), "sil", "--duration", "2", "--out", str(log)],
+                         capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    assert run.returncode in (0, 1) and run.stderr == "", run.stderr
