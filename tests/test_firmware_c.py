@@ -8,10 +8,12 @@
   TickRecord on every tick (timing, actuator, state, events with their reasons) and the same reports at the end; the
   corners do reach every event the C code can report, saturations and int64's end of the accumulators.
 - The C sources: warning-free under -std=c99 -Wall -Wextra -Wconversion -Wshadow -pedantic -Werror (gcc, and clang if
-  installed), integers only, nothing from libc beyond stdint/stdbool/string; a host driver built under
-  -fsanitize=undefined,address runs the corner and generated streams with the same outputs as firmware_py.
+  installed), integers only, nothing from libc beyond stdint/stdbool/string, clang's static analyzer silent; a host
+  driver built under -fsanitize=undefined,address (with clang also -fsanitize=implicit-conversion), with gcc and with
+  clang, runs the corner and generated streams with the same outputs as firmware_py.
 
-The extension is built on first use into the cache (firmware_c/build.py); the sanitizer driver into a temporary directory.
+The extension is built on first use into the cache (firmware_c/build.py: a checkout has no module built at install;
+tests/test_firmware_c_install.py checks that build); the sanitizer drivers into a temporary directory.
 """
 
 from __future__ import annotations
@@ -52,6 +54,10 @@ C_SOURCES = [FIRMWARE_C / "src" / "nxf_firmware.c"]
 SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Wshadow", "-pedantic", "-Werror"]
 SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-g", "-O1"]
+# clang's further check: an implicit integer conversion that changes the value (truncation, sign change) stops the driver too
+CLANG_SANITIZE = ["-fsanitize=implicit-conversion"]
+# the host compilers the sources are held to: gcc (required: the cffi build needs a compiler), clang where installed
+COMPILERS = ["gcc", pytest.param("clang", marks=pytest.mark.skipif(not shutil.which("clang"), reason="clang not installed (Debian: clang)"))]
 COMPARED_TOPICS = ["/firmware/output", "/firmware/mode"]
 I64_MAX = 2**63 - 1
 
@@ -300,15 +306,14 @@ def test_corners_are_identical_and_reach_every_event_saturations_and_int64s_ends
 # ---------------------------------------------------------------------------------------------- the C sources
 
 
-def test_the_c_sources_build_warning_free_under_strict_flags(tmp_path) -> None:
-    compilers = [cc for cc in ("gcc", "clang") if shutil.which(cc)]
-    assert "gcc" in compilers
-    for cc in compilers:
-        for src in [*C_SOURCES, FIRMWARE_C / "test" / "stream_driver.c"]:
-            for opt in ("-O0", "-O2", "-Os"):
-                proc = subprocess.run([cc, *STRICT, opt, f"-I{FIRMWARE_C / 'include'}", "-c", str(src), "-o", str(tmp_path / "x.o")],
-                                      capture_output=True, text=True, timeout=120)
-                assert proc.returncode == 0 and proc.stderr == "", f"{cc} {opt} {src.name}:\n{proc.stderr}"
+@pytest.mark.parametrize("cc", COMPILERS)
+def test_the_c_sources_build_warning_free_under_strict_flags(cc, tmp_path) -> None:
+    assert shutil.which(cc), f"{cc} not found"
+    for src in [*C_SOURCES, FIRMWARE_C / "test" / "stream_driver.c"]:
+        for opt in ("-O0", "-O2", "-Os"):
+            proc = subprocess.run([cc, *STRICT, opt, f"-I{FIRMWARE_C / 'include'}", "-c", str(src), "-o", str(tmp_path / "x.o")],
+                                  capture_output=True, text=True, timeout=120)
+            assert proc.returncode == 0 and proc.stderr == "", f"{cc} {opt} {src.name}:\n{proc.stderr}"
 
 
 def test_the_c_firmware_implements_firmware_pys_version() -> None:
@@ -441,10 +446,22 @@ def test_cppcheck_finds_nothing() -> None:
     assert proc.returncode == 0 and proc.stderr.strip() == "", proc.stderr
 
 
-@pytest.fixture(scope="module")
-def sanitized_driver(tmp_path_factory) -> Path:
-    exe = tmp_path_factory.mktemp("asan") / "stream_driver"
-    proc = subprocess.run(["gcc", *STRICT, *SANITIZE, f"-I{FIRMWARE_C / 'include'}", *map(str, C_SOURCES),
+@pytest.mark.skipif(not shutil.which("clang"), reason="clang not installed (Debian: clang)")
+def test_clangs_static_analyzer_finds_nothing(tmp_path) -> None:
+    """clang --analyze (its default checkers: null dereferences, uninitialised reads, dead stores, ...) on the firmware and the driver."""
+    for src in [*C_SOURCES, FIRMWARE_C / "test" / "stream_driver.c"]:
+        proc = subprocess.run(["clang", "--analyze", "-std=c99", f"-I{FIRMWARE_C / 'include'}", str(src), "-o", str(tmp_path / "a.plist")],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0 and proc.stderr == "", f"{src.name}:\n{proc.stderr}"
+
+
+@pytest.fixture(scope="module", params=COMPILERS)
+def sanitized_driver(request, tmp_path_factory) -> Path:
+    """The stream driver under the sanitizers, built with each compiler (clang adds CLANG_SANITIZE)."""
+    cc = request.param
+    exe = tmp_path_factory.mktemp(f"asan_{cc}") / "stream_driver"
+    extra = CLANG_SANITIZE if cc == "clang" else []
+    proc = subprocess.run([cc, *STRICT, *SANITIZE, *extra, f"-I{FIRMWARE_C / 'include'}", *map(str, C_SOURCES),
                            str(FIRMWARE_C / "test" / "stream_driver.c"), "-o", str(exe)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     return exe
