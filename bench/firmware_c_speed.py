@@ -1,9 +1,15 @@
 """The C firmware's speed against firmware_py's, measured in the same run (issue 14).
 
 1. Cost per tick on a recorded 20 s balancing/driving sequence (bench/firmware_tick.py's), in-memory HAL, no plant,
-   no logging: firmware_py's Firmware.tick; firmware_c's CFirmware.tick (the C calls through cffi plus building the
-   TickRecord, the interface every runner uses); and the bare C calls through cffi (nxf_balance_args, nxf_supervise
-   when due, nxf_finish with the outputs), which is "the C firmware including the call".
+   no logging, from the cheapest to the whole interface:
+   - the C tick alone: nxf_steps, every tick of the sequence in one cffi call (the C code with no call per tick);
+   - the C tick behind one cffi call per tick: nxf_step(fw, &sample, &command, 0, 0, out), the input structs filled
+     beforehand (one per tick) and the output array preallocated: "the C firmware including the call";
+   - the C calls as CFirmware.tick makes them: nxf_balance_args (the inputs as ints, unpacked beforehand),
+     nxf_supervise when due, nxf_finish into the preallocated outputs, no record built;
+   - CFirmware.tick (the calls, the HAL's reads, clock and write, the outputs read back and the TickRecord built:
+     the interface every runner uses), and firmware_py's Firmware.tick.
+   The machine's load average is printed beside the figures (they are times on a shared machine).
 2. SIL real-time factor of the default scenario (plant, firmware, MCAP logging) with each, runs interleaved.
 3. With --instructions (needs gcc and valgrind), figures independent of the machine's load: the C firmware's x86-64
    instructions per tick on the same sequence (firmware_c/test/stream_driver.c built with -O2, run under callgrind
@@ -11,13 +17,14 @@
    process (interpreter included) for Firmware.tick, CFirmware.tick and a SIL run with each, as the difference of two
    run lengths under callgrind (so the start-up cancels).
 
-Both firmwares' outputs are checked identical on the sequence first. Usage:
-    python3 bench/firmware_c_speed.py [--passes 10] [--duration 60] [--repeat 3] [--instructions]
+All the ways give the same outputs on the sequence (checked first). Usage:
+    python3 bench/firmware_c_speed.py [--passes 10] [--duration 60] [--repeat 3] [--instructions] [--no-sil]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import subprocess
 import tempfile
@@ -35,31 +42,82 @@ from firmware_tick import _MemHal, _drive, per_tick_us  # the in-memory HAL, dri
 from plant_hal import PlantHal
 
 
-def _bare_cper_tick_us(samples, commands, passes: int) -> list[float]:
-    """The C calls alone: the inputs as plain ints (unpacked beforehand), the outputs into a C array, nothing built."""
+def _rows(samples, commands) -> list[tuple[int, ...]]:
+    return [(s.gyro_adc, s.enc_l_deg, s.enc_r_deg, s.battery_mv, s.status, c.forward, c.turn, c.stop) for s, c in zip(samples, commands)]
+
+
+def _c_structs(ffi, rows):
+    """The inputs as C structs, one nxf_sample and one nxf_command per tick, filled once (and the arrays that own them)."""
+    n = len(rows)
+    sample, command = ffi.new("nxf_sample[]", n), ffi.new("nxf_command[]", n)
+    for k, (gyro, enc_l, enc_r, mv, status, forward, turn, stop) in enumerate(rows):
+        sample[k].gyro_adc, sample[k].enc_l_deg, sample[k].enc_r_deg, sample[k].battery_mv, sample[k].status = gyro, enc_l, enc_r, mv, status
+        command[k].forward, command[k].turn, command[k].stop = forward, turn, stop
+    return sample, command, [(sample + k, command + k) for k in range(n)]
+
+
+def _c_ways(samples, commands) -> dict:
+    """{name: run(fw, out) -> None} for the three bare ways of running the sequence's ticks, and the C module."""
     from firmware_c.build import load
 
     lib, ffi = load().lib, load().ffi
-    rows = [(s.gyro_adc, s.enc_l_deg, s.enc_r_deg, s.battery_mv, s.status, c.forward, c.turn, c.stop) for s, c in zip(samples, commands)]
-    out = []
-    for _ in range(passes):
-        fw = make_firmware(FirmwareConfig(), "c")._fw
-        res = ffi.new("int64_t[]", lib.NXF_N_OUT)
+    rows = _rows(samples, commands)
+    sample, command, pointers = _c_structs(ffi, rows)
+    period = FirmwareConfig().supervisor_period_ticks
+    n = len(rows)
+
+    def c_alone(fw, out):
+        lib.nxf_steps(fw, sample, command, n, out)
+
+    def one_call(fw, out):
+        step = lib.nxf_step
+        for s, c in pointers:
+            step(fw, s, c, 0, 0, out)
+
+    def wrapper_calls(fw, out):
         balance, supervise, finish = lib.nxf_balance_args, lib.nxf_supervise, lib.nxf_finish
-        period = FirmwareConfig().supervisor_period_ticks
-        t0 = time.perf_counter()
         for k, row in enumerate(rows):
             balance(fw, *row)
             if k % period == 0:
                 supervise(fw)
-            finish(fw, 0, 0, res)
-        out.append((time.perf_counter() - t0) / len(rows) * 1e6)
+            finish(fw, 0, 0, out)
+
+    return {"c_alone": c_alone, "one_call": one_call, "wrapper_calls": wrapper_calls, "_keep": (sample, command)}
+
+
+def _check_c_ways(ways: dict, samples, commands, reference) -> None:
+    """Each bare way's outputs on every tick are the records' (nxf_step per tick; nxf_steps' last tick and its final state)."""
+    from firmware_c.build import load
+
+    lib, ffi = load().lib, load().ffi
+    fw, out = make_firmware(FirmwareConfig(), "c")._fw, ffi.new("int64_t[]", lib.NXF_N_OUT)
+    _, _, pointers = _c_structs(ffi, _rows(samples, commands))
+    for k, ((s, c), r) in enumerate(zip(pointers, reference)):
+        lib.nxf_step(fw, s, c, 0, 0, out)
+        assert list(out) == [*r.actuator.values(), r.timing.overruns, *r.state.values()], f"tick {k}: nxf_step differs"
+    final = list(out)
+    for name in ("c_alone", "wrapper_calls"):
+        fw, out = make_firmware(FirmwareConfig(), "c")._fw, ffi.new("int64_t[]", lib.NXF_N_OUT)
+        ways[name](fw, out)
+        assert list(out) == final and fw.tick == len(samples), name
+
+
+def _bare_per_tick_us(way, n: int, passes: int) -> list[float]:
+    from firmware_c.build import load
+
+    lib, ffi = load().lib, load().ffi
+    out = []
+    for _ in range(passes):
+        fw, res = make_firmware(FirmwareConfig(), "c")._fw, ffi.new("int64_t[]", lib.NXF_N_OUT)
+        t0 = time.perf_counter()
+        way(fw, res)
+        out.append((time.perf_counter() - t0) / n * 1e6)
         assert res[2] == int(Mode.BALANCING)
     return sorted(out)
 
 
 def _loop_overhead_us(samples, commands, passes: int) -> float:
-    """The Python loop of _bare_c_per_tick_us with no call in it (subtracted from nothing: reported alongside)."""
+    """An empty Python loop over the same number of ticks (the floor under any per-tick Python loop; reported alongside)."""
     rows = [(s.gyro_adc,) for s in samples]
     best = float("inf")
     for _ in range(passes):
@@ -128,7 +186,7 @@ def _per_tick_instructions(kind: str, n1: int, n2: int, ticks_per_n: int = 1) ->
 
 
 def _stats(name: str, values: list[float]) -> str:
-    return f"{name}: best {values[0]:.3f} us, median {values[len(values) // 2]:.3f} us per tick"
+    return f"{name}: best {values[0]:.3f} us, median {values[len(values) // 2]:.3f} us per tick ({len(values)} passes)"
 
 
 def main() -> None:
@@ -137,6 +195,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds of the SIL runs")
     ap.add_argument("--repeat", type=int, default=3, help="SIL runs per implementation (interleaved; best taken)")
     ap.add_argument("--instructions", action="store_true", help="also count instructions per tick under callgrind")
+    ap.add_argument("--no-sil", action="store_true", help="skip the SIL runs")
     ap.add_argument("--child", nargs=2, metavar=("KIND", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -156,14 +215,30 @@ def main() -> None:
     balancing = sum(r.actuator.mode == Mode.BALANCING for r in recs)
     print(f"recorded sequence: {len(samples)} ticks ({balancing} balancing), identical records with both firmwares")
 
-    py_us = per_tick_us(Firmware, samples, commands, args.passes)
-    c_us = per_tick_us(lambda: make_firmware(FirmwareConfig(), "c"), samples, commands, args.passes)
-    bare_us = _bare_cper_tick_us(samples, commands, args.passes)
-    print(_stats("firmware_py Firmware.tick       ", py_us))
-    print(_stats("firmware_c  CFirmware.tick      ", c_us))
-    print(_stats("firmware_c  bare C calls (cffi) ", bare_us))
-    print(f"  (the empty Python loop around the bare calls: {_loop_overhead_us(samples, commands, args.passes):.3f} us per tick)")
-    print(f"  CFirmware.tick / Firmware.tick: {c_us[0] / py_us[0]:.2f} (best against best)")
+    ways = _c_ways(samples, commands)
+    _check_c_ways(ways, samples, commands, recs)
+    print("  and the same outputs with nxf_step per tick, nxf_steps in one call and the wrapper's three calls")
+
+    load_before = os.getloadavg()
+    print(f"load average (1, 5, 15 min) before: {load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f} on {os.cpu_count()} CPUs")
+    n = len(samples)
+    per_tick: dict[str, list[float]] = {k: [] for k in ("c_alone", "one_call", "wrapper_calls", "cfw", "py")}
+    for _ in range(args.passes):  # interleaved: each pass of each, so that the load changes hit all alike
+        for key in ("c_alone", "one_call", "wrapper_calls"):
+            per_tick[key] += _bare_per_tick_us(ways[key], n, 1)
+        per_tick["cfw"] += per_tick_us(lambda: make_firmware(FirmwareConfig(), "c"), samples, commands, 1)
+        per_tick["py"] += per_tick_us(Firmware, samples, commands, 1)
+    for v in per_tick.values():
+        v.sort()
+    load_after = os.getloadavg()
+    print(_stats("firmware_c  C tick alone (nxf_steps: all ticks in one call)         ", per_tick["c_alone"]))
+    print(_stats("firmware_c  C tick + one cffi call (nxf_step, preallocated structs) ", per_tick["one_call"]))
+    print(_stats("firmware_c  CFirmware.tick's C calls (3 cffi calls, ints in)        ", per_tick["wrapper_calls"]))
+    print(_stats("firmware_c  CFirmware.tick (HAL, C calls, TickRecord)               ", per_tick["cfw"]))
+    print(_stats("firmware_py Firmware.tick                                           ", per_tick["py"]))
+    print(f"  (the empty Python loop over the ticks: {_loop_overhead_us(samples, commands, args.passes):.3f} us per tick)")
+    print(f"  CFirmware.tick / Firmware.tick: {per_tick['cfw'][0] / per_tick['py'][0]:.2f} (best against best)")
+    print(f"load average (1, 5, 15 min) after: {load_after[0]:.2f} {load_after[1]:.2f} {load_after[2]:.2f}")
     if args.instructions:
         with tempfile.TemporaryDirectory() as tmp:
             print(f"firmware_c instructions per tick (x86-64, gcc -O2, callgrind): {_instructions_per_tick(samples, commands, Path(tmp)):.0f}")
@@ -176,6 +251,8 @@ def main() -> None:
         print(f"SIL instructions per tick (default scenario, plant and logging included): py {sil_py:.0f}, c {sil_c:.0f}, "
               f"ratio {sil_py / sil_c:.2f}")
 
+    if args.no_sil:
+        return
     scenario = default_scenario().with_run_overrides(duration_s=args.duration)
     sim_s = scenario.ticks * 0.004
     times: dict[str, list[float]] = {"py": [], "c": []}

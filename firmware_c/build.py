@@ -77,6 +77,30 @@ bool nxf_supervisor_due(const nxf_firmware *fw);
 void nxf_supervise(nxf_firmware *fw);
 int32_t nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out);
 const char *nxf_source_hash(void);
+int32_t nxf_step(nxf_firmware *fw, const nxf_sample *s, const nxf_command *c, int64_t balance_us, int64_t supervisor_us, int64_t *out);
+void nxf_steps(nxf_firmware *fw, const nxf_sample *s, const nxf_command *c, int32_t n, int64_t *out);
+"""
+
+# Compiled into the extension beside the firmware (not part of the C library): the source hash, and whole ticks in one
+# call with the task times given, for bench/firmware_c_speed.py (the C tick behind one cffi call, and with no call).
+PREAMBLE = """#include "nxf_firmware.h"
+static const char *nxf_source_hash(void) { return "%s"; }
+static int32_t nxf_step(nxf_firmware *fw, const nxf_sample *s, const nxf_command *c, int64_t balance_us, int64_t supervisor_us,
+                        int64_t *out)
+{
+    nxf_balance(fw, s, c);
+    if (nxf_supervisor_due(fw)) {
+        nxf_supervise(fw);
+    }
+    return nxf_finish(fw, balance_us, supervisor_us, out);
+}
+static void nxf_steps(nxf_firmware *fw, const nxf_sample *s, const nxf_command *c, int32_t n, int64_t *out)
+{
+    int32_t k;
+    for (k = 0; k < n; k++) {
+        (void)nxf_step(fw, &s[k], &c[k], 0, 0, out);
+    }
+}
 """
 
 
@@ -116,10 +140,8 @@ def make_ffi(module_name: str, digest: str | None = None):
 
     ffi = cffi.FFI()
     ffi.cdef(CDEF)
-    ffi.set_source(module_name,
-                   '#include "nxf_firmware.h"\n'
-                   f'static const char *nxf_source_hash(void) {{ return "{digest or source_hash()}"; }}\n',
-                   sources=[str(p) for p in SOURCES], include_dirs=[str(HERE / "include"), str(HERE / "src")],
+    ffi.set_source(module_name, PREAMBLE % (digest or source_hash()), sources=[str(p) for p in SOURCES],
+                   include_dirs=[str(HERE / "include"), str(HERE / "src")],
                    extra_compile_args=CFLAGS)
     return ffi
 

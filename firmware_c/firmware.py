@@ -8,6 +8,8 @@ events as codes with integer arguments; their reason texts are made here, the sa
 
 from __future__ import annotations
 
+from array import array
+
 from firmware_py import reports
 from firmware_py.config import FirmwareConfig
 from firmware_py.device_status import (
@@ -81,11 +83,13 @@ class CFirmware:
         lib.nxf_init(fw, gains)
         if lib.NXF_N_SLOTS != len(_slots()):
             raise RuntimeError(f"the C firmware tracks {lib.NXF_N_SLOTS} variables, firmware_py {len(_slots())}")
-        self._out = ffi.new("int64_t[]", lib.NXF_N_OUT)
+        # nxf_finish writes the outputs into a Python array (tolist() is half the cost of ffi.unpack of a C array)
+        self._out_array = array("q", bytes(8 * lib.NXF_N_OUT))
+        self._out = ffi.from_buffer("int64_t[]", self._out_array)
+        self._outputs = self._out_array.tolist
         self._balance = lib.nxf_balance_args
         self._supervise = lib.nxf_supervise
         self._finish = lib.nxf_finish
-        self._unpack = ffi.unpack
         self._tick = 0
         self._period = g.supervisor_period_ticks
 
@@ -132,28 +136,28 @@ class CFirmware:
 
     def tick(self, hal) -> TickRecord:
         """One 4 ms base tick: read, the C balance task, the C supervisor task at its multiple, write; returns the TickRecord."""
-        fw = self._fw
         now = hal.now_us
         t_start = now()
         s = hal.read_sensors()
         c = hal.read_command()
+        fw = self._fw
         tb0 = now()
-        tick = self._tick  # the C firmware's tick count, kept here too (no struct read per tick)
         self._balance(fw, s.gyro_adc, s.enc_l_deg, s.enc_r_deg, s.battery_mv, s.status, c.forward, c.turn, c.stop)
         tb1 = now()
         balance_us = tb1 - tb0
-        supervisor_us = 0
-        if tick % self._period == 0:
+        tick = self._tick  # the C firmware's tick count, kept here too (no struct read per tick)
+        if tick % self._period:
+            supervisor_us = 0
+        else:
             self._supervise(fw)
             supervisor_us = now() - tb1
-        out = self._out
-        n_events = self._finish(fw, balance_us, supervisor_us, out)
+        n_events = self._finish(fw, balance_us, supervisor_us, self._out)
         self._tick = tick + 1
-        v = self._unpack(out, 17)
+        v = self._outputs()
         actuator = ActuatorCommand(v[0], v[1], v[2])
         hal.write_actuators(actuator)
-        events = self._events(n_events) if n_events else ()
-        return TickRecord(TaskTiming(tick, t_start, balance_us, supervisor_us, v[3]), s, c, actuator, ControllerState(*v[4:]), events)
+        return TickRecord(TaskTiming(tick, t_start, balance_us, supervisor_us, v[3]), s, c, actuator, ControllerState(*v[4:]),
+                          self._events(n_events) if n_events else ())
 
     def _events(self, n: int) -> tuple[ModeEvent, ...]:
         return tuple(ModeEvent(e.tick, e.from_mode, e.to_mode, _REASONS[e.code](e.a, e.b)) for e in self._fw.events[0:n])
