@@ -61,7 +61,7 @@ class BuildFirmwareC(build_ext):
     def _not_built(self, ext: Extension, exc: BaseException) -> None:
         full = f"{type(exc).__name__}: {exc}".strip()
         # the one-line reason (first line of the note, what --firmware c says): a failed compiler command by its name
-        m = re.search(r"Command '\['([^']+)', .*?'-c', '([^']+)'.*?\]' returned non-zero exit status (\d+)", full, re.S)
+        m = re.search(r"Command '\['([^']+)', .*?'-c', '([^']+)'.*?\]' returned non-zero exit status (\d+)", full, re.DOTALL)
         reason = f"{type(exc).__name__}: {m.group(1)} failed with exit code {m.group(3)} compiling {Path(m.group(2)).name}" if m \
             else full.splitlines()[0].rstrip(".")
         note = Path(self.get_ext_fullpath(ext.name)).parent / fcb.NOT_BUILT_NOTE

@@ -29,11 +29,12 @@ import re
 import subprocess
 import tempfile
 import time
+from array import array
 from pathlib import Path
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import Mode
+from firmware_py.records import ActuatorCommand, ControllerState, Mode, TaskTiming, TickRecord
 from nxtway.run import make_firmware
 from nxtway.scenario import default_scenario
 from nxtway.sil import run_scenario
@@ -114,6 +115,36 @@ def _bare_per_tick_us(way, n: int, passes: int) -> list[float]:
         out.append((time.perf_counter() - t0) / n * 1e6)
         assert res[2] == int(Mode.BALANCING)
     return sorted(out)
+
+
+class _WithoutCalls:
+    """CFirmware.tick with its three C calls taken out (their arguments still read, the outputs read from an array of
+    zeros): what the wrapper costs in Python alone, the HAL's calls and the TickRecord."""
+
+    def __init__(self) -> None:
+        self._outputs = array("q", bytes(8 * 17)).tolist
+        self._tick, self._period = 0, FirmwareConfig().supervisor_period_ticks
+        self.mode = Mode.BALANCING
+
+    def tick(self, hal):
+        now = hal.now_us
+        t_start = now()
+        s = hal.read_sensors()
+        c = hal.read_command()
+        tb0 = now()
+        _ = (s.gyro_adc, s.enc_l_deg, s.enc_r_deg, s.battery_mv, s.status, c.forward, c.turn, c.stop)
+        tb1 = now()
+        balance_us = tb1 - tb0
+        tick = self._tick
+        if tick % self._period:
+            supervisor_us = 0
+        else:
+            supervisor_us = now() - tb1
+        self._tick = tick + 1
+        v = self._outputs()
+        actuator = ActuatorCommand(v[0], v[1], v[2])
+        hal.write_actuators(actuator)
+        return TickRecord(TaskTiming(tick, t_start, balance_us, supervisor_us, v[3]), s, c, actuator, ControllerState(*v[4:]), ())
 
 
 def _loop_overhead_us(samples, commands, passes: int) -> float:
@@ -222,11 +253,12 @@ def main() -> None:
     load_before = os.getloadavg()
     print(f"load average (1, 5, 15 min) before: {load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f} on {os.cpu_count()} CPUs")
     n = len(samples)
-    per_tick: dict[str, list[float]] = {k: [] for k in ("c_alone", "one_call", "wrapper_calls", "cfw", "py")}
+    per_tick: dict[str, list[float]] = {k: [] for k in ("c_alone", "one_call", "wrapper_calls", "cfw", "no_calls", "py")}
     for _ in range(args.passes):  # interleaved: each pass of each, so that the load changes hit all alike
         for key in ("c_alone", "one_call", "wrapper_calls"):
             per_tick[key] += _bare_per_tick_us(ways[key], n, 1)
         per_tick["cfw"] += per_tick_us(lambda: make_firmware(FirmwareConfig(), "c"), samples, commands, 1)
+        per_tick["no_calls"] += per_tick_us(_WithoutCalls, samples, commands, 1)
         per_tick["py"] += per_tick_us(Firmware, samples, commands, 1)
     for v in per_tick.values():
         v.sort()
@@ -235,6 +267,7 @@ def main() -> None:
     print(_stats("firmware_c  C tick + one cffi call (nxf_step, preallocated structs) ", per_tick["one_call"]))
     print(_stats("firmware_c  CFirmware.tick's C calls (3 cffi calls, ints in)        ", per_tick["wrapper_calls"]))
     print(_stats("firmware_c  CFirmware.tick (HAL, C calls, TickRecord)               ", per_tick["cfw"]))
+    print(_stats("  of which Python alone (CFirmware.tick without its C calls)        ", per_tick["no_calls"]))
     print(_stats("firmware_py Firmware.tick                                           ", per_tick["py"]))
     print(f"  (the empty Python loop over the ticks: {_loop_overhead_us(samples, commands, args.passes):.3f} us per tick)")
     print(f"  CFirmware.tick / Firmware.tick: {per_tick['cfw'][0] / per_tick['py'][0]:.2f} (best against best)")
