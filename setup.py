@@ -37,36 +37,55 @@ class BuildFirmwareC(build_ext):
     """build_ext whose failure is a warning: the reason goes into firmware_c/_nxf_not_built.txt instead of the module."""
 
     def run(self) -> None:
+        self._failed: set[str] = set()
         try:
             super().run()
-        except Exception as exc:  # noqa: BLE001  # before any extension: the compiler set-up itself
+        except Exception as exc:  # noqa: BLE001  # the compiler set-up itself, or (editable) copying a module not built
             for ext in self.extensions:
-                self._not_built(ext, exc)
+                if ext.name not in self._failed:  # a failed build's own reason stays
+                    self._not_built(ext, exc)
 
     def build_extension(self, ext: Extension) -> None:
-        note = Path(self.get_ext_fullpath(ext.name)).parent / fcb.NOT_BUILT_NOTE
+        declared = {name: getattr(ext, name) for name in ("sources", "include_dirs", "extra_compile_args")}
         try:
             ffi = fcb.make_ffi(fcb.PACKAGE_MODULE)
-            # the generated C file, and the sources, include dirs and flags of make_ffi
+            # the generated C file, and the sources, include dirs and flags of make_ffi (absolute paths: only while building)
             generated = ffi.distutils_extension(tmpdir=os.path.join(self.build_temp, "cffi"), verbose=False)
-            for name in ("sources", "include_dirs", "extra_compile_args"):
+            for name in declared:
                 setattr(ext, name, getattr(generated, name))
             super().build_extension(ext)
         except Exception as exc:  # noqa: BLE001  # no cffi, no compiler (spawn), a compile or link error: all say why
             self._not_built(ext, exc)
         else:
-            if note.exists():
-                note.unlink()
+            for note in self._notes(ext):
+                if note.exists():
+                    note.unlink()
+        finally:  # setuptools checks the declared sources later (editable installs): relative paths only
+            for name, value in declared.items():
+                setattr(ext, name, value)
+
+    def _notes(self, ext: Extension) -> list[Path]:
+        """Where the not-built note goes: beside the module in the build, and in the source tree for an editable install
+        (whose build_ext copies the module there afterwards)."""
+        paths = [Path(self.get_ext_fullpath(ext.name)).parent / fcb.NOT_BUILT_NOTE]
+        if getattr(self, "editable_mode", False) and not self.inplace:
+            self.inplace = True
+            try:
+                paths.append(Path(self.get_ext_fullpath(ext.name)).parent / fcb.NOT_BUILT_NOTE)
+            finally:
+                self.inplace = False
+        return paths
 
     def _not_built(self, ext: Extension, exc: BaseException) -> None:
+        getattr(self, "_failed", set()).add(ext.name)
         full = f"{type(exc).__name__}: {exc}".strip()
         # the one-line reason (first line of the note, what --firmware c says): a failed compiler command by its name
         m = re.search(r"Command '\['([^']+)', .*?'-c', '([^']+)'.*?\]' returned non-zero exit status (\d+)", full, re.DOTALL)
         reason = f"{type(exc).__name__}: {m.group(1)} failed with exit code {m.group(3)} compiling {Path(m.group(2)).name}" if m \
             else full.splitlines()[0].rstrip(".")
-        note = Path(self.get_ext_fullpath(ext.name)).parent / fcb.NOT_BUILT_NOTE
-        note.parent.mkdir(parents=True, exist_ok=True)
-        note.write_text(reason + "\n" + (full + "\n" if full != reason else ""))
+        for note in self._notes(ext):
+            note.parent.mkdir(parents=True, exist_ok=True)
+            note.write_text(reason + "\n" + (full + "\n" if full != reason else ""))
         print(f"WARNING: the C firmware ({ext.name}) was not built: {reason}\n"
               "  nxtway is installed without it; --firmware c will try to compile it on first use", file=sys.stderr)
 

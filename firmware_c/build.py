@@ -250,5 +250,8 @@ def load():
 
 
 if __name__ == "__main__":
-    load()
+    try:
+        load()
+    except BuildError as exc:
+        sys.exit(f"the C firmware was not built: {exc}")
     print(origin)

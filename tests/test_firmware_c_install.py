@@ -6,6 +6,7 @@ PYTHONPATH unset and NXTWAY_C_CACHE pointing at an empty directory:
 - with the C compiler: the package holds the compiled extension, `nxtway sil --firmware c` runs it and compiles
   nothing (the cache stays empty); once a shipped C source is changed, the installed extension is refused (its source
   hash differs) and the firmware is compiled on first use instead;
+- editable (`pip install -e`), with the compiler: the module is built into the source tree and used from there;
 - with CC=/bin/false: the install succeeds with a warning, the package ships the reason instead of the extension, and
   `nxtway sil --firmware c` exits 2 saying that the C firmware was not built and why.
 The venv is made without pip and sees the test interpreter's site-packages through a .pth file (its own site-packages
@@ -50,8 +51,9 @@ def _no_isolation_possible() -> bool:
     return version >= (61, 0)
 
 
-def _install(tmp: Path, extra_env: dict[str, str]) -> tuple[Path, Path, subprocess.CompletedProcess, dict[str, str]]:
-    """(venv, its site-packages, pip's result, the environment to run it with): the source tree installed into a new venv."""
+def _install(tmp: Path, extra_env: dict[str, str], editable: bool = False) -> tuple[Path, Path, subprocess.CompletedProcess, dict[str, str]]:
+    """(venv, its site-packages, pip's result, the environment to run it with): the source tree (tmp/src) installed into a
+    new venv (editable: `pip install -e`)."""
     src = tmp / "src"
     shutil.copytree(ROOT, src, ignore=SKIP)
     venv = tmp / "venv"
@@ -69,11 +71,11 @@ def _install(tmp: Path, extra_env: dict[str, str]) -> tuple[Path, Path, subproce
     args = [str(python), "-m", "pip", "install", "-v", "--no-deps", "--ignore-installed", "--disable-pip-version-check"]
     if _no_isolation_possible():
         args.append("--no-build-isolation")
-    pip = subprocess.run([*args, str(src)], capture_output=True, text=True, timeout=900, env=env, cwd=tmp)
+    pip = subprocess.run([*args, *(["-e"] if editable else []), str(src)], capture_output=True, text=True, timeout=900, env=env, cwd=tmp)
     assert pip.returncode == 0, pip.stdout[-4000:] + pip.stderr[-4000:]
     where = subprocess.run([str(python), "-c", "import firmware_c, nxtway; print(firmware_c.__file__); print(nxtway.__file__)"],
                            capture_output=True, text=True, env=env, cwd=tmp, check=True).stdout.split()
-    assert all(Path(p).is_relative_to(purelib) for p in where), where  # the installed package, not the checkout
+    assert all(Path(p).is_relative_to(src if editable else purelib) for p in where), where  # the installed package, not the checkout
     return venv, purelib, pip, env
 
 
@@ -110,6 +112,19 @@ def test_pip_install_builds_the_c_firmware_and_the_installed_package_compiles_no
     assert which.stdout.startswith(f"cache {cache}/") and f"the extension built at install ({ext}) is of other sources" in which.stdout, \
         which.stdout
     assert [p.name for p in _files(cache) if p.is_file()] == [ext.name]
+
+
+def test_an_editable_install_builds_the_c_firmware_into_the_source_tree(tmp_path) -> None:
+    """`pip install -e .` (setuptools builds the module aside and copies it into the source tree): used from there."""
+    if not shutil.which(os.environ.get("CC", "cc")) and not shutil.which("gcc"):
+        pytest.skip("no C compiler")
+    venv, _, _, env = _install(tmp_path, {}, editable=True)
+    ext = tmp_path / "src" / "firmware_c" / ("_nxf_cffi" + sysconfig.get_config_var("EXT_SUFFIX"))
+    assert ext.is_file() and not (ext.parent / "_nxf_not_built.txt").exists()
+    which = subprocess.run([str(venv / "bin" / "python"), "-m", "firmware_c.build"], capture_output=True, text=True, env=env,
+                           cwd=tmp_path, timeout=300)
+    assert which.returncode == 0 and which.stdout.strip() == f"installed {ext}", which.stdout + which.stderr
+    assert _files(Path(env["NXTWAY_C_CACHE"])) == []
 
 
 def test_without_a_c_compiler_pip_install_succeeds_and_the_c_firmware_says_it_was_not_built(tmp_path) -> None:
