@@ -41,7 +41,7 @@ def _c_firmware(config: FirmwareConfig) -> Firmware:
         from firmware_c.build import BuildError
         from firmware_c.firmware import CFirmware
     except ImportError as exc:
-        raise NxtwayError(f"the C firmware was not built: {exc} (pip install '.[c]' installs cffi)") from None
+        raise NxtwayError(f"the C firmware was not built: {exc} (cffi, a dependency of nxtway, is missing: pip install cffi)") from None
     try:
         return CFirmware(config)  # type: ignore[return-value]  # the interface of Firmware
     except BuildError as exc:
