@@ -19,6 +19,7 @@ from firmware_py.timebase import TICK_S
 from plant import body as scalar_body
 from plant.dynamics import make_model
 from plant.params import RobotParams
+from sweep.vector import ckernel
 
 _ACCEL_NAMES = ("e11", "e22", "mlr", "c2", "mgl", "ml2", "two_ml2", "i0", "two_beta", "two_fw", "yaw_damp")
 _INPUT_NAMES = ("alpha", "radius", "mgr_total", "hw", "length")
@@ -219,6 +220,29 @@ def _tiled(k: ModelConstants, n: int, still: bool, inputs: list, state: list) ->
     return new
 
 
+# the vk_body fields (sweep/vector/csrc/vk_kernels.h) and the arrays behind them
+_C_STATE = ("theta_rad", "psi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m",
+            "v_l_v", "v_r_v", "i_l_a", "i_r_a", "pitch_torque_nm", "force_n", "slope_rad", "fallen")
+_C_CONSTANTS = _ACCEL_NAMES + ("alpha", "radius", "mgr_total", "hw", "length", "hwa", "kb", "rm", "fall_angle_rad")
+_C_FIELDS = ("theta", "psi", "theta_dot", "psi_dot", "phi", "phi_dot", "x", "y", "v_l", "v_r", "i_l", "i_r", "torque", "force", "slope",
+             "fallen", *_ACCEL_NAMES, "alpha", "radius", "mgr_total", "hw", "length", "hwa", "kb", "rm", "fall_angle")
+_c_consts_made: dict = {}
+
+
+def _c_consts(ffi):
+    """plant.body's constants as a vk_body_consts (made once per extension)."""
+    made = _c_consts_made.get(id(ffi))
+    if made is None:
+        made = ffi.new("vk_body_consts *", {
+            "tick_s": TICK_S, "vmax_gain": _VMAX_GAIN, "battery_offset_v": scalar_body.BATTERY_OFFSET_V,
+            "fast_rate": scalar_body.FAST_RATE_RAD_S, "lying_angle": scalar_body.LYING_ANGLE_RAD,
+            "lie_omega": scalar_body.LIE_DOWN_OMEGA_RAD_S, "lie_decay": _LIE_DECAY, "stop_decay": _STOP_DECAY,
+            "stop_gain": _STOP_GAIN, "substeps": scalar_body.SUBSTEPS, "substeps_fast": scalar_body.SUBSTEPS_FAST})
+        _c_consts_made[id(ffi)] = (ffi, made)
+        return made
+    return made[1]
+
+
 class VectorBody:
     """The body state of N members (plant.body.Body's attributes as arrays) and its 4 ms step."""
 
@@ -228,6 +252,8 @@ class VectorBody:
         for name in STATE:
             setattr(self, name, np.zeros(n, dtype=np.float64))
         self.fallen = np.zeros(n, dtype=bool)
+        self.kernel = ckernel.selected()  # the C kernels' module, or None: the numpy path
+        self._c_args: tuple | None = None
 
     def keep(self, keep: np.ndarray) -> None:
         """Only the members where keep is True remain."""
@@ -245,6 +271,8 @@ class VectorBody:
 
     def step(self, pwm_l: np.ndarray, pwm_r: np.ndarray, battery_v: np.ndarray, held: np.ndarray) -> np.ndarray:
         """Body.step() of every member: PWM (any integers) at battery_v [V]; held members do not move. Returns the motor power [W]."""
+        if self.kernel is not None:
+            return self._c_step(pwm_l, pwm_r, battery_v, held)
         pwm_l = np.clip(pwm_l, -100, 100).astype(np.float64)
         pwm_r = np.clip(pwm_r, -100, 100).astype(np.float64)
         vmax = _VMAX_GAIN * battery_v - scalar_body.BATTERY_OFFSET_V
@@ -268,6 +296,47 @@ class VectorBody:
         i_r = (v_r + k.kb * (psd_thd - hwp)) / k.rm
         self.i_l_a, self.i_r_a = i_l, i_r
         return v_l * i_l + v_r * i_r
+
+    def _c_struct(self):
+        """The vk_body of the current arrays (rebuilt when an array was replaced: the cache holds them, so ids stay unique)."""
+        arrays = [getattr(self, name) for name in _C_STATE] + [getattr(self.k, name) for name in _C_CONSTANTS]
+        key = tuple(map(id, arrays))
+        if self._c_args is not None and self._c_args[0] == key:
+            return self._c_args[1]
+        n = len(self.psi_rad)
+        for name in _C_STATE:
+            a = getattr(self, name)
+            want = np.bool_ if name == "fallen" else np.float64
+            if a.dtype != want or a.shape != (n,) or not a.flags.c_contiguous or not a.flags.writeable:
+                setattr(self, name, np.ascontiguousarray(a, dtype=want).copy())
+        for name in _C_CONSTANTS:
+            setattr(self.k, name, np.ascontiguousarray(getattr(self.k, name), dtype=np.float64))
+        arrays = [getattr(self, name) for name in _C_STATE] + [getattr(self.k, name) for name in _C_CONSTANTS]
+        ffi = self.kernel.ffi
+        b = ffi.new("vk_body *")
+        b.n = n
+        keep = []
+        for field, a in zip(_C_FIELDS, arrays):
+            buf = ffi.from_buffer("bool[]" if a.dtype == np.bool_ else "double[]", a, require_writable=False)
+            keep.append(buf)
+            setattr(b, field, buf)
+        self._c_args = (tuple(map(id, arrays)), b, keep, arrays)
+        return b
+
+    def _c_step(self, pwm_l, pwm_r, battery_v, held) -> np.ndarray:
+        """step() by the C kernel (vk_body_step): the same arrays, written in place, the same bits."""
+        b = self._c_struct()
+        ffi, lib = self.kernel.ffi, self.kernel.lib
+        n = len(self.psi_rad)
+        pwm_l = np.ascontiguousarray(np.broadcast_to(pwm_l, (n,)), dtype=np.int64)
+        pwm_r = np.ascontiguousarray(np.broadcast_to(pwm_r, (n,)), dtype=np.int64)
+        battery_v = np.ascontiguousarray(np.broadcast_to(battery_v, (n,)), dtype=np.float64)
+        held = np.ascontiguousarray(np.broadcast_to(held, (n,)), dtype=np.bool_)
+        power = np.empty(n, dtype=np.float64)
+        fb = ffi.from_buffer
+        lib.vk_body_step(b, _c_consts(ffi), fb("int64_t[]", pwm_l), fb("int64_t[]", pwm_r), fb("double[]", battery_v),
+                         fb("bool[]", held), fb("double[]", power))
+        return power
 
     def _integrate(self, idx: np.ndarray | None, v_l: np.ndarray, v_r: np.ndarray) -> None:
         """Integrate the free members (idx: their positions, None: all) and mark those past the fall angle fallen."""

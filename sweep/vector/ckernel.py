@@ -1,0 +1,210 @@
+"""The vector engine's C kernels (sweep/vector/csrc/): the body's step and the firmware's tick of every member in one call.
+
+Built with cffi (API mode) on first use into a cache keyed by the sources'
+hash, as firmware_c/build.py builds the C firmware: `$NXTWAY_C_CACHE/sweep_vector`
+or `~/.cache/nxtway/sweep_vector`, a build made in a temporary directory and
+renamed into place. The firmware kernel compiles firmware_c's own sources
+(firmware_c/src/nxf_firmware.c) into the same extension, one nxf_firmware per
+member. The plant kernel is compiled with -ffp-contract=off -fno-fast-math (no
+FMA contraction, no reassociation) and calls the C library's sin/cos/sqrt, the
+ones Python's math calls, so it is the scalar plant bit for bit; at load, its
+sin/cos are checked against math's (as check_trig_agreement checks numpy's).
+
+The selector: NXTWAY_VECTOR_KERNELS=c (the C kernels, an error if they cannot
+be built), numpy (the numpy path), or unset/auto (C when it builds, else numpy
+with a one-line reason on stderr, once per process). Both give the same
+results to the bit (tests/test_sweep_vector.py runs with each).
+
+`python -m sweep.vector.ckernel` builds (if needed) and prints where.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.util
+import math
+import os
+import shutil
+import sys
+import sysconfig
+import tempfile
+from pathlib import Path
+
+from firmware_py.errors import NxtwayError
+
+HERE = Path(__file__).resolve().parent
+CSRC = HERE / "csrc"
+FIRMWARE_C = HERE.parent.parent / "firmware_c"
+SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_firmware.c", FIRMWARE_C / "src" / "nxf_firmware.c"]
+HEADERS = [CSRC / "vk_kernels.h", FIRMWARE_C / "include" / "nxf_firmware.h", FIRMWARE_C / "src" / "nxf_arith.h"]
+MODULE = "_nxvk_cffi"
+CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-associative-math", "-Wall", "-Wextra", "-Werror"]
+ENV = "NXTWAY_VECTOR_KERNELS"
+
+CDEF_KERNELS = """
+typedef struct {
+    int64_t n;
+    double *theta, *psi, *theta_dot, *psi_dot, *phi, *phi_dot, *x, *y, *v_l, *v_r, *i_l, *i_r;
+    const double *torque, *force, *slope;
+    bool *fallen;
+    const double *e11, *e22, *mlr, *c2, *mgl, *ml2, *two_ml2, *i0, *two_beta, *two_fw, *yaw_damp;
+    const double *alpha, *radius, *mgr_total, *hw, *length, *hwa, *kb, *rm, *fall_angle;
+} vk_body;
+typedef struct {
+    double tick_s, vmax_gain, battery_offset_v, fast_rate, lying_angle, lie_omega, lie_decay, stop_decay, stop_gain;
+    int64_t substeps, substeps_fast;
+} vk_body_consts;
+void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
+                  const double *battery_v, const bool *held, double *power);
+void vk_sincos_as_kernel(int64_t n, const double *x, double *s, double *c);
+typedef struct { int64_t lo[8], hi[8]; } vk_fw_bounds;
+int64_t vk_fw_tick(int64_t n, nxf_firmware *fw, const int64_t *const *in, const vk_fw_bounds *bounds, int64_t *out,
+                   int32_t *n_events);
+int64_t vk_fw_keep(int64_t n, nxf_firmware *fw, const bool *keep);
+"""
+
+
+class KernelError(RuntimeError):
+    """The kernels could not be built, loaded or trusted (no cffi, no compiler, a compile error, a libm mismatch)."""
+
+
+def _cdef() -> str:
+    from firmware_c import build as fw_build  # the C firmware's declarations (read, not changed)
+
+    return fw_build.CDEF + CDEF_KERNELS
+
+
+def source_hash() -> str:
+    """Hash of what the extension depends on: the C sources and headers, this file, firmware_c's cdef, the flags, the ABI."""
+    h = hashlib.sha256()
+    for path in [*SOURCES, *HEADERS, Path(__file__).resolve(), FIRMWARE_C / "build.py"]:
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    h.update(" ".join(CFLAGS).encode())
+    h.update(sys.implementation.cache_tag.encode())
+    h.update(str(sysconfig.get_config_var("EXT_SUFFIX")).encode())
+    h.update(sysconfig.get_platform().encode())
+    return h.hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    env = os.environ.get("NXTWAY_C_CACHE")
+    if env:
+        return Path(env) / "sweep_vector"
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "nxtway" / "sweep_vector"
+
+
+def _built(directory: Path) -> Path | None:
+    found = sorted(directory.glob(MODULE + "*" + str(sysconfig.get_config_var("EXT_SUFFIX"))))
+    return found[0] if found else None
+
+
+def build(directory: Path | None = None) -> Path:
+    """The compiled extension's path, compiling it first if needed; KernelError if it cannot be built."""
+    target = directory or cache_root() / source_hash()
+    ext = _built(target) if target.is_dir() else None
+    if ext is not None:
+        return ext
+    try:
+        import cffi
+    except ImportError as exc:
+        raise KernelError(f"cffi is not installed ({exc})") from None
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=target.name + ".", dir=target.parent))
+    try:
+        ffi = cffi.FFI()
+        ffi.cdef(_cdef())
+        ffi.set_source(MODULE, '#include "vk_kernels.h"', sources=[str(p) for p in SOURCES], libraries=["m"],
+                       include_dirs=[str(CSRC), str(FIRMWARE_C / "include"), str(FIRMWARE_C / "src")], extra_compile_args=CFLAGS)
+        try:
+            ffi.compile(tmpdir=str(tmp), verbose=False)
+        except Exception as exc:  # a missing compiler, a compile or link error: the message says which
+            raise KernelError(f"compiling {', '.join(p.name for p in SOURCES)} failed: {' '.join(str(exc).split())}") from None
+        built = _built(tmp)
+        if built is None:
+            raise KernelError(f"the cffi build in {tmp} produced no {MODULE} extension")
+        for junk in tmp.iterdir():
+            if junk != built:
+                shutil.rmtree(junk) if junk.is_dir() else junk.unlink()
+        try:
+            os.rename(tmp, target)
+        except OSError:  # another process finished the same build first: use its copy
+            if _built(target) is None:
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    ext = _built(target)
+    assert ext is not None
+    return ext
+
+
+def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
+    """KernelError unless the kernel's sin/cos (as compiled: maybe one sincos call) give math's results to the bit."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.uniform(-1.6, 1.6, samples), rng.uniform(-200.0, 200.0, samples), [0.0, -0.0, 1e-300, -1e-300]])
+    s, c = np.empty_like(x), np.empty_like(x)
+    ffi, lib = module.ffi, module.lib
+    lib.vk_sincos_as_kernel(len(x), ffi.cast("double *", x.ctypes.data), ffi.cast("double *", s.ctypes.data),
+                            ffi.cast("double *", c.ctypes.data))
+    for got, f in ((s, math.sin), (c, math.cos)):
+        want = np.array([f(v) for v in x.tolist()])
+        bad = np.flatnonzero(got.view(np.int64) != want.view(np.int64))
+        if bad.size:
+            v = float(x[bad[0]])
+            raise KernelError(f"the kernel's {f.__name__}({v!r}) differs from math.{f.__name__} in the last bit")
+
+
+@functools.cache
+def _load():
+    """The extension module (`.ffi`, `.lib`), built if needed, loaded and checked once per process; KernelError if not."""
+    path = build()
+    spec = importlib.util.spec_from_file_location(MODULE, path)
+    if spec is None or spec.loader is None:
+        raise KernelError(f"cannot load {path}")
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except ImportError as exc:
+        raise KernelError(f"cannot load {path}: {exc}") from None
+    check_kernel_trig(module)
+    return module
+
+
+def load():
+    """The checked extension module; KernelError (the reason in one line) if it cannot be had."""
+    try:
+        return _load()
+    except KernelError:
+        raise
+    except Exception as exc:  # noqa: BLE001 (anything else on the way is a reason to fall back, said in one line)
+        raise KernelError(f"{type(exc).__name__}: {' '.join(str(exc).split())}") from None
+
+
+@functools.cache
+def _warn_once(reason: str) -> None:
+    print(f"nxtway: vector engine: C kernels unavailable, using numpy ({reason})", file=sys.stderr)
+
+
+def selected():
+    """The kernel module the vector engine uses now, or None for the numpy path (NXTWAY_VECTOR_KERNELS: c, numpy, auto)."""
+    choice = os.environ.get(ENV, "auto").strip().lower() or "auto"
+    if choice == "numpy":
+        return None
+    if choice not in ("c", "auto"):
+        raise NxtwayError(f"{ENV}={choice!r}: expected c, numpy or auto")
+    try:
+        return load()
+    except KernelError as exc:
+        if choice == "c":
+            raise NxtwayError(f"vector engine: {ENV}=c but the C kernels cannot be used: {exc}") from None
+        _warn_once(str(exc))
+        return None
+
+
+if __name__ == "__main__":
+    print(build())

@@ -1,0 +1,55 @@
+/* The vector engine's C kernels: one call advances every member of a chunk (sweep/vector/ckernel.py builds and loads them).
+ *
+ * vk_body_step is plant.body.Body.step() for n members, element by element in the scalar code's operation order, IEEE
+ * doubles, the C library's sin/cos/sqrt: bit for bit what plant/body.py computes (compiled without FMA contraction
+ * or reassociation). vk_fw_tick is firmware_c's tick (nxf_balance, nxf_supervise when due, nxf_finish with the SIL
+ * clock's 0 us task times) for n members, one nxf_firmware each.
+ */
+#ifndef VK_KERNELS_H
+#define VK_KERNELS_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "nxf_firmware.h"
+
+/* The body state and per-member constants of n members: one double array per plant.body.Body attribute and per
+   constant of plant.dynamics.make_model (sweep.vector.plant.ModelConstants). */
+typedef struct {
+    int64_t n;
+    double *theta, *psi, *theta_dot, *psi_dot, *phi, *phi_dot, *x, *y, *v_l, *v_r, *i_l, *i_r;
+    const double *torque, *force, *slope;
+    bool *fallen;
+    const double *e11, *e22, *mlr, *c2, *mgl, *ml2, *two_ml2, *i0, *two_beta, *two_fw, *yaw_damp;
+    const double *alpha, *radius, *mgr_total, *hw, *length, *hwa, *kb, *rm, *fall_angle;
+} vk_body;
+
+/* plant.body's module constants (and the decays sweep.vector.plant computed from them with Python's math.exp). */
+typedef struct {
+    double tick_s, vmax_gain, battery_offset_v, fast_rate, lying_angle, lie_omega, lie_decay, stop_decay, stop_gain;
+    int64_t substeps, substeps_fast;
+} vk_body_consts;
+
+/* Body.step() of every member: PWM (saturated to -100..100) at battery_v [V], held members do not move; power[i] gets
+   the motors' electrical power [W]. */
+void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
+                  const double *battery_v, const bool *held, double *power);
+
+/* sin and cos of x[i] as the kernels compute them (the same pattern as the body's: sin then cos of one value). */
+void vk_sincos_as_kernel(int64_t n, const double *x, double *s, double *c);
+
+/* The firmware inputs' declared ranges (firmware_py.records: SensorSample, DriveCommand), checked before a tick. */
+typedef struct { int64_t lo[8], hi[8]; } vk_fw_bounds;
+
+/* One tick of n firmwares. Inputs: 8 rows of n int64 (gyro_adc, enc_l_deg, enc_r_deg, battery_mv, status, forward, turn,
+   stop). Outputs: out, NXF_N_OUT rows of n int64 (nxf_finish's values, row-major: out[r * n + i]); n_events[i] the
+   member's events this tick (fw[i].events). Returns -1, or 8 * i + row of the first input outside its range (nothing
+   is ticked then). */
+int64_t vk_fw_tick(int64_t n, nxf_firmware *fw, const int64_t *const *in, const vk_fw_bounds *bounds, int64_t *out,
+                   int32_t *n_events);
+
+/* Keep the firmwares where keep[i] (in order, moved to the front); returns how many remain. */
+int64_t vk_fw_keep(int64_t n, nxf_firmware *fw, const bool *keep);
+
+#endif

@@ -1,0 +1,169 @@
+"""The vector engine's C kernels (sweep/vector/ckernel.py) against the numpy path and the scalar code, bit for bit.
+
+The body kernel steps random states (flat and sloped floors, still and
+turning, slow and fast, held, fallen, NaN and huge values) next to the numpy
+VectorBody and to one scalar plant.body.Body per member; every state array,
+the fall flags and the motor power must have the same bit patterns. The
+selector must honour NXTWAY_VECTOR_KERNELS.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from firmware_py.errors import NxtwayError
+from plant.body import Body
+from plant.params import RobotParams
+from sweep.vector import ckernel
+from sweep.vector import plant as vector_plant
+
+kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
+
+BODY_STATE = vector_plant.STATE
+
+
+def _bits(a) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64).view(np.int64)
+
+
+def _diverged(b, power) -> np.ndarray:
+    """VectorWorld.apply's divergence test (Plant.step's PlantDiverged)."""
+    from sweep.vector.world import _MAX_SQUARES
+
+    with np.errstate(all="ignore"):
+        psd, thd, phd = b.psi_dot_rad_s, b.theta_dot_rad_s, b.phi_dot_rad_s
+        return ~(psd * psd + thd * thd + phd * phd + power * power < _MAX_SQUARES)
+
+
+def _params(rng: np.random.Generator, n: int) -> list[RobotParams]:
+    base = RobotParams()
+    kinds = [base, dataclasses.replace(base, M=0.9), dataclasses.replace(base, R=0.03, W=0.2), dataclasses.replace(base, L=0.12, Jpsi=2e-3)]
+    return [kinds[k] for k in rng.integers(0, len(kinds), n)]
+
+
+def _random_states(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    """Body states over the cases the step branches on (still/general, slow/fast, sloped, pushed), some extreme."""
+    s = {name: np.zeros(n) for name in BODY_STATE}
+    s["psi_rad"] = rng.uniform(-0.8, 0.8, n)
+    s["psi_dot_rad_s"] = rng.choice([0.0, -0.0, 1.0, -3.0, 7.99, 8.0, -8.0, 12.0], n) * rng.uniform(0.5, 1.0, n)
+    s["theta_rad"] = rng.uniform(-50, 50, n)
+    s["theta_dot_rad_s"] = rng.normal(0, 5, n)
+    s["phi_rad"] = np.where(rng.random(n) < 0.5, 0.0, rng.uniform(-10, 10, n))
+    s["phi_dot_rad_s"] = np.where(rng.random(n) < 0.5, rng.choice([0.0, -0.0], n), rng.normal(0, 6, n))
+    s["x_m"] = rng.uniform(-3, 3, n)
+    s["y_m"] = np.where(rng.random(n) < 0.5, 0.0, rng.uniform(-3, 3, n))
+    s["slope_rad"] = np.where(rng.random(n) < 0.6, 0.0, rng.uniform(-0.2, 0.2, n))
+    s["force_n"] = np.where(rng.random(n) < 0.7, 0.0, rng.uniform(-8, 8, n))
+    s["pitch_torque_nm"] = np.where(rng.random(n) < 0.8, 0.0, rng.uniform(-0.5, 0.5, n))
+    extreme = rng.random(n) < 0.02
+    s["psi_dot_rad_s"][extreme] = rng.choice([np.nan, np.inf, 1e300], int(extreme.sum()))
+    return s
+
+
+def _bodies(params, states, fallen, kernel_module):
+    b = vector_plant.VectorBody(params, [0.9] * len(params))
+    b.kernel = kernel_module
+    for name, values in states.items():
+        setattr(b, name, values.copy())
+    b.fallen = fallen.copy()
+    return b
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed):
+    rng = np.random.default_rng(seed)
+    n = 600
+    params = _params(rng, n)
+    states = _random_states(rng, n)
+    fallen = rng.random(n) < 0.15
+    c, v = _bodies(params, states, fallen, kernel), _bodies(params, states, fallen, None)
+    scalar = []
+    for i, p in enumerate(params):
+        body = Body(p, 0.9)
+        for name in BODY_STATE:
+            setattr(body, name, float(states[name][i]))
+        body.fallen = bool(fallen[i])
+        scalar.append(body)
+    broken = np.zeros(n, dtype=bool)
+    pwm_choice = np.array([-150, -100, -37, 0, 0, 5, 5, 64, 100, 120])
+    for tick in range(8):
+        pwm_l = rng.choice(pwm_choice, n)
+        pwm_r = np.where(rng.random(n) < 0.5, pwm_l, rng.choice(pwm_choice, n))
+        battery_v = rng.choice([8.1, 7.3, 0.3, 6.9], n)
+        held = rng.random(n) < 0.1
+        with np.errstate(all="ignore"):
+            pc = c.step(pwm_l, pwm_r, battery_v, held)
+            pv = v.step(pwm_l, pwm_r, battery_v, held)
+        ps = np.zeros(n)
+        for i, body in enumerate(scalar):
+            if not broken[i]:
+                try:
+                    ps[i] = body.step(int(pwm_l[i]), int(pwm_r[i]), float(battery_v[i]), bool(held[i]))
+                except ValueError:  # math.sin(inf): the scalar plant stops (SIL has called it diverged before)
+                    broken[i] = True
+        ok = ~broken  # where the scalar plant raised, it is undefined (nxtway sil: diverged, the member's figures dropped)
+        # the numpy path is compared where the scalar state is finite: on a NaN state (diverged at once) its yaw shortcuts differ
+        finite = ok & np.isfinite(np.array([[getattr(b, name) for name in BODY_STATE] for b in scalar])).all(axis=1) & np.isfinite(ps)
+        assert (_bits(pc)[finite] == _bits(pv)[finite]).all() and (_bits(pc)[ok] == _bits(ps)[ok]).all(), f"tick {tick}: power"
+        assert (c.fallen[finite] == v.fallen[finite]).all() and (c.fallen[ok] == np.array([b.fallen for b in scalar])[ok]).all(), f"tick {tick}: fallen"
+        for name in BODY_STATE:
+            got = _bits(getattr(c, name))[ok]
+            assert (got[finite[ok]] == _bits(getattr(v, name))[finite]).all(), f"tick {tick}: {name}: C != numpy"
+            assert (got == _bits([getattr(b, name) for b in scalar])[ok]).all(), f"tick {tick}: {name}: C != scalar Body"
+        assert (_diverged(c, pc) | ~ok == _diverged(v, pv) | ~ok).all() and _diverged(c, pc)[broken].all(), f"tick {tick}: diverged"
+    assert c.fallen.any() and not c.fallen.all() and 0 < broken.sum() and finite.sum() > 0.9 * n
+
+
+def test_the_body_kernel_follows_arrays_that_leave_and_are_replaced():
+    rng = np.random.default_rng(99)
+    params = _params(rng, 50)
+    states = _random_states(rng, 50)
+    fallen = np.zeros(50, dtype=bool)
+    c, v = _bodies(params, states, fallen, kernel), _bodies(params, states, fallen, None)
+    keep = rng.random(50) < 0.6
+    for t in range(4):
+        if t == 2:
+            c.keep(keep)
+            v.keep(keep)
+            c.force_n = v.force_n = np.full(int(keep.sum()), 1.5)  # an attribute replaced, not written in place
+        n = len(c.psi_rad)
+        with np.errstate(all="ignore"):
+            a = c.step(np.full(n, 40), np.full(n, 30), np.full(n, 7.8), np.zeros(n, dtype=bool))
+            b = v.step(np.full(n, 40), np.full(n, 30), np.full(n, 7.8), np.zeros(n, dtype=bool))
+        assert (_bits(a) == _bits(b)).all()
+        for name in BODY_STATE:
+            assert (_bits(getattr(c, name)) == _bits(getattr(v, name))).all(), (t, name)
+
+
+def test_the_kernels_trig_is_maths():
+    ckernel.check_kernel_trig(kernel, samples=2000, seed=5)
+
+
+def test_the_selector(monkeypatch):
+    monkeypatch.setenv(ckernel.ENV, "numpy")
+    assert ckernel.selected() is None
+    monkeypatch.setenv(ckernel.ENV, "c")
+    assert ckernel.selected() is kernel
+    monkeypatch.delenv(ckernel.ENV)
+    assert ckernel.selected() is kernel
+    monkeypatch.setenv(ckernel.ENV, "fortran")
+    with pytest.raises(NxtwayError, match="expected c, numpy or auto"):
+        ckernel.selected()
+
+
+def test_without_a_build_auto_falls_back_with_one_line_and_c_is_an_error(monkeypatch, capsys):
+    def broken():
+        raise ckernel.KernelError("compiling vk_plant.c failed: no compiler")
+
+    monkeypatch.setattr(ckernel, "load", broken)
+    ckernel._warn_once.cache_clear()
+    monkeypatch.setenv(ckernel.ENV, "auto")
+    assert ckernel.selected() is None and ckernel.selected() is None
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "C kernels unavailable, using numpy (compiling vk_plant.c failed: no compiler)" in err
+    monkeypatch.setenv(ckernel.ENV, "c")
+    with pytest.raises(NxtwayError, match="NXTWAY_VECTOR_KERNELS=c but the C kernels cannot be used: compiling"):
+        ckernel.selected()
