@@ -35,6 +35,9 @@ within a few minutes; the full 20 s would take ten times as long.
 The issue's target (issue 13): 10,000,000 robot-ticks per second with 2
 workers on this 2-core machine, about 300 times the single-run SIL.
 
+The vector engine's kernels are NXTWAY_VECTOR_KERNELS's (c: sweep/vector/csrc,
+numpy; default c when it builds); the first line says which ran.
+
 Usage: python bench/sweep_speed.py [--sizes 1000,10000,100000] [--duration-s 2] [--kinds default,mixed] [--split-size N] [--repeat 3] [--no-workers2] [--json]
 """
 
@@ -124,18 +127,21 @@ class Sections:
 
 def _install_sections() -> Sections:
     from sweep.vector import engine
+    from sweep.vector.cfirmware import CVectorFirmware
     from sweep.vector.firmware import VectorFirmware
     from sweep.vector.metrics import VectorMetrics
     from sweep.vector.world import VectorWorld
 
     sec = Sections()
-    for owner, name in ((VectorWorld, "__init__"), (VectorFirmware, "__init__"), (VectorMetrics, "__init__"), (engine, "firmware_config_for")):
+    for owner, name in ((VectorWorld, "__init__"), (VectorFirmware, "__init__"), (CVectorFirmware, "__init__"), (VectorMetrics, "__init__"),
+                        (engine, "firmware_config_for")):
         sec.wrap(owner, name, "batch set-up")
     sec.wrap(VectorFirmware, "tick", "firmware")
+    sec.wrap(CVectorFirmware, "tick", "firmware")
     for name in ("read_sensors", "commands", "apply"):
         sec.wrap(VectorWorld, name, "plant")
     sec.wrap(VectorMetrics, "update", "metrics")
-    for owner, name in ((VectorFirmware, "finish"), (VectorWorld, "finish"), (VectorMetrics, "keep"), (engine, "judge"), (engine, "run_result")):
+    for owner, name in ((VectorFirmware, "finish"), (CVectorFirmware, "finish"), (VectorWorld, "finish"), (VectorMetrics, "keep"), (engine, "judge"), (engine, "run_result")):
         sec.wrap(owner, name, "leaving")
     return sec
 
@@ -247,6 +253,9 @@ def main() -> None:
         ap.error("--sizes: positive integers; --kinds: default and/or mixed")
     split_size = args.split_size if args.split_size is not None else max([n for n in sizes if n <= 10_000] or [min(sizes)])
 
+    from sweep.vector import ckernel
+
+    kernels = "c" if ckernel.selected() is not None else "numpy"  # what the spawned batches will use (the same environment)
     single = single_run(None, args.repeat)
     single_cut = single_run(args.duration_s, args.repeat)
     rows = []
@@ -258,13 +267,14 @@ def main() -> None:
                          "speedup_2_workers": two["per_wall_s"] / one["per_wall_s"] if two else None})
     split = split_of(in_processes(1, "default", split_size, args.duration_s, split=True)[0]) if split_size > 0 else None
     best2 = max((r["workers2"]["per_wall_s"] for r in rows if r["workers2"]), default=None)
-    out = {"duration_s": args.duration_s, "single_run": single, "single_run_cut": single_cut, "runs": rows, "split": split, "target": TARGET,
+    out = {"kernels": kernels, "duration_s": args.duration_s, "single_run": single, "single_run_cut": single_cut, "runs": rows, "split": split, "target": TARGET,
            "best_2_workers_per_wall_s": best2}
     if args.json:
         print(json.dumps(out, indent=2))
         return
 
     ticks = single_cut["robot_ticks"]
+    print(f"vector engine kernels: {kernels} (NXTWAY_VECTOR_KERNELS=c|numpy)")
     print(f"vector runs of {args.duration_s:g} s = {ticks} ticks each (the first 250 ticks, 1.0 s, are calibration, the robot held)")
     for what, s in ((f"default scenario, {single['robot_ticks']} ticks: the baseline", single), (f"cut to {ticks} ticks", single_cut)):
         print(f"single-run SIL (run_scenario, no log, best of {args.repeat}), {what}: {s['us_per_tick']:.1f} us/tick ="

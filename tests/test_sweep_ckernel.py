@@ -167,3 +167,135 @@ def test_without_a_build_auto_falls_back_with_one_line_and_c_is_an_error(monkeyp
     monkeypatch.setenv(ckernel.ENV, "c")
     with pytest.raises(NxtwayError, match="NXTWAY_VECTOR_KERNELS=c but the C kernels cannot be used: compiling"):
         ckernel.selected()
+
+
+# ---------------------------------------------------------------------------------------------- the firmware kernel
+
+def _same_tick(t, a, b) -> None:
+    assert a.tick == b.tick == t
+    for name in ("pwm_l", "pwm_r", "mode"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), f"tick {t}: {name}"
+    assert set(a.state) == set(b.state)
+    for name in a.state:
+        assert np.array_equal(a.state[name], b.state[name]), f"tick {t}: {name}"
+    assert a.events == b.events, f"tick {t}: events"
+
+
+def _same_reports(v, c, done) -> None:
+    assert v.finish(done) == c.finish(done)
+    assert np.array_equal(v.members, c.members) and len(v) == len(c)
+
+
+def _configs(scenarios):
+    from nxtway.run import firmware_config_for
+
+    return [firmware_config_for(s) for s in scenarios]
+
+
+def test_the_firmware_kernel_is_vector_firmware_on_every_scenario():
+    """Both firmwares on the same worlds (every shipped scenario, cut to 12 s, and saturating encoders): every tick, every report."""
+    import glob
+    from pathlib import Path
+
+    from nxtway.scenario import load_scenario, parse_scenario
+    from sweep.vector.cfirmware import CVectorFirmware
+    from sweep.vector.firmware import VectorFirmware
+    from sweep.vector.world import VectorWorld
+
+    root = Path(__file__).resolve().parent.parent
+    paths = sorted(glob.glob(str(root / "scenarios" / "*.toml")) + glob.glob(str(root / "scenarios" / "expected_fail" / "*.toml")))
+    scenarios = [dataclasses.replace(s, duration_s=min(s.duration_s, 12.0)) for s in map(load_scenario, paths)]
+    scenarios.append(parse_scenario("duration_s = 6.0\n" + "".join(
+        f"[[faults]]\nkind = 'encoder_glitch'\nt_s = {4.0 + 0.004 * k:.3f}\ncounts = 2147483647\n" for k in range(3)), "jumps.toml"))
+    world = VectorWorld(scenarios)
+    configs = _configs(scenarios)
+    v, c = VectorFirmware(configs), CVectorFirmware(configs, kernel)
+    t = 0
+    events = saturations = 0
+    while len(world):
+        s, cmd = world.read_sensors(), world.commands()
+        a, b = v.tick(s, cmd), c.tick(s, cmd)
+        _same_tick(t, a, b)
+        events += len(a.events)
+        saturations = max(saturations, int(a.state["saturations"].max()))
+        diverged = world.apply(a.pwm_l, a.pwm_r, a.mode)
+        t += 1
+        done = (world.ticks <= t) | diverged
+        if done.any():
+            _same_reports(v, c, done)
+            world.finish(done)
+    assert events > 20 and saturations > 0
+
+
+def test_the_firmware_kernel_is_vector_firmware_on_random_inputs():
+    """Random sensor streams (in range, with stale links, device faults, stop requests, encoder jumps) and members leaving."""
+    from nxtway.scenario import default_scenario
+    from sweep.vector.batch import CommandBatch, SensorBatch
+    from sweep.vector.cfirmware import CVectorFirmware
+    from sweep.vector.firmware import VectorFirmware
+
+    rng = np.random.default_rng(21)
+    n = 240
+    base = default_scenario()
+    scenarios = [base] * n
+    configs = _configs(scenarios)
+    v, c = VectorFirmware(configs), CVectorFirmware(configs, kernel)
+    enc = np.zeros((2, n), dtype=np.int64)
+    seen_modes, events, saturations = set(), 0, 0
+    for t in range(900):
+        m = len(v)
+        gyro = np.clip(np.round(600 + rng.normal(0, 1.0 if t < 300 else 25.0, m)), 0, 1023).astype(np.int64)
+        enc = (enc[:, :m] + rng.integers(-6, 7, (2, m)) + 2**31) % 2**32 - 2**31  # int32 counters wrap
+        jump = rng.random(m) < 0.002
+        enc[0, jump] = rng.choice([2**31 - 1, -2**31], int(jump.sum()))
+        status = np.where(rng.random(m) < 0.01, rng.choice([1, 2, 4, 8, 16, 16, 16], m), 0)
+        sensors = SensorBatch(gyro, enc[0], enc[1], rng.integers(6000, 8500, m), status)
+        stop = (rng.random(m) < 0.0005).astype(np.int64)
+        commands = CommandBatch(rng.integers(-100, 101, m) * (t > 500), rng.integers(-100, 101, m) * (t > 600), stop)
+        a = v.tick(sensors, commands)
+        _same_tick(t, a, c.tick(sensors, commands))
+        seen_modes.update(a.mode.tolist())
+        events += len(a.events)
+        saturations = max(saturations, int(a.state["saturations"].max(initial=0)))
+        if t % 150 == 149:
+            done = rng.random(m) < 0.2
+            _same_reports(v, c, done)
+            enc = enc[:, ~done]
+    _same_reports(v, c, np.ones(len(v), dtype=bool))
+    assert seen_modes == {0, 1, 2, 3} and events > 100 and saturations > 0, (seen_modes, events, saturations)
+
+
+def test_the_firmware_kernel_refuses_inputs_out_of_range():
+    from nxtway.scenario import default_scenario
+    from sweep.vector.batch import CommandBatch, SensorBatch
+    from sweep.vector.cfirmware import CVectorFirmware
+
+    c = CVectorFirmware(_configs([default_scenario()] * 3), kernel)
+    ok = np.array([512, 512, 512])
+    z = np.zeros(3, dtype=np.int64)
+    with pytest.raises(NxtwayError, match=r"SensorSample.gyro_adc = 1024 at position 1 is outside 0..1023"):
+        c.tick(SensorBatch(np.array([512, 1024, 512]), z, z, ok * 14, z), CommandBatch(z, z, z))
+    with pytest.raises(NxtwayError, match=r"DriveCommand.stop = 2 at position 2 is outside 0..1"):
+        c.tick(SensorBatch(ok, z, z, ok * 14, z), CommandBatch(z, z, np.array([0, 0, 2])))
+    with pytest.raises(NxtwayError, match=r"SensorSample.status: \(2,\) values for 3 members"):
+        c.tick(SensorBatch(ok, z, z, ok * 14, z[:2]), CommandBatch(z, z, z))
+    assert c.tick_count == 0
+
+
+def test_run_batch_uses_the_c_firmware_when_the_kernels_are_selected(monkeypatch):
+    from nxtway.scenario import default_scenario
+    from sweep.vector import engine
+    from sweep.vector.cfirmware import CVectorFirmware
+
+    made = []
+    real = CVectorFirmware.__init__
+    monkeypatch.setattr(CVectorFirmware, "__init__", lambda self, *a, **k: made.append(1) or real(self, *a, **k))
+    scenarios = [dataclasses.replace(default_scenario(), duration_s=0.1)] * 2
+    monkeypatch.setenv(ckernel.ENV, "c")
+    with_c = engine.run_batch(scenarios)
+    assert made == [1]
+    monkeypatch.setenv(ckernel.ENV, "numpy")
+    with_numpy = engine.run_batch(scenarios)
+    assert made == [1]
+    assert [(r.passed, r.ticks, r.summary, r.firmware_saturations, r.calibration) for r in with_c] == \
+           [(r.passed, r.ticks, r.summary, r.firmware_saturations, r.calibration) for r in with_numpy]

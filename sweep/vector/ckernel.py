@@ -36,8 +36,9 @@ from firmware_py.errors import NxtwayError
 HERE = Path(__file__).resolve().parent
 CSRC = HERE / "csrc"
 FIRMWARE_C = HERE.parent.parent / "firmware_c"
-SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_firmware.c", FIRMWARE_C / "src" / "nxf_firmware.c"]
-HEADERS = [CSRC / "vk_kernels.h", FIRMWARE_C / "include" / "nxf_firmware.h", FIRMWARE_C / "src" / "nxf_arith.h"]
+SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_firmware.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c
+HEADERS = [CSRC / "vk_kernels.h", FIRMWARE_C / "src" / "nxf_firmware.c", FIRMWARE_C / "include" / "nxf_firmware.h",
+           FIRMWARE_C / "src" / "nxf_arith.h"]
 MODULE = "_nxvk_cffi"
 CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-associative-math", "-Wall", "-Wextra", "-Werror"]
 ENV = "NXTWAY_VECTOR_KERNELS"

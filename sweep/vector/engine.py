@@ -28,6 +28,7 @@ from sweep.results import diverged_row, row_of
 from sweep.runner import ChunkResult, ChunkTask, member_log_path, run_chunk, run_member
 from sweep.spec import SweepSpec
 from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
+from sweep.vector.cfirmware import CVectorFirmware
 from sweep.vector.firmware import VectorFirmware
 from sweep.vector.metrics import VectorMetrics
 from sweep.vector.plant import check_trig_agreement
@@ -59,7 +60,9 @@ def run_batch(scenarios: Sequence[Scenario], on_tick: TickHook | None = None) ->
     check_numpy()
     world = VectorWorld(scenarios)
     shared = SharedConfigs()
-    firmware = VectorFirmware([shared.get("firmware", s.firmware, lambda s=s: firmware_config_for(s)) for s in scenarios])
+    configs = [shared.get("firmware", s.firmware, lambda s=s: firmware_config_for(s)) for s in scenarios]
+    kernel = world.body.kernel  # the C kernels (NXTWAY_VECTOR_KERNELS), or None: the numpy path
+    firmware = CVectorFirmware(configs, kernel) if kernel is not None else VectorFirmware(configs)
     metrics = VectorMetrics([p.R for p in world.params])
     results: list[RunResult | Diverged | None] = [None] * len(scenarios)
     body = world.body

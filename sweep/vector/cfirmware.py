@@ -1,0 +1,154 @@
+"""N instances of the C firmware (firmware_c/src, one nxf_firmware each) advanced together by one C call a tick: VectorFirmware's interface.
+
+The C twin is firmware_py bit for bit on every tick (tests/test_firmware_c.py),
+so its outputs, events, range accounting (per-variable seen range and
+saturations, each member's total) and reports are VectorFirmware's; the tick
+runs nxf_balance, nxf_supervise when due and nxf_finish with SIL's 0 us task
+times (sweep/vector/csrc/vk_firmware.c). Members leave with `finish`, which
+hands back their reports and compacts the array in place.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from firmware_c.firmware import _REASONS, _slots
+from firmware_py import reports
+from firmware_py.config import FirmwareConfig
+from firmware_py.errors import NxtwayError
+from firmware_py.gains import FixedGains
+from firmware_py.records import ControllerState, DriveCommand, SensorSample
+from firmware_py.timebase import TICKS_PER_S
+from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
+
+_INPUTS = (("SensorSample", SensorSample, ("gyro_adc", "enc_l_deg", "enc_r_deg", "battery_mv", "status")),
+           ("DriveCommand", DriveCommand, ("forward", "turn", "stop")))
+_INPUT_NAMES = [(record, name) for record, _, names in _INPUTS for name in names]
+_STATE_FIELDS = [f.name for f in ControllerState.FIELDS]  # nxf_finish's out rows 4.. (NXF_OUT_STATE)
+_I32 = (-(1 << 31), (1 << 31) - 1)
+
+
+def _bounds(ffi):
+    """The inputs' declared ranges (int32 where a record field declares none: the C twin's inputs are int32)."""
+    b = ffi.new("vk_fw_bounds *")
+    k = 0
+    for _, record, names in _INPUTS:
+        specs = {s.name: s for s in record.FIELDS}
+        for name in names:
+            s = specs[name]
+            b.lo[k] = _I32[0] if s.lo is None else max(s.lo, _I32[0])
+            b.hi[k] = _I32[1] if s.hi is None else min(s.hi, _I32[1])
+            k += 1
+    return b
+
+
+class CVectorFirmware:
+    """The state of N C firmwares (an nxf_firmware array) and their common tick; `members` maps positions to the caller's member ids."""
+
+    def __init__(self, configs: Sequence[FirmwareConfig], kernel, members: Sequence[int] | None = None) -> None:
+        n = len(configs)
+        self.kernel = kernel
+        ffi, lib = self._ffi, self._lib = kernel.ffi, kernel.lib
+        if lib.NXF_N_SLOTS != len(_slots()) or lib.NXF_N_OUT != 4 + len(_STATE_FIELDS):
+            raise NxtwayError(f"the C firmware tracks {lib.NXF_N_SLOTS} variables and writes {lib.NXF_N_OUT} outputs, "
+                              f"firmware_py {len(_slots())} and {4 + len(_STATE_FIELDS)}")
+        self.members = np.arange(n, dtype=np.int64) if members is None else np.asarray(members, dtype=np.int64)
+        self._fw = ffi.new("nxf_firmware[]", max(n, 1))
+        self._n = n
+        made: dict[int, tuple] = {}
+        self.calib_window_ticks = np.zeros(n, dtype=np.int64)
+        for i, config in enumerate(configs):
+            entry = made.get(id(config))
+            if entry is None:
+                g = FixedGains.from_config(config)
+                gains = ffi.new("nxf_gains *")
+                for name in g.__slots__:
+                    setattr(gains, name, getattr(g, name))
+                entry = made[id(config)] = (config, gains, g.calib_window_ticks)
+            lib.nxf_init(ffi.addressof(self._fw, i), entry[1])
+            self.calib_window_ticks[i] = entry[2]
+        self._bounds = _bounds(ffi)
+        self._in_ptrs = ffi.new("int64_t *[8]")
+        self.tick_count = 0
+        self.mode = np.zeros(n, dtype=np.int64)
+        self._saturations = np.zeros(n, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def tick(self, s: SensorBatch, c: CommandBatch) -> VectorTick:
+        """One 4 ms base tick of every member (one C call)."""
+        n, ffi = self._n, self._ffi
+        tick = self.tick_count
+        inputs = [s.gyro_adc, s.enc_l_deg, s.enc_r_deg, s.battery_mv, s.status, c.forward, c.turn, c.stop]
+        keep = []
+        for k, a in enumerate(inputs):
+            a = np.ascontiguousarray(a, dtype=np.int64)
+            if a.shape != (n,):
+                record, name = _INPUT_NAMES[k]
+                raise NxtwayError(f"vector firmware: {record}.{name}: {a.shape} values for {n} members")
+            keep.append(a)
+            self._in_ptrs[k] = ffi.from_buffer("int64_t[]", a)
+        out = np.empty((self._lib.NXF_N_OUT, n), dtype=np.int64)
+        n_events = np.empty(n, dtype=np.int32)
+        bad = self._lib.vk_fw_tick(n, self._fw, self._in_ptrs, self._bounds, ffi.from_buffer("int64_t[]", out),
+                                   ffi.from_buffer("int32_t[]", n_events))
+        if bad >= 0:
+            i, k = divmod(int(bad), 8)
+            record, name = _INPUT_NAMES[k]
+            lo, hi = self._bounds.lo[k], self._bounds.hi[k]
+            raise NxtwayError(f"vector firmware: {record}.{name} = {int(keep[k][i])} at position {i} is outside {lo}..{hi}")
+        self.tick_count = tick + 1
+        self.mode = out[2]
+        state = {name: out[4 + k] for k, name in enumerate(_STATE_FIELDS)}
+        self._saturations = state["saturations"]
+        events = []
+        if n_events.any():
+            ids = self.members
+            for i in np.flatnonzero(n_events).tolist():
+                member = int(ids[i])
+                for e in self._fw[i].events[0:int(n_events[i])]:
+                    events.append((member, e.tick, e.from_mode, e.to_mode, _REASONS[e.code](e.a, e.b)))
+        return VectorTick(tick, out[0], out[1], out[2], state, events)
+
+    # ------------------------------------------------------------------ reports and leaving the batch
+
+    def range_report(self, i: int) -> dict[str, dict]:
+        """Position i's Firmware.range_report()."""
+        out = {}
+        for s, (name, unit, q) in zip(self._fw[i].slots, _slots()):
+            seen = s.mn <= s.mx
+            out[name] = {"min": s.mn if seen else None, "max": s.mx if seen else None, "saturations": s.sat, "q": q, "unit": unit}
+        return out
+
+    def calibration_report(self, i: int) -> dict:
+        """Position i's Firmware.calibration_report()."""
+        fw = self._fw[i]
+        drift_q50 = fw.drift_q50
+        report = reports.calibration_report(fw.cal_offset_q20, fw.offset_q20, fw.cal_restarts, fw.cal_windows, bool(fw.cal_converged),
+                                            int(self.calib_window_ticks[i]))
+        report["tracked_drift_q50"] = drift_q50
+        report["tracked_drift_ucounts_per_s"] = (drift_q50 * TICKS_PER_S * 1_000_000 + (1 << 49)) >> 50
+        return report
+
+    def link_report(self, i: int) -> dict:
+        """Position i's Firmware.link_report()."""
+        fw = self._fw[i]
+        return {"stale_ticks": fw.stale_ticks, "stale_episodes": fw.stale_episodes}
+
+    def finish(self, done: np.ndarray) -> dict[int, dict]:
+        """The members where `done` is True leave the batch: {member id: {"range", "calibration", "link", "mode"}}, the rest compacted."""
+        done = np.asarray(done, dtype=bool)
+        out = {}
+        for i in np.flatnonzero(done).tolist():
+            out[int(self.members[i])] = {"range": self.range_report(i), "calibration": self.calibration_report(i),
+                                         "link": self.link_report(i), "mode": int(self._fw[i].mode)}
+        if out:
+            keep = np.ascontiguousarray(~done)
+            self._n = int(self._lib.vk_fw_keep(self._n, self._fw, self._ffi.from_buffer("bool[]", keep)))
+            self.members = self.members[keep]
+            self.calib_window_ticks = self.calib_window_ticks[keep]
+            self.mode = np.asarray(self.mode)[keep]
+        return out
