@@ -299,3 +299,56 @@ def test_run_batch_uses_the_c_firmware_when_the_kernels_are_selected(monkeypatch
     assert made == [1]
     assert [(r.passed, r.ticks, r.summary, r.firmware_saturations, r.calibration) for r in with_c] == \
            [(r.passed, r.ticks, r.summary, r.firmware_saturations, r.calibration) for r in with_numpy]
+
+
+# ---------------------------------------------------------------------------------------------- sensors and battery
+
+def test_the_sensor_and_battery_kernels_read_and_draw_as_numpy(monkeypatch):
+    """Two VectorWorlds of the same members, one per path: random bodies, stuck and noisy gyros, glitches, forced status bits,
+    dips and random motor power; every reading and every battery value equal, tick after tick, members leaving."""
+    from nxtway.scenario import default_scenario
+    from sweep.vector.world import VectorWorld
+
+    rng = np.random.default_rng(8)
+    n = 300
+    base = default_scenario()
+    scenarios = [dataclasses.replace(base, seed=int(s), gyro={"noise_counts": float(g)},
+                                     battery={"initial_mv": float(mv), "reading_noise_mv": float(rn)})
+                 for s, g, mv, rn in zip(rng.integers(0, 10**6, n), rng.uniform(0.0, 3.0, n), rng.uniform(6000, 8600, n),
+                                         rng.choice([0.0, 0.0, 5.0], n))]
+    monkeypatch.setenv(ckernel.ENV, "c")
+    c = VectorWorld(scenarios)
+    monkeypatch.setenv(ckernel.ENV, "numpy")
+    v = VectorWorld(scenarios)
+    assert c.sensors.kernel is kernel and c.battery.kernel is kernel and v.sensors.kernel is None and v.battery.kernel is None
+    for t in range(60):
+        m = len(c)
+        for w in (c, v):  # the same body states and faults in both
+            r = np.random.default_rng(t)
+            w.body.psi_dot_rad_s[:] = r.normal(0, 3, m)
+            w.body.theta_rad[:] = r.uniform(-1e4, 1e4, m) * (r.random(m) < 0.9) + (r.random(m) < 0.01) * 4e7
+            w.body.psi_rad[:] = r.uniform(-1.5, 1.5, m)
+            w.body.phi_rad[:] = r.normal(0, 20, m) * (r.random(m) < 0.5)
+            w.sensors.glitch_l[:] = np.where(r.random(m) < 0.05, r.integers(-2**31, 2**31, m), 0)
+            w.sensors.forced_status[:] = np.where(r.random(m) < 0.05, r.integers(0, 32, m), 0)
+            for i in r.choice(m, 3, replace=False).tolist():
+                w.sensors.set_gyro_stuck(i, int(r.integers(-50, 1100)) if r.random() < 0.7 else None)
+                w.sensors.set_gyro_extra_noise(i, float(r.uniform(0, 40)) if r.random() < 0.7 else 0.0)
+                w.battery.set_dip(i, float(r.uniform(0, 9000)) if r.random() < 0.5 else 0.0)
+        bc, bv = c.battery.terminal_v(), v.battery.terminal_v()
+        assert (_bits(bc) == _bits(bv)).all(), f"tick {t}: terminal_v"
+        sc, sv = c.sensors.read(t * 4000, bc), v.sensors.read(t * 4000, bv)
+        for name in ("gyro_adc", "enc_l_deg", "enc_r_deg", "battery_mv", "status"):
+            assert np.array_equal(getattr(sc, name), getattr(sv, name)), f"tick {t}: {name}"
+        halves = np.round(np.random.default_rng(t).uniform(6.0, 9.0, m) * 2000.0) / 2000.0  # x.5 mV: the rounding's edge
+        assert np.array_equal(c.sensors.read(t * 4000, halves).battery_mv, v.sensors.read(t * 4000, halves).battery_mv)
+        power = np.random.default_rng(1000 + t).normal(0, 4, m)
+        c.battery.draw(power, bc)
+        v.battery.draw(power, bv)
+        for name in ("charge_mah", "current_a"):
+            assert (_bits(getattr(c.battery, name)) == _bits(getattr(v.battery, name))).all(), f"tick {t}: {name}"
+        if t % 20 == 19:
+            done = np.random.default_rng(t).random(m) < 0.3
+            c.finish(done)
+            v.finish(done)
+    assert sc.status.any() and (sc.gyro_adc == 1023).any() and (sc.gyro_adc == 0).any()

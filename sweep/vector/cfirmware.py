@@ -116,11 +116,13 @@ class CVectorFirmware:
     # ------------------------------------------------------------------ reports and leaving the batch
 
     def range_report(self, i: int) -> dict[str, dict]:
-        """Position i's Firmware.range_report()."""
+        """Position i's Firmware.range_report() (the slots read as one block: lo, hi, mn, mx, sat per variable)."""
+        ffi = self._ffi
+        slots = np.frombuffer(ffi.buffer(ffi.addressof(self._fw[i], "slots")), dtype=np.int64).reshape(-1, 5).tolist()
         out = {}
-        for s, (name, unit, q) in zip(self._fw[i].slots, _slots()):
-            seen = s.mn <= s.mx
-            out[name] = {"min": s.mn if seen else None, "max": s.mx if seen else None, "saturations": s.sat, "q": q, "unit": unit}
+        for (_, _, mn, mx, sat), (name, unit, q) in zip(slots, _slots()):
+            seen = mn <= mx
+            out[name] = {"min": mn if seen else None, "max": mx if seen else None, "saturations": sat, "q": q, "unit": unit}
         return out
 
     def calibration_report(self, i: int) -> dict:

@@ -30,13 +30,14 @@ import sys
 import sysconfig
 import tempfile
 from pathlib import Path
+from typing import Sequence
 
 from firmware_py.errors import NxtwayError
 
 HERE = Path(__file__).resolve().parent
 CSRC = HERE / "csrc"
 FIRMWARE_C = HERE.parent.parent / "firmware_c"
-SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_firmware.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c
+SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_firmware.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c
 HEADERS = [CSRC / "vk_kernels.h", FIRMWARE_C / "src" / "nxf_firmware.c", FIRMWARE_C / "include" / "nxf_firmware.h",
            FIRMWARE_C / "src" / "nxf_arith.h"]
 MODULE = "_nxvk_cffi"
@@ -63,6 +64,24 @@ typedef struct { int64_t lo[8], hi[8]; } vk_fw_bounds;
 int64_t vk_fw_tick(int64_t n, nxf_firmware *fw, const int64_t *const *in, const vk_fw_bounds *bounds, int64_t *out,
                    int32_t *n_events);
 int64_t vk_fw_keep(int64_t n, nxf_firmware *fw, const bool *keep);
+typedef struct {
+    int64_t n;
+    const double *offset_counts, *drift_counts_per_s, *counts_per_rad_s, *noise_counts, *reading_noise_mv, *low_mv, *hw;
+    const bool *stuck, *has_extra;
+    const int64_t *stuck_counts, *glitch_l, *glitch_r, *forced_status;
+    const double *psi_dot, *theta, *psi, *phi;
+    double rad2deg;
+    int64_t battery_low_bit;
+} vk_sensors;
+void vk_sensors_read(const vk_sensors *s, double time_s, const double *gyro_noise, const double *extra, const double *battery_v,
+                     const double *battery_noise, int64_t *const *out);
+typedef struct {
+    int64_t n;
+    const double *initial_mv, *drop_mv_per_mah, *floor_mv, *r_int_ohm, *idle_a, *dip_mv;
+    double *charge_mah, *current_a;
+} vk_battery;
+void vk_battery_terminal_v(const vk_battery *b, double *terminal_v);
+void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *power_w, const double *battery_v);
 """
 
 
@@ -184,6 +203,44 @@ def load():
         raise
     except Exception as exc:  # noqa: BLE001 (anything else on the way is a reason to fall back, said in one line)
         raise KernelError(f"{type(exc).__name__}: {' '.join(str(exc).split())}") from None
+
+
+class ArrayStruct:
+    """A C struct of array pointers (and scalars) over an owner's numpy arrays, rebuilt when one of them was replaced.
+
+    fields: (C field, owner attribute, dtype); an attribute whose array is not C-contiguous, of that dtype and writable
+    is replaced by a contiguous copy first. The struct keeps its arrays alive, so their ids cannot be reused."""
+
+    def __init__(self, ffi, ctype: str, fields: Sequence[tuple[str, object, str, object]], scalars: dict | None = None) -> None:
+        self.ffi, self.ctype, self.fields, self.scalars = ffi, ctype, list(fields), scalars or {}
+        self._key: tuple | None = None
+        self._made = None
+        self._keep: list = []
+
+    def get(self, n: int):
+        import numpy as np
+
+        arrays = [getattr(owner, attr) for _, owner, attr, _ in self.fields]
+        key = tuple(map(id, arrays))
+        if key == self._key:
+            return self._made
+        made = self.ffi.new(self.ctype + " *")
+        made.n = n
+        for name, value in self.scalars.items():
+            setattr(made, name, value)
+        keep = []
+        for field, owner, attr, dtype in self.fields:
+            a = getattr(owner, attr)
+            if a.dtype != dtype or a.shape != (n,) or not a.flags.c_contiguous or not a.flags.writeable:
+                a = np.ascontiguousarray(np.broadcast_to(a, (n,)), dtype=dtype).copy()
+                setattr(owner, attr, a)
+            keep.append(a)
+            setattr(made, field, self.ffi.from_buffer(_CTYPES[np.dtype(dtype).name], a))
+        self._key, self._made, self._keep = tuple(map(id, keep)), made, keep
+        return made
+
+
+_CTYPES = {"float64": "double[]", "int64": "int64_t[]", "bool": "bool[]", "int32": "int32_t[]"}
 
 
 @functools.cache

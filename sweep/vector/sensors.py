@@ -49,6 +49,19 @@ class VectorSensors:
         self.forced_status = np.zeros(n, dtype=np.int64)
         self.any_extra = False
         self.any_stuck = False
+        self.has_extra = np.zeros(n, dtype=bool)
+        self.kernel = body.kernel  # the C kernels (vk_sensors_read), or None: numpy
+        if self.kernel is not None:
+            from sweep.vector.ckernel import ArrayStruct
+
+            f64, i64, b = "float64", "int64", "bool"
+            fields = [(name, self, name, f64) for name in _CONFIG]
+            fields += [("stuck", self, "stuck", b), ("has_extra", self, "has_extra", b), ("stuck_counts", self, "stuck_counts", i64),
+                       ("glitch_l", self, "glitch_l", i64), ("glitch_r", self, "glitch_r", i64), ("forced_status", self, "forced_status", i64),
+                       ("psi_dot", body, "psi_dot_rad_s", f64), ("theta", body, "theta_rad", f64), ("psi", body, "psi_rad", f64),
+                       ("phi", body, "phi_rad", f64)]
+            self._c = ArrayStruct(self.kernel.ffi, "vk_sensors", fields, {"rad2deg": _RAD2DEG, "battery_low_bit": _BATTERY_LOW})
+            self._c_out = self.kernel.ffi.new("int64_t *[5]")
 
     def keep(self, keep: np.ndarray) -> None:
         """Only the members where keep is True remain."""
@@ -57,6 +70,7 @@ class VectorSensors:
         self._gyro_noise.keep(keep)
         self._battery_noise.keep(keep)
         self._extra_noise = [e for e, k in zip(self._extra_noise, keep.tolist()) if k]
+        self.has_extra = self.has_extra[keep]
         self.any_extra = bool(self.extra_noise_counts.any())
         self.any_stuck = bool(self.stuck.any())
 
@@ -77,6 +91,8 @@ class VectorSensors:
 
     def read(self, time_us: int, battery_v: np.ndarray) -> SensorBatch:
         """NxtSensors.read() of every member at time_us; draws this tick's noise, so once per tick."""
+        if self.kernel is not None:
+            return self._c_read(time_us, battery_v)
         body = self._body
         raw = (self.offset_counts + self.drift_counts_per_s * (time_us * 1e-6)
                + self.counts_per_rad_s * body.psi_dot_rad_s + self.noise_counts * self._gyro_noise.next())
@@ -97,3 +113,29 @@ class VectorSensors:
         np.clip(mv, 0.0, 65535.0, out=mv)
         status = np.where(mv < self.low_mv, _BATTERY_LOW, 0) | self.forced_status
         return SensorBatch(gyro_adc, enc_l, enc_r, mv.astype(np.int64), status)
+
+    def _c_read(self, time_us: int, battery_v: np.ndarray) -> SensorBatch:
+        """read() by the C kernel (vk_sensors_read): the same noise draws, the same values."""
+        n = len(self.offset_counts)
+        ffi, lib = self.kernel.ffi, self.kernel.lib
+        gyro_noise = self._gyro_noise.next()
+        extra = ffi.NULL
+        if self.any_extra:
+            has = self.extra_noise_counts != 0.0
+            if not np.array_equal(has, self.has_extra):
+                self.has_extra = has
+            values = np.zeros(n, dtype=np.float64)
+            counts = self.extra_noise_counts
+            for i in np.flatnonzero(has).tolist():
+                values[i] = counts[i] * self._extra_noise[i].next()
+            extra = ffi.from_buffer("double[]", values)
+        s = self._c.get(n)
+        battery_noise = self._battery_noise.next()
+        out = np.empty((5, n), dtype=np.int64)
+        ptrs = self._c_out
+        for k in range(5):
+            ptrs[k] = ffi.from_buffer("int64_t[]", out[k])
+        battery_v = np.ascontiguousarray(battery_v, dtype=np.float64)
+        lib.vk_sensors_read(s, time_us * 1e-6, ffi.from_buffer("double[]", np.ascontiguousarray(gyro_noise)), extra,
+                            ffi.from_buffer("double[]", battery_v), ffi.from_buffer("double[]", np.ascontiguousarray(battery_noise)), ptrs)
+        return SensorBatch(out[0], out[1], out[2], out[3], out[4])

@@ -19,10 +19,17 @@ class SharedConfigs:
 
     def __init__(self) -> None:
         self._made: dict[tuple[str, str], Any] = {}
+        self._by_id: dict[tuple[str, int], tuple[dict[str, Any], str]] = {}  # the very table seen before: its key (the table kept)
 
     def get(self, kind: str, table: dict[str, Any], make: Callable[[], T]) -> T:
         """The config of this kind made from an equal table, or make() now."""
-        key = (kind, json.dumps(table, sort_keys=True, default=repr))
+        seen = self._by_id.get((kind, id(table)))
+        if seen is not None and seen[0] is table:
+            key = (kind, seen[1])
+        else:
+            text = json.dumps(table, sort_keys=True, default=repr)
+            self._by_id[(kind, id(table))] = (table, text)
+            key = (kind, text)
         made = self._made.get(key)
         if made is None:
             made = self._made[key] = make()

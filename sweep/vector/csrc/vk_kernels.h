@@ -52,4 +52,30 @@ int64_t vk_fw_tick(int64_t n, nxf_firmware *fw, const int64_t *const *in, const 
 /* Keep the firmwares where keep[i] (in order, moved to the front); returns how many remain. */
 int64_t vk_fw_keep(int64_t n, nxf_firmware *fw, const bool *keep);
 
+/* The sensors of n members (sweep.vector.sensors.VectorSensors): their configuration, fault state and the body they read. */
+typedef struct {
+    int64_t n;
+    const double *offset_counts, *drift_counts_per_s, *counts_per_rad_s, *noise_counts, *reading_noise_mv, *low_mv, *hw;
+    const bool *stuck, *has_extra;
+    const int64_t *stuck_counts, *glitch_l, *glitch_r, *forced_status;
+    const double *psi_dot, *theta, *psi, *phi;
+    double rad2deg;
+    int64_t battery_low_bit;
+} vk_sensors;
+
+/* VectorSensors.read(): out[0..4] get gyro_adc, enc_l_deg, enc_r_deg, battery_mv, status; time_s is time_us * 1e-6;
+   extra (NULL: none) the extra gyro noise of the members with has_extra. */
+void vk_sensors_read(const vk_sensors *s, double time_s, const double *gyro_noise, const double *extra, const double *battery_v,
+                     const double *battery_noise, int64_t *const *out);
+
+/* The batteries of n members (sweep.vector.battery.VectorBattery). */
+typedef struct {
+    int64_t n;
+    const double *initial_mv, *drop_mv_per_mah, *floor_mv, *r_int_ohm, *idle_a, *dip_mv;
+    double *charge_mah, *current_a;
+} vk_battery;
+
+void vk_battery_terminal_v(const vk_battery *b, double *terminal_v);
+void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *power_w, const double *battery_v);
+
 #endif

@@ -1,0 +1,65 @@
+/* The NXT sensors' reading and the battery of n members (sweep/vector/sensors.py, battery.py), element by element in
+ * their numpy expressions' operation order; a float converted to int64 as numpy's astype does on x86-64 (out of range
+ * or NaN: INT64_MIN), the encoders' 32-bit wrap in unsigned arithmetic (numpy's int64 wraps silently). */
+#include <math.h>
+
+#include "vk_kernels.h"
+
+static inline int64_t to_i64(double x) {
+    return (x >= -9223372036854775808.0 && x < 9223372036854775808.0) ? (int64_t)x : INT64_MIN;
+}
+
+/* np.clip(x, lo, hi) for a float: NaN stays NaN */
+static inline double clip(double x, double lo, double hi) {
+    return x < lo ? lo : (x > hi ? hi : x);
+}
+
+static inline int64_t wrap32(int64_t counts, int64_t glitch) {
+    uint64_t v = ((uint64_t)counts + (uint64_t)glitch + 0x80000000u) & 0xFFFFFFFFu;
+    return (int64_t)v - (int64_t)0x80000000;
+}
+
+void vk_sensors_read(const vk_sensors *s, double time_s, const double *gyro_noise, const double *extra, const double *battery_v,
+                     const double *battery_noise, int64_t *const *out) {
+    int64_t *gyro_adc = out[0], *enc_l = out[1], *enc_r = out[2], *battery_mv = out[3], *status = out[4];
+    for (int64_t i = 0; i < s->n; i++) {
+        double raw = s->offset_counts[i] + s->drift_counts_per_s[i] * time_s + s->counts_per_rad_s[i] * s->psi_dot[i]
+                     + s->noise_counts[i] * gyro_noise[i];
+        if (extra != NULL && s->has_extra[i])
+            raw += extra[i];
+        double adc = clip(floor(raw + 0.5), 0.0, 1023.0);
+        int64_t g = to_i64(adc);
+        if (s->stuck[i]) {
+            int64_t c = s->stuck_counts[i];
+            g = c < 0 ? 0 : (c > 1023 ? 1023 : c);
+        }
+        gyro_adc[i] = g;
+        double motor_deg = (s->theta[i] - s->psi[i]) * s->rad2deg;
+        double wheel_deg = s->hw[i] * s->phi[i] * s->rad2deg;
+        enc_l[i] = wrap32(to_i64(floor(motor_deg - wheel_deg)), s->glitch_l[i]);
+        enc_r[i] = wrap32(to_i64(floor(motor_deg + wheel_deg)), s->glitch_r[i]);
+        double mv = clip(floor(battery_v[i] * 1000.0 + s->reading_noise_mv[i] * battery_noise[i] + 0.5), 0.0, 65535.0);
+        status[i] = (mv < s->low_mv[i] ? s->battery_low_bit : 0) | s->forced_status[i];
+        battery_mv[i] = to_i64(mv);
+    }
+}
+
+void vk_battery_terminal_v(const vk_battery *b, double *terminal_v) {
+    for (int64_t i = 0; i < b->n; i++) {
+        double v_oc_mv = b->initial_mv[i] - b->drop_mv_per_mah[i] * b->charge_mah[i];
+        if (v_oc_mv < b->floor_mv[i])
+            v_oc_mv = b->floor_mv[i];
+        double mv = v_oc_mv - b->r_int_ohm[i] * b->current_a[i] * 1000.0 - b->dip_mv[i];
+        terminal_v[i] = mv > 0.0 ? mv * 1e-3 : 0.0;
+    }
+}
+
+void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *power_w, const double *battery_v) {
+    for (int64_t i = 0; i < b->n; i++) {
+        double bv = battery_v[i];
+        double current = bv > 0.1 ? b->idle_a[i] + power_w[i] / bv : b->idle_a[i];
+        b->current_a[i] = current;
+        double charge = b->charge_mah[i] + current * charge_per_a;
+        b->charge_mah[i] = charge > 0.0 ? charge : 0.0;
+    }
+}
