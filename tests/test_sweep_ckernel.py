@@ -352,3 +352,33 @@ def test_the_sensor_and_battery_kernels_read_and_draw_as_numpy(monkeypatch):
             c.finish(done)
             v.finish(done)
     assert sc.status.any() and (sc.gyro_adc == 1023).any() and (sc.gyro_adc == 0).any()
+
+
+def test_the_metrics_kernel_counts_as_numpy():
+    """Random firmware outputs and observations (held, fallen, NaN pitch, saturating PWM), members leaving: every RunMetrics equal."""
+    from sweep.vector.metrics import VectorMetrics
+
+    rng = np.random.default_rng(3)
+    n = 200
+    radius = rng.uniform(0.02, 0.04, n).tolist()
+    c, v = VectorMetrics(radius, kernel), VectorMetrics(radius)
+    for t in range(400):
+        m = len(c.wheel_radius_m)
+        r = np.random.default_rng(t)
+        pwm_l, pwm_r = r.integers(-100, 101, m), r.integers(-100, 101, m)
+        mode = r.choice([0, 1, 1, 1, 2, 3], m)
+        psi = r.normal(0, 0.5, m)
+        psi[r.random(m) < 0.01] = np.nan
+        observed = {"psi": psi, "theta": r.normal(0, 30, m), "phi": r.normal(0, 3, m), "fallen": r.random(m) < 0.05,
+                    "held": r.random(m) < (0.9 if t < 50 else 0.05)}
+        c.update(pwm_l, pwm_r, mode, observed, t)
+        v.update(pwm_l, pwm_r, mode, observed, t)
+        if t % 97 == 96 or t == 399:
+            done = r.random(m) < 0.3 if t < 399 else np.ones(m, dtype=bool)
+            for i in np.flatnonzero(done).tolist():
+                a, b = c.member(i, observed), v.member(i, observed)
+                assert a.summary() == b.summary() or repr(a.summary()) == repr(b.summary()), (t, i)
+                assert repr(vars(a) if hasattr(a, "__dict__") else a) == repr(vars(b) if hasattr(b, "__dict__") else b), (t, i)
+            c.keep(~done)
+            v.keep(~done)
+    assert len(c.wheel_radius_m) == 0

@@ -82,6 +82,15 @@ typedef struct {
 } vk_battery;
 void vk_battery_terminal_v(const vk_battery *b, double *terminal_v);
 void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *power_w, const double *battery_v);
+typedef struct {
+    int64_t n, window, balancing_mode;
+    int64_t *last_mode, *balancing_ticks, *saturated_ticks, *recent_count, *first_fall_tick, *upright_ticks;
+    double *max_abs_psi_rad, *recent_theta;
+    double *start_psi, *start_theta, *start_phi;
+    bool *started, *start_fallen, *start_held;
+} vk_metrics;
+void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t *pwm_r, const int64_t *mode, const double *psi,
+                       const double *theta, const double *phi, const bool *fallen, const bool *held, int64_t tick);
 """
 
 
@@ -209,7 +218,7 @@ class ArrayStruct:
     """A C struct of array pointers (and scalars) over an owner's numpy arrays, rebuilt when one of them was replaced.
 
     fields: (C field, owner attribute, dtype); an attribute whose array is not C-contiguous, of that dtype and writable
-    is replaced by a contiguous copy first. The struct keeps its arrays alive, so their ids cannot be reused."""
+    is replaced by a contiguous copy first (a 2-D array: rows of n, C order). The struct keeps its arrays alive, so their ids cannot be reused."""
 
     def __init__(self, ffi, ctype: str, fields: Sequence[tuple[str, object, str, object]], scalars: dict | None = None) -> None:
         self.ffi, self.ctype, self.fields, self.scalars = ffi, ctype, list(fields), scalars or {}
@@ -231,8 +240,8 @@ class ArrayStruct:
         keep = []
         for field, owner, attr, dtype in self.fields:
             a = getattr(owner, attr)
-            if a.dtype != dtype or a.shape != (n,) or not a.flags.c_contiguous or not a.flags.writeable:
-                a = np.ascontiguousarray(np.broadcast_to(a, (n,)), dtype=dtype).copy()
+            if a.dtype != dtype or a.shape[-1:] != (n,) or not a.flags.c_contiguous or not a.flags.writeable:
+                a = np.array(a if a.ndim > 1 else np.broadcast_to(a, (n,)), dtype=dtype, order="C", copy=True)
                 setattr(owner, attr, a)
             keep.append(a)
             setattr(made, field, self.ffi.from_buffer(_CTYPES[np.dtype(dtype).name], a))

@@ -63,7 +63,7 @@ def run_batch(scenarios: Sequence[Scenario], on_tick: TickHook | None = None) ->
     configs = [shared.get("firmware", s.firmware, lambda s=s: firmware_config_for(s)) for s in scenarios]
     kernel = world.body.kernel  # the C kernels (NXTWAY_VECTOR_KERNELS), or None: the numpy path
     firmware = CVectorFirmware(configs, kernel) if kernel is not None else VectorFirmware(configs)
-    metrics = VectorMetrics([p.R for p in world.params])
+    metrics = VectorMetrics([p.R for p in world.params], kernel)
     results: list[RunResult | Diverged | None] = [None] * len(scenarios)
     body = world.body
     t0 = time.perf_counter()

@@ -21,7 +21,7 @@ _OBSERVATION = ("psi", "theta", "phi", "fallen", "held")
 class VectorMetrics:
     """RunMetrics.update() of every member each tick (constant memory: a window of thetas per member)."""
 
-    def __init__(self, wheel_radius_m: Sequence[float]) -> None:
+    def __init__(self, wheel_radius_m: Sequence[float], kernel=None) -> None:
         n = len(wheel_radius_m)
         self.wheel_radius_m = np.asarray(wheel_radius_m, dtype=np.float64)
         self.ticks = 0
@@ -34,10 +34,33 @@ class VectorMetrics:
         self.recent_theta = np.zeros((_WINDOW, n), dtype=np.float64)
         self.last_mode = np.full(n, int(Mode.CALIBRATING), dtype=np.int64)
         self._columns = np.arange(n)
+        self.kernel = kernel  # the C kernels (vk_metrics_update), or None: numpy
+        if kernel is not None:
+            from sweep.vector.ckernel import ArrayStruct
+
+            start = _Items(self.start)
+            i64, f64 = "int64", "float64"
+            fields = [(name, self, name, i64) for name in ("last_mode", "balancing_ticks", "saturated_ticks", "recent_count",
+                                                           "first_fall_tick", "upright_ticks")]
+            fields += [("max_abs_psi_rad", self, "max_abs_psi_rad", f64), ("recent_theta", self, "recent_theta", f64),
+                       ("started", self, "started", "bool")]
+            fields += [(f"start_{name}", start, name, f64) for name in ("psi", "theta", "phi")]
+            fields += [(f"start_{name}", start, name, "bool") for name in ("fallen", "held")]
+            self._c = ArrayStruct(kernel.ffi, "vk_metrics", fields, {"window": _WINDOW, "balancing_mode": _BALANCING})
 
     def update(self, pwm_l: np.ndarray, pwm_r: np.ndarray, mode: np.ndarray, observed: dict[str, np.ndarray], tick: int) -> None:
         """Take one tick of every member: the firmware's outputs and the observation (psi, theta, phi, fallen, held)."""
         self.ticks += 1
+        if self.kernel is not None:
+            n = len(self.wheel_radius_m)
+            fb, c = self.kernel.ffi.from_buffer, np.ascontiguousarray
+            f64, b = np.float64, np.bool_
+            self.kernel.lib.vk_metrics_update(
+                self._c.get(n), fb("int64_t[]", c(pwm_l, dtype=np.int64)), fb("int64_t[]", c(pwm_r, dtype=np.int64)),
+                fb("int64_t[]", c(mode, dtype=np.int64)), fb("double[]", c(observed["psi"], dtype=f64)),
+                fb("double[]", c(observed["theta"], dtype=f64)), fb("double[]", c(observed["phi"], dtype=f64)),
+                fb("bool[]", c(observed["fallen"], dtype=b)), fb("bool[]", c(observed["held"], dtype=b)), tick)
+            return
         np.copyto(self.last_mode, mode)
         balancing = mode == _BALANCING
         self.balancing_ticks += balancing
@@ -82,7 +105,7 @@ class VectorMetrics:
         for name in ("wheel_radius_m", "upright_ticks", "balancing_ticks", "saturated_ticks", "recent_count", "first_fall_tick",
                      "max_abs_psi_rad", "started", "last_mode"):
             setattr(self, name, getattr(self, name)[keep])
-        self.start = {name: values[keep] for name, values in self.start.items()}
+        self.start.update({name: values[keep] for name, values in self.start.items()})  # the same dict (the kernel's view of it)
         self.recent_theta = self.recent_theta[:, keep]
         self._columns = np.arange(len(self.wheel_radius_m))
 
@@ -90,3 +113,16 @@ class VectorMetrics:
 def _observation(values: dict[str, np.ndarray], i: int) -> Observation:
     return Observation(float(values["psi"][i]), float(values["theta"][i]), float(values["phi"][i]),
                        bool(values["fallen"][i]), bool(values["held"][i]))
+
+
+class _Items:
+    """A dict's items as attributes (the kernel's struct reads and replaces them by name)."""
+
+    def __init__(self, d: dict) -> None:
+        object.__setattr__(self, "_d", d)
+
+    def __getattr__(self, name: str):
+        return self._d[name]
+
+    def __setattr__(self, name: str, value) -> None:
+        self._d[name] = value

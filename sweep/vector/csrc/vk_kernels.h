@@ -78,4 +78,15 @@ typedef struct {
 void vk_battery_terminal_v(const vk_battery *b, double *terminal_v);
 void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *power_w, const double *battery_v);
 
+/* The run metrics of n members (sweep.vector.metrics.VectorMetrics): RunMetrics.update() of every member, one tick. */
+typedef struct {
+    int64_t n, window, balancing_mode;
+    int64_t *last_mode, *balancing_ticks, *saturated_ticks, *recent_count, *first_fall_tick, *upright_ticks;
+    double *max_abs_psi_rad, *recent_theta; /* recent_theta: window rows of n */
+    double *start_psi, *start_theta, *start_phi;
+    bool *started, *start_fallen, *start_held;
+} vk_metrics;
+void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t *pwm_r, const int64_t *mode, const double *psi,
+                       const double *theta, const double *phi, const bool *fallen, const bool *held, int64_t tick);
+
 #endif

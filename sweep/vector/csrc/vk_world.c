@@ -63,3 +63,38 @@ void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *pow
         b->charge_mah[i] = charge > 0.0 ? charge : 0.0;
     }
 }
+
+void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t *pwm_r, const int64_t *mode, const double *psi,
+                       const double *theta, const double *phi, const bool *fallen, const bool *held, int64_t tick) {
+    for (int64_t i = 0; i < m->n; i++) {
+        m->last_mode[i] = mode[i];
+        if (mode[i] == m->balancing_mode) {
+            m->balancing_ticks[i]++;
+            int64_t l = pwm_l[i] < 0 ? -pwm_l[i] : pwm_l[i], r = pwm_r[i] < 0 ? -pwm_r[i] : pwm_r[i];
+            if (l >= 100 || r >= 100)
+                m->saturated_ticks[i]++;
+        }
+        if (held[i])
+            continue;
+        int64_t count = m->recent_count[i];
+        m->recent_theta[(count % m->window) * m->n + i] = theta[i];
+        m->recent_count[i] = count + 1;
+        if (!m->started[i]) {
+            m->start_psi[i] = psi[i];
+            m->start_theta[i] = theta[i];
+            m->start_phi[i] = phi[i];
+            m->start_fallen[i] = fallen[i];
+            m->start_held[i] = held[i];
+            m->started[i] = true;
+        }
+        if (fallen[i]) {
+            if (m->first_fall_tick[i] < 0)
+                m->first_fall_tick[i] = tick;
+        } else {
+            double a = fabs(psi[i]);
+            if (a > m->max_abs_psi_rad[i])
+                m->max_abs_psi_rad[i] = a;
+            m->upright_ticks[i]++;
+        }
+    }
+}
