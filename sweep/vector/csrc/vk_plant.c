@@ -55,67 +55,131 @@ static inline void accel(const vk_model *m, double psi, double thd, double psd, 
     *a_f = (u_ph - m->yaw_damp * phd - m->two_ml2 * psd * phd * s * c) / (m->i0 + m->ml2 * s * s);
 }
 
-/* Body.integrate() of member i under motor voltages v_l, v_r. */
-static void integrate(const vk_body *b, const vk_body_consts *k, int64_t i, double v_l, double v_r) {
-    const vk_model m = {b->e11[i], b->e22[i], b->mlr[i], b->c2[i], b->mgl[i], b->ml2[i], b->two_ml2[i], b->i0[i],
-                        b->two_beta[i], b->two_fw[i], b->yaw_damp[i]};
+#ifndef VK_LANES
+#define VK_LANES 4 /* members integrated together, their instructions interleaved */
+#endif
+
+/* One member's integration over a tick: Body.integrate()'s locals. */
+typedef struct {
+    int64_t i, n;
+    vk_model m;
+    double sg, cg, ut, up, uf, fl, th, ps, td, pd, phi, fd, x, y, h, h2, h6, h6r;
+    vk_trig trig;
+} vk_member;
+
+/* Body.integrate()'s set-up of member i under motor voltages v_l, v_r (the slope's trig, the inputs, the sub-steps). */
+static void integrate_begin(const vk_body *b, const vk_body_consts *k, int64_t i, double v_l, double v_r, vk_member *w) {
+    w->i = i;
+    w->m = (vk_model){b->e11[i], b->e22[i], b->mlr[i], b->c2[i], b->mgl[i], b->ml2[i], b->two_ml2[i], b->i0[i],
+                      b->two_beta[i], b->two_fw[i], b->yaw_damp[i]};
     double phi = b->phi[i];
     double slope = b->slope[i];
-    double sg, cg;
     if (slope != 0.0) { /* Python's `if slope:` (a NaN is true) */
-        sg = sin(slope) * cos(phi);
-        cg = sqrt(1.0 - sg * sg);
+        w->sg = sin(slope) * cos(phi);
+        w->cg = sqrt(1.0 - w->sg * w->sg);
     } else {
-        sg = 0.0;
-        cg = 1.0;
+        w->sg = 0.0;
+        w->cg = 1.0;
     }
     /* plant.dynamics' inputs() */
     double av = b->alpha[i] * (v_l + v_r);
-    double ut = av + b->force[i] * b->radius[i] - b->mgr_total[i] * sg;
-    double up = b->torque[i] - av;
-    double uf = b->hwa[i] * (v_r - v_l);
-    double fl = b->force[i] * b->length[i];
-    double th = b->theta[i], ps = b->psi[i], td = b->theta_dot[i], pd = b->psi_dot[i], fd = b->phi_dot[i];
-    double x = b->x[i], y = b->y[i];
-    double lim = k->fast_rate;
-    int64_t n = (-lim < pd && pd < lim && -lim < fd && fd < lim) ? k->substeps : k->substeps_fast;
-    double h = k->tick_s / (double)n;
-    double h2 = 0.5 * h;
-    double h6 = h / 6.0;
-    double h6r = h6 * b->radius[i];
-    vk_trig trig = {0, 0.0, 0.0, false};
-    for (int64_t step = 0; step < n; step++) {
-        double a1t, a1p, a1f, a2t, a2p, a2f, a3t, a3p, a3f, a4t, a4p, a4f;
-        accel(&m, ps, td, pd, fd, ut, up, uf, fl, sg, cg, &a1t, &a1p, &a1f);
-        double td2 = td + h2 * a1t, pd2 = pd + h2 * a1p, fd2 = fd + h2 * a1f;
-        accel(&m, ps + h2 * pd, td2, pd2, fd2, ut, up, uf, fl, sg, cg, &a2t, &a2p, &a2f);
-        double td3 = td + h2 * a2t, pd3 = pd + h2 * a2p, fd3 = fd + h2 * a2f;
-        accel(&m, ps + h2 * pd2, td3, pd3, fd3, ut, up, uf, fl, sg, cg, &a3t, &a3p, &a3f);
-        double td4 = td + h * a3t, pd4 = pd + h * a3p, fd4 = fd + h * a3f;
-        accel(&m, ps + h * pd3, td4, pd4, fd4, ut, up, uf, fl, sg, cg, &a4t, &a4p, &a4f);
-        double f2 = phi + h2 * fd, f3 = phi + h2 * fd2, f4 = phi + h * fd3;
-        double s1, c1, s2, c2, s3, c3, s4, c4;
-        heading(&trig, phi, &s1, &c1);
-        heading(&trig, f2, &s2, &c2);
-        heading(&trig, f3, &s3, &c3);
-        heading(&trig, f4, &s4, &c4);
-        x = x + h6r * (td * c1 + 2.0 * (td2 * c2 + td3 * c3) + td4 * c4);
-        y = y + h6r * (td * s1 + 2.0 * (td2 * s2 + td3 * s3) + td4 * s4);
-        th = th + h6 * (td + 2.0 * (td2 + td3) + td4);
-        ps = ps + h6 * (pd + 2.0 * (pd2 + pd3) + pd4);
-        phi = phi + h6 * (fd + 2.0 * (fd2 + fd3) + fd4);
-        td = td + h6 * (a1t + 2.0 * (a2t + a3t) + a4t);
-        pd = pd + h6 * (a1p + 2.0 * (a2p + a3p) + a4p);
-        fd = fd + h6 * (a1f + 2.0 * (a2f + a3f) + a4f);
+    w->ut = av + b->force[i] * b->radius[i] - b->mgr_total[i] * w->sg;
+    w->up = b->torque[i] - av;
+    w->uf = b->hwa[i] * (v_r - v_l);
+    w->fl = b->force[i] * b->length[i];
+    w->th = b->theta[i];
+    w->ps = b->psi[i];
+    w->td = b->theta_dot[i];
+    w->pd = b->psi_dot[i];
+    w->fd = b->phi_dot[i];
+    w->phi = phi;
+    w->x = b->x[i];
+    w->y = b->y[i];
+    double lim = k->fast_rate, pd = w->pd, fd = w->fd;
+    w->n = (-lim < pd && pd < lim && -lim < fd && fd < lim) ? k->substeps : k->substeps_fast;
+    w->h = k->tick_s / (double)w->n;
+    w->h2 = 0.5 * w->h;
+    w->h6 = w->h / 6.0;
+    w->h6r = w->h6 * b->radius[i];
+    w->trig.valid = false;
+}
+
+static void integrate_end(const vk_body *b, const vk_member *w) {
+    int64_t i = w->i;
+    b->theta[i] = w->th;
+    b->psi[i] = w->ps;
+    b->theta_dot[i] = w->td;
+    b->psi_dot[i] = w->pd;
+    b->phi[i] = w->phi;
+    b->phi_dot[i] = w->fd;
+    b->x[i] = w->x;
+    b->y[i] = w->y;
+}
+
+/* One RK4 sub-step of Body.integrate() for count members with the same number of sub-steps, stage by stage: each member's
+   arithmetic is its own and in the scalar order; only the members' instructions are interleaved, so that the CPU overlaps
+   one member's sin/cos and divisions with the other's. */
+static void substep(vk_member *w, int count) {
+    double a1t[VK_LANES], a1p[VK_LANES], a1f[VK_LANES], a2t[VK_LANES], a2p[VK_LANES], a2f[VK_LANES], a3t[VK_LANES], a3p[VK_LANES],
+        a3f[VK_LANES], a4t[VK_LANES], a4p[VK_LANES], a4f[VK_LANES];
+    double td2[VK_LANES], pd2[VK_LANES], fd2[VK_LANES], td3[VK_LANES], pd3[VK_LANES], fd3[VK_LANES], td4[VK_LANES], pd4[VK_LANES],
+        fd4[VK_LANES];
+    for (int q = 0; q < count; q++)
+        accel(&w[q].m, w[q].ps, w[q].td, w[q].pd, w[q].fd, w[q].ut, w[q].up, w[q].uf, w[q].fl, w[q].sg, w[q].cg, &a1t[q], &a1p[q], &a1f[q]);
+    for (int q = 0; q < count; q++) {
+        double h2 = w[q].h2;
+        td2[q] = w[q].td + h2 * a1t[q], pd2[q] = w[q].pd + h2 * a1p[q], fd2[q] = w[q].fd + h2 * a1f[q];
+        accel(&w[q].m, w[q].ps + h2 * w[q].pd, td2[q], pd2[q], fd2[q], w[q].ut, w[q].up, w[q].uf, w[q].fl, w[q].sg, w[q].cg,
+              &a2t[q], &a2p[q], &a2f[q]);
     }
-    b->theta[i] = th;
-    b->psi[i] = ps;
-    b->theta_dot[i] = td;
-    b->psi_dot[i] = pd;
-    b->phi[i] = phi;
-    b->phi_dot[i] = fd;
-    b->x[i] = x;
-    b->y[i] = y;
+    for (int q = 0; q < count; q++) {
+        double h2 = w[q].h2;
+        td3[q] = w[q].td + h2 * a2t[q], pd3[q] = w[q].pd + h2 * a2p[q], fd3[q] = w[q].fd + h2 * a2f[q];
+        accel(&w[q].m, w[q].ps + h2 * pd2[q], td3[q], pd3[q], fd3[q], w[q].ut, w[q].up, w[q].uf, w[q].fl, w[q].sg, w[q].cg,
+              &a3t[q], &a3p[q], &a3f[q]);
+    }
+    for (int q = 0; q < count; q++) {
+        double h = w[q].h;
+        td4[q] = w[q].td + h * a3t[q], pd4[q] = w[q].pd + h * a3p[q], fd4[q] = w[q].fd + h * a3f[q];
+        accel(&w[q].m, w[q].ps + h * pd3[q], td4[q], pd4[q], fd4[q], w[q].ut, w[q].up, w[q].uf, w[q].fl, w[q].sg, w[q].cg,
+              &a4t[q], &a4p[q], &a4f[q]);
+    }
+    for (int q = 0; q < count; q++) {
+        vk_member *v = &w[q];
+        double h = v->h, h2 = v->h2, h6 = v->h6, h6r = v->h6r, phi = v->phi, fd = v->fd, td = v->td, pd = v->pd;
+        double f2 = phi + h2 * fd, f3 = phi + h2 * fd2[q], f4 = phi + h * fd3[q];
+        double s1, c1, s2, c2, s3, c3, s4, c4;
+        heading(&v->trig, phi, &s1, &c1);
+        heading(&v->trig, f2, &s2, &c2);
+        heading(&v->trig, f3, &s3, &c3);
+        heading(&v->trig, f4, &s4, &c4);
+        v->x = v->x + h6r * (td * c1 + 2.0 * (td2[q] * c2 + td3[q] * c3) + td4[q] * c4);
+        v->y = v->y + h6r * (td * s1 + 2.0 * (td2[q] * s2 + td3[q] * s3) + td4[q] * s4);
+        v->th = v->th + h6 * (td + 2.0 * (td2[q] + td3[q]) + td4[q]);
+        v->ps = v->ps + h6 * (pd + 2.0 * (pd2[q] + pd3[q]) + pd4[q]);
+        v->phi = phi + h6 * (fd + 2.0 * (fd2[q] + fd3[q]) + fd4[q]);
+        v->td = td + h6 * (a1t[q] + 2.0 * (a2t[q] + a3t[q]) + a4t[q]);
+        v->pd = pd + h6 * (a1p[q] + 2.0 * (a2p[q] + a3p[q]) + a4p[q]);
+        v->fd = fd + h6 * (a1f[q] + 2.0 * (a2f[q] + a3f[q]) + a4f[q]);
+    }
+}
+
+/* Body.integrate() of up to VK_LANES members (their sub-steps interleaved when they all take as many), then the fall check. */
+static void integrate(const vk_body *b, vk_member *w, int count) {
+    for (int q = 1; q < count; q++) {
+        if (w[q].n != w[0].n) { /* sub-steps differ: one at a time */
+            for (int r = 0; r < count; r++)
+                integrate(b, &w[r], 1);
+            return;
+        }
+    }
+    for (int64_t step = 0; step < w[0].n; step++)
+        substep(w, count);
+    for (int q = 0; q < count; q++) {
+        integrate_end(b, &w[q]);
+        if (fabs(w[q].ps) > b->fall_angle[w[q].i])
+            b->fallen[w[q].i] = true;
+    }
 }
 
 /* Body._lie_down() with _stop_wheels() and _roll_arc() of member i. */
@@ -141,25 +205,42 @@ static void lie_down(const vk_body *b, const vk_body_consts *k, int64_t i) {
     b->y[i] = b->y[i] + chord * sin(mid);
 }
 
+/* The motor voltages of member i (Body.step()'s PWM saturation and battery scaling). */
+static inline void voltages(const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r, const double *battery_v, int64_t i,
+                            double *v_l, double *v_r) {
+    int64_t pl = pwm_l[i] < -100 ? -100 : (pwm_l[i] > 100 ? 100 : pwm_l[i]);
+    int64_t pr = pwm_r[i] < -100 ? -100 : (pwm_r[i] > 100 ? 100 : pwm_r[i]);
+    double vmax = k->vmax_gain * battery_v[i] - k->battery_offset_v;
+    if (vmax < 0.0)
+        vmax = 0.0;
+    *v_l = (double)pl * 0.01 * vmax;
+    *v_r = (double)pr * 0.01 * vmax;
+}
+
 void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
                   const double *battery_v, const bool *held, double *power) {
-    for (int64_t i = 0; i < b->n; i++) {
-        int64_t pl = pwm_l[i] < -100 ? -100 : (pwm_l[i] > 100 ? 100 : pwm_l[i]);
-        int64_t pr = pwm_r[i] < -100 ? -100 : (pwm_r[i] > 100 ? 100 : pwm_r[i]);
-        double vmax = k->vmax_gain * battery_v[i] - k->battery_offset_v;
-        if (vmax < 0.0)
-            vmax = 0.0;
-        double v_l = (double)pl * 0.01 * vmax;
-        double v_r = (double)pr * 0.01 * vmax;
-        if (!held[i]) {
-            if (b->fallen[i]) {
-                lie_down(b, k, i);
-            } else {
-                integrate(b, k, i, v_l, v_r);
-                if (fabs(b->psi[i]) > b->fall_angle[i])
-                    b->fallen[i] = true;
-            }
+    vk_member w[VK_LANES];
+    int pending = 0;
+    for (int64_t i = 0; i < b->n; i++) { /* the moving members: lying ones settle, free ones are integrated VK_LANES at a time */
+        if (held[i])
+            continue;
+        if (b->fallen[i]) {
+            lie_down(b, k, i);
+            continue;
         }
+        double v_l, v_r;
+        voltages(k, pwm_l, pwm_r, battery_v, i, &v_l, &v_r);
+        integrate_begin(b, k, i, v_l, v_r, &w[pending++]);
+        if (pending == VK_LANES) {
+            integrate(b, w, VK_LANES);
+            pending = 0;
+        }
+    }
+    if (pending)
+        integrate(b, w, pending);
+    for (int64_t i = 0; i < b->n; i++) { /* every member: the voltages, currents and power after the step */
+        double v_l, v_r;
+        voltages(k, pwm_l, pwm_r, battery_v, i, &v_l, &v_r);
         b->v_l[i] = v_l;
         b->v_r[i] = v_r;
         double kb = b->kb[i], rm = b->rm[i];
