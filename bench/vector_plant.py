@@ -172,6 +172,10 @@ def main() -> None:
     scenario = default_scenario()
     actuators, sil_s = record(scenario, args.ticks)
     scalar_s = scalar_world(scenario, actuators)
+    from sweep.vector import ckernel
+
+    print(f"vector plant kernels: {'c' if ckernel.selected() is not None else 'numpy'} (NXTWAY_VECTOR_KERNELS=c|numpy;"
+          " with c, the body's step is one C call: the rk4 column stays 0)")
     print(f"scalar SIL (firmware_py + World): {sil_s * 1e6:.1f} us/tick = {1 / sil_s:,.0f} ticks/s")
     print(f"scalar World.read_sensors + apply (Plant.read_sensors + step): {scalar_s * 1e6:.1f} us/tick = {1 / scalar_s:,.0f} ticks/s")
     print(f"{'N':>8} {'setup us/m':>10} {'plant ns/mt':>11} {'rk4':>7} {'sensors':>8} {'plant mt/s':>12} {'x scalar':>8} |"

@@ -51,7 +51,7 @@ class CVectorFirmware:
         n = len(configs)
         self.kernel = kernel
         ffi, lib = self._ffi, self._lib = kernel.ffi, kernel.lib
-        if lib.NXF_N_SLOTS != len(_slots()) or lib.NXF_N_OUT != 4 + len(_STATE_FIELDS):
+        if lib.NXF_N_SLOTS != len(_slots()) or lib.NXF_N_OUT != 4 + len(_STATE_FIELDS) or ffi.sizeof("nxf_slot") != 5 * 8:
             raise NxtwayError(f"the C firmware tracks {lib.NXF_N_SLOTS} variables and writes {lib.NXF_N_OUT} outputs, "
                               f"firmware_py {len(_slots())} and {4 + len(_STATE_FIELDS)}")
         self.members = np.arange(n, dtype=np.int64) if members is None else np.asarray(members, dtype=np.int64)
@@ -115,12 +115,18 @@ class CVectorFirmware:
 
     # ------------------------------------------------------------------ reports and leaving the batch
 
-    def range_report(self, i: int) -> dict[str, dict]:
-        """Position i's Firmware.range_report() (the slots read as one block: lo, hi, mn, mx, sat per variable)."""
+    def _slot_values(self, idx) -> list:
+        """The range slots (lo, hi, mn, mx, sat per variable) of the members at positions idx, read from the structs in one block."""
         ffi = self._ffi
-        slots = np.frombuffer(ffi.buffer(ffi.addressof(self._fw[i], "slots")), dtype=np.int64).reshape(-1, 5).tolist()
+        size, off = ffi.sizeof("nxf_firmware"), ffi.offsetof("nxf_firmware", "slots")
+        raw = np.frombuffer(ffi.buffer(self._fw, self._n * size), dtype=np.uint8).reshape(self._n, size)
+        width = len(_slots()) * 5 * 8
+        return np.ascontiguousarray(raw[idx, off:off + width]).view(np.int64).reshape(-1, len(_slots()), 5).tolist()
+
+    def range_report(self, i: int, slots: list | None = None) -> dict[str, dict]:
+        """Position i's Firmware.range_report() (slots: its _slot_values row, if read already)."""
         out = {}
-        for (_, _, mn, mx, sat), (name, unit, q) in zip(slots, _slots()):
+        for (_, _, mn, mx, sat), (name, unit, q) in zip(slots if slots is not None else self._slot_values([i])[0], _slots()):
             seen = mn <= mx
             out[name] = {"min": mn if seen else None, "max": mx if seen else None, "saturations": sat, "q": q, "unit": unit}
         return out
@@ -144,8 +150,10 @@ class CVectorFirmware:
         """The members where `done` is True leave the batch: {member id: {"range", "calibration", "link", "mode"}}, the rest compacted."""
         done = np.asarray(done, dtype=bool)
         out = {}
-        for i in np.flatnonzero(done).tolist():
-            out[int(self.members[i])] = {"range": self.range_report(i), "calibration": self.calibration_report(i),
+        idx = np.flatnonzero(done)
+        slots = self._slot_values(idx) if idx.size else []
+        for i, member_slots in zip(idx.tolist(), slots):
+            out[int(self.members[i])] = {"range": self.range_report(i, member_slots), "calibration": self.calibration_report(i),
                                          "link": self.link_report(i), "mode": int(self._fw[i].mode)}
         if out:
             keep = np.ascontiguousarray(~done)
