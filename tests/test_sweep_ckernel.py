@@ -1,0 +1,384 @@
+"""The vector engine's C kernels (sweep/vector/ckernel.py) against the numpy path and the scalar code, bit for bit.
+
+The body kernel steps random states (flat and sloped floors, still and
+turning, slow and fast, held, fallen, NaN and huge values) next to the numpy
+VectorBody and to one scalar plant.body.Body per member; every state array,
+the fall flags and the motor power must have the same bit patterns. The
+selector must honour NXTWAY_VECTOR_KERNELS.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from firmware_py.errors import NxtwayError
+from plant.body import Body
+from plant.params import RobotParams
+from sweep.vector import ckernel
+from sweep.vector import plant as vector_plant
+
+kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
+
+BODY_STATE = vector_plant.STATE
+
+
+def _bits(a) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64).view(np.int64)
+
+
+def _diverged(b, power) -> np.ndarray:
+    """VectorWorld.apply's divergence test (Plant.step's PlantDiverged)."""
+    from sweep.vector.world import _MAX_SQUARES
+
+    with np.errstate(all="ignore"):
+        psd, thd, phd = b.psi_dot_rad_s, b.theta_dot_rad_s, b.phi_dot_rad_s
+        return ~(psd * psd + thd * thd + phd * phd + power * power < _MAX_SQUARES)
+
+
+def _params(rng: np.random.Generator, n: int) -> list[RobotParams]:
+    base = RobotParams()
+    kinds = [base, dataclasses.replace(base, M=0.9), dataclasses.replace(base, R=0.03, W=0.2), dataclasses.replace(base, L=0.12, Jpsi=2e-3)]
+    return [kinds[k] for k in rng.integers(0, len(kinds), n)]
+
+
+def _random_states(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    """Body states over the cases the step branches on (still/general, slow/fast, sloped, pushed), some extreme."""
+    s = {name: np.zeros(n) for name in BODY_STATE}
+    s["psi_rad"] = rng.uniform(-0.8, 0.8, n)
+    s["psi_dot_rad_s"] = rng.choice([0.0, -0.0, 1.0, -3.0, 7.99, 8.0, -8.0, 12.0], n) * rng.uniform(0.5, 1.0, n)
+    s["theta_rad"] = rng.uniform(-50, 50, n)
+    s["theta_dot_rad_s"] = rng.normal(0, 5, n)
+    s["phi_rad"] = np.where(rng.random(n) < 0.5, 0.0, rng.uniform(-10, 10, n))
+    s["phi_dot_rad_s"] = np.where(rng.random(n) < 0.5, rng.choice([0.0, -0.0], n), rng.normal(0, 6, n))
+    s["x_m"] = rng.uniform(-3, 3, n)
+    s["y_m"] = np.where(rng.random(n) < 0.5, 0.0, rng.uniform(-3, 3, n))
+    s["slope_rad"] = np.where(rng.random(n) < 0.6, 0.0, rng.uniform(-0.2, 0.2, n))
+    s["force_n"] = np.where(rng.random(n) < 0.7, 0.0, rng.uniform(-8, 8, n))
+    s["pitch_torque_nm"] = np.where(rng.random(n) < 0.8, 0.0, rng.uniform(-0.5, 0.5, n))
+    extreme = rng.random(n) < 0.02
+    s["psi_dot_rad_s"][extreme] = rng.choice([np.nan, np.inf, 1e300], int(extreme.sum()))
+    return s
+
+
+def _bodies(params, states, fallen, kernel_module):
+    b = vector_plant.VectorBody(params, [0.9] * len(params))
+    b.kernel = kernel_module
+    for name, values in states.items():
+        setattr(b, name, values.copy())
+    b.fallen = fallen.copy()
+    return b
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed):
+    rng = np.random.default_rng(seed)
+    n = 600
+    params = _params(rng, n)
+    states = _random_states(rng, n)
+    fallen = rng.random(n) < 0.15
+    c, v = _bodies(params, states, fallen, kernel), _bodies(params, states, fallen, None)
+    scalar = []
+    for i, p in enumerate(params):
+        body = Body(p, 0.9)
+        for name in BODY_STATE:
+            setattr(body, name, float(states[name][i]))
+        body.fallen = bool(fallen[i])
+        scalar.append(body)
+    broken = np.zeros(n, dtype=bool)
+    pwm_choice = np.array([-150, -100, -37, 0, 0, 5, 5, 64, 100, 120])
+    for tick in range(8):
+        pwm_l = rng.choice(pwm_choice, n)
+        pwm_r = np.where(rng.random(n) < 0.5, pwm_l, rng.choice(pwm_choice, n))
+        battery_v = rng.choice([8.1, 7.3, 0.3, 6.9], n)
+        held = rng.random(n) < 0.1
+        with np.errstate(all="ignore"):
+            pc = c.step(pwm_l, pwm_r, battery_v, held)
+            pv = v.step(pwm_l, pwm_r, battery_v, held)
+        ps = np.zeros(n)
+        for i, body in enumerate(scalar):
+            if not broken[i]:
+                try:
+                    ps[i] = body.step(int(pwm_l[i]), int(pwm_r[i]), float(battery_v[i]), bool(held[i]))
+                except ValueError:  # math.sin(inf): the scalar plant stops (SIL has called it diverged before)
+                    broken[i] = True
+        ok = ~broken  # where the scalar plant raised, it is undefined (nxtway sil: diverged, the member's figures dropped)
+        # the numpy path is compared where the scalar state is finite: on a NaN state (diverged at once) its yaw shortcuts differ
+        finite = ok & np.isfinite(np.array([[getattr(b, name) for name in BODY_STATE] for b in scalar])).all(axis=1) & np.isfinite(ps)
+        assert (_bits(pc)[finite] == _bits(pv)[finite]).all() and (_bits(pc)[ok] == _bits(ps)[ok]).all(), f"tick {tick}: power"
+        assert (c.fallen[finite] == v.fallen[finite]).all() and (c.fallen[ok] == np.array([b.fallen for b in scalar])[ok]).all(), f"tick {tick}: fallen"
+        for name in BODY_STATE:
+            got = _bits(getattr(c, name))[ok]
+            assert (got[finite[ok]] == _bits(getattr(v, name))[finite]).all(), f"tick {tick}: {name}: C != numpy"
+            assert (got == _bits([getattr(b, name) for b in scalar])[ok]).all(), f"tick {tick}: {name}: C != scalar Body"
+        assert (_diverged(c, pc) | ~ok == _diverged(v, pv) | ~ok).all() and _diverged(c, pc)[broken].all(), f"tick {tick}: diverged"
+    assert c.fallen.any() and not c.fallen.all() and 0 < broken.sum() and finite.sum() > 0.9 * n
+
+
+def test_the_body_kernel_follows_arrays_that_leave_and_are_replaced():
+    rng = np.random.default_rng(99)
+    params = _params(rng, 50)
+    states = _random_states(rng, 50)
+    fallen = np.zeros(50, dtype=bool)
+    c, v = _bodies(params, states, fallen, kernel), _bodies(params, states, fallen, None)
+    keep = rng.random(50) < 0.6
+    for t in range(4):
+        if t == 2:
+            c.keep(keep)
+            v.keep(keep)
+            c.force_n = v.force_n = np.full(int(keep.sum()), 1.5)  # an attribute replaced, not written in place
+        n = len(c.psi_rad)
+        with np.errstate(all="ignore"):
+            a = c.step(np.full(n, 40), np.full(n, 30), np.full(n, 7.8), np.zeros(n, dtype=bool))
+            b = v.step(np.full(n, 40), np.full(n, 30), np.full(n, 7.8), np.zeros(n, dtype=bool))
+        assert (_bits(a) == _bits(b)).all()
+        for name in BODY_STATE:
+            assert (_bits(getattr(c, name)) == _bits(getattr(v, name))).all(), (t, name)
+
+
+def test_the_kernels_trig_is_maths():
+    ckernel.check_kernel_trig(kernel, samples=2000, seed=5)
+
+
+def test_the_selector(monkeypatch):
+    monkeypatch.setenv(ckernel.ENV, "numpy")
+    assert ckernel.selected() is None
+    monkeypatch.setenv(ckernel.ENV, "c")
+    assert ckernel.selected() is kernel
+    monkeypatch.delenv(ckernel.ENV)
+    assert ckernel.selected() is kernel
+    monkeypatch.setenv(ckernel.ENV, "fortran")
+    with pytest.raises(NxtwayError, match="expected c, numpy or auto"):
+        ckernel.selected()
+
+
+def test_without_a_build_auto_falls_back_with_one_line_and_c_is_an_error(monkeypatch, capsys):
+    def broken():
+        raise ckernel.KernelError("compiling vk_plant.c failed: no compiler")
+
+    monkeypatch.setattr(ckernel, "load", broken)
+    ckernel._warn_once.cache_clear()
+    monkeypatch.setenv(ckernel.ENV, "auto")
+    assert ckernel.selected() is None and ckernel.selected() is None
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "C kernels unavailable, using numpy (compiling vk_plant.c failed: no compiler)" in err
+    monkeypatch.setenv(ckernel.ENV, "c")
+    with pytest.raises(NxtwayError, match="NXTWAY_VECTOR_KERNELS=c but the C kernels cannot be used: compiling"):
+        ckernel.selected()
+
+
+# ---------------------------------------------------------------------------------------------- the firmware kernel
+
+def _same_tick(t, a, b) -> None:
+    assert a.tick == b.tick == t
+    for name in ("pwm_l", "pwm_r", "mode"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), f"tick {t}: {name}"
+    assert set(a.state) == set(b.state)
+    for name in a.state:
+        assert np.array_equal(a.state[name], b.state[name]), f"tick {t}: {name}"
+    assert a.events == b.events, f"tick {t}: events"
+
+
+def _same_reports(v, c, done) -> None:
+    assert v.finish(done) == c.finish(done)
+    assert np.array_equal(v.members, c.members) and len(v) == len(c)
+
+
+def _configs(scenarios):
+    from nxtway.run import firmware_config_for
+
+    return [firmware_config_for(s) for s in scenarios]
+
+
+def test_the_firmware_kernel_is_vector_firmware_on_every_scenario():
+    """Both firmwares on the same worlds (every shipped scenario, cut to 12 s, and saturating encoders): every tick, every report."""
+    import glob
+    from pathlib import Path
+
+    from nxtway.scenario import load_scenario, parse_scenario
+    from sweep.vector.cfirmware import CVectorFirmware
+    from sweep.vector.firmware import VectorFirmware
+    from sweep.vector.world import VectorWorld
+
+    root = Path(__file__).resolve().parent.parent
+    paths = sorted(glob.glob(str(root / "scenarios" / "*.toml")) + glob.glob(str(root / "scenarios" / "expected_fail" / "*.toml")))
+    scenarios = [dataclasses.replace(s, duration_s=min(s.duration_s, 12.0)) for s in map(load_scenario, paths)]
+    scenarios.append(parse_scenario("duration_s = 6.0\n" + "".join(
+        f"[[faults]]\nkind = 'encoder_glitch'\nt_s = {4.0 + 0.004 * k:.3f}\ncounts = 2147483647\n" for k in range(3)), "jumps.toml"))
+    world = VectorWorld(scenarios)
+    configs = _configs(scenarios)
+    v, c = VectorFirmware(configs), CVectorFirmware(configs, kernel)
+    t = 0
+    events = saturations = 0
+    while len(world):
+        s, cmd = world.read_sensors(), world.commands()
+        a, b = v.tick(s, cmd), c.tick(s, cmd)
+        _same_tick(t, a, b)
+        events += len(a.events)
+        saturations = max(saturations, int(a.state["saturations"].max()))
+        diverged = world.apply(a.pwm_l, a.pwm_r, a.mode)
+        t += 1
+        done = (world.ticks <= t) | diverged
+        if done.any():
+            _same_reports(v, c, done)
+            world.finish(done)
+    assert events > 20 and saturations > 0
+
+
+def test_the_firmware_kernel_is_vector_firmware_on_random_inputs():
+    """Random sensor streams (in range, with stale links, device faults, stop requests, encoder jumps) and members leaving."""
+    from nxtway.scenario import default_scenario
+    from sweep.vector.batch import CommandBatch, SensorBatch
+    from sweep.vector.cfirmware import CVectorFirmware
+    from sweep.vector.firmware import VectorFirmware
+
+    rng = np.random.default_rng(21)
+    n = 240
+    base = default_scenario()
+    scenarios = [base] * n
+    configs = _configs(scenarios)
+    v, c = VectorFirmware(configs), CVectorFirmware(configs, kernel)
+    enc = np.zeros((2, n), dtype=np.int64)
+    seen_modes, events, saturations = set(), 0, 0
+    for t in range(900):
+        m = len(v)
+        gyro = np.clip(np.round(600 + rng.normal(0, 1.0 if t < 300 else 25.0, m)), 0, 1023).astype(np.int64)
+        enc = (enc[:, :m] + rng.integers(-6, 7, (2, m)) + 2**31) % 2**32 - 2**31  # int32 counters wrap
+        jump = rng.random(m) < 0.002
+        enc[0, jump] = rng.choice([2**31 - 1, -2**31], int(jump.sum()))
+        status = np.where(rng.random(m) < 0.01, rng.choice([1, 2, 4, 8, 16, 16, 16], m), 0)
+        sensors = SensorBatch(gyro, enc[0], enc[1], rng.integers(6000, 8500, m), status)
+        stop = (rng.random(m) < 0.0005).astype(np.int64)
+        commands = CommandBatch(rng.integers(-100, 101, m) * (t > 500), rng.integers(-100, 101, m) * (t > 600), stop)
+        a = v.tick(sensors, commands)
+        _same_tick(t, a, c.tick(sensors, commands))
+        seen_modes.update(a.mode.tolist())
+        events += len(a.events)
+        saturations = max(saturations, int(a.state["saturations"].max(initial=0)))
+        if t % 150 == 149:
+            done = rng.random(m) < 0.2
+            _same_reports(v, c, done)
+            enc = enc[:, ~done]
+    _same_reports(v, c, np.ones(len(v), dtype=bool))
+    assert seen_modes == {0, 1, 2, 3} and events > 100 and saturations > 0, (seen_modes, events, saturations)
+
+
+def test_the_firmware_kernel_refuses_inputs_out_of_range():
+    from nxtway.scenario import default_scenario
+    from sweep.vector.batch import CommandBatch, SensorBatch
+    from sweep.vector.cfirmware import CVectorFirmware
+
+    c = CVectorFirmware(_configs([default_scenario()] * 3), kernel)
+    ok = np.array([512, 512, 512])
+    z = np.zeros(3, dtype=np.int64)
+    with pytest.raises(NxtwayError, match=r"SensorSample.gyro_adc = 1024 at position 1 is outside 0..1023"):
+        c.tick(SensorBatch(np.array([512, 1024, 512]), z, z, ok * 14, z), CommandBatch(z, z, z))
+    with pytest.raises(NxtwayError, match=r"DriveCommand.stop = 2 at position 2 is outside 0..1"):
+        c.tick(SensorBatch(ok, z, z, ok * 14, z), CommandBatch(z, z, np.array([0, 0, 2])))
+    with pytest.raises(NxtwayError, match=r"SensorSample.status: \(2,\) values for 3 members"):
+        c.tick(SensorBatch(ok, z, z, ok * 14, z[:2]), CommandBatch(z, z, z))
+    assert c.tick_count == 0
+
+
+def test_run_batch_uses_the_c_firmware_when_the_kernels_are_selected(monkeypatch):
+    from nxtway.scenario import default_scenario
+    from sweep.vector import engine
+    from sweep.vector.cfirmware import CVectorFirmware
+
+    made = []
+    real = CVectorFirmware.__init__
+    monkeypatch.setattr(CVectorFirmware, "__init__", lambda self, *a, **k: made.append(1) or real(self, *a, **k))
+    scenarios = [dataclasses.replace(default_scenario(), duration_s=0.1)] * 2
+    monkeypatch.setenv(ckernel.ENV, "c")
+    with_c = engine.run_batch(scenarios)
+    assert made == [1]
+    monkeypatch.setenv(ckernel.ENV, "numpy")
+    with_numpy = engine.run_batch(scenarios)
+    assert made == [1]
+    assert [(r.passed, r.ticks, r.summary, r.firmware_saturations, r.calibration) for r in with_c] == \
+           [(r.passed, r.ticks, r.summary, r.firmware_saturations, r.calibration) for r in with_numpy]
+
+
+# ---------------------------------------------------------------------------------------------- sensors and battery
+
+def test_the_sensor_and_battery_kernels_read_and_draw_as_numpy(monkeypatch):
+    """Two VectorWorlds of the same members, one per path: random bodies, stuck and noisy gyros, glitches, forced status bits,
+    dips and random motor power; every reading and every battery value equal, tick after tick, members leaving."""
+    from nxtway.scenario import default_scenario
+    from sweep.vector.world import VectorWorld
+
+    rng = np.random.default_rng(8)
+    n = 300
+    base = default_scenario()
+    scenarios = [dataclasses.replace(base, seed=int(s), gyro={"noise_counts": float(g)},
+                                     battery={"initial_mv": float(mv), "reading_noise_mv": float(rn)})
+                 for s, g, mv, rn in zip(rng.integers(0, 10**6, n), rng.uniform(0.0, 3.0, n), rng.uniform(6000, 8600, n),
+                                         rng.choice([0.0, 0.0, 5.0], n))]
+    monkeypatch.setenv(ckernel.ENV, "c")
+    c = VectorWorld(scenarios)
+    monkeypatch.setenv(ckernel.ENV, "numpy")
+    v = VectorWorld(scenarios)
+    assert c.sensors.kernel is kernel and c.battery.kernel is kernel and v.sensors.kernel is None and v.battery.kernel is None
+    for t in range(60):
+        m = len(c)
+        for w in (c, v):  # the same body states and faults in both
+            r = np.random.default_rng(t)
+            w.body.psi_dot_rad_s[:] = r.normal(0, 3, m)
+            w.body.theta_rad[:] = r.uniform(-1e4, 1e4, m) * (r.random(m) < 0.9) + (r.random(m) < 0.01) * 4e7
+            w.body.psi_rad[:] = r.uniform(-1.5, 1.5, m)
+            w.body.phi_rad[:] = r.normal(0, 20, m) * (r.random(m) < 0.5)
+            w.sensors.glitch_l[:] = np.where(r.random(m) < 0.05, r.integers(-2**31, 2**31, m), 0)
+            w.sensors.forced_status[:] = np.where(r.random(m) < 0.05, r.integers(0, 32, m), 0)
+            for i in r.choice(m, 3, replace=False).tolist():
+                w.sensors.set_gyro_stuck(i, int(r.integers(-50, 1100)) if r.random() < 0.7 else None)
+                w.sensors.set_gyro_extra_noise(i, float(r.uniform(0, 40)) if r.random() < 0.7 else 0.0)
+                w.battery.set_dip(i, float(r.uniform(0, 9000)) if r.random() < 0.5 else 0.0)
+        bc, bv = c.battery.terminal_v(), v.battery.terminal_v()
+        assert (_bits(bc) == _bits(bv)).all(), f"tick {t}: terminal_v"
+        sc, sv = c.sensors.read(t * 4000, bc), v.sensors.read(t * 4000, bv)
+        for name in ("gyro_adc", "enc_l_deg", "enc_r_deg", "battery_mv", "status"):
+            assert np.array_equal(getattr(sc, name), getattr(sv, name)), f"tick {t}: {name}"
+        halves = np.round(np.random.default_rng(t).uniform(6.0, 9.0, m) * 2000.0) / 2000.0  # x.5 mV: the rounding's edge
+        assert np.array_equal(c.sensors.read(t * 4000, halves).battery_mv, v.sensors.read(t * 4000, halves).battery_mv)
+        power = np.random.default_rng(1000 + t).normal(0, 4, m)
+        c.battery.draw(power, bc)
+        v.battery.draw(power, bv)
+        for name in ("charge_mah", "current_a"):
+            assert (_bits(getattr(c.battery, name)) == _bits(getattr(v.battery, name))).all(), f"tick {t}: {name}"
+        if t % 20 == 19:
+            done = np.random.default_rng(t).random(m) < 0.3
+            c.finish(done)
+            v.finish(done)
+    assert sc.status.any() and (sc.gyro_adc == 1023).any() and (sc.gyro_adc == 0).any()
+
+
+def test_the_metrics_kernel_counts_as_numpy():
+    """Random firmware outputs and observations (held, fallen, NaN pitch, saturating PWM), members leaving: every RunMetrics equal."""
+    from sweep.vector.metrics import VectorMetrics
+
+    rng = np.random.default_rng(3)
+    n = 200
+    radius = rng.uniform(0.02, 0.04, n).tolist()
+    c, v = VectorMetrics(radius, kernel), VectorMetrics(radius)
+    for t in range(400):
+        m = len(c.wheel_radius_m)
+        r = np.random.default_rng(t)
+        pwm_l, pwm_r = r.integers(-100, 101, m), r.integers(-100, 101, m)
+        mode = r.choice([0, 1, 1, 1, 2, 3], m)
+        psi = r.normal(0, 0.5, m)
+        psi[r.random(m) < 0.01] = np.nan
+        observed = {"psi": psi, "theta": r.normal(0, 30, m), "phi": r.normal(0, 3, m), "fallen": r.random(m) < 0.05,
+                    "held": r.random(m) < (0.9 if t < 50 else 0.05)}
+        c.update(pwm_l, pwm_r, mode, observed, t)
+        v.update(pwm_l, pwm_r, mode, observed, t)
+        if t % 97 == 96 or t == 399:
+            done = r.random(m) < 0.3 if t < 399 else np.ones(m, dtype=bool)
+            for i in np.flatnonzero(done).tolist():
+                a, b = c.member(i, observed), v.member(i, observed)
+                assert a.summary() == b.summary() or repr(a.summary()) == repr(b.summary()), (t, i)
+                assert repr(vars(a) if hasattr(a, "__dict__") else a) == repr(vars(b) if hasattr(b, "__dict__") else b), (t, i)
+            c.keep(~done)
+            v.keep(~done)
+    assert len(c.wheel_radius_m) == 0
