@@ -79,5 +79,17 @@ def _close_open_logs(exc: BaseException | None) -> None:
         recorder.close_open_logs(reason)
 
 
+def entry() -> None:
+    """The console script and `python -m nxtway.cli`: the command, then its exit status, whatever signal comes while the process ends.
+
+    Once the command has returned its log is finished and its status decided; a
+    SIGINT or SIGTERM during the interpreter's own teardown (a live view's server
+    stopping, atexit handlers) would otherwise kill the process and hide that status.
+    """
+    code = main()
+    interrupts.ignore_further()
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
