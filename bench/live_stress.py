@@ -5,8 +5,8 @@ signal: no client; one reading everything; one that subscribes and stops
 reading (nor answers pings); one that connects, reads a little and resets the
 connection; three readers at once; and SIGINT or SIGTERM at a random moment,
 or none. Every run must exit within a bound with the exit status its case
-allows (0/1 finished, 130 interrupted; killed by the signal only if it came
-after the command returned, its log finished), and its log is then checked with an
+allows (0/1 finished, 130 interrupted; a signal that comes after the command
+returned is ignored, never a death by signal), and its log is then checked with an
 independent reader, mcap's own (`mcap.reader.make_reader`): it opens, its
 summary is there, input and output counts agree, a finished run holds every
 tick, an interrupted one says why (`nxtway.aborted`; a signal after the run's end leaves a finished log); and what a reading
@@ -151,9 +151,7 @@ def one(k: int, rng: random.Random, tmp: Path) -> dict:
             t.join(timeout=EXIT_BOUND_S)
     code = proc.returncode
     interrupted = code == 130
-    # a signal after nxtway's handlers are gone (the command has returned: its log is finished) kills the process as it would any other
-    late = sig is not None and code == -sig
-    allowed = (0, 1, 130, -sig) if sig is not None else (0, 1)
+    allowed = (0, 1, 130) if sig is not None else (0, 1)  # a signal after the command returned is ignored (nxtway.cli.entry)
     if code not in allowed:
         problems.append(f"exit {code}: {err.strip()[-300:]}")
     if sig is None:
@@ -161,10 +159,8 @@ def one(k: int, rng: random.Random, tmp: Path) -> dict:
     if "Traceback" in err:
         problems.append(f"traceback: {err.strip()[-300:]}")
     ticks = json.loads(out.splitlines()[-1])["ticks"] if out.strip() and not interrupted else None
-    if late and not (log.exists() and check_log(log, False, None)[1] == []):
-        problems.append(f"killed by {sig.name} before its log was finished")
     if log.exists():
-        outputs, log_problems = check_log(log, interrupted or late, ticks)
+        outputs, log_problems = check_log(log, interrupted, ticks)
         problems += log_problems
         for got in received:
             payloads = [m.payload for m in got]
