@@ -34,8 +34,9 @@ NOT_BUILT_NOTE = "_nxf_not_built.txt"  # shipped by setup.py instead of the modu
 # -Werror under the strict flags with gcc and clang).
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wconversion", "-Wshadow"]
 
-# What Python sees of the C types: the functions, the gains (every field), and the firmware fields the wrapper reads.
-CDEF = """
+# What Python sees of the C library: its functions, the gains (every field), and the firmware fields the wrapper reads
+# (the vector engine's kernels, sweep/vector/ckernel.py, declare the library with it too).
+CDEF_LIBRARY = """
 typedef struct {
     int64_t kf0_q16, kf1_q16, kf2_q16, kf3_q16, ki_q16;
     int64_t turn_per_cmd_q16, rdot_per_cmd_q28, one_minus_ar_q30, one_minus_ad_q30, thetadot_gain_q20;
@@ -76,10 +77,14 @@ void nxf_balance_args(nxf_firmware *fw, int32_t gyro_adc, int32_t enc_l_deg, int
 bool nxf_supervisor_due(const nxf_firmware *fw);
 void nxf_supervise(nxf_firmware *fw);
 int32_t nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out);
+"""
+# ... and of the functions only this extension has (PREAMBLE below).
+CDEF_EXTENSION = """
 const char *nxf_source_hash(void);
 int32_t nxf_step(nxf_firmware *fw, const nxf_sample *s, const nxf_command *c, int64_t balance_us, int64_t supervisor_us, int64_t *out);
 void nxf_steps(nxf_firmware *fw, const nxf_sample *s, const nxf_command *c, int32_t n, int64_t *out);
 """
+CDEF = CDEF_LIBRARY + CDEF_EXTENSION
 
 # Compiled into the extension beside the firmware (not part of the C library): the source hash, and whole ticks in one
 # call with the task times given, for bench/firmware_c_speed.py (the C tick behind one cffi call, and with no call).

@@ -101,7 +101,7 @@ class KernelError(RuntimeError):
 def _cdef() -> str:
     from firmware_c import build as fw_build  # the C firmware's declarations (read, not changed)
 
-    return fw_build.CDEF + CDEF_KERNELS
+    return fw_build.CDEF_LIBRARY + CDEF_KERNELS
 
 
 def source_hash() -> str:
