@@ -30,8 +30,8 @@ IMPLEMENTATION = "c"
 
 _ONSET = {1: "gyro reading not used", 2: "encoder counts not used", 8: "PWM 0, integrator and drive reference frozen"}
 
-# event code (nxf_firmware.h) -> reason text from (a, b)
-_REASONS = {
+# event code (nxf_firmware.h) -> its ModeEvent reason text from the event's (a, b); the vector engine's C firmware uses it too
+EVENT_REASONS = {
     1: lambda a, b: STOP_REQUESTED_REASON,
     2: lambda a, b: f"calibrated: gyro offset {q20_text(a)} counts over {b} ticks",
     3: lambda a, b: "fallen: pitch estimate beyond fall_psi_deg",
@@ -58,7 +58,7 @@ _REASONS = {
 _slot_meta: list[tuple[str, str, int]] | None = None
 
 
-def _slots() -> list[tuple[str, str, int]]:
+def tracked_slots() -> list[tuple[str, str, int]]:
     """(name, unit, q) of each range-tracked variable, in declaration order: firmware_py's, so the reports cannot drift apart."""
     global _slot_meta
     if _slot_meta is None:
@@ -81,8 +81,8 @@ class CFirmware:
             setattr(gains, name, getattr(g, name))
         self._fw = fw = ffi.new("nxf_firmware *")
         lib.nxf_init(fw, gains)
-        if lib.NXF_N_SLOTS != len(_slots()):
-            raise RuntimeError(f"the C firmware tracks {lib.NXF_N_SLOTS} variables, firmware_py {len(_slots())}")
+        if lib.NXF_N_SLOTS != len(tracked_slots()):
+            raise RuntimeError(f"the C firmware tracks {lib.NXF_N_SLOTS} variables, firmware_py {len(tracked_slots())}")
         # nxf_finish writes the outputs into a Python array (tolist() is half the cost of ffi.unpack of a C array)
         self._out_array = array("q", bytes(8 * lib.NXF_N_OUT))
         self._out = ffi.from_buffer("int64_t[]", self._out_array)
@@ -113,7 +113,7 @@ class CFirmware:
     def range_report(self) -> dict[str, dict]:
         """{variable: {"min", "max", "saturations", "q", "unit"}} of every fixed-point variable since start."""
         out = {}
-        for s, (name, unit, q) in zip(self._fw.slots, _slots()):
+        for s, (name, unit, q) in zip(self._fw.slots, tracked_slots()):
             seen = s.mn <= s.mx
             out[name] = {"min": s.mn if seen else None, "max": s.mx if seen else None, "saturations": s.sat, "q": q, "unit": unit}
         return out
@@ -160,4 +160,4 @@ class CFirmware:
                           self._events(n_events) if n_events else ())
 
     def _events(self, n: int) -> tuple[ModeEvent, ...]:
-        return tuple(ModeEvent(e.tick, e.from_mode, e.to_mode, _REASONS[e.code](e.a, e.b)) for e in self._fw.events[0:n])
+        return tuple(ModeEvent(e.tick, e.from_mode, e.to_mode, EVENT_REASONS[e.code](e.a, e.b)) for e in self._fw.events[0:n])

@@ -44,7 +44,7 @@ from nxtway.sil import run_scenario
 pytest.importorskip("cffi", reason="the C firmware needs cffi (pip install '.[test]')")
 
 from firmware_c import build as c_build  # noqa: E402
-from firmware_c.firmware import _REASONS, CFirmware  # noqa: E402
+from firmware_c.firmware import EVENT_REASONS, CFirmware  # noqa: E402
 from firmware_streams import FAST_CONFIG, calm, configs, segment  # noqa: E402
 from firmware_streams import expand as expand_segments  # noqa: E402
 
@@ -289,7 +289,7 @@ def test_corners_are_identical_and_reach_every_event_saturations_and_int64s_ends
         sensors, commands = expand(segments, 1)
         records, fw = lockstep(config, sensors, commands, clock_seed=7, pokes=pokes, codes=codes)
         reports[name] = (fw.range_report(), records)
-    assert codes == set(_REASONS), f"event codes never reached: {sorted(set(_REASONS) - codes)}"
+    assert codes == set(EVENT_REASONS), f"event codes never reached: {sorted(set(EVENT_REASONS) - codes)}"
     saturated = {n for n, v in reports["encoder jumps"][0].items() if v["saturations"]}
     assert {"motor_l_deg", "theta_q16", "u_q16"} <= saturated
     for name, end in (("int64 top", I64_MAX), ("int64 bottom", -I64_MAX - 1)):
@@ -504,7 +504,7 @@ def _driver_output_lines(lines: list[str]) -> list[str]:
     for line in lines:
         f = line.split()
         if f[0] == "V":
-            out.append(f"E {f[1]} {f[2]} {f[3]} {_REASONS[int(f[4])](int(f[5]), int(f[6]))}")
+            out.append(f"E {f[1]} {f[2]} {f[3]} {EVENT_REASONS[int(f[4])](int(f[5]), int(f[6]))}")
         elif f[0] == "S":
             seen = int(f[3]) <= int(f[4])
             out.append(f"S {f[3] if seen else None} {f[4] if seen else None} {f[5]}")

@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from firmware_c.firmware import _REASONS, _slots
+from firmware_c.firmware import EVENT_REASONS, tracked_slots
 from firmware_py import reports
 from firmware_py.config import FirmwareConfig
 from firmware_py.errors import NxtwayError
@@ -51,9 +51,9 @@ class CVectorFirmware:
         n = len(configs)
         self.kernel = kernel
         ffi, lib = self._ffi, self._lib = kernel.ffi, kernel.lib
-        if lib.NXF_N_SLOTS != len(_slots()) or lib.NXF_N_OUT != 4 + len(_STATE_FIELDS) or ffi.sizeof("nxf_slot") != 5 * 8:
+        if lib.NXF_N_SLOTS != len(tracked_slots()) or lib.NXF_N_OUT != 4 + len(_STATE_FIELDS) or ffi.sizeof("nxf_slot") != 5 * 8:
             raise NxtwayError(f"the C firmware tracks {lib.NXF_N_SLOTS} variables and writes {lib.NXF_N_OUT} outputs, "
-                              f"firmware_py {len(_slots())} and {4 + len(_STATE_FIELDS)}")
+                              f"firmware_py {len(tracked_slots())} and {4 + len(_STATE_FIELDS)}")
         self.members = np.arange(n, dtype=np.int64) if members is None else np.asarray(members, dtype=np.int64)
         self._fw = ffi.new("nxf_firmware[]", max(n, 1))
         self._n = n
@@ -110,7 +110,7 @@ class CVectorFirmware:
             for i in np.flatnonzero(n_events).tolist():
                 member = int(ids[i])
                 for e in self._fw[i].events[0:int(n_events[i])]:
-                    events.append((member, e.tick, e.from_mode, e.to_mode, _REASONS[e.code](e.a, e.b)))
+                    events.append((member, e.tick, e.from_mode, e.to_mode, EVENT_REASONS[e.code](e.a, e.b)))
         return VectorTick(tick, out[0], out[1], out[2], state, events)
 
     # ------------------------------------------------------------------ reports and leaving the batch
@@ -120,13 +120,13 @@ class CVectorFirmware:
         ffi = self._ffi
         size, off = ffi.sizeof("nxf_firmware"), ffi.offsetof("nxf_firmware", "slots")
         raw = np.frombuffer(ffi.buffer(self._fw, self._n * size), dtype=np.uint8).reshape(self._n, size)
-        width = len(_slots()) * 5 * 8
-        return np.ascontiguousarray(raw[idx, off:off + width]).view(np.int64).reshape(-1, len(_slots()), 5).tolist()
+        width = len(tracked_slots()) * 5 * 8
+        return np.ascontiguousarray(raw[idx, off:off + width]).view(np.int64).reshape(-1, len(tracked_slots()), 5).tolist()
 
     def range_report(self, i: int, slots: list | None = None) -> dict[str, dict]:
         """Position i's Firmware.range_report() (slots: its _slot_values row, if read already)."""
         out = {}
-        for (_, _, mn, mx, sat), (name, unit, q) in zip(slots if slots is not None else self._slot_values([i])[0], _slots()):
+        for (_, _, mn, mx, sat), (name, unit, q) in zip(slots if slots is not None else self._slot_values([i])[0], tracked_slots()):
             seen = mn <= mx
             out[name] = {"min": mn if seen else None, "max": mx if seen else None, "saturations": sat, "q": q, "unit": unit}
         return out
