@@ -9,8 +9,8 @@ PYTHONPATH unset and NXTWAY_C_CACHE pointing at an empty directory:
 - editable (`pip install -e`), with the compiler: the module is built into the source tree and used from there;
 - with CC=/bin/false: the install succeeds with a warning, the package ships the reason instead of the extension, and
   `nxtway sil --firmware c` exits 2 saying that the C firmware was not built and why.
-The venv is made without pip and sees the test interpreter's site-packages through a .pth file (its own site-packages
-come first), so the installed nxtway is the one imported; pip is the test interpreter's. The build runs without build
+The venv is made without pip and sees the test interpreter's site-packages, less any nxtway installed there, through a
+.pth file (its own site-packages come first), so the installed nxtway is the one imported; pip is the test interpreter's. The build runs without build
 isolation where setuptools can build a wheel here (setuptools >= 70.1, or the wheel package), else pip sets up the
 isolated build environment from the index (setuptools and cffi).
 """
@@ -51,6 +51,23 @@ def _no_isolation_possible() -> bool:
     return version >= (61, 0)
 
 
+def _dependencies_only(site_dirs: list[str], into: Path) -> Path:
+    """A directory of links to what the test interpreter's site-packages hold, minus nxtway itself.
+
+    An nxtway installed there (CI installs it before the tests) would shadow an editable install in the venv: setuptools'
+    editable finder comes after sys.path's entries.
+    """
+    ours = {"nxtway", "firmware_py", "firmware_c", "plant", "hil", "logs", "sweep", "hil_testing", "bench", "tests"}
+    into.mkdir()
+    for site_dir in site_dirs:
+        for entry in Path(site_dir).iterdir():
+            name = entry.name
+            if name in ours or name.startswith(("nxtway-", "nxtway.", "__editable__")) or (into / name).exists():
+                continue
+            (into / name).symlink_to(entry)
+    return into
+
+
 def _install(tmp: Path, extra_env: dict[str, str], editable: bool = False) -> tuple[Path, Path, subprocess.CompletedProcess, dict[str, str]]:
     """(venv, its site-packages, pip's result, the environment to run it with): the source tree (tmp/src) installed into a
     new venv (editable: `pip install -e`)."""
@@ -63,7 +80,7 @@ def _install(tmp: Path, extra_env: dict[str, str], editable: bool = False) -> tu
                                   capture_output=True, text=True, check=True).stdout.strip())
     ours = [p for p in [*site.getsitepackages(), site.getusersitepackages(), sysconfig.get_path("platlib"), sysconfig.get_path("purelib")]
             if Path(p).is_dir()]
-    (purelib / "zz_test_interpreter.pth").write_text("\n".join(dict.fromkeys(ours)) + "\n")
+    (purelib / "zz_test_interpreter.pth").write_text(str(_dependencies_only(list(dict.fromkeys(ours)), tmp / "deps")) + "\n")
     cache = tmp / "c_cache"
     cache.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "PIP_REQUIRE_VIRTUALENV")}
