@@ -31,7 +31,8 @@ sys.path.insert(0, str(ROOT))
 
 from bench.log_write import make_ticks  # noqa: E402
 from hil_testing.foxglove_client import FoxgloveClient, live_url  # noqa: E402
-from logs.live import LiveServer  # noqa: E402
+from logs.live import LiveServer, TeeWriter  # noqa: E402
+from logs.mcap_writer import McapFileWriter  # noqa: E402
 from logs.recorder import Recorder  # noqa: E402
 from hil_testing.harness import NXTWAY, bridge_result, start_device  # noqa: E402
 from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, SCENE_TOPIC, TF_TOPIC, TRUTH_TOPIC  # noqa: E402
@@ -117,6 +118,28 @@ def recorder_cost(ticks: int, repeat: int, tmp: Path) -> dict:
     return out
 
 
+def tee_cost(messages: int, repeat: int, tmp: Path) -> dict:
+    """In-process, interleaved: us per message written to the MCAP file alone, and through the TeeWriter with a live view nobody watches."""
+    payload = b'{"a":' + b"1" * 600 + b"}"
+    best = {"file": float("inf"), "tee_no_client": float("inf")}
+    with LiveServer("127.0.0.1", 0) as live:
+        for rep in range(repeat):
+            for case in best:
+                writer = McapFileWriter(tmp / f"tee-{case}-{rep}.mcap")
+                if case == "tee_no_client":
+                    writer = TeeWriter(writer, live.writer())
+                channel = writer.register_channel(f"/bench{rep}", "json", writer.register_schema("Bench", "jsonschema", b"{}"))
+                add = writer.add_message
+                t0 = time.perf_counter()
+                for k in range(messages):
+                    add(channel, k, payload, k)
+                best[case] = min(best[case], time.perf_counter() - t0)
+                writer.finish()
+    out = {case: round(s / messages * 1e6, 3) for case, s in best.items()}
+    out["extra_us_per_message"] = round(out["tee_no_client"] - out["file"], 3)
+    return out
+
+
 def _summary(runs: list[dict]) -> dict:
     walls = [r["wall_s"] for r in runs]
     ticks = runs[0]["ticks"]
@@ -140,13 +163,14 @@ def main() -> int:
     hil: dict[str, list[dict]] = {"without": [], "with_client": []}
     with tempfile.TemporaryDirectory() as tmp:
         logging = recorder_cost(30_000, max(args.repeat, 5), Path(tmp))
+        tee = tee_cost(200_000, max(args.repeat, 5), Path(tmp))
         for k in range(args.repeat):
             for case in sil_cases:
                 sil[case].append(sil_case(case, args.duration, Path(tmp) / f"sil-{case}-{k}.mcap"))
             if args.hil_duration > 0:
                 hil["without"].append(hil_case(False, args.hil_duration, Path(tmp) / f"hil-{k}.mcap"))
                 hil["with_client"].append(hil_case(True, args.hil_duration, Path(tmp) / f"hil-live-{k}.mcap"))
-    report = {"load_average": os.getloadavg(), "recorder_us_per_tick": logging, "sil": {c: _summary(r) for c, r in sil.items()}}
+    report = {"load_average": os.getloadavg(), "recorder_us_per_tick": logging, "message_us": tee, "sil": {c: _summary(r) for c, r in sil.items()}}
     base = report["sil"]["none"]["best_us_per_tick"]
     for case in sil_cases[1:]:
         report["sil"][case]["extra_us_per_tick"] = round(report["sil"][case]["best_us_per_tick"] - base, 2)
@@ -158,6 +182,8 @@ def main() -> int:
     print(f"load average {report['load_average'][0]:.2f}; best of {args.repeat}, SIL {args.duration:g} s simulated, --speed max")
     print(f"  logging one SIL tick in-process (Recorder, 30000 ticks, best of {max(args.repeat, 5)}): {logging['without_live']} us without --live, "
           f"{logging['live_no_client']} us with a live view and no client (+{logging['extra_us_per_tick']} us/tick)")
+    print(f"  one message in-process (200000 messages, best of {max(args.repeat, 5)}): {tee['file']} us to the file alone, "
+          f"{tee['tee_no_client']} us through the tee with a live view and no client (+{tee['extra_us_per_message']} us/message)")
     for case, s in report["sil"].items():
         extra = f", +{s['extra_us_per_tick']} us/tick" if "extra_us_per_tick" in s else ""
         got = f", messages received {s['messages_received']}" if "messages_received" in s else ""
