@@ -23,6 +23,7 @@ import sys
 import sysconfig
 import tempfile
 from pathlib import Path
+from typing import Any, Callable
 
 HERE = Path(__file__).resolve().parent
 SOURCES = [HERE / "src" / "nxf_firmware.c"]
@@ -134,9 +135,49 @@ def cache_root() -> Path:
     return Path(base) / "nxtway" / "firmware_c"
 
 
-def _built(directory: Path) -> Path | None:
-    found = sorted(directory.glob(MODULE + "*" + str(sysconfig.get_config_var("EXT_SUFFIX"))))
+def built_module(directory: Path, module: str) -> Path | None:
+    """The compiled extension `module` in `directory`, if one is there."""
+    found = sorted(directory.glob(module + "*" + str(sysconfig.get_config_var("EXT_SUFFIX"))))
     return found[0] if found else None
+
+
+def compile_cached(target: Path, module: str, make_builder: Callable[[], Any], what: str, error: type[Exception]) -> Path:
+    """The extension `module` in `target`, compiled there first (cffi builder from `make_builder()`) if it is not yet.
+
+    Built in a temporary directory beside `target` and renamed into place, so concurrent builds never see half a module
+    (the loser of a race uses the winner's copy). `error(message)` says why it cannot be built (`what`: the sources).
+    """
+    ext = built_module(target, module) if target.is_dir() else None
+    if ext is not None:
+        return ext
+    try:
+        import cffi  # noqa: F401
+    except ImportError as exc:
+        raise error(f"cffi is not installed ({exc}); pip install cffi") from None
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=target.name + ".", dir=target.parent))
+    try:
+        try:
+            make_builder().compile(tmpdir=str(tmp), verbose=False)
+        except Exception as exc:  # distutils' CompileError, LinkError, a missing compiler: all say why
+            raise error(f"compiling {what} failed: {' '.join(str(exc).split())}") from None
+        built = built_module(tmp, module)
+        if built is None:
+            raise error(f"the cffi build in {tmp} produced no {module} extension")
+        for junk in tmp.iterdir():  # keep only the extension
+            if junk != built:
+                shutil.rmtree(junk) if junk.is_dir() else junk.unlink()
+        try:
+            os.rename(tmp, target)
+        except OSError:  # another process finished the same build first: use its copy
+            if built_module(target, module) is None:
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    ext = built_module(target, module)
+    assert ext is not None
+    return ext
 
 
 def make_ffi(module_name: str, digest: str | None = None):
@@ -153,39 +194,8 @@ def make_ffi(module_name: str, digest: str | None = None):
 
 def build(directory: Path | None = None) -> Path:
     """The compiled extension's path, compiling it first if needed; BuildError if it cannot be built."""
-    target = directory or cache_root() / source_hash()
-    ext = _built(target) if target.is_dir() else None
-    if ext is not None:
-        return ext
-    try:
-        import cffi  # noqa: F401
-    except ImportError as exc:
-        raise BuildError(f"cffi is not installed ({exc}); pip install cffi") from None
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=target.name + ".", dir=target.parent))
-    try:
-        ffi = make_ffi(MODULE)
-        try:
-            ffi.compile(tmpdir=str(tmp), verbose=False)
-        except Exception as exc:  # distutils' CompileError, LinkError, a missing compiler: all say why
-            raise BuildError(f"compiling {', '.join(p.name for p in SOURCES)} failed: {exc}") from None
-        built = _built(tmp)
-        if built is None:
-            raise BuildError(f"the cffi build in {tmp} produced no {MODULE} extension")
-        for junk in tmp.iterdir():  # keep only the extension
-            if junk != built:
-                shutil.rmtree(junk) if junk.is_dir() else junk.unlink()
-        try:
-            os.rename(tmp, target)
-        except OSError:  # another process finished the same build first: use its copy
-            if _built(target) is None:
-                raise
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    ext = _built(target)
-    assert ext is not None
-    return ext
+    return compile_cached(directory or cache_root() / source_hash(), MODULE, lambda: make_ffi(MODULE),
+                          ", ".join(p.name for p in SOURCES), BuildError)
 
 
 _module = None

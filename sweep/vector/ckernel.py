@@ -25,10 +25,8 @@ import hashlib
 import importlib.util
 import math
 import os
-import shutil
 import sys
 import sysconfig
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -125,49 +123,21 @@ def cache_root() -> Path:
     return Path(base) / "nxtway" / "sweep_vector"
 
 
-def _built(directory: Path) -> Path | None:
-    found = sorted(directory.glob(MODULE + "*" + str(sysconfig.get_config_var("EXT_SUFFIX"))))
-    return found[0] if found else None
+def _builder():
+    import cffi
+
+    ffi = cffi.FFI()
+    ffi.cdef(_cdef())
+    ffi.set_source(MODULE, '#include "vk_kernels.h"', sources=[str(p) for p in SOURCES], libraries=["m"],
+                   include_dirs=[str(CSRC), str(FIRMWARE_C / "include"), str(FIRMWARE_C / "src")], extra_compile_args=CFLAGS)
+    return ffi
 
 
 def build(directory: Path | None = None) -> Path:
-    """The compiled extension's path, compiling it first if needed; KernelError if it cannot be built."""
-    target = directory or cache_root() / source_hash()
-    ext = _built(target) if target.is_dir() else None
-    if ext is not None:
-        return ext
-    try:
-        import cffi
-    except ImportError as exc:
-        raise KernelError(f"cffi is not installed ({exc})") from None
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=target.name + ".", dir=target.parent))
-    try:
-        ffi = cffi.FFI()
-        ffi.cdef(_cdef())
-        ffi.set_source(MODULE, '#include "vk_kernels.h"', sources=[str(p) for p in SOURCES], libraries=["m"],
-                       include_dirs=[str(CSRC), str(FIRMWARE_C / "include"), str(FIRMWARE_C / "src")], extra_compile_args=CFLAGS)
-        try:
-            ffi.compile(tmpdir=str(tmp), verbose=False)
-        except Exception as exc:  # a missing compiler, a compile or link error: the message says which
-            raise KernelError(f"compiling {', '.join(p.name for p in SOURCES)} failed: {' '.join(str(exc).split())}") from None
-        built = _built(tmp)
-        if built is None:
-            raise KernelError(f"the cffi build in {tmp} produced no {MODULE} extension")
-        for junk in tmp.iterdir():
-            if junk != built:
-                shutil.rmtree(junk) if junk.is_dir() else junk.unlink()
-        try:
-            os.rename(tmp, target)
-        except OSError:  # another process finished the same build first: use its copy
-            if _built(target) is None:
-                raise
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    ext = _built(target)
-    assert ext is not None
-    return ext
+    """The compiled extension's path, compiling it first if needed (firmware_c's cached build); KernelError if it cannot be built."""
+    from firmware_c import build as fw_build
+
+    return fw_build.compile_cached(directory or cache_root() / source_hash(), MODULE, _builder, ", ".join(p.name for p in SOURCES), KernelError)
 
 
 def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
