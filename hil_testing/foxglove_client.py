@@ -61,7 +61,6 @@ class FoxgloveClient:
     channels: dict[int, dict[str, Any]] = field(default_factory=dict)
     server_info: dict[str, Any] | None = None
     advertised: dict[str, dict[str, Any]] = field(default_factory=dict)  # every channel ever advertised, by topic
-    statuses: list[str] = field(default_factory=list)  # the server's status messages
     _subscriptions: dict[int, str] = field(default_factory=dict)
     _sub_of_channel: dict[int, int] = field(default_factory=dict)
     _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
@@ -127,8 +126,7 @@ class FoxgloveClient:
                 for channel in op["channels"]:
                     self.channels[channel["id"]] = channel
                     self.advertised[channel["topic"]] = channel
-            elif op.get("op") == "status" and self.statuses.append(op.get("message", "")) is None \
-                    and (unknown := _UNKNOWN_CHANNEL.match(op.get("message", ""))):
+            elif op.get("op") == "status" and (unknown := _UNKNOWN_CHANNEL.match(op.get("message", ""))):
                 # foxglove-sdk 0.30: a subscribe sent right after the advertise of a channel created while the client
                 # was connected can reach the server before it counts the channel as advertised to that client
                 channel_id = int(unknown.group(1))

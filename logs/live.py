@@ -10,7 +10,6 @@ side ends the live view with a warning, never the run or its log.
 
 from __future__ import annotations
 
-import socket
 import sys
 import threading
 import time
@@ -43,18 +42,6 @@ def parse_address(text: str) -> tuple[str, int]:
     return host, port
 
 
-def _check_free(host: str, port: int) -> None:
-    """NxtwayError now, before any run or log, if `host:port` cannot be listened on (in use, no such address)."""
-    try:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
-        family, kind, proto, _, address = infos[0]
-        with socket.socket(family, kind, proto) as probe:
-            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server's listener: a TIME_WAIT left is no conflict
-            probe.bind(address)
-    except OSError as exc:
-        raise NxtwayError(f"--live {host}:{port}: cannot serve the live view: {exc.strerror or exc}") from None
-
-
 class _Subscriptions:
     """The SDK's server listener: how many client subscriptions each channel (by SDK channel id) has now.
 
@@ -85,50 +72,26 @@ class _Subscriptions:
 
 
 class LiveServer:
-    """A Foxglove WebSocket server with its own SDK context; `channel()` makes a topic, `close()` drains and stops it (bounded in time).
+    """A Foxglove WebSocket server with its own SDK context; `channel()` makes a topic, `close()` drains and stops it (bounded in time)."""
 
-    The server starts listening at `start()`, which the run layer calls after a run's first tick: by then the run's
-    channels exist, so a client (a Foxglove app reconnecting on its own) never subscribes in the instant a channel
-    is advertised, which foxglove-sdk 0.30 can answer with "Unknown channel ID". The address is checked at once.
-    """
-
-    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, name: str = "nxtway",
-                 announce: Callable[[str], None] | None = None) -> None:
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, name: str = "nxtway") -> None:
         try:
             import foxglove
         except ImportError:
             raise NxtwayError(f"--live needs the Foxglove SDK (foxglove-sdk), which is not installed: {LIVE_EXTRA}") from None
-        if port:
-            _check_free(host, port)
         self._fox = foxglove
         self._context = foxglove.Context()
         self._subscriptions = _Subscriptions()
-        self._name = name
-        self._announce = announce
-        self._server: Any = None
+        try:
+            self._server = foxglove.start_server(name=name, host=host, port=port, context=self._context,
+                                                 server_listener=self._subscriptions)
+        except Exception as exc:  # noqa: BLE001 - the SDK raises RuntimeError (address in use, bad host) and others
+            raise NxtwayError(f"--live {host}:{port}: cannot serve the live view: {exc}") from None
         self.host = host
-        self.port = port
+        self.port: int = self._server.port
         self._topics: dict[str, tuple[str, LogFunction]] = {}
         self._channels: list[Any] = []
         self._closed = False
-
-    @property
-    def started(self) -> bool:
-        """Whether the server listens (from the first tick of the first run on)."""
-        return self._server is not None
-
-    def start(self) -> None:
-        """Listen for clients (once); the URL goes to `announce`."""
-        if self._server is not None or self._closed:
-            return
-        try:
-            self._server = self._fox.start_server(name=self._name, host=self.host, port=self.port, context=self._context,
-                                                  server_listener=self._subscriptions)
-        except Exception as exc:  # noqa: BLE001 - the SDK raises RuntimeError (address in use, bad host) and others
-            raise NxtwayError(f"--live {self.host}:{self.port}: cannot serve the live view: {exc}") from None
-        self.port = self._server.port
-        if self._announce is not None:
-            self._announce(self.url)
 
     @property
     def url(self) -> str:
@@ -191,8 +154,6 @@ class LiveServer:
                       file=sys.stderr)
 
     def _stop_server(self) -> None:
-        if self._server is None:
-            return
         try:
             self._server.stop()
         except Exception:  # noqa: BLE001 - closing the live view must never fail a run

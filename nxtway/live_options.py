@@ -31,13 +31,11 @@ def speed_of(args: argparse.Namespace) -> float | None:
 
 
 def open_live(args: argparse.Namespace, command: str) -> ContextManager[LiveServer | None]:
-    """The live view the options ask for (a context that stops it; it listens from the run's first tick, announced on stderr);
-    a null context without --live."""
+    """The live view the options ask for (a context that stops it), announced on stderr; a null context without --live."""
     if args.live is None:
         return contextlib.nullcontext()
     host, port = parse_address(args.live)
-
-    def announce(url: str) -> None:
-        print(f"nxtway {command}: live view on {url} (Foxglove: Open connection, Foxglove WebSocket, this URL; layout {LAYOUT})",
-              file=sys.stderr, flush=True)
-    return LiveServer(host, port, name=f"nxtway {command}", announce=announce)
+    server = LiveServer(host, port, name=f"nxtway {command}")
+    print(f"nxtway {command}: live view on {server.url} (Foxglove: Open connection, Foxglove WebSocket, this URL; layout {LAYOUT})",
+          file=sys.stderr, flush=True)
+    return server

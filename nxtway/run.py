@@ -167,18 +167,6 @@ class ProgressObserver:
             self._progress(tick + 1, self._total)
 
 
-class _LiveStart:
-    """Starts the live view's server after the run's first tick, once the run's channels exist (logs.live.LiveServer)."""
-
-    def __init__(self, live: LiveServer) -> None:
-        self._live = live
-
-    def __call__(self, rec: TickRecord, time_ns: int) -> None:
-        """Take one tick."""
-        if not self._live.started:
-            self._live.start()
-
-
 @dataclass
 class RunSession:
     """One run's firmware, log and observers, from the first tick to the result written at the end.
@@ -230,12 +218,9 @@ class RunSession:
 
         Ctrl-C and SIGTERM take effect between ticks (KeyboardInterrupt after the
         tick's observers), so the log holds every tick whose outputs went out.
-        A live view starts listening after the first tick (its channels exist then); a paced
-        session's last observer waits for each tick's moment.
+        A paced session's last observer waits for each tick's moment.
         """
         tick_fw, time_of, observers, pending = self.firmware.tick, hal.tick_time_ns, self.observers, interrupts.pending
-        if self.live is not None and not self.live.started:
-            observers = [*observers, _LiveStart(self.live)]
         if self.speed is not None:
             observers = [*observers, PaceObserver(self.speed)]
         with interrupts.held():
