@@ -9,7 +9,7 @@ import numpy as np
 from firmware_py.timebase import TICK_S
 from plant.battery import BatteryConfig
 
-_CHARGE_PER_A = TICK_S / 3.6
+CHARGE_PER_A = TICK_S / 3.6
 _CONFIG = ("initial_mv", "drop_mv_per_mah", "floor_mv", "r_int_ohm", "idle_a")
 STATE = ("charge_mah", "current_a", "dip_mv")
 
@@ -44,6 +44,14 @@ class VectorBattery:
             setattr(self, name, getattr(self, name)[keep])
         self._terminal_v = None
 
+    def c_struct(self, n: int):
+        """The vk_battery over the current arrays (the C kernels only)."""
+        return self._c.get(n)
+
+    def drawn(self) -> None:
+        """The charge and current were changed in C (vk_run_ticks): the terminal voltage is to be computed again."""
+        self._terminal_v = None
+
     def terminal_v(self) -> np.ndarray:
         """Battery.terminal_v() of every member [V] (computed once per state; read-only)."""
         if self._terminal_v is not None:
@@ -64,7 +72,7 @@ class VectorBattery:
         if self.kernel is not None:
             ffi = self.kernel.ffi
             n = len(self.initial_mv)
-            self.kernel.lib.vk_battery_draw(self._c.get(n), _CHARGE_PER_A,
+            self.kernel.lib.vk_battery_draw(self._c.get(n), CHARGE_PER_A,
                                             ffi.from_buffer("double[]", np.ascontiguousarray(motor_power_w, dtype=np.float64)),
                                             ffi.from_buffer("double[]", np.ascontiguousarray(battery_v, dtype=np.float64)))
             self._terminal_v = None
@@ -73,5 +81,5 @@ class VectorBattery:
         current_a = np.where(on, self.idle_a + motor_power_w / np.where(on, battery_v, 1.0), self.idle_a)
         self.current_a = current_a
         self._terminal_v = None
-        charge = self.charge_mah + current_a * _CHARGE_PER_A
+        charge = self.charge_mah + current_a * CHARGE_PER_A
         self.charge_mah = np.where(charge > 0.0, charge, 0.0)

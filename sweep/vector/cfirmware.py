@@ -44,6 +44,13 @@ def _bounds(ffi):
     return b
 
 
+def input_error(code: int, values, bounds) -> NxtwayError:
+    """The error for vk_fw_tick's code 8 * i + k: input k of the member at position i outside its range (values: the 8 input rows)."""
+    i, k = divmod(code, 8)
+    record, name = _INPUT_NAMES[k]
+    return NxtwayError(f"vector firmware: {record}.{name} = {int(values[k][i])} at position {i} is outside {bounds.lo[k]}..{bounds.hi[k]}")
+
+
 class CVectorFirmware:
     """The state of N C firmwares (an nxf_firmware array) and their common tick; `members` maps positions to the caller's member ids."""
 
@@ -96,22 +103,35 @@ class CVectorFirmware:
         bad = self._lib.vk_fw_tick(n, self._fw, self._in_ptrs, self._bounds, ffi.from_buffer("int64_t[]", out),
                                    ffi.from_buffer("int32_t[]", n_events))
         if bad >= 0:
-            i, k = divmod(int(bad), 8)
-            record, name = _INPUT_NAMES[k]
-            lo, hi = self._bounds.lo[k], self._bounds.hi[k]
-            raise NxtwayError(f"vector firmware: {record}.{name} = {int(keep[k][i])} at position {i} is outside {lo}..{hi}")
-        self.tick_count = tick + 1
+            raise input_error(int(bad), keep, self._bounds)
+        self.absorb(out, 1)
+        return self.tick_of(tick, out, n_events)
+
+    def absorb(self, out: np.ndarray, ticks: int) -> None:
+        """`ticks` ticks were run in C (this one or vk_run_ticks), `out` the outputs (NXF_N_OUT rows of n) of the last."""
+        self.tick_count += ticks
         self.mode = out[2]
+        self._saturations = out[4 + _STATE_FIELDS.index("saturations")]
+
+    def tick_of(self, tick: int, out: np.ndarray, n_events: np.ndarray | None) -> VectorTick:
+        """The VectorTick of tick `tick` from its outputs (NXF_N_OUT rows of n) and its events count per member (None: none)."""
         state = {name: out[4 + k] for k, name in enumerate(_STATE_FIELDS)}
-        self._saturations = state["saturations"]
         events = []
-        if n_events.any():
+        if n_events is not None and n_events.any():
             ids = self.members
             for i in np.flatnonzero(n_events).tolist():
                 member = int(ids[i])
                 for e in self._fw[i].events[0:int(n_events[i])]:
                     events.append((member, e.tick, e.from_mode, e.to_mode, EVENT_REASONS[e.code](e.a, e.b)))
         return VectorTick(tick, out[0], out[1], out[2], state, events)
+
+    def c_firmwares(self):
+        """The nxf_firmware array (for vk_run_ticks)."""
+        return self._fw
+
+    def c_bounds(self):
+        """The inputs' declared ranges as a vk_fw_bounds."""
+        return self._bounds
 
     # ------------------------------------------------------------------ reports and leaving the batch
 

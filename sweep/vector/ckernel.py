@@ -35,7 +35,7 @@ from firmware_py.errors import NxtwayError
 HERE = Path(__file__).resolve().parent
 CSRC = HERE / "csrc"
 FIRMWARE_C = HERE.parent.parent / "firmware_c"
-SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_firmware.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c
+SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_firmware.c", CSRC / "vk_run.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c
 HEADERS = [CSRC / "vk_kernels.h", FIRMWARE_C / "src" / "nxf_firmware.c", FIRMWARE_C / "include" / "nxf_firmware.h",
            FIRMWARE_C / "src" / "nxf_arith.h"]
 MODULE = "_nxvk_cffi"
@@ -89,6 +89,26 @@ typedef struct {
 } vk_metrics;
 void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t *pwm_r, const int64_t *mode, const double *psi,
                        const double *theta, const double *phi, const bool *fallen, const bool *held, int64_t tick);
+enum { VK_RUN_DONE = 0, VK_RUN_PARTIAL = 1, VK_RUN_STOPPED = 2, VK_RUN_BAD_INPUT = 16 };
+typedef struct {
+    int64_t n, tick0, tick_us, balancing_mode;
+    double max_squares, charge_per_a;
+    const vk_body *body;
+    const vk_body_consts *body_consts;
+    const vk_sensors *sensors_cfg;
+    const vk_battery *battery;
+    const vk_metrics *metrics;
+    nxf_firmware *fw;
+    const vk_fw_bounds *bounds;
+    const int64_t *forward, *turn, *stop;
+    const bool *held, *motors_disabled;
+    const double *gyro_noise, *battery_noise;
+    int64_t *sensors, *out, *record_sensors, *record_out, *pwm_l, *pwm_r;
+    int32_t *n_events;
+    double *battery_v, *power;
+    bool *diverged, *fallen_before;
+} vk_run;
+int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status);
 """
 
 

@@ -30,6 +30,8 @@ from sweep.spec import SweepSpec
 from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
 from sweep.vector.cfirmware import CVectorFirmware
 from sweep.vector.firmware import VectorFirmware
+from sweep.vector.fused import FusedTicks
+from sweep.vector.fused import enabled as fused_enabled
 from sweep.vector.metrics import VectorMetrics
 from sweep.vector.plant import check_trig_agreement
 from sweep.vector.shared import SharedConfigs
@@ -66,21 +68,39 @@ def run_batch(scenarios: Sequence[Scenario], on_tick: TickHook | None = None) ->
     metrics = VectorMetrics([p.R for p in world.params], kernel)
     results: list[RunResult | Diverged | None] = [None] * len(scenarios)
     body = world.body
+    fused = FusedTicks(world, firmware, metrics) if kernel is not None and fused_enabled() else None
     t0 = time.perf_counter()
     tick = 0
     while len(world):
-        observed = {"psi": body.psi_rad, "theta": body.theta_rad, "phi": body.phi_rad, "fallen": body.fallen,
-                    "held": world.in_hands}
-        sensors, commands = world.read_sensors(), world.commands()
-        out = firmware.tick(sensors, commands)
-        if on_tick is not None:
-            on_tick(world.members, sensors, commands, out)
-        metrics.update(out.pwm_l, out.pwm_r, out.mode, observed, tick)
-        ending = world.ticks <= tick + 1
-        last = {name: values.copy() for name, values in observed.items()} if ending.any() else None
-        diverged = world.apply(out.pwm_l, out.pwm_r, out.mode)
-        tick += 1
-        done = ending | diverged
+        diverged = partial = None
+        if fused is not None and (span := fused.span(tick)) > 0:
+            stop = fused.run(tick, span, record=on_tick is not None)
+            if on_tick is not None:
+                for sensors, commands, out in stop.recorded:
+                    on_tick(world.members, sensors, commands, out)
+            tick += stop.ticks
+            diverged, partial = stop.diverged, stop.partial
+        if diverged is None:
+            if partial is None:
+                observed = {"psi": body.psi_rad, "theta": body.theta_rad, "phi": body.phi_rad, "fallen": body.fallen,
+                            "held": world.in_hands}
+                sensors, commands = world.read_sensors(), world.commands()
+                out = firmware.tick(sensors, commands)
+                metrics.update(out.pwm_l, out.pwm_r, out.mode, observed, tick)
+            else:
+                sensors, commands, out = partial
+            if on_tick is not None:
+                on_tick(world.members, sensors, commands, out)
+            ending = world.ticks <= tick + 1
+            last = None
+            if ending.any():
+                last = {"psi": body.psi_rad.copy(), "theta": body.theta_rad.copy(), "phi": body.phi_rad.copy(),
+                        "fallen": body.fallen.copy(), "held": world.in_hands.copy()}
+            diverged = world.apply(out.pwm_l, out.pwm_r, out.mode)
+            tick += 1
+            done = ending | diverged
+        else:
+            done, last = diverged, None
         if done.any():
             reports = firmware.finish(done)
             for i in np.flatnonzero(done).tolist():

@@ -87,6 +87,10 @@ class VectorMetrics:
         np.copyto(self.max_abs_psi_rad, a, where=upright & (a > self.max_abs_psi_rad))
         self.upright_ticks += upright
 
+    def c_struct(self, n: int):
+        """The vk_metrics over the current arrays (the C kernels only)."""
+        return self._c.get(n)
+
     def member(self, i: int, last: dict[str, np.ndarray], overruns: int = 0) -> RunMetrics:
         """Position i's RunMetrics, with `last` its final observation (the arrays update() was given on its last tick)."""
         count = int(self.recent_count[i])

@@ -46,6 +46,17 @@ class NoiseRows:
         self._i = i + 1
         return self._rows[i]
 
+    def ahead(self) -> np.ndarray:
+        """The rows still to be served in the current block (drawing the next block first if it is used up); take() them after use."""
+        if self._i == self.block:
+            self._draw()
+            self._i = 0
+        return self._rows[self._i:]
+
+    def take(self, rows: int) -> None:
+        """Count `rows` rows of ahead() as served, as that many next() calls would."""
+        self._i += rows
+
     def _draw(self) -> None:
         """The next `block` values of every member's stream into the rows, FILL_MEMBERS members at a time."""
         fill, gens = self._fill, self._gens
@@ -60,7 +71,7 @@ class NoiseRows:
     def keep(self, keep: np.ndarray) -> None:
         """Only the members where keep is True remain (their streams where they were)."""
         self._gens = [g for g, k in zip(self._gens, keep.tolist()) if k]
-        self._rows = self._rows[:, keep]
+        self._rows = np.ascontiguousarray(self._rows[:, keep])
 
 
 class LazyNoise:

@@ -229,7 +229,7 @@ _C_FIELDS = ("theta", "psi", "theta_dot", "psi_dot", "phi", "phi_dot", "x", "y",
 _c_consts_made: dict = {}
 
 
-def _c_consts(ffi):
+def c_consts(ffi):
     """plant.body's constants as a vk_body_consts (made once per extension)."""
     made = _c_consts_made.get(id(ffi))
     if made is None:
@@ -297,7 +297,7 @@ class VectorBody:
         self.i_l_a, self.i_r_a = i_l, i_r
         return v_l * i_l + v_r * i_r
 
-    def _c_struct(self):
+    def c_struct(self):
         """The vk_body of the current arrays (rebuilt when an array was replaced: the cache holds them, so ids stay unique)."""
         arrays = [getattr(self, name) for name in _C_STATE] + [getattr(self.k, name) for name in _C_CONSTANTS]
         key = tuple(map(id, arrays))
@@ -325,7 +325,7 @@ class VectorBody:
 
     def _c_step(self, pwm_l, pwm_r, battery_v, held) -> np.ndarray:
         """step() by the C kernel (vk_body_step): the same arrays, written in place, the same bits."""
-        b = self._c_struct()
+        b = self.c_struct()
         ffi, lib = self.kernel.ffi, self.kernel.lib
         n = len(self.psi_rad)
         pwm_l = np.ascontiguousarray(np.broadcast_to(pwm_l, (n,)), dtype=np.int64)
@@ -334,7 +334,7 @@ class VectorBody:
         held = np.ascontiguousarray(np.broadcast_to(held, (n,)), dtype=np.bool_)
         power = np.empty(n, dtype=np.float64)
         fb = ffi.from_buffer
-        lib.vk_body_step(b, _c_consts(ffi), fb("int64_t[]", pwm_l), fb("int64_t[]", pwm_r), fb("double[]", battery_v),
+        lib.vk_body_step(b, c_consts(ffi), fb("int64_t[]", pwm_l), fb("int64_t[]", pwm_r), fb("double[]", battery_v),
                          fb("bool[]", held), fb("double[]", power))
         return power
 

@@ -85,6 +85,19 @@ class VectorSensors:
         self.extra_noise_counts[i] = counts
         self.any_extra = bool(self.extra_noise_counts.any())
 
+    def c_struct(self, n: int):
+        """The vk_sensors over the current arrays (the C kernels only)."""
+        return self._c.get(n)
+
+    def noise_ahead(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gyro and battery noise rows (one per tick, rows of n) that the next read()s would use, up to the end of the current block."""
+        return self._gyro_noise.ahead(), self._battery_noise.ahead()
+
+    def noise_take(self, ticks: int) -> None:
+        """`ticks` ticks of noise_ahead() were used (their reads done in C)."""
+        self._gyro_noise.take(ticks)
+        self._battery_noise.take(ticks)
+
     def gyro_offset_counts(self, time_us: int) -> np.ndarray:
         """NxtSensors.gyro_offset_counts(): the true offset with drift [counts], in its operation order."""
         return self.offset_counts + self.drift_counts_per_s * float(time_us) * 1e-6

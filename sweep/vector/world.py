@@ -138,6 +138,15 @@ class VectorWorld:
             sensors.forced_status[i] = sum(bit for k, bit in STATUS_BITS.items() if member_active.get(k))
             self.motors_disabled[i] = bool(member_active.get("motors_disabled"))
 
+    def next_event_tick(self) -> float:
+        """The next tick with a scenario event or a drive command step of some member (inf: none left)."""
+        return min(self._events.next_tick, self._steps.next_tick)
+
+    def advance(self, ticks: int) -> None:
+        """`ticks` whole ticks were run in C (sweep.vector.fused): the clock moves on and the battery changed."""
+        self.tick += ticks
+        self.battery.drawn()
+
     # --- the tick --------------------------------------------------------------------------------
 
     def read_sensors(self) -> SensorBatch:

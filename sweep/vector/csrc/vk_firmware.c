@@ -13,11 +13,6 @@ int64_t vk_fw_tick(int64_t n, nxf_firmware *fw, const int64_t *const *in, const 
     int64_t v[NXF_N_OUT];
     for (int64_t i = 0; i < n; i++) {
         nxf_firmware *f = &fw[i];
-        if (i + 2 < n) { /* the member after next: its state up to the events (2 kB apart, too far for the prefetcher) */
-            const char *next = (const char *)&fw[i + 2];
-            for (size_t off = 0; off < offsetof(nxf_firmware, events); off += 64)
-                __builtin_prefetch(next + off, 1);
-        }
         nxf_balance_args(f, (int32_t)in[0][i], (int32_t)in[1][i], (int32_t)in[2][i], (int32_t)in[3][i], (int32_t)in[4][i],
                          (int32_t)in[5][i], (int32_t)in[6][i], (int32_t)in[7][i]);
         if (nxf_supervisor_due(f))

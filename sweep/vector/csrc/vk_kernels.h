@@ -89,4 +89,37 @@ typedef struct {
 void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t *pwm_r, const int64_t *mode, const double *psi,
                        const double *theta, const double *phi, const bool *fallen, const bool *held, int64_t tick);
 
+/* run_batch's whole tick for every member, for up to max_ticks ticks: the battery's terminal voltage, the sensors (this
+   tick's noise row t of gyro_noise and battery_noise, rows of n; no extra gyro noise), the firmware, the run metrics on the
+   body as it was when the sensors were read, then the PWM (0 where motors_disabled) into the body (held: the operator's
+   hands; nobody is being stood up) and the battery. The caller has made sure that no event, command, member's end or
+   stand-up falls in those ticks. Returns the ticks done whole; *status says why it stopped:
+   VK_RUN_DONE      all max_ticks done;
+   VK_RUN_PARTIAL   tick <returned> has its sensors, firmware and metrics done, and its rest is the caller's: a member has
+                    firmware events, or is held and balancing (the operator lets go);
+   VK_RUN_STOPPED   the last tick done made a member diverge (diverged[i]) or fall;
+   VK_RUN_BAD_INPUT + k   tick <returned> had a firmware input outside its range (k: as vk_fw_tick returns), nothing ticked.
+   Each tick's sensors and outputs go to sensors (5 rows of n) and out (NXF_N_OUT rows of n), or with record_sensors
+   (not NULL) to its row block t (and record_out's). */
+enum { VK_RUN_DONE = 0, VK_RUN_PARTIAL = 1, VK_RUN_STOPPED = 2, VK_RUN_BAD_INPUT = 16 };
+typedef struct {
+    int64_t n, tick0, tick_us, balancing_mode;
+    double max_squares, charge_per_a;
+    const vk_body *body;
+    const vk_body_consts *body_consts;
+    const vk_sensors *sensors_cfg;
+    const vk_battery *battery;
+    const vk_metrics *metrics;
+    nxf_firmware *fw;
+    const vk_fw_bounds *bounds;
+    const int64_t *forward, *turn, *stop;
+    const bool *held, *motors_disabled;
+    const double *gyro_noise, *battery_noise;
+    int64_t *sensors, *out, *record_sensors, *record_out, *pwm_l, *pwm_r;
+    int32_t *n_events;
+    double *battery_v, *power;
+    bool *diverged, *fallen_before;
+} vk_run;
+int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status);
+
 #endif

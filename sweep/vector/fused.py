@@ -1,0 +1,148 @@
+"""Whole ticks of a chunk in one C call (vk_run_ticks): run_batch's tick, repeated in C while nothing in it needs Python.
+
+Python keeps what is rare and irregular: scenario events and drive commands,
+members ending, the operator letting go or standing a robot up, extra gyro
+noise, firmware mode events, falls and divergence. `span()` says how many
+ticks from now hold none of the first kinds; the kernel stops by itself on the
+others, after the tick's firmware (its rest is run_batch's) or after the whole
+tick (a fall, a divergence). Each member's arithmetic is that of the per-step
+kernels, so the results are the same to the bit (tests/test_sweep_vector.py
+runs with and without it: NXTWAY_VECTOR_FUSED=0 turns it off).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_py.errors import NxtwayError
+from firmware_py.records import Mode
+from firmware_py.timebase import TICK_US
+from plant.sim import MAX_RATE_RAD_S
+from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
+from sweep.vector.battery import CHARGE_PER_A
+from sweep.vector.cfirmware import CVectorFirmware, input_error
+from sweep.vector.metrics import VectorMetrics
+from sweep.vector.plant import c_consts
+from sweep.vector.world import VectorWorld
+
+ENV = "NXTWAY_VECTOR_FUSED"
+MAX_SPAN = 256  # ticks per call at most (the recorded ticks of a test's hook: 256 x (5 + NXF_N_OUT) rows of n)
+
+
+def enabled() -> bool:
+    """NXTWAY_VECTOR_FUSED: unset or 1 uses the fused ticks where the C kernels are loaded, 0 runs every tick step by step."""
+    value = os.environ.get(ENV, "1").strip()
+    if value not in ("0", "1"):
+        raise NxtwayError(f"{ENV}={value!r}: expected 0 or 1")
+    return value == "1"
+
+
+@dataclass
+class Stop:
+    """Where a fused run stopped: `ticks` whole ticks done; `partial`, the next tick's sensors, commands and firmware outputs
+    (metrics taken) when its rest is run_batch's; `diverged`, the members that diverged in the last tick done (or None)."""
+
+    ticks: int
+    partial: tuple[SensorBatch, CommandBatch, VectorTick] | None = None
+    diverged: np.ndarray | None = None
+    recorded: list[tuple[SensorBatch, CommandBatch, VectorTick]] | None = None
+
+
+class FusedTicks:
+    """The kernel's view of a batch (world, C firmwares, metrics), rebuilt for each call since members leave in between."""
+
+    def __init__(self, world: VectorWorld, firmware: CVectorFirmware, metrics: VectorMetrics) -> None:
+        self.world, self.firmware, self.metrics = world, firmware, metrics
+        self.kernel = world.body.kernel
+        self._status = self.kernel.ffi.new("int64_t *")
+
+    def span(self, tick: int) -> int:
+        """How many ticks from `tick` on the kernel may run: none with an event, a drive command step, a member's end or a
+        stand-up in it, nor while extra gyro noise is on or a robot is being stood up."""
+        w = self.world
+        if w.sensors.any_extra or w.operator.standing_up.any():
+            return 0
+        limit = min(w.next_event_tick(), float(w.ticks.min()) - 1, tick + MAX_SPAN) - tick
+        fallen = w.body.fallen
+        if fallen.any():
+            since = w.fallen_since[fallen]
+            if (since < 0).any():
+                return 0
+            up = w.stand_up_ticks[fallen]
+            standing = up >= 0
+            if standing.any():
+                limit = min(limit, float((since[standing] + up[standing]).min()) - tick)
+        return max(0, int(limit)) if math.isfinite(limit) else MAX_SPAN
+
+    def run(self, tick: int, ticks: int, record: bool) -> Stop:
+        """Up to `ticks` ticks from `tick` (a span() at most); `record` keeps each tick's inputs and outputs for a hook."""
+        w, fw, ffi, lib = self.world, self.firmware, self.kernel.ffi, self.kernel.lib
+        n = len(w)
+        gyro_rows, battery_rows = w.sensors.noise_ahead()
+        ticks = min(ticks, len(gyro_rows))
+        n_out = lib.NXF_N_OUT
+        sensors = np.empty((ticks if record else 1, 5, n), dtype=np.int64)
+        out = np.empty((ticks if record else 1, n_out, n), dtype=np.int64)
+        scratch = {name: np.empty(n, dtype=dtype) for name, dtype in (("pwm_l", np.int64), ("pwm_r", np.int64), ("battery_v", np.float64),
+                                                                         ("power", np.float64), ("diverged", np.bool_),
+                                                                         ("fallen_before", np.bool_), ("n_events", np.int32))}
+        commands = w.commands(tick)
+        held = np.ascontiguousarray(w.operator.held, dtype=np.bool_)
+        disabled = np.ascontiguousarray(w.motors_disabled, dtype=np.bool_)
+        fb = ffi.from_buffer
+        keep = [gyro_rows, battery_rows, commands, held, disabled]
+        r = ffi.new("vk_run *")
+        r.n, r.tick0, r.tick_us, r.balancing_mode = n, tick, TICK_US, int(Mode.BALANCING)
+        r.max_squares, r.charge_per_a = MAX_RATE_RAD_S**2, CHARGE_PER_A
+        r.body, r.body_consts = w.body.c_struct(), c_consts(ffi)
+        r.sensors_cfg, r.battery, r.metrics = w.sensors.c_struct(n), w.battery.c_struct(n), self.metrics.c_struct(n)
+        r.fw, r.bounds = fw.c_firmwares(), fw.c_bounds()
+        r.forward, r.turn, r.stop = (fb("int64_t[]", a) for a in (commands.forward, commands.turn, commands.stop))
+        r.held, r.motors_disabled = fb("bool[]", held), fb("bool[]", disabled)
+        r.gyro_noise, r.battery_noise = fb("double[]", gyro_rows), fb("double[]", battery_rows)
+        r.sensors, r.out = fb("int64_t[]", sensors), fb("int64_t[]", out)
+        r.record_sensors = fb("int64_t[]", sensors) if record else ffi.NULL
+        r.record_out = fb("int64_t[]", out) if record else ffi.NULL
+        for name, a in scratch.items():
+            setattr(r, name, fb(_CTYPE[a.dtype.name], a))
+        done = int(lib.vk_run_ticks(r, ticks, self._status))
+        del keep
+        status = int(self._status[0])
+        if status >= lib.VK_RUN_BAD_INPUT:
+            row = sensors[done if record else 0]
+            values = [*row, commands.forward, commands.turn, commands.stop]
+            raise input_error(status - lib.VK_RUN_BAD_INPUT, values, fw.c_bounds())
+        partial = status == lib.VK_RUN_PARTIAL
+        metered = done + partial
+        w.advance(done)
+        w.sensors.noise_take(metered)
+        self.metrics.ticks += metered
+        last = (done if partial else done - 1) if record else 0
+        if metered:
+            fw.absorb(out[last], metered)
+        recorded = None
+        if record:
+            recorded = [self._tick_of(fw, tick + t, sensors[t], commands, out[t], scratch["n_events"] if t == done else None)
+                        for t in range(metered)]
+        stop = Stop(done, recorded=recorded)
+        if partial:
+            stop.partial = recorded[-1] if record else self._tick_of(fw, tick + done, sensors[0], commands, out[0], scratch["n_events"])
+            if record:
+                recorded.pop()
+        elif status == lib.VK_RUN_STOPPED:
+            stop.diverged = scratch["diverged"].copy()
+            w.diverged |= stop.diverged
+        return stop
+
+    @staticmethod
+    def _tick_of(fw: CVectorFirmware, tick: int, sensors: np.ndarray, commands: CommandBatch, out: np.ndarray,
+                 n_events: np.ndarray | None) -> tuple[SensorBatch, CommandBatch, VectorTick]:
+        s = SensorBatch(*sensors)
+        return s, commands, fw.tick_of(tick, out, n_events)
+
+
+_CTYPE = {"float64": "double[]", "int64": "int64_t[]", "bool": "bool[]", "int32": "int32_t[]"}
