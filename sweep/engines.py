@@ -30,7 +30,9 @@ from sweep.vector.engine import run_vector_chunk
 ChunkRunner = Callable[[SweepSpec, ChunkTask], ChunkResult]
 IN_FLIGHT_PER_WORKER = 2
 SINGLE_RUN_CHUNK_MAX = 64  # members per chunk by default when each runs alone: fine-grained, for an even spread
-VECTOR_CHUNK_MAX = 4096  # members per chunk by default when a chunk is one batch: throughput grows with the batch to about here
+VECTOR_CHUNK_MAX = 512  # members per chunk by default when a chunk is one batch: with whole ticks in C (sweep.vector.fused) the
+# batch's Python is a few ms per event, and a chunk of this size keeps its state (about 2.6 kB a member) in one core's L2;
+# larger chunks were slower here, the more so with 2 workers (docs/sweeps.md, Speed)
 
 
 @dataclass(frozen=True)
@@ -213,8 +215,8 @@ def chunk_tasks(spec: SweepSpec, chunk: int, logs: str, log_dir: str | None) -> 
 
 
 def default_chunk(members: int, workers: int, chunk_max: int = SINGLE_RUN_CHUNK_MAX) -> int:
-    """The default --chunk: single runs about 4 chunks per worker (at most 64 members); a vector batch is as large as it
-    may be (`chunk_max`), in a whole number of equal chunks per worker, since its cost per tick is mostly per batch."""
+    """The default --chunk: single runs about 4 chunks per worker (at most 64 members); vector batches of at most `chunk_max`,
+    in a whole number of equal chunks per worker."""
     if chunk_max <= SINGLE_RUN_CHUNK_MAX:
         return max(1, min(chunk_max, -(-members // (4 * workers))))
     chunks = workers * -(-members // (workers * chunk_max))

@@ -171,7 +171,7 @@ def test_the_vector_engine_is_the_default_with_batch_sized_chunks():
     assert engines.DEFAULT_ENGINE == "vector"
     chunk_max = engines.ENGINES["vector"](engines.EngineOptions(2)).chunk_max
     assert engines.default_chunk(30, 2, chunk_max) == 15
-    assert engines.default_chunk(10_000, 2, chunk_max) == 2500  # 4 equal chunks, 2 per worker
+    assert engines.default_chunk(10_000, 2, chunk_max) == 500  # 20 equal chunks, 10 per worker
     assert engines.default_chunk(1_000_000, 2, chunk_max) <= chunk_max
     assert engines.default_chunk(1_000, 2) == 64  # the process engine: single runs, small chunks
 
