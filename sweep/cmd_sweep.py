@@ -116,13 +116,13 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     t0 = time.perf_counter()
     try:
-        for result in engine.run(spec, chunk_tasks(spec, chunk, args.logs, str(log_dir.resolve()) if log_dir else None)):
-            with interrupts.held():
+        with interrupts.held():  # a signal waits for the engine's next safe point (sweep.engines.safe_point)
+            for result in engine.run(spec, chunk_tasks(spec, chunk, args.logs, str(log_dir.resolve()) if log_dir else None)):
                 writer.write(result.rows)
                 tracker.add(result)
-            elapsed = time.perf_counter() - t0
-            bar.set_postfix_str(f"{tracker.robot_ticks / elapsed:.3g} robot-ticks/s" if elapsed > 0 else "", refresh=False)
-            bar.update(len(result.rows))
+                elapsed = time.perf_counter() - t0
+                bar.set_postfix_str(f"{tracker.robot_ticks / elapsed:.3g} robot-ticks/s" if elapsed > 0 else "", refresh=False)
+                bar.update(len(result.rows))
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -15,6 +15,7 @@ import multiprocessing
 import os
 import signal
 import functools
+import time
 import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -22,6 +23,7 @@ from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator, Protocol
 
 from firmware_py.errors import NxtwayError
+from nxtway import interrupts
 from sweep.deps import require
 from sweep.runner import ChunkResult, ChunkTask, run_chunk
 from sweep.spec import SweepSpec
@@ -59,6 +61,20 @@ class Engine(Protocol):
         ...
 
 
+CLOSE_BOUND_S = 5.0  # a worker still alive this long after it was asked to end is killed
+POLL_S = 0.1  # how often an engine waiting for chunks looks for a Ctrl-C that came meanwhile
+
+
+def safe_point() -> None:
+    """Where an engine holds no lock of its executor: raise the KeyboardInterrupt of a Ctrl-C or SIGTERM that came meanwhile.
+
+    The sweep runs its engine inside interrupts.held(), so a signal never lands
+    inside concurrent.futures' or Dask's own code (where one once left the pool's
+    shutdown lock taken: the sweep never ended); the engine comes here between waits."""
+    if interrupts.pending() is not None:
+        raise KeyboardInterrupt
+
+
 def default_workers() -> int:
     """The default --workers: the number of cores."""
     return os.cpu_count() or 1
@@ -94,7 +110,8 @@ class ProcessEngine:
 
         fill()
         while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            done, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+            safe_point()
             for future in done:
                 try:
                     result = future.result()
@@ -104,18 +121,32 @@ class ProcessEngine:
             fill()
 
     def close(self) -> None:
-        """Cancel what has not started and end the workers."""
+        """Cancel what has not started and end the workers, all of them, within a bound.
+
+        A worker ended while it held one of the pool's queue locks leaves the
+        others blocked on it for good, and the pool's own thread (joined when the
+        interpreter exits) waits for every worker: so each worker the pool knows,
+        now or while it shuts down, is terminated, and killed if it outlives that."""
         pool, self._pool = self._pool, None
         if pool is None:
             return
-        processes = list((getattr(pool, "_processes", None) or {}).values())
+        workers = getattr(pool, "_processes", None)  # the pool's own dict: its thread may still add to it
+        workers = workers if workers is not None else {}
+        seen = dict(workers)
         pool.shutdown(wait=False, cancel_futures=True)
-        for process in processes:
-            if process.is_alive():
-                process.terminate()
-        for process in processes:
-            process.join(timeout=10)
-
+        deadline = time.monotonic() + CLOSE_BOUND_S
+        while True:
+            seen.update(workers)
+            alive = [p for p in seen.values() if p.is_alive()]
+            if not alive:
+                return
+            late = time.monotonic() > deadline
+            for p in alive:
+                p.kill() if late else p.terminate()
+            for p in alive:
+                p.join(timeout=0.2)
+            if late:
+                return
 
 class DaskEngine:
     """The chunks as tasks on a Dask distributed cluster: --scheduler ADDRESS, or a LocalCluster of `workers` processes.
@@ -167,14 +198,20 @@ class DaskEngine:
                 in_flight += 1
 
         fill()
-        for future in completed:
-            try:
-                result = future.result()
-            except distributed.KilledWorker as exc:
-                raise NxtwayError(f"dask: a chunk killed its workers again and again, given up: {exc}") from None
-            in_flight -= 1
-            future.release()
-            yield result
+        while not completed.is_empty():
+            batch = completed.next_batch(block=False)
+            safe_point()
+            if not batch:
+                time.sleep(POLL_S)
+                continue
+            for future in batch:
+                try:
+                    result = future.result()
+                except distributed.KilledWorker as exc:
+                    raise NxtwayError(f"dask: a chunk killed its workers again and again, given up: {exc}") from None
+                in_flight -= 1
+                future.release()
+                yield result
             fill()
 
     def close(self) -> None:
