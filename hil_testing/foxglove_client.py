@@ -24,7 +24,6 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 1
 _MESSAGE_HEAD = struct.Struct("<BIQ")
 _URL = re.compile(r"live view on (ws://\S+)")
-_UNKNOWN_CHANNEL = re.compile(r"Unknown channel ID: (\d+)")
 
 
 @dataclass
@@ -61,6 +60,8 @@ class FoxgloveClient:
     channels: dict[int, dict[str, Any]] = field(default_factory=dict)
     server_info: dict[str, Any] | None = None
     advertised: dict[str, dict[str, Any]] = field(default_factory=dict)  # every channel ever advertised, by topic
+    advertisements: list[list[str]] = field(default_factory=list)  # the topics of each advertise op, in arrival order
+    statuses: list[dict[str, Any]] = field(default_factory=list)  # every status op the server sent (errors such as "Unknown channel ID: 3")
     _subscriptions: dict[int, str] = field(default_factory=dict)
     _sub_of_channel: dict[int, int] = field(default_factory=dict)
     _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
@@ -100,6 +101,10 @@ class FoxgloveClient:
             self._send_subscribe(channel["id"])
         return wanted
 
+    def unknown_channel_statuses(self) -> list[str]:
+        """The server's "Unknown channel ID" answers to this client's subscriptions."""
+        return [s.get("message", "") for s in self.statuses if s.get("message", "").startswith("Unknown channel ID")]
+
     def _send_subscribe(self, channel_id: int) -> None:
         self._ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": self._sub_of_channel[channel_id], "channelId": channel_id}]}))
 
@@ -123,16 +128,12 @@ class FoxgloveClient:
             if op.get("op") == "serverInfo":
                 self.server_info = op
             elif op.get("op") == "advertise":
+                self.advertisements.append([channel["topic"] for channel in op["channels"]])
                 for channel in op["channels"]:
                     self.channels[channel["id"]] = channel
                     self.advertised[channel["topic"]] = channel
-            elif op.get("op") == "status" and (unknown := _UNKNOWN_CHANNEL.match(op.get("message", ""))):
-                # foxglove-sdk 0.30: a subscribe sent right after the advertise of a channel created while the client
-                # was connected can reach the server before it counts the channel as advertised to that client
-                channel_id = int(unknown.group(1))
-                if channel_id in self._sub_of_channel and channel_id in self.channels:
-                    time.sleep(0.02)
-                    self._send_subscribe(channel_id)
+            elif op.get("op") == "status":
+                self.statuses.append(op)  # kept, never acted on: a subscription the server refused stays refused
             elif op.get("op") == "unadvertise":
                 for cid in op["channelIds"]:
                     self.channels.pop(cid, None)

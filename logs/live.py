@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 from firmware_py.errors import ConfigError, NxtwayError
 
@@ -25,6 +25,8 @@ DRAIN_S = 0.5  # at the end, how long subscribed clients get to receive what is 
 STOP_S = 2.0  # then how long the server gets to close its connections
 
 LogFunction = Callable[..., None]
+# (topic, schema name, schema encoding, schema data, message encoding): one channel, as the MCAP log's Channel and Schema records have it
+ChannelSpec = tuple[str, str, str, bytes, str]
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -72,9 +74,19 @@ class _Subscriptions:
 
 
 class LiveServer:
-    """A Foxglove WebSocket server with its own SDK context; `channel()` makes a topic, `close()` drains and stops it (bounded in time)."""
+    """A Foxglove WebSocket server with its own SDK context; `channel()` makes a topic, `close()` drains and stops it (bounded in time).
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, name: str = "nxtway") -> None:
+    `channels` are the run's channels, made on the context before the server
+    listens: foxglove-sdk 0.30 advertises a context's channels to a client as it
+    connects, before it reads anything the client sends, so a subscription to
+    them always finds them; a channel made while a client is connected is
+    advertised to it from the thread that makes it, and a subscribe sent the
+    instant that advertisement arrives can reach the server before the channel
+    is in its map for that client ("Unknown channel ID"). The server binds its
+    address here, at once: an address in use is an error before any log.
+    """
+
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, name: str = "nxtway", channels: Iterable[ChannelSpec] = ()) -> None:
         try:
             import foxglove
         except ImportError:
@@ -82,16 +94,21 @@ class LiveServer:
         self._fox = foxglove
         self._context = foxglove.Context()
         self._subscriptions = _Subscriptions()
+        self._topics: dict[ChannelSpec, LogFunction] = {}
+        self._channels: list[Any] = []
+        self._closed = False
+        self._server: Any = None
+        self.late_topics: list[str] = []  # topics made after the server started listening (not declared in `channels`)
+        for spec in channels:
+            self.channel(*spec)
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port, context=self._context,
                                                  server_listener=self._subscriptions)
         except Exception as exc:  # noqa: BLE001 - the SDK raises RuntimeError (address in use, bad host) and others
+            self._close_channels()
             raise NxtwayError(f"--live {host}:{port}: cannot serve the live view: {exc}") from None
         self.host = host
         self.port: int = self._server.port
-        self._topics: dict[str, tuple[str, LogFunction]] = {}
-        self._channels: list[Any] = []
-        self._closed = False
 
     @property
     def url(self) -> str:
@@ -110,16 +127,18 @@ class LiveServer:
         return self._subscriptions.by_channel
 
     def channel(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes, message_encoding: str) -> LogFunction:
-        """publish(data: bytes, log_time=ns) for `topic`; a topic already served with the same schema name is shared, not advertised twice."""
-        known = self._topics.get(topic)
-        if known is not None and known[0] == schema_name:
-            return known[1]
+        """publish(data: bytes, log_time=ns) for `topic`; a channel already made with the same topic, schema and encoding is shared, not advertised twice."""
+        spec = (topic, schema_name, schema_encoding, bytes(schema_data), message_encoding)
+        known = self._topics.get(spec)
+        if known is not None:
+            return known
+        if self._server is not None:
+            self.late_topics.append(topic)
         fox = self._fox
         schema = fox.Schema(name=schema_name, encoding=schema_encoding, data=schema_data)
         channel = fox.Channel(topic, schema=schema, message_encoding=message_encoding, context=self._context)
         self._channels.append(channel)
-        publish = _publisher(channel.log, channel.id(), topic, self._subscriptions.by_channel)
-        self._topics[topic] = (schema_name, publish)
+        publish = self._topics[spec] = _publisher(channel.log, channel.id(), topic, self._subscriptions.by_channel)
         return publish
 
     def writer(self) -> LiveWriter:
@@ -154,6 +173,8 @@ class LiveServer:
                       file=sys.stderr)
 
     def _stop_server(self) -> None:
+        if self._server is None:
+            return
         try:
             self._server.stop()
         except Exception:  # noqa: BLE001 - closing the live view must never fail a run

@@ -13,11 +13,28 @@ import os
 from typing import Iterator
 
 from firmware_py.records import TickRecord
-from logs.live import LiveServer, LogFunction
+from firmware_py.errors import NxtwayError
+from logs.live import ChannelSpec, LiveServer, LogFunction
 from logs.reader import LogReader
 from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 
 REPLAYED_TOPICS = frozenset({INPUT_TOPIC, OUTPUT_TOPIC, MODE_TOPIC})
+
+
+def recorded_channels(path: str | os.PathLike) -> list[ChannelSpec]:
+    """The recording's channels a replay forwards (all but the replayed ones), from its summary, for the live view to
+    declare before it listens; none if the log cannot be read (the replay says why) or has no summary (then they are
+    made as their first message comes)."""
+    try:
+        with LogReader(path) as reader:
+            return [_spec(reader, info) for info in reader.channels.values() if info.topic not in REPLAYED_TOPICS]
+    except (NxtwayError, OSError):
+        return []
+
+
+def _spec(reader: LogReader, info) -> ChannelSpec:
+    name, encoding, data = reader.schemas.get(info.schema_id, ("", "", b""))
+    return info.topic, name, encoding, data, info.message_encoding
 
 
 class RecordedChannels:
@@ -52,6 +69,5 @@ class RecordedChannels:
     def _channel(self, topic: str) -> LogFunction:
         reader = self._reader
         info = next(c for c in reader.channels.values() if c.topic == topic)
-        name, encoding, data = reader.schemas.get(info.schema_id, ("", "", b""))
-        log = self._logs[topic] = self._live.channel(topic, name, encoding, data, info.message_encoding)
+        log = self._logs[topic] = self._live.channel(*_spec(reader, info))
         return log

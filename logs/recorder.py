@@ -23,7 +23,7 @@ from firmware_py.errors import NxtwayError
 from firmware_py.records import ActuatorCommand, Fault, ModeEvent, Record, SensorSample, TickRecord
 from logs import schemas
 from logs.foxglove3d import FRAMES_SCHEMA_NAME, SCENE_SCHEMA_NAME, TRUTH_FIELDS, FrameEncoder, frames_schema, robot_size_m, scene_schema
-from logs.live import LiveServer, LiveWriter, TeeWriter
+from logs.live import ChannelSpec, LiveServer, LiveWriter, TeeWriter
 from logs.mcap_writer import McapFileWriter
 from nxtway import interrupts
 
@@ -236,6 +236,23 @@ class Recorder:
             self._frames = FrameEncoder(robot_size_m(self._robot_params))
             self._ch_tf = self._channel(schemas.TF_TOPIC, FRAMES_SCHEMA_NAME, frames_schema())
             self._ch_scene = self._channel(schemas.SCENE_TOPIC, SCENE_SCHEMA_NAME, scene_schema())
+
+
+def run_channels(truth: type[Record] | None = None, link: bool = False) -> list[ChannelSpec]:
+    """The channels a Recorder opens for a run, as a live view declares them before it listens (logs.live.LiveServer):
+    the firmware's input, output, mode and faults; with `truth` (its Record class, SIL), the plant truth and the 3D
+    robot; with `link` (HIL), the link counters. Same topics, schema names and schemas as the Recorder's own channels."""
+    defs = [(schemas.INPUT_TOPIC, "nxtway.FirmwareInput", schemas.input_schema()),
+            (schemas.OUTPUT_TOPIC, "nxtway.FirmwareOutput", schemas.output_schema()),
+            (schemas.MODE_TOPIC, "nxtway.ModeEvent", schemas.mode_schema()),
+            (schemas.FAULT_TOPIC, "nxtway.Fault", schemas.fault_schema())]
+    if truth is not None:
+        defs.append((schemas.TRUTH_TOPIC, f"nxtway.{truth.__name__}", schemas.truth_schema(truth)))
+        if all(name in truth._NAMES for name in TRUTH_FIELDS):
+            defs += [(schemas.TF_TOPIC, FRAMES_SCHEMA_NAME, frames_schema()), (schemas.SCENE_TOPIC, SCENE_SCHEMA_NAME, scene_schema())]
+    if link:
+        defs.append((schemas.LINK_TOPIC, "nxtway.LinkStats", schemas.link_schema()))
+    return [(topic, name, "jsonschema", schemas.schema_bytes(schema), "json") for topic, name, schema in defs]
 
 
 _OPEN: set[Recorder] = set()

@@ -7,7 +7,7 @@ import contextlib
 import sys
 from typing import ContextManager
 
-from logs.live import DEFAULT_ADDRESS, LiveServer, parse_address
+from logs.live import DEFAULT_ADDRESS, ChannelSpec, LiveServer, parse_address
 from nxtway.pacing import parse_speed
 
 LAYOUT = "docs/foxglove/nxtway-layout.json"
@@ -35,7 +35,24 @@ def open_live(args: argparse.Namespace, command: str) -> ContextManager[LiveServ
     if args.live is None:
         return contextlib.nullcontext()
     host, port = parse_address(args.live)
-    server = LiveServer(host, port, name=f"nxtway {command}")
+    server = LiveServer(host, port, name=f"nxtway {command}", channels=run_channels(args, command))
     print(f"nxtway {command}: live view on {server.url} (Foxglove: Open connection, Foxglove WebSocket, this URL; layout {LAYOUT})",
           file=sys.stderr, flush=True)
     return server
+
+
+def run_channels(args: argparse.Namespace, command: str) -> list[ChannelSpec]:
+    """Every channel `command`'s runs publish, for the live view to make before it listens (see logs.live.LiveServer)."""
+    from logs import recorder
+
+    if command == "sil":
+        from plant.truth import PlantTruth
+
+        return recorder.run_channels(truth=PlantTruth)
+    if command == "hil":
+        return recorder.run_channels(link=True)
+    if command == "replay":
+        from logs.live_replay import recorded_channels
+
+        return recorder.run_channels() + recorded_channels(args.log)
+    return []

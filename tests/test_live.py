@@ -7,6 +7,8 @@ import os
 import socket
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -56,6 +58,7 @@ def watch(proc: subprocess.Popen, topics: list[str]) -> tuple[FoxgloveClient, li
         code, out, err = finished(proc)
     finally:
         proc.kill()
+    assert client.unknown_channel_statuses() == []
     return client, received, code, out, err
 
 
@@ -82,6 +85,51 @@ def test_every_log_topic_is_advertised_with_the_logs_schema(tmp_path):
         in_log = {c.topic: (c.message_encoding, *reader.schemas[c.schema_id]) for c in reader.channels.values()}
     live = {c["topic"]: (c["encoding"], c["schemaName"], c["schemaEncoding"], c["schema"].encode()) for c in client.advertised.values()}
     assert live == in_log
+    advertised = [topic for op in client.advertisements for topic in op]
+    assert sorted(advertised) == sorted(in_log)  # each topic once: the live view's channels are the log's, none made twice
+
+
+def test_a_client_connecting_at_any_time_finds_every_channel_and_gets_the_output(tmp_path):
+    """The run's channels exist before the server listens: whenever a client connects (the instant the server listens, while the
+    run opens its log, in the middle of the run), every topic is advertised to it at once, before any message, and a subscription
+    sent the instant the advertisement arrives is never answered "Unknown channel ID" (foxglove-sdk 0.30's answer for a channel
+    made while the client was connected); each client gets /firmware/output to the end of the run."""
+    log = tmp_path / "anytime.mcap"
+    proc = start("sil", "--duration", "2.5", "--out", str(log))
+    clients: dict[float, FoxgloveClient] = {}
+    received: dict[float, list[Received]] = {}
+    errors: list[str] = []
+
+    def join(delay_s: float, url: str, t0: float) -> None:
+        try:
+            time.sleep(max(0.0, t0 + delay_s - time.monotonic()))
+            client = clients[delay_s] = FoxgloveClient(url).connect()
+            client.subscribe([OUTPUT_TOPIC, INPUT_TOPIC, TRUTH_TOPIC, TF_TOPIC, MODE_TOPIC, FAULT_TOPIC])
+            received[delay_s] = client.receive_all(timeout_s=120)
+        except Exception as exc:  # noqa: BLE001 - reported below
+            errors.append(f"client at +{delay_s} s: {type(exc).__name__}: {exc}")
+
+    try:
+        url = live_url(proc)
+        t0 = time.monotonic()
+        threads = [threading.Thread(target=join, args=(d, url, t0), daemon=True) for d in (0.0, 0.05, 0.2, 1.0)]
+        for t in threads:
+            t.start()
+        code, _out, err = finished(proc)
+        for t in threads:
+            t.join(timeout=60)
+    finally:
+        proc.kill()
+    assert code in (0, 1), err
+    assert errors == []
+    with LogReader(log) as reader:
+        in_log = sorted(c.topic for c in reader.channels.values())
+    output = logged(log, {OUTPUT_TOPIC})
+    for delay_s, client in sorted(clients.items()):
+        assert client.unknown_channel_statuses() == [], f"client at +{delay_s} s"
+        assert [sorted(op) for op in client.advertisements] == [in_log], f"client at +{delay_s} s: {client.advertisements}"  # one advertise, all
+        got = [m for m in received[delay_s] if m.topic == OUTPUT_TOPIC]
+        assert_tail_of(got, output, at_least=100)
 
 
 def test_a_client_that_never_reads_does_not_hold_up_the_run(tmp_path):
