@@ -84,10 +84,13 @@ def entry() -> None:
 
     Once the command has returned its log is finished and its status decided; a
     SIGINT or SIGTERM during the interpreter's own teardown (a live view's server
-    stopping, atexit handlers) would otherwise kill the process and hide that status.
+    stopping, atexit handlers) would otherwise kill the process and hide that status,
+    and so would CPython's record of a KeyboardInterrupt that main() caught after it
+    left code run from a source string (nxtway.interrupts.forget_handled_interrupt).
     """
     code = main()
     interrupts.ignore_further()
+    interrupts.forget_handled_interrupt()  # main() handled any interrupt: it must not turn `python -m`'s exit into a death by SIGINT
     sys.exit(code)
 
 

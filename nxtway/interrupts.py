@@ -10,10 +10,23 @@ a blocking wait is still interrupted); inside, it only notes the signal, and
 the outermost `held()` raises KeyboardInterrupt when it ends. A block can also
 poll `pending()` to stop early at a safe point (the run loop does, between
 ticks, so a log holds every tick whose outputs went out).
+
+An import made while routed is a held block too (`builtins.__import__` is
+wrapped for the block, main thread only): a signal in the middle of one would
+leave a half-made module behind, and a KeyboardInterrupt raised inside code
+that CPython runs from a source string (the `eval` of collections.namedtuple,
+the `exec` of dataclasses, which imports run) is remembered by CPython 3.11
+as unhandled even when caught, so that `python -m` then ends the process by
+SIGINT instead of with its exit status. numpy imports numpy.random lazily,
+when a run builds its sensors, outside any other held block: that was the
+exit status -2 after "interrupted" that bench/live_stress found.
+`forget_handled_interrupt()` clears that record once the command has handled
+the interrupt and decided its status (nxtway.cli.entry).
 """
 
 from __future__ import annotations
 
+import builtins
 import signal
 import threading
 from contextlib import contextmanager
@@ -27,11 +40,12 @@ _SIGINT = int(signal.SIGINT)
 
 
 class _State:
-    __slots__ = ("depth", "signum")
+    __slots__ = ("depth", "signum", "ignoring")
 
     def __init__(self) -> None:
         self.depth = 0
         self.signum: int | None = None
+        self.ignoring = False  # ignore_further() was called: the process is ending because of a signal
 
 
 _state = _State()
@@ -46,26 +60,72 @@ def _on_signal(signum: int, _frame: FrameType | None) -> None:
 
 @contextmanager
 def routed() -> Iterator[None]:
-    """Route SIGINT and SIGTERM through the hold count for the block (a command's whole run), then restore the handlers before it.
+    """Route SIGINT and SIGTERM through the hold count for the block (a command's whole run), imports held, then restore the handlers before it.
 
-    Main thread only; elsewhere nothing changes.
+    A KeyboardInterrupt ending the block ignores further signals first (the
+    process is ending because of one: a second one must not kill it while it
+    says so, nor after), and handlers ignored that way stay ignored. Main
+    thread only; elsewhere nothing changes.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    _state.ignoring = False  # a new command in this process (a test's)
     previous = {sig: signal.signal(sig, _on_signal) for sig in _SIGNALS}
+    previous_import = builtins.__import__
+    builtins.__import__ = _held_import(previous_import, threading.main_thread().ident)
     try:
         yield
+    except KeyboardInterrupt:
+        ignore_further()
+        raise
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        builtins.__import__ = previous_import
+        if not _state.ignoring:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+
+def _held_import(original_import, main_ident: int | None):
+    """builtins.__import__ as a held block in the main thread (the hold is process-wide, and its end raises in the thread that ends it).
+
+    A signal during an import is raised when it ends, even if the import failed:
+    an ImportError that its caller would catch must not swallow a Ctrl-C.
+    """
+    get_ident = threading.get_ident
+
+    def __import__(name, globals=None, locals=None, fromlist=(), level=0):  # noqa: A001 - the builtin's stand-in
+        if _state.depth or _state.ignoring or get_ident() != main_ident:
+            return original_import(name, globals, locals, fromlist, level)
+        _state.depth += 1
+        try:
+            return original_import(name, globals, locals, fromlist, level)
+        finally:
+            _state.depth -= 1
+            if _state.signum is not None and not _state.depth:
+                _state.signum = None
+                raise KeyboardInterrupt  # noqa: B012 - in place of the module or of the import's own error, on purpose
+    return __import__
 
 
 def ignore_further() -> None:
     """Ignore SIGINT and SIGTERM from now on: the process is already ending because of one."""
     if threading.current_thread() is threading.main_thread():
+        _state.ignoring = True
         for sig in _SIGNALS:
             signal.signal(sig, signal.SIG_IGN)
+
+
+def forget_handled_interrupt() -> None:
+    """Clear CPython's record of a KeyboardInterrupt that left code run from a source string, once the command has handled it.
+
+    CPython (3.8 to 3.13 at least) sets that record when such code ends in
+    KeyboardInterrupt, even if a caller then catches it, and Py_RunMain (`python
+    -m`) ends the process by SIGINT at exit when it is set; it clears it at the
+    start of every evaluation of a source string. Call after `ignore_further()`,
+    so that no handler can raise inside this one.
+    """
+    exec("pass")  # noqa: S102 - a source string, for the reset its evaluation does (see above)
 
 
 def is_held() -> bool:
@@ -90,8 +150,8 @@ class held:
 
     def __enter__(self) -> None:
         self._restore = None
-        if not _state.depth and _signal.getsignal(_SIGINT) is not _on_signal \
-                and threading.current_thread() is threading.main_thread():
+        if not _state.depth and not _state.ignoring and _signal.getsignal(_SIGINT) is not _on_signal \
+                and threading.current_thread() is threading.main_thread():  # (once ignoring, signals stay ignored)
             self._restore = {sig: signal.signal(sig, _on_signal) for sig in _SIGNALS}
         _state.depth += 1
 

@@ -1,0 +1,125 @@
+"""Signals and the exit status of `python -m nxtway.cli`: an interrupt the command handled always exits 130, never a death by SIGINT.
+
+CPython 3.11 remembers a KeyboardInterrupt that left code it ran from a source
+string (collections.namedtuple's eval, dataclasses' exec) even when a caller
+caught it, and `python -m` (Py_RunMain) then ends the process by SIGINT after
+the command returned 130. bench/live_stress met it 3 times in 400 signalled
+`nxtway sil --live --speed max` runs: the signal landed while numpy imported
+numpy.random (lazily, as the run built its sensors), inside a namedtuple's
+eval. These tests put a signal at exactly such a point.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run_module(tmp_path: Path, source: str, *args: str) -> subprocess.CompletedProcess:
+    """`python -m` a helper module (which ends in nxtway.cli.entry(), as `python -m nxtway.cli` does) with the command's arguments."""
+    (tmp_path / "nx_helper.py").write_text(textwrap.dedent(source))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(ROOT)])}
+    return subprocess.run([sys.executable, "-m", "nx_helper", *args], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_inside_source_string_code_of_the_runs_lazy_import_exits_130(tmp_path, sig):
+    """The signal comes inside the eval of a namedtuple numpy.random makes while numpy imports it during `nxtway sil` (as the run
+    builds its sensors, before its log): exit 130, "interrupted", where it was a death by SIGINT (-2)."""
+    helper = f"""
+        import builtins, functools, os, signal, sys
+        _eval = builtins.eval
+        fired = []
+
+        def eval(source, globals=None, locals=None):
+            caller = sys._getframe(1)
+            importing_random = any("numpy/random/" in f.f_code.co_filename for f in _frames(caller))
+            if isinstance(source, str) and caller.f_code.co_name == "namedtuple" and importing_random and not fired:
+                fired.append(source)
+                globals["_nx_kill"] = functools.partial(os.kill, os.getpid(), {int(sig)})
+                source = "(_nx_kill(), " + source + ")[1]"  # the signal lands inside the evaluated source
+            return _eval(source, globals, locals)
+
+        def _frames(f):
+            while f is not None:
+                yield f
+                f = f.f_back
+
+        builtins.eval = eval
+        import nxtway.cli
+        try:
+            nxtway.cli.entry()
+        finally:
+            print("fired" if fired else "not fired", file=sys.stderr)
+    """
+    log = tmp_path / "run.mcap"
+    r = run_module(tmp_path, helper, "sil", "--duration", "0.5", "--speed", "max", "--json", "--out", str(log))
+    assert "fired" in r.stderr.splitlines()[-1:], r.stderr  # the point was reached (numpy.random not imported before the run)
+    assert r.returncode == 130, r.stderr
+    assert "nxtway sil: interrupted" in r.stderr and "Traceback" not in r.stderr
+    assert list(tmp_path.glob("*.mcap")) == []  # the run was still building its world: no log begun, none left half-written
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupt_main_handled_never_becomes_a_death_by_sigint(tmp_path, sig):
+    """Whatever raises it, once main() has handled a KeyboardInterrupt that left source-string code, the exit status is 130."""
+    helper = f"""
+        import functools, os
+        import nxtway.cmd_sil
+
+        def run(args):
+            eval("_kill()", {{"_kill": functools.partial(os.kill, os.getpid(), {int(sig)})}})
+            raise AssertionError("the signal did not interrupt the command")
+
+        nxtway.cmd_sil.run = run
+        import nxtway.cli
+        nxtway.cli.entry()
+    """
+    r = run_module(tmp_path, helper, "sil", "--out", str(tmp_path / "x.mcap"))
+    assert r.returncode == 130, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == "nxtway sil: interrupted"
+
+
+def test_no_source_string_code_runs_outside_a_held_block_during_a_live_run(tmp_path):
+    """Every eval/exec of a source string during `nxtway sil --live` (imports: namedtuple, dataclasses) runs held, where a signal
+    waits for the end of the block; before, numpy.random's lazy import (and foxglove's, in --live) ran them unheld."""
+    helper = """
+        import builtins, json, sys
+        from nxtway import interrupts
+        _eval, _exec = builtins.eval, builtins.exec
+        unheld = []
+
+        def _note(source):
+            if isinstance(source, str) and interrupts._signal.getsignal(2) is interrupts._on_signal and not interrupts.is_held():
+                f = sys._getframe(2)
+                unheld.append(f"{f.f_code.co_filename}:{f.f_lineno} {source[:60]!r}")
+
+        def eval(source, *args, **kwargs):
+            _note(source)
+            return _eval(source, *args, **kwargs)
+
+        def exec(source, *args, **kwargs):
+            _note(source)
+            return _exec(source, *args, **kwargs)
+
+        builtins.eval, builtins.exec = eval, exec
+        import nxtway.cli
+        try:
+            nxtway.cli.entry()
+        finally:
+            print("UNHELD " + json.dumps(unheld), file=sys.stderr)
+    """
+    r = run_module(tmp_path, helper, "sil", "--duration", "0.5", "--speed", "max", "--json", "--out", str(tmp_path / "x.mcap"),
+                   "--live", "127.0.0.1:0")
+    assert r.returncode in (0, 1), r.stderr
+    line = next(x for x in r.stderr.splitlines() if x.startswith("UNHELD "))
+    assert json.loads(line[len("UNHELD "):]) == []
