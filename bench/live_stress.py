@@ -6,7 +6,9 @@ reading (nor answers pings); one that connects, reads a little and resets the
 connection; three readers at once; and SIGINT or SIGTERM at a random moment,
 or none. Every run must exit within a bound with the exit status its case
 allows (0/1 finished, 130 interrupted; a signal that comes after the command
-returned is ignored, never a death by signal), and its log is then checked with an
+returned is ignored, never a death by signal), no reading client has a
+subscription refused as "Unknown channel ID" for a channel still open (the
+client does not retry), and its log is then checked with an
 independent reader, mcap's own (`mcap.reader.make_reader`): it opens, its
 summary is there, input and output counts agree, a finished run holds every
 tick, an interrupted one says why (`nxtway.aborted`; a signal after the run's end leaves a finished log); and what a reading
@@ -47,13 +49,16 @@ SIGNALS = (None, None, signal.SIGINT, signal.SIGTERM)
 EXIT_BOUND_S = 60.0
 
 
-def _reader(url: str, got: list, errors: list) -> None:
+def _reader(url: str, got: list, errors: list, refused: list) -> None:
+    client = FoxgloveClient(url)
     try:
-        client = FoxgloveClient(url).connect()
+        client.connect()
         client.subscribe([OUTPUT_TOPIC])
         got.extend(client.receive_all(timeout_s=EXIT_BOUND_S))
     except Exception as exc:  # noqa: BLE001 - a client's failure is a finding, judged by the check (a signalled run may end before it subscribed)
         errors.append(f"reader: {type(exc).__name__}: {exc}")
+    finally:  # the test client does not retry: a subscription refused as "Unknown channel ID" for an open channel is a finding in every run
+        refused += [f"reader: subscription refused, channel {c} unknown though never unadvertised" for c in client.refused_open_channels()]
 
 
 def _stalled(url: str, done: threading.Event, errors: list) -> None:
@@ -120,6 +125,7 @@ def one(k: int, rng: random.Random, tmp: Path) -> dict:
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     problems: list[str] = []
     client_errors: list[str] = []
+    refused: list[str] = []
     threads: list[threading.Thread] = []
     received: list[list] = []
     done = threading.Event()
@@ -129,7 +135,7 @@ def one(k: int, rng: random.Random, tmp: Path) -> dict:
             for _ in range(1 if client == "reading" else 3):
                 got: list = []
                 received.append(got)
-                threads.append(threading.Thread(target=_reader, args=(url, got, client_errors), daemon=True))
+                threads.append(threading.Thread(target=_reader, args=(url, got, client_errors, refused), daemon=True))
         elif client == "stalled":
             threads.append(threading.Thread(target=_stalled, args=(url, done, client_errors), daemon=True))
         elif client == "reset":
@@ -156,6 +162,7 @@ def one(k: int, rng: random.Random, tmp: Path) -> dict:
         problems.append(f"exit {code}: {err.strip()[-300:]}")
     if sig is None:
         problems += client_errors
+    problems += refused
     if "Traceback" in err:
         problems.append(f"traceback: {err.strip()[-300:]}")
     ticks = json.loads(out.splitlines()[-1])["ticks"] if out.strip() and not interrupted else None

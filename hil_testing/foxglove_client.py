@@ -62,6 +62,7 @@ class FoxgloveClient:
     advertised: dict[str, dict[str, Any]] = field(default_factory=dict)  # every channel ever advertised, by topic
     advertisements: list[list[str]] = field(default_factory=list)  # the topics of each advertise op, in arrival order
     statuses: list[dict[str, Any]] = field(default_factory=list)  # every status op the server sent (errors such as "Unknown channel ID: 3")
+    unadvertised: set[int] = field(default_factory=set)  # ids of the channels the server unadvertised (closed)
     _subscriptions: dict[int, str] = field(default_factory=dict)
     _sub_of_channel: dict[int, int] = field(default_factory=dict)
     _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
@@ -105,6 +106,12 @@ class FoxgloveClient:
         """The server's "Unknown channel ID" answers to this client's subscriptions."""
         return [s.get("message", "") for s in self.statuses if s.get("message", "").startswith("Unknown channel ID")]
 
+    def refused_open_channels(self) -> list[int]:
+        """The channels whose subscription the server refused as unknown although it never unadvertised them (a channel closed
+        as the run ends, its unadvertisement crossing the subscription, is no such case)."""
+        ids = [int(m.rsplit(":", 1)[1]) for m in self.unknown_channel_statuses() if m.rsplit(":", 1)[1].strip().isdigit()]
+        return [i for i in ids if i not in self.unadvertised]
+
     def _send_subscribe(self, channel_id: int) -> None:
         self._ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": self._sub_of_channel[channel_id], "channelId": channel_id}]}))
 
@@ -137,6 +144,7 @@ class FoxgloveClient:
             elif op.get("op") == "unadvertise":
                 for cid in op["channelIds"]:
                     self.channels.pop(cid, None)
+                    self.unadvertised.add(cid)
             return None
         if frame[0] != MESSAGE_DATA:
             return None
