@@ -92,10 +92,7 @@ class Recorder:
 
     def _open_channels(self, metadata: dict[str, dict] | None) -> None:
         w = self._writer
-        self._ch_input = self._channel(schemas.INPUT_TOPIC, "nxtway.FirmwareInput", schemas.input_schema())
-        self._ch_output = self._channel(schemas.OUTPUT_TOPIC, "nxtway.FirmwareOutput", schemas.output_schema())
-        self._ch_mode = self._channel(schemas.MODE_TOPIC, "nxtway.ModeEvent", schemas.mode_schema())
-        self._ch_fault = self._channel(schemas.FAULT_TOPIC, "nxtway.Fault", schemas.fault_schema())
+        self._ch_input, self._ch_output, self._ch_mode, self._ch_fault = (self._channel(*d) for d in _firmware_channels())
         self._ch_link: int | None = None
         self._ch_device: dict[str, tuple[int, Any]] = {}
         self._ch_truth: int | None = None
@@ -187,7 +184,7 @@ class Recorder:
     def record_link_stats(self, stats: dict[str, int | float], tick: int, time_ns: int) -> None:
         """Log the link's counters (HIL), typically once a second."""
         if self._ch_link is None:
-            self._ch_link = self._channel(schemas.LINK_TOPIC, "nxtway.LinkStats", schemas.link_schema())
+            self._ch_link = self._channel(*_link_channel())
         self._add(self._ch_link, time_ns, orjson.dumps({"tick": tick, **stats}, option=orjson.OPT_SERIALIZE_NUMPY), tick & 0xFFFFFFFF)
 
     @_atomic
@@ -231,27 +228,41 @@ class Recorder:
             raise TypeError(f"record_truth got a {cls.__name__} after {self._truth_cls.__name__}; one truth record class per log")
         self._truth_cls = cls
         self._encode_truth = schemas.record_encoder(cls)
-        self._ch_truth = self._channel(schemas.TRUTH_TOPIC, f"nxtway.{cls.__name__}", schemas.truth_schema(cls))
-        if all(name in cls._NAMES for name in TRUTH_FIELDS):
+        truth, *robot = _truth_channels(cls)
+        self._ch_truth = self._channel(*truth)
+        if robot:
             self._frames = FrameEncoder(robot_size_m(self._robot_params))
-            self._ch_tf = self._channel(schemas.TF_TOPIC, FRAMES_SCHEMA_NAME, frames_schema())
-            self._ch_scene = self._channel(schemas.SCENE_TOPIC, SCENE_SCHEMA_NAME, scene_schema())
+            self._ch_tf, self._ch_scene = (self._channel(*d) for d in robot)
+
+
+ChannelDef = tuple[str, str, dict]  # (topic, schema name, JSON schema) of one of the Recorder's channels
+
+
+def _firmware_channels() -> list[ChannelDef]:
+    """The firmware's input, output, mode event and fault channels, in that order (every log has them)."""
+    return [(schemas.INPUT_TOPIC, "nxtway.FirmwareInput", schemas.input_schema()),
+            (schemas.OUTPUT_TOPIC, "nxtway.FirmwareOutput", schemas.output_schema()),
+            (schemas.MODE_TOPIC, "nxtway.ModeEvent", schemas.mode_schema()),
+            (schemas.FAULT_TOPIC, "nxtway.Fault", schemas.fault_schema())]
+
+
+def _truth_channels(cls: type[Record]) -> list[ChannelDef]:
+    """The plant truth's channel for records of `cls`, then, if they hold the robot's pose, the 3D robot's /tf and scene."""
+    defs = [(schemas.TRUTH_TOPIC, f"nxtway.{cls.__name__}", schemas.truth_schema(cls))]
+    if all(name in cls._NAMES for name in TRUTH_FIELDS):
+        defs += [(schemas.TF_TOPIC, FRAMES_SCHEMA_NAME, frames_schema()), (schemas.SCENE_TOPIC, SCENE_SCHEMA_NAME, scene_schema())]
+    return defs
+
+
+def _link_channel() -> ChannelDef:
+    return schemas.LINK_TOPIC, "nxtway.LinkStats", schemas.link_schema()
 
 
 def run_channels(truth: type[Record] | None = None, link: bool = False) -> list[ChannelSpec]:
     """The channels a Recorder opens for a run, as a live view declares them before it listens (logs.live.LiveServer):
     the firmware's input, output, mode and faults; with `truth` (its Record class, SIL), the plant truth and the 3D
     robot; with `link` (HIL), the link counters. Same topics, schema names and schemas as the Recorder's own channels."""
-    defs = [(schemas.INPUT_TOPIC, "nxtway.FirmwareInput", schemas.input_schema()),
-            (schemas.OUTPUT_TOPIC, "nxtway.FirmwareOutput", schemas.output_schema()),
-            (schemas.MODE_TOPIC, "nxtway.ModeEvent", schemas.mode_schema()),
-            (schemas.FAULT_TOPIC, "nxtway.Fault", schemas.fault_schema())]
-    if truth is not None:
-        defs.append((schemas.TRUTH_TOPIC, f"nxtway.{truth.__name__}", schemas.truth_schema(truth)))
-        if all(name in truth._NAMES for name in TRUTH_FIELDS):
-            defs += [(schemas.TF_TOPIC, FRAMES_SCHEMA_NAME, frames_schema()), (schemas.SCENE_TOPIC, SCENE_SCHEMA_NAME, scene_schema())]
-    if link:
-        defs.append((schemas.LINK_TOPIC, "nxtway.LinkStats", schemas.link_schema()))
+    defs = _firmware_channels() + (_truth_channels(truth) if truth is not None else []) + ([_link_channel()] if link else [])
     return [(topic, name, "jsonschema", schemas.schema_bytes(schema), "json") for topic, name, schema in defs]
 
 
