@@ -187,29 +187,26 @@ class DaskEngine:
         distributed = require("distributed")
         client = self.connect()
         todo = iter(tasks)
-        completed = distributed.as_completed()
-        in_flight = 0
+        pending: set = set()
         token = uuid.uuid4().hex[:12]
 
         def fill() -> None:
-            nonlocal in_flight
-            while in_flight < IN_FLIGHT_PER_WORKER * self.workers and (task := next(todo, None)) is not None:
-                completed.add(client.submit(self._runner, spec, task, pure=False, key=f"sweep-{spec.name}-{token}-chunk-{task.start}"))
-                in_flight += 1
+            while len(pending) < IN_FLIGHT_PER_WORKER * self.workers and (task := next(todo, None)) is not None:
+                pending.add(client.submit(self._runner, spec, task, pure=False, key=f"sweep-{spec.name}-{token}-chunk-{task.start}"))
 
         fill()
-        while not completed.is_empty():
-            batch = completed.next_batch(block=False)
+        while pending:
+            try:
+                done, _ = distributed.wait(list(pending), timeout=POLL_S, return_when="FIRST_COMPLETED")
+            except distributed.TimeoutError:
+                done = set()
             safe_point()
-            if not batch:
-                time.sleep(POLL_S)
-                continue
-            for future in batch:
+            for future in done:
+                pending.discard(future)
                 try:
                     result = future.result()
                 except distributed.KilledWorker as exc:
                     raise NxtwayError(f"dask: a chunk killed its workers again and again, given up: {exc}") from None
-                in_flight -= 1
                 future.release()
                 yield result
             fill()

@@ -7,6 +7,7 @@ import json
 import logging
 import os
 import signal
+import threading
 import time
 from contextlib import redirect_stderr, redirect_stdout
 
@@ -77,21 +78,26 @@ def test_a_killed_workers_chunk_is_recomputed_once(tmp_path):
     try:
         client = engine.connect()
         assert engine.workers == 2
-        results, killed = [], None
-        for result in engine.run(spec, chunk_tasks(spec, chunk, "none", None)):
-            results.append(result)
-            if killed is None:
-                deadline = time.monotonic() + 60
-                while killed is None and time.monotonic() < deadline:
-                    busy = [addr for addr, keys in client.processing().items() if keys]
-                    if busy:
-                        pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
-                        os.kill(pid, signal.SIGKILL)
-                        killed = pid
-                assert killed is not None, "no worker was running a chunk"
+        killed: list[int] = []
+
+        def kill_a_busy_worker() -> None:  # while the sweep runs: the first worker seen running a chunk
+            deadline = time.monotonic() + 60
+            while not killed and time.monotonic() < deadline:
+                busy = [addr for addr, keys in client.processing().items() if keys]
+                if busy:
+                    pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+                time.sleep(0.01)
+
+        killer = threading.Thread(target=kill_a_busy_worker, daemon=True)
+        killer.start()
+        results = list(engine.run(spec, chunk_tasks(spec, chunk, "none", None)))
+        killer.join(timeout=60)
+        assert killed, "no worker was seen running a chunk"
         members = [row["member"] for r in results for row in r.rows]
         assert sorted(members) == list(range(spec.members)) and len(results) == spec.members // chunk
-        assert killed not in client.run(os.getpid).values()  # the nanny replaced the killed worker
+        assert killed[0] not in client.run(os.getpid).values()  # the nanny replaced the killed worker
     finally:
         engine.close()
         cluster.close()
