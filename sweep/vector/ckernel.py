@@ -42,74 +42,9 @@ MODULE = "_nxvk_cffi"
 CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-associative-math", "-Wall", "-Wextra", "-Werror"]
 ENV = "NXTWAY_VECTOR_KERNELS"
 
-CDEF_KERNELS = """
-typedef struct {
-    int64_t n;
-    double *theta, *psi, *theta_dot, *psi_dot, *phi, *phi_dot, *x, *y, *v_l, *v_r, *i_l, *i_r;
-    const double *torque, *force, *slope;
-    bool *fallen;
-    const double *e11, *e22, *mlr, *c2, *mgl, *ml2, *two_ml2, *i0, *two_beta, *two_fw, *yaw_damp;
-    const double *alpha, *radius, *mgr_total, *hw, *length, *hwa, *kb, *rm, *fall_angle;
-} vk_body;
-typedef struct {
-    double tick_s, vmax_gain, battery_offset_v, fast_rate, lying_angle, lie_omega, lie_decay, stop_decay, stop_gain;
-    int64_t substeps, substeps_fast;
-} vk_body_consts;
-void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
-                  const double *battery_v, const bool *held, double *power);
-void vk_sincos_as_kernel(int64_t n, const double *x, double *s, double *c);
-typedef struct { int64_t lo[8], hi[8]; } vk_fw_bounds;
-int64_t vk_fw_tick(int64_t n, nxf_firmware *fw, const int64_t *const *in, const vk_fw_bounds *bounds, int64_t *out,
-                   int32_t *n_events);
-int64_t vk_fw_keep(int64_t n, nxf_firmware *fw, const bool *keep);
-typedef struct {
-    int64_t n;
-    const double *offset_counts, *drift_counts_per_s, *counts_per_rad_s, *noise_counts, *reading_noise_mv, *low_mv, *hw;
-    const bool *stuck, *has_extra;
-    const int64_t *stuck_counts, *glitch_l, *glitch_r, *forced_status;
-    const double *psi_dot, *theta, *psi, *phi;
-    double rad2deg;
-    int64_t battery_low_bit;
-} vk_sensors;
-void vk_sensors_read(const vk_sensors *s, double time_s, const double *gyro_noise, const double *extra, const double *battery_v,
-                     const double *battery_noise, int64_t *const *out);
-typedef struct {
-    int64_t n;
-    const double *initial_mv, *drop_mv_per_mah, *floor_mv, *r_int_ohm, *idle_a, *dip_mv;
-    double *charge_mah, *current_a;
-} vk_battery;
-void vk_battery_terminal_v(const vk_battery *b, double *terminal_v);
-void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *power_w, const double *battery_v);
-typedef struct {
-    int64_t n, window, balancing_mode;
-    int64_t *last_mode, *balancing_ticks, *saturated_ticks, *recent_count, *first_fall_tick, *upright_ticks;
-    double *max_abs_psi_rad, *recent_theta;
-    double *start_psi, *start_theta, *start_phi;
-    bool *started, *start_fallen, *start_held;
-} vk_metrics;
-void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t *pwm_r, const int64_t *mode, const double *psi,
-                       const double *theta, const double *phi, const bool *fallen, const bool *held, int64_t tick);
-enum { VK_RUN_DONE = 0, VK_RUN_PARTIAL = 1, VK_RUN_STOPPED = 2, VK_RUN_BAD_INPUT = 16 };
-typedef struct {
-    int64_t n, tick0, tick_us, balancing_mode;
-    double max_squares, charge_per_a;
-    const vk_body *body;
-    const vk_body_consts *body_consts;
-    const vk_sensors *sensors_cfg;
-    const vk_battery *battery;
-    const vk_metrics *metrics;
-    nxf_firmware *fw;
-    const vk_fw_bounds *bounds;
-    const int64_t *forward, *turn, *stop;
-    const bool *held, *motors_disabled;
-    const double *gyro_noise, *battery_noise;
-    int64_t *sensors, *out, *record_sensors, *record_out, *pwm_l, *pwm_r;
-    int32_t *n_events;
-    double *battery_v, *power;
-    bool *diverged, *fallen_before;
-} vk_run;
-int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status);
-"""
+def _header_cdef(path: Path) -> str:
+    """A header's declarations as cffi's cdef takes them: its text without the preprocessor lines (cffi drops the comments)."""
+    return "\n".join(line for line in path.read_text(encoding="utf-8").splitlines() if not line.lstrip().startswith("#"))
 
 
 class KernelError(RuntimeError):
@@ -119,7 +54,7 @@ class KernelError(RuntimeError):
 def _cdef() -> str:
     from firmware_c import build as fw_build  # the C firmware's declarations (read, not changed)
 
-    return fw_build.CDEF_LIBRARY + CDEF_KERNELS
+    return fw_build.CDEF_LIBRARY + _header_cdef(CSRC / "vk_kernels.h")
 
 
 def source_hash() -> str:
