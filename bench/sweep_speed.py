@@ -18,6 +18,9 @@ What runs:
   where the time goes: batch set-up (VectorWorld, VectorFirmware, VectorMetrics
   made from the scenarios), firmware (VectorFirmware.tick), plant/world
   (VectorWorld.read_sensors, commands, apply), metrics (VectorMetrics.update),
+  whole ticks in C (sweep.vector.fused: sensors, firmware, metrics, plant and
+  battery of every member for the ticks between events, one C call; the
+  firmware, plant and metrics lines are then the ticks run step by step),
   leaving (members that end: VectorFirmware.finish, judge, run_result,
   VectorMetrics.keep, VectorWorld.finish) and the rest of run_batch's loop.
 
@@ -126,7 +129,7 @@ class Sections:
 
 
 def _install_sections() -> Sections:
-    from sweep.vector import engine
+    from sweep.vector import engine, fused
     from sweep.vector.cfirmware import CVectorFirmware
     from sweep.vector.firmware import VectorFirmware
     from sweep.vector.metrics import VectorMetrics
@@ -141,6 +144,7 @@ def _install_sections() -> Sections:
     for name in ("read_sensors", "commands", "apply"):
         sec.wrap(VectorWorld, name, "plant")
     sec.wrap(VectorMetrics, "update", "metrics")
+    sec.wrap(fused.FusedTicks, "run", "whole ticks in C")
     for owner, name in ((VectorFirmware, "finish"), (CVectorFirmware, "finish"), (VectorWorld, "finish"), (VectorMetrics, "keep"), (engine, "judge"), (engine, "run_result")):
         sec.wrap(owner, name, "leaving")
     return sec
@@ -230,7 +234,7 @@ def split_of(run: dict[str, Any]) -> dict[str, Any]:
     """The instrumented run's CPU split: % of run_batch, us per batch tick, ns per robot-tick."""
     sec = dict(run["sections_cpu_s"])
     total = run["cpu_s"]
-    rows = {name: sec.get(name, 0.0) for name in ("batch set-up", "firmware", "plant", "metrics", "leaving")}
+    rows = {name: sec.get(name, 0.0) for name in ("batch set-up", "whole ticks in C", "firmware", "plant", "metrics", "leaving")}
     rows["loop (rest)"] = total - sum(rows.values())
     return {"members": run["members"], "cpu_s": total, "batch_ticks": run["batch_ticks"],
             "sections": {name: {"cpu_s": s, "percent": 100 * s / total, "us_per_batch_tick": s / run["batch_ticks"] * 1e6,

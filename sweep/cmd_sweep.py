@@ -102,41 +102,50 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--scheduler: only the dask engine takes a scheduler")
     out = Path(args.out or f"runs/sweep-{spec.name}")
     refuse_output_over_input(out / "results.csv", {args.sweep: "the sweep file"}, "--out")
-    out.mkdir(parents=True, exist_ok=True)
-    _remove_earlier_member_files(out)
-    log_dir = None
-    if args.logs != "none":
-        log_dir = out / "logs"
-        log_dir.mkdir(exist_ok=True)
-    writer = ResultWriter(out, spec)
-    tracker = Tracker(spec)
     from tqdm import tqdm
 
-    bar = tqdm(total=spec.members, desc=spec.name, unit="member", disable=not sys.stderr.isatty(), mininterval=0.2)
+    tracker = Tracker(spec)
+    writer = bar = None
     interrupted = False
     t0 = time.perf_counter()
     try:
-        with interrupts.held():  # a signal waits for the engine's next safe point (sweep.engines.safe_point)
-            for result in engine.run(spec, chunk_tasks(spec, chunk, args.logs, str(log_dir.resolve()) if log_dir else None)):
-                writer.write(result.rows)
-                tracker.add(result)
-                elapsed = time.perf_counter() - t0
-                bar.set_postfix_str(f"{tracker.robot_ticks / elapsed:.3g} robot-ticks/s" if elapsed > 0 else "", refresh=False)
-                bar.update(len(result.rows))
+        with interrupts.held():  # from here a signal waits for the engine's next safe point (sweep.engines.safe_point)
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+                _remove_earlier_member_files(out)
+                log_dir = None
+                if args.logs != "none":
+                    log_dir = out / "logs"
+                    log_dir.mkdir(exist_ok=True)
+                writer = ResultWriter(out, spec)
+                bar = tqdm(total=spec.members, desc=spec.name, unit="member", disable=not sys.stderr.isatty(), mininterval=0.2)
+                t0 = time.perf_counter()
+                for result in engine.run(spec, chunk_tasks(spec, chunk, args.logs, str(log_dir.resolve()) if log_dir else None)):
+                    writer.write(result.rows)
+                    tracker.add(result)
+                    elapsed = time.perf_counter() - t0
+                    bar.set_postfix_str(f"{tracker.robot_ticks / elapsed:.3g} robot-ticks/s" if elapsed > 0 else "", refresh=False)
+                    bar.update(len(result.rows))
+            finally:
+                if bar is not None:
+                    bar.close()
+                engine.close()
+                if writer is not None:
+                    writer.close()
     except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        with interrupts.held():
-            bar.close()
-            engine.close()
-            writer.close()
+        interrupted = tracker.completed < spec.members  # a signal after the last chunk was written changes nothing
+    if writer is None:
+        raise KeyboardInterrupt  # before the sweep had an output: nothing to say but "interrupted"
     wall_s = time.perf_counter() - t0
-    with interrupts.held():
-        summary = tracker.summary(engine=engine.name, workers=engine.workers, out=str(out), wall_time_s=wall_s)
-        _write_member_files(spec, out, sorted(set(tracker.failing()) | {w["member"] for w in summary["worst"]}))
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-        write_report(spec, writer.parquet_path, out / "report.png", summary)
-    print(json.dumps(summary) if args.json else _human(summary), flush=True)
+    try:
+        with interrupts.held():  # the sweep's files and its summary line are written whole, whatever signal comes meanwhile
+            summary = tracker.summary(engine=engine.name, workers=engine.workers, out=str(out), wall_time_s=wall_s)
+            _write_member_files(spec, out, sorted(set(tracker.failing()) | {w["member"] for w in summary["worst"]}))
+            (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+            write_report(spec, writer.parquet_path, out / "report.png", summary)
+            print(json.dumps(summary) if args.json else _human(summary), flush=True)
+    except KeyboardInterrupt:
+        pass  # (it came after the sweep had ended or had been interrupted: its status stands)
     if interrupted:
         print(f"nxtway sweep: interrupted: {tracker.completed} of {spec.members} members written to {out}", file=sys.stderr)
         return 130

@@ -10,11 +10,15 @@ ahead.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import multiprocessing
+import multiprocessing.forkserver
+import multiprocessing.resource_tracker
 import os
 import signal
-import functools
+import threading
 import time
 import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -75,6 +79,22 @@ def safe_point() -> None:
         raise KeyboardInterrupt
 
 
+@contextlib.contextmanager
+def children_deaf_to_ctrl_c() -> Iterator[None]:
+    """Processes (and threads) started in the block inherit a blocked SIGINT: Ctrl-C, which a terminal sends to the whole
+    process group, then reaches only this process, which ends them at its next safe point; a SIGINT that comes meanwhile
+    waits, blocked, until the block ends. Without it a worker or the pool's fork server caught starting up printed a
+    KeyboardInterrupt traceback (or ended the pool)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def default_workers() -> int:
     """The default --workers: the number of cores."""
     return os.cpu_count() or 1
@@ -100,7 +120,10 @@ class ProcessEngine:
         """Keep IN_FLIGHT_PER_WORKER chunks per worker submitted; yield each as it completes."""
         context = multiprocessing.get_context("forkserver")
         context.set_forkserver_preload(["sweep.runner", "sweep.vector.engine"])
-        self._pool = pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_ignore_interrupts)
+        multiprocessing.resource_tracker.ensure_running()  # first: it unblocks SIGINT once it has started (it ignores signals itself)
+        with children_deaf_to_ctrl_c():  # the fork server, and so every worker it forks
+            multiprocessing.forkserver.ensure_running()
+            self._pool = pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_ignore_interrupts)
         todo = iter(tasks)
         pending: set[Future] = set()
 
@@ -108,17 +131,18 @@ class ProcessEngine:
             while len(pending) < IN_FLIGHT_PER_WORKER * self.workers and (task := next(todo, None)) is not None:
                 pending.add(pool.submit(self._runner, spec, task))
 
-        fill()
-        while pending:
-            done, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
-            safe_point()
-            for future in done:
-                try:
-                    result = future.result()
-                except BrokenProcessPool as exc:
-                    raise NxtwayError(f"process engine: a worker process died ({exc})") from None
-                yield result
+        try:
             fill()
+            while pending:
+                done, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+                safe_point()
+                for future in done:
+                    result = future.result()
+                    yield result
+                fill()
+        except (BrokenProcessPool, EOFError, OSError) as exc:
+            safe_point()  # a Ctrl-C to the process group can end the pool's fork server or a worker as it starts: an interrupt
+            raise NxtwayError(f"process engine: a worker process died ({type(exc).__name__}: {exc})") from None
 
     def close(self) -> None:
         """Cancel what has not started and end the workers, all of them, within a bound.
@@ -171,13 +195,14 @@ class DaskEngine:
         if self._client is not None:
             return self._client
         try:
-            if self.scheduler:
-                self._client = distributed.Client(self.scheduler, timeout="20s")
-                self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
-            else:
-                self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                         dashboard_address=None, silence_logs=logging.ERROR)
-                self._client = distributed.Client(self._cluster)
+            with children_deaf_to_ctrl_c():  # the LocalCluster's nannies and workers, and the client's threads
+                if self.scheduler:
+                    self._client = distributed.Client(self.scheduler, timeout="20s")
+                    self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
+                else:
+                    self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                             dashboard_address=None, silence_logs=logging.ERROR)
+                    self._client = distributed.Client(self._cluster)
         except OSError as exc:
             raise NxtwayError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler: {exc}") from None
         return self._client
