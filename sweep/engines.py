@@ -203,8 +203,12 @@ class DaskEngine:
                     self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                                              dashboard_address=None, silence_logs=logging.ERROR)
                     self._client = distributed.Client(self._cluster)
-        except OSError as exc:
-            raise NxtwayError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler: {exc}") from None
+        except Exception as exc:  # noqa: BLE001 - Dask raises RuntimeError, OSError, TimeoutError and more while it starts
+            safe_point()  # a SIGTERM to the process group can end a worker while the cluster starts: that is the interrupt
+            self.close()
+            if self.scheduler:
+                raise NxtwayError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler: {type(exc).__name__}: {exc}") from None
+            raise NxtwayError(f"dask: cannot start a LocalCluster of {self.workers} workers: {type(exc).__name__}: {exc}") from None
         return self._client
 
     def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
