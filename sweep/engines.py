@@ -194,6 +194,7 @@ class DaskEngine:
         distributed = require("distributed")
         if self._client is not None:
             return self._client
+        multiprocessing.resource_tracker.ensure_running()  # first (see ProcessEngine.run): the workers are spawned
         try:
             with children_deaf_to_ctrl_c():  # the LocalCluster's nannies and workers, and the client's threads
                 if self.scheduler:
@@ -201,7 +202,9 @@ class DaskEngine:
                     self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
                 else:
                     self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                             dashboard_address=None, silence_logs=logging.ERROR)
+                                                             dashboard_address=None, silence_logs=logging.CRITICAL)
+                    # (a chunk's failure reaches the sweep through its future; the cluster's own error log, such as a
+                    # lost connection after a SIGTERM to the process group, would only print tracebacks)
                     self._client = distributed.Client(self._cluster)
         except Exception as exc:  # noqa: BLE001 - Dask raises RuntimeError, OSError, TimeoutError and more while it starts
             safe_point()  # a SIGTERM to the process group can end a worker while the cluster starts: that is the interrupt
