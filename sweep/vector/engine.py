@@ -3,7 +3,8 @@
 Each tick is a single run's tick for all members at once: the world's sensor
 sample (due events first) and drive command, the firmware's tick, the run
 metrics on the truth as it was when the sensors were read, then the PWM into
-the plant. A member leaves the batch after its own last tick, or on the tick
+the plant; with the C kernels, the ticks between events run whole in one C
+call (sweep.vector.fused). A member leaves the batch after its own last tick, or on the tick
 its plant diverges (where `nxtway sil` would exit 3). Its RunResult is built
 by the single run's own code (RunMetrics.summary, judge, run_result), so its
 row is that run's row. A member whose log is asked for is run again alone
