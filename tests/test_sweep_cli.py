@@ -185,6 +185,38 @@ def test_ctrl_c_keeps_the_rows_done(tmp_path, chunk, members):
     assert (out / "report.png").exists()
 
 
+def _sigint_masks(pid: int) -> tuple[bool, bool]:
+    """Whether SIGINT is (blocked, ignored) in process pid."""
+    with open(f"/proc/{pid}/status") as f:
+        masks = {k: int(v, 16) for k, v in (line.split(":") for line in f if line.startswith(("SigBlk:", "SigIgn:")))}
+    return tuple(bool(masks[k] >> (signal.SIGINT - 1) & 1) for k in ("SigBlk", "SigIgn"))
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the signal masks in /proc")
+def test_the_pool_and_its_workers_do_not_take_ctrl_c_and_the_sweep_itself_does(tmp_path):
+    """Ctrl-C goes to the whole process group: the fork server and the workers start with SIGINT blocked (a worker caught
+    starting up printed a KeyboardInterrupt traceback), so only the sweep's own process takes it, and ends them."""
+    (tmp_path / "long.toml").write_text(TINY.replace("members = 3", "members = 200"))
+    out = tmp_path / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sweep", str(tmp_path / "long.toml"), "--out", str(out),
+                             "--engine", "process", "--workers", "2", "--chunk", "1", "--json"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None and not ((out / "results.csv").exists()
+                                                                          and (out / "results.csv").read_text().count("\n") >= 3):
+            time.sleep(0.05)
+        children = subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        helpers = [int(pid) for pid in children if int(pid) != proc.pid]
+        assert proc.poll() is None and len(helpers) >= 3, (helpers, proc.poll())  # the fork server, the resource tracker, workers
+        assert _sigint_masks(proc.pid) == (False, False)
+        assert all(any(_sigint_masks(pid)) for pid in helpers), {pid: _sigint_masks(pid) for pid in helpers}  # (the tracker ignores it)
+    finally:
+        os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in stderr, stderr
+
+
 EXAMPLES = {  # each example at a small size: fewer draws, shorter runs (events moved inside them)
     "battery_payload.toml": ["--set", "duration_s=1.0", "--set", "commands.0.t_s=0.5", "--set", "commands.1.t_s=0.8"],
     "push_monte_carlo.toml": ["--members", "3", "--set", "duration_s=1.5", "--set", "disturbances.0.t_s=1.2"],
