@@ -389,3 +389,39 @@ def test_the_metrics_kernel_counts_as_numpy():
             c.keep(~done)
             v.keep(~done)
     assert len(c.wheel_radius_m) == 0
+
+
+def test_most_ticks_run_fused_in_c_and_give_the_step_by_step_rows(monkeypatch):
+    """The C kernels run whole ticks in one call (sweep.vector.fused) wherever nothing needs Python; the rows are those of the
+    tick-by-tick C path (NXTWAY_VECTOR_FUSED=0), and a bad setting of the switch is an error.
+    (tests/test_sweep_vector.py checks every tick of its sample, fused, against single runs.)"""
+    pytest.importorskip("pyarrow")
+    from pathlib import Path
+
+    from sweep.runner import ChunkTask
+    from sweep.spec import load_sweep
+    from sweep.vector import fused
+    from sweep.vector.engine import run_vector_chunk
+
+    monkeypatch.setenv("NXTWAY_VECTOR_KERNELS", "c")
+    root = Path(__file__).resolve().parent.parent
+    spec = load_sweep(root / "sweeps" / "push_monte_carlo.toml", members=40, settings=[("duration_s", 6.0)])
+    task = ChunkTask(0, 40)
+    counted = []
+    real_run = fused.FusedTicks.run
+    monkeypatch.setattr(fused.FusedTicks, "run", _counting(real_run, counted))
+    rows = run_vector_chunk(spec, task).rows
+    monkeypatch.setenv(fused.ENV, "0")
+    assert run_vector_chunk(spec, task).rows == rows
+    assert sum(counted) >= 0.9 * 1500, counted  # of the batch's 1500 ticks (6 s)
+    monkeypatch.setenv(fused.ENV, "yes")
+    with pytest.raises(NxtwayError, match="NXTWAY_VECTOR_FUSED='yes': expected 0 or 1"):
+        run_vector_chunk(spec, task)
+
+
+def _counting(real_run, counted):
+    def run(self, *args, **kwargs):
+        stop = real_run(self, *args, **kwargs)
+        counted.append(stop.ticks)
+        return stop
+    return run

@@ -214,31 +214,3 @@ def test_a_sweep_whose_plants_diverge_runs_to_the_end_with_failed_rows(tmp_path)
     assert all(r["diverged"] and r["max_abs_psi_deg"] is None and r["ticks"] > 0 for r in rows)
     assert (out / "report.png").stat().st_size > 0
 
-
-def test_most_ticks_run_fused_in_c_and_give_the_step_by_step_rows(monkeypatch, kernels):
-    """The C kernels run whole ticks in one call (sweep.vector.fused) wherever nothing needs Python; the rows are those of the
-    tick-by-tick C path (NXTWAY_VECTOR_FUSED=0), and a bad setting of the switch is an error."""
-    if kernels != "c":
-        pytest.skip("the fused ticks are the C kernels' (the numpy path runs tick by tick)")
-    from sweep.vector import fused
-
-    spec = load_sweep(ROOT / "sweeps" / "push_monte_carlo.toml", members=40, settings=[("duration_s", 6.0)])
-    task = ChunkTask(0, 40)
-    counted = []
-    real_run = fused.FusedTicks.run
-    monkeypatch.setattr(fused.FusedTicks, "run", _counting(real_run, counted))
-    rows = run_vector_chunk(spec, task).rows
-    monkeypatch.setenv(fused.ENV, "0")
-    assert run_vector_chunk(spec, task).rows == rows
-    assert sum(counted) >= 0.9 * 1500, counted  # of the batch's 1500 ticks (6 s)
-    monkeypatch.setenv(fused.ENV, "yes")
-    with pytest.raises(NxtwayError, match="NXTWAY_VECTOR_FUSED='yes': expected 0 or 1"):
-        run_vector_chunk(spec, task)
-
-
-def _counting(real_run, counted):
-    def run(self, *args, **kwargs):
-        stop = real_run(self, *args, **kwargs)
-        counted.append(stop.ticks)
-        return stop
-    return run
