@@ -128,21 +128,25 @@ class ProcessEngine:
         pending: set[Future] = set()
 
         def fill() -> None:
-            while len(pending) < IN_FLIGHT_PER_WORKER * self.workers and (task := next(todo, None)) is not None:
-                pending.add(pool.submit(self._runner, spec, task))
+            try:
+                while len(pending) < IN_FLIGHT_PER_WORKER * self.workers and (task := next(todo, None)) is not None:
+                    pending.add(pool.submit(self._runner, spec, task))
+            except (BrokenProcessPool, EOFError, OSError) as exc:  # the fork server or a starting worker is gone
+                safe_point()  # (a SIGTERM to the process group ends them: then it is that interrupt)
+                raise NxtwayError(f"process engine: cannot start a worker process ({type(exc).__name__}: {exc})") from None
 
-        try:
-            fill()
-            while pending:
-                done, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
-                safe_point()
-                for future in done:
+        fill()
+        while pending:
+            done, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+            safe_point()
+            for future in done:
+                try:
                     result = future.result()
-                    yield result
-                fill()
-        except (BrokenProcessPool, EOFError, OSError) as exc:
-            safe_point()  # a Ctrl-C to the process group can end the pool's fork server or a worker as it starts: an interrupt
-            raise NxtwayError(f"process engine: a worker process died ({type(exc).__name__}: {exc})") from None
+                except BrokenProcessPool as exc:
+                    safe_point()
+                    raise NxtwayError(f"process engine: a worker process died ({exc})") from None
+                yield result
+            fill()
 
     def close(self) -> None:
         """Cancel what has not started and end the workers, all of them, within a bound.
@@ -171,6 +175,7 @@ class ProcessEngine:
                 p.join(timeout=0.2)
             if late:
                 return
+
 
 class DaskEngine:
     """The chunks as tasks on a Dask distributed cluster: --scheduler ADDRESS, or a LocalCluster of `workers` processes.
