@@ -100,9 +100,25 @@ def default_workers() -> int:
     return os.cpu_count() or 1
 
 
-def _ignore_interrupts() -> None:
-    """A pool worker leaves Ctrl-C (sent to the whole terminal's process group) to the main process, which ends the pool."""
+_PR_SET_PDEATHSIG = 1
+
+
+def _worker_start(fork_server_pid: int | None) -> None:
+    """A pool worker leaves Ctrl-C (sent to the whole terminal's process group) to the main process, which ends the pool;
+    and it ends with the fork server that forked it (Linux: PR_SET_PDEATHSIG). A SIGTERM to the process group can end
+    the fork server between its fork of a worker and its telling the pool the worker's pid: the pool never learns of
+    that worker, which would wait for work for good, holding the terminal's pipes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if fork_server_pid is None:
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: no such call (the pool ends the workers it knows)
+        return
+    if os.getppid() != fork_server_pid:  # the fork server was gone before the call took effect
+        os._exit(1)
 
 
 class ProcessEngine:
@@ -123,7 +139,9 @@ class ProcessEngine:
         multiprocessing.resource_tracker.ensure_running()  # first: it unblocks SIGINT once it has started (it ignores signals itself)
         with children_deaf_to_ctrl_c():  # the fork server, and so every worker it forks
             multiprocessing.forkserver.ensure_running()
-            self._pool = pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_ignore_interrupts)
+            fork_server_pid = getattr(multiprocessing.forkserver._forkserver, "_forkserver_pid", None)
+            self._pool = pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_worker_start,
+                                                    initargs=(fork_server_pid,))
         todo = iter(tasks)
         pending: set[Future] = set()
 
