@@ -169,12 +169,12 @@ class ArrayStruct:
                 a = np.array(a if a.ndim > 1 else np.broadcast_to(a, (n,)), dtype=dtype, order="C", copy=True)
                 setattr(owner, attr, a)
             keep.append(a)
-            setattr(made, field, self.ffi.from_buffer(_CTYPES[np.dtype(dtype).name], a))
+            setattr(made, field, self.ffi.from_buffer(CTYPES[np.dtype(dtype).name], a))
         self._key, self._made, self._keep = tuple(map(id, keep)), made, keep
         return made
 
 
-_CTYPES = {"float64": "double[]", "int64": "int64_t[]", "bool": "bool[]", "int32": "int32_t[]"}
+CTYPES = {"float64": "double[]", "int64": "int64_t[]", "bool": "bool[]", "int32": "int32_t[]"}
 
 
 @functools.cache

@@ -25,6 +25,7 @@ from plant.sim import MAX_RATE_RAD_S
 from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
 from sweep.vector.battery import CHARGE_PER_A
 from sweep.vector.cfirmware import CVectorFirmware, input_error
+from sweep.vector.ckernel import CTYPES
 from sweep.vector.metrics import VectorMetrics
 from sweep.vector.plant import c_consts
 from sweep.vector.world import VectorWorld
@@ -108,7 +109,7 @@ class FusedTicks:
         r.record_sensors = fb("int64_t[]", sensors) if record else ffi.NULL
         r.record_out = fb("int64_t[]", out) if record else ffi.NULL
         for name, a in scratch.items():
-            setattr(r, name, fb(_CTYPE[a.dtype.name], a))
+            setattr(r, name, fb(CTYPES[a.dtype.name], a))
         done = int(lib.vk_run_ticks(r, ticks, self._status))
         del keep
         status = int(self._status[0])
@@ -144,5 +145,3 @@ class FusedTicks:
         s = SensorBatch(*sensors)
         return s, commands, fw.tick_of(tick, out, n_events)
 
-
-_CTYPE = {"float64": "double[]", "int64": "int64_t[]", "bool": "bool[]", "int32": "int32_t[]"}

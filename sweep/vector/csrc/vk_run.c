@@ -1,8 +1,5 @@
 /* Whole ticks of a chunk in one call: run_batch's tick (sensors, firmware, metrics, the plant, the battery) for every
  * member, repeated while nothing needs Python (see vk_kernels.h, vk_run_ticks). */
-#include <stddef.h>
-#include <string.h>
-
 #include "vk_kernels.h"
 
 int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status) {
