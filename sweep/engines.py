@@ -172,12 +172,17 @@ class ProcessEngine:
         A worker ended while it held one of the pool's queue locks leaves the
         others blocked on it for good, and the pool's own thread (joined when the
         interpreter exits) waits for every worker: so each worker the pool knows,
-        now or while it shuts down, is terminated, and killed if it outlives that."""
+        now or while it shuts down, is terminated, and killed if it outlives that.
+        A worker ended while it was writing a result leaves half a message in the
+        result pipe, which the pool's thread would wait to read for good (this
+        process holds the pipe's writing end too, so no end of file comes): once
+        the workers are gone, that end is closed."""
         pool, self._pool = self._pool, None
         if pool is None:
             return
         workers = getattr(pool, "_processes", None)  # the pool's own dict: its thread may still add to it
         workers = workers if workers is not None else {}
+        results = getattr(pool, "_result_queue", None)  # (shutdown forgets it)
         seen = dict(workers)
         pool.shutdown(wait=False, cancel_futures=True)
         deadline = time.monotonic() + CLOSE_BOUND_S
@@ -185,14 +190,17 @@ class ProcessEngine:
             seen.update(workers)
             alive = [p for p in seen.values() if p.is_alive()]
             if not alive:
-                return
+                break
             late = time.monotonic() > deadline
             for p in alive:
                 p.kill() if late else p.terminate()
             for p in alive:
                 p.join(timeout=0.2)
             if late:
-                return
+                break
+        writer = getattr(results, "_writer", None)
+        if writer is not None and not any(p.is_alive() for p in seen.values()):
+            writer.close()
 
 
 class DaskEngine:
