@@ -1,10 +1,12 @@
-"""The one thing pyproject.toml cannot say: build the C firmware's cffi extension at install, and survive its failure.
+"""The one thing pyproject.toml cannot say: build the C extensions at install, and survive their failure.
 
 `pip install .` builds `firmware_c._nxf_cffi` (cffi API mode, firmware_c/build.py's `make_ffi`: the same C code,
 flags and source hash as the build on first use) into the package. Where that cannot be done (no cffi, no C
 compiler, a compile error) the install still succeeds: the build prints a warning and ships the reason in
 `firmware_c/_nxf_not_built.txt`, and `--firmware c` then says that the C firmware was not built and why (after trying
-to build it on first use, in case a compiler has come since). Everything else is in pyproject.toml.
+to build it on first use, in case a compiler has come since). The plant's RK4 in C, `plant._nxplant_cffi`
+(plant/cbody.py's `make_ffi`), is built the same way; where it cannot be, the build warns and the plant compiles it on
+first use, or runs its Python loop (the same results). Everything else is in pyproject.toml.
 """
 
 from __future__ import annotations
@@ -21,16 +23,18 @@ from setuptools.command.build_ext import build_ext
 HERE = Path(__file__).resolve().parent
 
 
-def _firmware_c_build():
-    """firmware_c/build.py as a module of its own (it imports only the standard library; the package is not importable yet)."""
-    spec = importlib.util.spec_from_file_location("_firmware_c_build", HERE / "firmware_c" / "build.py")
+def _module_from_file(name: str, path: Path):
+    """A module of the source tree loaded from its file (it imports only the standard library; the package is not importable yet)."""
+    spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-fcb = _firmware_c_build()
+fcb = _module_from_file("_firmware_c_build", HERE / "firmware_c" / "build.py")
+pcb = _module_from_file("_plant_cbody", HERE / "plant" / "cbody.py")
+MAKE_FFI = {fcb.PACKAGE_MODULE: fcb.make_ffi, pcb.PACKAGE_MODULE: pcb.make_ffi}  # each extension's cffi builder, by module name
 
 
 class BuildFirmwareC(build_ext):
@@ -48,7 +52,7 @@ class BuildFirmwareC(build_ext):
     def build_extension(self, ext: Extension) -> None:
         declared = {name: getattr(ext, name) for name in ("sources", "include_dirs", "extra_compile_args")}
         try:
-            ffi = fcb.make_ffi(fcb.PACKAGE_MODULE)
+            ffi = MAKE_FFI[ext.name](ext.name)
             # the generated C file, and the sources, include dirs and flags of make_ffi (absolute paths: only while building)
             generated = ffi.distutils_extension(tmpdir=os.path.join(self.build_temp, "cffi"), verbose=False)
             for name in declared:
@@ -78,6 +82,10 @@ class BuildFirmwareC(build_ext):
 
     def _not_built(self, ext: Extension, exc: BaseException) -> None:
         getattr(self, "_failed", set()).add(ext.name)
+        if ext.name == pcb.PACKAGE_MODULE:
+            print(f"WARNING: the plant's C integration ({ext.name}) was not built: {type(exc).__name__}: "
+                  f"{' '.join(str(exc).split())[:300]}\n  the plant compiles it on first use, or runs its Python loop", file=sys.stderr)
+            return
         full = f"{type(exc).__name__}: {exc}".strip()
         # the one-line reason (first line of the note, what --firmware c says): a failed compiler command by its name
         m = re.search(r"Command '\['([^']+)', .*?'-c', '([^']+)'.*?\]' returned non-zero exit status (\d+)", full, re.DOTALL)
@@ -92,6 +100,7 @@ class BuildFirmwareC(build_ext):
 
 setup(
     # sources are set by BuildFirmwareC from firmware_c/build.py (the cffi-generated file is made at build time)
-    ext_modules=[Extension(fcb.PACKAGE_MODULE, sources=["firmware_c/src/nxf_firmware.c"])],
+    ext_modules=[Extension(fcb.PACKAGE_MODULE, sources=["firmware_c/src/nxf_firmware.c"]),
+                 Extension(pcb.PACKAGE_MODULE, sources=["plant/csrc/nx_body.c"])],
     cmdclass={"build_ext": BuildFirmwareC},
 )

@@ -126,13 +126,19 @@ def source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def cache_root() -> Path:
-    """Where built extensions live: $NXTWAY_C_CACHE, else ~/.cache/nxtway/firmware_c (XDG_CACHE_HOME honoured)."""
+def cache_dir(kind: str | None = None) -> Path:
+    """Where built extensions of `kind` live: $NXTWAY_C_CACHE[/kind], else ~/.cache/nxtway/<kind> (XDG_CACHE_HOME honoured);
+    kind None is the C firmware's own (the root of $NXTWAY_C_CACHE)."""
     env = os.environ.get("NXTWAY_C_CACHE")
     if env:
-        return Path(env)
+        return Path(env) / kind if kind else Path(env)
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "nxtway" / "firmware_c"
+    return Path(base) / "nxtway" / (kind or "firmware_c")
+
+
+def cache_root() -> Path:
+    """Where the C firmware's built extensions live: $NXTWAY_C_CACHE, else ~/.cache/nxtway/firmware_c."""
+    return cache_dir()
 
 
 def built_module(directory: Path, module: str) -> Path | None:
@@ -207,15 +213,16 @@ def packaged_path() -> Path:
     return HERE / (MODULE + str(sysconfig.get_config_var("EXT_SUFFIX")))
 
 
-def _exec(name: str, path: Path):
+def exec_extension(name: str, path: Path, error: type[Exception] = BuildError):
+    """Load the extension at `path` as module `name`; error(why) if it cannot be."""
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
-        raise BuildError(f"cannot load {path}")
+        raise error(f"cannot load {path}")
     module = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(module)
     except ImportError as exc:
-        raise BuildError(f"cannot load {path}: {exc}") from None
+        raise error(f"cannot load {path}: {exc}") from None
     return module
 
 
@@ -236,7 +243,7 @@ def _installed():
             return None, f"the build at install failed: {first}"
         return None, None  # a source checkout, or an install from before setup.py: nothing to say
     try:
-        module = _exec(PACKAGE_MODULE, path)
+        module = exec_extension(PACKAGE_MODULE, path)
     except BuildError as exc:
         return None, f"the extension built at install is unusable: {exc}"
     compiled, here = _compiled_hash(module), source_hash()
@@ -257,7 +264,7 @@ def load():
             path = build()
         except BuildError as exc:
             raise BuildError(f"{why_not}; on first use: {exc}" if why_not else str(exc)) from None
-        module = _exec(MODULE, path)
+        module = exec_extension(MODULE, path)
         if _compiled_hash(module) != source_hash():
             raise BuildError(f"{path} is not of the sources beside {__file__} (hash {_compiled_hash(module)}, not {source_hash()})")
         _module, origin = module, f"cache {path}" + (f" ({why_not})" if why_not else "")

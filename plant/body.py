@@ -8,6 +8,9 @@ SUBSTEPS sub-steps per 4 ms tick, or
 SUBSTEPS_FAST while it pitches or yaws faster than FAST_RATE_RAD_S
 (docs/plant.md gives the error and the cost). Once |psi| passes the fall
 angle it lies on the floor until an outside hand (plant.operator) places it.
+The RK4 runs in C (plant.cbody, plant/csrc/nx_rk4.h, shared with the sweep's
+vector kernels) where that is built, else in Python: the same operations, the
+same bits. Sines and cosines are plant.trig's, the same bits in Python, numpy and C.
 """
 
 from __future__ import annotations
@@ -16,8 +19,10 @@ import math
 
 from firmware_py.errors import ConfigError
 from firmware_py.timebase import TICK_S
-from plant.dynamics import make_model
+from plant import cbody
+from plant.dynamics import ACCEL_CONSTANTS, make_model, model_constants
 from plant.params import RobotParams
+from plant.trig import sin_cos
 
 SUBSTEPS = 2
 SUBSTEPS_FAST = 8
@@ -36,7 +41,7 @@ class Body:
         "params", "fall_angle_rad", "fallen",
         "theta_rad", "psi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m",
         "v_l_v", "v_r_v", "i_l_a", "i_r_a", "pitch_torque_nm", "force_n", "slope_rad",
-        "_accel", "_inputs", "_hw", "_kb", "_rm", "_radius",
+        "_accel", "_inputs", "_hw", "_kb", "_rm", "_radius", "_c_model", "_c_io", "_c_integrate", "_c_unpack",
     )
 
     def __init__(self, params: RobotParams | None = None, fall_angle_rad: float = 0.9) -> None:
@@ -50,6 +55,12 @@ class Body:
         self._kb = p.Kb
         self._rm = p.Rm
         self._radius = p.R
+        self._c_integrate = None
+        if (module := cbody.selected()) is not None:
+            k = model_constants(p)
+            self._c_model = module.ffi.new("double[]", [k[name] for name in ACCEL_CONSTANTS] + [p.R, TICK_S])
+            self._c_io = module.ffi.new("double[]", module.lib.NX_IO_N)
+            self._c_integrate, self._c_unpack = module.lib.nx_body_integrate, module.ffi.unpack
         self.theta_rad = self.psi_rad = self.theta_dot_rad_s = self.psi_dot_rad_s = 0.0
         self.phi_rad = self.phi_dot_rad_s = self.x_m = self.y_m = 0.0
         self.v_l_v = self.v_r_v = self.i_l_a = self.i_r_a = 0.0
@@ -120,24 +131,36 @@ class Body:
         return v_l * i_l + v_r * i_r
 
     def integrate(self, v_l: float, v_r: float) -> None:
-        """The free equations of motion over one tick under motor voltages held constant [V] (no fall check)."""
-        acc = self._accel
+        """The free equations of motion over one tick under motor voltages held constant [V] (no fall check):
+        RK4 in C (plant.cbody) where it is built, else the same operations in Python."""
         phi = self.phi_rad
         slope = self.slope_rad
         if slope:
-            sg = math.sin(slope) * math.cos(phi)
+            sg = sin_cos(slope)[0] * sin_cos(phi)[1]
             cg = math.sqrt(1.0 - sg * sg)
         else:
             sg, cg = 0.0, 1.0
         ut, up, uf, fl = self._inputs(v_l, v_r, self.pitch_torque_nm, self.force_n, sg)
         th, ps, td, pd, fd = self.theta_rad, self.psi_rad, self.theta_dot_rad_s, self.psi_dot_rad_s, self.phi_dot_rad_s
-        x, y = self.x_m, self.y_m
         n = SUBSTEPS if -FAST_RATE_RAD_S < pd < FAST_RATE_RAD_S and -FAST_RATE_RAD_S < fd < FAST_RATE_RAD_S else SUBSTEPS_FAST
+        if self._c_integrate is not None:
+            io = self._c_io
+            io[0:14] = (ut, up, uf, fl, sg, cg, th, ps, td, pd, phi, fd, self.x_m, self.y_m)
+            self._c_integrate(self._c_model, io, n)
+            (self.theta_rad, self.psi_rad, self.theta_dot_rad_s, self.psi_dot_rad_s, self.phi_rad, self.phi_dot_rad_s,
+             self.x_m, self.y_m) = self._c_unpack(io + 6, 8)
+            return
+        self._integrate_python(n, ut, up, uf, fl, sg, cg)
+
+    def _integrate_python(self, n: int, ut: float, up: float, uf: float, fl: float, sg: float, cg: float) -> None:
+        """integrate()'s n RK4 sub-steps in Python: what plant/csrc/nx_rk4.h computes, operation for operation."""
+        acc = self._accel
+        th, ps, td, pd, fd = self.theta_rad, self.psi_rad, self.theta_dot_rad_s, self.psi_dot_rad_s, self.phi_dot_rad_s
+        phi, x, y = self.phi_rad, self.x_m, self.y_m
         h = TICK_S / n
         h2 = 0.5 * h
         h6 = h / 6.0
         h6r = h6 * self._radius
-        cos, sin = math.cos, math.sin
         for _ in range(n):
             a1t, a1p, a1f = acc(ps, td, pd, fd, ut, up, uf, fl, sg, cg)
             td2, pd2, fd2 = td + h2 * a1t, pd + h2 * a1p, fd + h2 * a1f
@@ -146,9 +169,12 @@ class Body:
             a3t, a3p, a3f = acc(ps + h2 * pd2, td3, pd3, fd3, ut, up, uf, fl, sg, cg)
             td4, pd4, fd4 = td + h * a3t, pd + h * a3p, fd + h * a3f
             a4t, a4p, a4f = acc(ps + h * pd3, td4, pd4, fd4, ut, up, uf, fl, sg, cg)
-            f2, f3, f4 = phi + h2 * fd, phi + h2 * fd2, phi + h * fd3
-            x += h6r * (td * cos(phi) + 2.0 * (td2 * cos(f2) + td3 * cos(f3)) + td4 * cos(f4))
-            y += h6r * (td * sin(phi) + 2.0 * (td2 * sin(f2) + td3 * sin(f3)) + td4 * sin(f4))
+            s1, c1 = sin_cos(phi)
+            s2, c2 = sin_cos(phi + h2 * fd)
+            s3, c3 = sin_cos(phi + h2 * fd2)
+            s4, c4 = sin_cos(phi + h * fd3)
+            x += h6r * (td * c1 + 2.0 * (td2 * c2 + td3 * c3) + td4 * c4)
+            y += h6r * (td * s1 + 2.0 * (td2 * s2 + td3 * s3) + td4 * s4)
             th += h6 * (td + 2.0 * (td2 + td3) + td4)
             ps += h6 * (pd + 2.0 * (pd2 + pd3) + pd4)
             phi += h6 * (fd + 2.0 * (fd2 + fd3) + fd4)
@@ -163,10 +189,10 @@ class Body:
         """Move the axle centre along the circular arc of eq. 3.2 when theta_dot / phi_dot is constant over the
         tick: the chord at the mean heading, of length R d_theta sin(d_phi/2) / (d_phi/2)."""
         half = 0.5 * (phi1_rad - phi0_rad)
-        chord = self._radius * d_theta_rad * (math.sin(half) / half if half else 1.0)
-        mid = phi0_rad + half
-        self.x_m += chord * math.cos(mid)
-        self.y_m += chord * math.sin(mid)
+        chord = self._radius * d_theta_rad * (sin_cos(half)[0] / half if half else 1.0)
+        sin_mid, cos_mid = sin_cos(phi0_rad + half)
+        self.x_m += chord * cos_mid
+        self.y_m += chord * sin_mid
 
     def _stop_wheels(self) -> None:
         """Wheel and yaw rates decay with WHEEL_STOP_TAU_S (the lying body drags on the floor); theta and phi

@@ -12,9 +12,38 @@ import math
 from typing import Callable, Sequence
 
 from plant.params import RobotParams
+from plant.trig import sin_cos
 
 Accel = Callable[[float, float, float, float, float, float, float, float, float, float], tuple[float, float, float]]
 Inputs = Callable[[float, float, float, float, float], tuple[float, float, float, float]]
+
+
+ACCEL_CONSTANTS = ("e11", "e22", "mlr", "c2", "mgl", "ml2", "two_ml2", "i0", "two_beta", "two_fw", "yaw_damp")
+
+
+def model_constants(params: RobotParams) -> dict[str, float]:
+    """The constants of the equations of motion that make_model's closures use (ACCEL_CONSTANTS, then the inputs')."""
+    p = params
+    n2jm = p.n**2 * p.Jm
+    hw = p.W / (2 * p.R)
+    return {
+        "e11": (2 * p.m + p.M) * p.R**2 + 2 * p.Jw + 2 * n2jm,
+        "e22": p.M * p.L**2 + p.Jpsi + 2 * n2jm,
+        "mlr": p.M * p.L * p.R,
+        "c2": 2 * n2jm,
+        "mgl": p.M * p.g * p.L,
+        "ml2": p.M * p.L**2,
+        "two_ml2": 2.0 * (p.M * p.L**2),
+        "i0": 0.5 * p.m * p.W**2 + p.Jphi + p.W**2 / (2 * p.R**2) * (p.Jw + n2jm),
+        "two_beta": 2.0 * p.beta,
+        "two_fw": 2.0 * p.fw,
+        "yaw_damp": 2.0 * hw * hw * (p.beta + p.fw),
+        "alpha": p.alpha,
+        "hw": hw,
+        "mgr_total": (2 * p.m + p.M) * p.g * p.R,
+        "radius": p.R,
+        "length": p.L,
+    }
 
 
 def make_model(params: RobotParams) -> tuple[Accel, Inputs]:
@@ -24,30 +53,17 @@ def make_model(params: RobotParams) -> tuple[Accel, Inputs]:
     the generalized forces that stay constant over a tick. accel(psi, theta_dot, psi_dot, phi_dot,
     u_theta, u_psi, u_phi, force_l, sin_slope, cos_slope) -> (theta_ddot, psi_ddot, phi_ddot) solves
     the 2x2 theta/psi system of 3.13-3.14 and the phi equation 3.15 with the forces 3.16-3.21."""
-    p = params
-    n2jm = p.n**2 * p.Jm
-    e11 = (2 * p.m + p.M) * p.R**2 + 2 * p.Jw + 2 * n2jm
-    mlr = p.M * p.L * p.R
-    c2 = 2 * n2jm
-    e22 = p.M * p.L**2 + p.Jpsi + 2 * n2jm
-    mgl = p.M * p.g * p.L
-    ml2 = p.M * p.L**2
-    two_ml2 = 2.0 * ml2
-    i0 = 0.5 * p.m * p.W**2 + p.Jphi + p.W**2 / (2 * p.R**2) * (p.Jw + n2jm)
-    hw = p.W / (2 * p.R)
-    alpha, two_beta, two_fw = p.alpha, 2.0 * p.beta, 2.0 * p.fw
-    yaw_damp = 2.0 * hw * hw * (p.beta + p.fw)
-    mgr_total = (2 * p.m + p.M) * p.g * p.R
-    radius, length = p.R, p.L
-    sin, cos = math.sin, math.cos
+    k = model_constants(params)
+    e11, e22, mlr, c2, mgl, ml2, two_ml2, i0 = (k[name] for name in ("e11", "e22", "mlr", "c2", "mgl", "ml2", "two_ml2", "i0"))
+    two_beta, two_fw, yaw_damp, alpha, hw = k["two_beta"], k["two_fw"], k["yaw_damp"], k["alpha"], k["hw"]
+    mgr_total, radius, length = k["mgr_total"], k["radius"], k["length"]
 
     def inputs(vl, vr, tau, force, sg):
         av = alpha * (vl + vr)
         return av + force * radius - mgr_total * sg, tau - av, hw * alpha * (vr - vl), force * length
 
     def accel(psi, thd, psd, phd, u_th, u_ps, u_ph, force_l, sg, cg):
-        s = sin(psi)
-        c = cos(psi)
+        s, c = sin_cos(psi)
         cs = c * cg - s * sg
         damp = two_beta * (psd - thd)
         b = mlr * cs - c2

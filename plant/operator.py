@@ -10,6 +10,7 @@ import math
 
 from firmware_py.timebase import TICK_S
 from plant.body import Body
+from plant.trig import sin_cos
 
 STAND_UP_S = 0.5
 
@@ -62,4 +63,5 @@ class Operator:
             return
         k = math.pi / STAND_UP_S
         psi0 = self._stand_psi0_rad
-        self._body.place(psi0 * 0.5 * (1.0 + math.cos(k * t)), -psi0 * 0.5 * k * math.sin(k * t))
+        sin_kt, cos_kt = sin_cos(k * t)
+        self._body.place(psi0 * 0.5 * (1.0 + cos_kt), -psi0 * 0.5 * k * sin_kt)

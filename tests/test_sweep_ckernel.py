@@ -87,7 +87,6 @@ def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed):
             setattr(body, name, float(states[name][i]))
         body.fallen = bool(fallen[i])
         scalar.append(body)
-    broken = np.zeros(n, dtype=bool)
     pwm_choice = np.array([-150, -100, -37, 0, 0, 5, 5, 64, 100, 120])
     for tick in range(8):
         pwm_l = rng.choice(pwm_choice, n)
@@ -97,24 +96,18 @@ def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed):
         with np.errstate(all="ignore"):
             pc = c.step(pwm_l, pwm_r, battery_v, held)
             pv = v.step(pwm_l, pwm_r, battery_v, held)
-        ps = np.zeros(n)
-        for i, body in enumerate(scalar):
-            if not broken[i]:
-                try:
-                    ps[i] = body.step(int(pwm_l[i]), int(pwm_r[i]), float(battery_v[i]), bool(held[i]))
-                except ValueError:  # math.sin(inf): the scalar plant stops (SIL has called it diverged before)
-                    broken[i] = True
-        ok = ~broken  # where the scalar plant raised, it is undefined (nxtway sil: diverged, the member's figures dropped)
+        # the scalar plant never raises: plant.trig's sin of inf is NaN, and SIL's rate check calls such a state diverged
+        ps = np.array([body.step(int(pwm_l[i]), int(pwm_r[i]), float(battery_v[i]), bool(held[i])) for i, body in enumerate(scalar)])
         # the numpy path is compared where the scalar state is finite: on a NaN state (diverged at once) its yaw shortcuts differ
-        finite = ok & np.isfinite(np.array([[getattr(b, name) for name in BODY_STATE] for b in scalar])).all(axis=1) & np.isfinite(ps)
-        assert (_bits(pc)[finite] == _bits(pv)[finite]).all() and (_bits(pc)[ok] == _bits(ps)[ok]).all(), f"tick {tick}: power"
-        assert (c.fallen[finite] == v.fallen[finite]).all() and (c.fallen[ok] == np.array([b.fallen for b in scalar])[ok]).all(), f"tick {tick}: fallen"
+        finite = np.isfinite(np.array([[getattr(b, name) for name in BODY_STATE] for b in scalar])).all(axis=1) & np.isfinite(ps)
+        assert (_bits(pc)[finite] == _bits(pv)[finite]).all() and (_bits(pc) == _bits(ps)).all(), f"tick {tick}: power"
+        assert (c.fallen[finite] == v.fallen[finite]).all() and (c.fallen == np.array([b.fallen for b in scalar])).all(), f"tick {tick}: fallen"
         for name in BODY_STATE:
-            got = _bits(getattr(c, name))[ok]
-            assert (got[finite[ok]] == _bits(getattr(v, name))[finite]).all(), f"tick {tick}: {name}: C != numpy"
-            assert (got == _bits([getattr(b, name) for b in scalar])[ok]).all(), f"tick {tick}: {name}: C != scalar Body"
-        assert (_diverged(c, pc) | ~ok == _diverged(v, pv) | ~ok).all() and _diverged(c, pc)[broken].all(), f"tick {tick}: diverged"
-    assert c.fallen.any() and not c.fallen.all() and 0 < broken.sum() and finite.sum() > 0.9 * n
+            got = _bits(getattr(c, name))
+            assert (got[finite] == _bits(getattr(v, name))[finite]).all(), f"tick {tick}: {name}: C != numpy"
+            assert (got == _bits([getattr(b, name) for b in scalar])).all(), f"tick {tick}: {name}: C != scalar Body"
+        assert (_diverged(c, pc)[finite] == _diverged(v, pv)[finite]).all() and _diverged(c, pc)[~finite].all(), f"tick {tick}: diverged"
+    assert c.fallen.any() and not c.fallen.all() and 0 < (~finite).sum() and finite.sum() > 0.9 * n
 
 
 def test_the_body_kernel_follows_arrays_that_leave_and_are_replaced():

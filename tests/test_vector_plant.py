@@ -154,25 +154,22 @@ def sil_runs() -> list[Run]:
     return [record_sil(load_scenario(p)) for p in SCENARIOS]
 
 
-def test_numpy_sin_cos_sqrt_are_the_c_librarys_on_the_plants_range():
-    """The vector plant uses np.sin/np.cos/np.sqrt where the scalar one uses math's: they must agree to the bit."""
-    rng = np.random.default_rng(13)
-    for lo, hi in ((-1.5, 1.5), (-4.0, 4.0), (-200.0, 200.0)):
-        x = rng.uniform(lo, hi, 200_000)
-        for f_np, f_m in ((np.sin, math.sin), (np.cos, math.cos)):
-            assert f_np(x).tolist() == [f_m(v) for v in x.tolist()], (f_np.__name__, lo, hi)
-    y = rng.uniform(0.0, 1.0, 200_000)
+def test_numpy_sqrt_is_the_c_librarys_on_the_plants_range():
+    """The vector plant uses np.sqrt where the scalar one uses math's (the slope): they must agree to the bit."""
+    y = np.random.default_rng(13).uniform(0.0, 1.0, 200_000)
     assert np.sqrt(y).tolist() == [math.sqrt(v) for v in y.tolist()]
 
 
-def test_the_trig_check_passes_here_and_names_a_differing_function(monkeypatch):
+@pytest.mark.parametrize("where, name", [(np, "sqrt"), (vector_plant, "sin_cos_array")])
+def test_the_trig_check_passes_here_and_names_a_differing_function(monkeypatch, where, name):
     vector_plant.check_trig_agreement()
-    libm_cos = np.cos
+    real = getattr(where, name)
 
-    def cos(a):  # a SIMD build's cosine, one ulp off
-        return np.nextafter(libm_cos(a), np.inf)
-    monkeypatch.setattr(np, "cos", cos)
-    with pytest.raises(NxtwayError, match=r"numpy cos\(.*differs from math.cos"):
+    def one_ulp_off(x):  # a numpy whose sqrt, or whose arithmetic in the sine and cosine, is one ulp off
+        got = real(x)
+        return tuple(np.nextafter(a, np.inf) for a in got) if isinstance(got, tuple) else np.nextafter(got, np.inf)
+    monkeypatch.setattr(where, name, one_ulp_off)
+    with pytest.raises(NxtwayError, match=r"numpy's (sin|sqrt)\(.*differs from the scalar plant's"):
         vector_plant.check_trig_agreement(samples=10)
 
 

@@ -5,10 +5,10 @@ hash, as firmware_c/build.py builds the C firmware: `$NXTWAY_C_CACHE/sweep_vecto
 or `~/.cache/nxtway/sweep_vector`, a build made in a temporary directory and
 renamed into place. The firmware kernel compiles firmware_c's own sources
 (firmware_c/src/nxf_firmware.c) into the same extension, one nxf_firmware per
-member. The plant kernel is compiled with -ffp-contract=off -fno-fast-math (no
-FMA contraction, no reassociation) and calls the C library's sin/cos/sqrt, the
-ones Python's math calls, so it is the scalar plant bit for bit; at load, its
-sin/cos are checked against math's (as check_trig_agreement checks numpy's).
+member. The plant kernel is plant/csrc/nx_rk4.h's RK4 (the single-run C plant's
+too), compiled with plant.cbody's flags (no FMA contraction, no reassociation;
+the machine's vector instructions) and plant.trig's sin/cos, so it is the scalar
+plant bit for bit; at load, its sin/cos are checked against plant.trig's.
 
 The selector: NXTWAY_VECTOR_KERNELS=c (the C kernels, an error if they cannot
 be built), numpy (the numpy path), or unset/auto (C when it builds, else numpy
@@ -21,25 +21,22 @@ results to the bit (tests/test_sweep_vector.py runs with each).
 from __future__ import annotations
 
 import functools
-import hashlib
 import importlib.util
-import math
 import os
 import sys
-import sysconfig
 from pathlib import Path
 from typing import Sequence
 
 from firmware_py.errors import NxtwayError
+from plant import cbody, trig
 
 HERE = Path(__file__).resolve().parent
 CSRC = HERE / "csrc"
 FIRMWARE_C = HERE.parent.parent / "firmware_c"
 SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_firmware.c", CSRC / "vk_run.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c
 HEADERS = [CSRC / "vk_kernels.h", FIRMWARE_C / "src" / "nxf_firmware.c", FIRMWARE_C / "include" / "nxf_firmware.h",
-           FIRMWARE_C / "src" / "nxf_arith.h"]
+           FIRMWARE_C / "src" / "nxf_arith.h", cbody.CSRC / "nx_rk4.h", cbody.CSRC / "nx_trig.h", cbody.CSRC / "nx_trig_consts.h"]
 MODULE = "_nxvk_cffi"
-CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-associative-math", "-Wall", "-Wextra", "-Werror"]
 ENV = "NXTWAY_VECTOR_KERNELS"
 
 def _header_cdef(path: Path) -> str:
@@ -58,24 +55,14 @@ def _cdef() -> str:
 
 
 def source_hash() -> str:
-    """Hash of what the extension depends on: the C sources and headers, this file, firmware_c's cdef, the flags, the ABI."""
-    h = hashlib.sha256()
-    for path in [*SOURCES, *HEADERS, Path(__file__).resolve(), FIRMWARE_C / "build.py"]:
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
-    h.update(" ".join(CFLAGS).encode())
-    h.update(sys.implementation.cache_tag.encode())
-    h.update(str(sysconfig.get_config_var("EXT_SUFFIX")).encode())
-    h.update(sysconfig.get_platform().encode())
-    return h.hexdigest()[:16]
+    """Hash of what the extension depends on: the C sources and headers, this file, firmware_c's cdef, the flags, the CPU, the ABI."""
+    return cbody.hash_of([*SOURCES, *HEADERS, Path(__file__).resolve(), FIRMWARE_C / "build.py"])
 
 
 def cache_root() -> Path:
-    env = os.environ.get("NXTWAY_C_CACHE")
-    if env:
-        return Path(env) / "sweep_vector"
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "nxtway" / "sweep_vector"
+    from firmware_c import build as fw_build
+
+    return fw_build.cache_dir("sweep_vector")
 
 
 def _builder():
@@ -84,7 +71,8 @@ def _builder():
     ffi = cffi.FFI()
     ffi.cdef(_cdef())
     ffi.set_source(MODULE, '#include "vk_kernels.h"', sources=[str(p) for p in SOURCES], libraries=["m"],
-                   include_dirs=[str(CSRC), str(FIRMWARE_C / "include"), str(FIRMWARE_C / "src")], extra_compile_args=CFLAGS)
+                   include_dirs=[str(CSRC), str(cbody.CSRC), str(FIRMWARE_C / "include"), str(FIRMWARE_C / "src")],
+                   extra_compile_args=cbody.compile_args())
     return ffi
 
 
@@ -96,7 +84,8 @@ def build(directory: Path | None = None) -> Path:
 
 
 def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
-    """KernelError unless the kernel's sin/cos (as compiled: maybe one sincos call) give math's results to the bit."""
+    """KernelError unless the kernel's sin/cos (nx_sincos, as compiled) give plant.trig's results to the bit (a compiler that
+    contracted or reassociated its arithmetic would not)."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
@@ -105,12 +94,13 @@ def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
     ffi, lib = module.ffi, module.lib
     lib.vk_sincos_as_kernel(len(x), ffi.cast("double *", x.ctypes.data), ffi.cast("double *", s.ctypes.data),
                             ffi.cast("double *", c.ctypes.data))
-    for got, f in ((s, math.sin), (c, math.cos)):
-        want = np.array([f(v) for v in x.tolist()])
+    pairs = [trig.sin_cos(v) for v in x.tolist()]
+    for got, name, part in ((s, "sin", 0), (c, "cos", 1)):
+        want = np.array([p[part] for p in pairs])
         bad = np.flatnonzero(got.view(np.int64) != want.view(np.int64))
         if bad.size:
             v = float(x[bad[0]])
-            raise KernelError(f"the kernel's {f.__name__}({v!r}) differs from math.{f.__name__} in the last bit")
+            raise KernelError(f"the kernel's {name}({v!r}) differs from plant.trig's in the last bit")
 
 
 @functools.cache

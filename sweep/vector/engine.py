@@ -48,7 +48,7 @@ class Diverged:
 
 @functools.cache
 def check_numpy() -> None:
-    """Once per process: numpy's sin/cos/sqrt must be the ones the single-run plant uses (NxtwayError otherwise)."""
+    """Once per process: numpy's plant sin/cos and sqrt must give the single-run plant's bits (NxtwayError otherwise)."""
     check_trig_agreement()
 
 

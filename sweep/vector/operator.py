@@ -8,6 +8,7 @@ import numpy as np
 
 from firmware_py.timebase import TICK_S
 from plant.operator import STAND_UP_S
+from plant.trig import sin_cos_array
 from sweep.vector.plant import VectorBody
 
 _K = math.pi / STAND_UP_S
@@ -68,6 +69,7 @@ class VectorOperator:
             where[moving] = True
             psi = np.zeros_like(self.stand_t_s)
             psi_dot = np.zeros_like(self.stand_t_s)
-            psi[moving] = psi0 * 0.5 * (1.0 + np.cos(_K * t))
-            psi_dot[moving] = -psi0 * 0.5 * _K * np.sin(_K * t)
+            sin_kt, cos_kt = sin_cos_array(_K * t)
+            psi[moving] = psi0 * 0.5 * (1.0 + cos_kt)
+            psi_dot[moving] = -psi0 * 0.5 * _K * sin_kt
             self._body.place(where, psi, psi_dot)

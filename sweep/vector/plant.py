@@ -3,8 +3,8 @@
 Every expression keeps the scalar code's operation order (floating point is
 not associative), and the per-member constants are taken from the scalar
 model's own closures (plant.dynamics.make_model), so each element is exactly
-what Body computes for that member. sin/cos are numpy's, which on this
-platform are the C library's (the ones math.sin/math.cos call; tests check it).
+what Body computes for that member. sin/cos are plant.trig's (+ - * only, the
+scalar plant's too), sqrt is IEEE's; check_trig_agreement() checks numpy on both.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from firmware_py.timebase import TICK_S
 from plant import body as scalar_body
 from plant.dynamics import make_model
 from plant.params import RobotParams
+from plant.trig import sin_cos, sin_cos_array
 from sweep.vector import ckernel
 
 _ACCEL_NAMES = ("e11", "e22", "mlr", "c2", "mgl", "ml2", "two_ml2", "i0", "two_beta", "two_fw", "yaw_damp")
@@ -32,16 +33,17 @@ _LIE_DECAY = math.exp(-scalar_body.LIE_DOWN_OMEGA_RAD_S * TICK_S)
 
 
 def check_trig_agreement(samples: int = 20_000, seed: int = 13) -> None:
-    """NxtwayError unless numpy's sin/cos/sqrt give math's results to the bit on the plant's range (pitch, heading, slope):
-    the vector plant's bit-identity rests on it, and a numpy build with SIMD float64 sin/cos would break it."""
+    """NxtwayError unless numpy's plant.trig.sin_cos_array and sqrt give the scalar plant's results to the bit on the plant's
+    range (pitch, heading, slope): the vector plant's bit-identity rests on numpy computing each operation in IEEE doubles."""
     rng = np.random.default_rng(seed)
     x = np.concatenate([rng.uniform(-1.6, 1.6, samples), rng.uniform(-200.0, 200.0, samples)])
-    for f_np, f_math in ((np.sin, math.sin), (np.cos, math.cos), (np.sqrt, math.sqrt)):
-        arg = np.abs(x) if f_np is np.sqrt else x
-        got, want = f_np(arg).tolist(), list(map(f_math, arg.tolist()))
+    s, c = sin_cos_array(x)
+    pairs = list(map(sin_cos, x.tolist()))
+    for name, got, want in (("sin", s.tolist(), [p[0] for p in pairs]), ("cos", c.tolist(), [p[1] for p in pairs]),
+                            ("sqrt", np.sqrt(np.abs(x)).tolist(), list(map(math.sqrt, np.abs(x).tolist())))):
         if got != want:
-            bad = next(v for v, g, w in zip(arg.tolist(), got, want) if g != w)
-            raise NxtwayError(f"vector plant: numpy {f_np.__name__}({bad!r}) differs from math.{f_math.__name__} in the last bit "
+            bad = next(v for v, g, w in zip(x.tolist(), got, want) if g != w)
+            raise NxtwayError(f"vector plant: numpy's {name}({bad!r}) differs from the scalar plant's in the last bit "
                               f"(numpy {np.__version__}): this numpy cannot reproduce the single-run plant; use --engine process")
 
 
@@ -93,8 +95,7 @@ class ModelConstants:
 
 def _accel(k: ModelConstants, psi, thd, psd, phd, u_th, u_ps, u_ph, force_l, sg, cg):
     """plant.dynamics' accel(), elementwise, in its operation order."""
-    s = np.sin(psi)
-    c = np.cos(psi)
+    s, c = sin_cos_array(psi)
     cs = c * cg - s * sg
     damp = k.two_beta * (psd - thd)
     b = k.mlr * cs - k.c2
@@ -111,8 +112,7 @@ def _accel(k: ModelConstants, psi, thd, psd, phd, u_th, u_ps, u_ph, force_l, sg,
 def _accel_flat_still(k: ModelConstants, psi, thd, psd, u_th, u_ps, force_l):
     """_accel() on a flat floor (sin_slope 0.0, cos_slope 1.0) with no yaw rate or input, to the bit: x * 1.0 is x,
     c - s * 0.0 is c (a cosine is never zero), (ml2 phd) phd is +0 whatever the zero's sign, and phi_ddot is +0."""
-    s = np.sin(psi)
-    c = np.cos(psi)
+    s, c = sin_cos_array(psi)
     damp = k.two_beta * (psd - thd)
     b = k.mlr * c - k.c2
     r1 = u_th + damp - k.two_fw * thd + k.mlr * psd * psd * (s + c * 0.0)
@@ -130,7 +130,7 @@ def _rk4_flat_still(k: ModelConstants, n: int, ut, up, fl, th, ps, td, pd, phi, 
     h6r = k.h6r[n]
     heading_zero = not phi.any()  # phi +0: cos 1.0 and sin +0, so x's sum is theta's and y does not move
     if not heading_zero:
-        cp, sp = np.cos(phi), np.sin(phi)
+        sp, cp = sin_cos_array(phi)
     for _ in range(n):
         a1t, a1p = _accel_flat_still(k, ps, td, pd, ut, up, fl)
         td2, pd2 = td + h2 * a1t, pd + h2 * a1p
@@ -161,7 +161,7 @@ def rk4(k: ModelConstants, n: int, still: bool, v_l, v_r, torque, force, slope, 
                                th, ps, td, pd, phi, x, y)
     sloped = slope != 0.0
     if sloped.any():
-        sg = np.where(sloped, np.sin(slope) * np.cos(phi), 0.0)
+        sg = np.where(sloped, sin_cos_array(slope)[0] * sin_cos_array(phi)[1], 0.0)
         cg = np.where(sloped, np.sqrt(1.0 - sg * sg), 1.0)
     else:
         sg, cg = 0.0, 1.0
@@ -177,8 +177,9 @@ def rk4(k: ModelConstants, n: int, still: bool, v_l, v_r, torque, force, slope, 
     # no yaw rate and no yaw input: the yaw rate stays zero all tick, so every stage's heading is phi itself
     yaw_still = not (fd.any() or uf.any())
     if yaw_still:
-        c1 = c2 = c3 = c4 = np.cos(phi)
-        s1 = s2 = s3 = s4 = np.sin(phi)
+        s1, c1 = sin_cos_array(phi)
+        s2 = s3 = s4 = s1
+        c2 = c3 = c4 = c1
     for _ in range(n):
         a1t, a1p, a1f = _accel(k, ps, td, pd, fd, ut, up, uf, fl, sg, cg)
         td2, pd2, fd2 = td + h2 * a1t, pd + h2 * a1p, fd + h2 * a1f
@@ -189,8 +190,7 @@ def rk4(k: ModelConstants, n: int, still: bool, v_l, v_r, torque, force, slope, 
         a4t, a4p, a4f = _accel(k, ps + h * pd3, td4, pd4, fd4, ut, up, uf, fl, sg, cg)
         if not yaw_still:
             f2, f3, f4 = phi + h2 * fd, phi + h2 * fd2, phi + h * fd3
-            c1, c2, c3, c4 = np.cos(phi), np.cos(f2), np.cos(f3), np.cos(f4)
-            s1, s2, s3, s4 = np.sin(phi), np.sin(f2), np.sin(f3), np.sin(f4)
+            (s1, c1), (s2, c2), (s3, c3), (s4, c4) = (sin_cos_array(a) for a in (phi, f2, f3, f4))
         x = x + h6r * (td * c1 + 2.0 * (td2 * c2 + td3 * c3) + td4 * c4)
         y = y + h6r * (td * s1 + 2.0 * (td2 * s2 + td3 * s3) + td4 * s4)
         th = th + h6 * (td + 2.0 * (td2 + td3) + td4)
@@ -391,7 +391,7 @@ class VectorBody:
         half = 0.5 * (ph1 - ph0)
         turning = half != 0.0
         safe = np.where(turning, half, 1.0)
-        chord = self.k.radius[idx] * (th1 - th0) * np.where(turning, np.sin(safe) / safe, 1.0)
-        mid = ph0 + half
-        self.x_m[idx] += chord * np.cos(mid)
-        self.y_m[idx] += chord * np.sin(mid)
+        chord = self.k.radius[idx] * (th1 - th0) * np.where(turning, sin_cos_array(safe)[0] / safe, 1.0)
+        sin_mid, cos_mid = sin_cos_array(ph0 + half)
+        self.x_m[idx] += chord * cos_mid
+        self.y_m[idx] += chord * sin_mid

@@ -1,0 +1,91 @@
+/* plant.body.Body.integrate()'s RK4 sub-step for up to NX_LANES members at once, in C: plant/body.py's expressions in its
+ * operation order, IEEE doubles and plant.trig's sin/cos, so each member's result is what plant/body.py computes, to the bit.
+ * The loop over members has no calls and no branches, so the compiler vectorizes it (each lane's arithmetic stays its own).
+ * Compile without FMA contraction or reassociation (-ffp-contract=off, no -ffast-math). Used by plant/csrc/nx_body.c (one
+ * member, the single-run plant) and by the sweep's vector kernels (sweep/vector/csrc/vk_plant.c). */
+#ifndef NX_RK4_H
+#define NX_RK4_H
+
+#include <stdint.h>
+
+#include "nx_trig.h"
+
+#ifndef NX_LANES
+#define NX_LANES 8
+#endif
+
+/* The members' integration over one tick, one element per member: plant.dynamics.make_model's constants, the tick's
+   inputs (plant.dynamics' inputs() and the slope's sin and cos), the state, and the sub-step lengths. */
+typedef struct {
+    int64_t idx[NX_LANES]; /* the caller's own index of each member */
+    double e11[NX_LANES], e22[NX_LANES], mlr[NX_LANES], c2[NX_LANES], mgl[NX_LANES], ml2[NX_LANES], two_ml2[NX_LANES], i0[NX_LANES],
+        two_beta[NX_LANES], two_fw[NX_LANES], yaw_damp[NX_LANES];
+    double sg[NX_LANES], cg[NX_LANES], ut[NX_LANES], up[NX_LANES], uf[NX_LANES], fl[NX_LANES];
+    double th[NX_LANES], ps[NX_LANES], td[NX_LANES], pd[NX_LANES], phi[NX_LANES], fd[NX_LANES], x[NX_LANES], y[NX_LANES];
+    double h[NX_LANES], h2[NX_LANES], h6[NX_LANES], h6r[NX_LANES];
+    int64_t n; /* sub-steps this tick, the same for every member */
+    int count; /* members in use */
+} nx_lanes;
+
+/* Lane q's sub-step lengths for n sub-steps of a tick_s tick (Body.integrate()'s h, h2, h6, h6r). */
+static inline void nx_steps(nx_lanes *w, int q, double tick_s, double radius) {
+    double h = tick_s / (double)w->n;
+    w->h[q] = h;
+    w->h2[q] = 0.5 * h;
+    w->h6[q] = h / 6.0;
+    w->h6r[q] = w->h6[q] * radius;
+}
+
+/* plant.dynamics' accel() of lane q, in its operation order. */
+static inline void nx_accel(const nx_lanes *w, int q, double psi, double thd, double psd, double phd, double *a_t, double *a_p,
+                            double *a_f) {
+    double s, c;
+    nx_sincos(psi, &s, &c);
+    double sg = w->sg[q], cg = w->cg[q], mlr = w->mlr[q], ml2 = w->ml2[q];
+    double cs = c * cg - s * sg;
+    double damp = w->two_beta[q] * (psd - thd);
+    double b = mlr * cs - w->c2[q];
+    double r1 = w->ut[q] + damp - w->two_fw[q] * thd + mlr * psd * psd * (s * cg + c * sg);
+    double r2 = w->up[q] - damp + w->fl[q] * cs + w->mgl[q] * s + ml2 * phd * phd * s * c;
+    double det = w->e11[q] * w->e22[q] - b * b;
+    *a_t = (w->e22[q] * r1 - b * r2) / det;
+    *a_p = (w->e11[q] * r2 - b * r1) / det;
+    *a_f = (w->uf[q] - w->yaw_damp[q] * phd - w->two_ml2[q] * psd * phd * s * c) / (w->i0[q] + ml2 * s * s);
+}
+
+/* One RK4 sub-step of Body.integrate() for the lanes in use. */
+static inline void nx_substep(nx_lanes *w) {
+    for (int q = 0; q < w->count; q++) {
+        double th = w->th[q], ps = w->ps[q], td = w->td[q], pd = w->pd[q], phi = w->phi[q], fd = w->fd[q];
+        double h = w->h[q], h2 = w->h2[q], h6 = w->h6[q], h6r = w->h6r[q];
+        double a1t, a1p, a1f, a2t, a2p, a2f, a3t, a3p, a3f, a4t, a4p, a4f;
+        nx_accel(w, q, ps, td, pd, fd, &a1t, &a1p, &a1f);
+        double td2 = td + h2 * a1t, pd2 = pd + h2 * a1p, fd2 = fd + h2 * a1f;
+        nx_accel(w, q, ps + h2 * pd, td2, pd2, fd2, &a2t, &a2p, &a2f);
+        double td3 = td + h2 * a2t, pd3 = pd + h2 * a2p, fd3 = fd + h2 * a2f;
+        nx_accel(w, q, ps + h2 * pd2, td3, pd3, fd3, &a3t, &a3p, &a3f);
+        double td4 = td + h * a3t, pd4 = pd + h * a3p, fd4 = fd + h * a3f;
+        nx_accel(w, q, ps + h * pd3, td4, pd4, fd4, &a4t, &a4p, &a4f);
+        double s1, c1, s2, c2, s3, c3, s4, c4;
+        nx_sincos(phi, &s1, &c1);
+        nx_sincos(phi + h2 * fd, &s2, &c2);
+        nx_sincos(phi + h2 * fd2, &s3, &c3);
+        nx_sincos(phi + h * fd3, &s4, &c4);
+        w->x[q] = w->x[q] + h6r * (td * c1 + 2.0 * (td2 * c2 + td3 * c3) + td4 * c4);
+        w->y[q] = w->y[q] + h6r * (td * s1 + 2.0 * (td2 * s2 + td3 * s3) + td4 * s4);
+        w->th[q] = th + h6 * (td + 2.0 * (td2 + td3) + td4);
+        w->ps[q] = ps + h6 * (pd + 2.0 * (pd2 + pd3) + pd4);
+        w->phi[q] = phi + h6 * (fd + 2.0 * (fd2 + fd3) + fd4);
+        w->td[q] = td + h6 * (a1t + 2.0 * (a2t + a3t) + a4t);
+        w->pd[q] = pd + h6 * (a1p + 2.0 * (a2p + a3p) + a4p);
+        w->fd[q] = fd + h6 * (a1f + 2.0 * (a2f + a3f) + a4f);
+    }
+}
+
+/* Body.integrate()'s sub-steps of every lane in use (the caller has set them up and reads them back). */
+static inline void nx_integrate(nx_lanes *w) {
+    for (int64_t step = 0; step < w->n; step++)
+        nx_substep(w);
+}
+
+#endif
