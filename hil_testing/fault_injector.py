@@ -3,7 +3,11 @@ delaying and duplicating them as a seeded plan says, and blacking the link out f
 
 It splits each direction's byte stream at the 0x00 delimiters, so it acts on
 whole frames; every action is counted, so a test can check that the link's
-own counters account for exactly what was done to it.
+own counters account for exactly what was done to it. A corrupted frame is
+counted when it is written (a delayed one still held when the relay stops
+never reached the link), and one written to the device after the host's STOP
+(a delayed frame overtaken by it) is counted apart, as corrupted_after_stop:
+the device ends its session at STOP and never reads it.
 """
 
 from __future__ import annotations
@@ -18,8 +22,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil.serial_protocol import StopFrame, StreamDecoder
+
 DIRECTIONS = ("to_host", "to_device")
-ACTIONS = ("frames", "dropped", "corrupted", "duplicated", "delayed", "blackout_dropped")
+ACTIONS = ("frames", "dropped", "corrupted", "duplicated", "delayed", "blackout_dropped", "corrupted_after_stop")
 
 
 @dataclass(frozen=True)
@@ -53,7 +59,8 @@ class FaultInjector:
         self.counts = {d: dict.fromkeys(ACTIONS, 0) for d in DIRECTIONS}
         self._dirs = (_Direction(device_fd, host_fd, "to_host"), _Direction(host_fd, device_fd, "to_device"))
         self._rng = np.random.Generator(np.random.PCG64(plan.seed))
-        self._delayed: list[tuple[float, int, int, bytes]] = []
+        self._delayed: list[tuple[float, int, _Direction, bytes, bool]] = []  # (due, order, direction, bytes, corrupted)
+        self._stop_sent = False  # the host's STOP has been written to the device
         self._order = 0
         self._blackout_until: float | None = None
         self._stop = threading.Event()
@@ -76,8 +83,8 @@ class FaultInjector:
         while not self._stop.is_set():
             now = time.monotonic()
             while self._delayed and self._delayed[0][0] <= now:
-                _, _, dst, data = heapq.heappop(self._delayed)
-                self._write(dst, data)
+                _, _, d, data, corrupted = heapq.heappop(self._delayed)
+                self._deliver(d, data, corrupted, False)
             timeout = 0.05 if not self._delayed else max(0.0, min(0.05, self._delayed[0][0] - now))
             fds = [d.src for d in self._dirs if d.open]
             if not fds:
@@ -122,8 +129,8 @@ class FaultInjector:
             c["dropped"] += 1
             return
         out = frame
-        if u[1] < p.corrupt:
-            c["corrupted"] += 1
+        corrupted = u[1] < p.corrupt
+        if corrupted:
             out = self._corrupt(frame)
         if u[2] < p.duplicate:
             c["duplicated"] += 1
@@ -131,9 +138,17 @@ class FaultInjector:
         if u[3] < p.delay:
             c["delayed"] += 1
             self._order += 1
-            heapq.heappush(self._delayed, (now + p.delay_s, self._order, d.dst, out))
+            heapq.heappush(self._delayed, (now + p.delay_s, self._order, d, out, corrupted))
             return
-        self._write(d.dst, out)
+        self._deliver(d, out, corrupted, d.name == "to_device" and _is_stop(frame))
+
+    def _deliver(self, d: _Direction, data: bytes, corrupted: bool, is_stop: bool) -> None:
+        """Write a frame (with its duplicate) on, counting a corruption now that it reaches the link."""
+        if corrupted:
+            c = self.counts[d.name]
+            c["corrupted_after_stop" if d.name == "to_device" and self._stop_sent else "corrupted"] += 1
+        self._write(d.dst, data)
+        self._stop_sent |= is_stop
 
     def _corrupt(self, frame: bytes) -> bytes:
         """One byte before the delimiter replaced by another non-zero value (so the frame stays one frame)."""
@@ -149,3 +164,8 @@ class FaultInjector:
             os.write(fd, data)
         except OSError:
             pass  # the far end is gone; the link's own error handling reports that
+
+
+def _is_stop(frame: bytes) -> bool:
+    """Whether a whole encoded frame (its delimiter included) is a STOP."""
+    return any(isinstance(f, StopFrame) for f in StreamDecoder().feed(frame))
