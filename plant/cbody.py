@@ -2,12 +2,12 @@
 
 `load()` returns the extension module (its `ffi` and `lib`), the first that fits of
 1. the one built when the package was installed (setup.py builds `plant._nxplant_cffi` with `make_ffi`), used only if
-   the source hash compiled into it is the hash of the sources beside it on this machine (the hash includes the
-   instruction set built for: an extension built for AVX2 is refused where the CPU has none, not loaded);
+   the source hash compiled into it is the hash of the sources beside it;
 2. one compiled on first use into the cache `$NXTWAY_C_CACHE/plant` or `~/.cache/nxtway/plant` (firmware_c/build.py's
    compile_cached: a build in a temporary directory renamed into place).
 The floating-point flags (FLOAT_CFLAGS) forbid FMA contraction and reassociation, so the C code computes plant/body.py's
-expressions exactly; `vector_cflags()` adds AVX2 where the CPU has it (vector instructions change speed, never results).
+expressions exactly. No -march: SSE2's two-wide vectors are as fast here as AVX2's or AVX-512's (the bound is elsewhere),
+and the build then runs on every x86-64 and under valgrind.
 
 The selector: NXTWAY_PLANT=c (an error if the C plant cannot be had), python (plant/body.py's own loop), or unset/auto
 (C when it can be had, else Python with a one-line reason on stderr, once per process). Both give the same bits
@@ -19,7 +19,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
-import platform
 import sys
 import sysconfig
 from pathlib import Path
@@ -44,43 +43,19 @@ class PlantBuildError(RuntimeError):
     """The C plant could not be built or loaded (no cffi, no compiler, a compile error)."""
 
 
-X86_64_V3 = {"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"}  # what -march=x86-64-v3 may use
-
-
-@functools.cache
-def vector_cflags() -> tuple[tuple[str, ...], str]:
-    """(the vector instructions to build for, and the key of that choice): x86-64-v3 (AVX2) on an x86-64 Linux CPU that has
-    it, else none. Not -march=native: AVX-512 code would not run under valgrind, and v3 is as fast here (the compiler
-    prefers 256-bit vectors either way)."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
-            flags = set(next((line for line in f if line.startswith("flags")), "").partition(":")[2].split())
-    except OSError:
-        flags = set()
-    if platform.system() == "Linux" and platform.machine() in ("x86_64", "AMD64") and X86_64_V3 <= flags:
-        return ("-march=x86-64-v3",), "x86-64-v3"
-    return (), "portable"
-
-
 def hash_of(paths: Sequence[Path]) -> str:
-    """A build's key: the files' names and contents, the flags, the instruction set (vector_cflags) and the Python ABI."""
+    """A build's key: the files' names and contents, the flags and the Python ABI."""
     h = hashlib.sha256()
     for path in paths:
         h.update(path.name.encode())
         h.update(path.read_bytes())
-    for text in (" ".join(compile_args()), vector_cflags()[1], sys.implementation.cache_tag, str(sysconfig.get_config_var("EXT_SUFFIX")),
-                 sysconfig.get_platform()):
+    for text in (" ".join(FLOAT_CFLAGS), sys.implementation.cache_tag, str(sysconfig.get_config_var("EXT_SUFFIX")), sysconfig.get_platform()):
         h.update(text.encode())
     return h.hexdigest()[:16]
 
 
-def compile_args() -> list[str]:
-    """The compiler arguments of a floating-point kernel: FLOAT_CFLAGS and the vector instructions to build for."""
-    return [*FLOAT_CFLAGS, *vector_cflags()[0]]
-
-
 def source_hash() -> str:
-    """This extension's key: its sources and headers, this file, the flags, the instruction set, the ABI."""
+    """This extension's key: its sources and headers, this file, the flags, the ABI."""
     return hash_of([*SOURCES, *HEADERS, Path(__file__).resolve()])
 
 
@@ -91,7 +66,7 @@ def make_ffi(module_name: str = MODULE):
     ffi = cffi.FFI()
     ffi.cdef(CDEF)
     preamble = '#include "nx_body.h"\nstatic const char *nx_plant_source_hash(void) { return "%s"; }\n' % source_hash()
-    ffi.set_source(module_name, preamble, sources=[str(p) for p in SOURCES], include_dirs=[str(CSRC)], extra_compile_args=compile_args())
+    ffi.set_source(module_name, preamble, sources=[str(p) for p in SOURCES], include_dirs=[str(CSRC)], extra_compile_args=FLOAT_CFLAGS)
     return ffi
 
 

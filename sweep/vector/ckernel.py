@@ -6,8 +6,8 @@ or `~/.cache/nxtway/sweep_vector`, a build made in a temporary directory and
 renamed into place. The firmware kernel compiles firmware_c's own sources
 (firmware_c/src/nxf_firmware.c) into the same extension, one nxf_firmware per
 member. The plant kernel is plant/csrc/nx_rk4.h's RK4 (the single-run C plant's
-too), compiled with plant.cbody's flags (no FMA contraction, no reassociation;
-the machine's vector instructions) and plant.trig's sin/cos, so it is the scalar
+too), compiled with plant.cbody's flags (-O3, no FMA contraction, no reassociation)
+and plant.trig's sin/cos, so it is the scalar
 plant bit for bit; at load, its sin/cos are checked against plant.trig's.
 
 The selector: NXTWAY_VECTOR_KERNELS=c (the C kernels, an error if they cannot
@@ -55,7 +55,7 @@ def _cdef() -> str:
 
 
 def source_hash() -> str:
-    """Hash of what the extension depends on: the C sources and headers, this file, firmware_c's cdef, the flags, the CPU, the ABI."""
+    """Hash of what the extension depends on: the C sources and headers, this file, firmware_c's cdef, the flags, the ABI."""
     return cbody.hash_of([*SOURCES, *HEADERS, Path(__file__).resolve(), FIRMWARE_C / "build.py"])
 
 
@@ -72,7 +72,7 @@ def _builder():
     ffi.cdef(_cdef())
     ffi.set_source(MODULE, '#include "vk_kernels.h"', sources=[str(p) for p in SOURCES], libraries=["m"],
                    include_dirs=[str(CSRC), str(cbody.CSRC), str(FIRMWARE_C / "include"), str(FIRMWARE_C / "src")],
-                   extra_compile_args=cbody.compile_args())
+                   extra_compile_args=cbody.FLOAT_CFLAGS)
     return ffi
 
 
