@@ -1,8 +1,8 @@
 /* The vector engine's C kernels: one call advances every member of a chunk (sweep/vector/ckernel.py builds and loads them).
  *
  * vk_body_step is plant.body.Body.step() for n members, element by element in the scalar code's operation order, IEEE
- * doubles, the C library's sin/cos/sqrt: bit for bit what plant/body.py computes (compiled without FMA contraction
- * or reassociation). vk_fw_tick is firmware_c's tick (nxf_balance, nxf_supervise when due, nxf_finish with the SIL
+ * doubles, plant.trig's sin/cos (plant/csrc/nx_trig.h) and sqrt: bit for bit what plant/body.py computes (compiled
+ * without FMA contraction or reassociation). vk_fw_tick is firmware_c's tick (nxf_balance, nxf_supervise when due, nxf_finish with the SIL
  * clock's 0 us task times) for n members, one nxf_firmware each.
  */
 #ifndef VK_KERNELS_H
@@ -36,7 +36,7 @@ typedef struct {
 void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
                   const double *battery_v, const bool *held, double *power);
 
-/* sin and cos of x[i] as the kernels compute them (the same pattern as the body's: sin then cos of one value). */
+/* sin and cos of x[i] as the kernels compute them (nx_sincos, as compiled here: checked against plant.trig at load). */
 void vk_sincos_as_kernel(int64_t n, const double *x, double *s, double *c);
 
 /* The firmware inputs' declared ranges (firmware_py.records: SensorSample, DriveCommand), checked before a tick. */

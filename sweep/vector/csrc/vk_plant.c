@@ -1,7 +1,6 @@
 /* plant.body.Body.step() for n members: the scalar code's expressions, in its operation order (see vk_kernels.h). The RK4
    sub-steps are plant/csrc/nx_rk4.h's, NX_LANES members at a time. */
 #include <math.h>
-#include <string.h>
 
 #include "nx_rk4.h"
 #include "vk_kernels.h"
