@@ -84,7 +84,7 @@ class FaultInjector:
             now = time.monotonic()
             while self._delayed and self._delayed[0][0] <= now:
                 _, _, d, data, corrupted = heapq.heappop(self._delayed)
-                self._deliver(d, data, corrupted, False)
+                self._deliver(d, data, corrupted)
             timeout = 0.05 if not self._delayed else max(0.0, min(0.05, self._delayed[0][0] - now))
             fds = [d.src for d in self._dirs if d.open]
             if not fds:
@@ -140,15 +140,17 @@ class FaultInjector:
             self._order += 1
             heapq.heappush(self._delayed, (now + p.delay_s, self._order, d, out, corrupted))
             return
-        self._deliver(d, out, corrupted, d.name == "to_device" and _is_stop(frame))
+        self._deliver(d, out, corrupted)
 
-    def _deliver(self, d: _Direction, data: bytes, corrupted: bool, is_stop: bool) -> None:
-        """Write a frame (with its duplicate) on, counting a corruption now that it reaches the link."""
+    def _deliver(self, d: _Direction, data: bytes, corrupted: bool) -> None:
+        """Write a frame (with its duplicate) on, counting a corruption now that it reaches the link, and noting a STOP
+        the device can read (whether it was delayed or not)."""
         if corrupted:
             c = self.counts[d.name]
             c["corrupted_after_stop" if d.name == "to_device" and self._stop_sent else "corrupted"] += 1
         self._write(d.dst, data)
-        self._stop_sent |= is_stop
+        if d.name == "to_device" and not self._stop_sent:
+            self._stop_sent = _is_stop(data)
 
     def _corrupt(self, frame: bytes) -> bytes:
         """One byte before the delimiter replaced by another non-zero value (so the frame stays one frame)."""
@@ -167,5 +169,5 @@ class FaultInjector:
 
 
 def _is_stop(frame: bytes) -> bool:
-    """Whether a whole encoded frame (its delimiter included) is a STOP."""
+    """Whether whole encoded frames (their delimiters included) hold a valid STOP."""
     return any(isinstance(f, StopFrame) for f in StreamDecoder().feed(frame))
