@@ -5,9 +5,11 @@ It splits each direction's byte stream at the 0x00 delimiters, so it acts on
 whole frames; every action is counted, so a test can check that the link's
 own counters account for exactly what was done to it. A corrupted frame is
 counted when it is written (a delayed one still held when the relay stops
-never reached the link), and one written to the device after the host's STOP
-(a delayed frame overtaken by it) is counted apart, as corrupted_after_stop:
-the device ends its session at STOP and never reads it.
+never reached the link). Once the host's STOP has reached the device, nothing
+more goes to it: a frame delayed past the STOP is held back and counted as
+after_stop. Delivered, the device might or might not decode it before it ends
+its session (it decodes whatever one read returned), and the exact count of
+what it rejected would depend on timing.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 from hil.serial_protocol import StopFrame, StreamDecoder
 
 DIRECTIONS = ("to_host", "to_device")
-ACTIONS = ("frames", "dropped", "corrupted", "duplicated", "delayed", "blackout_dropped", "corrupted_after_stop")
+ACTIONS = ("frames", "dropped", "corrupted", "duplicated", "delayed", "blackout_dropped", "after_stop")
 
 
 @dataclass(frozen=True)
@@ -144,10 +146,12 @@ class FaultInjector:
 
     def _deliver(self, d: _Direction, data: bytes, corrupted: bool) -> None:
         """Write a frame (with its duplicate) on, counting a corruption now that it reaches the link, and noting a STOP
-        the device can read (whether it was delayed or not)."""
+        the device can read (whether it was delayed or not); after that STOP, nothing more goes to the device."""
+        if d.name == "to_device" and self._stop_sent:
+            self.counts[d.name]["after_stop"] += 1
+            return
         if corrupted:
-            c = self.counts[d.name]
-            c["corrupted_after_stop" if d.name == "to_device" and self._stop_sent else "corrupted"] += 1
+            self.counts[d.name]["corrupted"] += 1
         self._write(d.dst, data)
         if d.name == "to_device" and not self._stop_sent:
             self._stop_sent = _is_stop(data)

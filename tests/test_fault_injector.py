@@ -35,24 +35,29 @@ def test_a_delayed_corruption_still_held_when_the_relay_stops_is_not_counted():
         _close(sockets)
 
 
-def test_a_corruption_delivered_after_the_hosts_stop_is_counted_apart():
-    """A frame delayed past the STOP that follows it reaches a device that has ended its session: it cannot be counted there."""
+def test_nothing_reaches_the_device_after_the_hosts_stop():
+    """A frame delayed past the STOP that follows it is held back: the device, ending its session, might or might not
+    have decoded it, and its rejection count could not be checked exactly."""
     injector, host, device, sockets = _relay(FaultPlan(corrupt=1.0, delay=1.0, delay_s=0.3, seed=3))
     try:
-        first = encode(StopFrame())
-        host.sendall(first)  # corrupted and delayed: the injector's plan does it to every frame
+        stop = encode(StopFrame())
+        host.sendall(stop)  # corrupted and delayed: the injector's plan does it to every frame
         deadline = time.monotonic() + 10
         while injector.counts["to_device"]["delayed"] == 0 and time.monotonic() < deadline:
             time.sleep(0.01)
         injector.plan = FaultPlan(seed=3)  # from here frames pass untouched: the STOP goes on at once
         host.sendall(encode(StopFrame()))
-        got = b""
-        device.settimeout(10)
-        while got.count(b"\x00") < 2:
-            got += device.recv(4096)
+        deadline = time.monotonic() + 10
+        while injector.counts["to_device"]["after_stop"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        host.sendall(encode(StopFrame()))  # a frame sent on after the STOP is held back too
+        deadline = time.monotonic() + 10
+        while injector.counts["to_device"]["after_stop"] < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
         injector.stop()
         c = injector.counts["to_device"]
-        assert c["corrupted"] == 0 and c["corrupted_after_stop"] == 1, c
-        assert got.endswith(b"\x00") and got.split(b"\x00")[0] + b"\x00" == first  # the untouched STOP came first
+        assert c["corrupted"] == 0 and c["after_stop"] == 2, c
+        device.setblocking(False)
+        assert device.recv(4096) == stop  # the untouched STOP, and nothing after it
     finally:
         _close(sockets)

@@ -61,7 +61,7 @@ def test_random_faults_are_counted_exactly(random_faults):
     host, dev = r["stats"], d["stats"]
     assert counts["to_host"]["corrupted"] > 0 and counts["to_device"]["corrupted"] > 0
     assert sum(host[k] for k in REJECTIONS) == counts["to_host"]["corrupted"], (host, counts)
-    assert sum(dev[k] for k in REJECTIONS) == counts["to_device"]["corrupted"]
+    assert sum(dev[k] for k in REJECTIONS) == counts["to_device"]["corrupted"], (dev, counts)
     assert host["retransmits"] > 0 and d["stats"]["resends"] > 0  # lost answers repaired by the re-send
     assert host["duplicate"] >= counts["to_host"]["duplicated"]
     assert host["lost"] == 0 and host["stale_ticks"] == 0  # lockstep loses nothing
