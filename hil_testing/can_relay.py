@@ -14,6 +14,8 @@ from collections.abc import Callable
 import can
 import numpy as np
 
+from hil.can_protocol import STOP
+
 Policy = Callable[[can.Message], list[can.Message]]
 
 
@@ -54,6 +56,24 @@ class RandomFaults:
             return [msg, msg]
         self.counts["forwarded"] += 1
         return [msg]
+
+
+def until_stop(policy: Policy) -> Policy:
+    """`policy` for every frame up to the host's first STOP, then every frame unchanged.
+
+    A device that took the first STOP ends its session and reads none of the
+    repeats: a fault done to a repeat would be counted by the policy and by no
+    link, and an exact count would depend on timing.
+    """
+    stopped = False
+
+    def apply(msg: can.Message) -> list[can.Message]:
+        nonlocal stopped
+        if stopped:
+            return [msg]
+        stopped = msg.arbitration_id == STOP.can_id
+        return policy(msg)
+    return apply
 
 
 class Blackout:

@@ -1,4 +1,4 @@
-"""hil_testing.fault_injector counts what reaches the link: the test suite's exact fault accounting rests on it."""
+"""hil_testing's fault injector and CAN relay policies count what reaches the link: the test suite's exact fault accounting rests on them."""
 
 from __future__ import annotations
 
@@ -61,3 +61,18 @@ def test_nothing_reaches_the_device_after_the_hosts_stop():
         assert device.recv(4096) == stop  # the untouched STOP, and nothing after it
     finally:
         _close(sockets)
+
+
+def test_can_faults_end_at_the_hosts_first_stop():
+    """until_stop: the policy acts on every frame up to and including the first STOP, on none after it."""
+    import can
+
+    from hil.can_protocol import ACTUATOR, STOP
+    from hil_testing.can_relay import RandomFaults, until_stop
+
+    faults = RandomFaults(5, drop=1.0)
+    policy = until_stop(faults)
+    frame = lambda message: can.Message(arbitration_id=message.can_id, data=bytes(8), is_extended_id=False)  # noqa: E731
+    assert policy(frame(ACTUATOR)) == [] and policy(frame(STOP)) == []  # dropped, the first STOP too
+    after = [frame(STOP), frame(ACTUATOR)]
+    assert [policy(m) for m in after] == [[m] for m in after] and faults.counts["dropped"] == 2
