@@ -226,6 +226,50 @@ def exec_extension(name: str, path: Path, error: type[Exception] = BuildError):
     return module
 
 
+class Selector:
+    """A compiled extension or its fallback, as an environment variable says: c, the fallback's name, or auto (the default).
+
+    Called, it gives the module `load()` returns, or None for the fallback. The
+    outcome is decided once per process and choice: auto falls back saying why
+    in one line on stderr; c that cannot be loaded, and any other value, are
+    NxtwayErrors naming the variable. The C plant and the vector engine's
+    kernels both choose this way.
+    """
+
+    def __init__(self, env: str, fallback: str, what: str, c_name: str, fallback_desc: str, load: Callable[[], Any]):
+        self.env, self.fallback, self.what, self.c_name, self.fallback_desc = env, fallback, what, c_name, fallback_desc
+        self._load = load
+        self._outcomes: dict[str, tuple[Any, str | None]] = {}
+
+    def __call__(self):
+        from firmware_py.errors import NxtwayError
+
+        choice = os.environ.get(self.env, "auto").strip().lower() or "auto"
+        if choice not in ("c", self.fallback, "auto"):
+            raise NxtwayError(f"{self.env}={choice!r}: expected c, {self.fallback} or auto")
+        if choice not in self._outcomes:
+            self._outcomes[choice] = self._decide(choice)
+        module, reason = self._outcomes[choice]
+        if module is None and choice == "c":
+            raise NxtwayError(f"{self.what}: {self.env}=c but the {self.c_name} cannot be used: {reason}")
+        return module
+
+    def _decide(self, choice: str) -> tuple[Any, str | None]:
+        if choice == self.fallback:
+            return None, f"{self.env}={choice}"
+        try:
+            return self._load(), None
+        except Exception as exc:  # noqa: BLE001 (any reason to fall back is said in one line)
+            reason = " ".join(str(exc).split())
+            if choice == "auto":
+                print(f"nxtway: {self.what}: {self.c_name} unavailable, using {self.fallback_desc} ({reason})", file=sys.stderr)
+            return None, reason
+
+    def clear(self) -> None:
+        """Forget the outcomes (a test that changes what load() does)."""
+        self._outcomes.clear()
+
+
 def _compiled_hash(module) -> str:
     try:
         return module.ffi.string(module.lib.nxf_source_hash()).decode()

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import os
 import sys
 import sysconfig
 from pathlib import Path
@@ -96,29 +95,15 @@ def load():
 
 def selected():
     """The C plant's module, or None for plant/body.py's Python loop (NXTWAY_PLANT: c, python, auto)."""
-    from firmware_py.errors import NxtwayError
-
-    choice = os.environ.get(ENV, "auto").strip().lower() or "auto"
-    if choice not in ("c", "python", "auto"):
-        raise NxtwayError(f"{ENV}={choice!r}: expected c, python or auto")
-    module, reason = _outcome(choice)
-    if module is None and choice == "c":
-        raise NxtwayError(f"plant: {ENV}=c but the C plant cannot be used: {reason}")
-    return module
+    return selector()()
 
 
 @functools.cache
-def _outcome(choice: str):
-    """(module, None) or (None, why not) for a selector value, decided once per process (auto says why once, on stderr)."""
-    if choice == "python":
-        return None, f"{ENV}=python"
-    try:
-        return load(), None
-    except Exception as exc:  # noqa: BLE001 (any reason to fall back is said in one line)
-        reason = " ".join(str(exc).split())
-        if choice == "auto":
-            print(f"nxtway: plant: C integration unavailable, using Python ({reason})", file=sys.stderr)
-        return None, reason
+def selector():
+    """The NXTWAY_PLANT selector (firmware_c.build.Selector, imported on first use: setup.py loads this file alone)."""
+    from firmware_c import build as fw_build
+
+    return fw_build.Selector(ENV, "python", "plant", "C plant", "Python", lambda: load())
 
 
 if __name__ == "__main__":

@@ -158,7 +158,7 @@ def test_without_a_c_compiler_pip_install_succeeds_and_the_c_firmware_says_it_wa
                          capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
     assert run.returncode == 2, (run.returncode, run.stdout, run.stderr)
     plant_said, said = run.stderr.strip().split("\n")  # the plant's fallback to its Python loop, then the error
-    assert plant_said.startswith("nxtway: plant: C integration unavailable, using Python (compiling plant/csrc/nx_body.c failed"), plant_said
+    assert plant_said.startswith("nxtway: plant: C plant unavailable, using Python (compiling plant/csrc/nx_body.c failed"), plant_said
     assert said.startswith("nxtway sil: error: the C firmware was not built: the build at install failed: ") and "/bin/false" in said, said
     assert "on first use: compiling nxf_firmware.c failed" in said, said
     assert not log.exists()

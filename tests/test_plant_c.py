@@ -75,13 +75,13 @@ def test_without_a_build_auto_falls_back_with_one_line_and_c_is_an_error(monkeyp
         raise cbody.PlantBuildError("compiling plant/csrc/nx_body.c failed: no gcc")
 
     monkeypatch.setattr(cbody, "load", no_compiler)
-    cbody._outcome.cache_clear()
+    cbody.selector().clear()
     try:
         monkeypatch.setenv(cbody.ENV, "auto")
         assert cbody.selected() is None and cbody.selected() is None
-        assert capsys.readouterr().err == "nxtway: plant: C integration unavailable, using Python (compiling plant/csrc/nx_body.c failed: no gcc)\n"
+        assert capsys.readouterr().err == "nxtway: plant: C plant unavailable, using Python (compiling plant/csrc/nx_body.c failed: no gcc)\n"
         monkeypatch.setenv(cbody.ENV, "c")
         with pytest.raises(NxtwayError, match=r"NXTWAY_PLANT=c but the C plant cannot be used: compiling .* no gcc"):
             cbody.selected()
     finally:
-        cbody._outcome.cache_clear()
+        cbody.selector().clear()

@@ -152,14 +152,17 @@ def test_without_a_build_auto_falls_back_with_one_line_and_c_is_an_error(monkeyp
         raise ckernel.KernelError("compiling vk_plant.c failed: no compiler")
 
     monkeypatch.setattr(ckernel, "load", broken)
-    ckernel._warn_once.cache_clear()
-    monkeypatch.setenv(ckernel.ENV, "auto")
-    assert ckernel.selected() is None and ckernel.selected() is None
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "C kernels unavailable, using numpy (compiling vk_plant.c failed: no compiler)" in err
-    monkeypatch.setenv(ckernel.ENV, "c")
-    with pytest.raises(NxtwayError, match="NXTWAY_VECTOR_KERNELS=c but the C kernels cannot be used: compiling"):
-        ckernel.selected()
+    ckernel.selector().clear()
+    try:
+        monkeypatch.setenv(ckernel.ENV, "auto")
+        assert ckernel.selected() is None and ckernel.selected() is None
+        err = capsys.readouterr().err
+        assert err == "nxtway: vector engine: C kernels unavailable, using numpy (compiling vk_plant.c failed: no compiler)\n"
+        monkeypatch.setenv(ckernel.ENV, "c")
+        with pytest.raises(NxtwayError, match="NXTWAY_VECTOR_KERNELS=c but the C kernels cannot be used: compiling"):
+            ckernel.selected()
+    finally:
+        ckernel.selector().clear()
 
 
 def test_a_failing_compiler_is_a_kernel_error_naming_the_sources_and_leaves_nothing(monkeypatch, tmp_path):

@@ -21,13 +21,9 @@ results to the bit (tests/test_sweep_vector.py runs with each).
 from __future__ import annotations
 
 import functools
-import importlib.util
-import os
-import sys
 from pathlib import Path
 from typing import Sequence
 
-from firmware_py.errors import NxtwayError
 from plant import cbody, trig
 
 HERE = Path(__file__).resolve().parent
@@ -106,15 +102,9 @@ def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
 @functools.cache
 def _load():
     """The extension module (`.ffi`, `.lib`), built if needed, loaded and checked once per process; KernelError if not."""
-    path = build()
-    spec = importlib.util.spec_from_file_location(MODULE, path)
-    if spec is None or spec.loader is None:
-        raise KernelError(f"cannot load {path}")
-    module = importlib.util.module_from_spec(spec)
-    try:
-        spec.loader.exec_module(module)
-    except ImportError as exc:
-        raise KernelError(f"cannot load {path}: {exc}") from None
+    from firmware_c import build as fw_build
+
+    module = fw_build.exec_extension(MODULE, build(), KernelError)
     check_kernel_trig(module)
     return module
 
@@ -167,25 +157,17 @@ class ArrayStruct:
 CTYPES = {"float64": "double[]", "int64": "int64_t[]", "bool": "bool[]", "int32": "int32_t[]"}
 
 
-@functools.cache
-def _warn_once(reason: str) -> None:
-    print(f"nxtway: vector engine: C kernels unavailable, using numpy ({reason})", file=sys.stderr)
-
-
 def selected():
     """The kernel module the vector engine uses now, or None for the numpy path (NXTWAY_VECTOR_KERNELS: c, numpy, auto)."""
-    choice = os.environ.get(ENV, "auto").strip().lower() or "auto"
-    if choice == "numpy":
-        return None
-    if choice not in ("c", "auto"):
-        raise NxtwayError(f"{ENV}={choice!r}: expected c, numpy or auto")
-    try:
-        return load()
-    except KernelError as exc:
-        if choice == "c":
-            raise NxtwayError(f"vector engine: {ENV}=c but the C kernels cannot be used: {exc}") from None
-        _warn_once(str(exc))
-        return None
+    return selector()()
+
+
+@functools.cache
+def selector():
+    """The NXTWAY_VECTOR_KERNELS selector (firmware_c.build.Selector)."""
+    from firmware_c import build as fw_build
+
+    return fw_build.Selector(ENV, "numpy", "vector engine", "C kernels", "numpy", lambda: load())
 
 
 if __name__ == "__main__":
