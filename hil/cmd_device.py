@@ -13,6 +13,7 @@ from hil.link import DeviceLink, TimingMode
 from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
 from nxtway.scenario import default_scenario, load_scenario
+from plant import cbody
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         set_realtime_priority(args.rt_priority)
     with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold:
         warn_if_not_held(hold, "nxtway device")
+        cbody.selected()  # the C plant loaded (built on first use) before the port is announced: a host's HELLO is answered at once
         link, link_name = open_link(args)
         try:
             result = run_device(link, scenario, handshake_timeout_s=timeout, modes=modes, log_path=args.out, link_name=link_name)

@@ -211,8 +211,9 @@ def test_two_processes_over_a_pty_pair(tmp_path, interface, sil_outputs):
     with _DeviceOnPty(interface, "--json", "--handshake-timeout", "30") as device:
         dev = device.proc
         log = tmp_path / "hil.mcap"
-        br = subprocess.run([*NXTWAY, "hil", "--can", f"{interface}:{device.slave_path}", "--json", "--out", str(log)],
-                            capture_output=True, text=True, timeout=300)
+        # a 1 s stale wait: a 100 ms stall of either process would otherwise make a tick stale; not what this test is about
+        br = subprocess.run([*NXTWAY, "hil", "--can", f"{interface}:{device.slave_path}", "--json", "--out", str(log),
+                             "--stale-timeout", "1"], capture_output=True, text=True, timeout=300)
         dev_out, dev_err = dev.communicate(timeout=60)
     assert br.returncode == 0, br.stderr
     result = json.loads(br.stdout.strip().splitlines()[-1])

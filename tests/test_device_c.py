@@ -319,7 +319,8 @@ def _balanced(r: dict, dev: dict) -> None:
 
 
 def test_lockstep_run_against_the_c_device_balances_and_replays_identical(build, tmp_path):
-    r, dev, log = _hil_run(build, tmp_path, "--mode", "lockstep")
+    # a 1 s stale wait: a 100 ms stall of the device would otherwise make a tick stale, and this test is not about that
+    r, dev, log = _hil_run(build, tmp_path, "--mode", "lockstep", "--stale-timeout", "1")
     _balanced(r, dev)
     assert r["passed"] and r["mode"] == "lockstep" and dev["mode"] == "lockstep"
     assert r["ticks"] == dev["ticks"] == 5000  # the default scenario: 20 s, one plant step per answer

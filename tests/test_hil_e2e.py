@@ -173,3 +173,23 @@ def test_device_listening_on_tcp_gives_up_after_its_handshake_timeout():
     assert proc.stdout.startswith("nxtway device: listening on socket://127.0.0.1:")
     port = proc.stdout.strip().rsplit(":", 1)[1]
     assert f"no host connected to 127.0.0.1:{port} within 0.5 s" in proc.stderr, proc.stderr
+
+
+def test_the_device_loads_its_plant_before_it_announces_its_port(monkeypatch):
+    """A C plant compiled on first use takes seconds: done after the port is announced, it would keep a host's HELLOs
+    unanswered meanwhile (the frame count of test_default_scenario_balances_and_drives_over_a_pty relies on that not happening)."""
+    from hil import cmd_device
+    from hil.link import LinkError
+    from nxtway.cli import build_parser
+
+    order = []
+
+    def no_link(args):
+        order.append("port")
+        raise LinkError("no link in this test")
+
+    monkeypatch.setattr(cmd_device.cbody, "selected", lambda: order.append("plant"))
+    monkeypatch.setattr(cmd_device, "open_link", no_link)
+    with pytest.raises(LinkError):
+        cmd_device.run(build_parser("device").parse_args(["device", "--serial", "pty", "--allow-cpu-sleep"]))
+    assert order == ["plant", "port"]
