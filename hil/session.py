@@ -231,6 +231,18 @@ class HostSession(_End[Wire]):
             counters["retransmits"] += 1
         return None
 
+    def _drained(self, s: Sample) -> None:
+        """A sample that came after STOP: neither taken nor answered, but a repeat still counts in `duplicate`, as its
+        re-send counted in the device's `resends` (the sample sent after the last answer, re-sent until STOP arrived)."""
+        if self._last_seq is None:
+            self._last_seq = s.seq
+            return
+        d = seq_ahead(s.seq, self._last_seq % self.SEQ_WIRE_MODULO, self.SEQ_WIRE_MODULO)
+        if d > 0:
+            self._last_seq = (self._last_seq + d) % SEQ_MODULO
+        elif d == 0:
+            self._counters["duplicate"] += 1
+
     def send_actuator(self, seq: int, command: ActuatorCommand) -> None:
         """Answer sample `seq`; the answer is kept to re-send if the device re-sends that sample."""
         wire = self._encode_actuator(seq, command)
@@ -253,6 +265,8 @@ class HostSession(_End[Wire]):
                 event = self._decode(frame)
                 if isinstance(event, Fault):
                     self._push_fault(event)
+                elif isinstance(event, Sample):
+                    self._drained(event)
         except LinkError:
             pass  # the device took the first STOP and closed its end, as it may
 

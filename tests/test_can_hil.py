@@ -88,12 +88,12 @@ def test_default_scenario_over_the_virtual_bus_balances_replays_and_matches_sil(
     s = result.stats
     # 4 ANSWER/DEVICE_INFO/DEVICE_ID frames, then 3 per sample: one per tick, each lockstep re-send the host took in (the device
     # re-sends a sample after 20 ms unanswered: a stall of the shared machine, not a fault; the host counts it a
-    # duplicate), and the sample the device sends after the last answer. That last one, and any re-send of it, races
-    # the host's STOP: on a loaded machine the device thread may send it after the host's drain went quiet for 100 ms.
+    # duplicate, also after its STOP), and the sample the device sends after the last answer. That last one races the
+    # host's STOP: on a loaded machine the device thread may send it after the host's drain went quiet for 100 ms.
     resends = device.stats["resends"]
     tail = (s["frames_rx"] - 4) // 3 - result.ticks - s["duplicate"]
     assert (s["frames_rx"] - 4) % 3 == 0 and tail in (0, 1) and s["stale_ticks"] == 0
-    assert s["duplicate"] <= resends  # a re-send of the last sample after the drain is the device's, never seen by the host
+    assert resends - 1 <= s["duplicate"] <= resends  # one re-send of a device stalled past the drain is never seen
     assert all(s[k] == 0 for k in ("crc_errors", "malformed", "lost", "out_of_order", "incomplete"))
     rep = replay(result.log)
     assert rep["identical"] and rep["ticks"] == result.ticks == len(sil_outputs)

@@ -55,9 +55,10 @@ def test_default_scenario_balances_and_drives_over_a_pty(hil_run):
     assert r["ticks"] == default_scenario().ticks
     s = r["stats"]
     # one answer per tick, HELLO (repeated every 100 ms until answered), STOP (up to three times, until the device closes),
-    # and one re-sent answer per lockstep re-send of the device (after 20 ms unanswered: a stall of the shared machine)
+    # and one re-sent answer per lockstep re-send of the device (after 20 ms unanswered: a stall of the shared machine),
+    # but none to a re-send of the sample sent after the last answer, drained after the STOP (docs/protocol.md)
     resends = hil_run["device"]["stats"]["resends"]
-    assert s["duplicate"] == s["retransmits"] == resends
+    assert s["retransmits"] <= s["duplicate"] and resends - 1 <= s["duplicate"] <= resends
     assert r["ticks"] + 2 <= s["frames_tx"] - s["retransmits"] <= r["ticks"] + 6
     assert all(s[k] == 0 for k in ("crc_errors", "malformed", "lost", "out_of_order", "stale_ticks"))
     assert s["round_trip_count"] == r["ticks"] - 1
