@@ -58,22 +58,27 @@ class RandomFaults:
         return [msg]
 
 
-def until_stop(policy: Policy) -> Policy:
-    """`policy` for every frame up to the host's first STOP, then every frame unchanged.
+def until_stop(to_host: Policy, to_device: Policy) -> tuple[Policy, Policy]:
+    """The two directions' policies for every frame up to the host's first STOP (seen going to the device), then every
+    frame unchanged both ways.
 
     A device that took the first STOP ends its session and reads none of the
-    repeats: a fault done to a repeat would be counted by the policy and by no
-    link, and an exact count would depend on timing.
+    repeats, and the host's drain after its STOP ends once the link is quiet: a
+    fault done after the STOP could be counted by a policy and by no link, and
+    an exact count would depend on timing.
     """
     stopped = False
 
-    def apply(msg: can.Message) -> list[can.Message]:
+    def host_bound(msg: can.Message) -> list[can.Message]:
+        return [msg] if stopped else to_host(msg)
+
+    def device_bound(msg: can.Message) -> list[can.Message]:
         nonlocal stopped
         if stopped:
             return [msg]
         stopped = msg.arbitration_id == STOP.can_id
-        return policy(msg)
-    return apply
+        return to_device(msg)
+    return host_bound, device_bound
 
 
 class Blackout:

@@ -9,7 +9,10 @@ never reached the link). Once the host's STOP has reached the device, nothing
 more goes to it: a frame delayed past the STOP is held back and counted as
 after_stop. Delivered, the device might or might not decode it before it ends
 its session (it decodes whatever one read returned), and the exact count of
-what it rejected would depend on timing.
+what it rejected would depend on timing. Towards the host, which drains the
+link after its STOP until it has been quiet for 100 ms, the frames still
+delayed go on at the STOP and later ones pass untouched, so everything
+counted reaches the host while it still reads.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil.serial_protocol import StopFrame, StreamDecoder
+from hil.serial_protocol import SensorFrame, StopFrame, StreamDecoder
 
 DIRECTIONS = ("to_host", "to_device")
 ACTIONS = ("frames", "dropped", "corrupted", "duplicated", "delayed", "blackout_dropped", "after_stop")
@@ -65,6 +68,8 @@ class FaultInjector:
         self._stop_sent = False  # the host's STOP has been written to the device
         self._order = 0
         self._blackout_until: float | None = None
+        self._last_sensor_seq: int | None = None  # of the SENSOR frames delivered to the host (tracked in a plan with a blackout)
+        self.last_sample_before_blackout: int | None = None  # the seq of the last SENSOR the host got before the blackout
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -119,10 +124,14 @@ class FaultInjector:
             return
         c = self.counts[d.name]
         c["frames"] += 1
+        if self._stop_sent:  # the session is over: what the host drains after its STOP goes on as it came
+            self._deliver(d, frame, False)
+            return
         p = self.plan
         now = time.monotonic()
         if d.name == "to_host" and p.blackout_after_frames is not None and c["frames"] == p.blackout_after_frames:
             self._blackout_until = now + p.blackout_s
+            self.last_sample_before_blackout = self._last_sensor_seq
         if self._blackout_until is not None and now < self._blackout_until:
             c["blackout_dropped"] += 1
             return
@@ -155,6 +164,19 @@ class FaultInjector:
         self._write(d.dst, data)
         if d.name == "to_device" and not self._stop_sent:
             self._stop_sent = _is_stop(data)
+            if self._stop_sent:
+                self._deliver_held_for_the_host()
+        elif d.name == "to_host" and self.plan.blackout_after_frames is not None and self._blackout_until is None:
+            seqs = [f.seq for f in StreamDecoder().feed(data) if isinstance(f, SensorFrame)]
+            self._last_sensor_seq = seqs[-1] if seqs else self._last_sensor_seq
+
+    def _deliver_held_for_the_host(self) -> None:
+        """At the host's STOP, the frames still delayed on their way to it go on now, while it drains the link."""
+        held = [entry for entry in self._delayed if entry[2].name == "to_host"]
+        self._delayed = [entry for entry in self._delayed if entry[2].name != "to_host"]
+        heapq.heapify(self._delayed)
+        for _, _, d, data, corrupted in sorted(held):
+            self._deliver(d, data, corrupted)
 
     def _corrupt(self, frame: bytes) -> bytes:
         """One byte before the delimiter replaced by another non-zero value (so the frame stays one frame)."""

@@ -128,7 +128,7 @@ def test_lossy_bus_costs_resends_not_results(tmp_path, sil_outputs):
     scenario = default_scenario().with_run_overrides(8.0)
     up, down = RandomFaults(1, 0.004, 0.003, 0.003), RandomFaults(2, 0.004, 0.003, 0.003)
     # the stale timeout is wall-clock: widened, so machine load cannot turn a 20 ms re-send into a stale tick
-    result, device = run_virtual(tmp_path, scenario, up, until_stop(down), stale_s=5.0)
+    result, device = run_virtual(tmp_path, scenario, *until_stop(up, down), stale_s=5.0)
     assert result.ended == "completed"
     s, d = result.stats, device.stats
     assert s["crc_errors"] + d["crc_errors"] == up.counts["corrupted"] + down.counts["corrupted"] > 0

@@ -5,7 +5,8 @@ from __future__ import annotations
 import socket
 import time
 
-from hil.serial_protocol import StopFrame, encode
+from firmware_py.records import SensorSample
+from hil.serial_protocol import SensorFrame, StopFrame, encode
 from hil_testing.fault_injector import FaultInjector, FaultPlan
 
 
@@ -38,7 +39,7 @@ def test_a_delayed_corruption_still_held_when_the_relay_stops_is_not_counted():
 def test_nothing_reaches_the_device_after_the_hosts_stop():
     """A frame delayed past the STOP that follows it is held back: the device, ending its session, might or might not
     have decoded it, and its rejection count could not be checked exactly."""
-    injector, host, device, sockets = _relay(FaultPlan(corrupt=1.0, delay=1.0, delay_s=0.3, seed=3))
+    injector, host, device, sockets = _relay(FaultPlan(corrupt=1.0, delay=1.0, delay_s=2.0, seed=3))
     try:
         stop = encode(StopFrame())
         host.sendall(stop)  # corrupted and delayed: the injector's plan does it to every frame
@@ -63,16 +64,47 @@ def test_nothing_reaches_the_device_after_the_hosts_stop():
         _close(sockets)
 
 
+
+def test_towards_the_host_what_was_held_goes_on_at_the_stop_and_later_frames_pass_untouched():
+    """The host drains the link for 100 ms of quiet after its STOP: a frame delayed past that would be counted by the
+    injector and read by no one, so at the STOP the held frames go on, and no fault is done after it."""
+    injector, host, device, sockets = _relay(FaultPlan(corrupt=1.0, delay=1.0, delay_s=60.0, seed=3))
+    try:
+        sample = encode(SensorFrame(7, SensorSample(0, 512, 0, 0, 8000, 0)))
+        device.sendall(sample)  # corrupted and held for 60 s
+        deadline = time.monotonic() + 10
+        while injector.counts["to_host"]["delayed"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        injector.plan = FaultPlan(seed=3)
+        host.sendall(encode(StopFrame()))  # goes on untouched, and releases the held sample at once
+        device.settimeout(10)
+        assert device.recv(4096) == encode(StopFrame())
+        injector.plan = FaultPlan(corrupt=1.0, seed=3)
+        host.settimeout(10)
+        got = host.recv(4096)
+        assert got.count(b"\x00") == 1 and got != sample  # the held frame, as corrupted when it was held
+        device.sendall(sample)  # after the STOP: untouched, whatever the plan says
+        got = b""
+        while not got.endswith(b"\x00"):
+            got += host.recv(4096)
+        assert got == sample
+        injector.stop()
+        assert injector.counts["to_host"]["corrupted"] == 1 and injector.counts["to_host"]["frames"] == 2
+    finally:
+        injector.stop()
+        _close(sockets)
+
 def test_can_faults_end_at_the_hosts_first_stop():
-    """until_stop: the policy acts on every frame up to and including the first STOP, on none after it."""
+    """until_stop: the policies act on every frame up to and including the host's first STOP, on none after it either way."""
     import can
 
-    from hil.can_protocol import ACTUATOR, STOP
+    from hil.can_protocol import ACTUATOR, SENSOR_A, STOP
     from hil_testing.can_relay import RandomFaults, until_stop
 
-    faults = RandomFaults(5, drop=1.0)
-    policy = until_stop(faults)
+    up, down = RandomFaults(5, drop=1.0), RandomFaults(6, drop=1.0)
+    to_host, to_device = until_stop(up, down)
     frame = lambda message: can.Message(arbitration_id=message.can_id, data=bytes(8), is_extended_id=False)  # noqa: E731
-    assert policy(frame(ACTUATOR)) == [] and policy(frame(STOP)) == []  # dropped, the first STOP too
-    after = [frame(STOP), frame(ACTUATOR)]
-    assert [policy(m) for m in after] == [[m] for m in after] and faults.counts["dropped"] == 2
+    assert to_host(frame(SENSOR_A)) == [] and to_device(frame(ACTUATOR)) == [] and to_device(frame(STOP)) == []
+    after = [(to_device, frame(STOP)), (to_device, frame(ACTUATOR)), (to_host, frame(SENSOR_A))]
+    assert [policy(m) for policy, m in after] == [[m] for _, m in after]
+    assert up.counts["dropped"] == 1 and down.counts["dropped"] == 2

@@ -40,7 +40,7 @@ def _run_with_faults(tmp_path, plan: FaultPlan, *bridge_args: str):
         injector.stop()
         for fd in fds:
             os.close(fd)
-    return rc, result, err, dres, injector.counts, out
+    return rc, result, err, dres, injector, out
 
 
 def _firmware_messages(path):
@@ -56,7 +56,8 @@ def random_faults(tmp_path_factory):
 
 
 def test_random_faults_are_counted_exactly(random_faults):
-    rc, r, err, d, counts, _ = random_faults
+    rc, r, err, d, injector, _ = random_faults
+    counts = injector.counts
     assert rc == 0 and r["passed"], err
     host, dev = r["stats"], d["stats"]
     assert counts["to_host"]["corrupted"] > 0 and counts["to_device"]["corrupted"] > 0
@@ -79,24 +80,46 @@ def blackout(tmp_path_factory):
     return _run_with_faults(tmp_path_factory.mktemp("blackout"), plan, "--duration", "10")
 
 
+def _episodes(ticks: list[int]) -> list[list[int]]:
+    """Runs of consecutive tick numbers."""
+    runs: list[list[int]] = []
+    for t in ticks:
+        if runs and t == runs[-1][-1] + 1:
+            runs[-1].append(t)
+        else:
+            runs.append([t])
+    return runs
+
+
+def _blackout_episode(stale_ticks: list[int], injector) -> list[int]:
+    """The stale ticks the blackout made: from the tick that waited for the first sample the blackout dropped.
+
+    In lockstep tick k takes sample k, each stale tick before it (a stall of the shared machine longer than the stale
+    time-out, not a fault of the test) putting the ticks one ahead of the samples.
+    """
+    last = injector.last_sample_before_blackout
+    assert last is not None and injector.counts["to_host"]["blackout_dropped"] > 0
+    for run in _episodes(stale_ticks):
+        if run[0] - sum(1 for t in stale_ticks if t < run[0]) == last + 1:
+            return run
+    raise AssertionError(f"no stale episode starts at the sample after {last}: stale ticks {stale_ticks}")
+
+
 def test_blackout_makes_ticks_stale_with_safe_output(blackout):
-    rc, r, err, d, counts, log = blackout
+    rc, r, err, d, injector, log = blackout
     assert r["ended"] == "completed", err
-    assert counts["to_host"]["blackout_dropped"] > 0
     stale = []
     with LogReader(log) as reader:
         for t in reader.ticks():
             if t.sensor.status & StatusFlag.LINK_STALE:
                 stale.append(t)
-    assert len(stale) == r["stats"]["stale_ticks"] >= 5  # 0.8 s at one stale tick per 100 ms
+    assert len(stale) == r["stats"]["stale_ticks"]
     assert all(t.actuator.pwm_l == 0 and t.actuator.pwm_r == 0 for t in stale)
-    ticks = [t.tick for t in stale]
-    assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))  # one episode
-    assert 1497 <= ticks[0] <= 1500
+    assert len(_blackout_episode([t.tick for t in stale], injector)) >= 5  # 0.8 s at one stale tick per 100 ms
 
 
 def test_blackout_is_in_the_log_and_the_device_stopped_its_motors(blackout):
-    rc, r, err, d, counts, log = blackout
+    rc, r, err, d, _, log = blackout
     with LogReader(log) as reader:
         faults = [m.data for m in reader.messages([FAULT_TOPIC])]
         modes = [m.data for m in reader.messages([MODE_TOPIC])]
@@ -108,12 +131,15 @@ def test_blackout_is_in_the_log_and_the_device_stopped_its_motors(blackout):
 
 
 def test_on_link_loss_stop_ends_the_run_when_frames_come_back(tmp_path):
-    plan = FaultPlan(blackout_after_frames=1000, blackout_s=0.3, seed=1)
-    rc, r, err, d, counts, log = _run_with_faults(tmp_path, plan, "--on-link-loss", "stop")
+    # a 0.25 s stale time-out: the run stops at its first stale episode, which must be the blackout's, not a stall's
+    plan = FaultPlan(blackout_after_frames=1000, blackout_s=0.6, seed=1)
+    rc, r, err, d, injector, log = _run_with_faults(tmp_path, plan, "--on-link-loss", "stop", "--stale-timeout", "0.25")
     assert rc == 1 and r["ended"] == "stopped after link loss" and not r["passed"]
-    assert 1000 < r["ticks"] < 1100
     with LogReader(log) as reader:
         ticks = list(reader.ticks())
+    stale = [t.tick for t in ticks if t.sensor.status & StatusFlag.LINK_STALE]
+    assert stale == _blackout_episode(stale, injector) and len(stale) >= 1
+    assert r["ticks"] == len(ticks) == stale[-1] + 3  # a fresh tick when the link came back, then the stop's
     last = ticks[-1]
     assert last.actuator.mode == Mode.STOPPED and last.actuator.pwm_l == last.actuator.pwm_r == 0
     # the stop request is a logged input of the last tick only (the tick after the link came back), and the firmware's own doing
@@ -174,9 +200,9 @@ def test_sigterm_or_ctrl_c_stops_the_device_and_finalizes_the_log(tmp_path, sig)
 
 def test_realtime_blackout_stops_the_device_motors_and_makes_the_firmware_safe(tmp_path):
     plan = FaultPlan(blackout_after_frames=500, blackout_s=0.3, seed=1)
-    rc, r, err, d, counts, log = _run_with_faults(tmp_path, plan, "--mode", "realtime", "--duration", "3")
+    rc, r, err, d, injector, log = _run_with_faults(tmp_path, plan, "--mode", "realtime", "--duration", "3")
     assert r["ended"] == "completed", err
-    assert counts["to_host"]["blackout_dropped"] > 0  # the host answers only fresh samples, so it fell silent too
+    assert injector.counts["to_host"]["blackout_dropped"] > 0  # the host answers only fresh samples, so it fell silent too
     dev = d["stats"]
     assert d["mode"] == "realtime" and dev["host_silent_events"] >= 1  # 300 ms > 3 ticks without an answer
     assert dev["deadline_misses"] >= 3
