@@ -20,6 +20,8 @@ from typing import Any
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
+from hil_testing.harness import readline_within
+
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 1
 _MESSAGE_HEAD = struct.Struct("<BIQ")
@@ -40,7 +42,7 @@ def live_url(proc: subprocess.Popen, timeout_s: float = 60.0) -> str:
     deadline = time.monotonic() + timeout_s
     seen = []
     while time.monotonic() < deadline:
-        line = proc.stderr.readline()
+        line = readline_within(proc, proc.stderr, max(0.0, deadline - time.monotonic()))
         if not line:
             raise AssertionError(f"the command ended without a live view (exit {proc.wait()}): {''.join(seen)}")
         seen.append(line)

@@ -11,6 +11,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 import tty
 from dataclasses import dataclass
@@ -53,6 +54,25 @@ def pinned_to(cpus: set[int] | None) -> Callable[[], None] | None:
     return lambda: os.sched_setaffinity(0, cpus)
 
 
+LINE_BOUND_S = 60.0  # a child's first line: seconds at most, even on a loaded machine; a bound, so a hung child fails the test
+
+
+def readline_within(proc: subprocess.Popen, stream, timeout_s: float = LINE_BOUND_S):
+    """One line from a pipe of child `proc`; AssertionError (and the child killed) if none came within `timeout_s`.
+
+    A plain readline() on a child that hangs without writing would hang the test suite for good.
+    """
+    box: list = []
+    reader = threading.Thread(target=lambda: box.append(stream.readline()), name="readline-within", daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    if reader.is_alive():
+        proc.kill()
+        reader.join(5)
+        raise AssertionError(f"no line from the child (pid {proc.pid}) within {timeout_s:g} s")
+    return box[0]
+
+
 def start_device(*extra: str, env: dict[str, str] | None = None, cpus: set[int] | None = None,
                  hold_port: bool = False) -> DeviceProcess:
     """`nxtway device --serial pty --json` in a new process (pinned to `cpus` if given); returns once its pty exists.
@@ -65,7 +85,7 @@ def start_device(*extra: str, env: dict[str, str] | None = None, cpus: set[int] 
     """
     proc = subprocess.Popen([*NXTWAY, "device", "--serial", "pty", "--json", *extra], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, preexec_fn=pinned_to(cpus))
-    line = proc.stdout.readline()
+    line = readline_within(proc, proc.stdout)
     if "serial port " not in line:
         proc.kill()
         _, err = proc.communicate()

@@ -21,6 +21,7 @@ from cobs import cobs
 
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
+from hil_testing.harness import readline_within
 
 DEVICE_C = Path(__file__).resolve().parent.parent / "device_c"
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2"]
@@ -89,7 +90,7 @@ class Codec:
     def ask(self, line: str) -> str:
         self.proc.stdin.write(line + "\n")
         self.proc.stdin.flush()
-        return self.proc.stdout.readline().rstrip("\n")
+        return readline_within(self.proc, self.proc.stdout).rstrip("\n")
 
     def close(self) -> None:
         self.proc.stdin.close()
@@ -266,7 +267,7 @@ def _start_device(build: Path, realtime_priority: bool) -> tuple[subprocess.Pope
         if realtime_priority:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
     proc = subprocess.Popen([str(build / "pty_device")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=rt)
-    line = proc.stdout.readline()
+    line = readline_within(proc, proc.stdout)
     assert "serial port " in line, (line, proc.stderr.read() if proc.poll() is not None else "")
     return proc, line.rsplit("serial port ", 1)[1].strip()
 

@@ -13,7 +13,7 @@ import subprocess
 import pytest
 
 from hil.cpu_latency import PM_QOS_CPU_LATENCY
-from hil_testing.harness import NXTWAY, bridge_result, start_bridge, start_device
+from hil_testing.harness import NXTWAY, bridge_result, readline_within, start_bridge, start_device
 from logs.reader import LogReader
 from logs.schemas import INPUT_TOPIC, OUTPUT_TOPIC
 from nxtway.scenario import default_scenario
@@ -157,7 +157,7 @@ def test_bad_port_and_bad_options_give_one_line_errors(tmp_path):
 
 def test_device_listens_on_localhost_tcp_and_the_bridge_connects_with_socket_url(tmp_path):
     device = subprocess.Popen([*NXTWAY, "device", "--listen", "0", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = device.stdout.readline()
+    line = readline_within(device, device.stdout)
     assert line.startswith("nxtway device: listening on socket://127.0.0.1:"), line
     url = line.rsplit(" ", 1)[1].strip()
     rc, r, err = bridge_result(start_bridge(url, "--out", str(tmp_path / "tcp.mcap"), "--duration", "2", "--stale-timeout", "1"))

@@ -16,6 +16,7 @@ from mcap.reader import make_reader
 
 from firmware_py.errors import NxtwayError
 from firmware_py.records import Fault
+from hil_testing.harness import readline_within
 from logs.log_file import partial_path
 from logs.reader import LogReader
 from logs.recorder import Recorder
@@ -180,7 +181,7 @@ def test_sigkill_leaves_completed_chunks_readable_in_the_partial_file_never_at_t
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, cwd=os.getcwd())
     try:
-        assert proc.stdout.readline().strip() == b"ready"
+        assert readline_within(proc, proc.stdout).strip() == b"ready"
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
