@@ -20,7 +20,7 @@ import pytest
 from firmware_py.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil.bridge import run_bridge
-from hil.link import PROTOCOL_VERSION, Capability, LinkError, TimingMode
+from hil.link import PROTOCOL_VERSION, STOP_REPEATS, Capability, LinkError, TimingMode
 from hil.serial_link import open_host_link
 from hil_testing.raw_end import RawEnd
 from nxtway.scenario import default_scenario
@@ -90,19 +90,20 @@ def test_a_device_that_resends_or_runs_in_real_time_is_never_sent_an_answer_twic
 
 
 def _lockstep_device_without_resend(raw: RawEnd, lose_sample: int, stop: threading.Event, seen: list) -> None:
-    """Answer HELLO, then one sample per answer (never re-sent) until sample `lose_sample`, which is lost on its way."""
+    """Answer HELLO, then one sample per answer (never re-sent) until sample `lose_sample`, which is lost on its way.
+
+    Each frame is acted on as soon as it is read (no quiet window first), and kept in `seen`."""
     seq, opened = 0, False
     while not stop.is_set():
-        for f in raw.frames():
+        for f in raw.read(0.05):
+            seen.append(f)
             if isinstance(f, sp.Hello) and not opened:
                 opened = True
                 raw.send(sp.HelloAck(PROTOCOL_VERSION, f.mode, NO_RESEND, "raw"), sp.SensorFrame(0, SAMPLE))
-            elif isinstance(f, sp.ActuatorFrame):
-                seen.append(f.seq)
-                if f.seq == seq:
-                    seq += 1
-                    if seq != lose_sample:
-                        raw.send(sp.SensorFrame(seq, SAMPLE))
+            elif isinstance(f, sp.ActuatorFrame) and f.seq == seq:
+                seq += 1
+                if seq != lose_sample:
+                    raw.send(sp.SensorFrame(seq, SAMPLE))
 
 
 def test_a_lost_sensor_frame_of_a_device_without_resend_ends_the_run_saying_why(host_and_device, tmp_path):
@@ -117,8 +118,14 @@ def test_a_lost_sensor_frame_of_a_device_without_resend_ends_the_run_saying_why(
     finally:
         stop.set()
         device.join(10)
-    seen += [f.seq for f in answers(raw)]  # what came after the device's last read
+    assert not device.is_alive()
+    stops_read = sum(isinstance(f, sp.StopFrame) for f in seen)
+    seen += raw.expect(STOP_REPEATS - stops_read, match=lambda f: isinstance(f, sp.StopFrame))  # the rest, up to the last STOP
     assert result.ended.startswith("link lost: no valid sensor frame for 0.5 s"), result.ended
     assert "does not re-send in lockstep (capabilities 0x0007, bit 3 clear)" in result.ended
     assert result.ticks > 49 and time.monotonic() - t0 < 60
-    assert seen.count(49) >= 2 and result.stats["retransmits"] == seen.count(49) - 1  # answer 49 re-sent on its stale ticks
+    # each of samples 0..49 was answered once when fresh; every further ACTUATOR is one of the host's re-sends: of
+    # answer 49 on its stale ticks (at least one), and of an earlier answer on any tick that went stale while waiting
+    answered = [f.seq for f in seen if isinstance(f, sp.ActuatorFrame)]
+    assert sorted(set(answered)) == list(range(50)) and answered.count(49) >= 2
+    assert result.stats["retransmits"] == len(answered) - 50
