@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -54,25 +55,27 @@ def test_a_second_writer_of_the_same_path_is_refused_and_the_first_log_is_whole(
 def test_a_second_nxtway_sil_writing_the_same_path_is_refused_clearly(tmp_path):
     """Two processes, one destination: the second gets one line and exit 2, the first's log is its own, whole."""
     path = tmp_path / "shared.mcap"
-    first = subprocess.Popen([*NXTWAY, "sil", "--duration", "60", "--out", str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # an hour of simulated time takes minutes even at full speed: the first run is still writing whenever the second
+    # (a whole interpreter start later, on a busy machine) reaches its open; it is interrupted below in any case
+    first = subprocess.Popen([*NXTWAY, "sil", "--duration", "3600", "--out", str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        for _ in range(600):
-            if partial_path(path).exists() and partial_path(path).stat().st_size > 0:
-                break
-            first.poll()
-            assert first.returncode is None
+        deadline = time.monotonic() + 60
+        while not (partial_path(path).exists() and partial_path(path).stat().st_size > 0):  # the first holds the lock
+            assert first.poll() is None, f"the first nxtway sil ended early: {first.stderr.read()}"
+            assert time.monotonic() < deadline, "the first nxtway sil wrote no partial log within 60 s"
             subprocess.run(["sleep", "0.05"])
         second = subprocess.run([*NXTWAY, "sil", "--duration", "1", "--out", str(path)], capture_output=True, text=True, timeout=120)
+        assert first.poll() is None  # still writing: the second met a run in progress
     finally:
         first.send_signal(signal.SIGINT)
         first.wait(timeout=120)
-    assert second.returncode == 2
+    assert second.returncode == 2, second.stderr
     assert "another run is writing it now" in second.stderr and "Traceback" not in second.stderr
     assert first.returncode == 130
     with LogReader(path) as r:
         assert r.finished and r.problems == []
         assert "interrupted" in r.metadata()["nxtway.aborted"]["reason"]
-        assert "--duration 60" in r.metadata()["nxtway.run"]["command_line"]
+        assert "--duration 3600" in r.metadata()["nxtway.run"]["command_line"]
 
 
 def test_the_partial_file_of_a_killed_run_is_taken_over_by_the_next(tmp_path):
