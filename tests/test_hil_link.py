@@ -213,10 +213,12 @@ def test_device_sequence_numbers_wrap_at_2_pow_32_and_the_host_takes_the_wrap(de
     worker = threading.Thread(target=serve)
     worker.start()
     try:
-        first = next(f for f in _wait_frames(raw) if isinstance(f, sp.SensorFrame))
+        first = raw.expect(match=lambda f: isinstance(f, sp.SensorFrame))[-1]
         assert first.seq == SEQ_MODULO - 1
         raw.send(sp.ActuatorFrame(SEQ_MODULO - 1, CMD))
-        second = next(f for f in _wait_frames(raw) if isinstance(f, sp.SensorFrame))
+        # until the answer arrives the device re-sends sample 2**32 - 1 every 20 ms, and some of those may already be
+        # on their way: the sample after the wrap is the first with another seq
+        second = raw.expect(match=lambda f: isinstance(f, sp.SensorFrame) and f.seq != SEQ_MODULO - 1)[-1]
         assert second.seq == 0
     finally:
         raw.send(sp.StopFrame())
@@ -226,17 +228,6 @@ def test_device_sequence_numbers_wrap_at_2_pow_32_and_the_host_takes_the_wrap(de
     host_raw.send(sp.SensorFrame(SEQ_MODULO - 1, SAMPLE), sp.SensorFrame(0, SAMPLE))
     assert [host_link.recv_sensor(1.0)[0] for _ in range(2)] == [SEQ_MODULO - 1, 0]
     assert host_link.stats()["lost"] == 0
-
-
-def _wait_frames(raw: RawEnd, timeout_s: float = 2.0):
-    """Frames from the far end as they arrive (RawEnd.frames reads until the line is quiet, and a lockstep device never is)."""
-    import select
-    import time
-
-    end = time.monotonic() + timeout_s
-    while (left := end - time.monotonic()) > 0:
-        if select.select([raw.fd], [], [], left)[0]:
-            yield from raw.decoder.feed(os.read(raw.fd, 4096))
 
 
 def test_device_outside_a_session_drops_everything_but_hello_and_says_not_ready_once(device):
