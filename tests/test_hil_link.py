@@ -65,15 +65,16 @@ def test_host_takes_newer_samples_counts_gaps_and_drops_repeats_and_old_ones(hos
 
 def test_host_resends_its_answer_when_the_device_resends_the_sample(host):
     link, raw = host
-    raw.frames()  # the HELLO(s)
     raw.send(sp.SensorFrame(0, SAMPLE))
     seq, _ = link.recv_sensor(1.0)
     link.send_actuator(seq, CMD)
-    assert raw.frames() == [sp.ActuatorFrame(0, CMD)]
-    raw.send(sp.SensorFrame(0, SAMPLE))  # the device did not get the answer
-    assert link.recv_sensor(0.1) is None  # not a new sample...
-    assert raw.frames() == [sp.ActuatorFrame(0, CMD)]  # ...but the answer again, unchanged
-    assert link.stats()["retransmits"] == 1
+    hellos = link.stats()["frames_tx"] - 1  # one HELLO per 100 ms until the HELLO_ACK was read
+    assert raw.expect(hellos + 1) == [sp.Hello(PROTOCOL_VERSION, 1)] * hellos + [sp.ActuatorFrame(0, CMD)]
+    # the device did not get the answer; sample 1 after the repeat shows when the host has read the repeat
+    raw.send(sp.SensorFrame(0, SAMPLE), sp.SensorFrame(1, SAMPLE))
+    assert link.recv_sensor(5.0) == (1, SAMPLE)  # the repeat was no new sample...
+    assert raw.expect(1) + raw.frames() == [sp.ActuatorFrame(0, CMD)]  # ...but it got the answer again, unchanged
+    assert (link.stats()["duplicate"], link.stats()["retransmits"]) == (1, 1)
 
 
 def test_host_never_takes_a_corrupted_sample_and_keeps_faults(host):
@@ -81,8 +82,8 @@ def test_host_never_takes_a_corrupted_sample_and_keeps_faults(host):
     bad = bytearray(sp.encode(sp.SensorFrame(1, SAMPLE)))
     bad[5] ^= 0x40
     os.write(raw.fd, bytes(bad) + b"\x13\x37" * 80 + b"\x00")
-    raw.send(sp.FaultFrame(sp.FaultCode.SENSOR_HARDWARE, "gyro open"))
-    assert link.recv_sensor(0.1) is None
+    raw.send(sp.FaultFrame(sp.FaultCode.SENSOR_HARDWARE, "gyro open"), sp.SensorFrame(2, SAMPLE))  # 2: all before it was read
+    assert link.recv_sensor(5.0) == (2, SAMPLE)  # not the corrupted sample 1
     assert link.poll_faults()[0].detail == "gyro open" and link.poll_faults() == []
     s = link.stats()
     assert s["crc_errors"] + s["malformed"] == 1 and s["oversized"] == 1
@@ -108,7 +109,7 @@ def test_device_refuses_an_unsupported_mode_and_version_then_accepts(device):
     link, raw = device
     raw.send(sp.Hello(PROTOCOL_VERSION, int(TimingMode.REALTIME)), sp.Hello(PROTOCOL_VERSION + 1, 1), sp.Hello(PROTOCOL_VERSION, 1))
     assert link.wait_handshake(INFO, 1.0) == TimingMode.LOCKSTEP
-    got = raw.frames()
+    got = raw.expect(3) + raw.frames()
     assert [type(f) for f in got] == [sp.FaultFrame, sp.FaultFrame, sp.HelloAck]
     assert [f.code for f in got[:2]] == [sp.FaultCode.UNSUPPORTED_MODE, sp.FaultCode.UNSUPPORTED_VERSION]
 
@@ -133,12 +134,12 @@ def test_device_answers_a_repeated_hello_and_ends_the_session_on_stop_or_a_later
     raw.send(sp.Hello(PROTOCOL_VERSION, 1))
     link.wait_handshake(INFO, 1.0)
     link.send_sensor(0, SAMPLE)
-    raw.send(sp.Hello(PROTOCOL_VERSION, 1))  # our HELLO_ACK was lost: answer again, same session
-    assert link.recv_actuator(0.1) is None
-    assert sum(isinstance(f, sp.HelloAck) for f in raw.frames()) == 2
-    raw.send(sp.ActuatorFrame(0, CMD), sp.Hello(PROTOCOL_VERSION, 1))
-    assert link.recv_actuator(1.0) == (0, CMD)
-    with pytest.raises(StopRequested, match="new session"):
+    # our HELLO_ACK was lost: the repeat is answered again, in the same session (the answer after it is taken), ...
+    raw.send(sp.Hello(PROTOCOL_VERSION, 1), sp.ActuatorFrame(0, CMD), sp.Hello(PROTOCOL_VERSION, 1))
+    assert link.recv_actuator(5.0) == (0, CMD)
+    ack = sp.HelloAck(PROTOCOL_VERSION, 1, INFO.capabilities, "test-dev")
+    assert raw.expect(3) + raw.frames() == [ack, sp.SensorFrame(0, SAMPLE), ack]
+    with pytest.raises(StopRequested, match="new session"):  # ... but a HELLO after an answer opens a new one
         link.recv_actuator(1.0)
     assert link.wait_handshake(INFO, 1.0) == TimingMode.LOCKSTEP  # the pending HELLO opens the next session
     raw.send(sp.StopFrame())
@@ -153,7 +154,7 @@ def test_a_sample_arriving_with_the_hello_ack_is_not_lost():
     try:
         RawEnd(master).send(sp.HelloAck(PROTOCOL_VERSION, 1, INFO.capabilities, "test-dev"), sp.SensorFrame(0, SAMPLE))
         link.handshake(TimingMode.LOCKSTEP, 1.0)
-        assert link.recv_sensor(0.1) == (0, SAMPLE)
+        assert link.recv_sensor(5.0) == (0, SAMPLE)
     finally:
         link.close()
         os.close(master)
@@ -235,7 +236,7 @@ def test_device_outside_a_session_drops_everything_but_hello_and_says_not_ready_
     link, raw = device
     raw.send(sp.ActuatorFrame(0, CMD), sp.StopFrame(), sp.ActuatorFrame(1, CMD), sp.Hello(PROTOCOL_VERSION, 1))
     assert link.wait_handshake(INFO, 1.0) == TimingMode.LOCKSTEP
-    got = raw.frames()
+    got = raw.expect(2) + raw.frames()
     assert [type(f) for f in got] == [sp.FaultFrame, sp.HelloAck]
     assert got[0].code == sp.FaultCode.NOT_READY
     assert link.stats()["unexpected"] == 3
@@ -244,8 +245,8 @@ def test_device_outside_a_session_drops_everything_but_hello_and_says_not_ready_
 def test_host_keeps_the_newest_64_faults_and_counts_the_dropped_ones(host):
     """hil/session.py: an unpolled fault queue stays bounded on every transport; what it drops is counted."""
     link, raw = host
-    raw.send(*(sp.FaultFrame(sp.FaultCode.SENSOR_HARDWARE, f"fault {i}") for i in range(70)))
-    assert link.recv_sensor(0.2) is None
+    raw.send(*(sp.FaultFrame(sp.FaultCode.SENSOR_HARDWARE, f"fault {i}") for i in range(70)), sp.SensorFrame(0, SAMPLE))
+    assert link.recv_sensor(5.0) == (0, SAMPLE)  # every fault before it was read
     faults = link.poll_faults()
     assert [f.detail for f in faults] == [f"fault {i}" for i in range(6, 70)]
     assert link.stats()["faults_dropped"] == 6
