@@ -54,8 +54,18 @@ def open_session(link, raw: RawEnd, caps: int, mode: TimingMode = TimingMode.LOC
     link.send_actuator(0, CMD)
 
 
-def answers(raw: RawEnd) -> list:
-    return [f for f in raw.frames() if isinstance(f, sp.ActuatorFrame)]
+def is_answer(frame: sp.Frame) -> bool:
+    return isinstance(frame, sp.ActuatorFrame)
+
+
+def answers(raw: RawEnd, n: int) -> list:
+    """The next `n` ACTUATOR frames, waited for (the HELLOs before them left out)."""
+    return [f for f in raw.expect(n, match=is_answer) if is_answer(f)]
+
+
+def more_answers(raw: RawEnd) -> list:
+    """ACTUATOR frames that come before a short quiet window: only for asserting that there are none."""
+    return [f for f in raw.frames() if is_answer(f)]
 
 
 @pytest.mark.parametrize("mode, caps", [(TimingMode.LOCKSTEP, int(Capability.REALTIME | Capability.LOCKSTEP_RESEND)),
@@ -70,12 +80,12 @@ def test_a_hello_ack_for_a_mode_the_device_does_not_announce_ends_the_attempt(ho
 def test_lockstep_without_device_resend_the_host_resends_its_answer_after_a_wait_with_no_sample(host_and_device):
     link, raw = host_and_device
     open_session(link, raw, NO_RESEND)
-    assert answers(raw) == [sp.ActuatorFrame(0, CMD)]  # as if lost on its way: the device will not ask again
+    assert answers(raw, 1) == [sp.ActuatorFrame(0, CMD)]  # as if lost on its way: the device will not ask again
     assert link.recv_sensor(0.1) is None
     assert link.recv_sensor(0.1) is None
-    assert answers(raw) == [sp.ActuatorFrame(0, CMD)] * 2  # once per wait, byte for byte
+    assert answers(raw, 2) == [sp.ActuatorFrame(0, CMD)] * 2  # once per wait, byte for byte
     assert link.stats()["retransmits"] == 2
-    assert link.recv_sensor(0.0) is None and answers(raw) == []  # a poll (timeout 0) is not a wait
+    assert link.recv_sensor(0.0) is None and more_answers(raw) == []  # a poll (timeout 0) is not a wait
     raw.send(sp.SensorFrame(1, SAMPLE))  # the device got the answer: the session goes on
     assert link.recv_sensor(1.0) == (1, SAMPLE)
     assert link.stats()["duplicate"] == 0
@@ -86,7 +96,7 @@ def test_a_device_that_resends_or_runs_in_real_time_is_never_sent_an_answer_twic
     link, raw = host_and_device
     open_session(link, raw, caps, mode)
     assert link.recv_sensor(0.1) is None and link.recv_sensor(0.1) is None
-    assert answers(raw) == [sp.ActuatorFrame(0, CMD)] and link.stats()["retransmits"] == 0
+    assert answers(raw, 1) == [sp.ActuatorFrame(0, CMD)] and more_answers(raw) == [] and link.stats()["retransmits"] == 0
 
 
 def _lockstep_device_without_resend(raw: RawEnd, lose_sample: int, stop: threading.Event, seen: list) -> None:
