@@ -25,6 +25,15 @@ CMD = ActuatorCommand(10, -10, 1)
 CAPS = int(sp.Capability.LOCKSTEP | sp.Capability.REALTIME | sp.Capability.FAULT_REPORTS | sp.Capability.LOCKSTEP_RESEND)
 INFO = DeviceInfo(PROTOCOL_VERSION, "test-dev", CAPS, TimingMode.LOCKSTEP)
 
+
+def is_ack(frame: sp.Frame) -> bool:
+    return isinstance(frame, sp.HelloAck)
+
+
+def is_answer(frame: sp.Frame) -> bool:
+    return isinstance(frame, sp.ActuatorFrame)
+
+
 @pytest.fixture
 def pty_pair():
     master, slave = os.openpty()
@@ -69,7 +78,7 @@ def test_a_repeated_hello_asking_for_another_mode_opens_a_new_session_in_that_mo
         with pytest.raises(StopRequested, match="new session"):
             link.recv_actuator(1.0)
         assert link.wait_handshake(INFO, 1.0) is TimingMode.REALTIME
-        acks = [f for f in raw.frames() if isinstance(f, sp.HelloAck)]
+        acks = [f for f in raw.expect(2, match=is_ack) + raw.frames() if is_ack(f)]
         assert [a.mode for a in acks] == [int(TimingMode.LOCKSTEP), int(TimingMode.REALTIME)]
     finally:
         link.close()
@@ -82,9 +91,10 @@ def test_a_repeated_hello_ack_is_not_followed_by_sensor_0_again(pty_pair):
         raw.send(sp.Hello(PROTOCOL_VERSION, 1))
         link.wait_handshake(INFO, 1.0)
         link.send_sensor(0, SAMPLE)
-        raw.send(sp.Hello(PROTOCOL_VERSION, 1))
-        assert link.recv_actuator(0.1) is None
-        assert [type(f) for f in raw.frames()] == [sp.HelloAck, sp.SensorFrame, sp.HelloAck]  # the re-send timer sends it
+        raw.send(sp.Hello(PROTOCOL_VERSION, 1), sp.ActuatorFrame(0, CMD))  # the answer after it: the HELLO has been read
+        assert link.recv_actuator(5.0) == (0, CMD)
+        got = raw.expect(3) + raw.frames()
+        assert [type(f) for f in got] == [sp.HelloAck, sp.SensorFrame, sp.HelloAck]  # the re-send timer sends it
     finally:
         link.close()
 
@@ -116,11 +126,13 @@ def test_a_resent_sensor_the_host_answered_counts_as_duplicate_and_retransmits_a
         raw.send(sp.SensorFrame(0, SAMPLE))
         assert link.recv_sensor(1.0) == (0, SAMPLE)
         link.send_actuator(0, CMD)
-        raw.send(sp.SensorFrame(0, SAMPLE), sp.HelloAck(PROTOCOL_VERSION, 1, CAPS, "x"))
-        assert link.recv_sensor(0.2) is None
+        # sample 1 after them: once the host takes it, it has read the two before
+        raw.send(sp.SensorFrame(0, SAMPLE), sp.HelloAck(PROTOCOL_VERSION, 1, CAPS, "x"), sp.SensorFrame(1, SAMPLE))
+        assert link.recv_sensor(5.0) == (1, SAMPLE)
         s = link.stats()
         assert (s["duplicate"], s["retransmits"], s["unexpected"]) == (1, 1, 1)
-        assert [f for f in raw.frames() if isinstance(f, sp.ActuatorFrame)] == [sp.ActuatorFrame(0, CMD)] * 2
+        got = raw.expect(2, match=is_answer) + raw.frames()
+        assert [f for f in got if is_answer(f)] == [sp.ActuatorFrame(0, CMD)] * 2
     finally:
         link.close()
 
