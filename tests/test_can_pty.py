@@ -13,6 +13,7 @@ import select
 import threading
 import time
 import tty
+from collections.abc import Callable
 
 import pytest
 
@@ -127,15 +128,27 @@ def test_device_waits_without_a_time_limit_on_a_serial_line(iface):
 
 # one whole frame on the line, as each interface writes it (slcan: "t" ID DLC DATA CR; serial: 0xAA ... 0xBB, 18 bytes)
 WHOLE_FRAME = {"slcan": re.compile(rb"t[0-9A-F]{3}8[0-9A-F]{16}\r"), "serial": re.compile(rb"\xaa.{4}\x08.{4}.{8}\xbb", re.S)}
+FRAME_BYTES = {"slcan": 22, "serial": 18}
+OPENING = {"slcan": b"O\r", "serial": b""}  # what the host's interface writes when it opens the line (slcan: open channel)
 HANG_BOUND_S = 60.0  # a send that blocks on the full line shows as a thread still sending after this long
 MAX_SENDS = 20_000  # some 400 kB of frames: far more than a pty holds
 
 
 def read_all(fd: int, quiet_s: float = 0.5) -> bytes:
-    """What the line holds for `fd`, read until it has been quiet for `quiet_s`."""
+    """What the line holds for `fd`, read until it has been quiet for `quiet_s` (only to see that nothing more comes)."""
     data = b""
     while select.select((fd,), (), (), quiet_s)[0]:
         data += os.read(fd, 65536)
+    return data
+
+
+def read_bytes(fd: int, n: int, timeout_s: float = 5.0, between: Callable[[], object] = lambda: None) -> bytes:
+    """`n` bytes from `fd`, waited for at most `timeout_s` (fewer only if they did not come); `between` runs between reads."""
+    data, deadline = b"", time.monotonic() + timeout_s
+    while len(data) < n and (left := deadline - time.monotonic()) > 0:
+        if select.select((fd,), (), (), min(left, 0.05))[0]:
+            data += os.read(fd, n - len(data))
+        between()
     return data
 
 
@@ -147,7 +160,7 @@ def test_sends_to_a_peer_that_stopped_reading_never_wait_and_never_cut_a_frame(i
     tty.setraw(master)
     tty.setraw(slave)
     host = open_host_link(f"{iface}:{os.ttyname(slave)}")
-    read_all(master, 0.1)  # slcan's opening "O\r"
+    assert read_bytes(master, len(OPENING[iface])) == OPENING[iface]
     done: dict[str, object] = {}
 
     def flood() -> None:
@@ -170,10 +183,10 @@ def test_sends_to_a_peer_that_stopped_reading_never_wait_and_never_cut_a_frame(i
         assert "error" not in done, done.get("error")
         s = host.stats()
         assert s["tx_dropped"] >= 200 and s["frames_tx"] + s["tx_dropped"] == done["sends"] and s["frames_tx"] > 10
-        # the peer reads again: the backlog goes out as room frees, and every frame sent arrives whole
-        received = read_all(master)
-        host.recv_sensor(0.0)  # pushes a partly written frame's tail on
-        received += read_all(master)
+        # the peer reads again: the backlog goes out as room frees (a host call pushes a partly written frame's tail
+        # on), and every frame sent arrives whole -- waited for up to 10 s, then a quiet window for any extra bytes
+        received = read_bytes(master, s["frames_tx"] * FRAME_BYTES[iface], 10.0, between=lambda: host.recv_sensor(0.0))
+        received += read_all(master, 0.1)
         frames = WHOLE_FRAME[iface].findall(received)
         assert len(frames) == s["frames_tx"] and len(b"".join(frames)) == len(received)
     finally:
