@@ -69,7 +69,12 @@ def flip_bit(bit: int) -> Callable[[can.Message], list[can.Message]]:
 
 @pytest.fixture
 def pair():
-    """A connected (host, device, relay) after a lockstep handshake; policies can be swapped by the test."""
+    """A connected (host, device, relay) after a lockstep handshake; policies can be swapped by the test.
+
+    The host may have said HELLO more than once (every 100 ms until answered, if the device thread was slow to
+    start): the device then answers the repeats again in the first tick and the host counts those frames as
+    unexpected, so a test here must not assume one HELLO in the frame or `unexpected` counts.
+    """
     name = f"link{next(_names)}"
     relay = CanRelay.virtual(name)
     host, device = CanHostLink(f"virtual:{name}-host"), CanDeviceLink(f"virtual:{name}-dev")
@@ -103,6 +108,7 @@ ERRORS = ("crc_errors", "malformed", "lost", "duplicate", "out_of_order", "late"
 
 
 def test_lockstep_session_on_one_virtual_bus():
+    sniffer = can.Bus(interface="virtual", channel="direct")  # sees every frame either end sends
     host, device = open_host_link("virtual:direct"), open_device_link("virtual:direct")
     t = threading.Thread(target=device.wait_handshake, args=(INFO, 2.0))
     t.start()
@@ -113,11 +119,20 @@ def test_lockstep_session_on_one_virtual_bus():
     host.send_stop()
     with pytest.raises(StopRequested):
         device.recv_actuator(1.0)
-    assert counters(host, *ERRORS) == dict.fromkeys(ERRORS, 0)
+    sent = []
+    while (msg := sniffer.recv(0)) is not None:
+        sent.append(frame_name(msg))
+    sniffer.shutdown()
+    # the host says HELLO every 100 ms until the answer comes: once, or more if the device thread was slow to start.
+    # The device answers each repeat again (ANSWER, DEVICE_INFO, 2 DEVICE_ID) before the first ACTUATOR, and the
+    # host, already in session, counts those 4 frames as unexpected
+    hellos = sent.count("HELLO")
+    assert hellos >= 1 and sent.count("ANSWER") == hellos
+    assert counters(host, *ERRORS) == {**dict.fromkeys(ERRORS, 0), "unexpected": 4 * (hellos - 1)}
     assert counters(device, *ERRORS) == dict.fromkeys(ERRORS, 0)
-    assert host.stats()["frames_rx"] == device.stats()["frames_tx"] == 4 + 300 * 3  # ANSWER, DEVICE_INFO, 2 DEVICE_ID, samples
-    assert host.stats()["frames_tx"] == 1 + 300 + 3  # HELLO, answers, STOP x 3
-    assert device.stats()["frames_rx"] == 1 + 300 + 1  # it acted on the first STOP; the repeats wait unread
+    assert host.stats()["frames_rx"] == device.stats()["frames_tx"] == 4 * hellos + 300 * 3  # answers to HELLO, samples
+    assert host.stats()["frames_tx"] == hellos + 300 + 3  # HELLOs, answers, STOP x 3
+    assert device.stats()["frames_rx"] == hellos + 300 + 1  # it acted on the first STOP; the repeats wait unread
     host.close(), host.close(), device.close(), device.close()
     with pytest.raises(LinkError, match="closed"):
         host.send_stop()
