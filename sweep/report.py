@@ -51,10 +51,14 @@ class _Bins:
 
 
 def _batches(parquet_path: Path, columns: list[str]):
-    """The table's columns as float arrays, batch by batch (memory: one batch, whatever the number of members)."""
+    """The table's columns as float arrays, batch by batch (memory: one batch, whatever the number of members).
+
+    Without pre_buffer: pyarrow's default reads the chosen columns of every row group ahead, which grows with the table
+    (12 MiB of buffers for 1,000,000 rows against 3 MiB without).
+    """
     import pyarrow.parquet
 
-    for batch in pyarrow.parquet.ParquetFile(parquet_path).iter_batches(batch_size=BATCH_ROWS, columns=columns):
+    for batch in pyarrow.parquet.ParquetFile(parquet_path, pre_buffer=False).iter_batches(batch_size=BATCH_ROWS, columns=columns):
         yield {name: batch.column(name).to_numpy(zero_copy_only=False).astype(float) for name in columns}
 
 

@@ -112,3 +112,24 @@ def test_a_missing_extra_is_named(monkeypatch, spec, tmp_path):
     monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow now fails as if it were not installed
     with pytest.raises(NxtwayError, match=r"sweeps need pyarrow .*pip install 'nxtway\[sweep\]'"):
         ResultWriter(tmp_path, spec)
+
+
+def test_the_report_reads_a_large_table_in_memory_bounded_by_one_batch(tmp_path):
+    """report._batches holds one batch's buffers, not every row group's (pyarrow pre-buffers the whole file by default)."""
+    import subprocess
+    import sys
+
+    import numpy as np
+    import pyarrow as pa
+
+    n = 48 * 16384
+    path = tmp_path / "big.parquet"
+    pq.write_table(pa.table({"passed": np.ones(n, bool), "max_abs_psi_deg": np.arange(n, dtype=float), "x": np.zeros(n)}), path,
+                   row_group_size=16384)
+    script = ("import pyarrow as pa; from sweep import report; "
+              f"rows = sum(len(b['passed']) for b in report._batches({str(path)!r}, ['passed', 'max_abs_psi_deg', 'x'])); "
+              "print(rows, pa.default_memory_pool().max_memory())")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=True)
+    rows, peak_bytes = map(int, proc.stdout.split())
+    one_batch_bytes = 65536 * 3 * 8
+    assert rows == n and peak_bytes < 4 * one_batch_bytes, (peak_bytes, one_batch_bytes)
