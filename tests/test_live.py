@@ -219,3 +219,27 @@ def test_speed_paces_a_run_without_live_too(tmp_path):
         runs[speed] = (json.loads(r.stdout.splitlines()[-1]), logged(out, {INPUT_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC, FAULT_TOPIC}))
     assert runs["2"][0]["wall_time_s"] >= 0.5
     assert runs["2"][1] == runs["max"][1]
+
+
+@pytest.mark.parametrize("command", ["sil", "replay"])
+def test_a_run_makes_no_channel_after_its_live_view_listens(tmp_path, command):
+    """Every topic a run publishes is declared before the server listens (nxtway.live_options.run_channels): a channel
+    made later is advertised to a connected client from another thread, and a quick subscribe to it can be refused."""
+    import argparse
+
+    from logs.live import LiveServer
+    from logs.replay import replay_log
+    from nxtway.live_options import run_channels
+    from nxtway.scenario import default_scenario
+    from nxtway.sil import run_scenario
+
+    scenario = default_scenario().with_run_overrides(duration_s=2.0)
+    recorded = tmp_path / "recorded.mcap"
+    run_scenario(scenario, recorded)
+    args = argparse.Namespace(log=str(recorded))
+    with LiveServer("127.0.0.1", 0, channels=run_channels(args, command)) as server:
+        if command == "sil":
+            run_scenario(scenario, tmp_path / "live.mcap", live=server)
+        else:
+            replay_log(recorded, out=tmp_path / "live.mcap", live=server)
+        assert server.late_topics == []
