@@ -7,6 +7,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import threading
 import time
 from contextlib import redirect_stderr, redirect_stdout
@@ -104,3 +105,16 @@ def test_a_killed_workers_chunk_is_recomputed_once(tmp_path):
     rows = {row["member"]: row for r in results for row in r.rows}
     for k in range(spec.members):
         assert rows[k] == run_chunk(spec, ChunkTask(k, k + 1)).rows[0]
+
+
+def test_a_scheduler_out_of_reach_is_a_clear_error_before_anything_is_written(tmp_path):
+    with socket.socket() as s:  # a local port with nobody listening on it
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(SWEEP.format(duration=0.1))
+    out = tmp_path / "out"
+    code, stdout, err = nxtway("sweep", sweep, "--engine", "dask", "--scheduler", f"tcp://127.0.0.1:{port}", "--out", out)
+    assert code == 2 and stdout == ""
+    assert f"--scheduler tcp://127.0.0.1:{port}: cannot reach the Dask scheduler" in err and "Traceback" not in err
+    assert not out.exists()
