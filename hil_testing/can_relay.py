@@ -129,6 +129,6 @@ class CanRelay:
         """Stop relaying and shut both buses down."""
         self._stop.set()
         for t in self._threads:
-            t.join()
+            t.join(10)  # bounded: a thread stuck in a bus call is a daemon, and must not hang the test suite
         self.host_side.shutdown()
         self.device_side.shutdown()
