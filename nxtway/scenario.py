@@ -273,6 +273,11 @@ _VALID_TABLES: set[tuple[str, str]] = set()  # (table, content) already validate
 _VALID_TABLES_MAX = 4096
 
 
+def table_key(table: dict[str, Any]) -> str:
+    """A scenario table known by its content: JSON with sorted keys (1 and 1.0 stay apart; anything else by its repr)."""
+    return json.dumps(table, sort_keys=True, default=repr)
+
+
 def _check_plant_tables(scenario: Scenario) -> None:
     """Let the plant and firmware validate their own tables now, before the run (each distinct table once per process)."""
     from firmware_py.config import FirmwareConfig
@@ -282,7 +287,7 @@ def _check_plant_tables(scenario: Scenario) -> None:
     src = scenario.source
     for name, table, config in (("robot", scenario.robot, RobotParams), ("gyro", scenario.gyro, GyroConfig),
                                 ("battery", scenario.battery, BatteryConfig), ("firmware", scenario.firmware, FirmwareConfig)):
-        key = (name, json.dumps(table, sort_keys=True, default=repr))
+        key = (name, table_key(table))
         if key not in _VALID_TABLES:
             config.from_mapping(table, source=f"{src}: [{name}]")
             if len(_VALID_TABLES) >= _VALID_TABLES_MAX:

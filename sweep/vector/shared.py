@@ -2,14 +2,15 @@
 
 Validating a table costs 0.1-0.8 ms, as much as hundreds of the member's
 ticks; a sweep's members mostly share the tables it does not vary. A table
-is known by its content (JSON, keys sorted: 1 and 1.0 stay apart), and the
+is known by its content (nxtway.scenario.table_key), and the
 first member with a bad table raises the error, naming itself.
 """
 
 from __future__ import annotations
 
-import json
 from typing import Any, Callable, TypeVar
+
+from nxtway.scenario import table_key
 
 T = TypeVar("T")
 
@@ -27,7 +28,7 @@ class SharedConfigs:
         if seen is not None and seen[0] is table:
             key = (kind, seen[1])
         else:
-            text = json.dumps(table, sort_keys=True, default=repr)
+            text = table_key(table)
             self._by_id[(kind, id(table))] = (table, text)
             key = (kind, text)
         made = self._made.get(key)
