@@ -143,25 +143,31 @@ class held:
 
     Cheap enough for every log write (two attribute updates). If the handler is
     not ours (a library caller outside `routed()`), the outermost
-    block installs it for its duration, from the main thread.
+    block installs it for its duration, from the main thread, on the signals
+    that are not ignored: a sweep's pool worker ignores SIGINT (Ctrl-C is its
+    main process's), and a hold must not turn one into a KeyboardInterrupt.
+    The hold count covers the installing and the restoring, so a signal that
+    comes meanwhile is only noted (it used to land between the count's end and
+    the restoring, raise there and leave our handler in place).
     """
 
     __slots__ = ("_restore",)
 
     def __enter__(self) -> None:
         self._restore = None
-        if not _state.depth and not _state.ignoring and _signal.getsignal(_SIGINT) is not _on_signal \
-                and threading.current_thread() is threading.main_thread():  # (once ignoring, signals stay ignored)
-            self._restore = {sig: signal.signal(sig, _on_signal) for sig in _SIGNALS}
+        outermost = not _state.depth
         _state.depth += 1
+        if outermost and not _state.ignoring and _signal.getsignal(_SIGINT) is not _on_signal \
+                and threading.current_thread() is threading.main_thread():  # (once ignoring, signals stay ignored)
+            self._restore = {sig: signal.signal(sig, _on_signal) for sig in _SIGNALS if signal.getsignal(sig) is not signal.SIG_IGN}
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        if self._restore is not None:  # the outermost block's, still counted
+            for sig, handler in self._restore.items():
+                signal.signal(sig, handler)
         _state.depth -= 1
         if _state.depth:
             return
-        if self._restore is not None:
-            for sig, handler in self._restore.items():
-                signal.signal(sig, handler)
         if _state.signum is not None:
             _state.signum = None
             if exc_type is None:

@@ -123,3 +123,42 @@ def test_no_source_string_code_runs_outside_a_held_block_during_a_live_run(tmp_p
     assert r.returncode in (0, 1), r.stderr
     line = next(x for x in r.stderr.splitlines() if x.startswith("UNHELD "))
     assert json.loads(line[len("UNHELD "):]) == []
+
+
+HOLD_SCRIPT = r"""
+import os, signal, sys
+from nxtway import interrupts
+
+case = sys.argv[1]
+if case == "ignored":  # a sweep pool worker's SIGINT: ignored, and a hold must leave it so
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with interrupts.held():
+        os.kill(os.getpid(), signal.SIGINT)
+    print("ok", signal.getsignal(signal.SIGINT) is signal.SIG_IGN, signal.getsignal(signal.SIGTERM) is signal.SIG_DFL)
+else:  # a signal while the outermost hold puts the handlers back
+    real = signal.signal
+    sent = []
+
+    def signal_sending_sigint_first(sig, handler):
+        if not sent and handler is not interrupts._on_signal:
+            sent.append(sig)
+            os.kill(os.getpid(), signal.SIGINT)  # the handler still ours: it runs at the next bytecode
+        return real(sig, handler)
+
+    interrupts.signal.signal = signal_sending_sigint_first
+    try:
+        with interrupts.held():
+            pass
+    except KeyboardInterrupt:
+        interrupts.signal.signal = real
+        print("interrupted", signal.getsignal(signal.SIGINT) is signal.default_int_handler,
+              signal.getsignal(signal.SIGTERM) is signal.SIG_DFL, interrupts.is_held())
+"""
+
+
+@pytest.mark.parametrize("case, expected", [("ignored", "ok True True"), ("restoring", "interrupted True True False")])
+def test_a_hold_outside_routed_keeps_ignored_signals_ignored_and_restores_handlers_whatever_comes(case, expected):
+    """held() in a process that did not route signals (a sweep's pool worker): SIGINT ignored stays ignored, and a signal
+    arriving while the handlers are put back raises once the hold has ended, with them back in place."""
+    proc = subprocess.run([sys.executable, "-c", HOLD_SCRIPT, case], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == expected, proc.stdout + proc.stderr
