@@ -212,15 +212,23 @@ class HostSession(_End[Wire]):
             self._counters["retransmits"] += 1
         return None
 
+    def _advance(self, wire_seq: int) -> int | None:
+        """Sample `wire_seq`'s step from the last sample (None for the first); a sample ahead (step > 0) becomes the last."""
+        if self._last_seq is None:
+            self._last_seq = wire_seq
+            return None
+        d = seq_ahead(wire_seq, self._last_seq % self.SEQ_WIRE_MODULO, self.SEQ_WIRE_MODULO)
+        if d > 0:
+            self._last_seq = (self._last_seq + d) % SEQ_MODULO
+        return d
+
     def _take(self, s: Sample) -> tuple[int, SensorSample] | None:
         counters = self._counters
-        if self._last_seq is None:
-            self._last_seq = s.seq
-            return s.seq, s.sample
-        d = seq_ahead(s.seq, self._last_seq % self.SEQ_WIRE_MODULO, self.SEQ_WIRE_MODULO)
+        d = self._advance(s.seq)
+        if d is None:
+            return self._last_seq, s.sample
         if d > 0:
             counters["lost"] += d - 1
-            self._last_seq = (self._last_seq + d) % SEQ_MODULO
             return self._last_seq, s.sample
         if d < 0:
             counters["out_of_order"] += 1
@@ -234,13 +242,7 @@ class HostSession(_End[Wire]):
     def _drained(self, s: Sample) -> None:
         """A sample that came after STOP: neither taken nor answered, but a repeat still counts in `duplicate`, as its
         re-send counted in the device's `resends` (the sample sent after the last answer, re-sent until STOP arrived)."""
-        if self._last_seq is None:
-            self._last_seq = s.seq
-            return
-        d = seq_ahead(s.seq, self._last_seq % self.SEQ_WIRE_MODULO, self.SEQ_WIRE_MODULO)
-        if d > 0:
-            self._last_seq = (self._last_seq + d) % SEQ_MODULO
-        elif d == 0:
+        if self._advance(s.seq) == 0:
             self._counters["duplicate"] += 1
 
     def send_actuator(self, seq: int, command: ActuatorCommand) -> None:

@@ -111,9 +111,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with interrupts.held():  # from here a signal waits for the engine's next safe point (sweep.engines.safe_point)
             try:
-                connect = getattr(engine, "connect", None)
-                if connect is not None:
-                    connect()  # a scheduler out of reach is an error before anything is written
+                engine.connect()  # a scheduler out of reach is an error before anything is written
                 out.mkdir(parents=True, exist_ok=True)
                 _remove_earlier_member_files(out)
                 log_dir = None

@@ -56,6 +56,10 @@ class Engine(Protocol):
     workers: int
     chunk_max: int  # the default --chunk is at most this
 
+    def connect(self) -> object:
+        """Reach what the chunks run on (Dask: its scheduler); called before anything is written, so a failure leaves nothing."""
+        ...
+
     def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
         """Run every task; yield each result once (in completion order)."""
         ...
@@ -131,6 +135,9 @@ class ProcessEngine:
         self.chunk_max = chunk_max
         self._runner = runner
         self._pool: ProcessPoolExecutor | None = None
+
+    def connect(self) -> None:
+        """Nothing to reach: the pool starts with the first chunk."""
 
     def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
         """Keep IN_FLIGHT_PER_WORKER chunks per worker submitted; yield each as it completes."""
