@@ -71,10 +71,12 @@ def routed() -> Iterator[None]:
         yield
         return
     _state.ignoring = False  # a new command in this process (a test's)
-    previous = {sig: signal.signal(sig, _on_signal) for sig in _SIGNALS}
+    previous = {}
     previous_import = builtins.__import__
-    builtins.__import__ = _held_import(previous_import, threading.main_thread().ident)
     try:
+        for sig in _SIGNALS:  # a signal pending under the old handler may raise here: the block never begins, nothing stays ours
+            previous[sig] = signal.signal(sig, _on_signal)
+        builtins.__import__ = _held_import(previous_import, threading.main_thread().ident)
         yield
     except KeyboardInterrupt:
         ignore_further()
@@ -146,29 +148,49 @@ class held:
     block installs it for its duration, from the main thread, on the signals
     that are not ignored: a sweep's pool worker ignores SIGINT (Ctrl-C is its
     main process's), and a hold must not turn one into a KeyboardInterrupt.
-    The hold count covers the installing and the restoring, so a signal that
-    comes meanwhile is only noted (it used to land between the count's end and
-    the restoring, raise there and leave our handler in place).
+    A signal that comes before SIGINT's handler is ours raises from held()
+    itself (the block never begins); one that comes after is noted until the
+    end, SIGINT's handler restored last; whatever is raised, the count comes
+    back down (see __enter__).
     """
 
     __slots__ = ("_restore",)
 
     def __enter__(self) -> None:
-        self._restore = None
-        outermost = not _state.depth
-        _state.depth += 1
-        if outermost and not _state.ignoring and _signal.getsignal(_SIGINT) is not _on_signal \
-                and threading.current_thread() is threading.main_thread():  # (once ignoring, signals stay ignored)
-            self._restore = {sig: signal.signal(sig, _on_signal) for sig in _SIGNALS if signal.getsignal(sig) is not signal.SIG_IGN}
+        self._restore: list[tuple[int, object]] | None = None
+        _state.depth += 1  # from here into the try, no call: Python runs a pending signal's handler only after calls and on loops
+        if _state.depth > 1:
+            return
+        try:
+            if _signal.getsignal(_SIGINT) is not _on_signal and not _state.ignoring \
+                    and threading.current_thread() is threading.main_thread():  # (once ignoring, signals stay ignored)
+                self._restore = restore = []
+                for sig in _SIGNALS:
+                    previous = signal.getsignal(sig)
+                    if previous is not signal.SIG_IGN:
+                        restore.append((sig, previous))
+                        signal.signal(sig, _on_signal)
+        except BaseException:
+            # A signal as the hold began: until SIGINT's handler is ours, Python's default one raises after any call here
+            # (and from signal.signal(), which first runs the handlers of signals already pending). The block never
+            # begins. (Let through, that once left the count up for good, and every later "held" write open to the next
+            # Ctrl-C: a tick's input logged without its output, found by test_log_files on a loaded machine.)
+            _state.depth -= 1
+            _state.signum = None
+            for sig, previous in self._restore or ():
+                signal.signal(sig, previous)
+            self._restore = None
+            raise
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
-        if self._restore is not None:  # the outermost block's, still counted
-            for sig, handler in self._restore.items():
-                signal.signal(sig, handler)
-        _state.depth -= 1
-        if _state.depth:
-            return
-        if _state.signum is not None:
-            _state.signum = None
-            if exc_type is None:
-                raise KeyboardInterrupt
+        noted = None
+        try:
+            if self._restore is not None:  # the outermost block's, still counted; SIGINT's last, so our handler notes until then
+                for sig, previous in reversed(self._restore):
+                    signal.signal(sig, previous)
+        finally:  # whatever the restoring raised (a signal after SIGINT's own handler is back), the count comes down
+            _state.depth -= 1
+            if not _state.depth:
+                noted, _state.signum = _state.signum, None
+        if noted is not None and exc_type is None:
+            raise KeyboardInterrupt

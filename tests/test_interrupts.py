@@ -135,6 +135,24 @@ if case == "ignored":  # a sweep pool worker's SIGINT: ignored, and a hold must 
     with interrupts.held():
         os.kill(os.getpid(), signal.SIGINT)
     print("ok", signal.getsignal(signal.SIGINT) is signal.SIG_IGN, signal.getsignal(signal.SIGTERM) is signal.SIG_DFL)
+elif case == "entering":  # a signal while the outermost hold puts its handler on: Python's default handler raises there
+    real = interrupts.signal.getsignal
+    sent = []
+
+    def getsignal_sending_sigint_first(sig):
+        if not sent:
+            sent.append(sig)
+            os.kill(os.getpid(), signal.SIGINT)  # the default handler still in place: it raises at the next bytecode
+        return real(sig)
+
+    interrupts.signal.getsignal = getsignal_sending_sigint_first
+    try:
+        with interrupts.held():
+            print("the block ran")
+    except KeyboardInterrupt:
+        interrupts.signal.getsignal = real
+        print("interrupted", signal.getsignal(signal.SIGINT) is signal.default_int_handler,
+              signal.getsignal(signal.SIGTERM) is signal.SIG_DFL, interrupts.is_held())
 else:  # a signal while the outermost hold puts the handlers back
     real = signal.signal
     sent = []
@@ -156,9 +174,45 @@ else:  # a signal while the outermost hold puts the handlers back
 """
 
 
-@pytest.mark.parametrize("case, expected", [("ignored", "ok True True"), ("restoring", "interrupted True True False")])
+@pytest.mark.parametrize("case, expected", [("ignored", "ok True True"), ("restoring", "interrupted True True False"),
+                                            ("entering", "interrupted True True False")])
 def test_a_hold_outside_routed_keeps_ignored_signals_ignored_and_restores_handlers_whatever_comes(case, expected):
-    """held() in a process that did not route signals (a sweep's pool worker): SIGINT ignored stays ignored, and a signal
-    arriving while the handlers are put back raises once the hold has ended, with them back in place."""
+    """held() in a process that did not route signals (a sweep's pool worker): SIGINT ignored stays ignored; a signal
+    arriving while the handlers are put on raises from held() with the count back down (it used to stay up for good); one
+    arriving while they are put back raises once the hold has ended; either way the handlers are back in place."""
     proc = subprocess.run([sys.executable, "-c", HOLD_SCRIPT, case], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and proc.stdout.strip() == expected, proc.stdout + proc.stderr
+
+
+HOLDS_UNDER_FIRE = r"""
+import os, random, signal, threading, time
+from nxtway import interrupts
+
+rng = random.Random(1)
+left_up = interrupted = 0
+for i in range(300):
+    delay = rng.uniform(0.0, 0.002)
+    sender = threading.Thread(target=lambda: (time.sleep(delay), os.kill(os.getpid(), signal.SIGINT)))
+    try:
+        sender.start()
+        end = time.monotonic() + 0.01
+        while time.monotonic() < end:
+            with interrupts.held():
+                pass
+        sender.join()  # the signal is in by now: its handler runs at the latest as the join returns
+    except KeyboardInterrupt:
+        interrupted += 1
+        sender.join()
+    left_up += interrupts.is_held()
+    interrupts._state.depth = 0
+print(interrupted, left_up)
+"""
+
+
+def test_holds_entered_and_left_under_a_stream_of_signals_never_stay_up():
+    """300 SIGINTs from another thread while the main thread enters and leaves holds (not routed, Python's default handler):
+    every one interrupts, and after each the hold count is back to zero (before the fix about 4 in 10 left it up)."""
+    proc = subprocess.run([sys.executable, "-c", HOLDS_UNDER_FIRE], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    interrupted, left_up = map(int, proc.stdout.split())
+    assert left_up == 0 and interrupted == 300
