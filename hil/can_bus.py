@@ -61,6 +61,12 @@ def _is_full(exc: BaseException) -> bool:
     return isinstance(exc, can.CanOperationError) and "buffer full" in str(exc).lower()  # socketcan's select timed out
 
 
+def _with_cause(exc: BaseException) -> str:
+    """The exception's text, with its cause's when python-can wrapped one ("Could not read from serial device: read failed: ...")."""
+    cause = exc.__cause__
+    return f"{exc}: {cause}" if cause is not None and str(cause) and str(cause) not in str(exc) else str(exc)
+
+
 def _supported() -> str:
     return ", ".join(sorted(can.interfaces.VALID_INTERFACES))
 
@@ -226,10 +232,10 @@ class CanBus:
                     return msg  # else: part of a line or frame so far
             except can.CanOperationError as exc:
                 if isinstance(exc.__cause__, (serial.SerialException, OSError)) or line is None:
-                    raise LinkError(f"CAN receive failed on {self.spec}: {exc} (the adapter or the line went away?)") from None
+                    raise LinkError(f"CAN receive failed on {self.spec}: {_with_cause(exc)} (the adapter or the line went away?)") from None
                 raise GarbledFrame(f"serial-line framing: {exc}") from None  # a bad delimiter: python-can resyncs
             except (can.CanError, serial.SerialException, OSError) as exc:
-                raise LinkError(f"CAN receive failed on {self.spec}: {exc} (the adapter or the line went away?)") from None
+                raise LinkError(f"CAN receive failed on {self.spec}: {_with_cause(exc)} (the adapter or the line went away?)") from None
             except (ValueError, TypeError, IndexError, struct.error) as exc:
                 raise GarbledFrame(f"unparsable frame from {self.spec}: {exc}") from None
 

@@ -312,8 +312,9 @@ def test_a_frozen_bridge_does_not_hang_the_device_on_a_serial_line(tmp_path, int
     """A bridge frozen (SIGSTOP) mid-run stops reading the line, which fills: the real-time device's CAN sends must not
     wait (frames dropped and counted in tx_dropped) and it ends on its 5 s host silence, motors off, on time.
 
-    Not slcan here: a real-time slcan session between two processes on a loaded machine loses its pty now and
-    then before any freeze (the bridge's slave reads EIO, POLLHUP, while the device runs on; cause not found yet)."""
+    Not slcan here: on a loaded machine a real-time slcan bridge now and then cannot read the device's frames as
+    fast as they come, answers almost none, and the device ends on host silence before any freeze
+    (bench/can_pty_stress.py)."""
     from hil.link import SESSION_TIMEOUT_S
     from hil_testing.device_log import session_end
     from hil_testing.harness import wait_until_logging as wait_until_ticking
