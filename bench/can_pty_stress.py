@@ -51,12 +51,9 @@ LINKS = ("slcan", "serial-can", "serial")
 OPEN_BOUND_S = 60.0  # the bridge opens the slave within this (interpreter start on a loaded machine)
 
 
-def _device_args(link: str, fd: int) -> list[str]:
-    return {"slcan": ["--can", f"slcan:fd://{fd}"], "serial-can": ["--can", f"serial:fd://{fd}"], "serial": ["--serial", f"fd://{fd}"]}[link]
-
-
-def _bridge_args(link: str, path: str) -> list[str]:
-    return {"slcan": ["--can", f"slcan:{path}"], "serial-can": ["--can", f"serial:{path}"], "serial": ["--serial", path]}[link]
+def _link_args(link: str, port: str) -> list[str]:
+    """The command-line options of `link` on `port` (the device's fd://N or the bridge's /dev/pts/M)."""
+    return {"slcan": ["--can", f"slcan:{port}"], "serial-can": ["--can", f"serial:{port}"], "serial": ["--serial", port]}[link]
 
 
 def run_session(i: int, link: str, duration_s: float, folder: Path) -> list[str]:
@@ -66,13 +63,13 @@ def run_session(i: int, link: str, duration_s: float, folder: Path) -> list[str]
     tty.setraw(slave)
     dev_log, br_log = folder / f"{i}-device.mcap", folder / f"{i}-hil.mcap"
     try:
-        dev = subprocess.Popen([*NXTWAY, "device", *_device_args(link, master), "--json", "--mode", "realtime",
+        dev = subprocess.Popen([*NXTWAY, "device", *_link_args(link, f"fd://{master}"), "--json", "--mode", "realtime",
                                 "--handshake-timeout", "60", "--out", str(dev_log)], pass_fds=(master,),
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     finally:
         os.close(master)
     path = os.ttyname(slave)
-    br = subprocess.Popen([*NXTWAY, "hil", *_bridge_args(link, path), "--mode", "realtime", "--json", "--duration", f"{duration_s:g}",
+    br = subprocess.Popen([*NXTWAY, "hil", *_link_args(link, path), "--mode", "realtime", "--json", "--duration", f"{duration_s:g}",
                            "--out", str(br_log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     deadline = time.monotonic() + OPEN_BOUND_S
     while not has_open(br.pid, path) and br.poll() is None and time.monotonic() < deadline:
@@ -124,7 +121,8 @@ def main() -> int:
         with tempfile.TemporaryDirectory(prefix="can_pty_stress") as tmp, ThreadPoolExecutor(args.jobs) as pool:
             results = pool.map(lambda item: (item[1], run_session(item[0], item[1], args.duration, Path(tmp))), enumerate(links))
             for i, (link, problems) in enumerate(results):
-                failed[link] += bool(problems)
+                if problems:
+                    failed[link] += 1
                 for p in problems:
                     print(f"session {i}: {p}", flush=True)
                 for log in Path(tmp).glob(f"{i}-*.mcap"):
