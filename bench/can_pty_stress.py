@@ -10,15 +10,18 @@ loaded machine ran late) with D x 250 ticks, the device on the host's STOP
 (exit 0), and both logs readable whole by mcap's python reader and
 `node logs/conformance/check_mcap.mjs` (bench/link_stress.py's check).
 
-What it found (not fixed yet): on a machine this loaded (two CPU-bound
-processes, two sessions at once, 2 cores), about one slcan session in 15 to 90
-ends "link lost: CAN receive failed ... returned no data". The pty is not at
-fault. The bridge cannot read the device's frames as fast as they come
-(python-can's slcan reads one byte per system call): it falls behind, skips
-samples to catch up, and answers almost none (5 frames sent against 1,600 to
-3,000 received, 0 to 4 ticks). The device hears nothing for 5 s, ends on
-host silence with its motors off, as it should, and closes its end; only then
-does the bridge see the line hang up. Each failed session prints those counts.
+What it found: on a machine this loaded (two CPU-bound processes, two
+sessions at once, 2 cores), about one slcan session in 15 to 90 ended "link
+lost: CAN receive failed ... returned no data". The pty was not at fault. The
+bridge could not read the device's frames as fast as they came (python-can's
+slcan reads one byte per system call) and drained the queue without end, so
+it answered almost none (5 frames sent against 1,600 to 3,000 received, 0 to
+4 ticks); the device heard nothing for 5 s, ended on host silence and closed
+its end, and only then did the bridge see the line hang up. Fixed at both
+causes: python-can reads through hil/can_bus.py's ReadAhead (a sample in one
+read, not 66), and a real-time tick reads the queue only until it would go
+stale, then runs (hil/link_hal.py, `backlogged_ticks`). The summary gives the
+ticks that ran behind the device.
 
     python3 bench/can_pty_stress.py [--sessions 200] [--jobs 2] [--load 2] [--duration 4] [--seed 1] [--links slcan,serial-can,serial]
 
@@ -56,8 +59,8 @@ def _link_args(link: str, port: str) -> list[str]:
     return {"slcan": ["--can", f"slcan:{port}"], "serial-can": ["--can", f"serial:{port}"], "serial": ["--serial", port]}[link]
 
 
-def run_session(i: int, link: str, duration_s: float, folder: Path) -> list[str]:
-    """One session; the problems it showed (none: it ended as a live link's run ends)."""
+def run_session(i: int, link: str, duration_s: float, folder: Path) -> tuple[list[str], int]:
+    """One session: the problems it showed (none: it ended as a live link's run ends), and its bridge's backlogged ticks."""
     master, slave = os.openpty()
     tty.setraw(master)
     tty.setraw(slave)
@@ -82,7 +85,7 @@ def run_session(i: int, link: str, duration_s: float, folder: Path) -> list[str]
     except subprocess.TimeoutExpired:
         br.kill()
         dev.kill()
-        return [f"{link}: a process did not end (bridge exit {br.poll()}, device exit {dev.poll()})"]
+        return [f"{link}: a process did not end (bridge exit {br.poll()}, device exit {dev.poll()})"], 0
     bridge, device = _last_json(br_out), _last_json(dev_out)
     if br.returncode not in (0, 1) or bridge.get("ended") != "completed" or bridge.get("ticks") != round(duration_s * 250):
         problems.append(f"bridge exit {br.returncode}, ended {bridge.get('ended')!r}, ticks {bridge.get('ticks')}: "
@@ -97,7 +100,7 @@ def run_session(i: int, link: str, duration_s: float, folder: Path) -> list[str]
         why = _readable(log) if log.exists() else "missing"
         if why:
             problems.append(f"{log.name}: {why}")
-    return [f"{link} on {path}: {p}" for p in problems]
+    return [f"{link} on {path}: {p}" for p in problems], bridge.get("stats", {}).get("backlogged_ticks", 0)
 
 
 def main() -> int:
@@ -116,11 +119,13 @@ def main() -> int:
     links = [rng.choice(choices) for _ in range(args.sessions)]
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.load)]
     failed: Counter[str] = Counter()
+    behind_ticks: list[int] = []
     t0 = time.monotonic()
     try:
         with tempfile.TemporaryDirectory(prefix="can_pty_stress") as tmp, ThreadPoolExecutor(args.jobs) as pool:
-            results = pool.map(lambda item: (item[1], run_session(item[0], item[1], args.duration, Path(tmp))), enumerate(links))
-            for i, (link, problems) in enumerate(results):
+            results = pool.map(lambda item: (item[1], *run_session(item[0], item[1], args.duration, Path(tmp))), enumerate(links))
+            for i, (link, problems, behind) in enumerate(results):
+                behind_ticks.append(behind)
                 if problems:
                     failed[link] += 1
                 for p in problems:
@@ -133,7 +138,9 @@ def main() -> int:
     counts = Counter(links)
     print(f"{args.sessions} sessions ({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}), jobs {args.jobs}, load {args.load}, "
           f"{time.monotonic() - t0:.0f} s: {sum(failed.values())} failed"
-          + (f" ({', '.join(f'{k} {v}' for k, v in sorted(failed.items()))})" if failed else ""))
+          + (f" ({', '.join(f'{k} {v}' for k, v in sorted(failed.items()))})" if failed else "")
+          + f"; ticks behind the device: {sum(behind_ticks)} of {len(behind_ticks) * round(args.duration * 250)}"
+          f" ({sum(1 for b in behind_ticks if b)} sessions, at most {max(behind_ticks, default=0)} in one)")
     return 1 if failed else 0
 
 

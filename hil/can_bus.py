@@ -14,7 +14,8 @@ write timeout and then drains it (tcdrain, which waits for good on a peer
 that stopped reading), serial writes with no timeout at all. So on a serial
 line the pyserial port's write goes through hil/serial_port.py's BytePort
 (one non-blocking write, a partly written line's tail kept in a one-frame
-backlog) and its flush does nothing.
+backlog) and its flush does nothing; its reads go through ReadAhead, which
+takes in all that has arrived in one read.
 """
 
 from __future__ import annotations
@@ -137,16 +138,59 @@ class _CanLogCapture(logging.Handler):
         self._logger.setLevel(level)
 
 
-def _serial_line(bus: can.BusABC) -> serial.SerialBase | None:
-    """The pyserial port under python-can's slcan or serial interface (None for other interfaces)."""
+class ReadAhead:
+    """A pyserial port whose reads take in at once all the kernel holds, and then serve python-can from memory.
+
+    python-can's slcan reads a line one byte per read (each a select and a
+    read system call: about 0.8 ms for a sample's 66 bytes here), its serial
+    interface a frame in six reads; a host that reads slower than the device
+    sends falls behind for good on a loaded machine. Reads here return what
+    pyserial's would, in the same order; `in_waiting` counts the bytes held.
+    Everything else is the port's.
+    """
+
+    def __init__(self, raw: serial.SerialBase):
+        self.raw = raw
+        self._held = bytearray()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.raw, name)
+
+    @property
+    def in_waiting(self) -> int:
+        """Bytes held here and in the kernel."""
+        return len(self._held) + self.raw.in_waiting
+
+    def read(self, size: int = 1) -> bytes:
+        """Up to `size` bytes, waiting at most the port's timeout as pyserial does; all the kernel holds is taken in."""
+        held = self._held
+        if len(held) < size:
+            held += self.raw.read(max(size - len(held), self.raw.in_waiting))
+        out = bytes(held[:size])
+        del held[:size]
+        return out
+
+    def reset_input_buffer(self) -> None:
+        """Drop what is held here and in the kernel."""
+        self._held.clear()
+        self.raw.reset_input_buffer()
+
+
+def _serial_line(bus: can.BusABC) -> tuple[serial.SerialBase, ReadAhead] | None:
+    """The pyserial port under python-can's slcan or serial interface, and the ReadAhead python-can now reads through
+    (None for other interfaces)."""
     from can.interfaces.serial.serial_can import SerialBus
     from can.interfaces.slcan import slcanBus
 
     if isinstance(bus, slcanBus):
-        return bus.serialPortOrig
+        port = bus.serialPortOrig
+        bus.serialPortOrig = line = ReadAhead(port)
+        return port, line
     if isinstance(bus, SerialBus):
-        bus._ser.timeout = SERIAL_FRAME_TIMEOUT_S  # its recv reads a frame with the port's timeout
-        return bus._ser
+        port = bus._ser
+        port.timeout = SERIAL_FRAME_TIMEOUT_S  # its recv reads a frame with the port's timeout
+        bus._ser = line = ReadAhead(port)
+        return port, line
     return None
 
 
@@ -166,15 +210,17 @@ class CanBus:
         self.spec = spec
         self.socketcan = spec.lower().startswith("socketcan:")
         self._bus = bus
-        self._line = _serial_line(bus)
+        serial_line = _serial_line(bus)
+        self._line: ReadAhead | None = None
         self._writer: BytePort | None = None
-        if self._line is not None:
-            self._writer = BytePort(self._line, f"CAN {spec}")
+        if serial_line is not None:
+            port, self._line = serial_line
+            self._writer = BytePort(port, f"CAN {spec}")
             if self._writer.nonblocking:
                 self._line.write = self._write_line  # python-can's send ends in port.write (and slcan's in flush)
                 self._line.flush = lambda: None
             else:  # a port with no descriptor (e.g. socket://): pyserial's own write, with no wait
-                self._line.write_timeout = 0
+                port.write_timeout = 0
         self.closed = False
 
     def _write_line(self, data: bytes) -> int:

@@ -56,6 +56,7 @@ class LinkHal:
         self.last_stale_run = 0  # length of the stale run that the latest fresh sample ended
         self.skipped = 0  # fresh samples passed over because a newer one was already there
         self.late_samples = 0  # real time: samples that came after their tick gave up on them, passed over
+        self.backlogged_ticks = 0  # real time: ticks that ran with samples still queued (the host read slower than they came)
         self.sample_clock: SampleClock | None = None
         self.deadline_misses = 0
         self.round_trip = LatencyStats()
@@ -76,8 +77,9 @@ class LinkHal:
         got = self.link.recv_sensor(timeout_s)
         if got is not None and self.pacer is not None:
             # samples that queued up since the handshake say nothing of the device's phase: lock to one seen arriving
-            while self.link.recv_sensor(0.0) is not None:
-                self.skipped += 1
+            # (if the queue outlasts a period, the host could not keep up anyway: lock to the newest and let phase
+            # tracking move the deadlines)
+            self._newest(got, time.perf_counter_ns() + TICK_NS)
             got = self.link.recv_sensor(timeout_s)
         if got is None:
             raise LinkError(f"the device sent no sensor frame within {timeout_s:g} s of the handshake")
@@ -133,7 +135,8 @@ class LinkHal:
         deadline_ns = self.pacer.wait()
         self._due_ns = due_ns = deadline_ns + REALTIME_LEAD_US * 1000
         clock = self.sample_clock
-        got = self._newest(link.recv_sensor(0.0))
+        stale_ns = due_ns + REALTIME_STALE_US * 1000
+        got = self._newest(link.recv_sensor(0.0), stale_ns)
         if got is not None:
             clock.bound(time.perf_counter_ns(), got[1].device_time_us)
             if clock.is_late(due_ns, got[1].device_time_us):
@@ -141,8 +144,8 @@ class LinkHal:
                 got = None
         seen_arriving = got is None
         if seen_arriving:
-            wait_s = (due_ns + REALTIME_STALE_US * 1000 - time.perf_counter_ns()) / 1e9
-            got = self._newest(link.recv_sensor(max(wait_s, 0.0)))  # blocking: busy-polling here starved the pty's kernel worker
+            wait_s = (stale_ns - time.perf_counter_ns()) / 1e9
+            got = self._newest(link.recv_sensor(max(wait_s, 0.0)), stale_ns)  # blocking: busy-polling starved the pty's kernel worker
         self._rx_ns = now = time.perf_counter_ns()
         if got is not None:
             if seen_arriving:
@@ -150,11 +153,17 @@ class LinkHal:
             self._track_phase(now - due_ns)
         return got
 
-    def _newest(self, got: tuple[int, SensorSample] | None) -> tuple[int, SensorSample] | None:
-        """`got` or, if more samples are already queued behind it, the newest of them (the others are skipped)."""
+    def _newest(self, got: tuple[int, SensorSample] | None, until_ns: int) -> tuple[int, SensorSample] | None:
+        """`got` or, if more samples are already queued behind it, the newest of them read by `until_ns` (the others
+        are skipped). Bounded, so that a host reading slower than the device sends still runs every tick: what is
+        still queued at `until_ns` waits for the next tick (the tick counts in backlogged_ticks)."""
         while got is not None and (newer := self.link.recv_sensor(0.0)) is not None:
             self.skipped += 1
             got = newer
+            if time.perf_counter_ns() >= until_ns:
+                if self.sample_clock is not None:  # a tick's drain (start's comes before the clock is set)
+                    self.backlogged_ticks += 1
+                break
         return got
 
     def _track_phase(self, arrival_ns: int) -> None:
@@ -203,6 +212,7 @@ class LinkHal:
         out: dict[str, Any] = {"ticks": self.tick, "stale_ticks": self.stale_ticks, "skipped_samples": self.skipped}
         if self.pacer is not None:
             out["late_samples"] = self.late_samples
+            out["backlogged_ticks"] = self.backlogged_ticks
             out["device_time_trusted"] = int(self.sample_clock is None or self.sample_clock.trusted)
             out["skipped_ticks"] = self.pacer.skipped_periods
             out["deadline_misses"] = self.deadline_misses + self.pacer.skipped_periods

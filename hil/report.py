@@ -22,7 +22,8 @@ def format_link_stats(stats: dict[str, Any]) -> list[str]:
         f"late {g('late', 0)}, retransmits {g('retransmits', 0)}",
     ]
     extra = [f"{label} {g(key)}" for key, label in (("stale_ticks", "stale ticks"), ("skipped_samples", "skipped samples"),
-                                                    ("late_samples", "late samples"), ("skipped_ticks", "skipped ticks"),
+                                                    ("late_samples", "late samples"), ("backlogged_ticks", "ticks behind the device"),
+                                                    ("skipped_ticks", "skipped ticks"),
                                                     ("stalled_periods", "device stalled periods"),
                                                     ("resends", "re-sent samples"), ("deadline_misses", "deadline misses"),
                                                     ("host_silent_events", "host-silent events")) if key in stats]

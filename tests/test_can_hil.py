@@ -274,12 +274,13 @@ def test_sigterm_on_the_bridge_stops_the_device_and_finalizes_the_log(tmp_path):
     assert replay(log)["identical"]
 
 
-def test_realtime_mode_over_a_pty_runs_to_the_end(tmp_path):
-    """Real time over CAN (serial-line interface): the run completes and its log replays; timing figures are bench work."""
-    with _DeviceOnPty("serial", "--json", "--handshake-timeout", "30") as device:
+@pytest.mark.parametrize("interface", ["serial", "slcan"])
+def test_realtime_mode_over_a_pty_runs_to_the_end(tmp_path, interface):
+    """Real time over CAN (serial-line interfaces): the run completes and its log replays; timing figures are bench work."""
+    with _DeviceOnPty(interface, "--json", "--handshake-timeout", "30") as device:
         dev = device.proc
         log = tmp_path / "rt.mcap"
-        br = subprocess.run([*NXTWAY, "hil", "--can", f"serial:{device.slave_path}", "--json", "--mode", "realtime",
+        br = subprocess.run([*NXTWAY, "hil", "--can", f"{interface}:{device.slave_path}", "--json", "--mode", "realtime",
                              "--duration", "3", "--out", str(log)], capture_output=True, text=True, timeout=120)
         dev_out, _ = dev.communicate(timeout=60)
     assert br.returncode in (0, 1), br.stderr  # 1 = a criterion failed on a loaded machine; the run itself completed
@@ -307,14 +308,10 @@ def test_bridge_killed_mid_run_ends_the_device_with_a_clear_message(tmp_path):
     assert "CAN receive failed on slcan:fd://" in result["ended"] and result["ticks"] > 0
 
 
-@pytest.mark.parametrize("interface", ["serial"])  # slcan: see tests/test_can_pty.py (in-process, the same frozen line)
+@pytest.mark.parametrize("interface", ["serial", "slcan"])
 def test_a_frozen_bridge_does_not_hang_the_device_on_a_serial_line(tmp_path, interface):
     """A bridge frozen (SIGSTOP) mid-run stops reading the line, which fills: the real-time device's CAN sends must not
-    wait (frames dropped and counted in tx_dropped) and it ends on its 5 s host silence, motors off, on time.
-
-    Not slcan here: on a loaded machine a real-time slcan bridge now and then cannot read the device's frames as
-    fast as they come, answers almost none, and the device ends on host silence before any freeze
-    (bench/can_pty_stress.py)."""
+    wait (frames dropped and counted in tx_dropped) and it ends on its 5 s host silence, motors off, on time."""
     from hil.link import SESSION_TIMEOUT_S
     from hil_testing.device_log import session_end
     from hil_testing.harness import wait_until_logging as wait_until_ticking

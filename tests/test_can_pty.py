@@ -192,3 +192,39 @@ def test_sends_to_a_peer_that_stopped_reading_never_wait_and_never_cut_a_frame(i
     finally:
         host.close()
         os.close(master), os.close(slave)
+
+
+
+def _wait_for_bytes(port, count: int) -> None:
+    deadline = time.monotonic() + 5.0
+    while port.in_waiting < count and time.monotonic() < deadline:
+        time.sleep(0.005)
+
+
+def test_a_backlog_of_samples_is_taken_in_a_few_reads_not_a_read_per_byte(pty_links):
+    """python-can reads an slcan line a byte per read (its serial interface a frame in six); through the read-ahead a
+    queue of 40 samples comes in a few reads of the port, whole and in order, and a frame split between two writes
+    is still read whole. A read per byte made a host on a loaded machine read slower than the device sent."""
+    iface, host, device, master = pty_links
+    line = host._bus._line
+    port = getattr(line, "raw", line)  # the pyserial port under the read-ahead
+    port_read = port.read
+    reads = []
+    port.read = lambda size=1: reads.append(size) or port_read(size)
+    for seq in range(40):
+        device.send_sensor(seq, sample(seq))
+    assert device.stats()["tx_dropped"] == 0
+    _wait_for_bytes(port, 40 * 57)  # 57 bytes a sample on python-can's serial interface, 66 on slcan
+    assert [host.recv_sensor(2.0) for _ in range(40)] == [(seq, sample(seq)) for seq in range(40)]
+    assert len(reads) <= 10, f"{len(reads)} reads of the port for 40 samples"
+
+    device.send_sensor(40, sample(40))
+    _wait_for_bytes(port, 57)
+    wire = port_read(port.in_waiting)
+    cut = len(wire) // 2 + 1  # inside the second frame of three
+    os.write(master, wire[:cut])
+    if iface == "slcan":  # python-can's serial interface waits 50 ms for a frame's rest, then calls it garbled
+        assert host.recv_sensor(0.2) is None
+    os.write(master, wire[cut:])
+    assert host.recv_sensor(2.0) == (40, sample(40))
+    assert host.stats()["malformed"] == 0

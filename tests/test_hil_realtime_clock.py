@@ -181,3 +181,49 @@ def test_a_sample_that_came_after_its_tick_gave_up_is_passed_over_not_answered_a
     assert link.answers == sorted(link.answers) and len(link.answers) == len(set(link.answers))
     assert hal.late_samples == 1 and hal.stale_ticks >= 1  # more stale ticks if a loaded machine wakes the bridge after a window
     assert hal.sample_clock.trusted
+
+
+class _FirehoseLink:
+    """A HostLink whose device sends faster than the host reads: every receive finds a newer sample queued.
+
+    Each sample costs READ_US of the host's time to read, as a sample over a
+    slow serial line does, and is stamped with the moment it was read, so it
+    is never late. GIVE_UP samples read without an answer means the host
+    never stopped draining (the test fails instead of hanging).
+    """
+
+    READ_US = 50
+    GIVE_UP = 20_000
+
+    def __init__(self) -> None:
+        self.k = -1
+        self.unanswered = 0
+        self.answers: list[int] = []
+        self._t0_ns = time.perf_counter_ns()
+
+    def recv_sensor(self, timeout_s: float):
+        self.k += 1
+        self.unanswered += 1
+        assert self.unanswered < self.GIVE_UP, "the host drained the queue without running a tick"
+        start_ns = time.perf_counter_ns()
+        while time.perf_counter_ns() - start_ns < self.READ_US * 1000:
+            pass
+        return self.k, SensorSample(((start_ns - self._t0_ns) // 1000) % 2**32, 600, 0, 0, 8000, 0)
+
+    def send_actuator(self, seq: int, command) -> None:
+        self.answers.append(seq)
+        self.unanswered = 0
+
+
+def test_a_host_that_reads_slower_than_the_device_sends_still_runs_every_tick():
+    link = _FirehoseLink()
+    hal = LinkHal(link, TimingMode.REALTIME, CommandSchedule(default_scenario()))
+    hal.start(1.0)
+    ticks = 30
+    for _ in range(ticks):
+        hal.read_sensors()
+        hal.write_actuators(ActuatorCommand(0, 0, 1))
+    assert len(link.answers) == ticks and hal.stale_ticks == 0
+    assert link.answers == sorted(link.answers) and len(link.answers) == len(set(link.answers))
+    assert hal.backlogged_ticks == ticks - 1 == hal.stats()["backlogged_ticks"]  # the first answers the sample start() took
+    assert hal.skipped > ticks
