@@ -33,6 +33,7 @@ from nxtway.world import CommandSchedule
 
 PHASE_TARGET_NS = 100_000  # real time: a sample is expected this long after it is due (the device's send and the link)
 PHASE_GAIN_DIV = 64
+DRAIN_BUDGET_NS = REALTIME_STALE_US * 1000  # real time: the longest a tick reads queued samples before it runs
 
 
 class LinkHal:
@@ -56,7 +57,7 @@ class LinkHal:
         self.last_stale_run = 0  # length of the stale run that the latest fresh sample ended
         self.skipped = 0  # fresh samples passed over because a newer one was already there
         self.late_samples = 0  # real time: samples that came after their tick gave up on them, passed over
-        self.backlogged_ticks = 0  # real time: ticks that ran with samples still queued (the host read slower than they came)
+        self.backlogged_ticks = 0  # real time: ticks whose reading of the queue ran out of DRAIN_BUDGET_NS (the host fell behind)
         self.sample_clock: SampleClock | None = None
         self.deadline_misses = 0
         self.round_trip = LatencyStats()
@@ -79,7 +80,7 @@ class LinkHal:
             # samples that queued up since the handshake say nothing of the device's phase: lock to one seen arriving
             # (if the queue outlasts a period, the host could not keep up anyway: lock to the newest and let phase
             # tracking move the deadlines)
-            self._newest(got, time.perf_counter_ns() + TICK_NS)
+            self._newest(got, TICK_NS)
             got = self.link.recv_sensor(timeout_s)
         if got is None:
             raise LinkError(f"the device sent no sensor frame within {timeout_s:g} s of the handshake")
@@ -135,8 +136,7 @@ class LinkHal:
         deadline_ns = self.pacer.wait()
         self._due_ns = due_ns = deadline_ns + REALTIME_LEAD_US * 1000
         clock = self.sample_clock
-        stale_ns = due_ns + REALTIME_STALE_US * 1000
-        got = self._newest(link.recv_sensor(0.0), stale_ns)
+        got = self._newest(link.recv_sensor(0.0), DRAIN_BUDGET_NS)
         if got is not None:
             clock.bound(time.perf_counter_ns(), got[1].device_time_us)
             if clock.is_late(due_ns, got[1].device_time_us):
@@ -144,8 +144,8 @@ class LinkHal:
                 got = None
         seen_arriving = got is None
         if seen_arriving:
-            wait_s = (stale_ns - time.perf_counter_ns()) / 1e9
-            got = self._newest(link.recv_sensor(max(wait_s, 0.0)), stale_ns)  # blocking: busy-polling starved the pty's kernel worker
+            wait_s = (due_ns + REALTIME_STALE_US * 1000 - time.perf_counter_ns()) / 1e9
+            got = self._newest(link.recv_sensor(max(wait_s, 0.0)), DRAIN_BUDGET_NS)  # blocking: busy-polling starved the pty's kernel worker
         self._rx_ns = now = time.perf_counter_ns()
         if got is not None:
             if seen_arriving:
@@ -153,10 +153,11 @@ class LinkHal:
             self._track_phase(now - due_ns)
         return got
 
-    def _newest(self, got: tuple[int, SensorSample] | None, until_ns: int) -> tuple[int, SensorSample] | None:
-        """`got` or, if more samples are already queued behind it, the newest of them read by `until_ns` (the others
-        are skipped). Bounded, so that a host reading slower than the device sends still runs every tick: what is
-        still queued at `until_ns` waits for the next tick (the tick counts in backlogged_ticks)."""
+    def _newest(self, got: tuple[int, SensorSample] | None, budget_ns: int) -> tuple[int, SensorSample] | None:
+        """`got` or, if more samples are already queued behind it, the newest of them read within `budget_ns` (the
+        others are skipped). Bounded, so that a host reading slower than the device sends still runs every tick: what
+        is still queued when the budget is spent waits for the next tick (the tick counts in backlogged_ticks)."""
+        until_ns = time.perf_counter_ns() + budget_ns
         while got is not None and (newer := self.link.recv_sensor(0.0)) is not None:
             self.skipped += 1
             got = newer
