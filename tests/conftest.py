@@ -1,14 +1,23 @@
-"""The test suite's Hypothesis profile: the same examples on every run, and no health check that depends on the machine's speed.
+"""The test suite's Hypothesis profile (the same examples on every run, no health check that depends on the machine's
+speed), and Ctrl-C as the tests of interrupts need it.
 
 Property tests draw their examples from a fixed seed (derandomize), so a run
 on CI gives the same verdict as the same run here, and a failure reproduces.
 NXTWAY_HYPOTHESIS_PROFILE=explore draws new examples each run instead, for
 looking further than CI does (a failure prints the blob that reproduces it).
+
+A shell starts a background job (`pytest &`, `nohup pytest`) with SIGINT
+ignored, and every process the tests start would inherit that: nxtway rightly
+leaves an ignored SIGINT ignored, so the tests that interrupt a run would see
+no KeyboardInterrupt, and one that waits for it would wait out its timeout.
+The suite therefore gives SIGINT Python's own handler back; the processes it
+starts get the default disposition, as from an interactive shell.
 """
 
 from __future__ import annotations
 
 import os
+import signal
 
 from hypothesis import HealthCheck, settings
 
@@ -16,3 +25,6 @@ _TIMING = [HealthCheck.too_slow]  # how long example generation takes is the sha
 settings.register_profile("ci", derandomize=True, database=None, deadline=None, suppress_health_check=_TIMING, print_blob=True)
 settings.register_profile("explore", deadline=None, suppress_health_check=_TIMING, print_blob=True)
 settings.load_profile(os.environ.get("NXTWAY_HYPOTHESIS_PROFILE", "ci"))
+
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -455,10 +455,18 @@ def test_clangs_static_analyzer_finds_nothing(tmp_path) -> None:
         assert proc.returncode == 0 and proc.stderr == "", f"{src.name}:\n{proc.stderr}"
 
 
+def _clang_has_sanitizer_runtime() -> bool:
+    """Whether clang's AddressSanitizer runtime is installed (Debian ships it apart from clang, in libclang-rt-dev)."""
+    runtime = Path(subprocess.run(["clang", "-print-runtime-dir"], capture_output=True, text=True, timeout=60).stdout.strip())
+    return any(runtime.glob("libclang_rt.asan*.a"))
+
+
 @pytest.fixture(scope="module", params=COMPILERS)
 def sanitized_driver(request, tmp_path_factory) -> Path:
     """The stream driver under the sanitizers, built with each compiler (clang adds CLANG_SANITIZE)."""
     cc = request.param
+    if cc == "clang" and not _clang_has_sanitizer_runtime():
+        pytest.skip("clang's sanitizer runtime is not installed (Debian: libclang-rt-dev)")
     exe = tmp_path_factory.mktemp(f"asan_{cc}") / "stream_driver"
     extra = CLANG_SANITIZE if cc == "clang" else []
     proc = subprocess.run([cc, *STRICT, *SANITIZE, *extra, f"-I{FIRMWARE_C / 'include'}", *map(str, C_SOURCES),

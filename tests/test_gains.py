@@ -113,9 +113,18 @@ def test_gains_bad_params_file_is_one_line_error(tmp_path):
 
 
 def test_an_unstable_design_is_an_error_naming_the_poles():
-    # Kt = 1e9 (outside the parameter ranges, so only reachable by building RobotParams directly) once printed poles +2.11, +8.83 and exit 0
+    """Kt = 1e9 (outside the parameter ranges, so only reachable by building RobotParams directly) once printed poles
+    +2.11, +8.83 and exit 0. The model is so ill-conditioned there that the poles' values are LAPACK's rounding
+    (+2.48 and +21.7 with another build), so the message is checked against this machine's own closed loop."""
+    params = RobotParams(Kt=1e9)
     with pytest.raises(ConfigError) as info:
-        design_servo_gains(RobotParams(Kt=1e9))
+        design_servo_gains(params)
     text = str(info.value)
-    assert "not stable" in text and "2.11271" in text and "8.83204" in text
+    A, B = augmented(params)
+    R = R_WEIGHT * np.eye(2)
+    K = np.linalg.solve(R, B.T @ scipy.linalg.solve_continuous_are(A, B, np.diag(Q_DIAG), R))
+    unstable = sorted(z.real for z in np.linalg.eigvals(A - B @ K) if z.real >= 0)
+    assert unstable and all(z.imag == 0 for z in np.linalg.eigvals(A - B @ K) if z.real >= 0)
+    assert text.startswith("robot parameters: the LQR design is not stable: closed-loop pole(s) "
+                           + ", ".join(f"{z:.6g}" for z in unstable) + " not in the left half-plane")
     assert "\n" not in text
