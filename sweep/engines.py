@@ -18,6 +18,7 @@ import multiprocessing.forkserver
 import multiprocessing.resource_tracker
 import os
 import signal
+import socket
 import threading
 import time
 import uuid
@@ -35,6 +36,8 @@ from sweep.vector.engine import run_vector_chunk
 
 ChunkRunner = Callable[[SweepSpec, ChunkTask], ChunkResult]
 IN_FLIGHT_PER_WORKER = 2
+SCHEDULER_TIMEOUT = "20s"  # Dask's handshake with a --scheduler that answered (a busy or distant one)
+SCHEDULER_PROBE_S = 5.0  # how long a --scheduler's host may take to accept a TCP connection at all
 SINGLE_RUN_CHUNK_MAX = 64  # members per chunk by default when each runs alone: fine-grained, for an even spread
 VECTOR_CHUNK_MAX = 512  # members per chunk by default when a chunk is one batch: with whole ticks in C (sweep.vector.fused) the
 # batch's Python is a few ms per event, and a chunk of this size keeps its state (about 2.6 kB a member) in one core's L2;
@@ -210,6 +213,32 @@ class ProcessEngine:
             writer.close()
 
 
+class _Unreachable(Exception):
+    """A --scheduler address that nothing answers at: no such host, or no one listening (no need to wait for Dask)."""
+
+
+def _probe_scheduler(address: str) -> None:
+    """_Unreachable, at once, if a tcp:// or tls:// scheduler's host is unknown or refuses (or does not take) a TCP
+    connection; Dask itself would retry for its whole timeout before saying so. Other schemes are left to Dask."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, location = parse_address(address)
+        host, port = parse_host_port(location, 8786)
+    except ValueError as exc:
+        raise _Unreachable(f"not a scheduler address ({exc})") from None
+    if scheme not in ("tcp", "tls"):
+        return
+    try:
+        socket.create_connection((host, port), timeout=SCHEDULER_PROBE_S).close()
+    except socket.gaierror as exc:
+        raise _Unreachable(f"unknown host {host!r} ({exc.strerror})") from None
+    except TimeoutError:
+        raise _Unreachable(f"{host}:{port} did not accept a connection within {SCHEDULER_PROBE_S:g} s") from None
+    except OSError as exc:
+        raise _Unreachable(f"nothing accepts connections at {host}:{port} ({exc.strerror or exc})") from None
+
+
 class DaskEngine:
     """The chunks as tasks on a Dask distributed cluster: --scheduler ADDRESS, or a LocalCluster of `workers` processes.
 
@@ -236,7 +265,8 @@ class DaskEngine:
         try:
             with children_deaf_to_ctrl_c():  # the LocalCluster's nannies and workers, and the client's threads
                 if self.scheduler:
-                    self._client = distributed.Client(self.scheduler, timeout="20s")
+                    _probe_scheduler(self.scheduler)
+                    self._client = distributed.Client(self.scheduler, timeout=SCHEDULER_TIMEOUT)
                     self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
                 else:
                     self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
@@ -244,6 +274,8 @@ class DaskEngine:
                     # (a chunk's failure reaches the sweep through its future; the cluster's own error log, such as a
                     # lost connection after a SIGTERM to the process group, would only print tracebacks)
                     self._client = distributed.Client(self._cluster)
+        except _Unreachable as exc:
+            raise NxtwayError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler: {exc}") from None
         except Exception as exc:  # noqa: BLE001 - Dask raises RuntimeError, OSError, TimeoutError and more while it starts
             safe_point()  # a SIGTERM to the process group can end a worker while the cluster starts: that is the interrupt
             self.close()

@@ -107,14 +107,19 @@ def test_a_killed_workers_chunk_is_recomputed_once(tmp_path):
         assert rows[k] == run_chunk(spec, ChunkTask(k, k + 1)).rows[0]
 
 
-def test_a_scheduler_out_of_reach_is_a_clear_error_before_anything_is_written(tmp_path):
+def test_a_scheduler_out_of_reach_is_a_clear_error_at_once_before_anything_is_written(tmp_path):
+    """A mistyped --scheduler is told at once and why, not after Dask's 20 s of retries ("Timed out trying to
+    connect"): a port nobody listens on, an unknown host, an address that is not one."""
     with socket.socket() as s:  # a local port with nobody listening on it
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     sweep = tmp_path / "s.toml"
     sweep.write_text(SWEEP.format(duration=0.1))
     out = tmp_path / "out"
-    code, stdout, err = nxtway("sweep", sweep, "--engine", "dask", "--scheduler", f"tcp://127.0.0.1:{port}", "--out", out)
-    assert code == 2 and stdout == ""
-    assert f"--scheduler tcp://127.0.0.1:{port}: cannot reach the Dask scheduler" in err and "Traceback" not in err
-    assert not out.exists()
+    for address, reason in ((f"tcp://127.0.0.1:{port}", f"nothing accepts connections at 127.0.0.1:{port} (Connection refused)"),
+                            ("tcp://no-such-host.invalid:8786", "unknown host 'no-such-host.invalid'"),
+                            ("tcp://127.0.0.1:port", "not a scheduler address")):
+        code, stdout, err = nxtway("sweep", sweep, "--engine", "dask", "--scheduler", address, "--out", out)
+        assert code == 2 and stdout == ""
+        assert f"--scheduler {address}: cannot reach the Dask scheduler: {reason}" in err and "Traceback" not in err, err
+        assert not out.exists()
