@@ -19,9 +19,9 @@ it answered almost none (5 frames sent against 1,600 to 3,000 received, 0 to
 4 ticks); the device heard nothing for 5 s, ended on host silence and closed
 its end, and only then did the bridge see the line hang up. Fixed at both
 causes: python-can reads through hil/can_bus.py's ReadAhead (a sample in one
-read, not 66), and a real-time tick reads the queue only until it would go
-stale, then runs (hil/link_hal.py, `backlogged_ticks`). The summary gives the
-ticks that ran behind the device.
+read, not 66), and a real-time tick reads the queue for at most 2 ms, then
+runs on the newest sample read (hil/link_hal.py, `backlogged_ticks`). The
+summary gives the ticks that ran behind the device.
 
     python3 bench/can_pty_stress.py [--sessions 200] [--jobs 2] [--load 2] [--duration 4] [--seed 1] [--links slcan,serial-can,serial]
 

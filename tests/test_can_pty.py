@@ -194,7 +194,6 @@ def test_sends_to_a_peer_that_stopped_reading_never_wait_and_never_cut_a_frame(i
         os.close(master), os.close(slave)
 
 
-
 def _wait_for_bytes(port, count: int) -> None:
     deadline = time.monotonic() + 5.0
     while port.in_waiting < count and time.monotonic() < deadline:
