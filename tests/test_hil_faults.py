@@ -162,7 +162,9 @@ def _wait_for_ticks(path, proc, timeout_s: float = 30.0) -> None:
 def test_device_vanishing_ends_the_run_with_a_clear_message_and_a_complete_log(tmp_path):
     out = tmp_path / "hil.mcap"
     device = start_device()
-    bridge = start_bridge(device.port, "--out", str(out), "--duration", "600")
+    # a 1 s stale wait: a 100 ms stall of the device would otherwise log a stale episode before the loss (seen in CI
+    # under load), and this test is about the loss
+    bridge = start_bridge(device.port, "--out", str(out), "--duration", "600", "--stale-timeout", "1")
     _wait_for_ticks(out, bridge)
     device.proc.kill()
     device.proc.communicate()
