@@ -80,7 +80,7 @@ class LinkHal:
             # samples that queued up since the handshake say nothing of the device's phase: lock to one seen arriving
             # (if the queue outlasts a period, the host could not keep up anyway: lock to the newest and let phase
             # tracking move the deadlines)
-            self._newest(got, TICK_NS)
+            self._newest(got, TICK_NS)  # whether it ran out says nothing of a tick
             got = self.link.recv_sensor(timeout_s)
         if got is None:
             raise LinkError(f"the device sent no sensor frame within {timeout_s:g} s of the handshake")
@@ -136,7 +136,7 @@ class LinkHal:
         deadline_ns = self.pacer.wait()
         self._due_ns = due_ns = deadline_ns + REALTIME_LEAD_US * 1000
         clock = self.sample_clock
-        got = self._newest(link.recv_sensor(0.0), DRAIN_BUDGET_NS)
+        got, behind = self._newest(link.recv_sensor(0.0), DRAIN_BUDGET_NS)
         if got is not None:
             clock.bound(time.perf_counter_ns(), got[1].device_time_us)
             if clock.is_late(due_ns, got[1].device_time_us):
@@ -145,7 +145,11 @@ class LinkHal:
         seen_arriving = got is None
         if seen_arriving:
             wait_s = (due_ns + REALTIME_STALE_US * 1000 - time.perf_counter_ns()) / 1e9
-            got = self._newest(link.recv_sensor(max(wait_s, 0.0)), DRAIN_BUDGET_NS)  # blocking: busy-polling starved the pty's kernel worker
+            # blocking: busy-polling starved the pty's kernel worker
+            got, behind_again = self._newest(link.recv_sensor(max(wait_s, 0.0)), DRAIN_BUDGET_NS)
+            behind = behind or behind_again
+        if behind:
+            self.backlogged_ticks += 1  # once a tick, however many of its drains ran out
         self._rx_ns = now = time.perf_counter_ns()
         if got is not None:
             if seen_arriving:
@@ -153,19 +157,18 @@ class LinkHal:
             self._track_phase(now - due_ns)
         return got
 
-    def _newest(self, got: tuple[int, SensorSample] | None, budget_ns: int) -> tuple[int, SensorSample] | None:
+    def _newest(self, got: tuple[int, SensorSample] | None,
+                budget_ns: int) -> tuple[tuple[int, SensorSample] | None, bool]:
         """`got` or, if more samples are already queued behind it, the newest of them read within `budget_ns` (the
-        others are skipped). Bounded, so that a host reading slower than the device sends still runs every tick: what
-        is still queued when the budget is spent waits for the next tick (the tick counts in backlogged_ticks)."""
+        others are skipped), and whether the budget ran out. Bounded, so that a host reading slower than the device
+        sends still runs every tick: what is still queued when the budget is spent waits for the next tick."""
         until_ns = time.perf_counter_ns() + budget_ns
         while got is not None and (newer := self.link.recv_sensor(0.0)) is not None:
             self.skipped += 1
             got = newer
             if time.perf_counter_ns() >= until_ns:
-                if self.sample_clock is not None:  # a tick's drain (start's comes before the clock is set)
-                    self.backlogged_ticks += 1
-                break
-        return got
+                return got, True
+        return got, False
 
     def _track_phase(self, arrival_ns: int) -> None:
         """Follow the device's clock: nudge the pacer so samples keep arriving about PHASE_TARGET after they are due.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import time
@@ -227,3 +228,23 @@ def test_a_host_that_reads_slower_than_the_device_sends_still_runs_every_tick():
     assert link.answers == sorted(link.answers) and len(link.answers) == len(set(link.answers))
     assert hal.backlogged_ticks == ticks - 1 == hal.stats()["backlogged_ticks"]  # the first answers the sample start() took
     assert hal.skipped > ticks
+
+
+class _SlowStampFirehose(_FirehoseLink):
+    """A firehose whose device clock runs at half speed: its samples look late, so a tick drains the queue twice."""
+
+    def recv_sensor(self, timeout_s: float):
+        k, sample = super().recv_sensor(timeout_s)
+        return k, dataclasses.replace(sample, device_time_us=sample.device_time_us // 2)
+
+
+def test_a_tick_whose_two_drains_both_run_out_counts_behind_once():
+    link = _SlowStampFirehose()
+    hal = LinkHal(link, TimingMode.REALTIME, CommandSchedule(default_scenario()))
+    hal.start(1.0)
+    ticks = 30
+    for _ in range(ticks):
+        hal.read_sensors()
+        hal.write_actuators(ActuatorCommand(0, 0, 1))
+    assert hal.late_samples == UNTRUSTED_AFTER_SAMPLES  # a late sample, then a second drain, until the stamps lose trust
+    assert hal.backlogged_ticks == ticks - 1  # counted once a tick: two drains a tick had made it 37 here
