@@ -259,7 +259,8 @@ def main() -> None:
 
     from sweep.vector import ckernel
 
-    kernels = "c" if ckernel.selected() is not None else "numpy"  # what the spawned batches will use (the same environment)
+    module = ckernel.selected()  # what the spawned batches will use (the same environment)
+    kernels = f"c, loops over members {module.lib.vk_lane_doubles()} doubles wide" if module is not None else "numpy"
     single = single_run(None, args.repeat)
     single_cut = single_run(args.duration_s, args.repeat)
     rows = []

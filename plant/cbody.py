@@ -6,8 +6,9 @@
 2. one compiled on first use into the cache `$NXTWAY_C_CACHE/plant` or `~/.cache/nxtway/plant` (firmware_c/build.py's
    compile_cached: a build in a temporary directory renamed into place).
 The floating-point flags (FLOAT_CFLAGS) forbid FMA contraction and reassociation, so the C code computes plant/body.py's
-expressions exactly. No -march: SSE2's two-wide vectors are as fast here as AVX2's or AVX-512's (the bound is elsewhere),
-and the build then runs on every x86-64 and under valgrind.
+expressions exactly. No -march, so the build runs on every x86-64 and under valgrind: the single-run plant integrates one
+body, which wider vectors would not speed up (the sweep's kernels, many members a loop, clone their loops for AVX2:
+sweep/vector/csrc/vk_wide.h).
 
 The selector: NXTWAY_PLANT=c (an error if the C plant cannot be had), python (plant/body.py's own loop), or unset/auto
 (C when it can be had, else Python with a one-line reason on stderr, once per process). Both give the same bits

@@ -421,3 +421,15 @@ def _counting(real_run, counted):
         counted.append(stop.ticks)
         return stop
     return run
+
+
+def test_the_loops_over_members_run_four_doubles_wide_where_the_processor_has_avx2():
+    """vk_wide.h's clones: on an x86-64 with AVX2 (and gcc or clang) the AVX2 clone runs, and the bit-for-bit tests here
+    and in test_sweep_vector.py then test it against the scalar code; elsewhere the two-wide baseline does."""
+    import platform
+
+    flags = set()
+    if platform.machine() == "x86_64":
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as cpuinfo:
+            flags = {f for line in cpuinfo if line.startswith("flags") for f in line.split(":", 1)[1].split()}
+    assert kernel.lib.vk_lane_doubles() == (4 if "avx2" in flags else 2)

@@ -30,7 +30,7 @@ HERE = Path(__file__).resolve().parent
 CSRC = HERE / "csrc"
 FIRMWARE_C = HERE.parent.parent / "firmware_c"
 SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_firmware.c", CSRC / "vk_run.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c
-HEADERS = [CSRC / "vk_kernels.h", FIRMWARE_C / "src" / "nxf_firmware.c", FIRMWARE_C / "include" / "nxf_firmware.h",
+HEADERS = [CSRC / "vk_kernels.h", CSRC / "vk_wide.h", FIRMWARE_C / "src" / "nxf_firmware.c", FIRMWARE_C / "include" / "nxf_firmware.h",
            FIRMWARE_C / "src" / "nxf_arith.h", cbody.CSRC / "nx_rk4.h", cbody.CSRC / "nx_trig.h", cbody.CSRC / "nx_trig_consts.h"]
 MODULE = "_nxvk_cffi"
 ENV = "NXTWAY_VECTOR_KERNELS"

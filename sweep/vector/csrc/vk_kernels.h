@@ -39,6 +39,9 @@ void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_
 /* sin and cos of x[i] as the kernels compute them (nx_sincos, as compiled here: checked against plant.trig at load). */
 void vk_sincos_as_kernel(int64_t n, const double *x, double *s, double *c);
 
+/* How many doubles wide the loops over members run here: 4 where the processor has AVX2 (vk_wide.h), else 2. */
+int vk_lane_doubles(void);
+
 /* The firmware inputs' declared ranges (firmware_py.records: SensorSample, DriveCommand), checked before a tick. */
 typedef struct { int64_t lo[8], hi[8]; } vk_fw_bounds;
 

@@ -4,14 +4,23 @@
 
 #include "nx_rk4.h"
 #include "vk_kernels.h"
+#include "vk_wide.h"
 
-void vk_sincos_as_kernel(int64_t n, const double *x, double *s, double *c) {
+VK_WIDE void vk_sincos_as_kernel(int64_t n, const double *x, double *s, double *c) {
     for (int64_t i = 0; i < n; i++)
         nx_sincos(x[i], &s[i], &c[i]);
 }
 
+int vk_lane_doubles(void) {
+#ifdef VK_WIDE_CLONED
+    return __builtin_cpu_supports("avx2") ? 4 : 2;
+#else
+    return 2;
+#endif
+}
+
 /* Body.integrate()'s set-up of member i into the next lane of w under motor voltages v_l, v_r (the slope's trig, the inputs). */
-static void integrate_begin(const vk_body *b, const vk_body_consts *k, int64_t i, double v_l, double v_r, nx_lanes *w) {
+static inline void integrate_begin(const vk_body *b, const vk_body_consts *k, int64_t i, double v_l, double v_r, nx_lanes *w) {
     int q = w->count++;
     w->idx[q] = i;
     w->e11[q] = b->e11[i], w->e22[q] = b->e22[i], w->mlr[q] = b->mlr[i], w->c2[q] = b->c2[i], w->mgl[q] = b->mgl[i];
@@ -41,7 +50,7 @@ static void integrate_begin(const vk_body *b, const vk_body_consts *k, int64_t i
 }
 
 /* Body.integrate() of the lanes' members, then the fall check; the lanes are emptied. */
-static void integrate(const vk_body *b, nx_lanes *w) {
+VK_WIDE static void integrate(const vk_body *b, nx_lanes *w) {
     if (w->count == 0)
         return;
     nx_integrate(w);
@@ -92,7 +101,7 @@ static inline void voltages(const vk_body_consts *k, const int64_t *pwm_l, const
     *v_r = (double)pr * 0.01 * vmax;
 }
 
-void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
+VK_WIDE void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
                   const double *battery_v, const bool *held, double *power) {
     nx_lanes slow, fast; /* the free members at substeps and at substeps_fast sub-steps */
     slow.n = k->substeps, slow.count = 0;

@@ -4,6 +4,7 @@
 #include <math.h>
 
 #include "vk_kernels.h"
+#include "vk_wide.h"
 
 static inline int64_t to_i64(double x) {
     return (x >= -9223372036854775808.0 && x < 9223372036854775808.0) ? (int64_t)x : INT64_MIN;
@@ -19,7 +20,7 @@ static inline int64_t wrap32(int64_t counts, int64_t glitch) {
     return (int64_t)v - (int64_t)0x80000000;
 }
 
-void vk_sensors_read(const vk_sensors *s, double time_s, const double *gyro_noise, const double *extra, const double *battery_v,
+VK_WIDE void vk_sensors_read(const vk_sensors *s, double time_s, const double *gyro_noise, const double *extra, const double *battery_v,
                      const double *battery_noise, int64_t *const *out) {
     int64_t *gyro_adc = out[0], *enc_l = out[1], *enc_r = out[2], *battery_mv = out[3], *status = out[4];
     for (int64_t i = 0; i < s->n; i++) {
@@ -44,7 +45,7 @@ void vk_sensors_read(const vk_sensors *s, double time_s, const double *gyro_nois
     }
 }
 
-void vk_battery_terminal_v(const vk_battery *b, double *terminal_v) {
+VK_WIDE void vk_battery_terminal_v(const vk_battery *b, double *terminal_v) {
     for (int64_t i = 0; i < b->n; i++) {
         double v_oc_mv = b->initial_mv[i] - b->drop_mv_per_mah[i] * b->charge_mah[i];
         if (v_oc_mv < b->floor_mv[i])
@@ -54,7 +55,7 @@ void vk_battery_terminal_v(const vk_battery *b, double *terminal_v) {
     }
 }
 
-void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *power_w, const double *battery_v) {
+VK_WIDE void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *power_w, const double *battery_v) {
     for (int64_t i = 0; i < b->n; i++) {
         double bv = battery_v[i];
         double current = bv > 0.1 ? b->idle_a[i] + power_w[i] / bv : b->idle_a[i];
@@ -64,7 +65,7 @@ void vk_battery_draw(const vk_battery *b, double charge_per_a, const double *pow
     }
 }
 
-void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t *pwm_r, const int64_t *mode, const double *psi,
+VK_WIDE void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t *pwm_r, const int64_t *mode, const double *psi,
                        const double *theta, const double *phi, const bool *fallen, const bool *held, int64_t tick) {
     for (int64_t i = 0; i < m->n; i++) {
         m->last_mode[i] = mode[i];
