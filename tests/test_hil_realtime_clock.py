@@ -216,14 +216,19 @@ class _FirehoseLink:
         self.unanswered = 0
 
 
-def test_a_host_that_reads_slower_than_the_device_sends_still_runs_every_tick():
-    link = _FirehoseLink()
+def _run_ticks(link: _FirehoseLink, ticks: int) -> LinkHal:
+    """A real-time LinkHal over `link`, started and run for `ticks` ticks, each answered."""
     hal = LinkHal(link, TimingMode.REALTIME, CommandSchedule(default_scenario()))
     hal.start(1.0)
-    ticks = 30
     for _ in range(ticks):
         hal.read_sensors()
         hal.write_actuators(ActuatorCommand(0, 0, 1))
+    return hal
+
+
+def test_a_host_that_reads_slower_than_the_device_sends_still_runs_every_tick():
+    link, ticks = _FirehoseLink(), 30
+    hal = _run_ticks(link, ticks)
     assert len(link.answers) == ticks and hal.stale_ticks == 0
     assert link.answers == sorted(link.answers) and len(link.answers) == len(set(link.answers))
     assert hal.backlogged_ticks == ticks - 1 == hal.stats()["backlogged_ticks"]  # the first answers the sample start() took
@@ -239,12 +244,7 @@ class _SlowStampFirehose(_FirehoseLink):
 
 
 def test_a_tick_whose_two_drains_both_run_out_counts_behind_once():
-    link = _SlowStampFirehose()
-    hal = LinkHal(link, TimingMode.REALTIME, CommandSchedule(default_scenario()))
-    hal.start(1.0)
     ticks = 30
-    for _ in range(ticks):
-        hal.read_sensors()
-        hal.write_actuators(ActuatorCommand(0, 0, 1))
+    hal = _run_ticks(_SlowStampFirehose(), ticks)
     assert hal.late_samples == UNTRUSTED_AFTER_SAMPLES  # a late sample, then a second drain, until the stamps lose trust
     assert hal.backlogged_ticks == ticks - 1  # counted once a tick: two drains a tick had made it 37 here
