@@ -10,6 +10,11 @@ selector must honour NXTWAY_VECTOR_KERNELS.
 from __future__ import annotations
 
 import dataclasses
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +28,7 @@ from sweep.vector import plant as vector_plant
 kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
 
 BODY_STATE = vector_plant.STATE
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _bits(a) -> np.ndarray:
@@ -423,8 +429,15 @@ def _counting(real_run, counted):
     return run
 
 
+def _compiler() -> str:
+    """The C compiler cffi builds with: $CC, else Python's own."""
+    import sysconfig
+
+    return os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc"
+
+
 def test_the_loops_over_members_run_four_doubles_wide_where_the_processor_has_avx2():
-    """vk_wide.h's clones: on an x86-64 with AVX2 (and gcc or clang) the AVX2 clone runs, and the bit-for-bit tests here
+    """vk_wide.h's clones: on an x86-64 with AVX2, in a gcc build, the AVX2 clone runs, and the bit-for-bit tests here
     and in test_sweep_vector.py then test it against the scalar code; elsewhere the two-wide baseline does."""
     import platform
 
@@ -432,4 +445,16 @@ def test_the_loops_over_members_run_four_doubles_wide_where_the_processor_has_av
     if platform.machine() == "x86_64":
         with open("/proc/cpuinfo", encoding="ascii", errors="replace") as cpuinfo:
             flags = {f for line in cpuinfo if line.startswith("flags") for f in line.split(":", 1)[1].split()}
-    assert kernel.lib.vk_lane_doubles() == (4 if "avx2" in flags else 2)
+    wide = "avx2" in flags and "clang" not in _compiler()
+    assert kernel.lib.vk_lane_doubles() == (4 if wide else 2)
+
+
+@pytest.mark.skipif(shutil.which("clang") is None, reason="clang is not installed (.ci/run installs it)")
+def test_the_kernels_build_and_load_with_clang(tmp_path):
+    """CC=clang builds the kernels two wide, and they load (the load checks their sin/cos against plant.trig): clang
+    14's target_clones left an exported function undefined, and the load failed."""
+    code = "from sweep.vector import ckernel; print(ckernel.load().lib.vk_lane_doubles())"
+    env = {**os.environ, "CC": "clang", "NXTWAY_C_CACHE": str(tmp_path)}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["2"]
