@@ -29,8 +29,10 @@ pytest.importorskip("pyarrow")
 from firmware_py.errors import NxtwayError  # noqa: E402
 from firmware_py.records import ControllerState, ModeEvent  # noqa: E402
 from logs.reader import LogReader  # noqa: E402
+from logs.schemas import TRUTH_TOPIC, record_encoder  # noqa: E402
 from nxtway.scenario import Scenario, load_scenario, parse_scenario  # noqa: E402
 from nxtway.sil import run_scenario  # noqa: E402
+from plant.truth import PlantTruth  # noqa: E402
 from sweep import engines  # noqa: E402
 from sweep.members import build_member  # noqa: E402
 from sweep.results import diverged_row, read_table, row_of  # noqa: E402
@@ -72,19 +74,23 @@ def sample_members() -> list[Scenario]:
 
 
 class Recorder:
-    """Every tick's firmware inputs and outputs, per member, from the vector engine's tick hook."""
+    """Every tick's firmware inputs and outputs, and the plant's truth encoded as the log encodes it, per member, from the
+    vector engine's tick hook."""
 
     def __init__(self, n: int):
         self.ticks: list[list[tuple]] = [[] for _ in range(n)]
         self.events: list[list[tuple]] = [[] for _ in range(n)]
+        self.truth: list[list[bytes]] = [[] for _ in range(n)]
+        self._encode_truth = record_encoder(PlantTruth)
 
-    def __call__(self, ids, sensors, commands, out) -> None:
-        state = [out.state[f] for f in STATE_FIELDS]
-        columns = [sensors.gyro_adc, sensors.enc_l_deg, sensors.enc_r_deg, sensors.battery_mv, sensors.status,
-                   commands.forward, commands.turn, commands.stop, out.pwm_l, out.pwm_r, out.mode, *state]
-        for i, row in enumerate(np.stack(columns, axis=1).tolist()):
-            self.ticks[int(ids[i])].append(tuple(row))
-        for member, tick, a, b, reason in out.events:
+    def __call__(self, ids, block) -> None:
+        columns = np.concatenate([block.sensors, block.commands, block.out[:, :3], block.out[:, 4:]], axis=1)  # (T, columns, n)
+        names = [f.name for f in PlantTruth.FIELDS]
+        for i, member in enumerate(ids.tolist()):
+            self.ticks[member] += [tuple(row) for row in columns[:, :, i].tolist()]
+            truth = zip(*(block.truth[name][:, i].tolist() for name in names))
+            self.truth[member] += [self._encode_truth(block.tick0 + t, PlantTruth(*row)) for t, row in enumerate(truth)]
+        for member, tick, a, b, reason in block.events:
             self.events[member].append((tick, a, b, reason))
 
 
@@ -129,6 +135,10 @@ def test_every_tick_of_every_member_is_the_single_runs(batch):
         first = next((t for t, (a, b) in enumerate(zip(recorder.ticks[k], ticks)) if a != b), None)
         assert first is None, f"{scenario.name}: tick {first}: vector {recorder.ticks[k][first]} != sil {ticks[first]}"
         assert recorder.events[k] == events, scenario.name
+        with LogReader(log) as reader:
+            truth = [payload for _, _, _, payload in reader.raw_messages([TRUTH_TOPIC])]
+        first = next((t for t, (a, b) in enumerate(zip(recorder.truth[k], truth)) if a != b), None)
+        assert len(recorder.truth[k]) == len(truth) and first is None, f"{scenario.name}: truth of tick {first}"
         assert (result.passed, result.ticks, result.summary, result.criteria, result.firmware_saturations, result.calibration) == \
                (single.passed, single.ticks, single.summary, single.criteria, single.firmware_saturations, single.calibration), scenario.name
 

@@ -12,7 +12,9 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from firmware_py.errors import NxtwayError
-from firmware_py.records import DriveCommand, SensorSample
+from firmware_py.records import ControllerState, DriveCommand, SensorSample
+
+STATE_FIELDS = tuple(f.name for f in ControllerState.FIELDS)
 
 
 class _Batch:
@@ -71,3 +73,26 @@ class VectorTick:
     mode: np.ndarray
     state: dict[str, np.ndarray]
     events: list[tuple[int, int, int, int, str]] = field(default_factory=list)
+
+    def rows(self) -> np.ndarray:
+        """The outputs as nxf_finish's NXF_N_OUT rows of n: pwm_l, pwm_r, mode, overruns (0: SIL's clock), ControllerState's fields."""
+        return np.stack([self.pwm_l, self.pwm_r, self.mode, np.zeros_like(self.mode), *(self.state[f] for f in STATE_FIELDS)])
+
+
+@dataclass
+class TickBlock:
+    """Consecutive whole ticks of every member (tick0, tick0 + 1, ...), as arrays: what a run_batch hook sees.
+
+    sensors (T, 5, n) in SensorBatch's field order, commands (T, 3, n) in CommandBatch's, out (T, NXF_N_OUT, n) as
+    VectorTick.rows(); truth {PlantTruth field or "in_hands": (T, n)} as each tick's sensors read it; events as VectorTick's.
+    """
+
+    tick0: int
+    sensors: np.ndarray
+    commands: np.ndarray
+    out: np.ndarray
+    truth: dict[str, np.ndarray]
+    events: list[tuple[int, int, int, int, str]]
+
+    def __len__(self) -> int:
+        return len(self.out)

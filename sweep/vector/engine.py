@@ -28,7 +28,7 @@ from sweep.members import members
 from sweep.results import diverged_row, row_of
 from sweep.runner import ChunkResult, ChunkTask, member_log_path, run_chunk, run_member
 from sweep.spec import SweepSpec
-from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
+from sweep.vector.batch import CommandBatch, SensorBatch, TickBlock, VectorTick
 from sweep.vector.cfirmware import CVectorFirmware
 from sweep.vector.firmware import VectorFirmware
 from sweep.vector.fused import FusedTicks
@@ -52,14 +52,16 @@ def check_numpy() -> None:
     check_trig_agreement()
 
 
-TickHook = Callable[[np.ndarray, SensorBatch, CommandBatch, VectorTick], None]
+TickHook = Callable[[np.ndarray, TickBlock], None]
 
 
-def run_batch(scenarios: Sequence[Scenario], on_tick: TickHook | None = None) -> list[RunResult | Diverged]:
+def run_batch(scenarios: Sequence[Scenario], on_ticks: TickHook | None = None,
+              reports: dict[int, dict] | None = None) -> list[RunResult | Diverged]:
     """Every scenario run as `nxtway sil` runs it (no logs), all at once; their results in order.
 
-    on_tick(members, sensors, commands, outputs): each tick's firmware inputs and outputs, the members in the batch's order
-    (for tests that compare every tick with single runs)."""
+    on_ticks(members, block): every tick's firmware inputs, outputs and plant truth, in blocks of consecutive ticks, the
+    members in the batch's order then (for logs of single runs, and tests that compare every tick with them); `reports`
+    gets each member's firmware reports (CVectorFirmware.finish's) as it leaves."""
     check_numpy()
     world = VectorWorld(scenarios)
     shared = SharedConfigs()
@@ -75,23 +77,23 @@ def run_batch(scenarios: Sequence[Scenario], on_tick: TickHook | None = None) ->
     while len(world):
         diverged = partial = None
         if fused is not None and (span := fused.span(tick)) > 0:
-            stop = fused.run(tick, span, record=on_tick is not None)
-            if on_tick is not None:
-                for sensors, commands, out in stop.recorded:
-                    on_tick(world.members, sensors, commands, out)
+            stop = fused.run(tick, span, record=on_ticks is not None)
+            if on_ticks is not None and len(stop.recorded):
+                on_ticks(world.members, stop.recorded)
             tick += stop.ticks
             diverged, partial = stop.diverged, stop.partial
         if diverged is None:
             if partial is None:
                 observed = {"psi": body.psi_rad, "theta": body.theta_rad, "phi": body.phi_rad, "fallen": body.fallen,
                             "held": world.in_hands}
+                truth = _truth_block(world) if on_ticks is not None else None
                 sensors, commands = world.read_sensors(), world.commands()
                 out = firmware.tick(sensors, commands)
                 metrics.update(out.pwm_l, out.pwm_r, out.mode, observed, tick)
+                if truth is not None:
+                    on_ticks(world.members, _block_of(tick, sensors, commands, out, truth))
             else:
                 sensors, commands, out = partial
-            if on_tick is not None:
-                on_tick(world.members, sensors, commands, out)
             ending = world.ticks <= tick + 1
             last = None
             if ending.any():
@@ -103,19 +105,35 @@ def run_batch(scenarios: Sequence[Scenario], on_tick: TickHook | None = None) ->
         else:
             done, last = diverged, None
         if done.any():
-            reports = firmware.finish(done)
+            finished = firmware.finish(done)
+            if reports is not None:
+                reports.update(finished)
             for i in np.flatnonzero(done).tolist():
                 j = int(world.members[i])
                 if diverged[i]:
                     results[j] = Diverged(tick)
                     continue
-                report = reports[j]
+                report = finished[j]
                 scenario = scenarios[j]
                 verdict = judge(scenario, metrics.member(i, last).summary(), report["calibration"])
                 results[j] = run_result(scenario, tick, verdict, report["range"], time.perf_counter() - t0)
             metrics.keep(~done)
             world.finish(done)
     return results  # type: ignore[return-value]
+
+
+def _truth_block(world: VectorWorld) -> dict[str, np.ndarray]:
+    """The world's truth now as one tick of a TickBlock's truth."""
+    truth = world.truth()
+    truth["in_hands"] = world.in_hands
+    return {name: values[None] for name, values in truth.items()}
+
+
+def _block_of(tick: int, sensors: SensorBatch, commands: CommandBatch, out: VectorTick, truth: dict[str, np.ndarray]) -> TickBlock:
+    """One tick of run_batch's own (not fused) as a TickBlock."""
+    s = np.stack([sensors.gyro_adc, sensors.enc_l_deg, sensors.enc_r_deg, sensors.battery_mv, sensors.status])
+    c = np.stack([commands.forward, commands.turn, commands.stop])
+    return TickBlock(tick, s[None], c[None], out.rows()[None], truth, list(out.events))
 
 
 SMALLEST_BATCH = 32  # below this many members a batch (about 2 ms of Python a tick) costs more than running them alone

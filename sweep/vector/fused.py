@@ -22,7 +22,7 @@ from firmware_py.errors import NxtwayError
 from firmware_py.records import Mode
 from firmware_py.timebase import TICK_US
 from plant.sim import MAX_RATE_RAD_S
-from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
+from sweep.vector.batch import CommandBatch, SensorBatch, TickBlock, VectorTick
 from sweep.vector.battery import CHARGE_PER_A
 from sweep.vector.cfirmware import CVectorFirmware, input_error
 from sweep.vector.ckernel import CTYPES
@@ -31,7 +31,9 @@ from sweep.vector.plant import c_consts
 from sweep.vector.world import VectorWorld
 
 ENV = "NXTWAY_VECTOR_FUSED"
-MAX_SPAN = 256  # ticks per call at most (the recorded ticks of a test's hook: 256 x (5 + NXF_N_OUT) rows of n)
+MAX_SPAN = 256  # ticks per call at most (the recorded ticks of a hook: 256 x (5 + NXF_N_OUT + VK_TRUTH_N) rows of n)
+TRUTH_ROWS = ("psi_rad", "psi_dot_rad_s", "theta_rad", "theta_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m", "v_l_v", "v_r_v",
+              "i_l_a", "i_r_a", "battery_v")  # vk_run's record_truth rows (VK_TRUTH_*), PlantTruth's names
 
 
 def enabled() -> bool:
@@ -45,12 +47,13 @@ def enabled() -> bool:
 @dataclass
 class Stop:
     """Where a fused run stopped: `ticks` whole ticks done; `partial`, the next tick's sensors, commands and firmware outputs
-    (metrics taken) when its rest is run_batch's; `diverged`, the members that diverged in the last tick done (or None)."""
+    (metrics taken) when its rest is run_batch's; `diverged`, the members that diverged in the last tick done (or None);
+    `recorded`, when asked for, the ticks done and the partial one as a TickBlock."""
 
     ticks: int
     partial: tuple[SensorBatch, CommandBatch, VectorTick] | None = None
     diverged: np.ndarray | None = None
-    recorded: list[tuple[SensorBatch, CommandBatch, VectorTick]] | None = None
+    recorded: TickBlock | None = None
 
 
 class FusedTicks:
@@ -80,7 +83,7 @@ class FusedTicks:
         return max(0, int(limit)) if math.isfinite(limit) else MAX_SPAN
 
     def run(self, tick: int, ticks: int, record: bool) -> Stop:
-        """Up to `ticks` ticks from `tick` (a span() at most); `record` keeps each tick's inputs and outputs for a hook."""
+        """Up to `ticks` ticks from `tick` (a span() at most); `record` keeps each tick's inputs, outputs and truth for a hook."""
         w, fw, ffi, lib = self.world, self.firmware, self.kernel.ffi, self.kernel.lib
         n = len(w)
         gyro_rows, battery_rows = w.sensors.noise_ahead()
@@ -108,6 +111,10 @@ class FusedTicks:
         r.sensors, r.out = fb("int64_t[]", sensors), fb("int64_t[]", out)
         r.record_sensors = fb("int64_t[]", sensors) if record else ffi.NULL
         r.record_out = fb("int64_t[]", out) if record else ffi.NULL
+        truth = np.empty((ticks, len(TRUTH_ROWS), n), dtype=np.float64) if record else None
+        r.record_truth = fb("double[]", truth) if record else ffi.NULL
+        if record:
+            fallen, held, in_hands = w.body.fallen.copy(), w.operator.held.copy(), w.in_hands  # none changes inside a call
         for name, a in scratch.items():
             setattr(r, name, fb(CTYPES[a.dtype.name], a))
         done = int(lib.vk_run_ticks(r, ticks, self._status))
@@ -125,23 +132,28 @@ class FusedTicks:
         last = (done if partial else done - 1) if record else 0
         if metered:
             fw.absorb(out[last], metered)
-        recorded = None
+        stop = Stop(done)
         if record:
-            recorded = [self._tick_of(fw, tick + t, sensors[t], commands, out[t], scratch["n_events"] if t == done else None)
-                        for t in range(metered)]
-        stop = Stop(done, recorded=recorded)
+            stop.recorded = self._block(tick, metered, sensors, commands, out, truth, (fallen, held, in_hands),
+                                        scratch["n_events"] if partial else None)
         if partial:
-            stop.partial = recorded[-1] if record else self._tick_of(fw, tick + done, sensors[0], commands, out[0], scratch["n_events"])
-            if record:
-                recorded.pop()
+            row = done if record else 0
+            stop.partial = SensorBatch(*sensors[row]), commands, fw.tick_of(tick + done, out[row], scratch["n_events"])
         elif status == lib.VK_RUN_STOPPED:
             stop.diverged = scratch["diverged"].copy()
             w.diverged |= stop.diverged
         return stop
 
-    @staticmethod
-    def _tick_of(fw: CVectorFirmware, tick: int, sensors: np.ndarray, commands: CommandBatch, out: np.ndarray,
-                 n_events: np.ndarray | None) -> tuple[SensorBatch, CommandBatch, VectorTick]:
-        s = SensorBatch(*sensors)
-        return s, commands, fw.tick_of(tick, out, n_events)
-
+    def _block(self, tick: int, ticks: int, sensors: np.ndarray, commands: CommandBatch, out: np.ndarray, truth: np.ndarray,
+               flags: tuple[np.ndarray, np.ndarray, np.ndarray], n_events: np.ndarray | None) -> TickBlock:
+        """The TickBlock of the `ticks` ticks from `tick` that a call recorded (n_events: the last one's, if it has events)."""
+        n = len(self.world)
+        time_us = ((tick + np.arange(ticks, dtype=np.int64)) * TICK_US)[:, None]
+        rows = {name: truth[:ticks, k] for k, name in enumerate(TRUTH_ROWS)}
+        rows["time_us"] = np.broadcast_to(time_us, (ticks, n))
+        rows["gyro_offset_counts"] = self.world.sensors.gyro_offset_counts(time_us)
+        for name, flag in zip(("fallen", "held", "in_hands"), flags):
+            rows[name] = np.broadcast_to(flag, (ticks, n))
+        command_rows = np.stack([commands.forward, commands.turn, commands.stop])
+        events = self.firmware.tick_of(tick + ticks - 1, out[ticks - 1], n_events).events if n_events is not None else []
+        return TickBlock(tick, sensors[:ticks], np.broadcast_to(command_rows, (ticks, 3, n)), out[:ticks], rows, events)

@@ -98,9 +98,10 @@ class VectorSensors:
         self._gyro_noise.take(ticks)
         self._battery_noise.take(ticks)
 
-    def gyro_offset_counts(self, time_us: int) -> np.ndarray:
-        """NxtSensors.gyro_offset_counts(): the true offset with drift [counts], in its operation order."""
-        return self.offset_counts + self.drift_counts_per_s * float(time_us) * 1e-6
+    def gyro_offset_counts(self, time_us: int | np.ndarray) -> np.ndarray:
+        """NxtSensors.gyro_offset_counts(): the true offset with drift [counts], in its operation order (time_us: a column
+        of T times gives T rows)."""
+        return self.offset_counts + self.drift_counts_per_s * np.asarray(time_us, dtype=np.float64) * 1e-6
 
     def read(self, time_us: int, battery_v: np.ndarray) -> SensorBatch:
         """NxtSensors.read() of every member at time_us; draws this tick's noise, so once per tick."""

@@ -103,8 +103,11 @@ void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t 
    VK_RUN_STOPPED   the last tick done made a member diverge (diverged[i]) or fall;
    VK_RUN_BAD_INPUT + k   tick <returned> had a firmware input outside its range (k: as vk_fw_tick returns), nothing ticked.
    Each tick's sensors and outputs go to sensors (5 rows of n) and out (NXF_N_OUT rows of n), or with record_sensors
-   (not NULL) to its row block t (and record_out's). */
+   (not NULL) to its row block t (and record_out's). record_truth (NULL: not kept) gets, in its row block t, the body
+   and battery as the tick's sensors read them: VK_TRUTH_N rows of n in the order of the VK_TRUTH_ names. */
 enum { VK_RUN_DONE = 0, VK_RUN_PARTIAL = 1, VK_RUN_STOPPED = 2, VK_RUN_BAD_INPUT = 16 };
+enum { VK_TRUTH_PSI, VK_TRUTH_PSI_DOT, VK_TRUTH_THETA, VK_TRUTH_THETA_DOT, VK_TRUTH_PHI, VK_TRUTH_PHI_DOT, VK_TRUTH_X, VK_TRUTH_Y,
+       VK_TRUTH_V_L, VK_TRUTH_V_R, VK_TRUTH_I_L, VK_TRUTH_I_R, VK_TRUTH_BATTERY_V, VK_TRUTH_N };
 typedef struct {
     int64_t n, tick0, tick_us, balancing_mode;
     double max_squares, charge_per_a;
@@ -119,6 +122,7 @@ typedef struct {
     const bool *held, *motors_disabled;
     const double *gyro_noise, *battery_noise;
     int64_t *sensors, *out, *record_sensors, *record_out, *pwm_l, *pwm_r;
+    double *record_truth;
     int32_t *n_events;
     double *battery_v, *power;
     bool *diverged, *fallen_before;

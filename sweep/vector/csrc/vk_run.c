@@ -1,6 +1,16 @@
 /* Whole ticks of a chunk in one call: run_batch's tick (sensors, firmware, metrics, the plant, the battery) for every
  * member, repeated while nothing needs Python (see vk_kernels.h, vk_run_ticks). */
+#include <string.h>
+
 #include "vk_kernels.h"
+
+static void record_truth(const vk_body *b, const double *battery_v, double *rows) {
+    const double *const from[VK_TRUTH_N] = {b->psi, b->psi_dot, b->theta, b->theta_dot, b->phi, b->phi_dot, b->x, b->y,
+                                            b->v_l, b->v_r, b->i_l, b->i_r, battery_v};
+    const int64_t n = b->n;
+    for (int k = 0; k < VK_TRUTH_N; k++)
+        memcpy(rows + k * n, from[k], (size_t)n * sizeof *rows);
+}
 
 int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status) {
     const int64_t n = r->n;
@@ -16,6 +26,8 @@ int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status) {
         }
         int64_t *const sens_rows[5] = {s, s + n, s + 2 * n, s + 3 * n, s + 4 * n};
         vk_battery_terminal_v(r->battery, r->battery_v);
+        if (r->record_truth != NULL)
+            record_truth(r->body, r->battery_v, r->record_truth + t * VK_TRUTH_N * n);
         vk_sensors_read(r->sensors_cfg, (double)(tick * r->tick_us) * 1e-6, r->gyro_noise + t * n, NULL, r->battery_v,
                         r->battery_noise + t * n, sens_rows);
         int64_t bad = vk_fw_tick(n, r->fw, in, r->bounds, out, r->n_events);
