@@ -1,7 +1,8 @@
 """Stress: interrupt a thousand runs that write logs at random moments, and check every log with independent readers.
 
-Each trial starts one command that writes a log (`nxtway sil`, `nxtway replay
---out`, or a `nxtway device --out` / `nxtway hil --out` pair over a pty) and
+Each trial starts one command that writes a log (`nxtway sil`, `nxtway sil
+--firmware c` whose loop runs in the vector kernels, `nxtway replay --out`, or a
+`nxtway device --out` / `nxtway hil --out` pair over a pty) and
 sends SIGINT or SIGTERM after a random delay (seeded) that falls anywhere from
 start-up through the run to the finishing block; some trials send a second
 signal shortly after the first. Then every log the trial wrote is checked:
@@ -17,7 +18,7 @@ signal shortly after the first. Then every log the trial wrote is checked:
   result and no abort: the signal came after the log was finished), and none
   when it exited 0.
 
-    python3 bench/log_interrupt_stress.py [--trials 1000] [--jobs 2] [--seed 12] [--json]
+    python3 bench/log_interrupt_stress.py [--trials 1000] [--jobs 2] [--seed 12] [--kinds sil,sil-c,replay,hil] [--json]
 
 Needs node with @mcap/core and @mcap/support resolvable from logs/conformance
 (`npm install --prefix logs/conformance`, versions pinned in its package.json), or --no-node to skip that reader.
@@ -49,7 +50,8 @@ from logs.reader import LogReader  # noqa: E402
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
 CHECKER = ROOT / "logs" / "conformance" / "check_mcap.mjs"
-KINDS = ("sil", "sil", "replay", "hil")
+KINDS = ("sil", "sil-c", "replay", "hil")
+SIL_ARGS = {"sil": ["--duration", "2"], "sil-c": ["--firmware", "c", "--duration", "20"]}  # about as long a run each
 
 
 def check_log(path: Path, exit_code: int | None, use_node: bool) -> list[str]:
@@ -141,8 +143,8 @@ def trial(index: int, kind: str, rng: random.Random, work: Path, replay_input: P
     second = rng.uniform(0.0, 0.05) if rng.random() < 0.2 else None
     problems: list[str] = []
     logs: list[tuple[Path, str]] = []
-    if kind == "sil":
-        proc = subprocess.Popen([*NXTWAY, "sil", "--duration", "2", "--out", str(out)], stdout=subprocess.DEVNULL,
+    if kind in SIL_ARGS:
+        proc = subprocess.Popen([*NXTWAY, "sil", *SIL_ARGS[kind], "--out", str(out)], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
         target, delay = proc, rng.uniform(0.0, 2.5)
         procs = [(proc, "sil")]
@@ -190,8 +192,12 @@ def main() -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--seed", type=int, default=12)
     parser.add_argument("--no-node", action="store_true", help="skip the TypeScript reader")
+    parser.add_argument("--kinds", default=",".join(KINDS), help="the kinds of trial, taken in turn")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    kinds = tuple(args.kinds.split(","))
+    if not kinds or set(kinds) - set(KINDS):
+        parser.error(f"--kinds: a comma-separated list of {', '.join(KINDS)}")
     use_node = not args.no_node
     if use_node and shutil.which("node") is None:
         parser.error("node is not installed (or pass --no-node)")
@@ -199,7 +205,7 @@ def main() -> int:
     replay_input = work / "replay-input.mcap"
     subprocess.run([*NXTWAY, "sil", "--duration", "6", "--out", str(replay_input)], stdout=subprocess.DEVNULL)
     master = random.Random(args.seed)
-    plan = [(i, KINDS[i % len(KINDS)], random.Random(master.getrandbits(64))) for i in range(args.trials)]
+    plan = [(i, kinds[i % len(kinds)], random.Random(master.getrandbits(64))) for i in range(args.trials)]
     started = time.monotonic()
     results: list[dict] = []
     with ThreadPoolExecutor(args.jobs) as pool:
@@ -214,7 +220,7 @@ def main() -> int:
     summary = {"trials": len(results), "interrupted": sum(r["interrupted"] for r in results),
                "second_signal": sum(r["second_signal"] for r in results),
                "killed_in_interpreter_startup": sum(r["startup"] for r in results),
-               "by_kind": {k: sum(r["kind"] == k for r in results) for k in sorted(set(KINDS))},
+               "by_kind": {k: sum(r["kind"] == k for r in results) for k in sorted(set(kinds))},
                "unsound": len(bad), "wall_time_s": round(time.monotonic() - started, 1), "node_reader": use_node}
     print(json.dumps(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
     return 1 if bad else 0

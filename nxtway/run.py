@@ -184,9 +184,11 @@ class RunSession:
     observers: list[TickObserver] = field(default_factory=list)
     live: LiveServer | None = None  # the live view the log's messages also go to
     speed: float | None = None  # pace at this multiple of real time (by the HAL's log time); None: as fast as it runs
+    firmware: Any = None  # made from config and implementation when None; a source's (run_source) own reports otherwise
 
     def __post_init__(self) -> None:
-        self.firmware = make_firmware(self.config, self.implementation) if self.config is not None else None
+        if self.firmware is None and self.config is not None:
+            self.firmware = make_firmware(self.config, self.implementation)
         self.interrupted = False
         self.recorder: Recorder | None = None
         if self.log_path is not None or self.live is not None:
@@ -223,15 +225,35 @@ class RunSession:
         tick_fw, time_of, observers, pending = self.firmware.tick, hal.tick_time_ns, self.observers, interrupts.pending
         if self.speed is not None:
             observers = [*observers, PaceObserver(self.speed)]
+
+        def loop() -> None:
+            for _ in range(ticks):
+                rec = tick_fw(hal)
+                time_ns = time_of()
+                for observer in observers:
+                    observer(rec, time_ns)
+                if pending() is not None:
+                    raise KeyboardInterrupt
+
+        return self._drive(loop)
+
+    def run_source(self, source: Callable[[TickObserver], None]) -> str | None:
+        """Run ticks made elsewhere (a SIL run's closed loop in the vector kernels): source(take) hands every tick's record
+        and log time to take() in order, and the observers see them as run() shows them; as run() otherwise (no pacing)."""
+        observers, pending = self.observers, interrupts.pending
+
+        def take(rec: TickRecord, time_ns: int) -> None:
+            for observer in observers:
+                observer(rec, time_ns)
+            if pending() is not None:
+                raise KeyboardInterrupt
+
+        return self._drive(lambda: source(take))
+
+    def _drive(self, loop: Callable[[], None]) -> str | None:
         with interrupts.held():
             try:
-                for _ in range(ticks):
-                    rec = tick_fw(hal)
-                    time_ns = time_of()
-                    for observer in observers:
-                        observer(rec, time_ns)
-                    if pending() is not None:
-                        raise KeyboardInterrupt
+                loop()
             except RunEnded as ended:
                 return str(ended)
             except KeyboardInterrupt:

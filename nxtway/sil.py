@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
+from firmware_py.errors import NxtwayError
 from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, TickRecord
 from firmware_py.timebase import TICK_NS
 from logs.recorder import Recorder
@@ -25,7 +26,7 @@ from plant.truth import PlantTruth
 if TYPE_CHECKING:
     from logs.live import LiveServer
 
-__all__ = ["RunResult", "SilHal", "run_result", "run_scenario"]
+__all__ = ["RunResult", "SilHal", "TruthObserver", "run_result", "run_scenario"]
 
 
 class SilHal:
@@ -67,7 +68,7 @@ class SilHal:
         return self._time_ns
 
 
-class _TruthObserver:
+class TruthObserver:
     """SIL's own observer: logs the plant's truth and feeds the metrics with it.
 
     One call for both, not a MetricsObserver beside a truth logger: SIL's tick
@@ -136,15 +137,26 @@ def run_scenario(
     implementation: str = DEFAULT_FIRMWARE,
     live: LiveServer | None = None,
     speed: float | None = None,
+    kernels: bool | None = None,
 ) -> RunResult:
-    """Run one scenario in SIL, logging to `log_path` (and to `live`), paced at `speed` x real time if given; returns its result judged."""
+    """Run one scenario in SIL, logging to `log_path` (and to `live`), paced at `speed` x real time if given; returns its result judged.
+
+    With the C firmware, unpaced and with no live view, the closed loop runs in the vector engine's C kernels (the same
+    log, faster: sweep.vector.sil_run) where they are built; `kernels` False always ticks here, True insists on the kernels.
+    """
+    if implementation == "c" and live is None and speed is None and kernels is not False:
+        result = _run_in_kernels(scenario, log_path, progress, required=kernels is True)
+        if result is not None:
+            return result
+    elif kernels:
+        raise NxtwayError("the C kernels run only an unpaced SIL run of the C firmware with no live view (--firmware c)")
     world = World(scenario)
     hal = SilHal(world, CommandSchedule(scenario))
     metrics = RunMetrics(world.params.R)
     total = scenario.ticks
     t0 = time.perf_counter()
     with RunSession.for_scenario("sil", scenario, log_path, world.params.to_dict(), implementation, live=live, speed=speed) as run:
-        run.observe(_TruthObserver(hal, run.recorder, metrics))
+        run.observe(TruthObserver(hal, run.recorder, metrics))
         if progress is not None:
             run.observe(ProgressObserver(progress, total))
         run.run(hal, total)
@@ -152,6 +164,18 @@ def run_scenario(
         verdict = run.judge(scenario, metrics.summary())
         report = run.finish(verdict.result())
     return run_result(scenario, total, verdict, report, wall_s, log_path)
+
+
+def _run_in_kernels(scenario: Scenario, log_path: str | Path, progress: Callable[[int, int], None] | None,
+                    required: bool) -> RunResult | None:
+    """The run in the vector kernels, or None: they are not built (unless `required`), or the per-tick run must run it."""
+    from sweep.vector import sil_run  # the sweep imports this module: loaded here, on first use
+
+    if not sil_run.available():
+        if required:
+            raise NxtwayError("the vector engine's C kernels are not available (NXTWAY_VECTOR_KERNELS, or their build failed)")
+        return None
+    return sil_run.run(scenario, log_path, progress)
 
 
 def run_result(scenario: Scenario, ticks: int, verdict: Verdict, range_report: dict[str, dict], wall_time_s: float,
