@@ -6,7 +6,8 @@ compiler, a compile error) the install still succeeds: the build prints a warnin
 `firmware_c/_nxf_not_built.txt`, and `--firmware c` then says that the C firmware was not built and why (after trying
 to build it on first use, in case a compiler has come since). The plant's RK4 in C, `plant._nxplant_cffi`
 (plant/cbody.py's `make_ffi`), is built the same way; where it cannot be, the build warns and the plant compiles it on
-first use, or runs its Python loop (the same results). Everything else is in pyproject.toml.
+first use, or runs its Python loop (the same results); so are the sweep's vector kernels, `sweep.vector._nxvk_cffi`
+(sweep/vector/kbuild.py's `make_ffi`; else compiled on first use, or the numpy path). Everything else is in pyproject.toml.
 """
 
 from __future__ import annotations
@@ -34,7 +35,11 @@ def _module_from_file(name: str, path: Path):
 
 fcb = _module_from_file("_firmware_c_build", HERE / "firmware_c" / "build.py")
 pcb = _module_from_file("_plant_cbody", HERE / "plant" / "cbody.py")
-MAKE_FFI = {fcb.PACKAGE_MODULE: fcb.make_ffi, pcb.PACKAGE_MODULE: pcb.make_ffi}  # each extension's cffi builder, by module name
+sys.path.insert(0, str(HERE))  # the kernels' builder imports firmware_c.build and plant.cbody (standard library only)
+vkb = _module_from_file("_sweep_vector_kbuild", HERE / "sweep" / "vector" / "kbuild.py")
+MAKE_FFI = {fcb.PACKAGE_MODULE: fcb.make_ffi, pcb.PACKAGE_MODULE: pcb.make_ffi, vkb.PACKAGE_MODULE: vkb.make_ffi}  # by module name
+FALLS_BACK = {pcb.PACKAGE_MODULE: ("the plant's C integration", "the plant compiles it on first use, or runs its Python loop"),
+              vkb.PACKAGE_MODULE: ("the sweep's vector kernels", "they are compiled on first use, or the vector engine runs numpy")}
 
 
 class BuildFirmwareC(build_ext):
@@ -50,7 +55,7 @@ class BuildFirmwareC(build_ext):
                     self._not_built(ext, exc)
 
     def build_extension(self, ext: Extension) -> None:
-        declared = {name: getattr(ext, name) for name in ("sources", "include_dirs", "extra_compile_args")}
+        declared = {name: getattr(ext, name) for name in ("sources", "include_dirs", "extra_compile_args", "libraries")}
         try:
             ffi = MAKE_FFI[ext.name](ext.name)
             # the generated C file, and the sources, include dirs and flags of make_ffi (absolute paths: only while building)
@@ -82,9 +87,10 @@ class BuildFirmwareC(build_ext):
 
     def _not_built(self, ext: Extension, exc: BaseException) -> None:
         getattr(self, "_failed", set()).add(ext.name)
-        if ext.name == pcb.PACKAGE_MODULE:
-            print(f"WARNING: the plant's C integration ({ext.name}) was not built: {type(exc).__name__}: "
-                  f"{' '.join(str(exc).split())[:300]}\n  the plant compiles it on first use, or runs its Python loop", file=sys.stderr)
+        if ext.name in FALLS_BACK:
+            what, then = FALLS_BACK[ext.name]
+            print(f"WARNING: {ext.name} ({what}) was not built: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}\n  {then}",
+                  file=sys.stderr)
             return
         full = f"{type(exc).__name__}: {exc}".strip()
         # the one-line reason (first line of the note, what --firmware c says): a failed compiler command by its name
@@ -101,6 +107,7 @@ class BuildFirmwareC(build_ext):
 setup(
     # sources are set by BuildFirmwareC from firmware_c/build.py (the cffi-generated file is made at build time)
     ext_modules=[Extension(fcb.PACKAGE_MODULE, sources=["firmware_c/src/nxf_firmware.c"]),
-                 Extension(pcb.PACKAGE_MODULE, sources=["plant/csrc/nx_body.c"])],
+                 Extension(pcb.PACKAGE_MODULE, sources=["plant/csrc/nx_body.c"]),
+                 Extension(vkb.PACKAGE_MODULE, sources=["sweep/vector/csrc/vk_run.c"])],
     cmdclass={"build_ext": BuildFirmwareC},
 )

@@ -18,7 +18,8 @@ from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, Tic
 from firmware_py.timebase import TICK_NS
 from logs.recorder import Recorder
 from nxtway.criteria import Observation, RunMetrics
-from nxtway.run import DEFAULT_FIRMWARE, ProgressObserver, RunSession, Verdict, saturations_of, sim_time_s
+from nxtway.run import (DEFAULT_FIRMWARE, ProgressObserver, RunSession, Verdict, firmware_config_for, make_firmware, saturations_of,
+                        sim_time_s)
 from nxtway.scenario import Scenario
 from nxtway.world import CommandSchedule, World
 from plant.truth import PlantTruth
@@ -171,9 +172,11 @@ def _run_in_kernels(scenario: Scenario, log_path: str | Path, progress: Callable
     """The run in the vector kernels, or None: they are not built (unless `required`), or the per-tick run must run it."""
     from sweep.vector import sil_run  # the sweep imports this module: loaded here, on first use
 
+    make_firmware(firmware_config_for(scenario), "c")  # the C firmware's own error first, where it cannot be had
     if not sil_run.available():
         if required:
-            raise NxtwayError("the vector engine's C kernels are not available (NXTWAY_VECTOR_KERNELS, or their build failed)")
+            raise NxtwayError("the vector engine's C kernels are not available (NXTWAY_VECTOR_KERNELS=numpy, or their build failed: "
+                              "python -m sweep.vector.ckernel says why)")
         return None
     return sil_run.run(scenario, log_path, progress)
 

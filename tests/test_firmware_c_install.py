@@ -3,13 +3,13 @@
 Each test copies the source tree to a temporary directory, installs it with pip (no dependencies: those come from the
 interpreter running the tests) into a new venv, and runs the installed `nxtway` from outside the checkout, with
 PYTHONPATH unset and NXTWAY_C_CACHE pointing at an empty directory:
-- with the C compiler: the package holds the compiled extensions, `nxtway sil --firmware c` runs them and compiles
-  nothing (the cache stays empty); once a shipped C source is changed, the installed extension is refused (its source
+- with the C compiler: the package holds the compiled extensions (the C firmware, the plant's RK4, the sweep's vector
+  kernels), `nxtway sil --firmware c` runs them (its loop in the kernels) and compiles nothing (the cache stays empty); once a shipped C source is changed, the installed extension is refused (its source
   hash differs) and the firmware is compiled on first use instead;
 - editable (`pip install -e`), with the compiler: the module is built into the source tree and used from there;
 - with CC=/bin/false: the install succeeds with a warning, the package ships the reason instead of the extension, and
-  `nxtway sil --firmware c` exits 2 saying that the C firmware was not built and why (after the plant's one line saying
-  that it runs its Python loop).
+  `nxtway sil --firmware c` exits 2 saying, in one line, that the C firmware was not built and why; `nxtway sil` runs
+  the Python firmware, the plant saying in one line that it runs its Python loop.
 The venv is made without pip and sees the test interpreter's site-packages, less any nxtway installed there, through a
 .pth file (its own site-packages come first), so the installed nxtway is the one imported; pip is the test interpreter's. The build runs without build
 isolation where setuptools can build a wheel here (setuptools >= 70.1, or the wheel package), else pip sets up the
@@ -109,13 +109,16 @@ def test_pip_install_builds_the_c_firmware_and_the_installed_package_compiles_no
     ext = purelib / "firmware_c" / ("_nxf_cffi" + sysconfig.get_config_var("EXT_SUFFIX"))
     assert ext.is_file() and not (purelib / "firmware_c" / "_nxf_not_built.txt").exists()
     assert (purelib / "plant" / ("_nxplant_cffi" + sysconfig.get_config_var("EXT_SUFFIX"))).is_file()  # the plant's RK4 in C
+    assert (purelib / "sweep" / "vector" / ("_nxvk_cffi" + sysconfig.get_config_var("EXT_SUFFIX"))).is_file()  # the vector kernels
 
     log = tmp_path / "sil_c.mcap"
     run = subprocess.run([str(venv / "bin" / "nxtway"), "sil", "--firmware", "c", "--duration", "2", "--out", str(log)],
                          capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
     assert run.returncode in (0, 1) and run.stderr == "", run.stderr  # a 2 s demo fails its criteria: exit 1
     with LogReader(log) as r:
-        assert r.metadata()["nxtway.run"]["firmware_implementation"] == "c"
+        meta = r.metadata()
+    assert meta["nxtway.run"]["firmware_implementation"] == "c"
+    assert meta["nxtway.sil_loop"] == {"loop": "vector kernels"}  # the closed loop in the installed kernels
     assert _files(cache) == []  # nothing compiled at run time
     which = subprocess.run([str(venv / "bin" / "python"), "-m", "firmware_c.build"], capture_output=True, text=True, env=env,
                            cwd=tmp_path, timeout=300)
@@ -150,6 +153,7 @@ def test_without_a_c_compiler_pip_install_succeeds_and_the_c_firmware_says_it_wa
     venv, purelib, pip, env = _install(tmp_path, {"CC": "/bin/false"})
     assert "WARNING: the C firmware (firmware_c._nxf_cffi) was not built" in pip.stdout + pip.stderr
     assert not list((purelib / "firmware_c").glob("_nxf_cffi*"))
+    assert "WARNING: sweep.vector._nxvk_cffi (the sweep's vector kernels) was not built" in pip.stdout + pip.stderr
     note = (purelib / "firmware_c" / "_nxf_not_built.txt").read_text()
     assert "/bin/false" in note, note
 
@@ -157,12 +161,14 @@ def test_without_a_c_compiler_pip_install_succeeds_and_the_c_firmware_says_it_wa
     run = subprocess.run([str(venv / "bin" / "nxtway"), "sil", "--firmware", "c", "--duration", "2", "--out", str(log)],
                          capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
     assert run.returncode == 2, (run.returncode, run.stdout, run.stderr)
-    plant_said, said = run.stderr.strip().split("\n")  # the plant's fallback to its Python loop, then the error
-    assert plant_said.startswith("nxtway: plant: C plant unavailable, using Python (compiling plant/csrc/nx_body.c failed"), plant_said
+    said = run.stderr.strip()  # the error alone: the C firmware is sought before the plant is made
+    assert "\n" not in said, said
     assert said.startswith("nxtway sil: error: the C firmware was not built: the build at install failed: ") and "/bin/false" in said, said
     assert "on first use: compiling nxf_firmware.c failed" in said, said
     assert not log.exists()
     # the Python firmware is unaffected, and the plant runs its Python loop, saying so once
     run = subprocess.run([str(venv / "bin" / "nxtway"), "sil", "--duration", "2", "--out", str(log)],
                          capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
-    assert run.returncode in (0, 1) and run.stderr == plant_said + "\n", run.stderr
+    plant_said = run.stderr.rstrip("\n")
+    assert plant_said.startswith("nxtway: plant: C plant unavailable, using Python (compiling plant/csrc/nx_body.c failed"), plant_said
+    assert run.returncode in (0, 1) and "\n" not in plant_said, run.stderr

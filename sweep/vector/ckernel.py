@@ -1,8 +1,10 @@
 """The vector engine's C kernels (sweep/vector/csrc/): the body's step and the firmware's tick of every member in one call.
 
-Built with cffi (API mode) on first use into a cache keyed by the sources'
-hash, as firmware_c/build.py builds the C firmware: `$NXTWAY_C_CACHE/sweep_vector`
-or `~/.cache/nxtway/sweep_vector`, a build made in a temporary directory and
+Built with cffi (API mode) at install (setup.py, with sweep/vector/kbuild.py's
+builder) into the package, used when the source hash compiled into it is that
+of the sources beside it; else on first use into a cache keyed by that hash, as
+firmware_c/build.py builds the C firmware: `$NXTWAY_C_CACHE/sweep_vector` or
+`~/.cache/nxtway/sweep_vector`, a build made in a temporary directory and
 renamed into place. The firmware kernel compiles firmware_c's own sources
 (firmware_c/src/nxf_firmware.c) into the same extension, one nxf_firmware per
 member. The plant kernel is plant/csrc/nx_rk4.h's RK4 (the single-run C plant's
@@ -15,44 +17,25 @@ be built), numpy (the numpy path), or unset/auto (C when it builds, else numpy
 with a one-line reason on stderr, once per process). Both give the same
 results to the bit (tests/test_sweep_vector.py runs with each).
 
-`python -m sweep.vector.ckernel` builds (if needed) and prints where.
+`python -m sweep.vector.ckernel` loads (building if needed) and prints the module's path.
 """
 
 from __future__ import annotations
 
 import functools
+import sysconfig
 from pathlib import Path
 from typing import Sequence
 
-from plant import cbody, trig
+from plant import trig
+from sweep.vector.kbuild import CSRC, HEADERS, HERE, MODULE, PACKAGE_MODULE, SOURCES, compiled_hash, make_ffi, source_hash
 
-HERE = Path(__file__).resolve().parent
-CSRC = HERE / "csrc"
-FIRMWARE_C = HERE.parent.parent / "firmware_c"
-SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_firmware.c", CSRC / "vk_run.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c
-HEADERS = [CSRC / "vk_kernels.h", CSRC / "vk_wide.h", FIRMWARE_C / "src" / "nxf_firmware.c", FIRMWARE_C / "include" / "nxf_firmware.h",
-           FIRMWARE_C / "src" / "nxf_arith.h", cbody.CSRC / "nx_rk4.h", cbody.CSRC / "nx_trig.h", cbody.CSRC / "nx_trig_consts.h"]
-MODULE = "_nxvk_cffi"
+__all__ = ["CSRC", "HEADERS", "SOURCES", "KernelError", "build", "load", "selected", "source_hash"]
 ENV = "NXTWAY_VECTOR_KERNELS"
-
-def _header_cdef(path: Path) -> str:
-    """A header's declarations as cffi's cdef takes them: its text without the preprocessor lines (cffi drops the comments)."""
-    return "\n".join(line for line in path.read_text(encoding="utf-8").splitlines() if not line.lstrip().startswith("#"))
 
 
 class KernelError(RuntimeError):
     """The kernels could not be built, loaded or trusted (no cffi, no compiler, a compile error, a libm mismatch)."""
-
-
-def _cdef() -> str:
-    from firmware_c import build as fw_build  # the C firmware's declarations (read, not changed)
-
-    return fw_build.CDEF_LIBRARY + _header_cdef(CSRC / "vk_kernels.h")
-
-
-def source_hash() -> str:
-    """Hash of what the extension depends on: the C sources and headers, this file, firmware_c's cdef, the flags, the ABI."""
-    return cbody.hash_of([*SOURCES, *HEADERS, Path(__file__).resolve(), FIRMWARE_C / "build.py"])
 
 
 def cache_root() -> Path:
@@ -61,22 +44,17 @@ def cache_root() -> Path:
     return fw_build.cache_dir("sweep_vector")
 
 
-def _builder():
-    import cffi
-
-    ffi = cffi.FFI()
-    ffi.cdef(_cdef())
-    ffi.set_source(MODULE, '#include "vk_kernels.h"', sources=[str(p) for p in SOURCES], libraries=["m"],
-                   include_dirs=[str(CSRC), str(cbody.CSRC), str(FIRMWARE_C / "include"), str(FIRMWARE_C / "src")],
-                   extra_compile_args=cbody.FLOAT_CFLAGS)
-    return ffi
-
-
 def build(directory: Path | None = None) -> Path:
     """The compiled extension's path, compiling it first if needed (firmware_c's cached build); KernelError if it cannot be built."""
     from firmware_c import build as fw_build
 
-    return fw_build.compile_cached(directory or cache_root() / source_hash(), MODULE, _builder, ", ".join(p.name for p in SOURCES), KernelError)
+    return fw_build.compile_cached(directory or cache_root() / source_hash(), MODULE, make_ffi, ", ".join(p.name for p in SOURCES),
+                                   KernelError)
+
+
+def installed_path() -> Path:
+    """Where the extension built at install (setup.py) lives: beside this file."""
+    return HERE / (MODULE + str(sysconfig.get_config_var("EXT_SUFFIX")))
 
 
 def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
@@ -101,10 +79,20 @@ def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
 
 @functools.cache
 def _load():
-    """The extension module (`.ffi`, `.lib`), built if needed, loaded and checked once per process; KernelError if not."""
+    """The extension module (`.ffi`, `.lib`): the one built at install if it is of these sources, else the cache's (built
+    if needed); loaded and checked once per process; KernelError if none."""
     from firmware_c import build as fw_build
 
-    module = fw_build.exec_extension(MODULE, build(), KernelError)
+    module = None
+    if installed_path().is_file():
+        try:
+            module = fw_build.exec_extension(PACKAGE_MODULE, installed_path(), KernelError)
+        except KernelError:
+            module = None
+    if module is None or compiled_hash(module) != source_hash():
+        module = fw_build.exec_extension(MODULE, build(), KernelError)
+        if compiled_hash(module) != source_hash():
+            raise KernelError(f"{build()} is not of the sources beside {__file__}")
     check_kernel_trig(module)
     return module
 
@@ -171,4 +159,4 @@ def selector():
 
 
 if __name__ == "__main__":
-    print(build())
+    print(load().__file__)

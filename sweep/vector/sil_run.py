@@ -10,6 +10,7 @@ plant saw) makes run() return None.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Callable
@@ -56,8 +57,14 @@ class _Reports:
 
 
 def available() -> bool:
-    """The C kernels are built and loaded (NXTWAY_VECTOR_KERNELS permitting)."""
-    return ckernel.selected() is not None
+    """The C kernels load here (built at install, or compiled on first use), and NXTWAY_VECTOR_KERNELS does not ask for numpy."""
+    if os.environ.get(ckernel.ENV, "").strip() == "numpy":
+        return False
+    try:
+        ckernel.load()
+    except ckernel.KernelError:
+        return False
+    return True
 
 
 class _Ticks:
