@@ -10,7 +10,8 @@
    - CFirmware.tick (the calls, the HAL's reads, clock and write, the outputs read back and the TickRecord built:
      the interface every runner uses), and firmware_py's Firmware.tick.
    The machine's load average is printed beside the figures (they are times on a shared machine).
-2. SIL real-time factor of the default scenario (plant, firmware, MCAP logging) with each, runs interleaved.
+2. SIL real-time factor of the default scenario (plant, firmware, MCAP logging) with each, runs interleaved: firmware_py,
+   firmware_c as --firmware c runs it (the closed loop in the vector kernels) and firmware_c tick by tick.
 3. With --instructions (needs gcc and valgrind), figures independent of the machine's load: the C firmware's x86-64
    instructions per tick on the same sequence (firmware_c/test/stream_driver.c built with -O2, run under callgrind
    counting only inside nxf_balance, nxf_supervise and nxf_finish); and the instructions per tick of the whole
@@ -41,6 +42,10 @@ from nxtway.sil import run_scenario
 from plant.sim import Plant
 from firmware_tick import _MemHal, _drive, per_tick_us  # the in-memory HAL, drive schedule and timing of the firmware_py benchmark
 from plant_hal import PlantHal
+
+
+# the SIL runs compared: firmware_py; firmware_c with its loop in the vector kernels (what --firmware c runs); firmware_c tick by tick
+SIL_WAYS = {"py": {"implementation": "py"}, "c": {"implementation": "c", "kernels": True}, "c-ticks": {"implementation": "c", "kernels": False}}
 
 
 def _rows(samples, commands) -> list[tuple[int, ...]]:
@@ -184,11 +189,12 @@ def _instructions_per_tick(samples, commands, tmp: Path) -> float:
 
 
 def _child(kind: str, n: int) -> None:
-    """Run `n` ticks of `kind` and exit (the process callgrind counts): fw-py, fw-c (in-memory HAL), sil-py, sil-c (seconds)."""
+    """Run `n` ticks of `kind` and exit (the process callgrind counts): fw-py, fw-c (in-memory HAL), sil-py, sil-c (seconds;
+    sil-c its loop in the vector kernels, sil-c-ticks tick by tick)."""
     if kind.startswith("sil-"):
         scenario = default_scenario().with_run_overrides(duration_s=float(n))
         with tempfile.TemporaryDirectory() as tmp:
-            run_scenario(scenario, Path(tmp) / "x.mcap", implementation=kind[4:])
+            run_scenario(scenario, Path(tmp) / "x.mcap", **SIL_WAYS[kind[4:]])
         return
     hal = PlantHal(Plant(seed=1), _drive)
     rec = Firmware()
@@ -279,27 +285,25 @@ def main() -> None:
         fw_c = _per_tick_instructions("fw-c", 1000, 5000)
         print(f"instructions per tick of the firmware's tick through the in-memory HAL (interpreter included): "
               f"Firmware.tick {fw_py:.0f}, CFirmware.tick {fw_c:.0f}")
-        sil_py = _per_tick_instructions("sil-py", 2, 6, 250)
-        sil_c = _per_tick_instructions("sil-c", 2, 6, 250)
-        print(f"SIL instructions per tick (default scenario, plant and logging included): py {sil_py:.0f}, c {sil_c:.0f}, "
-              f"ratio {sil_py / sil_c:.2f}")
+        sil = {way: _per_tick_instructions(f"sil-{way}", 2, 6, 250) for way in SIL_WAYS}
+        print("SIL instructions per tick (default scenario, plant and logging included): "
+              + ", ".join(f"{way} {n:.0f} (py / {way}: {sil['py'] / n:.2f})" for way, n in sil.items()))
 
     if args.no_sil:
         return
     scenario = default_scenario().with_run_overrides(duration_s=args.duration)
     sim_s = scenario.ticks * 0.004
-    times: dict[str, list[float]] = {"py": [], "c": []}
+    times: dict[str, list[float]] = {way: [] for way in SIL_WAYS}
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):
-            for impl in ("py", "c"):
+            for way, kwargs in SIL_WAYS.items():
                 t0 = time.perf_counter()
-                run_scenario(scenario, Path(tmp) / f"{impl}.mcap", implementation=impl)
-                times[impl].append(time.perf_counter() - t0)
-    for impl in ("py", "c"):
-        best = min(times[impl])
-        print(f"SIL default scenario {args.duration:g} s with --firmware {impl}: best {best:.2f} s of {args.repeat} "
-              f"({sim_s / best:.0f}x real time)")
-    print(f"  SIL speed-up with the C firmware: {min(times['py']) / min(times['c']):.2f}x")
+                run_scenario(scenario, Path(tmp) / f"{way}.mcap", **kwargs)
+                times[way].append(time.perf_counter() - t0)
+    for way in SIL_WAYS:
+        best = min(times[way])
+        print(f"SIL default scenario {args.duration:g} s, {way:8}: best {best:.2f} s of {args.repeat} ({sim_s / best:.0f}x real time)")
+    print("  SIL speed-up over firmware_py: " + ", ".join(f"{way} {min(times['py']) / min(times[way]):.2f}x" for way in SIL_WAYS if way != "py"))
 
 
 if __name__ == "__main__":

@@ -84,7 +84,7 @@ class TickBlock:
     """Consecutive whole ticks of every member (tick0, tick0 + 1, ...), as arrays: what a run_batch hook sees.
 
     sensors (T, 5, n) in SensorBatch's field order, commands (T, 3, n) in CommandBatch's, out (T, NXF_N_OUT, n) as
-    VectorTick.rows(); truth {PlantTruth field or "in_hands": (T, n)} as each tick's sensors read it; events as VectorTick's.
+    VectorTick.rows(); truth {PlantTruth field: (T, n)} as each tick's sensors read it; events as VectorTick's.
     """
 
     tick0: int

@@ -124,9 +124,7 @@ def run_batch(scenarios: Sequence[Scenario], on_ticks: TickHook | None = None,
 
 def _truth_block(world: VectorWorld) -> dict[str, np.ndarray]:
     """The world's truth now as one tick of a TickBlock's truth."""
-    truth = world.truth()
-    truth["in_hands"] = world.in_hands
-    return {name: values[None] for name, values in truth.items()}
+    return {name: values[None] for name, values in world.truth().items()}
 
 
 def _block_of(tick: int, sensors: SensorBatch, commands: CommandBatch, out: VectorTick, truth: dict[str, np.ndarray]) -> TickBlock:

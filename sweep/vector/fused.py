@@ -114,7 +114,7 @@ class FusedTicks:
         truth = np.empty((ticks, len(TRUTH_ROWS), n), dtype=np.float64) if record else None
         r.record_truth = fb("double[]", truth) if record else ffi.NULL
         if record:
-            fallen, held, in_hands = w.body.fallen.copy(), w.operator.held.copy(), w.in_hands  # none changes inside a call
+            fallen, held = w.body.fallen.copy(), w.operator.held.copy()  # neither changes inside a call
         for name, a in scratch.items():
             setattr(r, name, fb(CTYPES[a.dtype.name], a))
         done = int(lib.vk_run_ticks(r, ticks, self._status))
@@ -134,7 +134,7 @@ class FusedTicks:
             fw.absorb(out[last], metered)
         stop = Stop(done)
         if record:
-            stop.recorded = self._block(tick, metered, sensors, commands, out, truth, (fallen, held, in_hands),
+            stop.recorded = self._block(tick, metered, sensors, commands, out, truth, (fallen, held),
                                         scratch["n_events"] if partial else None)
         if partial:
             row = done if record else 0
@@ -145,14 +145,14 @@ class FusedTicks:
         return stop
 
     def _block(self, tick: int, ticks: int, sensors: np.ndarray, commands: CommandBatch, out: np.ndarray, truth: np.ndarray,
-               flags: tuple[np.ndarray, np.ndarray, np.ndarray], n_events: np.ndarray | None) -> TickBlock:
+               flags: tuple[np.ndarray, np.ndarray], n_events: np.ndarray | None) -> TickBlock:
         """The TickBlock of the `ticks` ticks from `tick` that a call recorded (n_events: the last one's, if it has events)."""
         n = len(self.world)
         time_us = ((tick + np.arange(ticks, dtype=np.int64)) * TICK_US)[:, None]
         rows = {name: truth[:ticks, k] for k, name in enumerate(TRUTH_ROWS)}
         rows["time_us"] = np.broadcast_to(time_us, (ticks, n))
         rows["gyro_offset_counts"] = self.world.sensors.gyro_offset_counts(time_us)
-        for name, flag in zip(("fallen", "held", "in_hands"), flags):
+        for name, flag in zip(("fallen", "held"), flags):
             rows[name] = np.broadcast_to(flag, (ticks, n))
         command_rows = np.stack([commands.forward, commands.turn, commands.stop])
         events = self.firmware.tick_of(tick + ticks - 1, out[ticks - 1], n_events).events if n_events is not None else []

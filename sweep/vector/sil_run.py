@@ -2,8 +2,9 @@
 
 run_batch runs the single member: whole ticks of firmware_c, sensors, battery and plant in one C call (sweep.vector.fused),
 each member's arithmetic the per-tick run's to the bit (tests/test_sweep_vector.py). Its ticks come back in blocks, and
-each tick goes as a TickRecord through the run's observers (the recorder, the truth and metrics observer, progress) as a
-per-tick run's would, so the log's messages, the metrics and the verdict are the per-tick run's (tests/test_sil_kernels.py).
+each tick goes as a TickRecord through the run's observers (the recorder, the truth's logger, progress) as a per-tick
+run's would, so the log's messages are the per-tick run's (tests/test_sil_kernels.py); the run metrics are the kernels'
+(vk_metrics_update, RunMetrics' to the bit), so the verdict is too.
 What the kernels cannot give exactly is left to the per-tick run: a plant that diverges (its error names what the scalar
 plant saw) makes run() return None.
 """
@@ -19,10 +20,9 @@ import numpy as np
 
 from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, ModeEvent, SensorSample, TaskTiming, TickRecord
 from firmware_py.timebase import TICK_NS, TICK_US
-from nxtway.criteria import RunMetrics
 from nxtway.run import ProgressObserver, RunSession, TickObserver
 from nxtway.scenario import Scenario
-from nxtway.sil import RunResult, TruthObserver, run_result
+from nxtway.sil import RunResult, run_result
 from plant.truth import PlantTruth
 from sweep.vector import ckernel
 from sweep.vector.batch import TickBlock
@@ -36,11 +36,16 @@ class _Refused(Exception):
     """The kernels cannot give this run exactly: the per-tick run must."""
 
 
-class _TickTruth:
-    """What TruthObserver reads of a HAL: the plant's truth and the operator's hands at the tick being observed."""
+class _TruthLog:
+    """Logs the plant's truth of each tick (the hook sets it before handing the tick on)."""
 
     truth: PlantTruth | None = None
-    in_hands = False
+
+    def __init__(self, record_truth: Callable[[PlantTruth, int, int], None]) -> None:
+        self._record_truth = record_truth
+
+    def __call__(self, rec: TickRecord, time_ns: int) -> None:
+        self._record_truth(self.truth, rec.timing.tick, time_ns)
 
 
 class _Reports:
@@ -68,27 +73,26 @@ def available() -> bool:
 
 
 class _Ticks:
-    """run_batch's tick hook for one member: each tick of a block as the per-tick run's TickRecord and truth, to take()."""
+    """run_batch's tick hook for one member: each tick of a block as the per-tick run's TickRecord (to take()) and truth."""
 
-    def __init__(self, hal: _TickTruth, take: TickObserver) -> None:
-        self._hal, self._take = hal, take
+    def __init__(self, truth_log: _TruthLog, take: TickObserver) -> None:
+        self._truth_log, self._take = truth_log, take
 
     def __call__(self, members: np.ndarray, block: TickBlock) -> None:
-        hal, take = self._hal, self._take
+        truth_log, take = self._truth_log, self._take
         sensors = block.sensors[:, :, 0].tolist()
         commands = block.commands[:, :, 0].tolist()
         out = block.out[:, :, 0].tolist()
         truth = zip(*(block.truth[name][:, 0].tolist() for name in TRUTH_FIELDS))
-        in_hands = block.truth["in_hands"][:, 0].tolist()
-        events: dict[int, list[ModeEvent]] = {}
+        events: dict[int, tuple[ModeEvent, ...]] = {}
         for _, tick, a, b, reason in block.events:
-            events.setdefault(tick, []).append(ModeEvent(tick, a, b, reason))
+            events[tick] = (*events.get(tick, ()), ModeEvent(tick, a, b, reason))
         tick = block.tick0
-        for s, c, v, t, hands in zip(sensors, commands, out, truth, in_hands):
+        for s, c, v, t in zip(sensors, commands, out, truth):
             time_us = tick * TICK_US
-            hal.truth, hal.in_hands = PlantTruth(*t), hands
+            truth_log.truth = PlantTruth(*t)
             rec = TickRecord(TaskTiming(tick, time_us, 0, 0, v[3]), SensorSample(time_us & 0xFFFFFFFF, *s), DriveCommand(*c),
-                             ActuatorCommand(v[0], v[1], v[2]), ControllerState(*v[4:]), tuple(events.get(tick, ())))
+                             ActuatorCommand(v[0], v[1], v[2]), ControllerState(*v[4:]), events.get(tick, ()))
             take(rec, tick * TICK_NS)
             tick += 1
 
@@ -96,24 +100,23 @@ class _Ticks:
 def run(scenario: Scenario, log_path: str | Path, progress: Callable[[int, int], None] | None = None) -> RunResult | None:
     """The scenario in SIL with the C firmware, its loop in the kernels, logged to `log_path`; None where the per-tick run must run it."""
     params = scenario.robot_params()
-    reports, hal = _Reports(), _TickTruth()
-    metrics = RunMetrics(params.R)
+    reports = _Reports()
     total = scenario.ticks
     t0 = time.perf_counter()
     try:
         with RunSession.for_scenario("sil", scenario, log_path, params.to_dict(), "c", firmware=reports,
                                      extra_metadata={"nxtway.sil_loop": {"loop": LOOP}}) as session:
-            session.observe(TruthObserver(hal, session.recorder, metrics))
+            truth_log = _TruthLog(session.recorder.record_truth)
+            session.observe(truth_log)
             if progress is not None:
                 session.observe(ProgressObserver(progress, total))
             outcome: list = []
-            session.run_source(lambda take: outcome.extend(run_batch([scenario], _Ticks(hal, take), reports.by_member)))
+            session.run_source(lambda take: outcome.extend(run_batch([scenario], _Ticks(truth_log, take), reports.by_member)))
             if isinstance(outcome[0], Diverged):
                 raise _Refused
             wall_s = time.perf_counter() - t0
-            verdict = session.judge(scenario, metrics.summary())
+            verdict = session.judge(scenario, outcome[0].summary)  # the run metrics the kernels kept: RunMetrics' to the bit
             report = session.finish(verdict.result())
     except _Refused:
         return None
     return run_result(scenario, total, verdict, report, wall_s, log_path)
-
