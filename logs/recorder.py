@@ -14,7 +14,7 @@ import functools
 import os
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Sequence
 
 import mcap
 import orjson
@@ -101,9 +101,12 @@ class Recorder:
         self._truth_cls: type | None = None
         self._encode_input = schemas.input_encoder()
         self._encode_output = schemas.output_encoder()
+        self._encode_input_rows = schemas.input_encoder(rows=True)
+        self._encode_output_rows = schemas.output_encoder(rows=True)
         self._encode_mode = schemas.mode_encoder()
         self._encode_fault = schemas.fault_encoder()
         self._encode_truth = None
+        self._encode_truth_row = None
         self._frames: FrameEncoder | None = None
         self._robot_params: dict | None = None
         self._add = w.add_message
@@ -144,6 +147,17 @@ class Recorder:
             self.record_mode(event, time_ns)
 
     @_atomic
+    def record_tick_rows(self, tick: int, sensor: Sequence, command: Sequence, actuator: Sequence, state: Sequence,
+                         timing: Sequence, events: Sequence[ModeEvent], time_ns: int) -> None:
+        """record_tick() of a tick whose records come as rows of their fields in order (SIL in the C kernels: no objects
+        built); the same messages, byte for byte."""
+        seq = tick & 0xFFFFFFFF
+        self._add(self._ch_input, time_ns, self._encode_input_rows(tick, sensor, command), seq)
+        self._add(self._ch_output, time_ns, self._encode_output_rows(tick, actuator, state, timing), seq)
+        for event in events:
+            self.record_mode(event, time_ns)
+
+    @_atomic
     def record_mode(self, event: ModeEvent, time_ns: int) -> None:
         """Log one mode transition (record_tick does this for the events of a tick)."""
         self._add(self._ch_mode, time_ns, self._encode_mode(event), event.tick & 0xFFFFFFFF)
@@ -156,9 +170,24 @@ class Recorder:
         seq = tick & 0xFFFFFFFF
         self._add(self._ch_truth, time_ns, self._encode_truth(tick, truth), seq)
         if self._frames is not None and tick % TF_DECIMATION == 0:
-            self._add(self._ch_tf, time_ns, self._frames.frames(truth, time_ns), seq)
-            if tick % SCENE_DECIMATION == 0:
-                self._add(self._ch_scene, time_ns, self._frames.scene(time_ns), seq)
+            self._add_frames(truth, tick, time_ns)
+
+    @_atomic
+    def record_truth_row(self, cls: type[Record], row: Sequence, tick: int, time_ns: int) -> None:
+        """record_truth() of a `cls` record given as the row of its fields in order; the same messages, byte for byte."""
+        if self._truth_cls is not cls:
+            self._start_truth(cls)
+        seq = tick & 0xFFFFFFFF
+        self._add(self._ch_truth, time_ns, self._encode_truth_row(tick, row), seq)
+        if self._frames is not None and tick % TF_DECIMATION == 0:
+            self._add_frames(cls(*row), tick, time_ns)
+
+    def _add_frames(self, truth: Record, tick: int, time_ns: int) -> None:
+        """The 3D robot's /tf of a truth, and every SCENE_DECIMATION ticks its scene."""
+        seq = tick & 0xFFFFFFFF
+        self._add(self._ch_tf, time_ns, self._frames.frames(truth, time_ns), seq)
+        if tick % SCENE_DECIMATION == 0:
+            self._add(self._ch_scene, time_ns, self._frames.scene(time_ns), seq)
 
     @_atomic
     def record_sent_sample(self, tick: int, seq: int, sample: SensorSample, time_ns: int) -> None:
@@ -228,6 +257,7 @@ class Recorder:
             raise TypeError(f"record_truth got a {cls.__name__} after {self._truth_cls.__name__}; one truth record class per log")
         self._truth_cls = cls
         self._encode_truth = schemas.record_encoder(cls)
+        self._encode_truth_row = schemas.record_encoder(cls, rows=True)
         truth, *robot = _truth_channels(cls)
         self._ch_truth = self._channel(*truth)
         if robot:

@@ -178,15 +178,20 @@ def schema_bytes(schema: dict[str, Any]) -> bytes:
     return orjson.dumps(schema, option=orjson.OPT_INDENT_2)
 
 
-def _fields_source(cls: type[Record], var: str) -> str:
+def _value_source(cls: type[Record], var: str, name: str, rows: bool) -> str:
+    """How an encoder reads field `name` of `var`: an attribute of a record, or (rows) an item of its fields in their order."""
+    return f"{var}[{cls._NAMES.index(name)}]" if rows else f"{var}.{name}"
+
+
+def _fields_source(cls: type[Record], var: str, rows: bool = False) -> str:
     for name in cls._NAMES:
         if not name.isidentifier():
             raise ValueError(f"{cls.__name__}: field name {name!r} is not an identifier")
-    return "{" + ", ".join(f"{n!r}: {var}.{n}" for n in cls._NAMES) + "}"
+    return "{" + ", ".join(f"{n!r}: {_value_source(cls, var, n, rows)}" for n in cls._NAMES) + "}"
 
 
-def _phys_source(cls: type[Record], var: str) -> str:
-    return "{" + ", ".join(f"{phys_name(f)!r}: {var}.{f.name} * {2.0 ** -f.q!r}" for f in phys_fields(cls)) + "}"
+def _phys_source(cls: type[Record], var: str, rows: bool = False) -> str:
+    return "{" + ", ".join(f"{phys_name(f)!r}: {_value_source(cls, var, f.name, rows)} * {2.0 ** -f.q!r}" for f in phys_fields(cls)) + "}"
 
 
 def _compile(params: str, body: str) -> Callable[..., bytes]:
@@ -194,15 +199,18 @@ def _compile(params: str, body: str) -> Callable[..., bytes]:
     return eval(f"lambda {params}: _dumps({body}, option=_OPT)", namespace)  # noqa: S307 - source built from identifiers only
 
 
-def input_encoder() -> Callable[[int, SensorSample, DriveCommand], bytes]:
-    """encode(tick, sensor, command) -> JSON bytes of a /firmware/input message."""
-    return _compile("tick, s, c", "{'tick': tick, 'sensor': " + _fields_source(SensorSample, "s") + ", 'command': " + _fields_source(DriveCommand, "c") + "}")
+def input_encoder(rows: bool = False) -> Callable[[int, SensorSample, DriveCommand], bytes]:
+    """encode(tick, sensor, command) -> JSON bytes of a /firmware/input message (rows: the records given as sequences of
+    their fields in order, the same bytes)."""
+    return _compile("tick, s, c", "{'tick': tick, 'sensor': " + _fields_source(SensorSample, "s", rows) + ", 'command': "
+                    + _fields_source(DriveCommand, "c", rows) + "}")
 
 
-def output_encoder() -> Callable[[int, ActuatorCommand, ControllerState, TaskTiming], bytes]:
-    """encode(tick, actuator, state, timing) -> JSON bytes of a /firmware/output message."""
-    return _compile("tick, a, s, t", "{'tick': tick, 'actuator': " + _fields_source(ActuatorCommand, "a") + ", 'state': " + _fields_source(ControllerState, "s")
-                    + ", 'phys': " + _phys_source(ControllerState, "s") + ", 'timing': " + _fields_source(TaskTiming, "t") + "}")
+def output_encoder(rows: bool = False) -> Callable[[int, ActuatorCommand, ControllerState, TaskTiming], bytes]:
+    """encode(tick, actuator, state, timing) -> JSON bytes of a /firmware/output message (rows: as input_encoder's)."""
+    return _compile("tick, a, s, t", "{'tick': tick, 'actuator': " + _fields_source(ActuatorCommand, "a", rows) + ", 'state': "
+                    + _fields_source(ControllerState, "s", rows) + ", 'phys': " + _phys_source(ControllerState, "s", rows)
+                    + ", 'timing': " + _fields_source(TaskTiming, "t", rows) + "}")
 
 
 def device_encoder(cls: type[Record], envelope: tuple[str, ...]) -> Callable[..., bytes]:
@@ -222,7 +230,7 @@ def fault_encoder() -> Callable[[Fault], bytes]:
     return _compile("f", _fields_source(Fault, "f"))
 
 
-def record_encoder(cls: type[Record]) -> Callable[[int, Record], bytes]:
-    """encode(tick, rec) -> JSON bytes of {tick, **fields} for any record class."""
-    fields = _fields_source(cls, "r")
+def record_encoder(cls: type[Record], rows: bool = False) -> Callable[[int, Record], bytes]:
+    """encode(tick, rec) -> JSON bytes of {tick, **fields} for any record class (rows: as input_encoder's)."""
+    fields = _fields_source(cls, "r", rows)
     return _compile("tick, r", "{'tick': tick, " + fields[1:])

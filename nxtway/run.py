@@ -162,7 +162,10 @@ class ProgressObserver:
 
     def __call__(self, rec: TickRecord, time_ns: int) -> None:
         """Take one tick."""
-        tick = rec.timing.tick
+        self.at(rec.timing.tick)
+
+    def at(self, tick: int) -> None:
+        """Tick `tick` is done."""
         if tick % PROGRESS_EVERY_TICKS == PROGRESS_EVERY_TICKS - 1:
             self._progress(tick + 1, self._total)
 
@@ -237,18 +240,10 @@ class RunSession:
 
         return self._drive(loop)
 
-    def run_source(self, source: Callable[[TickObserver], None]) -> str | None:
-        """Run ticks made elsewhere (a SIL run's closed loop in the vector kernels): source(take) hands every tick's record
-        and log time to take() in order, and the observers see them as run() shows them; as run() otherwise (no pacing)."""
-        observers, pending = self.observers, interrupts.pending
-
-        def take(rec: TickRecord, time_ns: int) -> None:
-            for observer in observers:
-                observer(rec, time_ns)
-            if pending() is not None:
-                raise KeyboardInterrupt
-
-        return self._drive(lambda: source(take))
+    def run_elsewhere(self, loop: Callable[[], None]) -> str | None:
+        """Run ticks made elsewhere (a SIL run's closed loop in the vector kernels): loop() runs them all and logs each through
+        self.recorder, checking interrupts.pending() between blocks; Ctrl-C, SIGTERM and RunEnded as run() takes them."""
+        return self._drive(loop)
 
     def _drive(self, loop: Callable[[], None]) -> str | None:
         with interrupts.held():

@@ -1,10 +1,12 @@
 """One `nxtway sil` run of the C firmware with its closed loop in the vector engine's C kernels: the per-tick run's log, faster.
 
 run_batch runs the single member: whole ticks of firmware_c, sensors, battery and plant in one C call (sweep.vector.fused),
-each member's arithmetic the per-tick run's to the bit (tests/test_sweep_vector.py). Its ticks come back in blocks, and
-each tick goes as a TickRecord through the run's observers (the recorder, the truth's logger, progress) as a per-tick
-run's would, so the log's messages are the per-tick run's (tests/test_sil_kernels.py); the run metrics are the kernels'
-(vk_metrics_update, RunMetrics' to the bit), so the verdict is too.
+each member's arithmetic the per-tick run's to the bit (tests/test_sweep_vector.py). Its ticks come back in blocks of
+arrays, and each tick goes to the run's recorder as rows of its records' fields (Recorder.record_tick_rows,
+record_truth_row: no record objects built), which writes the per-tick run's messages to the byte
+(tests/test_sil_kernels.py); the run metrics are the kernels' (vk_metrics_update, RunMetrics' to the bit), so the
+verdict is too. Ctrl-C and SIGTERM take effect between blocks (at most MAX_SPAN ticks, a few ms), every tick of a block
+logged.
 What the kernels cannot give exactly is left to the per-tick run: a plant that diverges (its error names what the scalar
 plant saw) makes run() return None.
 """
@@ -18,9 +20,11 @@ from typing import Callable
 
 import numpy as np
 
-from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, ModeEvent, SensorSample, TaskTiming, TickRecord
+from firmware_py.records import ModeEvent
 from firmware_py.timebase import TICK_NS, TICK_US
-from nxtway.run import ProgressObserver, RunSession, TickObserver
+from logs.recorder import Recorder
+from nxtway import interrupts
+from nxtway.run import ProgressObserver, RunSession
 from nxtway.scenario import Scenario
 from nxtway.sil import RunResult, run_result
 from plant.truth import PlantTruth
@@ -34,18 +38,6 @@ LOOP = "vector kernels"  # the log's nxtway.sil_loop record says which loop ran:
 
 class _Refused(Exception):
     """The kernels cannot give this run exactly: the per-tick run must."""
-
-
-class _TruthLog:
-    """Logs the plant's truth of each tick (the hook sets it before handing the tick on)."""
-
-    truth: PlantTruth | None = None
-
-    def __init__(self, record_truth: Callable[[PlantTruth, int, int], None]) -> None:
-        self._record_truth = record_truth
-
-    def __call__(self, rec: TickRecord, time_ns: int) -> None:
-        self._record_truth(self.truth, rec.timing.tick, time_ns)
 
 
 class _Reports:
@@ -73,13 +65,14 @@ def available() -> bool:
 
 
 class _Ticks:
-    """run_batch's tick hook for one member: each tick of a block as the per-tick run's TickRecord (to take()) and truth."""
+    """run_batch's tick hook for one member: each tick of a block logged as the per-tick run logs it, from the block's rows."""
 
-    def __init__(self, truth_log: _TruthLog, take: TickObserver) -> None:
-        self._truth_log, self._take = truth_log, take
+    def __init__(self, recorder: Recorder, progress: ProgressObserver | None) -> None:
+        self._record_tick, self._record_truth = recorder.record_tick_rows, recorder.record_truth_row
+        self._progress = progress
 
     def __call__(self, members: np.ndarray, block: TickBlock) -> None:
-        truth_log, take = self._truth_log, self._take
+        record_tick, record_truth, progress = self._record_tick, self._record_truth, self._progress
         sensors = block.sensors[:, :, 0].tolist()
         commands = block.commands[:, :, 0].tolist()
         out = block.out[:, :, 0].tolist()
@@ -89,12 +82,14 @@ class _Ticks:
             events[tick] = (*events.get(tick, ()), ModeEvent(tick, a, b, reason))
         tick = block.tick0
         for s, c, v, t in zip(sensors, commands, out, truth):
-            time_us = tick * TICK_US
-            truth_log.truth = PlantTruth(*t)
-            rec = TickRecord(TaskTiming(tick, time_us, 0, 0, v[3]), SensorSample(time_us & 0xFFFFFFFF, *s), DriveCommand(*c),
-                             ActuatorCommand(v[0], v[1], v[2]), ControllerState(*v[4:]), events.get(tick, ()))
-            take(rec, tick * TICK_NS)
+            time_us, time_ns = tick * TICK_US, tick * TICK_NS
+            record_tick(tick, (time_us & 0xFFFFFFFF, *s), c, v[:3], v[4:], (tick, time_us, 0, 0, v[3]), events.get(tick, ()), time_ns)
+            record_truth(PlantTruth, t, tick, time_ns)
+            if progress is not None:
+                progress.at(tick)
             tick += 1
+        if interrupts.pending() is not None:
+            raise KeyboardInterrupt
 
 
 def run(scenario: Scenario, log_path: str | Path, progress: Callable[[int, int], None] | None = None) -> RunResult | None:
@@ -106,12 +101,9 @@ def run(scenario: Scenario, log_path: str | Path, progress: Callable[[int, int],
     try:
         with RunSession.for_scenario("sil", scenario, log_path, params.to_dict(), "c", firmware=reports,
                                      extra_metadata={"nxtway.sil_loop": {"loop": LOOP}}) as session:
-            truth_log = _TruthLog(session.recorder.record_truth)
-            session.observe(truth_log)
-            if progress is not None:
-                session.observe(ProgressObserver(progress, total))
+            hook = _Ticks(session.recorder, None if progress is None else ProgressObserver(progress, total))
             outcome: list = []
-            session.run_source(lambda take: outcome.extend(run_batch([scenario], _Ticks(truth_log, take), reports.by_member)))
+            session.run_elsewhere(lambda: outcome.extend(run_batch([scenario], hook, reports.by_member)))
             if isinstance(outcome[0], Diverged):
                 raise _Refused
             wall_s = time.perf_counter() - t0
