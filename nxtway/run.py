@@ -187,7 +187,7 @@ class RunSession:
     observers: list[TickObserver] = field(default_factory=list)
     live: LiveServer | None = None  # the live view the log's messages also go to
     speed: float | None = None  # pace at this multiple of real time (by the HAL's log time); None: as fast as it runs
-    firmware: Any = None  # made from config and implementation when None; a source's (run_source) own reports otherwise
+    firmware: Any = None  # made from config and implementation when None; given: what judge() and finish() read (run_elsewhere)
 
     def __post_init__(self) -> None:
         if self.firmware is None and self.config is not None:

@@ -27,7 +27,7 @@ from plant.truth import PlantTruth
 if TYPE_CHECKING:
     from logs.live import LiveServer
 
-__all__ = ["RunResult", "SilHal", "TruthObserver", "run_result", "run_scenario"]
+__all__ = ["RunResult", "SilHal", "run_result", "run_scenario"]
 
 
 class SilHal:
@@ -69,7 +69,7 @@ class SilHal:
         return self._time_ns
 
 
-class TruthObserver:
+class _TruthObserver:
     """SIL's own observer: logs the plant's truth and feeds the metrics with it.
 
     One call for both, not a MetricsObserver beside a truth logger: SIL's tick
@@ -157,7 +157,7 @@ def run_scenario(
     total = scenario.ticks
     t0 = time.perf_counter()
     with RunSession.for_scenario("sil", scenario, log_path, world.params.to_dict(), implementation, live=live, speed=speed) as run:
-        run.observe(TruthObserver(hal, run.recorder, metrics))
+        run.observe(_TruthObserver(hal, run.recorder, metrics))
         if progress is not None:
             run.observe(ProgressObserver(progress, total))
         run.run(hal, total)
