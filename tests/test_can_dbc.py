@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import can
 import cantools
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -62,14 +64,17 @@ def test_cantools_to_codec(mv):
     assert cp.decode(msg.can_id, bytes(raw)) == (msg, counter, values)
 
 
-def test_cantools_decodes_real_link_traffic_like_the_links_do():
-    """Sniff a host/device session on the virtual bus and decode every frame with cantools from the DBC."""
-    sniffer = can.Bus(interface="virtual", channel="dbc-sniff")
-    host = CanHostLink("virtual:dbc-sniff")
-    device = CanDeviceLink("virtual:dbc-sniff")
+@pytest.mark.parametrize("device_late_s", [0.0, 0.25], ids=["prompt", "late"])
+def test_cantools_decodes_real_link_traffic_like_the_links_do(device_late_s):
+    """Sniff a host/device session on the virtual bus and decode every frame with cantools from the DBC. A device that
+    answers late (or a loaded machine) has HELLO repeated every 100 ms: each HELLO it reads is answered, identity and all."""
+    sniffer = can.Bus(interface="virtual", channel=f"dbc-sniff-{device_late_s}")
+    host = CanHostLink(f"virtual:dbc-sniff-{device_late_s}")
+    device = CanDeviceLink(f"virtual:dbc-sniff-{device_late_s}")
     got: list[tuple[int, ActuatorCommand]] = []
 
     def run_device():
+        time.sleep(device_late_s)
         device.wait_handshake(DeviceInfo(PROTOCOL_VERSION, "nxtway-emu", 3, TimingMode.LOCKSTEP), 2.0)
         for seq in range(20):
             device.send_sensor(seq, SensorSample(seq * 4000, 600 + seq, -seq * 7, seq * 5, 8100 - seq, seq % 3))
@@ -116,8 +121,15 @@ def test_cantools_decodes_real_link_traffic_like_the_links_do():
     assert all(a == on_bus[i - 1] for i, a in enumerate(on_bus) if i and a["seq"] == on_bus[i - 1]["seq"])
     assert len(on_bus) - len(answers) == retransmits
     assert [(a["seq"], ActuatorCommand.from_dict(a)) for a in answers] == got
-    ident = bytes(b for seg in by_name["DEVICE_ID"] for b in (seg[f"text{i}"] for i in range(5)))
-    assert ident.rstrip(b"\x00").decode() == info.device_id == "nxtway-emu"
+    idents: list[bytes] = []  # one identity (segments 0, 1, ...) after each ANSWER on the bus
+    for seg in by_name["DEVICE_ID"]:
+        if seg["segment"] == 0:
+            idents.append(b"")
+        idents[-1] += bytes(seg[f"text{i}"] for i in range(5))
+    assert [i.rstrip(b"\x00").decode() for i in idents] == [info.device_id] * len(by_name["ANSWER"])
+    assert info.device_id == "nxtway-emu" and 1 <= len(by_name["ANSWER"]) <= len(by_name["HELLO"])
+    if device_late_s:
+        assert len(by_name["HELLO"]) >= 2  # the host repeated HELLO while the device was not yet listening
     text = bytes(b for seg in by_name["FAULT_TEXT"] for b in (seg[f"text{i}"] for i in range(5)))
     assert [(f.code, f.detail) for f in faults] == [(by_name["FAULT"][0]["code"], text.rstrip(b"\x00").decode())]
     assert len(by_name["STOP"]) == 3 and by_name["HELLO"][0]["timing_mode"] == 1  # STOP goes out three times
