@@ -209,11 +209,12 @@ def test_memory_stays_flat_in_the_writer(tmp_path):
     rec.close()
 
 
+@pytest.mark.parametrize("firmware", ["py", "c"])  # c: the closed loop in the vector kernels, interrupted between blocks
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_sil_command_interrupted_leaves_a_finished_log(tmp_path, sig):
-    """`nxtway sil` stopped by SIGTERM or Ctrl-C: the log is finalized, says why, and holds every tick run."""
+def test_sil_command_interrupted_leaves_a_finished_log(tmp_path, sig, firmware):
+    """`nxtway sil` stopped by SIGTERM or Ctrl-C: the log is finalized, says why, and holds every tick run, whole."""
     log = tmp_path / "interrupted.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sil", "--duration", "3600", "--out", str(log)],
+    proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sil", "--firmware", firmware, "--duration", "36000", "--out", str(log)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=os.getcwd())
     try:
         partial = partial_path(log)
@@ -227,8 +228,11 @@ def test_sil_command_interrupted_leaves_a_finished_log(tmp_path, sig):
     assert proc.returncode == 130, err
     assert "interrupted" in err.decode() and "Traceback" not in err.decode()
     with LogReader(log) as r:
+        counts = r.message_counts()
         ticks = [t.tick for t in r.ticks()]
         meta = r.metadata()
         assert r.finished and r.problems == []
     assert len(ticks) > 1000 and ticks == list(range(len(ticks)))
+    assert counts["/firmware/input"] == counts["/firmware/output"] == counts["/plant/truth"] == len(ticks)
     assert "interrupted" in meta["nxtway.aborted"]["reason"]
+    assert ("nxtway.sil_loop" in meta) is (firmware == "c")

@@ -2,22 +2,17 @@
 
 Every shipped scenario runs both ways with the C firmware: every message of the two logs (topic, log time, sequence and
 payload, in file order), every metadata record but the one that names the loop, and the result must be the same.
+(An interrupted run: tests/test_logs_recorder.py, test_sil_command_interrupted_leaves_a_finished_log.)
 """
 
 from __future__ import annotations
 
 import dataclasses
 import glob
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from logs.log_file import partial_path
 from logs.reader import LogReader
 from nxtway.scenario import Scenario, load_scenario, parse_scenario
 from nxtway.sil import run_scenario
@@ -84,30 +79,3 @@ def test_only_an_unpaced_c_firmware_run_without_live_view_uses_the_kernels(tmp_p
         assert ("nxtway.sil_loop" in _log(path)[1]) is loop, kwargs
     with pytest.raises(Exception, match="the C kernels run only"):
         run_scenario(scenario, tmp_path / "py.mcap", implementation="py", kernels=True)
-
-
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_an_interrupted_kernel_run_leaves_a_finished_log_of_whole_ticks(tmp_path, sig):
-    """`nxtway sil --firmware c` stopped by SIGTERM or Ctrl-C between blocks: finalized, says why, every tick it logged whole."""
-    log = tmp_path / "interrupted.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sil", "--firmware", "c", "--duration", "36000", "--out", str(log)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=os.getcwd())
-    try:
-        partial = partial_path(log)
-        while not (partial.exists() and partial.stat().st_size > 400_000):
-            if proc.poll() is not None:
-                raise AssertionError(f"nxtway sil ended early: {proc.stderr.read()}")
-            time.sleep(0.05)
-    finally:
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    assert "interrupted" in err.decode() and "Traceback" not in err.decode()
-    with LogReader(log) as r:
-        counts = r.message_counts()
-        ticks = [t.tick for t in r.ticks()]
-        meta = r.metadata()
-        assert r.finished and r.problems == []
-    assert len(ticks) > 1000 and ticks == list(range(len(ticks)))
-    assert counts["/firmware/input"] == counts["/firmware/output"] == counts["/plant/truth"] == len(ticks)
-    assert meta["nxtway.sil_loop"] == {"loop": sil_run.LOOP} and "interrupted" in meta["nxtway.aborted"]["reason"]
