@@ -173,7 +173,7 @@ def test_without_a_build_auto_falls_back_with_one_line_and_c_is_an_error(monkeyp
 
 def test_a_failing_compiler_is_a_kernel_error_naming_the_sources_and_leaves_nothing(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", "/bin/false")
-    with pytest.raises(ckernel.KernelError, match=r"compiling vk_plant\.c, vk_world\.c, vk_firmware\.c, vk_run\.c, vk_nxf\.c failed: "):
+    with pytest.raises(ckernel.KernelError, match=r"compiling vk_plant\.c, vk_world\.c, vk_run\.c, vk_nxf\.c failed: "):
         ckernel.build(tmp_path / "kernels")
     assert list(tmp_path.iterdir()) == []  # no half-built module, no temporary directory
 

@@ -640,6 +640,29 @@ void nxf_supervise(nxf_firmware *fw)
     }
 }
 
+/* nxf_finish's outputs of fw into out[0], out[stride], .. out[(NXF_N_OUT - 1) * stride] (stride n: one column of n members' rows) */
+static void outputs(const nxf_firmware *fw, int64_t *out, int64_t stride)
+{
+    int64_t *st = out + NXF_OUT_STATE * stride;
+    out[NXF_OUT_PWM_L * stride] = fw->pwm_l;
+    out[NXF_OUT_PWM_R * stride] = fw->pwm_r;
+    out[NXF_OUT_MODE * stride] = fw->mode;
+    out[NXF_OUT_OVERRUNS * stride] = fw->overruns;
+    st[0 * stride] = fw->offset_q20;
+    st[1 * stride] = fw->drift_q50;
+    st[2 * stride] = fw->psi_q24;
+    st[3 * stride] = fw->psi_dot_q16;
+    st[4 * stride] = fw->theta_q16;
+    st[5 * stride] = fw->theta_lpf_q16;
+    st[6 * stride] = fw->theta_dot_q16;
+    st[7 * stride] = fw->theta_ref_q32;
+    st[8 * stride] = fw->r_dot_q28;
+    st[9 * stride] = fw->e_q32;
+    st[10 * stride] = fw->battery_mv_q16;
+    st[11 * stride] = fw->u_q16;
+    st[12 * stride] = fw->saturations;
+}
+
 int32_t nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, int64_t *out)
 {
     if (balance_us > fw->g.balance_deadline_us) {
@@ -655,24 +678,7 @@ int32_t nxf_finish(nxf_firmware *fw, int64_t balance_us, int64_t supervisor_us, 
     }
     fw->tick++;
     if (out) {
-        int64_t *st = out + NXF_OUT_STATE;
-        out[NXF_OUT_PWM_L] = fw->pwm_l;
-        out[NXF_OUT_PWM_R] = fw->pwm_r;
-        out[NXF_OUT_MODE] = fw->mode;
-        out[NXF_OUT_OVERRUNS] = fw->overruns;
-        st[0] = fw->offset_q20;
-        st[1] = fw->drift_q50;
-        st[2] = fw->psi_q24;
-        st[3] = fw->psi_dot_q16;
-        st[4] = fw->theta_q16;
-        st[5] = fw->theta_lpf_q16;
-        st[6] = fw->theta_dot_q16;
-        st[7] = fw->theta_ref_q32;
-        st[8] = fw->r_dot_q28;
-        st[9] = fw->e_q32;
-        st[10] = fw->battery_mv_q16;
-        st[11] = fw->u_q16;
-        st[12] = fw->saturations;
+        outputs(fw, out, 1);
     }
     return fw->n_events;
 }

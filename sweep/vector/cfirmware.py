@@ -101,7 +101,7 @@ class CVectorFirmware:
         out = np.empty((self._lib.NXF_N_OUT, n), dtype=np.int64)
         n_events = np.empty(n, dtype=np.int32)
         bad = self._lib.vk_fw_tick(n, self._fw, self._in_ptrs, self._bounds, ffi.from_buffer("int64_t[]", out),
-                                   ffi.from_buffer("int32_t[]", n_events))
+                                   ffi.from_buffer("int32_t[]", n_events), True)
         if bad >= 0:
             raise input_error(int(bad), keep, self._bounds)
         self.absorb(out, 1)

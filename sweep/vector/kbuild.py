@@ -14,11 +14,14 @@ from plant import cbody
 HERE = Path(__file__).resolve().parent
 CSRC = HERE / "csrc"
 FIRMWARE_C = HERE.parent.parent / "firmware_c"
-SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_firmware.c", CSRC / "vk_run.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c
+SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_run.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c (and ticks it)
 HEADERS = [CSRC / "vk_kernels.h", CSRC / "vk_wide.h", FIRMWARE_C / "src" / "nxf_firmware.c", FIRMWARE_C / "include" / "nxf_firmware.h",
            FIRMWARE_C / "src" / "nxf_arith.h", cbody.CSRC / "nx_rk4.h", cbody.CSRC / "nx_trig.h", cbody.CSRC / "nx_trig_consts.h"]
 MODULE = "_nxvk_cffi"  # the cache's module; the installed one is PACKAGE_MODULE, beside this file
 PACKAGE_MODULE = "sweep.vector." + MODULE
+# calls between the kernels' own functions may be inlined (an extension is built -fPIC, where an exported function would
+# otherwise stay a call: vk_fw_tick inlines firmware_c's tick)
+KERNEL_CFLAGS = ["-fno-semantic-interposition"]
 _HASH_CDEF = "const char *vk_source_hash(void);\n"
 
 
@@ -41,7 +44,7 @@ def make_ffi(module_name: str = MODULE):
     preamble = '#include "vk_kernels.h"\nstatic const char *vk_source_hash(void) { return "%s"; }\n' % source_hash()
     ffi.set_source(module_name, preamble, sources=[str(p) for p in SOURCES], libraries=["m"],
                    include_dirs=[str(CSRC), str(cbody.CSRC), str(FIRMWARE_C / "include"), str(FIRMWARE_C / "src")],
-                   extra_compile_args=cbody.FLOAT_CFLAGS)
+                   extra_compile_args=cbody.FLOAT_CFLAGS + KERNEL_CFLAGS)
     return ffi
 
 

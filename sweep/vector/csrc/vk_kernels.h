@@ -46,11 +46,14 @@ int vk_lane_doubles(void);
 typedef struct { int64_t lo[8], hi[8]; } vk_fw_bounds;
 
 /* One tick of n firmwares. Inputs: 8 rows of n int64 (gyro_adc, enc_l_deg, enc_r_deg, battery_mv, status, forward, turn,
-   stop). Outputs: out, NXF_N_OUT rows of n int64 (nxf_finish's values, row-major: out[r * n + i]); n_events[i] the
-   member's events this tick (fw[i].events). Returns -1, or 8 * i + row of the first input outside its range (nothing
-   is ticked then). */
+   stop). Outputs: out, NXF_N_OUT rows of n int64 (nxf_finish's values, row-major: out[r * n + i]), or without state only
+   its first NXF_OUT_STATE rows (the ControllerState rows are left as they were); n_events[i] the member's events this tick
+   (fw[i].events). Returns -1, or 8 * i + row of the first input outside its range (nothing is ticked then). */
 int64_t vk_fw_tick(int64_t n, nxf_firmware *fw, const int64_t *const *in, const vk_fw_bounds *bounds, int64_t *out,
-                   int32_t *n_events);
+                   int32_t *n_events, bool state);
+
+/* nxf_finish's NXF_N_OUT output rows of n members as their firmwares are now (after their last tick). */
+void vk_fw_outputs(int64_t n, const nxf_firmware *fw, int64_t *out);
 
 /* Keep the firmwares where keep[i] (in order, moved to the front); returns how many remain. */
 int64_t vk_fw_keep(int64_t n, nxf_firmware *fw, const bool *keep);
@@ -102,8 +105,8 @@ void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t 
                     firmware events, or is held and balancing (the operator lets go);
    VK_RUN_STOPPED   the last tick done made a member diverge (diverged[i]) or fall;
    VK_RUN_BAD_INPUT + k   tick <returned> had a firmware input outside its range (k: as vk_fw_tick returns), nothing ticked.
-   Each tick's sensors and outputs go to sensors (5 rows of n) and out (NXF_N_OUT rows of n), or with record_sensors
-   (not NULL) to its row block t (and record_out's). record_truth (NULL: not kept) gets, in its row block t, the body
+   Each tick's sensors go to sensors (5 rows of n) and at return out (NXF_N_OUT rows of n) holds the last firmware tick's
+   outputs; or with record_sensors and record_out (not NULL) every tick's go to their row block t. record_truth (NULL: not kept) gets, in its row block t, the body
    and battery as the tick's sensors read them: VK_TRUTH_N rows of n in the order of the VK_TRUTH_ names. */
 enum { VK_RUN_DONE = 0, VK_RUN_PARTIAL = 1, VK_RUN_STOPPED = 2, VK_RUN_BAD_INPUT = 16 };
 enum { VK_TRUTH_PSI, VK_TRUTH_PSI_DOT, VK_TRUTH_THETA, VK_TRUTH_THETA_DOT, VK_TRUTH_PHI, VK_TRUTH_PHI_DOT, VK_TRUTH_X, VK_TRUTH_Y,

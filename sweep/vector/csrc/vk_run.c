@@ -12,6 +12,13 @@ static void record_truth(const vk_body *b, const double *battery_v, double *rows
         memcpy(rows + k * n, from[k], (size_t)n * sizeof *rows);
 }
 
+/* Unrecorded, the ticks' firmware wrote its outputs' first rows only: the last tick's are completed from the firmwares. */
+static int64_t leave(const vk_run *r, int64_t done) {
+    if (r->record_out == NULL)
+        vk_fw_outputs(r->n, r->fw, r->out);
+    return done;
+}
+
 int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status) {
     const int64_t n = r->n;
     int64_t *s = r->sensors, *out = r->out;
@@ -30,10 +37,10 @@ int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status) {
             record_truth(r->body, r->battery_v, r->record_truth + t * VK_TRUTH_N * n);
         vk_sensors_read(r->sensors_cfg, (double)(tick * r->tick_us) * 1e-6, r->gyro_noise + t * n, NULL, r->battery_v,
                         r->battery_noise + t * n, sens_rows);
-        int64_t bad = vk_fw_tick(n, r->fw, in, r->bounds, out, r->n_events);
+        int64_t bad = vk_fw_tick(n, r->fw, in, r->bounds, out, r->n_events, r->record_out != NULL);
         if (bad >= 0) {
             *status = VK_RUN_BAD_INPUT + bad;
-            return t;
+            return leave(r, t);
         }
         const int64_t *pwm_l = out, *pwm_r = out + n, *mode = out + 2 * n;
         const vk_body *b = r->body;
@@ -43,7 +50,7 @@ int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status) {
             python = r->n_events[i] != 0 || (r->held[i] && mode[i] == r->balancing_mode);
         if (python) {
             *status = VK_RUN_PARTIAL;
-            return t;
+            return leave(r, t);
         }
         for (int64_t i = 0; i < n; i++) {
             r->fallen_before[i] = b->fallen[i];
@@ -61,8 +68,8 @@ int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status) {
         vk_battery_draw(r->battery, r->charge_per_a, r->power, r->battery_v);
         if (stop) {
             *status = VK_RUN_STOPPED;
-            return t + 1;
+            return leave(r, t + 1);
         }
     }
-    return max_ticks;
+    return leave(r, max_ticks);
 }
