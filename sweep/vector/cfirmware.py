@@ -4,7 +4,7 @@ The C twin is firmware_py bit for bit on every tick (tests/test_firmware_c.py),
 so its outputs, events, range accounting (per-variable seen range and
 saturations, each member's total) and reports are VectorFirmware's; the tick
 runs nxf_balance, nxf_supervise when due and nxf_finish with SIL's 0 us task
-times (sweep/vector/csrc/vk_firmware.c). Members leave with `finish`, which
+times (sweep/vector/csrc/vk_nxf.c). Members leave with `finish`, which
 hands back their reports and compacts the array in place.
 """
 
