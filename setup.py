@@ -55,7 +55,7 @@ class BuildFirmwareC(build_ext):
                     self._not_built(ext, exc)
 
     def build_extension(self, ext: Extension) -> None:
-        declared = {name: getattr(ext, name) for name in ("sources", "include_dirs", "extra_compile_args", "libraries")}
+        declared = {name: getattr(ext, name) for name in ("sources", "include_dirs", "extra_compile_args", "libraries", "library_dirs")}
         try:
             ffi = MAKE_FFI[ext.name](ext.name)
             # the generated C file, and the sources, include dirs and flags of make_ffi (absolute paths: only while building)

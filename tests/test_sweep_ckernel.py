@@ -24,6 +24,7 @@ from plant.body import Body
 from plant.params import RobotParams
 from sweep.vector import ckernel
 from sweep.vector import plant as vector_plant
+from sweep.vector.noise import CNoise, spawned
 
 kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
 
@@ -141,6 +142,29 @@ def test_the_kernels_trig_is_maths():
     ckernel.check_kernel_trig(kernel, samples=2000, seed=5)
 
 
+def test_the_kernels_noise_is_numpys_stream_of_each_member_also_after_members_leave():
+    """CNoise (PCG64 and the ziggurat in C) against numpy's Generator(PCG64).standard_normal: 300 streams x 2,000 draws
+    (thousands of the ziggurat's rare cases, which go to numpy's own function), members leaving half way."""
+    seeds = [0, 1, 99, 2**63 - 1, *range(1000, 1296)]
+    for child in (0, 2):
+        seqs = [spawned(s, child) for s in seeds]
+        want = np.stack([np.random.Generator(np.random.PCG64(ss)).standard_normal(2000) for ss in seqs], axis=1)
+        noise = CNoise(kernel, seqs)
+        first = np.stack([noise.next().copy() for _ in range(1000)])
+        keep = np.arange(len(seeds)) % 3 != 1
+        noise.keep(keep)
+        then = np.stack([noise.next().copy() for _ in range(1000)])
+        assert first.tobytes() == want[:1000].tobytes()
+        assert then.tobytes() == np.ascontiguousarray(want[1000:, keep]).tobytes()
+
+
+def test_a_kernel_whose_noise_is_not_numpys_is_refused(monkeypatch):
+    real = CNoise.next
+    monkeypatch.setattr(CNoise, "next", lambda self: np.nextafter(real(self), np.inf))
+    with pytest.raises(ckernel.KernelError, match=r"the kernel's normal draw 0 of stream 0 differs from numpy's"):
+        ckernel.check_kernel_noise(kernel)
+
+
 def test_the_selector(monkeypatch):
     monkeypatch.setenv(ckernel.ENV, "numpy")
     assert ckernel.selected() is None
@@ -173,7 +197,7 @@ def test_without_a_build_auto_falls_back_with_one_line_and_c_is_an_error(monkeyp
 
 def test_a_failing_compiler_is_a_kernel_error_naming_the_sources_and_leaves_nothing(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", "/bin/false")
-    with pytest.raises(ckernel.KernelError, match=r"compiling vk_plant\.c, vk_world\.c, vk_run\.c, vk_nxf\.c failed: "):
+    with pytest.raises(ckernel.KernelError, match=r"compiling vk_plant\.c, vk_world\.c, vk_noise\.c, vk_run\.c, vk_nxf\.c failed: "):
         ckernel.build(tmp_path / "kernels")
     assert list(tmp_path.iterdir()) == []  # no half-built module, no temporary directory
 

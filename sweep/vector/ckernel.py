@@ -77,6 +77,27 @@ def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
             raise KernelError(f"the kernel's {name}({v!r}) differs from plant.trig's in the last bit")
 
 
+def check_kernel_noise(module, streams: int = 500, draws: int = 100, seed: int = 13) -> None:
+    """Reads numpy's ziggurat tables into the kernel (vk_noise_init); KernelError unless its streams (vk_normals) give what
+    numpy's Generator(PCG64).standard_normal() gives, to the bit, for `draws` values of each of `streams` streams (the
+    ziggurat's rare cases included: about 1 draw in 100)."""
+    import numpy as np
+
+    from sweep.vector.noise import CNoise, spawned
+
+    code = int(module.lib.vk_noise_init())
+    if code != 0:
+        raise KernelError(f"numpy's random_standard_normal is not the ziggurat the kernel expects (vk_noise_init: {code})")
+    seqs = [spawned(seed, child) for child in range(streams)]
+    noise = CNoise(module, seqs)
+    got = np.stack([noise.next().copy() for _ in range(draws)], axis=1)
+    want = np.stack([np.random.Generator(np.random.PCG64(ss)).standard_normal(draws) for ss in seqs])
+    bad = np.argwhere(got.view(np.int64) != want.view(np.int64))
+    if bad.size:
+        k, t = (int(v) for v in bad[0])
+        raise KernelError(f"the kernel's normal draw {t} of stream {k} differs from numpy's ({got[k, t]!r} != {want[k, t]!r})")
+
+
 @functools.cache
 def _load():
     """The extension module (`.ffi`, `.lib`): the one built at install if it is of these sources, else the cache's (built
@@ -94,6 +115,7 @@ def _load():
         if compiled_hash(module) != source_hash():
             raise KernelError(f"{build()} is not of the sources beside {__file__}")
     check_kernel_trig(module)
+    check_kernel_noise(module)
     return module
 
 

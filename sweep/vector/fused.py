@@ -86,19 +86,18 @@ class FusedTicks:
         """Up to `ticks` ticks from `tick` (a span() at most); `record` keeps each tick's inputs, outputs and truth for a hook."""
         w, fw, ffi, lib = self.world, self.firmware, self.kernel.ffi, self.kernel.lib
         n = len(w)
-        gyro_rows, battery_rows = w.sensors.noise_ahead()
-        ticks = min(ticks, len(gyro_rows))
         n_out = lib.NXF_N_OUT
         sensors = np.empty((ticks if record else 1, 5, n), dtype=np.int64)
         out = np.empty((ticks if record else 1, n_out, n), dtype=np.int64)
         scratch = {name: np.empty(n, dtype=dtype) for name, dtype in (("pwm_l", np.int64), ("pwm_r", np.int64), ("battery_v", np.float64),
                                                                          ("power", np.float64), ("diverged", np.bool_),
-                                                                         ("fallen_before", np.bool_), ("n_events", np.int32))}
+                                                                         ("fallen_before", np.bool_), ("n_events", np.int32),
+                                                                         ("gyro_noise", np.float64), ("battery_noise", np.float64))}
         commands = w.commands(tick)
         held = np.ascontiguousarray(w.operator.held, dtype=np.bool_)
         disabled = np.ascontiguousarray(w.motors_disabled, dtype=np.bool_)
         fb = ffi.from_buffer
-        keep = [gyro_rows, battery_rows, commands, held, disabled]
+        keep = [commands, held, disabled]
         r = ffi.new("vk_run *")
         r.n, r.tick0, r.tick_us, r.balancing_mode = n, tick, TICK_US, int(Mode.BALANCING)
         r.max_squares, r.charge_per_a = MAX_RATE_RAD_S**2, CHARGE_PER_A
@@ -107,7 +106,7 @@ class FusedTicks:
         r.fw, r.bounds = fw.c_firmwares(), fw.c_bounds()
         r.forward, r.turn, r.stop = (fb("int64_t[]", a) for a in (commands.forward, commands.turn, commands.stop))
         r.held, r.motors_disabled = fb("bool[]", held), fb("bool[]", disabled)
-        r.gyro_noise, r.battery_noise = fb("double[]", gyro_rows), fb("double[]", battery_rows)
+        r.gyro_streams, r.battery_streams = w.sensors.noise_streams()
         r.sensors, r.out = fb("int64_t[]", sensors), fb("int64_t[]", out)
         r.record_sensors = fb("int64_t[]", sensors) if record else ffi.NULL
         r.record_out = fb("int64_t[]", out) if record else ffi.NULL
@@ -127,7 +126,6 @@ class FusedTicks:
         partial = status == lib.VK_RUN_PARTIAL
         metered = done + partial
         w.advance(done)
-        w.sensors.noise_take(metered)
         self.metrics.ticks += metered
         last = (done if partial else done - 1) if record else 0
         if metered:

@@ -2,7 +2,9 @@
 
 A numpy Generator's standard_normal stream does not depend on how many values
 each call draws, so each member's values are drawn in blocks of `block` ticks
-(one call per member per block) and served as one row per tick.
+(one call per member per block) and served as one row per tick (NoiseRows, the
+numpy path). With the C kernels, CNoise draws the same values in C, one row per
+tick, from each member's PCG64 state (sweep/vector/csrc/vk_noise.c).
 """
 
 from __future__ import annotations
@@ -46,17 +48,6 @@ class NoiseRows:
         self._i = i + 1
         return self._rows[i]
 
-    def ahead(self) -> np.ndarray:
-        """The rows still to be served in the current block (drawing the next block first if it is used up); take() them after use."""
-        if self._i == self.block:
-            self._draw()
-            self._i = 0
-        return self._rows[self._i:]
-
-    def take(self, rows: int) -> None:
-        """Count `rows` rows of ahead() as served, as that many next() calls would."""
-        self._i += rows
-
     def _draw(self) -> None:
         """The next `block` values of every member's stream into the rows, FILL_MEMBERS members at a time."""
         fill, gens = self._fill, self._gens
@@ -72,6 +63,41 @@ class NoiseRows:
         """Only the members where keep is True remain (their streams where they were)."""
         self._gens = [g for g, k in zip(self._gens, keep.tolist()) if k]
         self._rows = np.ascontiguousarray(self._rows[:, keep])
+
+
+def pcg64_states(seed_seqs: Sequence[np.random.SeedSequence]) -> np.ndarray:
+    """numpy.random.PCG64(ss)'s state for each SeedSequence as vk_pcg64 rows: state high and low, increment high and low."""
+    rows = np.empty((len(seed_seqs), 4), dtype=np.uint64)
+    mask = (1 << 64) - 1
+    for row, ss in zip(rows, seed_seqs):
+        st = np.random.PCG64(ss).state["state"]
+        row[:] = (st["state"] >> 64, st["state"] & mask, st["inc"] >> 64, st["inc"] & mask)
+    return rows
+
+
+class CNoise:
+    """NoiseRows' values drawn by the C kernels (vk_normals, one row per tick): each member's PCG64 is stepped in C, so
+    the fused ticks draw their noise as they go (c_streams())."""
+
+    def __init__(self, kernel, seed_seqs: Sequence[np.random.SeedSequence]) -> None:
+        self._ffi, self._lib = kernel.ffi, kernel.lib
+        self._states = pcg64_states(seed_seqs)
+        self._row = np.empty(len(seed_seqs), dtype=np.float64)
+
+    def next(self) -> np.ndarray:
+        """This tick's value of every member (a row valid until the next call)."""
+        ffi = self._ffi
+        self._lib.vk_normals(len(self._row), self.c_streams(), ffi.from_buffer("double[]", self._row))
+        return self._row
+
+    def c_streams(self):
+        """The members' vk_pcg64 array (stepped in place by the kernels)."""
+        return self._ffi.cast("vk_pcg64 *", self._ffi.from_buffer("uint64_t[]", self._states))
+
+    def keep(self, keep: np.ndarray) -> None:
+        """Only the members where keep is True remain (their streams where they were)."""
+        self._states = np.ascontiguousarray(self._states[keep])
+        self._row = np.empty(len(self._states), dtype=np.float64)
 
 
 class LazyNoise:

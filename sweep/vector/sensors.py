@@ -14,7 +14,7 @@ from firmware_py.records import StatusFlag
 from plant.battery import BatteryConfig
 from plant.sensors import _RAD2DEG, GyroConfig
 from sweep.vector.batch import SensorBatch
-from sweep.vector.noise import LazyNoise, NoiseRows, spawned
+from sweep.vector.noise import CNoise, LazyNoise, NoiseRows, spawned
 from sweep.vector.plant import VectorBody
 
 _BATTERY_LOW = int(StatusFlag.BATTERY_LOW)
@@ -38,9 +38,13 @@ class VectorSensors:
         self.reading_noise_mv = np.array([b.reading_noise_mv for b in batteries], dtype=f64)
         self.low_mv = np.array([b.low_mv for b in batteries], dtype=f64)
         self.hw = body.k.hw.copy()
-        self._gyro_noise = NoiseRows([spawned(seed, 0) for seed in seeds], noise_block)
+        self.kernel = body.kernel  # the C kernels (vk_sensors_read, vk_normals), or None: numpy
+        streams = [[spawned(seed, child) for seed in seeds] for child in (0, 2)]
+        if self.kernel is not None:
+            self._gyro_noise, self._battery_noise = (CNoise(self.kernel, s) for s in streams)
+        else:
+            self._gyro_noise, self._battery_noise = (NoiseRows(s, noise_block) for s in streams)
         self._extra_noise = [LazyNoise(seed, 1) for seed in seeds]
-        self._battery_noise = NoiseRows([spawned(seed, 2) for seed in seeds], noise_block)
         self.stuck = np.zeros(n, dtype=bool)
         self.stuck_counts = np.zeros(n, dtype=np.int64)
         self.extra_noise_counts = np.zeros(n, dtype=f64)
@@ -50,7 +54,6 @@ class VectorSensors:
         self.any_extra = False
         self.any_stuck = False
         self.has_extra = np.zeros(n, dtype=bool)
-        self.kernel = body.kernel  # the C kernels (vk_sensors_read), or None: numpy
         if self.kernel is not None:
             from sweep.vector.ckernel import ArrayStruct
 
@@ -89,14 +92,9 @@ class VectorSensors:
         """The vk_sensors over the current arrays (the C kernels only)."""
         return self._c.get(n)
 
-    def noise_ahead(self) -> tuple[np.ndarray, np.ndarray]:
-        """The gyro and battery noise rows (one per tick, rows of n) that the next read()s would use, up to the end of the current block."""
-        return self._gyro_noise.ahead(), self._battery_noise.ahead()
-
-    def noise_take(self, ticks: int) -> None:
-        """`ticks` ticks of noise_ahead() were used (their reads done in C)."""
-        self._gyro_noise.take(ticks)
-        self._battery_noise.take(ticks)
+    def noise_streams(self):
+        """The gyro and battery noise streams as vk_pcg64 arrays, which the fused ticks draw from (the C kernels only)."""
+        return self._gyro_noise.c_streams(), self._battery_noise.c_streams()
 
     def gyro_offset_counts(self, time_us: int | np.ndarray) -> np.ndarray:
         """NxtSensors.gyro_offset_counts(): the true offset with drift [counts], in its operation order (time_us: a column

@@ -95,10 +95,19 @@ typedef struct {
 void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t *pwm_r, const int64_t *mode, const double *psi,
                        const double *theta, const double *phi, const bool *fallen, const bool *held, int64_t tick);
 
+/* One noise stream: numpy.random.PCG64's state (its 128-bit LCG state and increment, high and low 64 bits). */
+typedef struct { uint64_t state_hi, state_lo, inc_hi, inc_lo; } vk_pcg64;
+
+/* Reads numpy's ziggurat tables once (before any vk_normals); 0, or negative if numpy's function is not as expected. */
+int vk_noise_init(void);
+
+/* out[i]: stream i's next standard normal, the value numpy's Generator(PCG64).standard_normal() would draw, for n streams. */
+void vk_normals(int64_t n, vk_pcg64 *g, double *out);
+
 /* run_batch's whole tick for every member, for up to max_ticks ticks: the battery's terminal voltage, the sensors (this
-   tick's noise row t of gyro_noise and battery_noise, rows of n; no extra gyro noise), the firmware, the run metrics on the
-   body as it was when the sensors were read, then the PWM (0 where motors_disabled) into the body (held: the operator's
-   hands; nobody is being stood up) and the battery. The caller has made sure that no event, command, member's end or
+   tick's noise drawn from gyro_streams and battery_streams into gyro_noise and battery_noise; no extra gyro noise), the
+   firmware, the run metrics on the body as it was when the sensors were read, then the PWM (0 where motors_disabled)
+   into the body (held: the operator's hands; nobody is being stood up) and the battery. The caller has made sure that no event, command, member's end or
    stand-up falls in those ticks. Returns the ticks done whole; *status says why it stopped:
    VK_RUN_DONE      all max_ticks done;
    VK_RUN_PARTIAL   tick <returned> has its sensors, firmware and metrics done, and its rest is the caller's: a member has
@@ -123,7 +132,8 @@ typedef struct {
     const vk_fw_bounds *bounds;
     const int64_t *forward, *turn, *stop;
     const bool *held, *motors_disabled;
-    const double *gyro_noise, *battery_noise;
+    vk_pcg64 *gyro_streams, *battery_streams;
+    double *gyro_noise, *battery_noise;
     int64_t *sensors, *out, *record_sensors, *record_out, *pwm_l, *pwm_r;
     double *record_truth;
     int32_t *n_events;

@@ -35,8 +35,10 @@ int64_t vk_run_ticks(const vk_run *r, int64_t max_ticks, int64_t *status) {
         vk_battery_terminal_v(r->battery, r->battery_v);
         if (r->record_truth != NULL)
             record_truth(r->body, r->battery_v, r->record_truth + t * VK_TRUTH_N * n);
-        vk_sensors_read(r->sensors_cfg, (double)(tick * r->tick_us) * 1e-6, r->gyro_noise + t * n, NULL, r->battery_v,
-                        r->battery_noise + t * n, sens_rows);
+        vk_normals(n, r->gyro_streams, r->gyro_noise);
+        vk_normals(n, r->battery_streams, r->battery_noise);
+        vk_sensors_read(r->sensors_cfg, (double)(tick * r->tick_us) * 1e-6, r->gyro_noise, NULL, r->battery_v, r->battery_noise,
+                        sens_rows);
         int64_t bad = vk_fw_tick(n, r->fw, in, r->bounds, out, r->n_events, r->record_out != NULL);
         if (bad >= 0) {
             *status = VK_RUN_BAD_INPUT + bad;
