@@ -51,8 +51,16 @@ def _params(rng: np.random.Generator, n: int) -> list[RobotParams]:
     return [kinds[k] for k in rng.integers(0, len(kinds), n)]
 
 
-def _random_states(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
-    """Body states over the cases the step branches on (still/general, slow/fast, sloped, pushed), some extreme."""
+def _random_states(rng: np.random.Generator, n: int, free: bool = False) -> dict[str, np.ndarray]:
+    """Body states over the cases the step branches on (still/general, slow/fast, sloped, pushed), some extreme; `free`:
+    mostly slow on flat ground, so that most aligned blocks of NX_LANES members take the kernel's block path."""
+    if free:
+        s = _random_states(rng, n)
+        extreme = ~(np.abs(s["psi_dot_rad_s"]) < 100.0)  # kept
+        s["psi_dot_rad_s"] = np.where(~extreme & (rng.random(n) < 0.98), rng.uniform(-7.9, 7.9, n), s["psi_dot_rad_s"])
+        s["phi_dot_rad_s"] = np.where(rng.random(n) < 0.98, rng.uniform(-7.9, 7.9, n), 9.0)
+        s["slope_rad"] = np.where(rng.random(n) < 0.99, 0.0, s["slope_rad"])
+        return s
     s = {name: np.zeros(n) for name in BODY_STATE}
     s["psi_rad"] = rng.uniform(-0.8, 0.8, n)
     s["psi_dot_rad_s"] = rng.choice([0.0, -0.0, 1.0, -3.0, 7.99, 8.0, -8.0, 12.0], n) * rng.uniform(0.5, 1.0, n)
@@ -79,13 +87,22 @@ def _bodies(params, states, fallen, kernel_module):
     return b
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed):
+def _blocks(b, held) -> int:
+    """How many aligned blocks of 8 members the kernel integrates as one (vk_plant.c's block_ok)."""
+    lim = 8.0
+    ok = (~held & ~b.fallen & (b.slope_rad == 0.0) & (np.abs(b.psi_dot_rad_s) < lim) & (np.abs(b.phi_dot_rad_s) < lim))
+    whole = len(ok) // 8 * 8
+    return int(ok[:whole].reshape(-1, 8).all(axis=1).sum())
+
+
+@pytest.mark.parametrize("seed, free", [(seed, False) for seed in range(6)] + [(seed, True) for seed in range(3)])
+def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed, free):
     rng = np.random.default_rng(seed)
-    n = 600
+    n = 600 + seed  # a last block short of NX_LANES members too
     params = _params(rng, n)
-    states = _random_states(rng, n)
-    fallen = rng.random(n) < 0.15
+    states = _random_states(rng, n, free)
+    fallen = rng.random(n) < (0.01 if free else 0.15)
+    blocks = 0
     c, v = _bodies(params, states, fallen, kernel), _bodies(params, states, fallen, None)
     scalar = []
     for i, p in enumerate(params):
@@ -99,7 +116,8 @@ def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed):
         pwm_l = rng.choice(pwm_choice, n)
         pwm_r = np.where(rng.random(n) < 0.5, pwm_l, rng.choice(pwm_choice, n))
         battery_v = rng.choice([8.1, 7.3, 0.3, 6.9], n)
-        held = rng.random(n) < 0.1
+        held = rng.random(n) < (0.01 if free else 0.1)
+        blocks += _blocks(c, held)
         with np.errstate(all="ignore"):
             pc = c.step(pwm_l, pwm_r, battery_v, held)
             pv = v.step(pwm_l, pwm_r, battery_v, held)
@@ -115,6 +133,7 @@ def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed):
             assert (got == _bits([getattr(b, name) for b in scalar])).all(), f"tick {tick}: {name}: C != scalar Body"
         assert (_diverged(c, pc)[finite] == _diverged(v, pv)[finite]).all() and _diverged(c, pc)[~finite].all(), f"tick {tick}: diverged"
     assert c.fallen.any() and not c.fallen.all() and 0 < (~finite).sum() and finite.sum() > 0.9 * n
+    assert (blocks > 8 * 30) if free else True  # the block path taken, most ticks many times
 
 
 def test_the_body_kernel_follows_arrays_that_leave_and_are_replaced():

@@ -14,6 +14,13 @@
 #define NX_LANES 8
 #endif
 
+/* inlined into every caller whatever its size: a vector kernel calls it from code compiled for several instruction sets */
+#if defined(__GNUC__)
+#define NX_ALWAYS_INLINE static inline __attribute__((always_inline))
+#else
+#define NX_ALWAYS_INLINE static inline
+#endif
+
 /* The members' integration over one tick, one element per member: plant.dynamics.make_model's constants, the tick's
    inputs (plant.dynamics' inputs() and the slope's sin and cos), the state, and the sub-step lengths. */
 typedef struct {
@@ -54,7 +61,7 @@ static inline void nx_accel(const nx_lanes *w, int q, double psi, double thd, do
 }
 
 /* One RK4 sub-step of Body.integrate() for the lanes in use. */
-static inline void nx_substep(nx_lanes *w) {
+NX_ALWAYS_INLINE void nx_substep(nx_lanes *w) {
     for (int q = 0; q < w->count; q++) {
         double th = w->th[q], ps = w->ps[q], td = w->td[q], pd = w->pd[q], phi = w->phi[q], fd = w->fd[q];
         double h = w->h[q], h2 = w->h2[q], h6 = w->h6[q], h6r = w->h6r[q];
@@ -83,7 +90,7 @@ static inline void nx_substep(nx_lanes *w) {
 }
 
 /* Body.integrate()'s sub-steps of every lane in use (the caller has set them up and reads them back). */
-static inline void nx_integrate(nx_lanes *w) {
+NX_ALWAYS_INLINE void nx_integrate(nx_lanes *w) {
     for (int64_t step = 0; step < w->n; step++)
         nx_substep(w);
 }

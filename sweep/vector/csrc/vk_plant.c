@@ -1,6 +1,7 @@
 /* plant.body.Body.step() for n members: the scalar code's expressions, in its operation order (see vk_kernels.h). The RK4
    sub-steps are plant/csrc/nx_rk4.h's, NX_LANES members at a time. */
 #include <math.h>
+#include <string.h>
 
 #include "nx_rk4.h"
 #include "vk_kernels.h"
@@ -19,34 +20,72 @@ int vk_lane_doubles(void) {
 #endif
 }
 
-/* Body.integrate()'s set-up of member i into the next lane of w under motor voltages v_l, v_r (the slope's trig, the inputs). */
-static inline void integrate_begin(const vk_body *b, const vk_body_consts *k, int64_t i, double v_l, double v_r, nx_lanes *w) {
-    int q = w->count++;
+/* (double)v for |v| < 2^51, exactly, in operations that AVX2 has for 4 at a time (it has no int64-to-double conversion):
+   v's bits added to those of 2^52 + 2^51 are the bits of the double 2^52 + 2^51 + v. */
+static inline double small_int_to_double(int64_t v) {
+    const double magic = 6755399441055744.0;
+    int64_t bits;
+    memcpy(&bits, &magic, sizeof bits);
+    bits += v;
+    double d;
+    memcpy(&d, &bits, sizeof d);
+    return d - magic;
+}
+
+/* The motor voltages of member i (Body.step()'s PWM saturation and battery scaling). */
+static inline void voltages(const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r, const double *battery_v, int64_t i,
+                            double *v_l, double *v_r) {
+    int64_t pl = pwm_l[i] < -100 ? -100 : (pwm_l[i] > 100 ? 100 : pwm_l[i]);
+    int64_t pr = pwm_r[i] < -100 ? -100 : (pwm_r[i] > 100 ? 100 : pwm_r[i]);
+    double vmax = k->vmax_gain * battery_v[i] - k->battery_offset_v;
+    if (vmax < 0.0)
+        vmax = 0.0;
+    *v_l = small_int_to_double(pl) * 0.01 * vmax;
+    *v_r = small_int_to_double(pr) * 0.01 * vmax;
+}
+
+/* Lane q of w: member i's constants, state and the tick's inputs (plant.dynamics' inputs()) under motor voltages v_l,
+   v_r on ground whose slope has sine sg and cosine cg (Body.integrate()'s set-up). */
+static inline void lane_fill(const vk_body *b, const vk_body_consts *k, int64_t i, int q, double v_l, double v_r, double sg, double cg,
+                             nx_lanes *w) {
     w->idx[q] = i;
     w->e11[q] = b->e11[i], w->e22[q] = b->e22[i], w->mlr[q] = b->mlr[i], w->c2[q] = b->c2[i], w->mgl[q] = b->mgl[i];
     w->ml2[q] = b->ml2[i], w->two_ml2[q] = b->two_ml2[i], w->i0[q] = b->i0[i], w->two_beta[q] = b->two_beta[i];
     w->two_fw[q] = b->two_fw[i], w->yaw_damp[q] = b->yaw_damp[i];
-    double phi = b->phi[i];
-    double slope = b->slope[i];
-    if (slope != 0.0) { /* Python's `if slope:` (a NaN is true) */
-        double s_slope, c_slope, s_phi, c_phi;
-        nx_sincos(slope, &s_slope, &c_slope);
-        nx_sincos(phi, &s_phi, &c_phi);
-        w->sg[q] = s_slope * c_phi;
-        w->cg[q] = sqrt(1.0 - w->sg[q] * w->sg[q]);
-    } else {
-        w->sg[q] = 0.0;
-        w->cg[q] = 1.0;
-    }
-    /* plant.dynamics' inputs() */
+    w->sg[q] = sg;
+    w->cg[q] = cg;
     double av = b->alpha[i] * (v_l + v_r);
-    w->ut[q] = av + b->force[i] * b->radius[i] - b->mgr_total[i] * w->sg[q];
+    w->ut[q] = av + b->force[i] * b->radius[i] - b->mgr_total[i] * sg;
     w->up[q] = b->torque[i] - av;
     w->uf[q] = b->hwa[i] * (v_r - v_l);
     w->fl[q] = b->force[i] * b->length[i];
     w->th[q] = b->theta[i], w->ps[q] = b->psi[i], w->td[q] = b->theta_dot[i], w->pd[q] = b->psi_dot[i];
-    w->fd[q] = b->phi_dot[i], w->phi[q] = phi, w->x[q] = b->x[i], w->y[q] = b->y[i];
+    w->fd[q] = b->phi_dot[i], w->phi[q] = b->phi[i], w->x[q] = b->x[i], w->y[q] = b->y[i];
     nx_steps(w, q, k->tick_s, b->radius[i]);
+}
+
+/* Body.integrate()'s set-up of member i into the next lane of w under motor voltages v_l, v_r (the slope's trig, the inputs). */
+static inline void integrate_begin(const vk_body *b, const vk_body_consts *k, int64_t i, double v_l, double v_r, nx_lanes *w) {
+    double sg = 0.0, cg = 1.0, slope = b->slope[i];
+    if (slope != 0.0) { /* Python's `if slope:` (a NaN is true) */
+        double s_slope, c_slope, s_phi, c_phi;
+        nx_sincos(slope, &s_slope, &c_slope);
+        nx_sincos(b->phi[i], &s_phi, &c_phi);
+        sg = s_slope * c_phi;
+        cg = sqrt(1.0 - sg * sg);
+    }
+    lane_fill(b, k, i, w->count++, v_l, v_r, sg, cg, w);
+}
+
+/* The lanes' results into their members, and the fall check. */
+static inline void integrate_end(const vk_body *b, nx_lanes *w) {
+    for (int q = 0; q < w->count; q++) {
+        int64_t i = w->idx[q];
+        b->theta[i] = w->th[q], b->psi[i] = w->ps[q], b->theta_dot[i] = w->td[q], b->psi_dot[i] = w->pd[q];
+        b->phi[i] = w->phi[q], b->phi_dot[i] = w->fd[q], b->x[i] = w->x[q], b->y[i] = w->y[q];
+        b->fallen[i] |= fabs(w->ps[q]) > b->fall_angle[i];
+    }
+    w->count = 0;
 }
 
 /* Body.integrate() of the lanes' members, then the fall check; the lanes are emptied. */
@@ -54,14 +93,38 @@ VK_WIDE static void integrate(const vk_body *b, nx_lanes *w) {
     if (w->count == 0)
         return;
     nx_integrate(w);
-    for (int q = 0; q < w->count; q++) {
-        int64_t i = w->idx[q];
-        b->theta[i] = w->th[q], b->psi[i] = w->ps[q], b->theta_dot[i] = w->td[q], b->psi_dot[i] = w->pd[q];
-        b->phi[i] = w->phi[q], b->phi_dot[i] = w->fd[q], b->x[i] = w->x[q], b->y[i] = w->y[q];
-        if (fabs(w->ps[q]) > b->fall_angle[i])
-            b->fallen[i] = true;
+    integrate_end(b, w);
+}
+
+/* Members i .. i + NX_LANES - 1 are all free (neither held nor fallen), on flat ground (slope 0) and slow: one block of
+   lanes, set up and read back by loops over the lanes without branches (vectorized), integrated at substeps. */
+static inline bool block_ok(const vk_body *b, const vk_body_consts *k, const bool *held, int64_t i) {
+    const double lim = k->fast_rate;
+    bool ok = true;
+    for (int q = 0; q < NX_LANES; q++) {
+        double pd = b->psi_dot[i + q], fd = b->phi_dot[i + q];
+        ok &= !held[i + q] & !b->fallen[i + q] & (b->slope[i + q] == 0.0) & (-lim < pd) & (pd < lim) & (-lim < fd) & (fd < lim);
     }
-    w->count = 0;
+    return ok;
+}
+
+VK_WIDE static void integrate_block(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
+                                    const double *battery_v, int64_t i) {
+    nx_lanes w; /* here, so that the compiler sees that it shares no memory with the members' arrays */
+    w.n = k->substeps;
+    w.count = NX_LANES;
+    for (int q = 0; q < NX_LANES; q++) {
+        double v_l, v_r;
+        voltages(k, pwm_l, pwm_r, battery_v, i + q, &v_l, &v_r);
+        lane_fill(b, k, i + q, q, v_l, v_r, 0.0, 1.0, &w);
+    }
+    nx_integrate(&w);
+    for (int q = 0; q < NX_LANES; q++) { /* integrate_end() of the block */
+        b->theta[i + q] = w.th[q], b->psi[i + q] = w.ps[q], b->theta_dot[i + q] = w.td[q], b->psi_dot[i + q] = w.pd[q];
+        b->phi[i + q] = w.phi[q], b->phi_dot[i + q] = w.fd[q], b->x[i + q] = w.x[q], b->y[i + q] = w.y[q];
+    }
+    for (int q = 0; q < NX_LANES; q++)
+        b->fallen[i + q] |= fabs(w.ps[q]) > b->fall_angle[i + q];
 }
 
 /* Body._lie_down() with _stop_wheels() and _roll_arc() of member i. */
@@ -89,16 +152,26 @@ static void lie_down(const vk_body *b, const vk_body_consts *k, int64_t i) {
     b->y[i] = b->y[i] + chord * s_mid;
 }
 
-/* The motor voltages of member i (Body.step()'s PWM saturation and battery scaling). */
-static inline void voltages(const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r, const double *battery_v, int64_t i,
-                            double *v_l, double *v_r) {
-    int64_t pl = pwm_l[i] < -100 ? -100 : (pwm_l[i] > 100 ? 100 : pwm_l[i]);
-    int64_t pr = pwm_r[i] < -100 ? -100 : (pwm_r[i] > 100 ? 100 : pwm_r[i]);
-    double vmax = k->vmax_gain * battery_v[i] - k->battery_offset_v;
-    if (vmax < 0.0)
-        vmax = 0.0;
-    *v_l = (double)pl * 0.01 * vmax;
-    *v_r = (double)pr * 0.01 * vmax;
+/* Every member's motor voltages, currents and power after the step (distinct arrays: restrict, so the loop vectorizes). */
+VK_WIDE static void currents(const vk_body *b, const vk_body_consts *k, const int64_t *restrict pwm_l, const int64_t *restrict pwm_r,
+                             const double *restrict battery_v, double *restrict power) {
+    double *restrict out_v_l = b->v_l, *restrict out_v_r = b->v_r, *restrict out_i_l = b->i_l, *restrict out_i_r = b->i_r;
+    const double *restrict kb = b->kb, *restrict rm = b->rm, *restrict hw = b->hw;
+    const double *restrict psi_dot = b->psi_dot, *restrict theta_dot = b->theta_dot, *restrict phi_dot = b->phi_dot;
+    const vk_body_consts kk = *k;
+    for (int64_t i = 0; i < b->n; i++) {
+        double v_l, v_r;
+        voltages(&kk, pwm_l, pwm_r, battery_v, i, &v_l, &v_r);
+        out_v_l[i] = v_l;
+        out_v_r[i] = v_r;
+        double psd_thd = psi_dot[i] - theta_dot[i];
+        double hwp = hw[i] * phi_dot[i];
+        double i_l = (v_l + kb[i] * (psd_thd + hwp)) / rm[i];
+        double i_r = (v_r + kb[i] * (psd_thd - hwp)) / rm[i];
+        out_i_l[i] = i_l;
+        out_i_r[i] = i_r;
+        power[i] = v_l * i_l + v_r * i_r;
+    }
 }
 
 VK_WIDE void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
@@ -108,6 +181,11 @@ VK_WIDE void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64
     fast.n = k->substeps_fast, fast.count = 0;
     const double lim = k->fast_rate;
     for (int64_t i = 0; i < b->n; i++) { /* the moving members: lying ones settle, free ones are integrated NX_LANES at a time */
+        if (i % NX_LANES == 0 && i + NX_LANES <= b->n && block_ok(b, k, held, i)) {
+            integrate_block(b, k, pwm_l, pwm_r, battery_v, i);
+            i += NX_LANES - 1;
+            continue;
+        }
         if (held[i])
             continue;
         if (b->fallen[i]) {
@@ -124,18 +202,5 @@ VK_WIDE void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64
     }
     integrate(b, &slow);
     integrate(b, &fast);
-    for (int64_t i = 0; i < b->n; i++) { /* every member: the voltages, currents and power after the step */
-        double v_l, v_r;
-        voltages(k, pwm_l, pwm_r, battery_v, i, &v_l, &v_r);
-        b->v_l[i] = v_l;
-        b->v_r[i] = v_r;
-        double kb = b->kb[i], rm = b->rm[i];
-        double psd_thd = b->psi_dot[i] - b->theta_dot[i];
-        double hwp = b->hw[i] * b->phi_dot[i];
-        double i_l = (v_l + kb * (psd_thd + hwp)) / rm;
-        double i_r = (v_r + kb * (psd_thd - hwp)) / rm;
-        b->i_l[i] = i_l;
-        b->i_r[i] = i_r;
-        power[i] = v_l * i_l + v_r * i_r;
-    }
+    currents(b, k, pwm_l, pwm_r, battery_v, power);
 }
