@@ -301,6 +301,12 @@ def parse_scenario(text: str, source: str) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    return scenario_from_data(data, source, text)
+
+
+def scenario_from_data(data: dict[str, Any], source: str, text: str = "") -> Scenario:
+    """Validate a scenario's tables as tomllib parses them from its file (`text`, the file itself, if at hand: logs keep
+    it); parse_scenario without the parse, for a sweep's members, whose tables are made, not read."""
     top = Table(data, source)
     duration_s = t_max = top.number("duration_s", REQUIRED, lo=TICK_S, hi=MAX_DURATION_S)
     operator = Table(top.table("operator"), f"{source}: [operator]")

@@ -10,6 +10,7 @@ is a generator), so no sweep ever holds a list of all of them.
 from __future__ import annotations
 
 import copy
+import functools
 import json
 from dataclasses import dataclass
 from typing import Any, Iterator
@@ -17,28 +18,48 @@ from typing import Any, Iterator
 import numpy as np
 
 from firmware_py.errors import ConfigError
-from nxtway.scenario import Scenario, parse_scenario
+from nxtway.scenario import Scenario, parse_scenario, scenario_from_data
 from sweep import tomlw
 from sweep.spec import Axis, SweepSpec, set_path
 
 
 @dataclass(frozen=True)
 class Member:
-    """One member: its number, each axis's choice by column (for scale: the factor), and its scenario file's text."""
+    """One member: its number, each axis's choice by column (for scale: the factor), and its scenario's tables (`data`)
+    with the comment lines of its file (`header`); `text` is that file."""
 
     index: int
     choices: dict[str, Any]
     seed: int
-    text: str
+    data: dict[str, Any]
+    header: str
     source: str
 
-    def scenario(self) -> Scenario:
-        """The member's scenario, validated exactly as `nxtway sil` validates a file (a bad value names the member)."""
+    @functools.cached_property
+    def text(self) -> str:
+        """The member's scenario file, which `nxtway sil` runs alone."""
+        return tomlw.dumps(self.data, self.header)
+
+    def scenario(self, with_text: bool = True) -> Scenario:
+        """The member's scenario, validated exactly as `nxtway sil` validates its file (a bad value names the member).
+        Without text, it is made from the member's tables, which are what tomllib parses from that file, skipping the
+        file (the scenario then carries no TOML text, for runs that log nothing, and shares the member's tables)."""
         try:
-            return parse_scenario(self.text, self.source)
+            if with_text:
+                return parse_scenario(self.text, self.source)
+            return scenario_from_data(self.data, self.source)
         except ConfigError as exc:
             varied = ", ".join(f"{k} = {json.dumps(v)}" for k, v in self.choices.items())
             raise ConfigError(f"{exc} (member {self.index}: {varied})") from None
+
+
+def _tree_copy(value: Any) -> Any:
+    """A copy of nested dicts and lists of plain values (TOML's data), as copy.deepcopy makes it, several times faster."""
+    if isinstance(value, dict):
+        return {k: _tree_copy(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_tree_copy(v) for v in value]
+    return value
 
 
 def _draw(axis: Axis, rng: np.random.Generator) -> Any:
@@ -83,7 +104,7 @@ def member_name(spec: SweepSpec, index: int) -> str:
 def build_member(spec: SweepSpec, index: int) -> Member:
     """Member `index` of the sweep, with its scenario file's text."""
     choices = member_choices(spec, index)
-    data = copy.deepcopy(spec.base)
+    data = _tree_copy(spec.base)
     data["name"] = member_name(spec, index)
     data.pop("description", None)
     for axis in spec.axes:
@@ -94,7 +115,7 @@ def build_member(spec: SweepSpec, index: int) -> Member:
     header = (f"member {index} of {spec.members} of the sweep {spec.name!r} ({spec.source}; base {spec.base_source})"
               f"\nvaried:{varied or ' nothing'}\nrun it alone: nxtway sil THIS_FILE")
     seed = data.get("seed", 0)
-    return Member(index, choices, seed if isinstance(seed, int) else 0, tomlw.dumps(data, header), f"{spec.source}: member {index}")
+    return Member(index, choices, seed if isinstance(seed, int) else 0, data, header, f"{spec.source}: member {index}")
 
 
 def members(spec: SweepSpec, start: int, stop: int) -> Iterator[Member]:

@@ -12,7 +12,7 @@ from firmware_py.config import FirmwareConfig
 from firmware_py.errors import ConfigError
 from sweep import tomlw
 from sweep.members import build_member, check_axes, members
-from sweep.spec import parse_sweep
+from sweep.spec import load_sweep, parse_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 PUSH = str(ROOT / "scenarios" / "push_recover.toml")
@@ -119,6 +119,31 @@ def test_member_text_is_a_scenario_file(tmp_path):
     from nxtway.scenario import load_scenario
     a, b = load_scenario(path), m.scenario()
     assert (a.firmware, a.gyro, a.robot, a.battery, a.disturbances, a.seed) == (b.firmware, b.gyro, b.robot, b.battery, b.disturbances, b.seed)
+
+
+@pytest.mark.parametrize("path", sorted(str(p) for p in (ROOT / "sweeps").glob("*.toml")) + ["mixed"])
+def test_a_member_made_from_its_tables_is_the_member_parsed_from_its_file(path, tmp_path):
+    """The vector engine's batch takes each member's scenario from its tables (no TOML text written and parsed): it must
+    be, field for field, the scenario that `nxtway sil` reads from the member's file, but the text."""
+    import dataclasses
+
+    spec = sweep(MIXED, tmp_path) if path == "mixed" else load_sweep(path)
+    for index in sorted({0, 1, spec.members // 2, spec.members - 1}):
+        m = build_member(spec, index)
+        fast = m.scenario(with_text=False)  # first: the file (m.text) is written after, from the same tables
+        parsed = m.scenario()
+        assert fast.toml_text == "" and parsed.toml_text == m.text == build_member(spec, index).text  # tables not changed
+        assert dataclasses.replace(fast, toml_text=m.text) == parsed, (path, index)
+
+
+def test_a_bad_value_is_named_the_same_whether_the_member_is_parsed_or_made():
+    spec = parse_sweep(f'base = "{PUSH}"\n[[vary]]\nkey = "robot.M"\nvalues = [0.7, -2.5]', "s.toml")
+    errors = []
+    for with_text in (True, False):
+        with pytest.raises(ConfigError) as err:
+            build_member(spec, 1).scenario(with_text=with_text)
+        errors.append(str(err.value))
+    assert errors[0] == errors[1] and "member 1" in errors[0] and "robot.M = -2.5" in errors[0]
 
 
 @pytest.mark.parametrize("value", [0.1, 1e-05, 1.0000000000000002, 7e22, -0.0, 123456789.123456789, 5e-324])

@@ -143,13 +143,13 @@ def run_vector_chunk(spec: SweepSpec, task: ChunkTask) -> ChunkResult:
     if task.stop - task.start < SMALLEST_BATCH:
         return run_chunk(spec, task)
     batch = list(members(spec, task.start, task.stop))
-    scenarios = [m.scenario() for m in batch]
+    scenarios = [m.scenario(with_text=False) for m in batch]  # the batch logs nothing; a logged member's file is parsed below
     result = ChunkResult(task.start, task.stop)
-    for member, scenario, outcome in zip(batch, scenarios, run_batch(scenarios)):
+    for member, outcome in zip(batch, run_batch(scenarios)):
         row = diverged_row(member, outcome.ticks) if isinstance(outcome, Diverged) else row_of(member, outcome)
         path = member_log_path(spec, task, member)
         if path is not None and (task.logs == "all" or not row["passed"]):
-            _same_row(member.index, row, run_member(member, scenario, path, task.logs))
+            _same_row(member.index, row, run_member(member, member.scenario(), path, task.logs))
         result.rows.append(row)
         result.robot_ticks += row["ticks"]
     return result
