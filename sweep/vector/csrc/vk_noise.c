@@ -4,6 +4,7 @@
  * (libnpyrandom, linked in) by vk_noise_init; every other draw is numpy's function itself, handed the bits already
  * drawn. ckernel.check_kernel_noise compares the streams with numpy's at load. */
 #include <stdbool.h>
+#include <string.h>
 
 #include "numpy/random/bitgen.h"
 #include "vk_kernels.h"
@@ -62,9 +63,11 @@ static inline double normal(vk_pcg64 *g) {
     uint64_t r = pcg64_next(g);
     int idx = (int)(r & 0xff);
     uint64_t rabs = (r >> 9) & 0x000fffffffffffffu;
-    double x = (double)rabs * wi[idx];
-    if ((r >> 8) & 1)
-        x = -x;
+    double x = (double)(int64_t)rabs * wi[idx]; /* rabs < 2^52: the signed conversion is exact (and one instruction) */
+    uint64_t bits;
+    memcpy(&bits, &x, sizeof bits);
+    bits ^= ((r >> 8) & 1) << 63; /* numpy's `if (sign) x = -x;` without a branch (the sign is a coin toss: mispredicted) */
+    memcpy(&x, &bits, sizeof x);
     return rabs < ki[idx] ? x : slow_normal(g, r);
 }
 
