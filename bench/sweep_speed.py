@@ -24,6 +24,13 @@ What runs:
   leaving (members that end: VectorFirmware.finish, judge, run_result,
   VectorMetrics.keep, VectorWorld.finish) and the rest of run_batch's loop.
 
+- with --sweep-members N, the whole command end to end: `nxtway sweep` of N
+  members of the default scenario (cut to --duration-s, a seed per member)
+  with --engine vector and 1 and 2 workers, its own --json figure
+  (robot_ticks_per_s: all ticks over the sweep's wall time, so it counts what
+  run_batch does not: making each member's scenario, starting the workers,
+  the results table). This is the figure a user sees.
+
 Every measurement runs in a fresh process (spawn), so the peak RSS
 (getrusage ru_maxrss) is that size's own, scenarios included. Making the
 members (parsing N scenarios) is set-up and is not timed; it is reported per
@@ -41,7 +48,7 @@ workers on this 2-core machine, about 300 times the single-run SIL.
 The vector engine's kernels are NXTWAY_VECTOR_KERNELS's (c: sweep/vector/csrc,
 numpy; default c when it builds); the first line says which ran.
 
-Usage: python bench/sweep_speed.py [--sizes 1000,10000,100000] [--duration-s 2] [--kinds default,mixed] [--split-size N] [--repeat 3] [--no-workers2] [--json]
+Usage: python bench/sweep_speed.py [--sizes 1000,10000,100000] [--duration-s 2] [--kinds default,mixed] [--split-size N] [--repeat 3] [--no-workers2] [--sweep-members N] [--json]
 """
 
 from __future__ import annotations
@@ -50,9 +57,14 @@ import argparse
 import dataclasses
 import json
 import multiprocessing
+import os
 import resource
+import subprocess
+import sys
+import tempfile
 import time
 import tomllib
+from pathlib import Path
 from importlib import resources
 from typing import Any
 
@@ -241,6 +253,27 @@ def split_of(run: dict[str, Any]) -> dict[str, Any]:
                                 "ns_per_robot_tick": s / run["robot_ticks"] * 1e9} for name, s in rows.items()}}
 
 
+def end_to_end(members: int, duration_s: float, workers: int) -> dict[str, Any]:
+    """`nxtway sweep` of `members` default-scenario members (a seed each) with the vector engine: its --json summary."""
+    base = tomllib.loads(resources.files("nxtway").joinpath("default_scenario.toml").read_text(encoding="utf-8"))
+    with tempfile.TemporaryDirectory(prefix="sweep_speed_") as tmp:
+        base_path = Path(tmp, "base.toml")
+        from sweep import tomlw
+
+        base["duration_s"] = duration_s
+        base["commands"] = [c for c in base.get("commands", []) if c["t_s"] <= duration_s]
+        base_path.write_text(tomlw.dumps(base), encoding="utf-8")
+        sweep_path = Path(tmp, "sweep.toml")
+        sweep_path.write_text(f'name = "bench-default"\nbase = "base.toml"\nmembers = {members}\nseed = 1\n'
+                              '[[vary]]\nkey = "seed"\nper_member = true\n', encoding="utf-8")
+        cmd = [sys.executable, "-m", "nxtway.cli", "sweep", str(sweep_path), "--engine", "vector", "--workers", str(workers), "--json",
+               "--out", str(Path(tmp, "out"))]
+        done = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy())
+        if done.returncode != 0:
+            raise SystemExit(f"nxtway sweep failed ({done.returncode}): {done.stderr.strip()[-400:]}")
+        return json.loads(done.stdout)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1000,10000,100000", help="members per batch, comma-separated")
@@ -249,6 +282,7 @@ def main() -> None:
     ap.add_argument("--split-size", type=int, default=None, help="members of the instrumented run (default: the largest size up to 10,000; 0: none)")
     ap.add_argument("--repeat", type=int, default=3, help="single-run SIL: best of this many")
     ap.add_argument("--no-workers2", action="store_true", help="skip the 2-worker runs")
+    ap.add_argument("--sweep-members", type=int, default=0, help="also `nxtway sweep` end to end of this many default members (0: not)")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
@@ -272,8 +306,9 @@ def main() -> None:
                          "speedup_2_workers": two["per_wall_s"] / one["per_wall_s"] if two else None})
     split = split_of(in_processes(1, "default", split_size, args.duration_s, split=True)[0]) if split_size > 0 else None
     best2 = max((r["workers2"]["per_wall_s"] for r in rows if r["workers2"]), default=None)
+    sweeps = [end_to_end(args.sweep_members, args.duration_s, w) for w in (1, 2)] if args.sweep_members > 0 else []
     out = {"kernels": kernels, "duration_s": args.duration_s, "single_run": single, "single_run_cut": single_cut, "runs": rows, "split": split, "target": TARGET,
-           "best_2_workers_per_wall_s": best2}
+           "best_2_workers_per_wall_s": best2, "sweep_end_to_end": sweeps}
     if args.json:
         print(json.dumps(out, indent=2))
         return
@@ -306,6 +341,12 @@ def main() -> None:
         print(f"where the time goes: default x {split['members']} members, {split['batch_ticks']} batch ticks, {split['cpu_s']:.2f} CPU s in run_batch")
         for name, s in split["sections"].items():
             print(f"  {name:13s} {s['percent']:5.1f} %  {s['us_per_batch_tick']:9.0f} us per batch tick  {s['ns_per_robot_tick']:7.1f} ns per robot-tick")
+    if sweeps:
+        print()
+        print(f"nxtway sweep end to end, {args.sweep_members:,} default members of {args.duration_s:g} s, --engine vector (its --json):")
+        for r in sweeps:
+            print(f"  {r['workers']} worker(s): {r['robot_ticks_per_s']:>12,.0f} robot-ticks/s ({r['robot_ticks']:,} in {r['wall_time_s']:.1f} s,"
+                  f" {r['completed']:,} members, {r['passed']:,} passed)")
     if best2 is not None:
         print()
         print(f"target {TARGET:,} robot-ticks/s with 2 workers: best {best2:,.0f} ({100 * best2 / TARGET:.0f} % of it,"
