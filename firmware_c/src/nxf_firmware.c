@@ -640,14 +640,20 @@ void nxf_supervise(nxf_firmware *fw)
     }
 }
 
-/* nxf_finish's outputs of fw into out[0], out[stride], .. out[(NXF_N_OUT - 1) * stride] (stride n: one column of n members' rows) */
-static void outputs(const nxf_firmware *fw, int64_t *out, int64_t stride)
+/* nxf_finish's first NXF_OUT_STATE outputs (the ActuatorCommand and the overruns) of fw into out[0], out[stride], .. */
+static void outputs_command(const nxf_firmware *fw, int64_t *out, int64_t stride)
 {
-    int64_t *st = out + NXF_OUT_STATE * stride;
     out[NXF_OUT_PWM_L * stride] = fw->pwm_l;
     out[NXF_OUT_PWM_R * stride] = fw->pwm_r;
     out[NXF_OUT_MODE * stride] = fw->mode;
     out[NXF_OUT_OVERRUNS * stride] = fw->overruns;
+}
+
+/* nxf_finish's outputs of fw into out[0], out[stride], .. out[(NXF_N_OUT - 1) * stride] (stride n: one column of n members' rows) */
+static void outputs(const nxf_firmware *fw, int64_t *out, int64_t stride)
+{
+    int64_t *st = out + NXF_OUT_STATE * stride;
+    outputs_command(fw, out, stride);
     st[0 * stride] = fw->offset_q20;
     st[1 * stride] = fw->drift_q50;
     st[2 * stride] = fw->psi_q24;

@@ -51,14 +51,10 @@ VK_FLATTEN int64_t vk_fw_tick(int64_t n, nxf_firmware *fw, const int64_t *const 
         if (nxf_supervisor_due(f))
             nxf_supervise(f);
         n_events[i] = nxf_finish(f, 0, 0, NULL); /* SIL's clock: 0 us per task */
-        if (state) {
+        if (state)
             outputs(f, out + i, n);
-        } else {
-            out[NXF_OUT_PWM_L * n + i] = f->pwm_l;
-            out[NXF_OUT_PWM_R * n + i] = f->pwm_r;
-            out[NXF_OUT_MODE * n + i] = f->mode;
-            out[NXF_OUT_OVERRUNS * n + i] = f->overruns;
-        }
+        else
+            outputs_command(f, out + i, n);
     }
     return -1;
 }
