@@ -1,7 +1,6 @@
 /* plant.body.Body.step() for n members: the scalar code's expressions, in its operation order (see vk_kernels.h). The RK4
    sub-steps are plant/csrc/nx_rk4.h's, NX_LANES members at a time. */
 #include <math.h>
-#include <string.h>
 
 #include "nx_rk4.h"
 #include "vk_kernels.h"
@@ -20,18 +19,6 @@ int vk_lane_doubles(void) {
 #endif
 }
 
-/* (double)v for |v| < 2^51, exactly, in operations that AVX2 has for 4 at a time (it has no int64-to-double conversion):
-   v's bits added to those of 2^52 + 2^51 are the bits of the double 2^52 + 2^51 + v. */
-static inline double small_int_to_double(int64_t v) {
-    const double magic = 6755399441055744.0;
-    int64_t bits;
-    memcpy(&bits, &magic, sizeof bits);
-    bits += v;
-    double d;
-    memcpy(&d, &bits, sizeof d);
-    return d - magic;
-}
-
 /* The motor voltages of member i (Body.step()'s PWM saturation and battery scaling). */
 static inline void voltages(const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r, const double *battery_v, int64_t i,
                             double *v_l, double *v_r) {
@@ -40,8 +27,8 @@ static inline void voltages(const vk_body_consts *k, const int64_t *pwm_l, const
     double vmax = k->vmax_gain * battery_v[i] - k->battery_offset_v;
     if (vmax < 0.0)
         vmax = 0.0;
-    *v_l = small_int_to_double(pl) * 0.01 * vmax;
-    *v_r = small_int_to_double(pr) * 0.01 * vmax;
+    *v_l = (double)pl * 0.01 * vmax;
+    *v_r = (double)pr * 0.01 * vmax;
 }
 
 /* Lane q of w: member i's constants, state and the tick's inputs (plant.dynamics' inputs()) under motor voltages v_l,
@@ -108,6 +95,7 @@ static inline bool block_ok(const vk_body *b, const vk_body_consts *k, const boo
     return ok;
 }
 
+/* Body.integrate() of the block of members i .. i + NX_LANES - 1 (block_ok), then the fall check. */
 VK_WIDE static void integrate_block(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
                                     const double *battery_v, int64_t i) {
     nx_lanes w; /* here, so that the compiler sees that it shares no memory with the members' arrays */
@@ -152,24 +140,21 @@ static void lie_down(const vk_body *b, const vk_body_consts *k, int64_t i) {
     b->y[i] = b->y[i] + chord * s_mid;
 }
 
-/* Every member's motor voltages, currents and power after the step (distinct arrays: restrict, so the loop vectorizes). */
-VK_WIDE static void currents(const vk_body *b, const vk_body_consts *k, const int64_t *restrict pwm_l, const int64_t *restrict pwm_r,
-                             const double *restrict battery_v, double *restrict power) {
-    double *restrict out_v_l = b->v_l, *restrict out_v_r = b->v_r, *restrict out_i_l = b->i_l, *restrict out_i_r = b->i_r;
-    const double *restrict kb = b->kb, *restrict rm = b->rm, *restrict hw = b->hw;
-    const double *restrict psi_dot = b->psi_dot, *restrict theta_dot = b->theta_dot, *restrict phi_dot = b->phi_dot;
-    const vk_body_consts kk = *k;
+/* Every member's motor voltages, currents and power after the step. */
+VK_WIDE static void currents(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
+                             const double *battery_v, double *power) {
     for (int64_t i = 0; i < b->n; i++) {
         double v_l, v_r;
-        voltages(&kk, pwm_l, pwm_r, battery_v, i, &v_l, &v_r);
-        out_v_l[i] = v_l;
-        out_v_r[i] = v_r;
-        double psd_thd = psi_dot[i] - theta_dot[i];
-        double hwp = hw[i] * phi_dot[i];
-        double i_l = (v_l + kb[i] * (psd_thd + hwp)) / rm[i];
-        double i_r = (v_r + kb[i] * (psd_thd - hwp)) / rm[i];
-        out_i_l[i] = i_l;
-        out_i_r[i] = i_r;
+        voltages(k, pwm_l, pwm_r, battery_v, i, &v_l, &v_r);
+        b->v_l[i] = v_l;
+        b->v_r[i] = v_r;
+        double kb = b->kb[i], rm = b->rm[i];
+        double psd_thd = b->psi_dot[i] - b->theta_dot[i];
+        double hwp = b->hw[i] * b->phi_dot[i];
+        double i_l = (v_l + kb * (psd_thd + hwp)) / rm;
+        double i_r = (v_r + kb * (psd_thd - hwp)) / rm;
+        b->i_l[i] = i_l;
+        b->i_r[i] = i_r;
         power[i] = v_l * i_l + v_r * i_r;
     }
 }
