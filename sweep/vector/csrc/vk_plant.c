@@ -83,14 +83,18 @@ VK_WIDE static void integrate(const vk_body *b, nx_lanes *w) {
     integrate_end(b, w);
 }
 
+/* Body.integrate()'s choice of SUBSTEPS (not SUBSTEPS_FAST): pitch and yaw rates both within (-lim, lim). */
+static inline bool slow(double pd, double fd, double lim) {
+    return (-lim < pd) & (pd < lim) & (-lim < fd) & (fd < lim);
+}
+
 /* Members i .. i + NX_LANES - 1 are all free (neither held nor fallen), on flat ground (slope 0) and slow: one block of
-   lanes, set up and read back by loops over the lanes without branches (vectorized), integrated at substeps. */
+   lanes, set up by one loop over the lanes without branches (vectorized), integrated at substeps. */
 static inline bool block_ok(const vk_body *b, const vk_body_consts *k, const bool *held, int64_t i) {
     const double lim = k->fast_rate;
     bool ok = true;
     for (int q = 0; q < NX_LANES; q++) {
-        double pd = b->psi_dot[i + q], fd = b->phi_dot[i + q];
-        ok &= !held[i + q] & !b->fallen[i + q] & (b->slope[i + q] == 0.0) & (-lim < pd) & (pd < lim) & (-lim < fd) & (fd < lim);
+        ok &= !held[i + q] & !b->fallen[i + q] & (b->slope[i + q] == 0.0) & slow(b->psi_dot[i + q], b->phi_dot[i + q], lim);
     }
     return ok;
 }
@@ -107,12 +111,7 @@ VK_WIDE static void integrate_block(const vk_body *b, const vk_body_consts *k, c
         lane_fill(b, k, i + q, q, v_l, v_r, 0.0, 1.0, &w);
     }
     nx_integrate(&w);
-    for (int q = 0; q < NX_LANES; q++) { /* integrate_end() of the block */
-        b->theta[i + q] = w.th[q], b->psi[i + q] = w.ps[q], b->theta_dot[i + q] = w.td[q], b->psi_dot[i + q] = w.pd[q];
-        b->phi[i + q] = w.phi[q], b->phi_dot[i + q] = w.fd[q], b->x[i + q] = w.x[q], b->y[i + q] = w.y[q];
-    }
-    for (int q = 0; q < NX_LANES; q++)
-        b->fallen[i + q] |= fabs(w.ps[q]) > b->fall_angle[i + q];
+    integrate_end(b, &w);
 }
 
 /* Body._lie_down() with _stop_wheels() and _roll_arc() of member i. */
@@ -161,9 +160,9 @@ VK_WIDE static void currents(const vk_body *b, const vk_body_consts *k, const in
 
 VK_WIDE void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
                   const double *battery_v, const bool *held, double *power) {
-    nx_lanes slow, fast; /* the free members at substeps and at substeps_fast sub-steps */
-    slow.n = k->substeps, slow.count = 0;
-    fast.n = k->substeps_fast, fast.count = 0;
+    nx_lanes slow_lanes, fast_lanes; /* the free members at substeps and at substeps_fast sub-steps */
+    slow_lanes.n = k->substeps, slow_lanes.count = 0;
+    fast_lanes.n = k->substeps_fast, fast_lanes.count = 0;
     const double lim = k->fast_rate;
     for (int64_t i = 0; i < b->n; i++) { /* the moving members: lying ones settle, free ones are integrated NX_LANES at a time */
         if (i % NX_LANES == 0 && i + NX_LANES <= b->n && block_ok(b, k, held, i)) {
@@ -180,12 +179,12 @@ VK_WIDE void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64
         double v_l, v_r;
         voltages(k, pwm_l, pwm_r, battery_v, i, &v_l, &v_r);
         double pd = b->psi_dot[i], fd = b->phi_dot[i];
-        nx_lanes *w = (-lim < pd && pd < lim && -lim < fd && fd < lim) ? &slow : &fast;
+        nx_lanes *w = slow(pd, fd, lim) ? &slow_lanes : &fast_lanes;
         integrate_begin(b, k, i, v_l, v_r, w);
         if (w->count == NX_LANES)
             integrate(b, w);
     }
-    integrate(b, &slow);
-    integrate(b, &fast);
+    integrate(b, &slow_lanes);
+    integrate(b, &fast_lanes);
     currents(b, k, pwm_l, pwm_r, battery_v, power);
 }
