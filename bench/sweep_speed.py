@@ -64,8 +64,8 @@ import sys
 import tempfile
 import time
 import tomllib
-from pathlib import Path
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from nxtway.scenario import Scenario, default_scenario
@@ -80,13 +80,19 @@ def default_members(n: int, duration_s: float) -> list[Scenario]:
     return [dataclasses.replace(base, seed=i) for i in range(n)]
 
 
+def default_base(duration_s: float) -> dict[str, Any]:
+    """The default scenario's tables cut to duration_s (its drive commands after the end dropped), as a sweep's inline base."""
+    base = tomllib.loads(resources.files("nxtway").joinpath("default_scenario.toml").read_text(encoding="utf-8"))
+    base["duration_s"] = duration_s
+    base["commands"] = [c for c in base.get("commands", []) if c["t_s"] <= duration_s]
+    return base
+
+
 def mixed_sweep_text(n: int, duration_s: float) -> str:
     """A sweep file of n members: the default scenario (cut to duration_s) with a push, battery, payload, push force, gains, seed varied."""
     from sweep import tomlw
 
-    base = tomllib.loads(resources.files("nxtway").joinpath("default_scenario.toml").read_text(encoding="utf-8"))
-    base["duration_s"] = duration_s
-    base["commands"] = [c for c in base.get("commands", []) if c["t_s"] <= duration_s]
+    base = default_base(duration_s)
     base["disturbances"] = [{"kind": "push", "t_s": round(min(1.5, 0.75 * duration_s), 3), "duration_s": 0.1, "force_n": 2.0}]
     data = {
         "name": "bench-mixed", "members": n, "seed": 13, "base": base,
@@ -255,17 +261,13 @@ def split_of(run: dict[str, Any]) -> dict[str, Any]:
 
 def end_to_end(members: int, duration_s: float, workers: int) -> dict[str, Any]:
     """`nxtway sweep` of `members` default-scenario members (a seed each) with the vector engine: its --json summary."""
-    base = tomllib.loads(resources.files("nxtway").joinpath("default_scenario.toml").read_text(encoding="utf-8"))
-    with tempfile.TemporaryDirectory(prefix="sweep_speed_") as tmp:
-        base_path = Path(tmp, "base.toml")
-        from sweep import tomlw
+    from sweep import tomlw
 
-        base["duration_s"] = duration_s
-        base["commands"] = [c for c in base.get("commands", []) if c["t_s"] <= duration_s]
-        base_path.write_text(tomlw.dumps(base), encoding="utf-8")
+    data = {"name": "bench-default", "members": members, "seed": 1, "base": default_base(duration_s),
+            "vary": [{"key": "seed", "per_member": True}]}
+    with tempfile.TemporaryDirectory(prefix="sweep_speed_") as tmp:
         sweep_path = Path(tmp, "sweep.toml")
-        sweep_path.write_text(f'name = "bench-default"\nbase = "base.toml"\nmembers = {members}\nseed = 1\n'
-                              '[[vary]]\nkey = "seed"\nper_member = true\n', encoding="utf-8")
+        sweep_path.write_text(tomlw.dumps(data), encoding="utf-8")
         cmd = [sys.executable, "-m", "nxtway.cli", "sweep", str(sweep_path), "--engine", "vector", "--workers", str(workers), "--json",
                "--out", str(Path(tmp, "out"))]
         done = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy())
