@@ -9,6 +9,7 @@ the whole MCAP write of a message.
 
 from __future__ import annotations
 
+import functools
 import re
 from typing import Any, Callable
 
@@ -199,6 +200,7 @@ def _compile(params: str, body: str) -> Callable[..., bytes]:
     return eval(f"lambda {params}: _dumps({body}, option=_OPT)", namespace)  # noqa: S307 - source built from identifiers only
 
 
+@functools.cache  # an encoder is compiled once per process (a sweep's logged members open many recorders)
 def input_encoder(rows: bool = False) -> Callable[[int, SensorSample, DriveCommand], bytes]:
     """encode(tick, sensor, command) -> JSON bytes of a /firmware/input message (rows: the records given as sequences of
     their fields in order, the same bytes)."""
@@ -206,6 +208,7 @@ def input_encoder(rows: bool = False) -> Callable[[int, SensorSample, DriveComma
                     + _fields_source(DriveCommand, "c", rows) + "}")
 
 
+@functools.cache
 def output_encoder(rows: bool = False) -> Callable[[int, ActuatorCommand, ControllerState, TaskTiming], bytes]:
     """encode(tick, actuator, state, timing) -> JSON bytes of a /firmware/output message (rows: as input_encoder's)."""
     return _compile("tick, a, s, t", "{'tick': tick, 'actuator': " + _fields_source(ActuatorCommand, "a", rows) + ", 'state': "
@@ -213,23 +216,27 @@ def output_encoder(rows: bool = False) -> Callable[[int, ActuatorCommand, Contro
                     + ", 'timing': " + _fields_source(TaskTiming, "t", rows) + "}")
 
 
+@functools.cache
 def device_encoder(cls: type[Record], envelope: tuple[str, ...]) -> Callable[..., bytes]:
     """encode(*envelope, rec) -> JSON bytes of {envelope..., **fields}: a device emulator's sample sent or command applied."""
     head = "".join(f"{name!r}: {name}, " for name in envelope)
     return _compile(", ".join((*envelope, "r")), "{" + head + _fields_source(cls, "r")[1:])
 
 
+@functools.cache
 def mode_encoder() -> Callable[[ModeEvent], bytes]:
     """encode(event) -> JSON bytes of a /firmware/mode message: the ModeEvent's fields, then the modes' names."""
     names = "'from_name': _MODE.get(e.from_mode, str(e.from_mode)), 'to_name': _MODE.get(e.to_mode, str(e.to_mode))"
     return _compile("e", _fields_source(ModeEvent, "e")[:-1] + ", " + names + "}")
 
 
+@functools.cache
 def fault_encoder() -> Callable[[Fault], bytes]:
     """encode(fault) -> JSON bytes of a /faults message."""
     return _compile("f", _fields_source(Fault, "f"))
 
 
+@functools.cache
 def record_encoder(cls: type[Record], rows: bool = False) -> Callable[[int, Record], bytes]:
     """encode(tick, rec) -> JSON bytes of {tick, **fields} for any record class (rows: as input_encoder's)."""
     fields = _fields_source(cls, "r", rows)
