@@ -98,7 +98,8 @@ void vk_metrics_update(const vk_metrics *m, const int64_t *pwm_l, const int64_t 
 /* One noise stream: numpy.random.PCG64's state (its 128-bit LCG state and increment, high and low 64 bits). */
 typedef struct { uint64_t state_hi, state_lo, inc_hi, inc_lo; } vk_pcg64;
 
-/* Reads numpy's ziggurat tables once (before any vk_normals); 0, or negative if numpy's function is not as expected. */
+/* Reads numpy's ziggurat tables once (vk_normals does on its first call); 0, or negative if numpy's function is not as
+   expected (ckernel's load check calls it, and refuses such a kernel). */
 int vk_noise_init(void);
 
 /* out[i]: stream i's next standard normal, the value numpy's Generator(PCG64).standard_normal() would draw, for n streams. */

@@ -72,6 +72,8 @@ static inline double normal(vk_pcg64 *g) {
 }
 
 void vk_normals(int64_t n, vk_pcg64 *g, double *out) {
+    if (!tables_read)
+        vk_noise_init();
     for (int64_t i = 0; i < n; i++)
         out[i] = normal(&g[i]);
 }
