@@ -164,7 +164,7 @@ def run_scenario(
         wall_s = time.perf_counter() - t0
         verdict = run.judge(scenario, metrics.summary())
         report = run.finish(verdict.result())
-    return run_result(scenario, total, verdict, report, wall_s, log_path)
+    return run_result(scenario, total, verdict, saturations_of(report), wall_s, log_path)
 
 
 def _run_in_kernels(scenario: Scenario, log_path: str | Path, progress: Callable[[int, int], None] | None,
@@ -181,9 +181,10 @@ def _run_in_kernels(scenario: Scenario, log_path: str | Path, progress: Callable
     return sil_run.run(scenario, log_path, progress)
 
 
-def run_result(scenario: Scenario, ticks: int, verdict: Verdict, range_report: dict[str, dict], wall_time_s: float,
+def run_result(scenario: Scenario, ticks: int, verdict: Verdict, firmware_saturations: dict[str, int], wall_time_s: float,
                log_path: str | Path | None = None) -> RunResult:
-    """The RunResult of a judged scenario run of `ticks` ticks (the vector engine makes its members' results here too)."""
+    """The RunResult of a judged scenario run of `ticks` ticks (the vector engine makes its members' results here too);
+    firmware_saturations: saturations_of(the firmware's range report)."""
     return RunResult(
         scenario=scenario.name,
         passed=verdict.passed,
@@ -193,6 +194,6 @@ def run_result(scenario: Scenario, ticks: int, verdict: Verdict, range_report: d
         log=None if log_path is None else str(log_path),
         summary=verdict.summary,
         criteria=verdict.criteria,
-        firmware_saturations=saturations_of(range_report),
+        firmware_saturations=firmware_saturations,
         calibration=verdict.calibration,
     )

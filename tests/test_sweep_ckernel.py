@@ -24,7 +24,7 @@ from plant.body import Body
 from plant.params import RobotParams
 from sweep.vector import ckernel
 from sweep.vector import plant as vector_plant
-from sweep.vector.noise import CNoise, spawned
+from sweep.vector.noise import CNoise, kernel_states, pcg64_states, spawned
 
 kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
 
@@ -168,13 +168,33 @@ def test_the_kernels_noise_is_numpys_stream_of_each_member_also_after_members_le
     for child in (0, 2):
         seqs = [spawned(s, child) for s in seeds]
         want = np.stack([np.random.Generator(np.random.PCG64(ss)).standard_normal(2000) for ss in seqs], axis=1)
-        noise = CNoise(kernel, seqs)
+        noise = CNoise(kernel, pcg64_states(seqs))
         first = np.stack([noise.next().copy() for _ in range(1000)])
         keep = np.arange(len(seeds)) % 3 != 1
         noise.keep(keep)
         then = np.stack([noise.next().copy() for _ in range(1000)])
         assert first.tobytes() == want[:1000].tobytes()
         assert then.tobytes() == np.ascontiguousarray(want[1000:, keep]).tobytes()
+
+
+def test_the_kernels_seeding_is_numpys_seed_sequence_and_pcg64():
+    """vk_pcg64_seeded against numpy's SeedSequence(seed, spawn_key=(child,)) and PCG64: every seed word length (one and two
+    32-bit words, the ends of both), children 0 to 2 and one of 32 bits."""
+    rng = np.random.default_rng(3)
+    seeds = [0, 1, 2**31, 2**32 - 1, 2**32, 2**32 + 1, 2**62, 2**63 - 1, *rng.integers(0, 2**32, 100).tolist(),
+             *rng.integers(2**32, 2**63, 100).tolist()]
+    for child in (0, 1, 2, 2**32 - 1):
+        want = pcg64_states([spawned(s, child) for s in seeds])
+        assert kernel_states(kernel, seeds, child).tobytes() == want.tobytes(), child
+
+
+def test_a_kernel_whose_seeding_is_not_numpys_is_refused(monkeypatch):
+    import sweep.vector.noise as noise
+
+    real = noise.kernel_states
+    monkeypatch.setattr(noise, "kernel_states", lambda k, seeds, child: real(k, seeds, child) ^ np.uint64(child == 2))
+    with pytest.raises(ckernel.KernelError, match=r"the kernel's PCG64 seeded from SeedSequence\(4294967295, spawn_key=\(2,\)\) differs"):
+        ckernel.check_kernel_noise(kernel)
 
 
 def test_a_kernel_whose_noise_is_not_numpys_is_refused(monkeypatch):
@@ -233,8 +253,17 @@ def _same_tick(t, a, b) -> None:
     assert a.events == b.events, f"tick {t}: events"
 
 
-def _same_reports(v, c, done) -> None:
-    assert v.finish(done) == c.finish(done)
+def _same_reports(v, c, done, reports: bool = True) -> None:
+    """Both leave together; the C firmware's reports are the numpy one's (without `reports`: the saturations, calibration and
+    mode only, what a sweep's row needs), and the saturations are the range report's."""
+    from nxtway.run import saturations_of
+
+    want = v.finish(done)
+    for member in want.values():
+        assert member["saturations"] == saturations_of(member["range"])
+    if not reports:
+        want = {m: {k: r[k] for k in ("saturations", "calibration", "mode")} for m, r in want.items()}
+    assert c.finish(done, reports=reports) == want
     assert np.array_equal(v.members, c.members) and len(v) == len(c)
 
 
@@ -263,7 +292,7 @@ def test_the_firmware_kernel_is_vector_firmware_on_every_scenario():
     configs = _configs(scenarios)
     v, c = VectorFirmware(configs), CVectorFirmware(configs, kernel)
     t = 0
-    events = saturations = 0
+    events = saturations = leaving = 0
     while len(world):
         s, cmd = world.read_sensors(), world.commands()
         a, b = v.tick(s, cmd), c.tick(s, cmd)
@@ -274,7 +303,8 @@ def test_the_firmware_kernel_is_vector_firmware_on_every_scenario():
         t += 1
         done = (world.ticks <= t) | diverged
         if done.any():
-            _same_reports(v, c, done)
+            leaving += 1
+            _same_reports(v, c, done, reports=leaving % 2 == 0)
             world.finish(done)
     assert events > 20 and saturations > 0
 
@@ -293,7 +323,7 @@ def test_the_firmware_kernel_is_vector_firmware_on_random_inputs():
     configs = _configs(scenarios)
     v, c = VectorFirmware(configs), CVectorFirmware(configs, kernel)
     enc = np.zeros((2, n), dtype=np.int64)
-    seen_modes, events, saturations = set(), 0, 0
+    seen_modes, events, saturations, leaving = set(), 0, 0, 0
     for t in range(900):
         m = len(v)
         gyro = np.clip(np.round(600 + rng.normal(0, 1.0 if t < 300 else 25.0, m)), 0, 1023).astype(np.int64)
@@ -311,7 +341,8 @@ def test_the_firmware_kernel_is_vector_firmware_on_random_inputs():
         saturations = max(saturations, int(a.state["saturations"].max(initial=0)))
         if t % 150 == 149:
             done = rng.random(m) < 0.2
-            _same_reports(v, c, done)
+            leaving += 1
+            _same_reports(v, c, done, reports=leaving % 2 == 0)
             enc = enc[:, ~done]
     _same_reports(v, c, np.ones(len(v), dtype=bool))
     assert seen_modes == {0, 1, 2, 3} and events > 100 and saturations > 0, (seen_modes, events, saturations)

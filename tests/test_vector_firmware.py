@@ -20,7 +20,7 @@ from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from firmware_py.gains import FixedGains
 from firmware_py.records import ControllerState, DriveCommand, Mode, SensorSample
-from nxtway.run import firmware_config_for
+from nxtway.run import firmware_config_for, saturations_of
 from nxtway.scenario import load_scenario
 from nxtway.sil import SilHal
 from nxtway.world import CommandSchedule, World
@@ -87,7 +87,9 @@ def _collect(fw: Firmware, tick_once, ticks: int) -> tuple[np.ndarray, np.ndarra
 
 
 def _reports(fw: Firmware) -> dict:
-    return {"range": fw.range_report(), "calibration": fw.calibration_report(), "link": fw.link_report(), "mode": int(fw.mode)}
+    ranges = fw.range_report()
+    return {"saturations": saturations_of(ranges), "range": ranges, "calibration": fw.calibration_report(), "link": fw.link_report(),
+            "mode": int(fw.mode)}
 
 
 def reference(stream: Stream) -> Stream:

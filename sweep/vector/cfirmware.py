@@ -166,15 +166,20 @@ class CVectorFirmware:
         fw = self._fw[i]
         return {"stale_ticks": fw.stale_ticks, "stale_episodes": fw.stale_episodes}
 
-    def finish(self, done: np.ndarray) -> dict[int, dict]:
-        """The members where `done` is True leave the batch: {member id: {"range", "calibration", "link", "mode"}}, the rest compacted."""
+    def finish(self, done: np.ndarray, reports: bool = True) -> dict[int, dict]:
+        """The members where `done` is True leave the batch, the rest compacted: {member id: {"saturations", "calibration",
+        "mode"} and, with `reports`, "range" and "link"} (a sweep's row needs only the saturations of the range report)."""
         done = np.asarray(done, dtype=bool)
         out = {}
         idx = np.flatnonzero(done)
         slots = self._slot_values(idx) if idx.size else []
+        names = [name for name, _, _ in tracked_slots()]
         for i, member_slots in zip(idx.tolist(), slots):
-            out[int(self.members[i])] = {"range": self.range_report(i, member_slots), "calibration": self.calibration_report(i),
-                                         "link": self.link_report(i), "mode": int(self._fw[i].mode)}
+            member = {"saturations": {name: s[4] for s, name in zip(member_slots, names) if s[4]},
+                      "calibration": self.calibration_report(i), "mode": int(self._fw[i].mode)}
+            if reports:
+                member.update(range=self.range_report(i, member_slots), link=self.link_report(i))
+            out[int(self.members[i])] = member
         if out:
             keep = np.ascontiguousarray(~done)
             self._n = int(self._lib.vk_fw_keep(self._n, self._fw, self._ffi.from_buffer("bool[]", keep)))

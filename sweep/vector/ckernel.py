@@ -78,18 +78,28 @@ def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
 
 
 def check_kernel_noise(module, streams: int = 500, draws: int = 100, seed: int = 13) -> None:
-    """Reads numpy's ziggurat tables into the kernel (vk_noise_init); KernelError unless its streams (vk_normals) give what
-    numpy's Generator(PCG64).standard_normal() gives, to the bit, for `draws` values of each of `streams` streams (the
-    ziggurat's rare cases included: about 1 draw in 100)."""
+    """Reads numpy's ziggurat tables into the kernel (vk_noise_init); KernelError unless its seeding (vk_pcg64_seeded) gives
+    numpy's PCG64 states of SeedSequences spawned from `streams` seeds (the ends of their range among them) and their
+    streams (vk_normals) give what numpy's Generator(PCG64).standard_normal() gives, to the bit, for `draws` values of each
+    (the ziggurat's rare cases included: about 1 draw in 100)."""
     import numpy as np
 
-    from sweep.vector.noise import CNoise, spawned
+    from sweep.vector.noise import CNoise, kernel_states, pcg64_states, spawned
 
     code = int(module.lib.vk_noise_init())
     if code != 0:
         raise KernelError(f"numpy's random_standard_normal is not the ziggurat the kernel expects (vk_noise_init: {code})")
-    seqs = [spawned(seed, child) for child in range(streams)]
-    noise = CNoise(module, seqs)
+    ends = [0, 1, 2**32 - 1, 2**32, 2**63 - 1]
+    seeds = ends + np.random.default_rng(seed).integers(0, 2**63, streams - len(ends)).tolist()
+    for child in (0, 1, 2):
+        part = seeds[child::3]
+        got_states = kernel_states(module, part, child)
+        want_states = pcg64_states([spawned(s, child) for s in part])
+        bad = np.flatnonzero((got_states != want_states).any(axis=1))
+        if bad.size:
+            raise KernelError(f"the kernel's PCG64 seeded from SeedSequence({part[bad[0]]}, spawn_key=({child},)) differs from numpy's")
+    seqs = [spawned(s, 0) for s in seeds]
+    noise = CNoise(module, pcg64_states(seqs))
     got = np.stack([noise.next().copy() for _ in range(draws)], axis=1)
     want = np.stack([np.random.Generator(np.random.PCG64(ss)).standard_normal(draws) for ss in seqs])
     bad = np.argwhere(got.view(np.int64) != want.view(np.int64))

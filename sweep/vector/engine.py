@@ -61,7 +61,7 @@ def run_batch(scenarios: Sequence[Scenario], on_ticks: TickHook | None = None,
 
     on_ticks(members, block): every tick's firmware inputs, outputs and plant truth, in blocks of consecutive ticks, the
     members in the batch's order then (for logs of single runs, and tests that compare every tick with them); `reports`
-    gets each member's firmware reports (CVectorFirmware.finish's) as it leaves."""
+    gets each member's firmware reports (CVectorFirmware.finish's, the range report included) as it leaves."""
     check_numpy()
     world = VectorWorld(scenarios)
     shared = SharedConfigs()
@@ -105,7 +105,7 @@ def run_batch(scenarios: Sequence[Scenario], on_ticks: TickHook | None = None,
         else:
             done, last = diverged, None
         if done.any():
-            finished = firmware.finish(done)
+            finished = firmware.finish(done, reports=reports is not None)
             if reports is not None:
                 reports.update(finished)
             for i in np.flatnonzero(done).tolist():
@@ -116,7 +116,7 @@ def run_batch(scenarios: Sequence[Scenario], on_ticks: TickHook | None = None,
                 report = finished[j]
                 scenario = scenarios[j]
                 verdict = judge(scenario, metrics.member(i, last).summary(), report["calibration"])
-                results[j] = run_result(scenario, tick, verdict, report["range"], time.perf_counter() - t0)
+                results[j] = run_result(scenario, tick, verdict, report["saturations"], time.perf_counter() - t0)
             metrics.keep(~done)
             world.finish(done)
     return results  # type: ignore[return-value]

@@ -20,6 +20,7 @@ from firmware_py.firmware import STOP_REQUESTED_REASON
 from firmware_py.records import StatusFlag
 from firmware_py.timebase import TICKS_PER_S
 from firmware_py import reports
+from nxtway.run import saturations_of
 from sweep.vector import balance, modes
 from sweep.vector import ranges as rows
 from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
@@ -219,12 +220,14 @@ class VectorFirmware:
         """Position i's Firmware.link_report()."""
         return {"stale_ticks": int(self.stale_ticks[i]), "stale_episodes": int(self.stale_episodes[i])}
 
-    def finish(self, done: np.ndarray) -> dict[int, dict]:
-        """The members where `done` is True leave the batch: {member id: {"range", "calibration", "link", "mode"}}, the rest compacted."""
+    def finish(self, done: np.ndarray, reports: bool = True) -> dict[int, dict]:
+        """The members where `done` is True leave the batch, the rest compacted: {member id: {"saturations", "calibration",
+        "mode", "range", "link"}} (CVectorFirmware.finish's; this one always has them all)."""
         done = np.asarray(done, dtype=bool)
         out = {}
         for i in np.flatnonzero(done).tolist():
-            out[int(self.members[i])] = {"range": self.range_report(i), "calibration": self.calibration_report(i),
+            ranges = self.range_report(i)
+            out[int(self.members[i])] = {"saturations": saturations_of(ranges), "range": ranges, "calibration": self.calibration_report(i),
                                          "link": self.link_report(i), "mode": int(self.mode[i])}
         if out:
             keep = ~done

@@ -75,14 +75,25 @@ def pcg64_states(seed_seqs: Sequence[np.random.SeedSequence]) -> np.ndarray:
     return rows
 
 
+def kernel_states(kernel, seeds: Sequence[int], child: int) -> np.ndarray:
+    """pcg64_states([spawned(seed, child) for seed in seeds]), computed by the C kernels (vk_pcg64_seeded): no SeedSequence
+    or PCG64 object per stream (seeds below 2^63, child below 2^32)."""
+    ffi = kernel.ffi
+    seed_words = np.asarray(seeds, dtype=np.uint64)
+    rows = np.empty((len(seed_words), 4), dtype=np.uint64)
+    kernel.lib.vk_pcg64_seeded(len(seed_words), ffi.from_buffer("uint64_t[]", seed_words), child,
+                               ffi.cast("vk_pcg64 *", ffi.from_buffer("uint64_t[]", rows)))
+    return rows
+
+
 class CNoise:
     """NoiseRows' values drawn by the C kernels (vk_normals, one row per tick): each member's PCG64 is stepped in C, so
-    the fused ticks draw their noise as they go (c_streams())."""
+    the fused ticks draw their noise as they go (c_streams()). states: pcg64_states' (or kernel_states') rows."""
 
-    def __init__(self, kernel, seed_seqs: Sequence[np.random.SeedSequence]) -> None:
+    def __init__(self, kernel, states: np.ndarray) -> None:
         self._ffi, self._lib = kernel.ffi, kernel.lib
-        self._states = pcg64_states(seed_seqs)
-        self._row = np.empty(len(seed_seqs), dtype=np.float64)
+        self._states = np.ascontiguousarray(states, dtype=np.uint64)
+        self._row = np.empty(len(self._states), dtype=np.float64)
 
     def next(self) -> np.ndarray:
         """This tick's value of every member (a row valid until the next call)."""

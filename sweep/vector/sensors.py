@@ -14,7 +14,7 @@ from firmware_py.records import StatusFlag
 from plant.battery import BatteryConfig
 from plant.sensors import _RAD2DEG, GyroConfig
 from sweep.vector.batch import SensorBatch
-from sweep.vector.noise import CNoise, LazyNoise, NoiseRows, spawned
+from sweep.vector.noise import CNoise, LazyNoise, NoiseRows, kernel_states, spawned
 from sweep.vector.plant import VectorBody
 
 _BATTERY_LOW = int(StatusFlag.BATTERY_LOW)
@@ -39,11 +39,10 @@ class VectorSensors:
         self.low_mv = np.array([b.low_mv for b in batteries], dtype=f64)
         self.hw = body.k.hw.copy()
         self.kernel = body.kernel  # the C kernels (vk_sensors_read, vk_normals), or None: numpy
-        streams = [[spawned(seed, child) for seed in seeds] for child in (0, 2)]
         if self.kernel is not None:
-            self._gyro_noise, self._battery_noise = (CNoise(self.kernel, s) for s in streams)
+            self._gyro_noise, self._battery_noise = (CNoise(self.kernel, kernel_states(self.kernel, seeds, child)) for child in (0, 2))
         else:
-            self._gyro_noise, self._battery_noise = (NoiseRows(s, noise_block) for s in streams)
+            self._gyro_noise, self._battery_noise = (NoiseRows([spawned(seed, child) for seed in seeds], noise_block) for child in (0, 2))
         self._extra_noise = [LazyNoise(seed, 1) for seed in seeds]
         self.stuck = np.zeros(n, dtype=bool)
         self.stuck_counts = np.zeros(n, dtype=np.int64)

@@ -24,7 +24,7 @@ from firmware_py.records import ModeEvent
 from firmware_py.timebase import TICK_NS, TICK_US
 from logs.recorder import Recorder
 from nxtway import interrupts
-from nxtway.run import ProgressObserver, RunSession
+from nxtway.run import ProgressObserver, RunSession, saturations_of
 from nxtway.scenario import Scenario
 from nxtway.sil import RunResult, run_result
 from plant.truth import PlantTruth
@@ -111,4 +111,4 @@ def run(scenario: Scenario, log_path: str | Path, progress: Callable[[int, int],
             report = session.finish(verdict.result())
     except _Refused:
         return None
-    return run_result(scenario, total, verdict, report, wall_s, log_path)
+    return run_result(scenario, total, verdict, saturations_of(report), wall_s, log_path)

@@ -102,6 +102,10 @@ typedef struct { uint64_t state_hi, state_lo, inc_hi, inc_lo; } vk_pcg64;
    expected (ckernel's load check calls it, and refuses such a kernel). */
 int vk_noise_init(void);
 
+/* out[i]: numpy.random.PCG64(SeedSequence(seeds[i], spawn_key=(child,))), the stream sweep.vector.noise.spawned() seeds, for
+   n streams (seeds[i] < 2^63, as scenarios' are); without a SeedSequence and a PCG64 object per stream in Python. */
+void vk_pcg64_seeded(int64_t n, const uint64_t *seeds, uint32_t child, vk_pcg64 *out);
+
 /* out[i]: stream i's next standard normal, the value numpy's Generator(PCG64).standard_normal() would draw, for n streams. */
 void vk_normals(int64_t n, vk_pcg64 *g, double *out);
 

@@ -78,6 +78,66 @@ void vk_normals(int64_t n, vk_pcg64 *g, double *out) {
         out[i] = normal(&g[i]);
 }
 
+/* numpy's SeedSequence (after O'Neill's seed_seq): a pool of four 32-bit words hashed from the entropy words, every word
+   mixed into every other, and the state words hashed out of the pool in turn. */
+#define SS_POOL 4
+#define SS_INIT_A 0x43b0d7e5u
+#define SS_MULT_A 0x931e8875u
+#define SS_INIT_B 0x8b51f9ddu
+#define SS_MULT_B 0x58f38dedu
+#define SS_MIX_L 0xca01f9ddu
+#define SS_MIX_R 0x4973f715u
+
+static inline uint32_t ss_hash(uint32_t v, uint32_t *k) {
+    v ^= *k;
+    *k *= SS_MULT_A;
+    v *= *k;
+    return v ^ (v >> 16);
+}
+
+static inline uint32_t ss_mix(uint32_t x, uint32_t y) {
+    uint32_t r = SS_MIX_L * x - SS_MIX_R * y;
+    return r ^ (r >> 16);
+}
+
+/* SeedSequence(entropy, spawn_key=(child,)).generate_state(4, uint64) for an entropy below 2^64: its entropy words are the
+   entropy's low and high words, zeros up to the pool's size (numpy pads a spawned sequence's), then the child. */
+static void ss_state(uint64_t entropy, uint32_t child, uint64_t words[4]) {
+    const uint32_t e[SS_POOL + 1] = {(uint32_t)entropy, (uint32_t)(entropy >> 32), 0u, 0u, child};
+    uint32_t pool[SS_POOL], k = SS_INIT_A;
+    for (int i = 0; i < SS_POOL; i++)
+        pool[i] = ss_hash(e[i], &k);
+    for (int src = 0; src < SS_POOL; src++)
+        for (int dst = 0; dst < SS_POOL; dst++)
+            if (src != dst)
+                pool[dst] = ss_mix(pool[dst], ss_hash(pool[src], &k));
+    for (int dst = 0; dst < SS_POOL; dst++)
+        pool[dst] = ss_mix(pool[dst], ss_hash(e[SS_POOL], &k));
+    uint32_t kb = SS_INIT_B, out[8];
+    for (int i = 0; i < 8; i++) {
+        uint32_t v = pool[i % SS_POOL] ^ kb;
+        kb *= SS_MULT_B;
+        v *= kb;
+        out[i] = v ^ (v >> 16);
+    }
+    for (int i = 0; i < 4; i++)
+        words[i] = (uint64_t)out[2 * i] | (uint64_t)out[2 * i + 1] << 32; /* numpy views the words little-endian */
+}
+
+void vk_pcg64_seeded(int64_t n, const uint64_t *seeds, uint32_t child, vk_pcg64 *out) {
+    for (int64_t i = 0; i < n; i++) {
+        uint64_t w[4];
+        ss_state(seeds[i], child, w);
+        /* PCG64's seeding (pcg_setseq_128_srandom_r): inc = 2 initseq + 1, one step from 0, add initstate, one step */
+        u128 inc = ((u128)w[2] << 64 | w[3]) << 1 | 1u;
+        u128 s = inc;
+        s += (u128)w[0] << 64 | w[1];
+        s = s * PCG64_MULTIPLIER + inc;
+        out[i].state_hi = (uint64_t)(s >> 64), out[i].state_lo = (uint64_t)s;
+        out[i].inc_hi = (uint64_t)(inc >> 64), out[i].inc_lo = (uint64_t)inc;
+    }
+}
+
 /* a bitgen_t that gives one chosen value, then values that end any draw at once, and counts its doubles */
 typedef struct {
     uint64_t value;
