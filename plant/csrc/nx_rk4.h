@@ -43,11 +43,17 @@ static inline void nx_steps(nx_lanes *w, int q, double tick_s, double radius) {
     w->h6r[q] = w->h6[q] * radius;
 }
 
-/* plant.dynamics' accel() of lane q, in its operation order. */
-static inline void nx_accel(const nx_lanes *w, int q, double psi, double thd, double psd, double phd, double *a_t, double *a_p,
-                            double *a_f) {
+/* plant.dynamics' accel() of lane q, in its operation order. small: the pitch's sine and cosine by the series alone, and
+   *bad set unless |psi| < NX_TRIG_SMALL_X (where that is nx_sincos's result, bit for bit). */
+NX_ALWAYS_INLINE void nx_accel(const nx_lanes *w, int q, double psi, double thd, double psd, double phd, double *a_t, double *a_p,
+                               double *a_f, int small, int *bad) {
     double s, c;
-    nx_sincos(psi, &s, &c);
+    if (small) {
+        *bad |= !((psi < NX_TRIG_SMALL_X) & (psi > -NX_TRIG_SMALL_X));
+        nx_sincos_series(psi, &s, &c);
+    } else {
+        nx_sincos(psi, &s, &c);
+    }
     double sg = w->sg[q], cg = w->cg[q], mlr = w->mlr[q], ml2 = w->ml2[q];
     double cs = c * cg - s * sg;
     double damp = w->two_beta[q] * (psd - thd);
@@ -60,19 +66,20 @@ static inline void nx_accel(const nx_lanes *w, int q, double psi, double thd, do
     *a_f = (w->uf[q] - w->yaw_damp[q] * phd - w->two_ml2[q] * psd * phd * s * c) / (w->i0[q] + ml2 * s * s);
 }
 
-/* One RK4 sub-step of Body.integrate() for the lanes in use. */
-NX_ALWAYS_INLINE void nx_substep(nx_lanes *w) {
+/* One RK4 sub-step of Body.integrate() for the lanes in use (small, bad: nx_accel's). */
+NX_ALWAYS_INLINE void nx_substep(nx_lanes *w, int small, int *bad) {
+    int out = 0;
     for (int q = 0; q < w->count; q++) {
         double th = w->th[q], ps = w->ps[q], td = w->td[q], pd = w->pd[q], phi = w->phi[q], fd = w->fd[q];
         double h = w->h[q], h2 = w->h2[q], h6 = w->h6[q], h6r = w->h6r[q];
         double a1t, a1p, a1f, a2t, a2p, a2f, a3t, a3p, a3f, a4t, a4p, a4f;
-        nx_accel(w, q, ps, td, pd, fd, &a1t, &a1p, &a1f);
+        nx_accel(w, q, ps, td, pd, fd, &a1t, &a1p, &a1f, small, &out);
         double td2 = td + h2 * a1t, pd2 = pd + h2 * a1p, fd2 = fd + h2 * a1f;
-        nx_accel(w, q, ps + h2 * pd, td2, pd2, fd2, &a2t, &a2p, &a2f);
+        nx_accel(w, q, ps + h2 * pd, td2, pd2, fd2, &a2t, &a2p, &a2f, small, &out);
         double td3 = td + h2 * a2t, pd3 = pd + h2 * a2p, fd3 = fd + h2 * a2f;
-        nx_accel(w, q, ps + h2 * pd2, td3, pd3, fd3, &a3t, &a3p, &a3f);
+        nx_accel(w, q, ps + h2 * pd2, td3, pd3, fd3, &a3t, &a3p, &a3f, small, &out);
         double td4 = td + h * a3t, pd4 = pd + h * a3p, fd4 = fd + h * a3f;
-        nx_accel(w, q, ps + h * pd3, td4, pd4, fd4, &a4t, &a4p, &a4f);
+        nx_accel(w, q, ps + h * pd3, td4, pd4, fd4, &a4t, &a4p, &a4f, small, &out);
         double s1, c1, s2, c2, s3, c3, s4, c4;
         nx_sincos(phi, &s1, &c1);
         nx_sincos(phi + h2 * fd, &s2, &c2);
@@ -87,12 +94,34 @@ NX_ALWAYS_INLINE void nx_substep(nx_lanes *w) {
         w->pd[q] = pd + h6 * (a1p + 2.0 * (a2p + a3p) + a4p);
         w->fd[q] = fd + h6 * (a1f + 2.0 * (a2f + a3f) + a4f);
     }
+    *bad |= out;
 }
 
-/* Body.integrate()'s sub-steps of every lane in use (the caller has set them up and reads them back). */
-NX_ALWAYS_INLINE void nx_integrate(nx_lanes *w) {
+/* Body.integrate()'s sub-steps of every lane in use (the caller has set them up and reads them back), every sine reduced. */
+NX_ALWAYS_INLINE void nx_integrate_reduced(nx_lanes *w) {
+    int bad = 0;
     for (int64_t step = 0; step < w->n; step++)
-        nx_substep(w);
+        nx_substep(w, 0, &bad);
+}
+
+/* nx_integrate_reduced() while every lane's pitch stays below NX_TRIG_SMALL_X in every RK4 stage: its sines and cosines
+   need no reduction. 0 if so (the lanes hold nx_integrate_reduced's results, bit for bit); else nonzero, and the lanes
+   hold nothing of use. */
+NX_ALWAYS_INLINE int nx_integrate_small(nx_lanes *w) {
+    int bad = 0;
+    for (int64_t step = 0; step < w->n; step++)
+        nx_substep(w, 1, &bad);
+    return bad;
+}
+
+/* nx_integrate_reduced()'s results, by nx_integrate_small() where every pitch stays small (a balancing body's does: then
+   a third fewer operations), else by nx_integrate_reduced() from the lanes as they were. */
+NX_ALWAYS_INLINE void nx_integrate(nx_lanes *w) {
+    nx_lanes start = *w;
+    if (nx_integrate_small(w) != 0) {
+        *w = start;
+        nx_integrate_reduced(w);
+    }
 }
 
 #endif

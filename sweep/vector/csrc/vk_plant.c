@@ -75,11 +75,15 @@ static inline void integrate_end(const vk_body *b, nx_lanes *w) {
     w->count = 0;
 }
 
-/* Body.integrate() of the lanes' members, then the fall check; the lanes are emptied. */
-VK_WIDE static void integrate(const vk_body *b, nx_lanes *w) {
+/* Body.integrate() of the lanes' members, then the fall check; the lanes are emptied. The fast lanes' bodies (swinging
+   round the axle) are seldom at small pitch angles: theirs are reduced at once. */
+VK_WIDE static void integrate(const vk_body *b, nx_lanes *w, bool fast) {
     if (w->count == 0)
         return;
-    nx_integrate(w);
+    if (fast)
+        nx_integrate_reduced(w);
+    else
+        nx_integrate(w);
     integrate_end(b, w);
 }
 
@@ -99,18 +103,27 @@ static inline bool block_ok(const vk_body *b, const vk_body_consts *k, const boo
     return ok;
 }
 
+/* The lanes of the block of members i .. i + NX_LANES - 1, from the members (lane_fill on flat ground). */
+static inline void block_fill(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
+                              const double *battery_v, int64_t i, nx_lanes *w) {
+    for (int q = 0; q < NX_LANES; q++) {
+        double v_l, v_r;
+        voltages(k, pwm_l, pwm_r, battery_v, i + q, &v_l, &v_r);
+        lane_fill(b, k, i + q, q, v_l, v_r, 0.0, 1.0, w);
+    }
+}
+
 /* Body.integrate() of the block of members i .. i + NX_LANES - 1 (block_ok), then the fall check. */
 VK_WIDE static void integrate_block(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
                                     const double *battery_v, int64_t i) {
     nx_lanes w; /* here, so that the compiler sees that it shares no memory with the members' arrays */
     w.n = k->substeps;
     w.count = NX_LANES;
-    for (int q = 0; q < NX_LANES; q++) {
-        double v_l, v_r;
-        voltages(k, pwm_l, pwm_r, battery_v, i + q, &v_l, &v_r);
-        lane_fill(b, k, i + q, q, v_l, v_r, 0.0, 1.0, &w);
+    block_fill(b, k, pwm_l, pwm_r, battery_v, i, &w);
+    if (nx_integrate_small(&w) != 0) { /* a pitch left the small angles: from the start again, reduced */
+        block_fill(b, k, pwm_l, pwm_r, battery_v, i, &w);
+        nx_integrate_reduced(&w);
     }
-    nx_integrate(&w);
     integrate_end(b, &w);
 }
 
@@ -182,9 +195,9 @@ VK_WIDE void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64
         nx_lanes *w = slow(pd, fd, lim) ? &slow_lanes : &fast_lanes;
         integrate_begin(b, k, i, v_l, v_r, w);
         if (w->count == NX_LANES)
-            integrate(b, w);
+            integrate(b, w, w == &fast_lanes);
     }
-    integrate(b, &slow_lanes);
-    integrate(b, &fast_lanes);
+    integrate(b, &slow_lanes, false);
+    integrate(b, &fast_lanes, true);
     currents(b, k, pwm_l, pwm_r, battery_v, power);
 }
