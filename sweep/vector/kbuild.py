@@ -20,9 +20,11 @@ HEADERS = [CSRC / "vk_kernels.h", CSRC / "vk_wide.h", FIRMWARE_C / "src" / "nxf_
            FIRMWARE_C / "src" / "nxf_arith.h", cbody.CSRC / "nx_rk4.h", cbody.CSRC / "nx_trig.h", cbody.CSRC / "nx_trig_consts.h"]
 MODULE = "_nxvk_cffi"  # the cache's module; the installed one is PACKAGE_MODULE, beside this file
 PACKAGE_MODULE = "sweep.vector." + MODULE
-# calls between the kernels' own functions may be inlined (an extension is built -fPIC, where an exported function would
-# otherwise stay a call: vk_fw_tick inlines firmware_c's tick)
-KERNEL_CFLAGS = ["-fno-semantic-interposition"]
+# -fno-semantic-interposition: calls between the kernels' own functions may be inlined (an extension is built -fPIC, where an
+# exported function would otherwise stay a call: vk_fw_tick inlines firmware_c's tick). -fno-trapping-math: loops with
+# floor() or a guarded division vectorize (floor as one rounding instruction); it changes no result, only which
+# floating-point exception flags may be raised, and nothing reads them.
+KERNEL_CFLAGS = ["-fno-semantic-interposition", "-fno-trapping-math"]
 _HASH_CDEF = "const char *vk_source_hash(void);\n"
 
 

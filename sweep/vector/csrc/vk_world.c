@@ -20,28 +20,52 @@ static inline int64_t wrap32(int64_t counts, int64_t glitch) {
     return (int64_t)v - (int64_t)0x80000000;
 }
 
+#define READ_BLOCK 256 /* members whose readings are computed in floating point before they are converted */
+
+/* The readings of members i0 .. i0 + m - 1 before their conversion to integers: the gyro's ADC value, the encoders' floors and
+   the battery's millivolts, as doubles. No conversions and no branches (with_extra constant where it is inlined), so the
+   loop vectorizes (floor() too: the kernels are built -fno-trapping-math); AVX2 has no double to int64 conversion. */
+static inline void read_floats(const vk_sensors *s, int64_t i0, int64_t m, double time_s, const double *gyro_noise, const double *extra,
+                               const double *battery_v, const double *battery_noise, int with_extra, double *restrict adc,
+                               double *restrict left, double *restrict right, double *restrict mv) {
+    for (int64_t j = 0; j < m; j++) {
+        int64_t i = i0 + j;
+        double raw = s->offset_counts[i] + s->drift_counts_per_s[i] * time_s + s->counts_per_rad_s[i] * s->psi_dot[i]
+                     + s->noise_counts[i] * gyro_noise[i];
+        if (with_extra)
+            raw = s->has_extra[i] ? raw + extra[i] : raw;
+        adc[j] = clip(floor(raw + 0.5), 0.0, 1023.0);
+        double motor_deg = (s->theta[i] - s->psi[i]) * s->rad2deg;
+        double wheel_deg = s->hw[i] * s->phi[i] * s->rad2deg;
+        left[j] = floor(motor_deg - wheel_deg);
+        right[j] = floor(motor_deg + wheel_deg);
+        mv[j] = clip(floor(battery_v[i] * 1000.0 + s->reading_noise_mv[i] * battery_noise[i] + 0.5), 0.0, 65535.0);
+    }
+}
+
 VK_WIDE void vk_sensors_read(const vk_sensors *s, double time_s, const double *gyro_noise, const double *extra, const double *battery_v,
                      const double *battery_noise, int64_t *const *out) {
     int64_t *gyro_adc = out[0], *enc_l = out[1], *enc_r = out[2], *battery_mv = out[3], *status = out[4];
-    for (int64_t i = 0; i < s->n; i++) {
-        double raw = s->offset_counts[i] + s->drift_counts_per_s[i] * time_s + s->counts_per_rad_s[i] * s->psi_dot[i]
-                     + s->noise_counts[i] * gyro_noise[i];
-        if (extra != NULL && s->has_extra[i])
-            raw += extra[i];
-        double adc = clip(floor(raw + 0.5), 0.0, 1023.0);
-        int64_t g = to_i64(adc);
-        if (s->stuck[i]) {
-            int64_t c = s->stuck_counts[i];
-            g = c < 0 ? 0 : (c > 1023 ? 1023 : c);
+    double adc[READ_BLOCK], left[READ_BLOCK], right[READ_BLOCK], mv[READ_BLOCK];
+    for (int64_t i0 = 0; i0 < s->n; i0 += READ_BLOCK) {
+        int64_t m = s->n - i0 < READ_BLOCK ? s->n - i0 : READ_BLOCK;
+        if (extra == NULL)
+            read_floats(s, i0, m, time_s, gyro_noise, NULL, battery_v, battery_noise, 0, adc, left, right, mv);
+        else
+            read_floats(s, i0, m, time_s, gyro_noise, extra, battery_v, battery_noise, 1, adc, left, right, mv);
+        for (int64_t j = 0; j < m; j++) {
+            int64_t i = i0 + j;
+            int64_t g = to_i64(adc[j]);
+            if (s->stuck[i]) {
+                int64_t c = s->stuck_counts[i];
+                g = c < 0 ? 0 : (c > 1023 ? 1023 : c);
+            }
+            gyro_adc[i] = g;
+            enc_l[i] = wrap32(to_i64(left[j]), s->glitch_l[i]);
+            enc_r[i] = wrap32(to_i64(right[j]), s->glitch_r[i]);
+            status[i] = (mv[j] < s->low_mv[i] ? s->battery_low_bit : 0) | s->forced_status[i];
+            battery_mv[i] = to_i64(mv[j]);
         }
-        gyro_adc[i] = g;
-        double motor_deg = (s->theta[i] - s->psi[i]) * s->rad2deg;
-        double wheel_deg = s->hw[i] * s->phi[i] * s->rad2deg;
-        enc_l[i] = wrap32(to_i64(floor(motor_deg - wheel_deg)), s->glitch_l[i]);
-        enc_r[i] = wrap32(to_i64(floor(motor_deg + wheel_deg)), s->glitch_r[i]);
-        double mv = clip(floor(battery_v[i] * 1000.0 + s->reading_noise_mv[i] * battery_noise[i] + 0.5), 0.0, 65535.0);
-        status[i] = (mv < s->low_mv[i] ? s->battery_low_bit : 0) | s->forced_status[i];
-        battery_mv[i] = to_i64(mv);
     }
 }
 
