@@ -27,8 +27,8 @@ static inline void voltages(const vk_body_consts *k, const int64_t *pwm_l, const
     double vmax = k->vmax_gain * battery_v[i] - k->battery_offset_v;
     if (vmax < 0.0)
         vmax = 0.0;
-    *v_l = (double)pl * 0.01 * vmax;
-    *v_r = (double)pr * 0.01 * vmax;
+    *v_l = (double)(int32_t)pl * 0.01 * vmax; /* the same double from int32 (|pl| <= 100): a conversion AVX2 vectorizes */
+    *v_r = (double)(int32_t)pr * 0.01 * vmax;
 }
 
 /* Lane q of w: member i's constants, state and the tick's inputs (plant.dynamics' inputs()) under motor voltages v_l,
@@ -152,23 +152,31 @@ static void lie_down(const vk_body *b, const vk_body_consts *k, int64_t i) {
     b->y[i] = b->y[i] + chord * s_mid;
 }
 
-/* Every member's motor voltages, currents and power after the step. */
-VK_WIDE static void currents(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
-                             const double *battery_v, double *power) {
-    for (int64_t i = 0; i < b->n; i++) {
+/* currents()'s loop, its outputs apart from every input (restrict: else the alias checks are too many to vectorize). */
+static inline void currents_into(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
+                                 const double *battery_v, double *restrict v_l_out, double *restrict v_r_out, double *restrict i_l_out,
+                                 double *restrict i_r_out, double *restrict power) {
+    const int64_t n = b->n;
+    for (int64_t i = 0; i < n; i++) {
         double v_l, v_r;
         voltages(k, pwm_l, pwm_r, battery_v, i, &v_l, &v_r);
-        b->v_l[i] = v_l;
-        b->v_r[i] = v_r;
+        v_l_out[i] = v_l;
+        v_r_out[i] = v_r;
         double kb = b->kb[i], rm = b->rm[i];
         double psd_thd = b->psi_dot[i] - b->theta_dot[i];
         double hwp = b->hw[i] * b->phi_dot[i];
         double i_l = (v_l + kb * (psd_thd + hwp)) / rm;
         double i_r = (v_r + kb * (psd_thd - hwp)) / rm;
-        b->i_l[i] = i_l;
-        b->i_r[i] = i_r;
+        i_l_out[i] = i_l;
+        i_r_out[i] = i_r;
         power[i] = v_l * i_l + v_r * i_r;
     }
+}
+
+/* Every member's motor voltages, currents and power after the step. */
+VK_WIDE static void currents(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
+                             const double *battery_v, double *power) {
+    currents_into(b, k, pwm_l, pwm_r, battery_v, b->v_l, b->v_r, b->i_l, b->i_r, power);
 }
 
 VK_WIDE void vk_body_step(const vk_body *b, const vk_body_consts *k, const int64_t *pwm_l, const int64_t *pwm_r,
