@@ -162,7 +162,7 @@ def test_numpy_sqrt_is_the_c_librarys_on_the_plants_range():
 
 @pytest.mark.parametrize("where, name", [(np, "sqrt"), (vector_plant, "sin_cos_array")])
 def test_the_trig_check_passes_here_and_names_a_differing_function(monkeypatch, where, name):
-    vector_plant.check_trig_agreement()
+    vector_plant.check_trig_agreement(samples=20_000)  # ten times what each process checks
     real = getattr(where, name)
 
     def one_ulp_off(x):  # a numpy whose sqrt, or whose arithmetic in the sine and cosine, is one ulp off

@@ -57,9 +57,10 @@ def installed_path() -> Path:
     return HERE / (MODULE + str(sysconfig.get_config_var("EXT_SUFFIX")))
 
 
-def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
+def check_kernel_trig(module, samples: int = 2_000, seed: int = 13) -> None:
     """KernelError unless the kernel's sin/cos (nx_sincos, as compiled) give plant.trig's results to the bit (a compiler that
-    contracted or reassociated its arithmetic would not)."""
+    contracted or reassociated its arithmetic would not, on most samples). Every process that loads the kernels runs it:
+    `samples` per range keeps it to a few ms (the tests check many more)."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
@@ -77,7 +78,7 @@ def check_kernel_trig(module, samples: int = 20_000, seed: int = 13) -> None:
             raise KernelError(f"the kernel's {name}({v!r}) differs from plant.trig's in the last bit")
 
 
-def check_kernel_noise(module, streams: int = 500, draws: int = 100, seed: int = 13) -> None:
+def check_kernel_noise(module, streams: int = 120, draws: int = 400, seed: int = 13) -> None:
     """Reads numpy's ziggurat tables into the kernel (vk_noise_init); KernelError unless its seeding (vk_pcg64_seeded) gives
     numpy's PCG64 states of SeedSequences spawned from `streams` seeds (the ends of their range among them) and their
     streams (vk_normals) give what numpy's Generator(PCG64).standard_normal() gives, to the bit, for `draws` values of each

@@ -32,7 +32,7 @@ _STOP_GAIN = scalar_body.WHEEL_STOP_TAU_S * (1.0 - _STOP_DECAY)
 _LIE_DECAY = math.exp(-scalar_body.LIE_DOWN_OMEGA_RAD_S * TICK_S)
 
 
-def check_trig_agreement(samples: int = 20_000, seed: int = 13) -> None:
+def check_trig_agreement(samples: int = 2_000, seed: int = 13) -> None:
     """NxtwayError unless numpy's plant.trig.sin_cos_array and sqrt give the scalar plant's results to the bit on the plant's
     range (pitch, heading, slope): the vector plant's bit-identity rests on numpy computing each operation in IEEE doubles."""
     rng = np.random.default_rng(seed)
