@@ -60,6 +60,8 @@ def _random_states(rng: np.random.Generator, n: int, free: bool = False) -> dict
         s["psi_dot_rad_s"] = np.where(~extreme & (rng.random(n) < 0.98), rng.uniform(-7.9, 7.9, n), s["psi_dot_rad_s"])
         s["phi_dot_rad_s"] = np.where(rng.random(n) < 0.98, rng.uniform(-7.9, 7.9, n), 9.0)
         s["slope_rad"] = np.where(rng.random(n) < 0.99, 0.0, s["slope_rad"])
+        # headings mostly inside 0.7 rad, so that many blocks take the series for the heading too, some just outside it
+        s["phi_rad"] = np.where(rng.random(n) < 0.99, rng.uniform(-0.72, 0.72, n), s["phi_rad"])
         return s
     s = {name: np.zeros(n) for name in BODY_STATE}
     s["psi_rad"] = rng.uniform(-0.8, 0.8, n)
@@ -90,15 +92,17 @@ def _bodies(params, states, fallen, kernel_module):
 SMALL_PITCH_RAD = 0.78  # nx_trig.h's NX_TRIG_SMALL_X
 
 
-def _blocks(b, held) -> tuple[int, int]:
-    """How many aligned blocks of 8 members the kernel integrates as one (vk_plant.c's block_ok), and how many of them have a
-    pitch beyond the small angles from the start (so are integrated again, reduced)."""
+def _blocks(b, held) -> tuple[int, int, int]:
+    """How many aligned blocks of 8 members the kernel integrates as one (vk_plant.c's block_ok), how many of them have a
+    pitch beyond the small angles from the start (so are integrated again, reduced), and how many take the series for the
+    heading too (nx_rk4.h's nx_integrate_small) and keep it."""
     lim = 8.0
     ok = (~held & ~b.fallen & (b.slope_rad == 0.0) & (np.abs(b.psi_dot_rad_s) < lim) & (np.abs(b.phi_dot_rad_s) < lim))
     whole = len(ok) // 8 * 8
     block = ok[:whole].reshape(-1, 8).all(axis=1)
     large = (np.abs(b.psi_rad[:whole]) >= SMALL_PITCH_RAD).reshape(-1, 8).any(axis=1)
-    return int(block.sum()), int((block & large).sum())
+    heading = (np.abs(b.phi_rad[:whole]) < 0.7).reshape(-1, 8).all(axis=1)
+    return int(block.sum()), int((block & large).sum()), int((block & heading & ~large).sum())
 
 
 @pytest.mark.parametrize("seed, free", [(seed, False) for seed in range(6)] + [(seed, True) for seed in range(3)])
@@ -108,7 +112,7 @@ def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed, free):
     params = _params(rng, n)
     states = _random_states(rng, n, free)
     fallen = rng.random(n) < (0.01 if free else 0.15)
-    blocks = large = 0
+    blocks = large = heading = 0
     c, v = _bodies(params, states, fallen, kernel), _bodies(params, states, fallen, None)
     scalar = []
     for i, p in enumerate(params):
@@ -124,7 +128,7 @@ def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed, free):
         battery_v = rng.choice([8.1, 7.3, 0.3, 6.9], n)
         held = rng.random(n) < (0.01 if free else 0.1)
         counts = _blocks(c, held)
-        blocks, large = blocks + counts[0], large + counts[1]
+        blocks, large, heading = blocks + counts[0], large + counts[1], heading + counts[2]
         with np.errstate(all="ignore"):
             pc = c.step(pwm_l, pwm_r, battery_v, held)
             pv = v.step(pwm_l, pwm_r, battery_v, held)
@@ -140,7 +144,7 @@ def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed, free):
             assert (got == _bits([getattr(b, name) for b in scalar])).all(), f"tick {tick}: {name}: C != scalar Body"
         assert (_diverged(c, pc)[finite] == _diverged(v, pv)[finite]).all() and _diverged(c, pc)[~finite].all(), f"tick {tick}: diverged"
     assert c.fallen.any() and not c.fallen.all() and 0 < (~finite).sum() and finite.sum() > 0.9 * n
-    assert (blocks > 8 * 30 and large > 8) if free else True  # the block path taken, most ticks many times, and its redo
+    assert (blocks > 8 * 30 and large > 8 and heading > 8 * 10) if free else True  # the block path, its redo, its heading series
 
 
 def test_the_body_kernel_follows_arrays_that_leave_and_are_replaced():

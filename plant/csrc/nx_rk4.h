@@ -43,17 +43,22 @@ static inline void nx_steps(nx_lanes *w, int q, double tick_s, double radius) {
     w->h6r[q] = w->h6[q] * radius;
 }
 
-/* plant.dynamics' accel() of lane q, in its operation order. small: the pitch's sine and cosine by the series alone, and
-   *bad set unless |psi| < NX_TRIG_SMALL_X (where that is nx_sincos's result, bit for bit). */
+/* nx_sincos(x); small: by the series alone, and *bad set unless |x| < NX_TRIG_SMALL_X (where that is nx_sincos's result,
+   bit for bit). */
+NX_ALWAYS_INLINE void nx_sincos_at(double x, int small, int *bad, double *s, double *c) {
+    if (small) {
+        *bad |= !((x < NX_TRIG_SMALL_X) & (x > -NX_TRIG_SMALL_X));
+        nx_sincos_series(x, s, c);
+    } else {
+        nx_sincos(x, s, c);
+    }
+}
+
+/* plant.dynamics' accel() of lane q, in its operation order (small, bad: the pitch's nx_sincos_at). */
 NX_ALWAYS_INLINE void nx_accel(const nx_lanes *w, int q, double psi, double thd, double psd, double phd, double *a_t, double *a_p,
                                double *a_f, int small, int *bad) {
     double s, c;
-    if (small) {
-        *bad |= !((psi < NX_TRIG_SMALL_X) & (psi > -NX_TRIG_SMALL_X));
-        nx_sincos_series(psi, &s, &c);
-    } else {
-        nx_sincos(psi, &s, &c);
-    }
+    nx_sincos_at(psi, small, bad, &s, &c);
     double sg = w->sg[q], cg = w->cg[q], mlr = w->mlr[q], ml2 = w->ml2[q];
     double cs = c * cg - s * sg;
     double damp = w->two_beta[q] * (psd - thd);
@@ -66,8 +71,9 @@ NX_ALWAYS_INLINE void nx_accel(const nx_lanes *w, int q, double psi, double thd,
     *a_f = (w->uf[q] - w->yaw_damp[q] * phd - w->two_ml2[q] * psd * phd * s * c) / (w->i0[q] + ml2 * s * s);
 }
 
-/* One RK4 sub-step of Body.integrate() for the lanes in use (small, bad: nx_accel's). */
-NX_ALWAYS_INLINE void nx_substep(nx_lanes *w, int small, int *bad) {
+/* One RK4 sub-step of Body.integrate() for the lanes in use (small, small_phi, bad: nx_sincos_at's for the pitch and for
+   the heading). */
+NX_ALWAYS_INLINE void nx_substep(nx_lanes *w, int small, int small_phi, int *bad) {
     int out = 0;
     for (int q = 0; q < w->count; q++) {
         double th = w->th[q], ps = w->ps[q], td = w->td[q], pd = w->pd[q], phi = w->phi[q], fd = w->fd[q];
@@ -81,10 +87,10 @@ NX_ALWAYS_INLINE void nx_substep(nx_lanes *w, int small, int *bad) {
         double td4 = td + h * a3t, pd4 = pd + h * a3p, fd4 = fd + h * a3f;
         nx_accel(w, q, ps + h * pd3, td4, pd4, fd4, &a4t, &a4p, &a4f, small, &out);
         double s1, c1, s2, c2, s3, c3, s4, c4;
-        nx_sincos(phi, &s1, &c1);
-        nx_sincos(phi + h2 * fd, &s2, &c2);
-        nx_sincos(phi + h2 * fd2, &s3, &c3);
-        nx_sincos(phi + h * fd3, &s4, &c4);
+        nx_sincos_at(phi, small_phi, &out, &s1, &c1);
+        nx_sincos_at(phi + h2 * fd, small_phi, &out, &s2, &c2);
+        nx_sincos_at(phi + h2 * fd2, small_phi, &out, &s3, &c3);
+        nx_sincos_at(phi + h * fd3, small_phi, &out, &s4, &c4);
         w->x[q] = w->x[q] + h6r * (td * c1 + 2.0 * (td2 * c2 + td3 * c3) + td4 * c4);
         w->y[q] = w->y[q] + h6r * (td * s1 + 2.0 * (td2 * s2 + td3 * s3) + td4 * s4);
         w->th[q] = th + h6 * (td + 2.0 * (td2 + td3) + td4);
@@ -101,17 +107,26 @@ NX_ALWAYS_INLINE void nx_substep(nx_lanes *w, int small, int *bad) {
 NX_ALWAYS_INLINE void nx_integrate_reduced(nx_lanes *w) {
     int bad = 0;
     for (int64_t step = 0; step < w->n; step++)
-        nx_substep(w, 0, &bad);
+        nx_substep(w, 0, 0, &bad);
 }
 
-/* nx_integrate_reduced() while every lane's pitch stays below NX_TRIG_SMALL_X in every RK4 stage: its sines and cosines
-   need no reduction. 0 if so (the lanes hold nx_integrate_reduced's results, bit for bit); else nonzero, and the lanes
-   hold nothing of use. */
-NX_ALWAYS_INLINE int nx_integrate_small(nx_lanes *w) {
+/* nx_integrate_reduced() while every lane's pitch (and with small_phi, its heading) stays below NX_TRIG_SMALL_X in every
+   RK4 stage: those sines and cosines need no reduction. 0 if so (the lanes hold nx_integrate_reduced's results, bit for
+   bit); else nonzero, and the lanes hold nothing of use. */
+NX_ALWAYS_INLINE int nx_integrate_small_as(nx_lanes *w, int small_phi) {
     int bad = 0;
     for (int64_t step = 0; step < w->n; step++)
-        nx_substep(w, 1, &bad);
+        nx_substep(w, 1, small_phi, &bad);
     return bad;
+}
+
+/* nx_integrate_small_as() with the heading's sines by the series too where every lane's heading starts well inside the
+   small angles (0.7 rad: a tick's stages move it by a few hundredths), reduced where not. */
+NX_ALWAYS_INLINE int nx_integrate_small(nx_lanes *w) {
+    int small_phi = 1;
+    for (int q = 0; q < w->count; q++)
+        small_phi &= (w->phi[q] < 0.7) & (w->phi[q] > -0.7);
+    return small_phi ? nx_integrate_small_as(w, 1) : nx_integrate_small_as(w, 0);
 }
 
 /* nx_integrate_reduced()'s results, by nx_integrate_small() where every pitch stays small (a balancing body's does: then
