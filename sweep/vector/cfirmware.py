@@ -135,18 +135,21 @@ class CVectorFirmware:
 
     # ------------------------------------------------------------------ reports and leaving the batch
 
-    def _slot_values(self, idx) -> list:
-        """The range slots (lo, hi, mn, mx, sat per variable) of the members at positions idx, read from the structs in one block."""
+    def _slot_values(self, idx) -> np.ndarray:
+        """The range slots (lo, hi, mn, mx, sat per variable) of the members at positions idx, read from the structs in one
+        block: an int64 array (members, variables, 5)."""
         ffi = self._ffi
         size, off = ffi.sizeof("nxf_firmware"), ffi.offsetof("nxf_firmware", "slots")
         raw = np.frombuffer(ffi.buffer(self._fw, self._n * size), dtype=np.uint8).reshape(self._n, size)
         width = len(tracked_slots()) * 5 * 8
-        return np.ascontiguousarray(raw[idx, off:off + width]).view(np.int64).reshape(-1, len(tracked_slots()), 5).tolist()
+        return np.ascontiguousarray(raw[idx, off:off + width]).view(np.int64).reshape(-1, len(tracked_slots()), 5)
 
     def range_report(self, i: int, slots: list | None = None) -> dict[str, dict]:
         """Position i's Firmware.range_report() (slots: its _slot_values row, if read already)."""
         out = {}
-        for (_, _, mn, mx, sat), (name, unit, q) in zip(slots if slots is not None else self._slot_values([i])[0], tracked_slots()):
+        if slots is None:
+            slots = self._slot_values([i])[0].tolist()
+        for (_, _, mn, mx, sat), (name, unit, q) in zip(slots, tracked_slots()):
             seen = mn <= mx
             out[name] = {"min": mn if seen else None, "max": mx if seen else None, "saturations": sat, "q": q, "unit": unit}
         return out
@@ -172,13 +175,15 @@ class CVectorFirmware:
         done = np.asarray(done, dtype=bool)
         out = {}
         idx = np.flatnonzero(done)
-        slots = self._slot_values(idx) if idx.size else []
+        slots = self._slot_values(idx)
         names = [name for name, _, _ in tracked_slots()]
-        for i, member_slots in zip(idx.tolist(), slots):
-            member = {"saturations": {name: s[4] for s, name in zip(member_slots, names) if s[4]},
-                      "calibration": self.calibration_report(i), "mode": int(self._fw[i].mode)}
+        sat = slots[:, :, 4]
+        any_sat = sat.any(axis=1).tolist()  # mostly none
+        for k, i in enumerate(idx.tolist()):
+            saturations = {names[j]: int(sat[k, j]) for j in np.flatnonzero(sat[k]).tolist()} if any_sat[k] else {}
+            member = {"saturations": saturations, "calibration": self.calibration_report(i), "mode": int(self._fw[i].mode)}
             if reports:
-                member.update(range=self.range_report(i, member_slots), link=self.link_report(i))
+                member.update(range=self.range_report(i, slots[k].tolist()), link=self.link_report(i))
             out[int(self.members[i])] = member
         if out:
             keep = np.ascontiguousarray(~done)
