@@ -8,6 +8,7 @@ this into integers once.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -152,7 +153,7 @@ class FirmwareConfig:
         """A configuration from a TOML/JSON table over the defaults; bad keys or values raise ConfigError naming `source`."""
         if not isinstance(table, Mapping):
             raise ConfigError(f"{source}: expected a table of firmware settings, got {type(table).__name__}")
-        return cls()._replace(dict(table), source, parse_strings=False)
+        return _defaults(cls)._replace(dict(table), source, parse_strings=False)
 
     def with_overrides(self, overrides: Mapping[str, object]) -> FirmwareConfig:
         """A copy with `overrides` applied; string values (from the command line) are parsed, `k_f.1=-30` sets one element."""
@@ -192,6 +193,8 @@ class FirmwareConfig:
                 changes[key] = _number(value, key, source)
         if k_f_touched:
             changes["k_f"] = tuple(k_f)
+        if not changes:
+            return self  # frozen: the same settings are the same config
         try:
             new = dataclasses.replace(self, **changes)
         except ConfigError as exc:
@@ -223,3 +226,9 @@ def _parse(text: str, key: str, source: str) -> Any:
             except ValueError:
                 raise ConfigError(f"{source}: {key}={text!r} is not a number") from None
     return out if len(out) > 1 or key == "k_f" else out[0]
+
+
+@functools.cache
+def _defaults(cls: type[FirmwareConfig]) -> FirmwareConfig:
+    """The default configuration, made and validated once (frozen, so shared): each from_mapping starts from it."""
+    return cls()
