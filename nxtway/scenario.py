@@ -278,15 +278,21 @@ def table_key(table: dict[str, Any]) -> str:
     return json.dumps(table, sort_keys=True, default=repr)
 
 
-def _check_plant_tables(scenario: Scenario) -> None:
-    """Let the plant and firmware validate their own tables now, before the run (each distinct table once per process)."""
+PLANT_TABLES = ("robot", "gyro", "battery", "firmware")  # the tables the plant and the firmware validate themselves
+
+
+def _check_plant_tables(scenario: Scenario, like: Scenario | None = None) -> None:
+    """Let the plant and firmware validate their own tables now, before the run (each distinct table once per process;
+    none that is the very table of `like`, a scenario checked already)."""
     from firmware_py.config import FirmwareConfig
     from plant.params import RobotParams
     from plant.sim import BatteryConfig, GyroConfig
 
     src = scenario.source
-    for name, table, config in (("robot", scenario.robot, RobotParams), ("gyro", scenario.gyro, GyroConfig),
-                                ("battery", scenario.battery, BatteryConfig), ("firmware", scenario.firmware, FirmwareConfig)):
+    for name, table, config in zip(PLANT_TABLES, (scenario.robot, scenario.gyro, scenario.battery, scenario.firmware),
+                                   (RobotParams, GyroConfig, BatteryConfig, FirmwareConfig)):
+        if like is not None and table is getattr(like, name):  # the very table `like` was checked with
+            continue
         key = (name, table_key(table))
         if key not in _VALID_TABLES:
             config.from_mapping(table, source=f"{src}: [{name}]")
@@ -338,6 +344,23 @@ def scenario_from_data(data: dict[str, Any], source: str, text: str = "") -> Sce
             if item.t_s > t_max:
                 raise ConfigError(f"{source}: [[{what}]] #{i + 1}: 't_s' = {item.t_s} is after the end of the run (duration_s = {t_max})")
     _check_plant_tables(scenario)
+    return scenario
+
+
+TABLE_KEYS = ("seed",) + PLANT_TABLES  # what scenario_like() takes from the tables; the rest is the template's
+
+
+def scenario_like(template: Scenario, data: dict[str, Any], source: str) -> Scenario:
+    """scenario_from_data(data, source) where `data` differs from the tables `template` was made from only in its name and
+    TABLE_KEYS (a sweep's members, most of them): those validated as scenario_from_data validates them, the rest the
+    template's, already validated, as are those of its tables that `data` holds itself (tests/test_sweep_spec.py compares
+    both ways). The template's tables must not change after."""
+    top = Table(data, source)
+    scenario = replace(template, name=top.string("name", "" if "name" in data else Path(source).stem),
+                       seed=top.integer("seed", 0, lo=0, hi=2**63 - 1),
+                       robot=top.table("robot"), gyro=top.table("gyro"), battery=top.table("battery"), firmware=top.table("firmware"),
+                       source=source, toml_text="")
+    _check_plant_tables(scenario, like=template)
     return scenario
 
 

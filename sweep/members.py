@@ -12,13 +12,13 @@ from __future__ import annotations
 import copy
 import functools
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Iterator
 
 import numpy as np
 
 from firmware_py.errors import ConfigError
-from nxtway.scenario import Scenario, parse_scenario, scenario_from_data
+from nxtway.scenario import TABLE_KEYS, Scenario, parse_scenario, scenario_from_data, scenario_like
 from sweep import tomlw
 from sweep.spec import Axis, SweepSpec, set_path
 
@@ -34,6 +34,7 @@ class Member:
     data: dict[str, Any]
     header: str
     source: str
+    template: Scenario | None = field(default=None, repr=False, compare=False)  # the sweep's (members_template)
 
     @functools.cached_property
     def text(self) -> str:
@@ -47,19 +48,30 @@ class Member:
         try:
             if with_text:
                 return parse_scenario(self.text, self.source)
+            if self.template is not None:
+                return scenario_like(self.template, self.data, self.source)
             return scenario_from_data(self.data, self.source)
         except ConfigError as exc:
             varied = ", ".join(f"{k} = {json.dumps(v)}" for k, v in self.choices.items())
             raise ConfigError(f"{exc} (member {self.index}: {varied})") from None
 
 
-def _tree_copy(value: Any) -> Any:
-    """A copy of nested dicts and lists of plain values (TOML's data), as copy.deepcopy makes it, several times faster."""
-    if isinstance(value, dict):
-        return {k: _tree_copy(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_tree_copy(v) for v in value]
-    return value
+def _copy_along(data: dict[str, Any], path: tuple) -> None:
+    """Replace the tables and lists on `path` in `data` by copies (those that exist), so that setting the value at its end
+    changes no table another member (or the base) shares: members share the base's tables they do not vary."""
+    node: Any = data
+    for part in path[:-1]:
+        if isinstance(node, dict) and isinstance(part, str) and isinstance(node.get(part), (dict, list)):
+            node[part] = _shallow(node[part])
+        elif isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node) and isinstance(node[part], (dict, list)):
+            node[part] = _shallow(node[part])
+        else:
+            return
+        node = node[part]
+
+
+def _shallow(value: dict | list) -> dict | list:
+    return dict(value) if isinstance(value, dict) else list(value)
 
 
 def _draw(axis: Axis, rng: np.random.Generator) -> Any:
@@ -101,27 +113,44 @@ def member_name(spec: SweepSpec, index: int) -> str:
     return f"{spec.name}-{index:0{spec.index_width}d}"
 
 
-def build_member(spec: SweepSpec, index: int) -> Member:
-    """Member `index` of the sweep, with its scenario file's text."""
+def members_template(spec: SweepSpec) -> Scenario | None:
+    """The scenario the sweep's members share all but their varied values of, if it varies only TABLE_KEYS (seeds, the
+    robot, gyro, battery and firmware): the base's tables made as a member's are, validated once; None if it varies
+    more, or if the base alone is not a valid scenario."""
+    if not spec.axes or any(axis.path[0] not in TABLE_KEYS or (axis.path[0] == "seed") != (len(axis.path) == 1) for axis in spec.axes):
+        return None
+    data = dict(spec.base)  # its tables the base's own, as the members' are where they do not vary them
+    data["name"] = member_name(spec, 0)
+    data.pop("description", None)
+    try:
+        return scenario_from_data(data, f"{spec.source}: base")
+    except ConfigError:
+        return None
+
+
+def build_member(spec: SweepSpec, index: int, template: Scenario | None = None) -> Member:
+    """Member `index` of the sweep, with its scenario file's text (template: members_template(spec), if made already)."""
     choices = member_choices(spec, index)
-    data = _tree_copy(spec.base)
+    data = dict(spec.base)
     data["name"] = member_name(spec, index)
     data.pop("description", None)
     for axis in spec.axes:
         choice = choices[axis.column]
         value = _scaled(axis.base_value, choice) if axis.scale else copy.deepcopy(choice)
+        _copy_along(data, axis.path)
         set_path(data, axis.path, value, f"{spec.source}: member {index}: {axis.key}")
     varied = "".join(f"\n  {k} = {json.dumps(v)}" for k, v in choices.items())
     header = (f"member {index} of {spec.members} of the sweep {spec.name!r} ({spec.source}; base {spec.base_source})"
               f"\nvaried:{varied or ' nothing'}\nrun it alone: nxtway sil THIS_FILE")
     seed = data.get("seed", 0)
-    return Member(index, choices, seed if isinstance(seed, int) else 0, data, header, f"{spec.source}: member {index}")
+    return Member(index, choices, seed if isinstance(seed, int) else 0, data, header, f"{spec.source}: member {index}", template)
 
 
 def members(spec: SweepSpec, start: int, stop: int) -> Iterator[Member]:
     """Members start .. stop - 1, made one at a time."""
+    template = members_template(spec) if start < min(stop, spec.members) else None
     for index in range(start, min(stop, spec.members)):
-        yield build_member(spec, index)
+        yield build_member(spec, index, template)
 
 
 def check_axes(spec: SweepSpec) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import tomllib
 from dataclasses import dataclass
@@ -50,7 +51,8 @@ class Axis:
 
 @dataclass(frozen=True)
 class SweepSpec:
-    """A validated sweep: `base` is the base scenario's raw table with [set] applied."""
+    """A validated sweep: `base` is the base scenario's raw table with [set] applied (never changed: members share its
+    tables). Its derived figures are computed once (each member asks for them)."""
 
     source: str
     name: str
@@ -61,27 +63,27 @@ class SweepSpec:
     seed: int
     axes: tuple[Axis, ...]
 
-    @property
+    @functools.cached_property
     def grid_axes(self) -> tuple[Axis, ...]:
         """The grid axes, in file order (the last one varies fastest)."""
         return tuple(a for a in self.axes if a.is_grid)
 
-    @property
+    @functools.cached_property
     def random_axes(self) -> tuple[Axis, ...]:
         """The axes drawn at random per member, in file order (the order of the draws)."""
         return tuple(a for a in self.axes if not a.is_grid)
 
-    @property
+    @functools.cached_property
     def grid_points(self) -> int:
         """The number of grid points (1 without grid axes)."""
         return math.prod(len(a.values) for a in self.grid_axes)
 
-    @property
+    @functools.cached_property
     def members(self) -> int:
         """The number of members: each grid point times the random draws per point."""
         return self.grid_points * self.members_per_point
 
-    @property
+    @functools.cached_property
     def index_width(self) -> int:
         """Digits of a member's number in file names (NNNNNN.toml)."""
         return max(6, len(str(self.members - 1)))

@@ -11,7 +11,7 @@ import pytest
 from firmware_py.config import FirmwareConfig
 from firmware_py.errors import ConfigError
 from sweep import tomlw
-from sweep.members import build_member, check_axes, members
+from sweep.members import build_member, check_axes, members, members_template
 from sweep.spec import load_sweep, parse_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -128,22 +128,43 @@ def test_a_member_made_from_its_tables_is_the_member_parsed_from_its_file(path, 
     import dataclasses
 
     spec = sweep(MIXED, tmp_path) if path == "mixed" else load_sweep(path)
+    template = members_template(spec)  # members that vary only seeds and plant or firmware tables are made from it
+    assert (template is None) == (Path(path).stem in ("mixed", "push_monte_carlo")), path  # those vary a push too
     for index in sorted({0, 1, spec.members // 2, spec.members - 1}):
-        m = build_member(spec, index)
+        m = build_member(spec, index, template)
         fast = m.scenario(with_text=False)  # first: the file (m.text) is written after, from the same tables
         parsed = m.scenario()
         assert fast.toml_text == "" and parsed.toml_text == m.text == build_member(spec, index).text  # tables not changed
         assert dataclasses.replace(fast, toml_text=m.text) == parsed, (path, index)
+        assert fast == next(members(spec, index, index + 1)).scenario(with_text=False)  # as a chunk makes it
 
 
-def test_a_bad_value_is_named_the_same_whether_the_member_is_parsed_or_made():
-    spec = parse_sweep(f'base = "{PUSH}"\n[[vary]]\nkey = "robot.M"\nvalues = [0.7, -2.5]', "s.toml")
+def test_members_of_seeds_and_plant_tables_share_a_template_and_still_differ():
+    """A sweep of seeds and a battery table: each member made from the template is its own (seed, battery, name, source),
+    and the template is not changed by them."""
+    spec = parse_sweep(f'base = "{PUSH}"\nmembers = 2\nseed = 3\n[[vary]]\nkey = "battery.initial_mv"\nvalues = [6500, 8000]\n'
+                       '[[vary]]\nkey = "seed"\nper_member = true', "s.toml")
+    chunk = list(members(spec, 0, spec.members))
+    template = chunk[0].template
+    assert template is not None and all(m.template is template for m in chunk)
+    made = [m.scenario(with_text=False) for m in chunk]
+    parsed = [build_member(spec, i).scenario() for i in range(spec.members)]
+    assert [s.seed for s in made] == [s.seed for s in parsed] and len({s.seed for s in made}) == 4
+    assert [s.battery for s in made] == [{"initial_mv": 6500}] * 2 + [{"initial_mv": 8000}] * 2
+    assert [(s.name, s.source) for s in made] == [(s.name, s.source) for s in parsed]
+    assert template.battery == {} and template.seed == 14 and template.name == "s-000000"  # the base's (PUSH's seed), unchanged
+
+
+@pytest.mark.parametrize("key, bad", [("robot.M", "-2.5"), ("seed", "-1"), ("disturbances.0.t_s", "-1.0")])
+def test_a_bad_value_is_named_the_same_whether_the_member_is_parsed_or_made(key, bad):
+    spec = parse_sweep(f'base = "{PUSH}"\n[[vary]]\nkey = "{key}"\nvalues = [1, {bad}]', "s.toml")
     errors = []
-    for with_text in (True, False):
+    for make in (lambda: build_member(spec, 1).scenario(), lambda: build_member(spec, 1).scenario(with_text=False),
+                 lambda: next(members(spec, 1, 2)).scenario(with_text=False)):
         with pytest.raises(ConfigError) as err:
-            build_member(spec, 1).scenario(with_text=with_text)
+            make()
         errors.append(str(err.value))
-    assert errors[0] == errors[1] and "member 1" in errors[0] and "robot.M = -2.5" in errors[0]
+    assert errors[0] == errors[1] == errors[2] and "member 1" in errors[0] and f"{key} = {bad}" in errors[0], errors
 
 
 @pytest.mark.parametrize("value", [0.1, 1e-05, 1.0000000000000002, 7e22, -0.0, 123456789.123456789, 5e-324])
