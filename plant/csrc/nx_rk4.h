@@ -129,10 +129,10 @@ NX_ALWAYS_INLINE int nx_integrate_small(nx_lanes *w) {
     return small_phi ? nx_integrate_small_as(w, 1) : nx_integrate_small_as(w, 0);
 }
 
-/* nx_integrate_reduced()'s results, by nx_integrate_small_as() where every pitch stays small (a balancing body's does:
-   then a fifth fewer operations), else by nx_integrate_reduced() from the lanes as they were. The heading is reduced:
-   here (lanes filled member by member, the sweep's mixed members) its series variant measured a third slower over all,
-   where the sweep's blocks of alike members gain from it (vk_plant.c's integrate_block calls nx_integrate_small). */
+/* nx_integrate_reduced()'s results, by nx_integrate_small_as() where every pitch stays small (a balancing body's does;
+   its sines then take about half the operations), else by nx_integrate_reduced() from the lanes as they were. The heading is reduced:
+   here (lanes filled member by member, the sweep's mixed members) its series variant made a batch's C call 50 %
+   slower, where the sweep's blocks of alike members gain from it (vk_plant.c's integrate_block calls nx_integrate_small). */
 NX_ALWAYS_INLINE void nx_integrate(nx_lanes *w) {
     nx_lanes start = *w;
     if (nx_integrate_small_as(w, 0) != 0) {
