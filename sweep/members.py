@@ -113,15 +113,22 @@ def member_name(spec: SweepSpec, index: int) -> str:
     return f"{spec.name}-{index:0{spec.index_width}d}"
 
 
+def _unvaried_tables(spec: SweepSpec, index: int) -> dict[str, Any]:
+    """Member `index`'s top-level table before its values are set: the base's, named after the member, without its
+    description; its tables are the base's own (a member copies those it varies, along the path)."""
+    data = dict(spec.base)
+    data["name"] = member_name(spec, index)
+    data.pop("description", None)
+    return data
+
+
 def members_template(spec: SweepSpec) -> Scenario | None:
     """The scenario the sweep's members share all but their varied values of, if it varies only TABLE_KEYS (seeds, the
     robot, gyro, battery and firmware): the base's tables made as a member's are, validated once; None if it varies
     more, or if the base alone is not a valid scenario."""
     if not spec.axes or any(axis.path[0] not in TABLE_KEYS or (axis.path[0] == "seed") != (len(axis.path) == 1) for axis in spec.axes):
         return None
-    data = dict(spec.base)  # its tables the base's own, as the members' are where they do not vary them
-    data["name"] = member_name(spec, 0)
-    data.pop("description", None)
+    data = _unvaried_tables(spec, 0)
     try:
         return scenario_from_data(data, f"{spec.source}: base")
     except ConfigError:
@@ -131,9 +138,7 @@ def members_template(spec: SweepSpec) -> Scenario | None:
 def build_member(spec: SweepSpec, index: int, template: Scenario | None = None) -> Member:
     """Member `index` of the sweep, with its scenario file's text (template: members_template(spec), if made already)."""
     choices = member_choices(spec, index)
-    data = dict(spec.base)
-    data["name"] = member_name(spec, index)
-    data.pop("description", None)
+    data = _unvaried_tables(spec, index)
     for axis in spec.axes:
         choice = choices[axis.column]
         value = _scaled(axis.base_value, choice) if axis.scale else copy.deepcopy(choice)
