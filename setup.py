@@ -7,7 +7,7 @@ compiler, a compile error) the install still succeeds: the build prints a warnin
 to build it on first use, in case a compiler has come since). The plant's RK4 in C, `plant._nxplant_cffi`
 (plant/cbody.py's `make_ffi`), is built the same way; where it cannot be, the build warns and the plant compiles it on
 first use, or runs its Python loop (the same results); so are the sweep's vector kernels, `sweep.vector._nxvk_cffi`
-(sweep/vector/kbuild.py's `make_ffi`; else compiled on first use, or the numpy path). Everything else is in pyproject.toml.
+(sweep/vector/kbuild.py's `make_ffi`; else compiled on first use, or the sweep runs the process engine). Everything else is in pyproject.toml.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ sys.path.insert(0, str(HERE))  # the kernels' builder imports firmware_c.build a
 vkb = _module_from_file("_sweep_vector_kbuild", HERE / "sweep" / "vector" / "kbuild.py")
 MAKE_FFI = {fcb.PACKAGE_MODULE: fcb.make_ffi, pcb.PACKAGE_MODULE: pcb.make_ffi, vkb.PACKAGE_MODULE: vkb.make_ffi}  # by module name
 FALLS_BACK = {pcb.PACKAGE_MODULE: ("the plant's C integration", "the plant compiles it on first use, or runs its Python loop"),
-              vkb.PACKAGE_MODULE: ("the sweep's vector kernels", "they are compiled on first use, or the vector engine runs numpy")}
+              vkb.PACKAGE_MODULE: ("the sweep's vector kernels", "they are compiled on first use, or a sweep runs the process engine")}
 
 
 class BuildFirmwareC(build_ext):

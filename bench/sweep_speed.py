@@ -15,13 +15,13 @@ What runs:
   of the pair (total ticks over the span from the first start to the last end)
   and per CPU second (total ticks over the CPU seconds of both);
 - one instrumented 1-worker run (--split-size, `default` members) that says
-  where the time goes: batch set-up (VectorWorld, VectorFirmware, VectorMetrics
-  made from the scenarios), firmware (VectorFirmware.tick), plant/world
+  where the time goes: batch set-up (VectorWorld, CVectorFirmware, VectorMetrics
+  made from the scenarios), firmware (CVectorFirmware.tick), plant/world
   (VectorWorld.read_sensors, commands, apply), metrics (VectorMetrics.update),
   whole ticks in C (sweep.vector.fused: sensors, firmware, metrics, plant and
   battery of every member for the ticks between events, one C call; the
   firmware, plant and metrics lines are then the ticks run step by step),
-  leaving (members that end: VectorFirmware.finish, judge, run_result,
+  leaving (members that end: CVectorFirmware.finish, judge, run_result,
   VectorMetrics.keep, VectorWorld.finish) and the rest of run_batch's loop.
 
 - with --sweep-members N, the whole command end to end: `nxtway sweep` of N
@@ -45,8 +45,8 @@ within a few minutes; the full 20 s would take ten times as long.
 The issue's target (issue 13): 10,000,000 robot-ticks per second with 2
 workers on this 2-core machine, about 300 times the single-run SIL.
 
-The vector engine's kernels are NXTWAY_VECTOR_KERNELS's (c: sweep/vector/csrc,
-numpy; default c when it builds); the first line says which ran.
+The vector engine is the C engine (sweep/vector/csrc); the first line says
+how wide its loops over members run here.
 
 Usage: python bench/sweep_speed.py [--sizes 1000,10000,100000] [--duration-s 2] [--kinds default,mixed] [--split-size N] [--repeat 3] [--no-workers2] [--sweep-members N] [--json]
 """
@@ -149,21 +149,19 @@ class Sections:
 def _install_sections() -> Sections:
     from sweep.vector import engine, fused
     from sweep.vector.cfirmware import CVectorFirmware
-    from sweep.vector.firmware import VectorFirmware
     from sweep.vector.metrics import VectorMetrics
     from sweep.vector.world import VectorWorld
 
     sec = Sections()
-    for owner, name in ((VectorWorld, "__init__"), (VectorFirmware, "__init__"), (CVectorFirmware, "__init__"), (VectorMetrics, "__init__"),
+    for owner, name in ((VectorWorld, "__init__"), (CVectorFirmware, "__init__"), (VectorMetrics, "__init__"),
                         (engine, "firmware_config_for")):
         sec.wrap(owner, name, "batch set-up")
-    sec.wrap(VectorFirmware, "tick", "firmware")
     sec.wrap(CVectorFirmware, "tick", "firmware")
     for name in ("read_sensors", "commands", "apply"):
         sec.wrap(VectorWorld, name, "plant")
     sec.wrap(VectorMetrics, "update", "metrics")
     sec.wrap(fused.FusedTicks, "run", "whole ticks in C")
-    for owner, name in ((VectorFirmware, "finish"), (CVectorFirmware, "finish"), (VectorWorld, "finish"), (VectorMetrics, "keep"), (engine, "judge"), (engine, "run_result")):
+    for owner, name in ((CVectorFirmware, "finish"), (VectorWorld, "finish"), (VectorMetrics, "keep"), (engine, "judge"), (engine, "run_result")):
         sec.wrap(owner, name, "leaving")
     return sec
 
@@ -295,8 +293,8 @@ def main() -> None:
 
     from sweep.vector import ckernel
 
-    module = ckernel.selected()  # what the spawned batches will use (the same environment)
-    kernels = f"c, loops over members {module.lib.vk_lane_doubles()} doubles wide" if module is not None else "numpy"
+    module = ckernel.load()  # what the spawned batches will use
+    kernels = f"c, loops over members {module.lib.vk_lane_doubles()} doubles wide"
     single = single_run(None, args.repeat)
     single_cut = single_run(args.duration_s, args.repeat)
     rows = []
@@ -316,7 +314,7 @@ def main() -> None:
         return
 
     ticks = single_cut["robot_ticks"]
-    print(f"vector engine kernels: {kernels} (NXTWAY_VECTOR_KERNELS=c|numpy)")
+    print(f"vector engine kernels: {kernels}")
     print(f"vector runs of {args.duration_s:g} s = {ticks} ticks each (the first 250 ticks, 1.0 s, are calibration, the robot held)")
     for what, s in ((f"default scenario, {single['robot_ticks']} ticks: the baseline", single), (f"cut to {ticks} ticks", single_cut)):
         print(f"single-run SIL (run_scenario, no log, best of {args.repeat}), {what}: {s['us_per_tick']:.1f} us/tick ="

@@ -175,7 +175,7 @@ def _run_in_kernels(scenario: Scenario, log_path: str | Path, progress: Callable
     make_firmware(firmware_config_for(scenario), "c")  # the C firmware's own error first, where it cannot be had
     if not sil_run.available():
         if required:
-            raise NxtwayError("the vector engine's C kernels are not available (NXTWAY_VECTOR_KERNELS=numpy, or their build failed: "
+            raise NxtwayError("the vector engine's C kernels are not available (their build failed: "
                               "python -m sweep.vector.ckernel says why)")
         return None
     return sil_run.run(scenario, log_path, progress)

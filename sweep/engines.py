@@ -2,7 +2,7 @@
 
 An engine pairs an executor (a local process pool, a Dask cluster) with a
 chunk runner: `sweep.vector.engine.run_vector_chunk` (a chunk's members
-advanced together in numpy) for `vector` and `dask`, `sweep.runner.run_chunk`
+advanced together in the C engine) for `vector` and `dask`, `sweep.runner.run_chunk`
 (each member alone, the single-run SIL) for `process`. Only a bounded number
 of chunks is in flight at once, so the members are made lazily, a few chunks
 ahead.
@@ -19,6 +19,7 @@ import multiprocessing.resource_tracker
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 import uuid
@@ -32,6 +33,7 @@ from nxtway import interrupts
 from sweep.deps import require
 from sweep.runner import ChunkResult, ChunkTask, run_chunk
 from sweep.spec import SweepSpec
+from sweep.vector import ckernel
 from sweep.vector.engine import run_vector_chunk
 
 ChunkRunner = Callable[[SweepSpec, ChunkTask], ChunkResult]
@@ -341,6 +343,10 @@ def make_engine(name: str, options: EngineOptions) -> Engine:
     """The engine called `name`; an unknown one is a clear error."""
     if name not in ENGINES:
         raise NxtwayError(f"--engine {name}: unknown engine (known: {', '.join(ENGINES)})")
+    if name == "vector" and (reason := ckernel.unavailable_reason()) is not None:
+        print(f"nxtway sweep: the C engine cannot be had here ({reason}): running --engine process over the reference code",
+              file=sys.stderr)
+        name = "process"
     return ENGINES[name](options)
 
 

@@ -1,10 +1,11 @@
-"""The vector engine's C kernels (sweep/vector/ckernel.py) against the numpy path and the scalar code, bit for bit.
+"""The C engine's kernels (sweep/vector/ckernel.py) against the reference code, bit for bit.
 
 The body kernel steps random states (flat and sloped floors, still and
-turning, slow and fast, held, fallen, NaN and huge values) next to the numpy
-VectorBody and to one scalar plant.body.Body per member; every state array,
-the fall flags and the motor power must have the same bit patterns. The
-selector must honour NXTWAY_VECTOR_KERNELS.
+turning, slow and fast, held, fallen, NaN and huge values) next to one
+reference plant.body.Body per member; every state array, the fall flags and
+the motor power must have the same bit patterns. The sensor, battery and
+metrics kernels are checked against plant.sensors, plant.battery and
+nxtway.criteria member by member; the noise against numpy's own streams.
 """
 
 from __future__ import annotations
@@ -80,9 +81,8 @@ def _random_states(rng: np.random.Generator, n: int, free: bool = False) -> dict
     return s
 
 
-def _bodies(params, states, fallen, kernel_module):
+def _bodies(params, states, fallen):
     b = vector_plant.VectorBody(params, [0.9] * len(params))
-    b.kernel = kernel_module
     for name, values in states.items():
         setattr(b, name, values.copy())
     b.fallen = fallen.copy()
@@ -106,21 +106,15 @@ def _blocks(b, held) -> tuple[int, int, int]:
 
 
 @pytest.mark.parametrize("seed, free", [(seed, False) for seed in range(6)] + [(seed, True) for seed in range(3)])
-def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed, free):
+def test_the_body_kernel_steps_as_the_scalar_body(seed, free):
     rng = np.random.default_rng(seed)
     n = 600 + seed  # a last block short of NX_LANES members too
     params = _params(rng, n)
     states = _random_states(rng, n, free)
     fallen = rng.random(n) < (0.01 if free else 0.15)
     blocks = large = heading = 0
-    c, v = _bodies(params, states, fallen, kernel), _bodies(params, states, fallen, None)
-    scalar = []
-    for i, p in enumerate(params):
-        body = Body(p, 0.9)
-        for name in BODY_STATE:
-            setattr(body, name, float(states[name][i]))
-        body.fallen = bool(fallen[i])
-        scalar.append(body)
+    c = _bodies(params, states, fallen)
+    scalar = _scalar_bodies(params, states, fallen)
     pwm_choice = np.array([-150, -100, -37, 0, 0, 5, 5, 64, 100, 120])
     for tick in range(8):
         pwm_l = rng.choice(pwm_choice, n)
@@ -131,20 +125,32 @@ def test_the_body_kernel_steps_as_numpy_and_as_the_scalar_body(seed, free):
         blocks, large, heading = blocks + counts[0], large + counts[1], heading + counts[2]
         with np.errstate(all="ignore"):
             pc = c.step(pwm_l, pwm_r, battery_v, held)
-            pv = v.step(pwm_l, pwm_r, battery_v, held)
         # the scalar plant never raises: plant.trig's sin of inf is NaN, and SIL's rate check calls such a state diverged
         ps = np.array([body.step(int(pwm_l[i]), int(pwm_r[i]), float(battery_v[i]), bool(held[i])) for i, body in enumerate(scalar)])
-        # the numpy path is compared where the scalar state is finite: on a NaN state (diverged at once) its yaw shortcuts differ
         finite = np.isfinite(np.array([[getattr(b, name) for name in BODY_STATE] for b in scalar])).all(axis=1) & np.isfinite(ps)
-        assert (_bits(pc)[finite] == _bits(pv)[finite]).all() and (_bits(pc) == _bits(ps)).all(), f"tick {tick}: power"
-        assert (c.fallen[finite] == v.fallen[finite]).all() and (c.fallen == np.array([b.fallen for b in scalar])).all(), f"tick {tick}: fallen"
-        for name in BODY_STATE:
-            got = _bits(getattr(c, name))
-            assert (got[finite] == _bits(getattr(v, name))[finite]).all(), f"tick {tick}: {name}: C != numpy"
-            assert (got == _bits([getattr(b, name) for b in scalar])).all(), f"tick {tick}: {name}: C != scalar Body"
-        assert (_diverged(c, pc)[finite] == _diverged(v, pv)[finite]).all() and _diverged(c, pc)[~finite].all(), f"tick {tick}: diverged"
+        assert (_bits(pc) == _bits(ps)).all(), f"tick {tick}: power"
+        assert (c.fallen == np.array([b.fallen for b in scalar])).all(), f"tick {tick}: fallen"
+        _same_state(c, scalar, f"tick {tick}")
+        assert _diverged(c, pc)[~finite].all(), f"tick {tick}: diverged"
     assert c.fallen.any() and not c.fallen.all() and 0 < (~finite).sum() and finite.sum() > 0.9 * n
     assert (blocks > 8 * 30 and large > 8 and heading > 8 * 10) if free else True  # the block path, its redo, its heading series
+
+
+def _scalar_bodies(params, states, fallen) -> list[Body]:
+    """One reference Body per member, in the given state."""
+    out = []
+    for i, p in enumerate(params):
+        body = Body(p, 0.9)
+        for name in BODY_STATE:
+            setattr(body, name, float(states[name][i]))
+        body.fallen = bool(fallen[i])
+        out.append(body)
+    return out
+
+
+def _same_state(c, scalar: list[Body], where: str) -> None:
+    for name in BODY_STATE:
+        assert (_bits(getattr(c, name)) == _bits([getattr(b, name) for b in scalar])).all(), f"{where}: {name}: C != scalar Body"
 
 
 def test_the_body_kernel_follows_arrays_that_leave_and_are_replaced():
@@ -152,20 +158,22 @@ def test_the_body_kernel_follows_arrays_that_leave_and_are_replaced():
     params = _params(rng, 50)
     states = _random_states(rng, 50)
     fallen = np.zeros(50, dtype=bool)
-    c, v = _bodies(params, states, fallen, kernel), _bodies(params, states, fallen, None)
+    c = _bodies(params, states, fallen)
+    scalar = _scalar_bodies(params, states, fallen)
     keep = rng.random(50) < 0.6
     for t in range(4):
         if t == 2:
             c.keep(keep)
-            v.keep(keep)
-            c.force_n = v.force_n = np.full(int(keep.sum()), 1.5)  # an attribute replaced, not written in place
+            scalar = [b for b, k in zip(scalar, keep.tolist()) if k]
+            c.force_n = np.full(int(keep.sum()), 1.5)  # an attribute replaced, not written in place
+            for b in scalar:
+                b.force_n = 1.5
         n = len(c.psi_rad)
         with np.errstate(all="ignore"):
             a = c.step(np.full(n, 40), np.full(n, 30), np.full(n, 7.8), np.zeros(n, dtype=bool))
-            b = v.step(np.full(n, 40), np.full(n, 30), np.full(n, 7.8), np.zeros(n, dtype=bool))
-        assert (_bits(a) == _bits(b)).all()
-        for name in BODY_STATE:
-            assert (_bits(getattr(c, name)) == _bits(getattr(v, name))).all(), (t, name)
+            want = [b.step(40, 30, 7.8, False) for b in scalar]
+        assert (_bits(a) == _bits(want)).all(), t
+        _same_state(c, scalar, f"tick {t}")
 
 
 def test_the_kernels_trig_is_maths():
@@ -215,34 +223,18 @@ def test_a_kernel_whose_noise_is_not_numpys_is_refused(monkeypatch):
         ckernel.check_kernel_noise(kernel)
 
 
-def test_the_selector(monkeypatch):
-    monkeypatch.setenv(ckernel.ENV, "numpy")
-    assert ckernel.selected() is None
-    monkeypatch.setenv(ckernel.ENV, "c")
-    assert ckernel.selected() is kernel
-    monkeypatch.delenv(ckernel.ENV)
-    assert ckernel.selected() is kernel
-    monkeypatch.setenv(ckernel.ENV, "fortran")
-    with pytest.raises(NxtwayError, match="expected c, numpy or auto"):
-        ckernel.selected()
+def test_without_the_c_engine_a_sweep_runs_the_process_engine_and_says_so_in_one_line(monkeypatch, capsys):
+    from sweep import engines
+
+    monkeypatch.setattr(ckernel, "unavailable_reason", lambda: "compiling vk_plant.c failed: no compiler")
+    engine = engines.make_engine("vector", engines.EngineOptions(1))
+    assert engine.name == "process"
+    assert capsys.readouterr().err == ("nxtway sweep: the C engine cannot be had here (compiling vk_plant.c failed: no compiler): "
+                                       "running --engine process over the reference code\n")
 
 
-def test_without_a_build_auto_falls_back_with_one_line_and_c_is_an_error(monkeypatch, capsys):
-    def broken():
-        raise ckernel.KernelError("compiling vk_plant.c failed: no compiler")
-
-    monkeypatch.setattr(ckernel, "load", broken)
-    ckernel.selector().clear()
-    try:
-        monkeypatch.setenv(ckernel.ENV, "auto")
-        assert ckernel.selected() is None and ckernel.selected() is None
-        err = capsys.readouterr().err
-        assert err == "nxtway: vector engine: C kernels unavailable, using numpy (compiling vk_plant.c failed: no compiler)\n"
-        monkeypatch.setenv(ckernel.ENV, "c")
-        with pytest.raises(NxtwayError, match="NXTWAY_VECTOR_KERNELS=c but the C kernels cannot be used: compiling"):
-            ckernel.selected()
-    finally:
-        ckernel.selector().clear()
+def test_the_kernels_unavailable_reason_is_none_where_they_load():
+    assert ckernel.unavailable_reason() is None
 
 
 def test_a_failing_compiler_is_a_kernel_error_naming_the_sources_and_leaves_nothing(monkeypatch, tmp_path):
@@ -254,109 +246,10 @@ def test_a_failing_compiler_is_a_kernel_error_naming_the_sources_and_leaves_noth
 
 # ---------------------------------------------------------------------------------------------- the firmware kernel
 
-def _same_tick(t, a, b) -> None:
-    assert a.tick == b.tick == t
-    for name in ("pwm_l", "pwm_r", "mode"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), f"tick {t}: {name}"
-    assert set(a.state) == set(b.state)
-    for name in a.state:
-        assert np.array_equal(a.state[name], b.state[name]), f"tick {t}: {name}"
-    assert a.events == b.events, f"tick {t}: events"
-
-
-def _same_reports(v, c, done, reports: bool = True) -> None:
-    """Both leave together; the C firmware's reports are the numpy one's (without `reports`: the saturations, calibration and
-    mode only, what a sweep's row needs), and the saturations are the range report's."""
-    from nxtway.run import saturations_of
-
-    want = v.finish(done)
-    for member in want.values():
-        assert member["saturations"] == saturations_of(member["range"])
-    if not reports:
-        want = {m: {k: r[k] for k in ("saturations", "calibration", "mode")} for m, r in want.items()}
-    assert c.finish(done, reports=reports) == want
-    assert np.array_equal(v.members, c.members) and len(v) == len(c)
-
-
 def _configs(scenarios):
     from nxtway.run import firmware_config_for
 
     return [firmware_config_for(s) for s in scenarios]
-
-
-def test_the_firmware_kernel_is_vector_firmware_on_every_scenario():
-    """Both firmwares on the same worlds (every shipped scenario, cut to 12 s, and saturating encoders): every tick, every report."""
-    import glob
-    from pathlib import Path
-
-    from nxtway.scenario import load_scenario, parse_scenario
-    from sweep.vector.cfirmware import CVectorFirmware
-    from sweep.vector.firmware import VectorFirmware
-    from sweep.vector.world import VectorWorld
-
-    root = Path(__file__).resolve().parent.parent
-    paths = sorted(glob.glob(str(root / "scenarios" / "*.toml")) + glob.glob(str(root / "scenarios" / "expected_fail" / "*.toml")))
-    scenarios = [dataclasses.replace(s, duration_s=min(s.duration_s, 12.0)) for s in map(load_scenario, paths)]
-    scenarios.append(parse_scenario("duration_s = 6.0\n" + "".join(
-        f"[[faults]]\nkind = 'encoder_glitch'\nt_s = {4.0 + 0.004 * k:.3f}\ncounts = 2147483647\n" for k in range(3)), "jumps.toml"))
-    world = VectorWorld(scenarios)
-    configs = _configs(scenarios)
-    v, c = VectorFirmware(configs), CVectorFirmware(configs, kernel)
-    t = 0
-    events = saturations = leaving = 0
-    while len(world):
-        s, cmd = world.read_sensors(), world.commands()
-        a, b = v.tick(s, cmd), c.tick(s, cmd)
-        _same_tick(t, a, b)
-        events += len(a.events)
-        saturations = max(saturations, int(a.state["saturations"].max()))
-        diverged = world.apply(a.pwm_l, a.pwm_r, a.mode)
-        t += 1
-        done = (world.ticks <= t) | diverged
-        if done.any():
-            leaving += 1
-            _same_reports(v, c, done, reports=leaving % 2 == 0)
-            world.finish(done)
-    assert events > 20 and saturations > 0
-
-
-def test_the_firmware_kernel_is_vector_firmware_on_random_inputs():
-    """Random sensor streams (in range, with stale links, device faults, stop requests, encoder jumps) and members leaving."""
-    from nxtway.scenario import default_scenario
-    from sweep.vector.batch import CommandBatch, SensorBatch
-    from sweep.vector.cfirmware import CVectorFirmware
-    from sweep.vector.firmware import VectorFirmware
-
-    rng = np.random.default_rng(21)
-    n = 240
-    base = default_scenario()
-    scenarios = [base] * n
-    configs = _configs(scenarios)
-    v, c = VectorFirmware(configs), CVectorFirmware(configs, kernel)
-    enc = np.zeros((2, n), dtype=np.int64)
-    seen_modes, events, saturations, leaving = set(), 0, 0, 0
-    for t in range(900):
-        m = len(v)
-        gyro = np.clip(np.round(600 + rng.normal(0, 1.0 if t < 300 else 25.0, m)), 0, 1023).astype(np.int64)
-        enc = (enc[:, :m] + rng.integers(-6, 7, (2, m)) + 2**31) % 2**32 - 2**31  # int32 counters wrap
-        jump = rng.random(m) < 0.002
-        enc[0, jump] = rng.choice([2**31 - 1, -2**31], int(jump.sum()))
-        status = np.where(rng.random(m) < 0.01, rng.choice([1, 2, 4, 8, 16, 16, 16], m), 0)
-        sensors = SensorBatch(gyro, enc[0], enc[1], rng.integers(6000, 8500, m), status)
-        stop = (rng.random(m) < 0.0005).astype(np.int64)
-        commands = CommandBatch(rng.integers(-100, 101, m) * (t > 500), rng.integers(-100, 101, m) * (t > 600), stop)
-        a = v.tick(sensors, commands)
-        _same_tick(t, a, c.tick(sensors, commands))
-        seen_modes.update(a.mode.tolist())
-        events += len(a.events)
-        saturations = max(saturations, int(a.state["saturations"].max(initial=0)))
-        if t % 150 == 149:
-            done = rng.random(m) < 0.2
-            leaving += 1
-            _same_reports(v, c, done, reports=leaving % 2 == 0)
-            enc = enc[:, ~done]
-    _same_reports(v, c, np.ones(len(v), dtype=bool))
-    assert seen_modes == {0, 1, 2, 3} and events > 100 and saturations > 0, (seen_modes, events, saturations)
 
 
 def test_the_firmware_kernel_refuses_inputs_out_of_range():
@@ -376,31 +269,15 @@ def test_the_firmware_kernel_refuses_inputs_out_of_range():
     assert c.tick_count == 0
 
 
-def test_run_batch_uses_the_c_firmware_when_the_kernels_are_selected(monkeypatch):
-    from nxtway.scenario import default_scenario
-    from sweep.vector import engine
-    from sweep.vector.cfirmware import CVectorFirmware
-
-    made = []
-    real = CVectorFirmware.__init__
-    monkeypatch.setattr(CVectorFirmware, "__init__", lambda self, *a, **k: made.append(1) or real(self, *a, **k))
-    scenarios = [dataclasses.replace(default_scenario(), duration_s=0.1)] * 2
-    monkeypatch.setenv(ckernel.ENV, "c")
-    with_c = engine.run_batch(scenarios)
-    assert made == [1]
-    monkeypatch.setenv(ckernel.ENV, "numpy")
-    with_numpy = engine.run_batch(scenarios)
-    assert made == [1]
-    assert [(r.passed, r.ticks, r.summary, r.firmware_saturations, r.calibration) for r in with_c] == \
-           [(r.passed, r.ticks, r.summary, r.firmware_saturations, r.calibration) for r in with_numpy]
-
-
 # ---------------------------------------------------------------------------------------------- sensors and battery
 
-def test_the_sensor_and_battery_kernels_read_and_draw_as_numpy(monkeypatch):
-    """Two VectorWorlds of the same members, one per path: random bodies, stuck and noisy gyros, glitches, forced status bits,
-    dips and random motor power; every reading and every battery value equal, tick after tick, members leaving."""
+def test_the_sensor_and_battery_kernels_read_and_draw_as_the_reference_models():
+    """A VectorWorld's sensors and batteries against one plant.sensors.NxtSensors and plant.battery.Battery per member: random
+    bodies, stuck and noisy gyros, glitches, forced status bits, dips and random motor power; every reading and every battery
+    value equal, tick after tick, members leaving."""
     from nxtway.scenario import default_scenario
+    from plant.battery import Battery, BatteryConfig
+    from plant.sensors import GyroConfig, NxtSensors
     from sweep.vector.world import VectorWorld
 
     rng = np.random.default_rng(8)
@@ -410,87 +287,71 @@ def test_the_sensor_and_battery_kernels_read_and_draw_as_numpy(monkeypatch):
                                      battery={"initial_mv": float(mv), "reading_noise_mv": float(rn)})
                  for s, g, mv, rn in zip(rng.integers(0, 10**6, n), rng.uniform(0.0, 3.0, n), rng.uniform(6000, 8600, n),
                                          rng.choice([0.0, 0.0, 5.0], n))]
-    monkeypatch.setenv(ckernel.ENV, "c")
     c = VectorWorld(scenarios)
-    monkeypatch.setenv(ckernel.ENV, "numpy")
-    v = VectorWorld(scenarios)
-    assert c.sensors.kernel is kernel and c.battery.kernel is kernel and v.sensors.kernel is None and v.battery.kernel is None
+    bodies = [Body(s.robot_params(), 0.9) for s in scenarios]
+    batteries = [Battery(BatteryConfig.from_mapping(s.battery)) for s in scenarios]
+    sensors = [NxtSensors(b, GyroConfig.from_mapping(s.gyro), battery.config, s.seed)
+               for b, battery, s in zip(bodies, batteries, scenarios)]
+    names = ("gyro_adc", "enc_l_deg", "enc_r_deg", "battery_mv", "status")
     for t in range(60):
         m = len(c)
-        for w in (c, v):  # the same body states and faults in both
-            r = np.random.default_rng(t)
-            w.body.psi_dot_rad_s[:] = r.normal(0, 3, m)
-            w.body.theta_rad[:] = r.uniform(-1e4, 1e4, m) * (r.random(m) < 0.9) + (r.random(m) < 0.01) * 4e7
-            w.body.psi_rad[:] = r.uniform(-1.5, 1.5, m)
-            w.body.phi_rad[:] = r.normal(0, 20, m) * (r.random(m) < 0.5)
-            w.sensors.glitch_l[:] = np.where(r.random(m) < 0.05, r.integers(-2**31, 2**31, m), 0)
-            w.sensors.forced_status[:] = np.where(r.random(m) < 0.05, r.integers(0, 32, m), 0)
-            for i in r.choice(m, 3, replace=False).tolist():
-                w.sensors.set_gyro_stuck(i, int(r.integers(-50, 1100)) if r.random() < 0.7 else None)
-                w.sensors.set_gyro_extra_noise(i, float(r.uniform(0, 40)) if r.random() < 0.7 else 0.0)
-                w.battery.set_dip(i, float(r.uniform(0, 9000)) if r.random() < 0.5 else 0.0)
-        bc, bv = c.battery.terminal_v(), v.battery.terminal_v()
-        assert (_bits(bc) == _bits(bv)).all(), f"tick {t}: terminal_v"
-        sc, sv = c.sensors.read(t * 4000, bc), v.sensors.read(t * 4000, bv)
-        for name in ("gyro_adc", "enc_l_deg", "enc_r_deg", "battery_mv", "status"):
-            assert np.array_equal(getattr(sc, name), getattr(sv, name)), f"tick {t}: {name}"
+        r = np.random.default_rng(t)
+        c.body.psi_dot_rad_s[:] = r.normal(0, 3, m)
+        c.body.theta_rad[:] = r.uniform(-1e4, 1e4, m) * (r.random(m) < 0.9) + (r.random(m) < 0.01) * 4e7
+        c.body.psi_rad[:] = r.uniform(-1.5, 1.5, m)
+        c.body.phi_rad[:] = r.normal(0, 20, m) * (r.random(m) < 0.5)
+        c.sensors.glitch_l[:] = np.where(r.random(m) < 0.05, r.integers(-2**31, 2**31, m), 0)
+        c.sensors.forced_status[:] = np.where(r.random(m) < 0.05, r.integers(0, 32, m), 0)
+        for i, (body, sensor) in enumerate(zip(bodies, sensors)):
+            body.psi_dot_rad_s, body.theta_rad = float(c.body.psi_dot_rad_s[i]), float(c.body.theta_rad[i])
+            body.psi_rad, body.phi_rad = float(c.body.psi_rad[i]), float(c.body.phi_rad[i])
+            sensor._enc_glitch_l = int(c.sensors.glitch_l[i])
+            sensor.forced_status = int(c.sensors.forced_status[i])  # LINK_STALE too: the setter refuses what scenarios may not ask
+        for i in r.choice(m, 3, replace=False).tolist():
+            stuck = int(r.integers(-50, 1100)) if r.random() < 0.7 else None
+            extra = float(r.uniform(0, 40)) if r.random() < 0.7 else 0.0
+            dip = float(r.uniform(0, 9000)) if r.random() < 0.5 else 0.0
+            c.sensors.set_gyro_stuck(i, stuck)
+            c.sensors.set_gyro_extra_noise(i, extra)
+            c.battery.set_dip(i, dip)
+            sensors[i].set_gyro_stuck(stuck)
+            sensors[i].set_gyro_extra_noise(extra)
+            batteries[i].set_dip(dip)
+        bc = c.battery.terminal_v()
+        want_v = [b.terminal_v() for b in batteries]
+        assert (_bits(bc) == _bits(want_v)).all(), f"tick {t}: terminal_v"
+        sc = c.sensors.read(t * 4000, bc)
+        want = [sensor.read(t * 4000, v) for sensor, v in zip(sensors, want_v)]
+        for name in names:
+            assert getattr(sc, name).tolist() == [getattr(w, name) for w in want], f"tick {t}: {name}"
         halves = np.round(np.random.default_rng(t).uniform(6.0, 9.0, m) * 2000.0) / 2000.0  # x.5 mV: the rounding's edge
-        assert np.array_equal(c.sensors.read(t * 4000, halves).battery_mv, v.sensors.read(t * 4000, halves).battery_mv)
+        assert c.sensors.read(t * 4000, halves).battery_mv.tolist() == [
+            sensor.read(t * 4000, float(v)).battery_mv for sensor, v in zip(sensors, halves)]
         power = np.random.default_rng(1000 + t).normal(0, 4, m)
         c.battery.draw(power, bc)
-        v.battery.draw(power, bv)
+        for battery, p, v in zip(batteries, power.tolist(), want_v):
+            battery.draw(p, v)
         for name in ("charge_mah", "current_a"):
-            assert (_bits(getattr(c.battery, name)) == _bits(getattr(v.battery, name))).all(), f"tick {t}: {name}"
+            assert (_bits(getattr(c.battery, name)) == _bits([getattr(b, name) for b in batteries])).all(), f"tick {t}: {name}"
         if t % 20 == 19:
             done = np.random.default_rng(t).random(m) < 0.3
             c.finish(done)
-            v.finish(done)
+            kept = (~done).tolist()
+            bodies, batteries, sensors = ([x for x, k in zip(xs, kept) if k] for xs in (bodies, batteries, sensors))
     assert sc.status.any() and (sc.gyro_adc == 1023).any() and (sc.gyro_adc == 0).any()
 
 
-def test_the_metrics_kernel_counts_as_numpy():
-    """Random firmware outputs and observations (held, fallen, NaN pitch, saturating PWM), members leaving: every RunMetrics equal."""
-    from sweep.vector.metrics import VectorMetrics
-
-    rng = np.random.default_rng(3)
-    n = 200
-    radius = rng.uniform(0.02, 0.04, n).tolist()
-    c, v = VectorMetrics(radius, kernel), VectorMetrics(radius)
-    for t in range(400):
-        m = len(c.wheel_radius_m)
-        r = np.random.default_rng(t)
-        pwm_l, pwm_r = r.integers(-100, 101, m), r.integers(-100, 101, m)
-        mode = r.choice([0, 1, 1, 1, 2, 3], m)
-        psi = r.normal(0, 0.5, m)
-        psi[r.random(m) < 0.01] = np.nan
-        observed = {"psi": psi, "theta": r.normal(0, 30, m), "phi": r.normal(0, 3, m), "fallen": r.random(m) < 0.05,
-                    "held": r.random(m) < (0.9 if t < 50 else 0.05)}
-        c.update(pwm_l, pwm_r, mode, observed, t)
-        v.update(pwm_l, pwm_r, mode, observed, t)
-        if t % 97 == 96 or t == 399:
-            done = r.random(m) < 0.3 if t < 399 else np.ones(m, dtype=bool)
-            for i in np.flatnonzero(done).tolist():
-                a, b = c.member(i, observed), v.member(i, observed)
-                assert a.summary() == b.summary() or repr(a.summary()) == repr(b.summary()), (t, i)
-                assert repr(vars(a) if hasattr(a, "__dict__") else a) == repr(vars(b) if hasattr(b, "__dict__") else b), (t, i)
-            c.keep(~done)
-            v.keep(~done)
-    assert len(c.wheel_radius_m) == 0
-
-
-def test_most_ticks_run_fused_in_c_and_give_the_step_by_step_rows(monkeypatch):
-    """The C kernels run whole ticks in one call (sweep.vector.fused) wherever nothing needs Python; the rows are those of the
-    tick-by-tick C path (NXTWAY_VECTOR_FUSED=0), and a bad setting of the switch is an error.
-    (tests/test_sweep_vector.py checks every tick of its sample, fused, against single runs.)"""
+def test_most_ticks_run_fused_in_c_and_give_the_single_runs_rows(monkeypatch):
+    """The C kernels run whole ticks in one call (sweep.vector.fused) wherever nothing needs Python; the rows are the single
+    runs' (tests/test_sweep_vector.py checks every tick of its sample against single runs)."""
     pytest.importorskip("pyarrow")
     from pathlib import Path
 
-    from sweep.runner import ChunkTask
+    from sweep.runner import ChunkTask, run_chunk
     from sweep.spec import load_sweep
     from sweep.vector import fused
     from sweep.vector.engine import run_vector_chunk
 
-    monkeypatch.setenv("NXTWAY_VECTOR_KERNELS", "c")
     root = Path(__file__).resolve().parent.parent
     spec = load_sweep(root / "sweeps" / "push_monte_carlo.toml", members=40, settings=[("duration_s", 6.0)])
     task = ChunkTask(0, 40)
@@ -498,12 +359,8 @@ def test_most_ticks_run_fused_in_c_and_give_the_step_by_step_rows(monkeypatch):
     real_run = fused.FusedTicks.run
     monkeypatch.setattr(fused.FusedTicks, "run", _counting(real_run, counted))
     rows = run_vector_chunk(spec, task).rows
-    monkeypatch.setenv(fused.ENV, "0")
-    assert run_vector_chunk(spec, task).rows == rows
+    assert rows == run_chunk(spec, task).rows
     assert sum(counted) >= 0.9 * 1500, counted  # of the batch's 1500 ticks (6 s)
-    monkeypatch.setenv(fused.ENV, "yes")
-    with pytest.raises(NxtwayError, match="NXTWAY_VECTOR_FUSED='yes': expected 0 or 1"):
-        run_vector_chunk(spec, task)
 
 
 def _counting(real_run, counted):

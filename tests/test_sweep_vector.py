@@ -7,9 +7,6 @@ stiff to integrate. For each member, every tick's firmware inputs and outputs
 (sensor sample, command, PWM, mode, controller state, mode events) must equal
 the tick records `nxtway sil` logs for that member's scenario, and its result
 row must equal the single run's row.
-
-Every test runs twice: with the C kernels (NXTWAY_VECTOR_KERNELS=c) and with
-the numpy path (=numpy).
 """
 
 from __future__ import annotations
@@ -27,7 +24,7 @@ import pytest
 pytest.importorskip("pyarrow")
 
 from firmware_py.errors import NxtwayError  # noqa: E402
-from firmware_py.records import ControllerState, ModeEvent  # noqa: E402
+from firmware_py.records import ControllerState  # noqa: E402
 from logs.reader import LogReader  # noqa: E402
 from logs.schemas import TRUTH_TOPIC, record_encoder  # noqa: E402
 from nxtway.scenario import Scenario, load_scenario, parse_scenario  # noqa: E402
@@ -49,14 +46,6 @@ STIFF = ("duration_s = 6.0\n[robot]\nM = 0.001\nm = 0.001\nJpsi = 1e-11\nJw = 1e
          "Kt = 10.0\nKb = 10.0\nRm = 0.01\nL = 0.0001\n")
 ENCODER_JUMPS = "duration_s = 6.0\n" + "".join(  # encoders jumping by 2^31 - 1 while balancing: fixed-point saturations
     f"[[faults]]\nkind = 'encoder_glitch'\nt_s = {4.0 + 0.004 * k:.3f}\ncounts = 2147483647\n" for k in range(3))
-
-
-@pytest.fixture(scope="module", autouse=True, params=["c", "numpy"])
-def kernels(request):
-    """The vector engine's kernels for this module's tests: the C ones, then the numpy path."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("NXTWAY_VECTOR_KERNELS", request.param)
-        yield request.param
 
 
 def _shortened(scenario: Scenario) -> Scenario:
@@ -107,7 +96,7 @@ def logged_ticks(path: Path) -> tuple[list[tuple], list[tuple]]:
 
 
 @pytest.fixture(scope="module")
-def batch(tmp_path_factory, kernels):
+def batch(tmp_path_factory):
     scenarios = sample_members()
     recorder = Recorder(len(scenarios))
     return scenarios, run_batch(scenarios, recorder), recorder, tmp_path_factory.mktemp("sil")

@@ -1,4 +1,4 @@
-"""The vector plant (sweep.vector.world.VectorWorld) against nxtway.world.World, tolerance zero.
+"""The C engine's world (sweep.vector.world.VectorWorld) against the reference nxtway.world.World, tolerance zero.
 
 Each member's scalar World is driven by a PWM and mode sequence (the one its
 SIL run produced, or a random one); the VectorWorld, with every member side by
@@ -11,14 +11,12 @@ from __future__ import annotations
 
 import dataclasses
 import glob
-import math
 import struct
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from firmware_py.errors import NxtwayError
 from firmware_py.firmware import Firmware
 from firmware_py.records import ActuatorCommand, Mode
 from nxtway.run import firmware_config_for
@@ -26,8 +24,7 @@ from nxtway.scenario import Scenario, load_scenario, parse_scenario
 from nxtway.sil import SilHal
 from nxtway.world import CommandSchedule, World
 from plant.sim import PlantDiverged
-from sweep.vector import plant as vector_plant
-from sweep.vector.noise import LazyNoise, NoiseRows, spawned
+from sweep.vector.noise import LazyNoise
 from sweep.vector.world import TRUTH_FIELDS, VectorWorld
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -109,9 +106,9 @@ def _bits(values) -> tuple:
     return tuple(struct.pack("<d", v) if isinstance(v, float) else v for v in values)
 
 
-def run_vector(runs: list[Run], noise_block: int | None = None) -> int:
+def run_vector(runs: list[Run]) -> int:
     """Drive a VectorWorld of every run side by side, members leaving at their own end; assert every tick equal. Returns ticks compared."""
-    world = VectorWorld([r.scenario for r in runs], noise_block=noise_block)
+    world = VectorWorld([r.scenario for r in runs])
     ends = np.array([len(r.actuators) for r in runs])
     compared = 0
     tick = 0
@@ -154,34 +151,11 @@ def sil_runs() -> list[Run]:
     return [record_sil(load_scenario(p)) for p in SCENARIOS]
 
 
-def test_numpy_sqrt_is_the_c_librarys_on_the_plants_range():
-    """The vector plant uses np.sqrt where the scalar one uses math's (the slope): they must agree to the bit."""
-    y = np.random.default_rng(13).uniform(0.0, 1.0, 200_000)
-    assert np.sqrt(y).tolist() == [math.sqrt(v) for v in y.tolist()]
-
-
-@pytest.mark.parametrize("where, name", [(np, "sqrt"), (vector_plant, "sin_cos_array")])
-def test_the_trig_check_passes_here_and_names_a_differing_function(monkeypatch, where, name):
-    vector_plant.check_trig_agreement(samples=20_000)  # ten times what each process checks
-    real = getattr(where, name)
-
-    def one_ulp_off(x):  # a numpy whose sqrt, or whose arithmetic in the sine and cosine, is one ulp off
-        got = real(x)
-        return tuple(np.nextafter(a, np.inf) for a in got) if isinstance(got, tuple) else np.nextafter(got, np.inf)
-    monkeypatch.setattr(where, name, one_ulp_off)
-    with pytest.raises(NxtwayError, match=r"numpy's (sin|sqrt)\(.*differs from the scalar plant's"):
-        vector_plant.check_trig_agreement(samples=10)
-
-
-def test_noise_rows_are_each_members_scalar_stream_whatever_the_block():
+def test_lazy_noise_is_each_members_scalar_stream():
     seeds = (0, 1, 99, 2**63 - 1)
     for child in range(3):
         seqs = [np.random.SeedSequence(s).spawn(3)[child] for s in seeds]
         expected = np.stack([np.random.Generator(np.random.PCG64(s)).standard_normal(100) for s in seqs], axis=1)
-        for block in (1, 7, 16, 100, 1024):
-            rows = NoiseRows([spawned(s, child) for s in seeds], block)
-            got = np.stack([rows.next().copy() for _ in range(100)])
-            assert got.tobytes() == expected.tobytes(), (child, block)
         lazy = [LazyNoise(s, child) for s in seeds]
         assert np.array([[z.next() for z in lazy] for _ in range(100)]).tobytes() == expected.tobytes()
 
@@ -204,13 +178,11 @@ def test_varied_members_under_random_pwm():
         scenario = _variant(load_scenario(path), f"{Path(path).stem}-v{k}", **variants[k % len(variants)])
         ticks = min(scenario.ticks, 1500 + 250 * k)
         runs.append(record_driven(scenario, random_actuators(ticks, seed=k, release_tick=100 + 37 * k)))
-    assert run_vector(runs, noise_block=16) == sum(len(r.actuators) for r in runs)
+    assert run_vector(runs) == sum(len(r.actuators) for r in runs)
 
 
-def test_falling_standing_up_and_sloped_members_with_faults_in_one_batch(monkeypatch):
-    """Falls (free and pushed), stand-ups, slopes, stuck/noisy gyros, glitches, dips and status faults overlapping in time;
-    the body integrated in tiles of 3 members."""
-    monkeypatch.setattr(vector_plant, "TILE_MEMBERS", 3)
+def test_falling_standing_up_and_sloped_members_with_faults_in_one_batch():
+    """Falls (free and pushed), stand-ups, slopes, stuck/noisy gyros, glitches, dips and status faults overlapping in time."""
     base = "duration_s = 6.0\nseed = {seed}\n[operator]\nstand_up_after_s = 0.4\n"
     events = [
         "[[disturbances]]\nkind = 'push'\nt_s = 1.0\nduration_s = 0.3\nforce_n = 30.0\n"

@@ -1,6 +1,1 @@
-"""The vector engine's firmware: N fixed-point firmware instances advanced together in numpy int64, bit-identical to firmware_py."""
-
-from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
-from sweep.vector.firmware import VectorFirmware
-
-__all__ = ["CommandBatch", "SensorBatch", "VectorFirmware", "VectorTick"]
+"""The vector engine: N members' firmware, plant, sensors and metrics advanced together in the C engine (csrc/)."""

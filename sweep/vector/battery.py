@@ -1,4 +1,4 @@
-"""The NXT battery of N members as float64 arrays: plant.battery.Battery's terminal voltage and charge, bit for bit."""
+"""The NXT battery of N members as float64 arrays: plant.battery.Battery's terminal voltage and charge, by the C engine (vk_battery_*)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import numpy as np
 
 from firmware_py.timebase import TICK_S
 from plant.battery import BatteryConfig
+from sweep.vector.ckernel import ArrayStruct
 
 CHARGE_PER_A = TICK_S / 3.6
 _CONFIG = ("initial_mv", "drop_mv_per_mah", "floor_mv", "r_int_ohm", "idle_a")
@@ -17,7 +18,7 @@ STATE = ("charge_mah", "current_a", "dip_mv")
 class VectorBattery:
     """Each member's charge drawn, current and dip fault; terminal_v() is what its motors and ADC see."""
 
-    def __init__(self, configs: Sequence[BatteryConfig], kernel=None) -> None:
+    def __init__(self, configs: Sequence[BatteryConfig], kernel) -> None:
         self.initial_mv = np.array([c.initial_mv for c in configs], dtype=np.float64)
         self.drop_mv_per_mah = np.array([c.drop_mv_per_mah for c in configs], dtype=np.float64)
         self.floor_mv = np.array([c.floor_mv for c in configs], dtype=np.float64)
@@ -27,11 +28,8 @@ class VectorBattery:
         self.current_a = self.idle_a.copy()
         self.dip_mv = np.zeros(len(configs), dtype=np.float64)
         self._terminal_v: np.ndarray | None = None  # until the charge, current or a dip changes
-        self.kernel = kernel  # the C kernels (vk_battery_*), or None: numpy
-        if kernel is not None:
-            from sweep.vector.ckernel import ArrayStruct
-
-            self._c = ArrayStruct(kernel.ffi, "vk_battery", [(name, self, name, "float64") for name in _CONFIG + STATE])
+        self.kernel = kernel
+        self._c = ArrayStruct(kernel.ffi, "vk_battery", [(name, self, name, "float64") for name in _CONFIG + STATE])
 
     def set_dip(self, i: int, dip_mv: float) -> None:
         """Member i's terminal voltage is dip_mv lower until set back to 0."""
@@ -45,7 +43,7 @@ class VectorBattery:
         self._terminal_v = None
 
     def c_struct(self, n: int):
-        """The vk_battery over the current arrays (the C kernels only)."""
+        """The vk_battery over the current arrays."""
         return self._c.get(n)
 
     def drawn(self) -> None:
@@ -56,30 +54,15 @@ class VectorBattery:
         """Battery.terminal_v() of every member [V] (computed once per state; read-only)."""
         if self._terminal_v is not None:
             return self._terminal_v
-        if self.kernel is not None:
-            tv = np.empty(len(self.initial_mv), dtype=np.float64)
-            self.kernel.lib.vk_battery_terminal_v(self._c.get(len(tv)), self.kernel.ffi.from_buffer("double[]", tv))
-            self._terminal_v = tv
-            return tv
-        v_oc_mv = self.initial_mv - self.drop_mv_per_mah * self.charge_mah
-        np.copyto(v_oc_mv, self.floor_mv, where=v_oc_mv < self.floor_mv)
-        mv = v_oc_mv - self.r_int_ohm * self.current_a * 1000.0 - self.dip_mv
-        self._terminal_v = np.where(mv > 0.0, mv * 1e-3, 0.0)
-        return self._terminal_v
+        tv = np.empty(len(self.initial_mv), dtype=np.float64)
+        self.kernel.lib.vk_battery_terminal_v(self._c.get(len(tv)), self.kernel.ffi.from_buffer("double[]", tv))
+        self._terminal_v = tv
+        return tv
 
     def draw(self, motor_power_w: np.ndarray, battery_v: np.ndarray) -> None:
         """Battery.draw() of every member: one tick of idle current plus the motors' power at battery_v."""
-        if self.kernel is not None:
-            ffi = self.kernel.ffi
-            n = len(self.initial_mv)
-            self.kernel.lib.vk_battery_draw(self._c.get(n), CHARGE_PER_A,
-                                            ffi.from_buffer("double[]", np.ascontiguousarray(motor_power_w, dtype=np.float64)),
-                                            ffi.from_buffer("double[]", np.ascontiguousarray(battery_v, dtype=np.float64)))
-            self._terminal_v = None
-            return
-        on = battery_v > 0.1
-        current_a = np.where(on, self.idle_a + motor_power_w / np.where(on, battery_v, 1.0), self.idle_a)
-        self.current_a = current_a
+        ffi = self.kernel.ffi
+        self.kernel.lib.vk_battery_draw(self._c.get(len(self.initial_mv)), CHARGE_PER_A,
+                                        ffi.from_buffer("double[]", np.ascontiguousarray(motor_power_w, dtype=np.float64)),
+                                        ffi.from_buffer("double[]", np.ascontiguousarray(battery_v, dtype=np.float64)))
         self._terminal_v = None
-        charge = self.charge_mah + current_a * CHARGE_PER_A
-        self.charge_mah = np.where(charge > 0.0, charge, 0.0)

@@ -12,10 +12,10 @@ too), compiled with plant.cbody's flags (-O3, no FMA contraction, no reassociati
 and plant.trig's sin/cos, so it is the scalar
 plant bit for bit; at load, its sin/cos are checked against plant.trig's.
 
-The selector: NXTWAY_VECTOR_KERNELS=c (the C kernels, an error if they cannot
-be built), numpy (the numpy path), or unset/auto (C when it builds, else numpy
-with a one-line reason on stderr, once per process). Both give the same
-results to the bit (tests/test_sweep_vector.py runs with each).
+Where they cannot be had (no C compiler, a compile error, a check that
+fails), load() raises KernelError with the reason in one line: `nxtway sweep`
+then runs the process engine over the reference code and says so, and
+`nxtway sil --firmware c` runs firmware_c per tick in Python.
 
 `python -m sweep.vector.ckernel` loads (building if needed) and prints the module's path.
 """
@@ -30,8 +30,7 @@ from typing import Sequence
 from plant import trig
 from sweep.vector.kbuild import CSRC, HEADERS, HERE, MODULE, PACKAGE_MODULE, SOURCES, compiled_hash, make_ffi, source_hash
 
-__all__ = ["CSRC", "HEADERS", "SOURCES", "KernelError", "build", "load", "selected", "source_hash"]
-ENV = "NXTWAY_VECTOR_KERNELS"
+__all__ = ["CSRC", "HEADERS", "SOURCES", "KernelError", "build", "load", "source_hash"]
 
 
 class KernelError(RuntimeError):
@@ -130,6 +129,16 @@ def _load():
     return module
 
 
+@functools.cache
+def unavailable_reason() -> str | None:
+    """Why the kernels cannot be had here, in one line (None: load() gives them); tried once per process."""
+    try:
+        load()
+    except KernelError as exc:
+        return str(exc)
+    return None
+
+
 def load():
     """The checked extension module; KernelError (the reason in one line) if it cannot be had."""
     try:
@@ -176,19 +185,6 @@ class ArrayStruct:
 
 
 CTYPES = {"float64": "double[]", "int64": "int64_t[]", "bool": "bool[]", "int32": "int32_t[]"}
-
-
-def selected():
-    """The kernel module the vector engine uses now, or None for the numpy path (NXTWAY_VECTOR_KERNELS: c, numpy, auto)."""
-    return selector()()
-
-
-@functools.cache
-def selector():
-    """The NXTWAY_VECTOR_KERNELS selector (firmware_c.build.Selector)."""
-    from firmware_c import build as fw_build
-
-    return fw_build.Selector(ENV, "numpy", "vector engine", "C kernels", "numpy", lambda: load())
 
 
 if __name__ == "__main__":

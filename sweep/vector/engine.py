@@ -1,10 +1,10 @@
-"""The vector engine's chunk: every member of a chunk advanced together (VectorFirmware + VectorWorld), judged as `nxtway sil` judges.
+"""The vector engine's chunk: every member of a chunk advanced together in the C engine (CVectorFirmware + VectorWorld),
+judged as `nxtway sil` judges.
 
 Each tick is a single run's tick for all members at once: the world's sensor
 sample (due events first) and drive command, the firmware's tick, the run
 metrics on the truth as it was when the sensors were read, then the PWM into
-the plant; with the C kernels, the ticks between events run whole in one C
-call (sweep.vector.fused). A member leaves the batch after its own last tick, or on the tick
+the plant; the ticks between events run whole in one C call (sweep.vector.fused). A member leaves the batch after its own last tick, or on the tick
 its plant diverges (where `nxtway sil` would exit 3). Its RunResult is built
 by the single run's own code (RunMetrics.summary, judge, run_result), so its
 row is that run's row. A member whose log is asked for is run again alone
@@ -13,7 +13,6 @@ with its log, and the two rows must agree to the bit.
 
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -28,13 +27,11 @@ from sweep.members import members
 from sweep.results import diverged_row, row_of
 from sweep.runner import ChunkResult, ChunkTask, member_log_path, run_chunk, run_member
 from sweep.spec import SweepSpec
+from sweep.vector import ckernel
 from sweep.vector.batch import CommandBatch, SensorBatch, TickBlock, VectorTick
 from sweep.vector.cfirmware import CVectorFirmware
-from sweep.vector.firmware import VectorFirmware
 from sweep.vector.fused import FusedTicks
-from sweep.vector.fused import enabled as fused_enabled
 from sweep.vector.metrics import VectorMetrics
-from sweep.vector.plant import check_trig_agreement
 from sweep.vector.shared import SharedConfigs
 from sweep.vector.world import VectorWorld
 
@@ -44,12 +41,6 @@ class Diverged:
     """A member whose plant diverged in its tick `ticks` (counted from 1), as plant.sim.PlantDiverged says."""
 
     ticks: int
-
-
-@functools.cache
-def check_numpy() -> None:
-    """Once per process: numpy's plant sin/cos and sqrt must give the single-run plant's bits (NxtwayError otherwise)."""
-    check_trig_agreement()
 
 
 TickHook = Callable[[np.ndarray, TickBlock], None]
@@ -62,21 +53,20 @@ def run_batch(scenarios: Sequence[Scenario], on_ticks: TickHook | None = None,
     on_ticks(members, block): every tick's firmware inputs, outputs and plant truth, in blocks of consecutive ticks, the
     members in the batch's order then (for logs of single runs, and tests that compare every tick with them); `reports`
     gets each member's firmware reports (CVectorFirmware.finish's, the range report included) as it leaves."""
-    check_numpy()
     world = VectorWorld(scenarios)
     shared = SharedConfigs()
     configs = [shared.get("firmware", s.firmware, lambda s=s: firmware_config_for(s)) for s in scenarios]
-    kernel = world.body.kernel  # the C kernels (NXTWAY_VECTOR_KERNELS), or None: the numpy path
-    firmware = CVectorFirmware(configs, kernel) if kernel is not None else VectorFirmware(configs)
+    kernel = world.body.kernel
+    firmware = CVectorFirmware(configs, kernel)
     metrics = VectorMetrics([p.R for p in world.params], kernel)
     results: list[RunResult | Diverged | None] = [None] * len(scenarios)
     body = world.body
-    fused = FusedTicks(world, firmware, metrics) if kernel is not None and fused_enabled() else None
+    fused = FusedTicks(world, firmware, metrics)
     t0 = time.perf_counter()
     tick = 0
     while len(world):
         diverged = partial = None
-        if fused is not None and (span := fused.span(tick)) > 0:
+        if (span := fused.span(tick)) > 0:
             stop = fused.run(tick, span, record=on_ticks is not None)
             if on_ticks is not None and len(stop.recorded):
                 on_ticks(world.members, stop.recorded)
@@ -140,8 +130,8 @@ SMALLEST_BATCH = 32  # below this many members a batch (about 2 ms of Python a t
 def run_vector_chunk(spec: SweepSpec, task: ChunkTask) -> ChunkResult:
     """The chunk's members as one batch; a member whose log is asked for is run again alone, and must give the same row.
     A chunk of fewer than SMALLEST_BATCH members runs them alone (the rows are the same; it is only faster)."""
-    if task.stop - task.start < SMALLEST_BATCH:
-        return run_chunk(spec, task)
+    if task.stop - task.start < SMALLEST_BATCH or ckernel.unavailable_reason() is not None:
+        return run_chunk(spec, task)  # the same rows (a Dask worker without the C engine runs the reference code)
     batch = list(members(spec, task.start, task.stop))
     scenarios = [m.scenario(with_text=False) for m in batch]  # the batch logs nothing; a logged member's file is parsed below
     result = ChunkResult(task.start, task.stop)

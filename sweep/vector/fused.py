@@ -7,18 +7,16 @@ ticks from now hold none of the first kinds; the kernel stops by itself on the
 others, after the tick's firmware (its rest is run_batch's) or after the whole
 tick (a fall, a divergence). Each member's arithmetic is that of the per-step
 kernels, so the results are the same to the bit (tests/test_sweep_vector.py
-runs with and without it: NXTWAY_VECTOR_FUSED=0 turns it off).
+compares every member with its single run).
 """
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_py.errors import NxtwayError
 from firmware_py.records import Mode
 from firmware_py.timebase import TICK_US
 from plant.sim import MAX_RATE_RAD_S
@@ -30,18 +28,9 @@ from sweep.vector.metrics import VectorMetrics
 from sweep.vector.plant import c_consts
 from sweep.vector.world import VectorWorld
 
-ENV = "NXTWAY_VECTOR_FUSED"
 MAX_SPAN = 256  # ticks per call at most (the recorded ticks of a hook: 256 x (5 + NXF_N_OUT + VK_TRUTH_N) rows of n)
 TRUTH_ROWS = ("psi_rad", "psi_dot_rad_s", "theta_rad", "theta_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m", "v_l_v", "v_r_v",
               "i_l_a", "i_r_a", "battery_v")  # vk_run's record_truth rows (VK_TRUTH_*), PlantTruth's names
-
-
-def enabled() -> bool:
-    """NXTWAY_VECTOR_FUSED: unset or 1 uses the fused ticks where the C kernels are loaded, 0 runs every tick step by step."""
-    value = os.environ.get(ENV, "1").strip()
-    if value not in ("0", "1"):
-        raise NxtwayError(f"{ENV}={value!r}: expected 0 or 1")
-    return value == "1"
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""nxtway.criteria.RunMetrics for N members at once: the same per-tick accounting as arrays, handed back as a RunMetrics per member.
+"""nxtway.criteria.RunMetrics for N members at once: the same per-tick accounting, by the C engine (vk_metrics_update), handed
+back as a RunMetrics per member.
 
 A member's RunMetrics is rebuilt when it leaves (RunMetrics.from_totals), so
 its summary() and the criteria run the very code a single run does.
@@ -12,6 +13,7 @@ import numpy as np
 
 from firmware_py.records import Mode
 from nxtway.criteria import FINAL_SPEED_WINDOW_TICKS, Observation, RunMetrics
+from sweep.vector.ckernel import ArrayStruct
 
 _BALANCING = int(Mode.BALANCING)
 _WINDOW = FINAL_SPEED_WINDOW_TICKS + 1  # the thetas RunMetrics keeps for the final speed
@@ -21,7 +23,7 @@ _OBSERVATION = ("psi", "theta", "phi", "fallen", "held")
 class VectorMetrics:
     """RunMetrics.update() of every member each tick (constant memory: a window of thetas per member)."""
 
-    def __init__(self, wheel_radius_m: Sequence[float], kernel=None) -> None:
+    def __init__(self, wheel_radius_m: Sequence[float], kernel) -> None:
         n = len(wheel_radius_m)
         self.wheel_radius_m = np.asarray(wheel_radius_m, dtype=np.float64)
         self.ticks = 0
@@ -33,62 +35,31 @@ class VectorMetrics:
         self.start = {name: np.zeros(n, dtype=bool if name in ("fallen", "held") else np.float64) for name in _OBSERVATION}
         self.recent_theta = np.zeros((_WINDOW, n), dtype=np.float64)
         self.last_mode = np.full(n, int(Mode.CALIBRATING), dtype=np.int64)
-        self._columns = np.arange(n)
-        self.kernel = kernel  # the C kernels (vk_metrics_update), or None: numpy
-        if kernel is not None:
-            from sweep.vector.ckernel import ArrayStruct
-
-            start = _Items(self.start)
-            i64, f64 = "int64", "float64"
-            fields = [(name, self, name, i64) for name in ("last_mode", "balancing_ticks", "saturated_ticks", "recent_count",
-                                                           "first_fall_tick", "upright_ticks")]
-            fields += [("max_abs_psi_rad", self, "max_abs_psi_rad", f64), ("recent_theta", self, "recent_theta", f64),
-                       ("started", self, "started", "bool")]
-            fields += [(f"start_{name}", start, name, f64) for name in ("psi", "theta", "phi")]
-            fields += [(f"start_{name}", start, name, "bool") for name in ("fallen", "held")]
-            self._c = ArrayStruct(kernel.ffi, "vk_metrics", fields, {"window": _WINDOW, "balancing_mode": _BALANCING})
+        self.kernel = kernel
+        start = _Items(self.start)
+        i64, f64 = "int64", "float64"
+        fields = [(name, self, name, i64) for name in ("last_mode", "balancing_ticks", "saturated_ticks", "recent_count",
+                                                       "first_fall_tick", "upright_ticks")]
+        fields += [("max_abs_psi_rad", self, "max_abs_psi_rad", f64), ("recent_theta", self, "recent_theta", f64),
+                   ("started", self, "started", "bool")]
+        fields += [(f"start_{name}", start, name, f64) for name in ("psi", "theta", "phi")]
+        fields += [(f"start_{name}", start, name, "bool") for name in ("fallen", "held")]
+        self._c = ArrayStruct(kernel.ffi, "vk_metrics", fields, {"window": _WINDOW, "balancing_mode": _BALANCING})
 
     def update(self, pwm_l: np.ndarray, pwm_r: np.ndarray, mode: np.ndarray, observed: dict[str, np.ndarray], tick: int) -> None:
         """Take one tick of every member: the firmware's outputs and the observation (psi, theta, phi, fallen, held)."""
         self.ticks += 1
-        if self.kernel is not None:
-            n = len(self.wheel_radius_m)
-            fb, c = self.kernel.ffi.from_buffer, np.ascontiguousarray
-            f64, b = np.float64, np.bool_
-            self.kernel.lib.vk_metrics_update(
-                self._c.get(n), fb("int64_t[]", c(pwm_l, dtype=np.int64)), fb("int64_t[]", c(pwm_r, dtype=np.int64)),
-                fb("int64_t[]", c(mode, dtype=np.int64)), fb("double[]", c(observed["psi"], dtype=f64)),
-                fb("double[]", c(observed["theta"], dtype=f64)), fb("double[]", c(observed["phi"], dtype=f64)),
-                fb("bool[]", c(observed["fallen"], dtype=b)), fb("bool[]", c(observed["held"], dtype=b)), tick)
-            return
-        np.copyto(self.last_mode, mode)
-        balancing = mode == _BALANCING
-        self.balancing_ticks += balancing
-        self.saturated_ticks += balancing & ((np.abs(pwm_l) >= 100) | (np.abs(pwm_r) >= 100))
-        held, psi, theta, fallen = observed["held"], observed["psi"], observed["theta"], observed["fallen"]
-        free = ~held
-        all_free = bool(free.all())
-        columns = self._columns if all_free else self._columns[free]
-        count = self.recent_count
-        self.recent_theta[count[columns] % _WINDOW, columns] = theta[columns]
-        count[columns] += 1
-        new = free & ~self.started
-        if new.any():
-            for name in _OBSERVATION:
-                np.copyto(self.start[name], observed[name], where=new)
-            self.started |= new
-        falls = fallen & (self.first_fall_tick < 0)
-        if not all_free:
-            falls &= free
-        if falls.any():
-            self.first_fall_tick[falls] = tick
-        upright = ~fallen if all_free else free & ~fallen
-        a = np.abs(psi)
-        np.copyto(self.max_abs_psi_rad, a, where=upright & (a > self.max_abs_psi_rad))
-        self.upright_ticks += upright
+        n = len(self.wheel_radius_m)
+        fb, c = self.kernel.ffi.from_buffer, np.ascontiguousarray
+        f64, b = np.float64, np.bool_
+        self.kernel.lib.vk_metrics_update(
+            self._c.get(n), fb("int64_t[]", c(pwm_l, dtype=np.int64)), fb("int64_t[]", c(pwm_r, dtype=np.int64)),
+            fb("int64_t[]", c(mode, dtype=np.int64)), fb("double[]", c(observed["psi"], dtype=f64)),
+            fb("double[]", c(observed["theta"], dtype=f64)), fb("double[]", c(observed["phi"], dtype=f64)),
+            fb("bool[]", c(observed["fallen"], dtype=b)), fb("bool[]", c(observed["held"], dtype=b)), tick)
 
     def c_struct(self, n: int):
-        """The vk_metrics over the current arrays (the C kernels only)."""
+        """The vk_metrics over the current arrays."""
         return self._c.get(n)
 
     def member(self, i: int, last: dict[str, np.ndarray], overruns: int = 0) -> RunMetrics:
@@ -111,7 +82,6 @@ class VectorMetrics:
             setattr(self, name, getattr(self, name)[keep])
         self.start.update({name: values[keep] for name, values in self.start.items()})  # the same dict (the kernel's view of it)
         self.recent_theta = self.recent_theta[:, keep]
-        self._columns = np.arange(len(self.wheel_radius_m))
 
 
 def _observation(values: dict[str, np.ndarray], i: int) -> Observation:

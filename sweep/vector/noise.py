@@ -1,10 +1,9 @@
 """Each member's seeded standard normals, the very stream plant.sensors draws, served a tick's row at a time.
 
-A numpy Generator's standard_normal stream does not depend on how many values
-each call draws, so each member's values are drawn in blocks of `block` ticks
-(one call per member per block) and served as one row per tick (NoiseRows, the
-numpy path). With the C kernels, CNoise draws the same values in C, one row per
-tick, from each member's PCG64 state (sweep/vector/csrc/vk_noise.c).
+The C engine draws each member's values from its PCG64 state (numpy's
+bit generator, seeded as numpy's SeedSequence spawns it) with numpy's
+ziggurat, one row per tick (sweep/vector/csrc/vk_noise.c); rare streams (a
+fault's extra noise) are numpy Generators drawn one value at a time.
 """
 
 from __future__ import annotations
@@ -13,56 +12,10 @@ from typing import Sequence
 
 import numpy as np
 
-NOISE_BUDGET_BYTES = 64 << 20  # per stream: the block length shrinks as members grow
-FILL_MEMBERS = 1024  # members drawn into one contiguous scratch block before it is transposed into the rows
-MAX_BLOCK = 1024
-MIN_BLOCK = 16
-
 
 def spawned(seed: int, child: int) -> np.random.SeedSequence:
     """SeedSequence(seed).spawn(n)[child] without the parent and its other children (the same entropy and spawn key)."""
     return np.random.SeedSequence(seed, spawn_key=(child,))
-
-
-def block_ticks(members: int) -> int:
-    """Ticks of noise drawn per refill for `members` members: within MIN_BLOCK..MAX_BLOCK, NOISE_BUDGET_BYTES per stream."""
-    return max(MIN_BLOCK, min(MAX_BLOCK, NOISE_BUDGET_BYTES // (8 * max(members, 1))))
-
-
-class NoiseRows:
-    """One standard normal per member per tick from per-member Generators, drawn block by block."""
-
-    def __init__(self, seed_seqs: Sequence[np.random.SeedSequence], block: int | None = None) -> None:
-        self._gens = [np.random.Generator(np.random.PCG64(ss)) for ss in seed_seqs]
-        self.block = block or block_ticks(len(self._gens))
-        self._rows = np.empty((self.block, len(self._gens)), dtype=np.float64)
-        self._fill = np.empty((min(FILL_MEMBERS, len(self._gens)), self.block), dtype=np.float64)
-        self._i = self.block
-
-    def next(self) -> np.ndarray:
-        """This tick's value of every member (a row valid until the next block is drawn)."""
-        i = self._i
-        if i == self.block:
-            self._draw()
-            i = 0
-        self._i = i + 1
-        return self._rows[i]
-
-    def _draw(self) -> None:
-        """The next `block` values of every member's stream into the rows, FILL_MEMBERS members at a time."""
-        fill, gens = self._fill, self._gens
-        if not gens:
-            return
-        for start in range(0, len(gens), len(fill)):
-            part = gens[start:start + len(fill)]
-            for j, gen in enumerate(part):
-                gen.standard_normal(out=fill[j])
-            self._rows[:, start:start + len(part)] = fill[:len(part)].T
-
-    def keep(self, keep: np.ndarray) -> None:
-        """Only the members where keep is True remain (their streams where they were)."""
-        self._gens = [g for g, k in zip(self._gens, keep.tolist()) if k]
-        self._rows = np.ascontiguousarray(self._rows[:, keep])
 
 
 def pcg64_states(seed_seqs: Sequence[np.random.SeedSequence]) -> np.ndarray:
@@ -87,7 +40,7 @@ def kernel_states(kernel, seeds: Sequence[int], child: int) -> np.ndarray:
 
 
 class CNoise:
-    """NoiseRows' values drawn by the C kernels (vk_normals, one row per tick): each member's PCG64 is stepped in C, so
+    """numpy's standard normals of each member's stream, drawn by the C kernels (vk_normals, one row per tick): each member's PCG64 is stepped in C, so
     the fused ticks draw their noise as they go (c_streams()). states: pcg64_states' (or kernel_states') rows."""
 
     def __init__(self, kernel, states: np.ndarray) -> None:

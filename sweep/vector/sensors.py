@@ -1,7 +1,8 @@
-"""The NXT sensors of N members: plant.sensors.NxtSensors' gyro ADC, encoders and battery ADC as arrays, noise and faults included.
+"""The NXT sensors of N members: plant.sensors.NxtSensors' gyro ADC, encoders and battery ADC, read by the C engine
+(vk_sensors_read), noise and faults included.
 
 Each member's noise comes from its own streams, spawned from its seed as the
-scalar code spawns them (gyro, extra gyro, battery reading, in that order).
+reference code spawns them (gyro, extra gyro, battery reading, in that order).
 """
 
 from __future__ import annotations
@@ -14,11 +15,11 @@ from firmware_py.records import StatusFlag
 from plant.battery import BatteryConfig
 from plant.sensors import _RAD2DEG, GyroConfig
 from sweep.vector.batch import SensorBatch
-from sweep.vector.noise import CNoise, LazyNoise, NoiseRows, kernel_states, spawned
+from sweep.vector.ckernel import ArrayStruct
+from sweep.vector.noise import CNoise, LazyNoise, kernel_states
 from sweep.vector.plant import VectorBody
 
 _BATTERY_LOW = int(StatusFlag.BATTERY_LOW)
-_WRAP = 0x80000000
 _CONFIG = ("offset_counts", "drift_counts_per_s", "counts_per_rad_s", "noise_counts", "reading_noise_mv", "low_mv", "hw")
 STATE = ("stuck", "stuck_counts", "extra_noise_counts", "glitch_l", "glitch_r", "forced_status")
 
@@ -27,7 +28,7 @@ class VectorSensors:
     """What each member's NXT reads from its body: one SensorBatch per tick, with seeded noise and injectable faults."""
 
     def __init__(self, body: VectorBody, gyros: Sequence[GyroConfig], batteries: Sequence[BatteryConfig],
-                 seeds: Sequence[int], noise_block: int | None = None) -> None:
+                 seeds: Sequence[int]) -> None:
         n = len(seeds)
         self._body = body
         f64 = np.float64
@@ -38,11 +39,8 @@ class VectorSensors:
         self.reading_noise_mv = np.array([b.reading_noise_mv for b in batteries], dtype=f64)
         self.low_mv = np.array([b.low_mv for b in batteries], dtype=f64)
         self.hw = body.k.hw.copy()
-        self.kernel = body.kernel  # the C kernels (vk_sensors_read, vk_normals), or None: numpy
-        if self.kernel is not None:
-            self._gyro_noise, self._battery_noise = (CNoise(self.kernel, kernel_states(self.kernel, seeds, child)) for child in (0, 2))
-        else:
-            self._gyro_noise, self._battery_noise = (NoiseRows([spawned(seed, child) for seed in seeds], noise_block) for child in (0, 2))
+        self.kernel = body.kernel
+        self._gyro_noise, self._battery_noise = (CNoise(self.kernel, kernel_states(self.kernel, seeds, child)) for child in (0, 2))
         self._extra_noise = [LazyNoise(seed, 1) for seed in seeds]
         self.stuck = np.zeros(n, dtype=bool)
         self.stuck_counts = np.zeros(n, dtype=np.int64)
@@ -53,17 +51,14 @@ class VectorSensors:
         self.any_extra = False
         self.any_stuck = False
         self.has_extra = np.zeros(n, dtype=bool)
-        if self.kernel is not None:
-            from sweep.vector.ckernel import ArrayStruct
-
-            f64, i64, b = "float64", "int64", "bool"
-            fields = [(name, self, name, f64) for name in _CONFIG]
-            fields += [("stuck", self, "stuck", b), ("has_extra", self, "has_extra", b), ("stuck_counts", self, "stuck_counts", i64),
-                       ("glitch_l", self, "glitch_l", i64), ("glitch_r", self, "glitch_r", i64), ("forced_status", self, "forced_status", i64),
-                       ("psi_dot", body, "psi_dot_rad_s", f64), ("theta", body, "theta_rad", f64), ("psi", body, "psi_rad", f64),
-                       ("phi", body, "phi_rad", f64)]
-            self._c = ArrayStruct(self.kernel.ffi, "vk_sensors", fields, {"rad2deg": _RAD2DEG, "battery_low_bit": _BATTERY_LOW})
-            self._c_out = self.kernel.ffi.new("int64_t *[5]")
+        f64, i64, b = "float64", "int64", "bool"
+        fields = [(name, self, name, f64) for name in _CONFIG]
+        fields += [("stuck", self, "stuck", b), ("has_extra", self, "has_extra", b), ("stuck_counts", self, "stuck_counts", i64),
+                   ("glitch_l", self, "glitch_l", i64), ("glitch_r", self, "glitch_r", i64), ("forced_status", self, "forced_status", i64),
+                   ("psi_dot", body, "psi_dot_rad_s", f64), ("theta", body, "theta_rad", f64), ("psi", body, "psi_rad", f64),
+                   ("phi", body, "phi_rad", f64)]
+        self._c = ArrayStruct(self.kernel.ffi, "vk_sensors", fields, {"rad2deg": _RAD2DEG, "battery_low_bit": _BATTERY_LOW})
+        self._c_out = self.kernel.ffi.new("int64_t *[5]")
 
     def keep(self, keep: np.ndarray) -> None:
         """Only the members where keep is True remain."""
@@ -88,11 +83,11 @@ class VectorSensors:
         self.any_extra = bool(self.extra_noise_counts.any())
 
     def c_struct(self, n: int):
-        """The vk_sensors over the current arrays (the C kernels only)."""
+        """The vk_sensors over the current arrays."""
         return self._c.get(n)
 
     def noise_streams(self):
-        """The gyro and battery noise streams as vk_pcg64 arrays, which the fused ticks draw from (the C kernels only)."""
+        """The gyro and battery noise streams as vk_pcg64 arrays, which the fused ticks draw from."""
         return self._gyro_noise.c_streams(), self._battery_noise.c_streams()
 
     def gyro_offset_counts(self, time_us: int | np.ndarray) -> np.ndarray:
@@ -102,31 +97,6 @@ class VectorSensors:
 
     def read(self, time_us: int, battery_v: np.ndarray) -> SensorBatch:
         """NxtSensors.read() of every member at time_us; draws this tick's noise, so once per tick."""
-        if self.kernel is not None:
-            return self._c_read(time_us, battery_v)
-        body = self._body
-        raw = (self.offset_counts + self.drift_counts_per_s * (time_us * 1e-6)
-               + self.counts_per_rad_s * body.psi_dot_rad_s + self.noise_counts * self._gyro_noise.next())
-        if self.any_extra:
-            extra = self.extra_noise_counts
-            for i in np.flatnonzero(extra).tolist():
-                raw[i] += extra[i] * self._extra_noise[i].next()
-        adc = np.floor(raw + 0.5)
-        np.clip(adc, 0.0, 1023.0, out=adc)
-        gyro_adc = adc.astype(np.int64)
-        if self.any_stuck:
-            np.copyto(gyro_adc, np.clip(self.stuck_counts, 0, 1023), where=self.stuck)
-        motor_deg = (body.theta_rad - body.psi_rad) * _RAD2DEG
-        wheel_deg = self.hw * body.phi_rad * _RAD2DEG
-        enc_l = ((np.floor(motor_deg - wheel_deg).astype(np.int64) + self.glitch_l + _WRAP) & 0xFFFFFFFF) - _WRAP
-        enc_r = ((np.floor(motor_deg + wheel_deg).astype(np.int64) + self.glitch_r + _WRAP) & 0xFFFFFFFF) - _WRAP
-        mv = np.floor(battery_v * 1000.0 + self.reading_noise_mv * self._battery_noise.next() + 0.5)
-        np.clip(mv, 0.0, 65535.0, out=mv)
-        status = np.where(mv < self.low_mv, _BATTERY_LOW, 0) | self.forced_status
-        return SensorBatch(gyro_adc, enc_l, enc_r, mv.astype(np.int64), status)
-
-    def _c_read(self, time_us: int, battery_v: np.ndarray) -> SensorBatch:
-        """read() by the C kernel (vk_sensors_read): the same noise draws, the same values."""
         n = len(self.offset_counts)
         ffi, lib = self.kernel.ffi, self.kernel.lib
         gyro_noise = self._gyro_noise.next()

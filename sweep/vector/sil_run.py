@@ -13,7 +13,6 @@ plant saw) makes run() return None.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import Callable
@@ -54,9 +53,7 @@ class _Reports:
 
 
 def available() -> bool:
-    """The C kernels load here (built at install, or compiled on first use), and NXTWAY_VECTOR_KERNELS does not ask for numpy."""
-    if os.environ.get(ckernel.ENV, "").strip() == "numpy":
-        return False
+    """The C kernels load here (built at install, or compiled on first use)."""
     try:
         ckernel.load()
     except ckernel.KernelError:

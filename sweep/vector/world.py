@@ -21,7 +21,6 @@ from plant.sim import MAX_RATE_RAD_S, BatteryConfig, GyroConfig
 from plant.truth import PlantTruth
 from sweep.vector.batch import CommandBatch, SensorBatch
 from sweep.vector.battery import VectorBattery
-from sweep.vector.noise import block_ticks
 from sweep.vector.operator import VectorOperator
 from sweep.vector.plant import VectorBody
 from sweep.vector.sensors import VectorSensors
@@ -55,8 +54,7 @@ class _Timeline:
 class VectorWorld:
     """The robots of N scenarios (one per member), advanced one 4 ms tick per apply()."""
 
-    def __init__(self, scenarios: Sequence[Scenario], members: Sequence[int] | None = None,
-                 noise_block: int | None = None) -> None:
+    def __init__(self, scenarios: Sequence[Scenario], members: Sequence[int] | None = None) -> None:
         n = len(scenarios)
         self.members = np.arange(n, dtype=np.int64) if members is None else np.asarray(members, dtype=np.int64)
         shared = SharedConfigs()
@@ -67,9 +65,7 @@ class VectorWorld:
         self.params = params
         self.body = VectorBody(params, [0.9] * n)
         self.battery = VectorBattery(batteries, self.body.kernel)
-        if noise_block is None:  # draw no more noise than the longest member reads (one value per stream per tick)
-            noise_block = min(block_ticks(n), max([s.ticks for s in scenarios], default=1))
-        self.sensors = VectorSensors(self.body, gyros, batteries, [s.seed for s in scenarios], max(noise_block, 1))
+        self.sensors = VectorSensors(self.body, gyros, batteries, [s.seed for s in scenarios])
         self.operator = VectorOperator(self.body)
         self.ticks = np.array([s.ticks for s in scenarios], dtype=np.int64)
         self.release_tilt_rad = np.array([math.radians(s.release_tilt_deg) for s in scenarios], dtype=np.float64)

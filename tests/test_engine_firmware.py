@@ -1,4 +1,5 @@
-"""The vector firmware (sweep.vector) against firmware_py, tolerance zero.
+"""The engine's batched C firmware (sweep.vector.cfirmware.CVectorFirmware: N nxf_firmware states, one C tick) against
+firmware_py, tolerance zero.
 
 Every member's every tick: PWM, mode, each ControllerState field and the
 mode events (reasons included); at each member's end: its range report,
@@ -18,16 +19,17 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.gains import FixedGains
 from firmware_py.records import ControllerState, DriveCommand, Mode, SensorSample
 from nxtway.run import firmware_config_for, saturations_of
 from nxtway.scenario import load_scenario
 from nxtway.sil import SilHal
 from nxtway.world import CommandSchedule, World
-from sweep.vector import CommandBatch, SensorBatch, VectorFirmware
-from sweep.vector import bounds
+from sweep.vector import ckernel
+from sweep.vector.batch import CommandBatch, SensorBatch
+from sweep.vector.cfirmware import CVectorFirmware
 from firmware_streams import FAST_CONFIG, calm, configs, expand, segment
 
+kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))
 LONG_SCENARIO_TICKS = 25_000  # gyro_drift runs 75,000 ticks: its first 100 s are the part compared (a prefix of a run is that run's prefix)
@@ -113,8 +115,8 @@ def record_sil(path: str, max_ticks: int = LONG_SCENARIO_TICKS) -> Stream:
 
 
 def run_vector(streams: list[Stream]) -> tuple[list[np.ndarray], list[list], dict[int, dict]]:
-    """All streams side by side in one VectorFirmware; each member leaves when its stream ends. (outputs, events, reports) per member."""
-    vf = VectorFirmware([s.config for s in streams])
+    """All streams side by side in one CVectorFirmware; each member leaves when its stream ends. (outputs, events, reports) per member."""
+    vf = CVectorFirmware([s.config for s in streams], kernel)
     lengths = np.array([len(s.sensors) for s in streams])
     outputs = [np.empty((n, OUT_COLUMNS), dtype=np.int64) for n in lengths]
     events: list[list] = [[] for _ in streams]
@@ -140,7 +142,7 @@ def run_vector(streams: list[Stream]) -> tuple[list[np.ndarray], list[list], dic
 
 
 def assert_identical(streams: list[Stream]) -> dict[int, dict]:
-    """The vector run of `streams` equals each stream's firmware_py outputs exactly; returns the vector reports."""
+    """The engine's run of `streams` equals each stream's firmware_py outputs exactly; returns the engine's reports."""
     outputs, events, reports = run_vector(streams)
     for i, s in enumerate(streams):
         diff = np.argwhere(outputs[i] != s.outputs)
@@ -255,49 +257,14 @@ def test_members_leave_without_disturbing_the_others() -> None:
     assert alone[1][0] == together[1][0]
 
 
-# ---------------------------------------------------------------------------------------------- int64 bounds
-
-
-def test_every_intermediate_fits_int64() -> None:
-    """The worst case of every product and sum of the tick is below 2^63 (bounds.py), from the largest constants a config allows."""
-    worst = bounds.worst_cases()
-    assert worst and all(v < 2**63 for v in worst.values()), {k: v.bit_length() for k, v in worst.items() if v >= 2**63}
-    big = bounds.largest_constants()
-    extreme = FixedGains.from_config(FirmwareConfig(k_f=(1e4, -1e4, 1e4, -1e4), k_i=-1e4, k_thetadot=7.9, k_phidot=1000.0, a_d=0.0, a_r=0.0))
-    assert max(abs(extreme.kf0_q16), abs(extreme.kf1_q16), abs(extreme.ki_q16)) <= big["gain_q16"]
-    assert extreme.rdot_per_cmd_q28 <= big["rdot_per_cmd_q28"] and extreme.one_minus_ar_q30 <= big["one_minus_a_q30"]
-    assert extreme.thetadot_gain_q20 <= big["thetadot_gain_q20"] and extreme.turn_per_cmd_q16 <= big["turn_per_cmd_q16"]
-
-
-def test_an_accumulator_near_int64_stops_the_run_clearly() -> None:
-    """e_q32 within 2^62 of int64's end: a clear error naming the member, not a silent wrap."""
-    from firmware_py.errors import NxtwayError
-
-    vf = VectorFirmware([FirmwareConfig()] * 2, members=[7, 8])
-    vf.e[1] = bounds.ACCUMULATOR_LIMIT
-    with pytest.raises(NxtwayError, match="member 8: e_q32"):
-        bounds.check_accumulators(vf)
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.one_of(st.integers(0, 2**63 - 1), st.sampled_from([0, 1, 2**53 - 1, 2**53, 2**53 + 1, 2**62, 2**63 - 1])),
-                          st.one_of(st.integers(2**14, 2**31 - 1), st.sampled_from([2**14, 32767, 32768, 2**31 - 1]))), min_size=1, max_size=50))
-def test_the_float_assisted_division_is_exact(pairs) -> None:
-    """balance._floor_divide equals Python's // over the whole range the u division can see."""
-    from sweep.vector.balance import _floor_divide
-
-    x = np.array([a for a, _ in pairs], dtype=np.int64)
-    d = np.array([b for _, b in pairs], dtype=np.int64)
-    out = np.empty_like(x)
-    _floor_divide(x, d, d.astype(np.float64), out, np.empty_like(x), np.empty(len(x)), np.empty(len(x), dtype=bool))
-    assert out.tolist() == [a // b for a, b in pairs]
+# ---------------------------------------------------------------------------------------------- inputs
 
 
 def test_inputs_outside_their_declared_ranges_are_refused_clearly() -> None:
-    """The int64 bounds assume inputs within the record fields' ranges: anything else is one clear error naming field and position."""
+    """Inputs outside the record fields' ranges are one clear error naming field and position, and tick nothing."""
     from firmware_py.errors import NxtwayError
 
-    vf = VectorFirmware([FirmwareConfig()] * 3)
+    vf = CVectorFirmware([FirmwareConfig()] * 3, kernel)
     ok = SensorBatch([600] * 3, [0] * 3, [0] * 3, [7500] * 3, [0] * 3)
     with pytest.raises(NxtwayError, match=r"SensorSample.gyro_adc = 1024 at position 2 is outside 0..1023"):
         vf.tick(SensorBatch([600, 600, 1024], [0] * 3, [0] * 3, [7500] * 3, [0] * 3), CommandBatch([0] * 3, [0] * 3, [0] * 3))
