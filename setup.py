@@ -6,8 +6,8 @@ compiler, a compile error) the install still succeeds: the build prints a warnin
 `firmware_c/_nxf_not_built.txt`, and `--firmware c` then says that the C firmware was not built and why (after trying
 to build it on first use, in case a compiler has come since). The plant's RK4 in C, `plant._nxplant_cffi`
 (plant/cbody.py's `make_ffi`), is built the same way; where it cannot be, the build warns and the plant compiles it on
-first use, or runs its Python loop (the same results); so are the sweep's vector kernels, `sweep.vector._nxvk_cffi`
-(sweep/vector/kbuild.py's `make_ffi`; else compiled on first use, or the sweep runs the process engine). Everything else is in pyproject.toml.
+first use, or runs its Python loop (the same results); so are the sweep's vector kernels, `sim.batch._nxvk_cffi`
+(sim/batch/kbuild.py's `make_ffi`; else compiled on first use, or the sweep runs the process engine). Everything else is in pyproject.toml.
 """
 
 from __future__ import annotations
@@ -108,6 +108,6 @@ setup(
     # sources are set by BuildFirmwareC from firmware_c/build.py (the cffi-generated file is made at build time)
     ext_modules=[Extension(fcb.PACKAGE_MODULE, sources=["firmware_c/src/nxf_firmware.c"]),
                  Extension(pcb.PACKAGE_MODULE, sources=["plant/csrc/nx_body.c"]),
-                 Extension(vkb.PACKAGE_MODULE, sources=["sweep/vector/csrc/vk_run.c"])],
+                 Extension(vkb.PACKAGE_MODULE, sources=["sim/batch/csrc/vk_run.c"])],
     cmdclass={"build_ext": BuildFirmwareC},
 )

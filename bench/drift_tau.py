@@ -23,7 +23,7 @@ import dataclasses
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import Mode
+from core.records import Mode
 from plant.sim import GyroConfig, Plant
 from plant_hal import PlantHal
 
@@ -71,9 +71,9 @@ class _TailMean:
 def drive_error(cfg: FirmwareConfig, duration_s: float | None = 20.0, scenario=None, seed: int | None = None) -> tuple[float, float, float]:
     """A scenario (default: the built-in one: drive, turn, stop) for duration_s: max |est - true psi| after release,
     its mean over the last 5 s and over the whole run after release [deg]."""
-    from nxtway.scenario import default_scenario
-    from nxtway.sil import SilHal
-    from nxtway.world import CommandSchedule, World
+    from sim.scenario import default_scenario
+    from sim.sil import SilHal
+    from sim.world import CommandSchedule, World
 
     scenario = (scenario or default_scenario()).with_run_overrides(duration_s, seed)
     world = World(scenario)
@@ -141,7 +141,7 @@ def _drive_scenarios():
     """The default scenario and the example scenarios that drive forward."""
     from pathlib import Path
 
-    from nxtway.scenario import default_scenario, load_scenario
+    from sim.scenario import default_scenario, load_scenario
 
     root = Path(__file__).resolve().parents[1] / "scenarios"
     return [default_scenario()] + [load_scenario(root / f"{name}.toml") for name in DRIVES]

@@ -35,10 +35,10 @@ from pathlib import Path
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import ActuatorCommand, ControllerState, Mode, TaskTiming, TickRecord
-from nxtway.run import make_firmware
-from nxtway.scenario import default_scenario
-from nxtway.sil import run_scenario
+from core.records import ActuatorCommand, ControllerState, Mode, TaskTiming, TickRecord
+from sim.run import make_firmware
+from sim.scenario import default_scenario
+from sim.sil import run_scenario
 from plant.sim import Plant
 from firmware_tick import _MemHal, _drive, per_tick_us  # the in-memory HAL, drive schedule and timing of the firmware_py benchmark
 from plant_hal import PlantHal

@@ -11,7 +11,7 @@ import sys
 import time
 
 from firmware_py.firmware import Firmware
-from firmware_py.records import DriveCommand, Mode
+from core.records import DriveCommand, Mode
 from plant.sim import Plant
 from plant_hal import PlantHal
 

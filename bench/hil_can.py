@@ -26,15 +26,15 @@ import time
 import tty
 from pathlib import Path
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil.bridge import run_bridge
 from hil.cpu_latency import CpuLatencyHold
 from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link
 from hil.device import run_device
 from hil.link import PROTOCOL_VERSION, DeviceInfo, StopRequested, TimingMode
 from hil.timing_stats import LatencyStats
-from nxtway.scenario import default_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import default_scenario
+from sim.sil import run_scenario
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
 INFO = DeviceInfo(PROTOCOL_VERSION, "bench-echo", 3, TimingMode.LOCKSTEP)

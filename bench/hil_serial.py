@@ -34,10 +34,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil.cpu_latency import CpuLatencyHold  # noqa: E402
 from hil_testing.harness import bridge_result, start_bridge, start_device  # noqa: E402
-from firmware_py.timebase import TICK_NS  # noqa: E402
+from core.timebase import TICK_NS  # noqa: E402
 from hil.pacer import Pacer  # noqa: E402
-from nxtway.scenario import default_scenario  # noqa: E402
-from nxtway.sil import run_scenario  # noqa: E402
+from sim.scenario import default_scenario  # noqa: E402
+from sim.sil import run_scenario  # noqa: E402
 
 
 PROCESS_FLAGS: tuple[str, ...] = ()  # ("--allow-cpu-sleep",) when the bench is asked to leave idle CPUs alone
@@ -66,7 +66,7 @@ def hil_run(mode: str, duration_s: float, out: Path, rt_priority: int | None = N
 ECHO_DEVICE = """
 from hil.serial_link import open_device_link
 from hil.link import PROTOCOL_VERSION, DeviceInfo, TimingMode, StopRequested
-from firmware_py.records import SensorSample
+from core.records import SensorSample
 link = open_device_link("pty")
 link.wait_handshake(DeviceInfo(PROTOCOL_VERSION, "echo", 3, TimingMode.LOCKSTEP), float("inf"))
 sample, seq = SensorSample(0, 600, 0, 0, 8000, 0), 0

@@ -11,7 +11,7 @@ import os
 import tempfile
 import time
 
-from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TaskTiming, TickRecord
+from core.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TaskTiming, TickRecord
 from logs.recorder import Recorder
 from plant.truth import PlantTruth
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Callable
 
-from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample
-from firmware_py.timebase import TICK_US
+from core.records import ActuatorCommand, DriveCommand, Mode, SensorSample
+from core.timebase import TICK_US
 from plant.sim import Plant
 
 

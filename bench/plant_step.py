@@ -30,7 +30,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import plant.body as body
-from firmware_py.timebase import TICK_S
+from core.timebase import TICK_S
 from plant.dynamics import make_model
 from plant.gains import design_servo_gains
 from plant.params import RobotParams
@@ -229,10 +229,10 @@ def closed_loop_errors(substeps: int, reference: list[tuple[float, ...]], second
 def sil_trajectory(substeps: int, duration_s: float = 20.0) -> tuple[list[tuple[float, ...]], list[tuple], list[tuple[int, int]]]:
     """The default scenario in SIL (firmware_py) at `substeps`: true (theta, psi, psi_dot, phi, x, y),
     sensor samples and PWM duties per tick."""
-    from nxtway.run import firmware_config_for, make_firmware
-    from nxtway.scenario import default_scenario
-    from nxtway.sil import SilHal
-    from nxtway.world import CommandSchedule, World
+    from sim.run import firmware_config_for, make_firmware
+    from sim.scenario import default_scenario
+    from sim.sil import SilHal
+    from sim.world import CommandSchedule, World
 
     scenario = default_scenario().with_run_overrides(duration_s)
     world = World(scenario)

@@ -1,7 +1,7 @@
 """Benchmark: replay of a 10-minute SIL log; prints the real-time factor (target >= 100x).
 
 Run: python3 bench/replay_speed.py [--log LOG.mcap] [--minutes 10]. Without --log it first
-records the default scenario for that long with `nxtway.sil.run_scenario` (full logging).
+records the default scenario for that long with `sim.sil.run_scenario` (full logging).
 """
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ import tempfile
 import time
 
 from logs.reader import LogReader
-from logs.replay import replay_log
+from sim.replay import replay_log
 
 
 def record(path: str, minutes: float) -> None:
     """Record the default scenario for `minutes` of simulated time."""
-    from nxtway.scenario import default_scenario
-    from nxtway.sil import run_scenario
+    from sim.scenario import default_scenario
+    from sim.sil import run_scenario
 
     scenario = default_scenario().with_run_overrides(minutes * 60.0, None)
     result = run_scenario(scenario, path)

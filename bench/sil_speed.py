@@ -16,9 +16,9 @@ from pathlib import Path
 
 from firmware_py.firmware import Firmware
 from logs.recorder import Recorder
-from nxtway import world as world_module
-from nxtway.scenario import default_scenario
-from nxtway.sil import run_scenario
+from sim import world as world_module
+from sim.scenario import default_scenario
+from sim.sil import run_scenario
 
 
 class _Timer:

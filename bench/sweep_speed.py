@@ -1,7 +1,7 @@
-"""Robot-ticks per second of the vector sweep engine (sweep.vector.engine.run_batch) at N members, 1 and 2 workers, against the single-run SIL, same run.
+"""Robot-ticks per second of the vector sweep engine (sim.batch.engine.run_batch) at N members, 1 and 2 workers, against the single-run SIL, same run.
 
 What runs:
-- the baseline: the single-run SIL, `nxtway.sil.run_scenario(scenario, None)`
+- the baseline: the single-run SIL, `sim.sil.run_scenario(scenario, None)`
   (no log) on the built-in default scenario (its 20 s; "x single" is against
   this) and cut to --duration-s (for reference: run set-up weighs more in a
   short run), each best of --repeat;
@@ -18,7 +18,7 @@ What runs:
   where the time goes: batch set-up (VectorWorld, CVectorFirmware, VectorMetrics
   made from the scenarios), firmware (CVectorFirmware.tick), plant/world
   (VectorWorld.read_sensors, commands, apply), metrics (VectorMetrics.update),
-  whole ticks in C (sweep.vector.fused: sensors, firmware, metrics, plant and
+  whole ticks in C (sim.batch.fused: sensors, firmware, metrics, plant and
   battery of every member for the ticks between events, one C call; the
   firmware, plant and metrics lines are then the ticks run step by step),
   leaving (members that end: CVectorFirmware.finish, judge, run_result,
@@ -45,7 +45,7 @@ within a few minutes; the full 20 s would take ten times as long.
 The issue's target (issue 13): 10,000,000 robot-ticks per second with 2
 workers on this 2-core machine, about 300 times the single-run SIL.
 
-The vector engine is the C engine (sweep/vector/csrc); the first line says
+The vector engine is the C engine (sim/batch/csrc); the first line says
 how wide its loops over members run here.
 
 Usage: python bench/sweep_speed.py [--sizes 1000,10000,100000] [--duration-s 2] [--kinds default,mixed] [--split-size N] [--repeat 3] [--no-workers2] [--sweep-members N] [--json]
@@ -68,8 +68,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from nxtway.scenario import Scenario, default_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import Scenario, default_scenario
+from sim.sil import run_scenario
 
 TARGET = 10_000_000  # robot-ticks per second with 2 workers (issue 13)
 
@@ -82,7 +82,7 @@ def default_members(n: int, duration_s: float) -> list[Scenario]:
 
 def default_base(duration_s: float) -> dict[str, Any]:
     """The default scenario's tables cut to duration_s (its drive commands after the end dropped), as a sweep's inline base."""
-    base = tomllib.loads(resources.files("nxtway").joinpath("default_scenario.toml").read_text(encoding="utf-8"))
+    base = tomllib.loads(resources.files("sim").joinpath("default_scenario.toml").read_text(encoding="utf-8"))
     base["duration_s"] = duration_s
     base["commands"] = [c for c in base.get("commands", []) if c["t_s"] <= duration_s]
     return base
@@ -147,10 +147,10 @@ class Sections:
 
 
 def _install_sections() -> Sections:
-    from sweep.vector import engine, fused
-    from sweep.vector.cfirmware import CVectorFirmware
-    from sweep.vector.metrics import VectorMetrics
-    from sweep.vector.world import VectorWorld
+    from sim.batch import engine, fused
+    from sim.batch.cfirmware import CVectorFirmware
+    from sim.batch.metrics import VectorMetrics
+    from sim.batch.world import VectorWorld
 
     sec = Sections()
     for owner, name in ((VectorWorld, "__init__"), (CVectorFirmware, "__init__"), (VectorMetrics, "__init__"),
@@ -168,7 +168,7 @@ def _install_sections() -> Sections:
 
 def batch_job(kind: str, n: int, duration_s: float, split: bool = False, barrier: Any = None) -> dict[str, Any]:
     """Make n members, then time run_batch on them (after the barrier, if any). Runs in its own process."""
-    from sweep.vector.engine import Diverged, check_numpy, run_batch
+    from sim.batch.engine import Diverged, check_numpy, run_batch
 
     check_numpy()
     t0 = time.process_time()
@@ -291,7 +291,7 @@ def main() -> None:
         ap.error("--sizes: positive integers; --kinds: default and/or mixed")
     split_size = args.split_size if args.split_size is not None else max([n for n in sizes if n <= 10_000] or [min(sizes)])
 
-    from sweep.vector import ckernel
+    from sim.batch import ckernel
 
     module = ckernel.load()  # what the spawned batches will use
     kernels = f"c, loops over members {module.lib.vk_lane_doubles()} doubles wide"

@@ -36,7 +36,7 @@ NOT_BUILT_NOTE = "_nxf_not_built.txt"  # shipped by setup.py instead of the modu
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wconversion", "-Wshadow"]
 
 # What Python sees of the C library: its functions, the gains (every field), and the firmware fields the wrapper reads
-# (the vector engine's kernels, sweep/vector/ckernel.py, declare the library with it too).
+# (the vector engine's kernels, sim/batch/ckernel.py, declare the library with it too).
 CDEF_LIBRARY = """
 typedef struct {
     int64_t kf0_q16, kf1_q16, kf2_q16, kf3_q16, ki_q16;
@@ -242,7 +242,7 @@ class Selector:
         self._outcomes: dict[str, tuple[Any, str | None]] = {}
 
     def __call__(self):
-        from firmware_py.errors import NxtwayError
+        from core.errors import NxtwayError
 
         choice = os.environ.get(self.env, "auto").strip().lower() or "auto"
         if choice not in ("c", self.fallback, "auto"):

@@ -21,8 +21,8 @@ from firmware_py.device_status import (
 )
 from firmware_py.firmware import STOP_REQUESTED_REASON, Firmware, q20_text
 from firmware_py.gains import FixedGains
-from firmware_py.records import ActuatorCommand, ControllerState, Mode, ModeEvent, TaskTiming, TickRecord
-from firmware_py.timebase import TICKS_PER_S
+from core.records import ActuatorCommand, ControllerState, Mode, ModeEvent, TaskTiming, TickRecord
+from core.timebase import TICKS_PER_S
 
 from firmware_c.build import load
 

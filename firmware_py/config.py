@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from firmware_py.errors import ConfigError
+from core.errors import ConfigError
 
 FIRMWARE_VERSION = "1.3.0"  # 1.3.0: the firmware acts on the device status bits (GYRO_FAULT, ENCODER_FAULT, BATTERY_LOW, MOTORS_DISABLED)
 

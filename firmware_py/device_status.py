@@ -6,8 +6,8 @@ The reactions themselves are mode-machine steps in firmware.py; docs/firmware.md
 
 from __future__ import annotations
 
-from firmware_py.records import StatusFlag
-from firmware_py.timebase import TICKS_PER_S
+from core.records import StatusFlag
+from core.timebase import TICKS_PER_S
 
 GYRO_FAULT = int(StatusFlag.GYRO_FAULT)
 ENCODER_FAULT = int(StatusFlag.ENCODER_FAULT)

@@ -34,8 +34,8 @@ from firmware_py.encoders import Encoders
 from firmware_py.gains import FixedGains
 from firmware_py.hal import Hal
 from firmware_py.ranges import RangeTracker
-from firmware_py.timebase import TICKS_PER_S
-from firmware_py.records import (
+from core.timebase import TICKS_PER_S
+from core.records import (
     ActuatorCommand,
     ControllerState,
     Mode,

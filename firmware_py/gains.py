@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from firmware_py.config import FirmwareConfig
-from firmware_py.errors import ConfigError
-from firmware_py.timebase import TICK_S, TICKS_PER_S
+from core.errors import ConfigError
+from core.timebase import TICK_S, TICKS_PER_S
 
 
 I32_MAX = 2**31 - 1

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample
+from core.records import ActuatorCommand, DriveCommand, SensorSample
 
 
 @runtime_checkable

@@ -16,15 +16,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from firmware_py.records import Fault, Mode, TickRecord
+from core.records import Fault, Mode, TickRecord
 from hil.link import LINK_LOST_S, DeviceInfo, FaultCode, HostLink, LinkError, TimingMode
 from hil.link_hal import LinkHal
 from logs.live import LiveServer
 from logs.recorder import Recorder
-from nxtway.criteria import Observation, RunMetrics
-from nxtway.run import DEFAULT_FIRMWARE, MetricsObserver, ProgressObserver, RunEnded, RunSession
-from nxtway.scenario import Scenario
-from nxtway.world import CommandSchedule
+from sim.criteria import Observation, RunMetrics
+from sim.run import DEFAULT_FIRMWARE, MetricsObserver, ProgressObserver, RunEnded, RunSession
+from sim.scenario import Scenario
+from sim.world import CommandSchedule
 from plant.params import RobotParams
 
 STATS_EVERY_TICKS = 250  # link statistics into the log once a second of run time

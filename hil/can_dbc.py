@@ -14,7 +14,7 @@ from pathlib import Path
 from cantools.database import can as cdb
 from cantools.database.conversion import BaseConversion
 
-from firmware_py.records import Mode
+from core.records import Mode
 from hil.can_protocol import FRAME_BYTES, MESSAGES, HOST, DEVICE, MessageDef, Signal
 from hil.link import TimingMode
 

@@ -11,11 +11,10 @@ whatever is dropped is counted in stats() (docs/protocol.md, "## CAN").
 from __future__ import annotations
 
 import secrets
-import time
 
 import can
 
-from firmware_py.records import ActuatorCommand, Fault, SensorSample
+from core.records import ActuatorCommand, Fault, SensorSample
 from hil import can_protocol as cp
 from hil.can_bus import CanBus, GarbledFrame, error_frame_text, open_bus, parse_spec
 from hil.can_e2e import CounterCheck, classify_counter

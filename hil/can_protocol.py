@@ -12,7 +12,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
-from firmware_py.records import ActuatorCommand, FieldSpec, SensorSample
+from core.records import ActuatorCommand, FieldSpec, SensorSample
 from hil.can_e2e import frame_crc
 from hil.link import INT_CODE_RANGES, int_code
 

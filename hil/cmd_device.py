@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 
-from firmware_py.errors import ConfigError, refuse_output_over_input
+from core.errors import ConfigError, refuse_output_over_input
 from hil import transports
 from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_held
 from hil.device import DeviceResult, run_device
 from hil.link import DeviceLink, TimingMode
 from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
-from nxtway.scenario import default_scenario, load_scenario
+from sim.scenario import default_scenario, load_scenario
 from plant import cbody
 
 

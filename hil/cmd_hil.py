@@ -8,16 +8,16 @@ import re
 import sys
 from pathlib import Path
 
-from firmware_py.errors import ConfigError, refuse_output_over_input
+from core.errors import ConfigError, refuse_output_over_input
 from hil import transports
 from hil.bridge import ON_LINK_LOSS, BridgeResult, run_bridge
 from hil.cpu_latency import CpuLatencyHold, add_cpu_sleep_argument, warn_if_not_held
 from hil.link import LINK_LOST_S, LOCKSTEP_STALE_S, HostLink, LinkError, TimingMode
 from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
-from nxtway.live_options import add_live_arguments, open_live
-from nxtway.run import add_firmware_argument
-from nxtway.scenario import default_scenario, load_scenario
+from sim.live_options import add_live_arguments, open_live
+from sim.run import add_firmware_argument
+from sim.scenario import default_scenario, load_scenario
 
 EXIT_LINK_LOST = 3
 EXIT_INTERRUPTED = 130

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from firmware_py.records import ActuatorCommand, Fault, SensorSample, StatusFlag
-from firmware_py.timebase import TICK_NS
+from core.records import ActuatorCommand, Fault, SensorSample, StatusFlag
+from core.timebase import TICK_NS
 from hil.link import (
     HOST_SILENT_TICKS,
     LOCKSTEP_HOST_SILENT_S,
@@ -39,9 +39,9 @@ from hil.link import (
 from hil.pacer import reduce_timer_slack
 from hil.timing_stats import LatencyStats
 from logs.recorder import Recorder
-from nxtway.run import RunSession, run_record
-from nxtway.scenario import Scenario
-from nxtway.world import World
+from sim.run import RunSession, run_record
+from sim.scenario import Scenario
+from sim.world import World
 
 DEVICE_ID = "nxtway-emu"
 STATS_EVERY_TICKS = 250  # link statistics into the log once a second of plant time

@@ -5,7 +5,7 @@ them once; a serial link (hil/serial_link.py, COBS + CRC frames) and a CAN
 link (hil/can_link.py, python-can + E2E-protected frames) supply only the
 framing, so the bridge's HAL and the device loop (hil/link_hal.py,
 hil/device.py) never know which wire they run on. Payloads are the shared
-records of firmware_py.records.
+records of core.records.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import struct
 from dataclasses import dataclass
 from typing import Protocol
 
-from firmware_py.errors import NxtwayError
-from firmware_py.records import ActuatorCommand, Fault, SensorSample
+from core.errors import NxtwayError
+from core.records import ActuatorCommand, Fault, SensorSample
 
 PROTOCOL_VERSION = 2  # 2: the CAN session nonce is 32 bits (1: 8 bits); the serial frames are unchanged
 SEQ_MODULO = 2**32  # sample sequence numbers, 0, 1, 2, ... per session (CAN sends the low 16 bits)

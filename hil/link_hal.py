@@ -13,8 +13,8 @@ import dataclasses
 import time
 from typing import Any
 
-from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, StatusFlag
-from firmware_py.timebase import TICK_NS, TICK_US
+from core.records import ActuatorCommand, DriveCommand, SensorSample, StatusFlag
+from core.timebase import TICK_NS, TICK_US
 from hil.link import (
     LINK_LOST_S,
     Capability,
@@ -29,7 +29,7 @@ from hil.link import (
 from hil.pacer import Pacer
 from hil.sample_clock import SampleClock
 from hil.timing_stats import LatencyStats
-from nxtway.world import CommandSchedule
+from sim.world import CommandSchedule
 
 PHASE_TARGET_NS = 100_000  # real time: a sample is expected this long after it is due (the device's send and the link)
 PHASE_GAIN_DIV = 64

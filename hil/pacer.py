@@ -30,7 +30,7 @@ def reduce_timer_slack() -> bool:
 
 def set_realtime_priority(priority: int) -> None:
     """Run this process under SCHED_FIFO at `priority` (1..99), as real-time HIL hosts do; ConfigError if not allowed."""
-    from firmware_py.errors import ConfigError
+    from core.errors import ConfigError
 
     if not hasattr(os, "sched_setscheduler"):
         raise ConfigError("--rt-priority: this platform has no SCHED_FIFO")

@@ -14,7 +14,7 @@ does not fill device_time_us) switch the check off rather than drop samples.
 
 from __future__ import annotations
 
-from firmware_py.timebase import TICK_NS
+from core.timebase import TICK_NS
 from hil.link import REALTIME_FOLLOW_NS
 
 DEVICE_CLOCK_MODULO = 2**32  # device_time_us is a free-running uint32 microsecond clock

@@ -14,7 +14,7 @@ from typing import Callable
 
 import serial
 
-from firmware_py.records import ActuatorCommand, Fault, SensorSample
+from core.records import ActuatorCommand, Fault, SensorSample
 from hil import serial_protocol as sp
 from hil.fd_port import FdSerial
 from hil.link import PROTOCOL_VERSION, STOP_DRAIN_MAX_S, DeviceInfo, TimingMode

@@ -17,7 +17,7 @@ from typing import Union
 
 from cobs import cobs
 
-from firmware_py.records import ActuatorCommand, FieldSpec, SensorSample
+from core.records import ActuatorCommand, FieldSpec, SensorSample
 from hil.link import INT_CODE_RANGES, SEQ_MODULO, Capability, FaultCode, int_code  # noqa: F401 - shared by every transport, re-exported
 
 DEVICE_ID_BYTES = 16

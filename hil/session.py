@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-from firmware_py.records import ActuatorCommand, Fault, SensorSample
+from core.records import ActuatorCommand, Fault, SensorSample
 from hil.link import (
     HANDSHAKE_RETRY_S,
     MAX_WAIT_S,

@@ -11,7 +11,7 @@ import argparse
 from dataclasses import dataclass
 from typing import Callable
 
-from firmware_py.errors import ConfigError
+from core.errors import ConfigError
 from hil.link import DeviceLink, HostLink
 from hil.serial_port import DEFAULT_BAUD
 

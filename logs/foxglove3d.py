@@ -12,7 +12,7 @@ from typing import Any, Mapping
 
 import orjson
 
-from firmware_py.records import Record
+from core.records import Record
 
 FRAMES_SCHEMA_NAME = "foxglove.FrameTransforms"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"

@@ -15,8 +15,8 @@ from typing import Any
 
 import orjson
 
-from firmware_py.errors import NxtwayError
-from firmware_py.records import Mode
+from core.errors import NxtwayError
+from core.records import Mode
 from logs.reader import MAGIC, TRUNCATION_SAID, LogReader
 from logs.schemas import (DEVICE_ACTUATOR_TOPIC, DEVICE_SENSOR_TOPIC, FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC,
                           OUTPUT_TOPIC)
@@ -171,7 +171,7 @@ def format_summary(s: dict[str, Any]) -> list[str]:
         if run.get("command_line"):
             lines.append(f"command: {run['command_line']}")
     else:
-        lines.append("run: no nxtway.run metadata")
+        lines.append("run: no sim.run metadata")
     if s["scenario"] is not None:
         verdict = {True: "PASSED", False: "FAILED", None: "no result recorded (the run did not finish)"}[s["passed"]]
         if run.get("kind") == "device" and s["ended"] is not None:

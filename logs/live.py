@@ -15,7 +15,7 @@ import threading
 import time
 from typing import Any, Callable, Iterable
 
-from firmware_py.errors import ConfigError, NxtwayError
+from core.errors import ConfigError, NxtwayError
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765

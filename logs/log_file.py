@@ -17,7 +17,7 @@ import os
 import stat
 from pathlib import Path
 
-from firmware_py.errors import NxtwayError
+from core.errors import NxtwayError
 
 _DIRECT_KINDS = (stat.S_ISFIFO, stat.S_ISCHR)
 

@@ -9,7 +9,7 @@ and summary records) and packs only the per-message path by hand (about
 (no user-space buffer), so a process killed hard leaves every completed
 chunk readable. The file is written as `NAME.partial.mcap` and renamed into
 place when finished (logs.log_file). Every write and the bookkeeping around
-it run under `nxtway.interrupts.held()`, so Ctrl-C or SIGTERM never lands in
+it run under `core.interrupts.held()`, so Ctrl-C or SIGTERM never lands in
 the middle of one; a failed write (a full disk) ends the writing with one
 clear error, and what was written stays readable.
 """
@@ -40,7 +40,7 @@ from mcap.records import (
 )
 
 from logs.log_file import LogFile, LogWriteError
-from nxtway.interrupts import held
+from core.interrupts import held
 
 MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time

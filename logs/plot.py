@@ -18,8 +18,8 @@ from typing import Any, Iterator
 
 import orjson
 
-from firmware_py.errors import NxtwayError, refuse_output_over_input
-from firmware_py.records import Mode, StatusFlag
+from core.errors import NxtwayError, refuse_output_over_input
+from core.records import Mode, StatusFlag
 from logs.reader import LogReader
 from logs.schemas import DEVICE_SENSOR_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC
 

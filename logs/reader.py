@@ -20,8 +20,8 @@ from typing import Any, Iterable, Iterator, NamedTuple
 import orjson
 import zstandard
 
-from firmware_py.errors import NxtwayError, require_regular_file
-from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, ModeEvent, SensorSample, TaskTiming, TickRecord
+from core.errors import NxtwayError, require_regular_file
+from core.records import ActuatorCommand, ControllerState, DriveCommand, ModeEvent, SensorSample, TaskTiming, TickRecord
 from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 
 try:

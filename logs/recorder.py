@@ -19,13 +19,13 @@ from typing import Any, Sequence
 import mcap
 import orjson
 
-from firmware_py.errors import NxtwayError
-from firmware_py.records import ActuatorCommand, Fault, ModeEvent, Record, SensorSample, TickRecord
+from core.errors import NxtwayError
+from core.records import ActuatorCommand, Fault, ModeEvent, Record, SensorSample, TickRecord
 from logs import schemas
 from logs.foxglove3d import FRAMES_SCHEMA_NAME, SCENE_SCHEMA_NAME, TRUTH_FIELDS, FrameEncoder, frames_schema, robot_size_m, scene_schema
 from logs.live import ChannelSpec, LiveServer, LiveWriter, TeeWriter
 from logs.mcap_writer import McapFileWriter
-from nxtway import interrupts
+from core import interrupts
 
 PROFILE = "nxtway"
 LOG_FORMAT_VERSION = 2  # 2: the stop request is a logged input (DriveCommand.stop); 1 had it only as a mode event
@@ -36,9 +36,9 @@ SCENE_DECIMATION = 250  # the robot's shape again every second, so seeking in Fo
 
 def library_string() -> str:
     """The MCAP header's library field: our version and the mcap records we build on."""
-    from nxtway import __version__
+    from core.version import software_version
 
-    return f"nxtway {__version__} (logs.mcap_writer on mcap-python {getattr(mcap, '__version__', '?')})"
+    return f"nxtway {software_version()} (logs.mcap_writer on mcap-python {getattr(mcap, '__version__', '?')})"
 
 
 def encode_metadata(data: dict[str, Any]) -> dict[str, str]:

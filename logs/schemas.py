@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import orjson
 
-from firmware_py.records import (
+from core.records import (
     ActuatorCommand,
     ControllerState,
     DriveCommand,

@@ -6,7 +6,7 @@ from typing import Iterator
 
 import numpy as np
 
-from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, ModeEvent, Record, SensorSample, TaskTiming, TickRecord
+from core.records import ActuatorCommand, ControllerState, DriveCommand, ModeEvent, Record, SensorSample, TaskTiming, TickRecord
 
 _INT64 = (-(2**63), 2**63 - 1)
 

@@ -1,15 +1,10 @@
-"""The nxtway application: command line, scenarios and the SIL runner."""
+"""The nxtway application: the command line and its commands."""
 
 
 def __getattr__(name: str) -> str:
-    """`__version__`, looked up on first use: importlib.metadata costs 0.1 s that `nxtway` would otherwise spend before it can take a Ctrl-C."""
+    """`__version__`, looked up on first use (core.version)."""
     if name != "__version__":
         raise AttributeError(f"module 'nxtway' has no attribute {name!r}")
-    from importlib import metadata
+    from core.version import software_version
 
-    try:
-        version = metadata.version("nxtway")
-    except metadata.PackageNotFoundError:  # running from a source tree that was never installed
-        version = "0+unknown"
-    globals()["__version__"] = version
-    return version
+    return software_version()

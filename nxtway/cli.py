@@ -11,14 +11,14 @@ import argparse
 import importlib
 import sys
 
-from firmware_py.errors import NxtwayError
-from nxtway import interrupts
+from core.errors import NxtwayError
+from core import interrupts
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "sil": ("nxtway.cmd_sil", "run SIL scenarios (default: the built-in demo scenario) and log each to MCAP"),
     "gains": ("nxtway.cmd_gains", "design the LQR servo gains on the linear model"),
-    "replay": ("logs.cmd_replay", "rerun the firmware on a recorded log and check it bit for bit"),
+    "replay": ("nxtway.cmd_replay", "rerun the firmware on a recorded log and check it bit for bit"),
     "info": ("logs.cmd_info", "summarise an MCAP log"),
     "plot": ("logs.cmd_plot", "plot an MCAP log to a PNG"),
     "hil": ("hil.cmd_hil", "run the firmware against a device over a serial or CAN link"),
@@ -86,7 +86,7 @@ def entry() -> None:
     SIGINT or SIGTERM during the interpreter's own teardown (a live view's server
     stopping, atexit handlers) would otherwise kill the process and hide that status,
     and so would CPython's record of a KeyboardInterrupt that main() caught after it
-    left code run from a source string (nxtway.interrupts.forget_handled_interrupt).
+    left code run from a source string (core.interrupts.forget_handled_interrupt).
     """
     code = main()
     interrupts.ignore_further()

@@ -8,13 +8,14 @@ import re
 import sys
 from pathlib import Path
 
-from firmware_py.errors import refuse_output_over_input
+from core.errors import refuse_output_over_input
 from nxtway.junit import check_junit_path, write_junit
-from nxtway.live_options import add_live_arguments, open_live, speed_of
+from sim.live_options import add_live_arguments, open_live, speed_of
 from nxtway.progress import Progress
-from nxtway.run import add_firmware_argument
-from nxtway.scenario import Scenario, default_scenario, load_scenario
-from nxtway.sil import RunResult, run_scenario
+from sim.run import add_firmware_argument
+from sim.scenario import Scenario, default_scenario, load_scenario
+from sim.result import RunResult
+from sim.sil import run_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -7,7 +7,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Iterable
 
-from firmware_py.errors import NxtwayError, refuse_output_over_input
+from core.errors import NxtwayError, refuse_output_over_input
 
 
 def check_junit_path(path: str | os.PathLike, scenario_files: Iterable[str | os.PathLike] = (),

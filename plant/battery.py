@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from firmware_py.timebase import TICK_S
+from core.timebase import TICK_S
 from plant.params import config_from_mapping
 
 _BATTERY_LIMITS = {

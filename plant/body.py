@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.errors import ConfigError
-from firmware_py.timebase import TICK_S
+from core.errors import ConfigError
+from core.timebase import TICK_S
 from plant import cbody
 from plant.dynamics import ACCEL_CONSTANTS, make_model, model_constants
 from plant.params import RobotParams

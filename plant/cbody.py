@@ -8,7 +8,7 @@
 The floating-point flags (FLOAT_CFLAGS) forbid FMA contraction and reassociation, so the C code computes plant/body.py's
 expressions exactly. No -march, so the build runs on every x86-64 and under valgrind: the single-run plant integrates one
 body, which wider vectors would not speed up (the sweep's kernels, many members a loop, clone their loops for AVX2:
-sweep/vector/csrc/vk_wide.h).
+sim/batch/csrc/vk_wide.h).
 
 The selector: NXTWAY_PLANT=c (an error if the C plant cannot be had), python (plant/body.py's own loop), or unset/auto
 (C when it can be had, else Python with a one-line reason on stderr, once per process). Both give the same bits

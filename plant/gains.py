@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from firmware_py.errors import ConfigError
+from core.errors import ConfigError
 from plant.linear import state_space
 from plant.params import RobotParams
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.timebase import TICK_S
+from core.timebase import TICK_S
 from plant.body import Body
 from plant.trig import sin_cos
 

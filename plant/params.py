@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from firmware_py.errors import ConfigError, require_regular_file
+from core.errors import ConfigError, require_regular_file
 
 # name -> (lowest, highest, unit, meaning): inclusive ranges wide enough for any small two-wheeled robot
 _BASE: dict[str, tuple[float, float, str, str]] = {

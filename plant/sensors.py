@@ -13,8 +13,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from firmware_py.errors import ConfigError
-from firmware_py.records import SensorSample, StatusFlag
+from core.errors import ConfigError
+from core.records import SensorSample, StatusFlag
 from plant.battery import BatteryConfig
 from plant.body import Body
 from plant.params import config_from_mapping

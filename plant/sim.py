@@ -10,9 +10,9 @@ them in order. Faults and disturbances go through its named set_* methods.
 
 from __future__ import annotations
 
-from firmware_py.errors import NxtwayError
-from firmware_py.records import SensorSample
-from firmware_py.timebase import TICK_US
+from core.errors import NxtwayError
+from core.records import SensorSample
+from core.timebase import TICK_US
 from plant.battery import Battery, BatteryConfig
 from plant.body import Body
 from plant.operator import Operator

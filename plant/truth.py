@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from firmware_py.records import Record, record, spec
+from core.records import Record, record, spec
 
 
 @record

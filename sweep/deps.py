@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-from firmware_py.errors import NxtwayError
+from core.errors import NxtwayError
 
 PACKAGES = {"pyarrow": "pyarrow", "dask": "dask[distributed]", "distributed": "dask[distributed]", "matplotlib": "matplotlib"}
 

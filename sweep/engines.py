@@ -1,7 +1,7 @@
 """Sweep engines: where the chunks of members run. Each yields a ChunkResult per chunk as it completes, whatever the order.
 
 An engine pairs an executor (a local process pool, a Dask cluster) with a
-chunk runner: `sweep.vector.engine.run_vector_chunk` (a chunk's members
+chunk runner: `sweep.vector_chunk.run_vector_chunk` (a chunk's members
 advanced together in the C engine) for `vector` and `dask`, `sweep.runner.run_chunk`
 (each member alone, the single-run SIL) for `process`. Only a bounded number
 of chunks is in flight at once, so the members are made lazily, a few chunks
@@ -28,20 +28,20 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator, Protocol
 
-from firmware_py.errors import NxtwayError
-from nxtway import interrupts
+from core.errors import NxtwayError
+from core import interrupts
 from sweep.deps import require
 from sweep.runner import ChunkResult, ChunkTask, run_chunk
 from sweep.spec import SweepSpec
-from sweep.vector import ckernel
-from sweep.vector.engine import run_vector_chunk
+from sim.batch import ckernel
+from sweep.vector_chunk import run_vector_chunk
 
 ChunkRunner = Callable[[SweepSpec, ChunkTask], ChunkResult]
 IN_FLIGHT_PER_WORKER = 2
 SCHEDULER_TIMEOUT = "20s"  # Dask's handshake with a --scheduler that answered (a busy or distant one)
 SCHEDULER_PROBE_S = 5.0  # how long a --scheduler's host may take to accept a TCP connection at all
 SINGLE_RUN_CHUNK_MAX = 64  # members per chunk by default when each runs alone: fine-grained, for an even spread
-VECTOR_CHUNK_MAX = 512  # members per chunk by default when a chunk is one batch: with whole ticks in C (sweep.vector.fused) the
+VECTOR_CHUNK_MAX = 512  # members per chunk by default when a chunk is one batch: with whole ticks in C (sim.batch.fused) the
 # batch's Python is a few ms per event, and a chunk of this size keeps its state (about 2.6 kB a member) in one core's L2;
 # larger chunks were slower here, the more so with 2 workers (docs/sweeps.md, Speed)
 
@@ -147,7 +147,7 @@ class ProcessEngine:
     def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
         """Keep IN_FLIGHT_PER_WORKER chunks per worker submitted; yield each as it completes."""
         context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload(["sweep.runner", "sweep.vector.engine"])
+        context.set_forkserver_preload(["sweep.runner", "sweep.vector_chunk"])
         multiprocessing.resource_tracker.ensure_running()  # first: it unblocks SIGINT once it has started (it ignores signals itself)
         with children_deaf_to_ctrl_c():  # the fork server, and so every worker it forks
             multiprocessing.forkserver.ensure_running()

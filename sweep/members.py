@@ -17,8 +17,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from firmware_py.errors import ConfigError
-from nxtway.scenario import TABLE_KEYS, Scenario, parse_scenario, scenario_from_data, scenario_like
+from core.errors import ConfigError
+from sim.scenario import TABLE_KEYS, Scenario, parse_scenario, scenario_from_data, scenario_like
 from sweep import tomlw
 from sweep.spec import Axis, SweepSpec, set_path
 

@@ -8,12 +8,12 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
-from nxtway.scenario import Criteria
+from sim.scenario import Criteria
 from sweep.deps import require
 from sweep.spec import Axis, SweepSpec
 
 if TYPE_CHECKING:
-    from nxtway.sil import RunResult
+    from sim.result import RunResult
     from sweep.members import Member
 
 # (column, type, value from a run): the figures `nxtway sil --json` reports for a run, unrounded
@@ -34,7 +34,7 @@ METRICS: list[tuple[str, str, Callable[[RunResult], Any]]] = [
     ("diverged", "bool", lambda r: False),
 ]
 
-# the type of each criterion's value as nxtway.criteria.evaluate reports it
+# the type of each criterion's value as sim.criteria.evaluate reports it
 CRITERION_VALUE_TYPES = {
     "upright": "bool", "max_abs_psi_deg": "float64", "distance_m": "float64", "heading_deg": "float64",
     "final_speed_m_s": "float64", "calibration_converged": "bool", "no_overrun": "int64",

@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from firmware_py.timebase import TICK_US
-from nxtway.scenario import Scenario
-from nxtway.sil import run_scenario
+from core.timebase import TICK_US
+from sim.scenario import Scenario
+from sim.sil import run_scenario
 from plant.sim import PlantDiverged
 from sweep.members import Member, members
 from sweep.results import diverged_row, row_of

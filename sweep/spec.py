@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from firmware_py.errors import ConfigError, require_regular_file
-from nxtway.scenario import REQUIRED, Table
+from core.errors import ConfigError, require_regular_file
+from sim.scenario import REQUIRED, Table
 
 MAX_MEMBERS = 10**9
 AXIS_KINDS = ("values", "uniform", "normal", "scale", "per_member")

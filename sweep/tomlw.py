@@ -7,7 +7,7 @@ import math
 import re
 from typing import Any
 
-from firmware_py.errors import ConfigError
+from core.errors import ConfigError
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 

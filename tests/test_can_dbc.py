@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
 from hil.can_dbc import DBC_PATH, dbc_text
 from hil.can_e2e import frame_crc

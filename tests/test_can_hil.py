@@ -22,15 +22,15 @@ import can
 import cantools
 import pytest
 
-from firmware_py.records import ActuatorCommand, SensorSample, StatusFlag
+from core.records import ActuatorCommand, SensorSample, StatusFlag
 from hil.bridge import run_bridge
 from hil.can_dbc import DBC_PATH
 from hil.can_link import CanDeviceLink, CanHostLink
 from hil_testing.can_relay import Blackout, CanRelay, RandomFaults, forward, until_stop
 from hil.device import run_device
 from logs.reader import LogReader
-from nxtway.scenario import default_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import default_scenario
+from sim.sil import run_scenario
 from logs.log_file import partial_path
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
 from hil.can_e2e import frame_crc
 from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link

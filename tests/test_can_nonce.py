@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import can_link
 from hil.can_link import CanDeviceLink, CanHostLink
 from hil.link import PROTOCOL_VERSION, DeviceInfo, StopRequested, TimingMode

@@ -9,7 +9,7 @@ from crccheck.crc import Crc8SaeJ1850
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
 from hil.can_e2e import CounterCheck, classify_counter, crc8_sae_j1850, crc_ok, frame_crc
 

@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import pytest
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil.can_link import open_device_link, open_host_link
 from hil.link import PROTOCOL_VERSION, DeviceInfo, LinkError, StopRequested, TimingMode
 

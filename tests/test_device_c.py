@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from cobs import cobs
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil_testing.harness import readline_within
 

@@ -10,7 +10,7 @@ import subprocess
 import orjson
 import pytest
 
-from firmware_py.records import ActuatorCommand, SensorSample, StatusFlag
+from core.records import ActuatorCommand, SensorSample, StatusFlag
 from hil_testing.harness import NXTWAY, bridge_result, start_bridge, start_device
 from logs.plot import collect, device_truth
 from logs.reader import LogReader

@@ -1,4 +1,4 @@
-"""The engine's batched C firmware (sweep.vector.cfirmware.CVectorFirmware: N nxf_firmware states, one C tick) against
+"""The engine's batched C firmware (sim.batch.cfirmware.CVectorFirmware: N nxf_firmware states, one C tick) against
 firmware_py, tolerance zero.
 
 Every member's every tick: PWM, mode, each ControllerState field and the
@@ -19,14 +19,14 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import ControllerState, DriveCommand, Mode, SensorSample
-from nxtway.run import firmware_config_for, saturations_of
-from nxtway.scenario import load_scenario
-from nxtway.sil import SilHal
-from nxtway.world import CommandSchedule, World
-from sweep.vector import ckernel
-from sweep.vector.batch import CommandBatch, SensorBatch
-from sweep.vector.cfirmware import CVectorFirmware
+from core.records import ControllerState, DriveCommand, Mode, SensorSample
+from sim.run import firmware_config_for, saturations_of
+from sim.scenario import load_scenario
+from sim.sil import SilHal
+from sim.world import CommandSchedule, World
+from sim.batch import ckernel
+from sim.batch.batch import CommandBatch, SensorBatch
+from sim.batch.cfirmware import CVectorFirmware
 from firmware_streams import FAST_CONFIG, calm, configs, expand, segment
 
 kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
@@ -262,7 +262,7 @@ def test_members_leave_without_disturbing_the_others() -> None:
 
 def test_inputs_outside_their_declared_ranges_are_refused_clearly() -> None:
     """Inputs outside the record fields' ranges are one clear error naming field and position, and tick nothing."""
-    from firmware_py.errors import NxtwayError
+    from core.errors import NxtwayError
 
     vf = CVectorFirmware([FirmwareConfig()] * 3, kernel)
     ok = SensorBatch([600] * 3, [0] * 3, [0] * 3, [7500] * 3, [0] * 3)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import socket
 import time
 
-from firmware_py.records import SensorSample
+from core.records import SensorSample
 from hil.serial_protocol import SensorFrame, StopFrame, encode
 from hil_testing.fault_injector import FaultInjector, FaultPlan
 

@@ -1,6 +1,6 @@
 """The C firmware (firmware_c/) against firmware_py, tolerance zero.
 
-- Every scenario (scenarios/ and scenarios/expected_fail/) through `nxtway.sil.run_scenario` with each implementation:
+- Every scenario (scenarios/ and scenarios/expected_fail/) through `sim.sil.run_scenario` with each implementation:
   byte-identical /firmware/output and /firmware/mode payloads, the same range report; each log replays identical
   with the other implementation. `nxtway sil --firmware c` says what `--firmware py` says; `nxtway hil --firmware c`
   against the device emulator logs the SIL run's mode events and its log replays identical with either firmware.
@@ -31,15 +31,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from firmware_py.config import FirmwareConfig
-from firmware_py.errors import NxtwayError
+from core.errors import NxtwayError
 from firmware_py.firmware import Firmware
 from firmware_py.gains import FixedGains
-from firmware_py.records import DriveCommand, Mode, SensorSample
+from core.records import DriveCommand, Mode, SensorSample
 from logs.reader import LogReader
-from logs.replay import replay_log
-from nxtway.run import FIRMWARES, make_firmware
-from nxtway.scenario import load_scenario
-from nxtway.sil import run_scenario
+from sim.replay import replay_log
+from sim.run import FIRMWARES, make_firmware
+from sim.scenario import load_scenario
+from sim.sil import run_scenario
 
 pytest.importorskip("cffi", reason="the C firmware needs cffi (pip install '.[test]')")
 
@@ -386,9 +386,9 @@ NXT_BUDGET_CYCLES = 192_000  # 4 ms at 48 MHz
 
 def _sil_stream(path: Path, ticks: int) -> tuple[FirmwareConfig, np.ndarray, np.ndarray]:
     """A scenario's first `ticks` SIL inputs (plant and sensor models closed around firmware_py), as the driver takes them."""
-    from nxtway.run import firmware_config_for
-    from nxtway.sil import SilHal
-    from nxtway.world import CommandSchedule, World
+    from sim.run import firmware_config_for
+    from sim.sil import SilHal
+    from sim.world import CommandSchedule, World
 
     scenario = load_scenario(path)
     config = firmware_config_for(scenario)

@@ -153,7 +153,7 @@ def test_without_a_c_compiler_pip_install_succeeds_and_the_c_firmware_says_it_wa
     venv, purelib, pip, env = _install(tmp_path, {"CC": "/bin/false"})
     assert "WARNING: the C firmware (firmware_c._nxf_cffi) was not built" in pip.stdout + pip.stderr
     assert not list((purelib / "firmware_c").glob("_nxf_cffi*"))
-    assert "WARNING: sweep.vector._nxvk_cffi (the sweep's vector kernels) was not built" in pip.stdout + pip.stderr
+    assert "WARNING: sim.batch._nxvk_cffi (the sweep's vector kernels) was not built" in pip.stdout + pip.stderr
     note = (purelib / "firmware_c" / "_nxf_not_built.txt").read_text()
     assert "/bin/false" in note, note
 

@@ -9,8 +9,8 @@ import pytest
 from logs.foxglove_layout import LAYOUT_PATH, message_paths
 from logs.reader import LogReader
 from logs.schemas import TF_TOPIC
-from nxtway.scenario import default_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import default_scenario
+from sim.sil import run_scenario
 
 
 @pytest.fixture(scope="module")

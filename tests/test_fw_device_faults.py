@@ -21,13 +21,13 @@ from firmware_py.device_status import (
     SENSOR_FAULT_SETTLE_TICKS,
 )
 from firmware_py.firmware import Firmware
-from firmware_py.records import DriveCommand, Mode, SensorSample, StatusFlag
+from core.records import DriveCommand, Mode, SensorSample, StatusFlag
 from hil_testing.harness import NXTWAY, bridge_result, start_bridge, start_device
 from logs.reader import LogReader
 from logs.schemas import MODE_TOPIC
-from nxtway.scenario import load_scenario
-from nxtway.sil import SilHal, run_scenario
-from nxtway.world import CommandSchedule, World
+from sim.scenario import load_scenario
+from sim.sil import SilHal, run_scenario
+from sim.world import CommandSchedule, World
 from test_fw_support import ReplayHal, closed_loop, schedule
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"

@@ -10,7 +10,7 @@ from firmware_py.balancer import Balancer
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from firmware_py.ranges import I32_MAX, I32_MIN
-from firmware_py.records import ControllerState, DriveCommand, SensorSample, StatusFlag
+from core.records import ControllerState, DriveCommand, SensorSample, StatusFlag
 from firmware_py.reference_float import FloatBalancer
 from test_fw_support import ReplayHal, closed_loop, schedule
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import STOP_REQUESTED_REASON, Firmware
-from firmware_py.records import ActuatorCommand, DriveCommand, Mode, ModeEvent, SensorSample, StatusFlag
+from core.records import ActuatorCommand, DriveCommand, Mode, ModeEvent, SensorSample, StatusFlag
 from plant.sim import BatteryConfig, GyroConfig
 from test_fw_support import ReplayHal, closed_loop
 

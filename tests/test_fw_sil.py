@@ -1,4 +1,4 @@
-"""Drift compensation as a SIL test through the real runner (nxtway.sil): minutes of a drifting gyro, logged to MCAP."""
+"""Drift compensation as a SIL test through the real runner (sim.sil): minutes of a drifting gyro, logged to MCAP."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import math
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from nxtway.scenario import default_scenario, parse_scenario
-from nxtway.run import firmware_config_for
-from nxtway.sil import SilHal, run_scenario
-from nxtway.world import CommandSchedule, World
+from sim.scenario import default_scenario, parse_scenario
+from sim.run import firmware_config_for
+from sim.sil import SilHal, run_scenario
+from sim.world import CommandSchedule, World
 
 # Documented bounds (docs/firmware.md, "Drift compensation"): pitch estimate minus true pitch in the default scenario.
 DRIVE_MAX_ERR_DEG = 1.0

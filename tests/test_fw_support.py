@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample
-from firmware_py.timebase import TICK_US
+from core.records import ActuatorCommand, DriveCommand, Mode, SensorSample
+from core.timebase import TICK_US
 from plant.sim import BatteryConfig, GyroConfig, Plant
 
 

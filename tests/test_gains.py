@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from firmware_py.errors import ConfigError
+from core.errors import ConfigError
 from nxtway.cli import main
 from plant.gains import Q_DIAG, R_WEIGHT, augmented, design_servo_gains
 from plant.linear import state_space

@@ -9,7 +9,7 @@ wheels stand still until that answer drives them.
 
 from __future__ import annotations
 
-from firmware_py.records import ActuatorCommand, Mode
+from core.records import ActuatorCommand, Mode
 from hil.link import TimingMode
 from hil.serial_link import open_host_link
 from hil_testing.harness import start_device

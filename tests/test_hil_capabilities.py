@@ -17,13 +17,13 @@ import tty
 
 import pytest
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil.bridge import run_bridge
 from hil.link import PROTOCOL_VERSION, STOP_REPEATS, Capability, LinkError, TimingMode
 from hil.serial_link import open_host_link
 from hil_testing.raw_end import RawEnd
-from nxtway.scenario import default_scenario
+from sim.scenario import default_scenario
 
 SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
 CMD = ActuatorCommand(10, -10, 1)

@@ -16,8 +16,8 @@ from hil.cpu_latency import PM_QOS_CPU_LATENCY
 from hil_testing.harness import NXTWAY, bridge_result, readline_within, start_bridge, start_device
 from logs.reader import LogReader
 from logs.schemas import INPUT_TOPIC, OUTPUT_TOPIC
-from nxtway.scenario import default_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import default_scenario
+from sim.sil import run_scenario
 
 
 def firmware_messages(path) -> list[tuple[str, int, bytes]]:

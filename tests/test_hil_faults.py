@@ -18,12 +18,12 @@ import pytest
 from hil_testing.fault_injector import FaultPlan
 from hil_testing.harness import bridge_result, relay, start_bridge, start_device
 from hil.serial_protocol import FaultCode
-from firmware_py.records import Mode, StatusFlag
+from core.records import Mode, StatusFlag
 from logs.reader import LogReader
-from logs.replay import replay_log
+from sim.replay import replay_log
 from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
-from nxtway.scenario import default_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import default_scenario
+from sim.sil import run_scenario
 from logs.log_file import partial_path
 
 REJECTIONS = ("crc_errors", "malformed", "truncated", "oversized", "unknown_type")

@@ -9,9 +9,9 @@ import tty
 import pytest
 import serial
 
-from firmware_py.errors import ConfigError
+from core.errors import ConfigError
 from hil_testing.raw_end import RawEnd
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil import transports
 from hil.link import PROTOCOL_VERSION, DeviceInfo, LinkError, StopRequested, TimingMode
@@ -197,8 +197,8 @@ def test_device_sequence_numbers_wrap_at_2_pow_32_and_the_host_takes_the_wrap(de
 
     from hil import device as dev
     from hil.link import SEQ_MODULO
-    from nxtway.scenario import default_scenario
-    from nxtway.world import World
+    from sim.scenario import default_scenario
+    from sim.world import World
 
     link, raw = device
     session = dev._Session(World(default_scenario()), link)

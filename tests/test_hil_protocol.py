@@ -8,7 +8,7 @@ from cobs import cobs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 
 U32 = st.integers(0, 2**32 - 1)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from cobs import cobs
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 
 DOC = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
@@ -85,7 +85,7 @@ def test_frame_type_table_matches_the_codes_and_payload_sizes():
 
 
 def test_fault_codes_and_status_bits_match():
-    from firmware_py.records import StatusFlag
+    from core.records import StatusFlag
 
     faults = {int(r[0]): r[1] for r in _table_rows(_section("FAULT (0x83)")) if r[0].isdigit() and len(r) == 3}
     assert faults == {int(c): c.name for c in sp.FaultCode if c < 0x100}

@@ -7,16 +7,16 @@ import os
 import signal
 import time
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil.link_hal import LinkHal
 from hil_testing.harness import start_device
-from firmware_py.timebase import TICK_US
+from core.timebase import TICK_US
 from hil.link import REALTIME_FOLLOW_NS, TimingMode
 from hil.pacer import Pacer
 from hil.sample_clock import UNTRUSTED_AFTER_SAMPLES, SampleClock, clock_diff_us
 from hil.serial_link import open_host_link
-from nxtway.scenario import default_scenario
-from nxtway.world import CommandSchedule
+from sim.scenario import default_scenario
+from sim.world import CommandSchedule
 
 P_NS = TICK_US * 1000
 DELAY_NS = 150_000

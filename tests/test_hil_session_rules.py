@@ -10,7 +10,7 @@ import tty
 import pytest
 import serial
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
 from hil import serial_protocol as sp
 from hil.can_link import CanDeviceLink

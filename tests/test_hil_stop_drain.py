@@ -9,7 +9,7 @@ import threading
 import time
 import tty
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil.link import PROTOCOL_VERSION, Capability, TimingMode
 from hil.serial_link import open_host_link

@@ -11,8 +11,8 @@ import pytest
 from mcap.reader import make_reader
 
 from logs.recorder import Recorder
-from nxtway.scenario import load_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import load_scenario
+from sim.sil import run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -42,8 +42,8 @@ def test_a_non_regular_input_is_refused_at_once(inputs, kind, command, what):
 
 @pytest.fixture(scope="module")
 def sil_log(tmp_path_factory):
-    from nxtway.scenario import default_scenario
-    from nxtway.sil import run_scenario
+    from sim.scenario import default_scenario
+    from sim.sil import run_scenario
 
     path = tmp_path_factory.mktemp("sil") / "run.mcap"
     run_scenario(default_scenario().with_run_overrides(duration_s=2.0), path)

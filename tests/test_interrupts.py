@@ -94,7 +94,7 @@ def test_no_source_string_code_runs_outside_a_held_block_during_a_live_run(tmp_p
     waits for the end of the block; before, numpy.random's lazy import (and foxglove's, in --live) ran them unheld."""
     helper = """
         import builtins, json, sys
-        from nxtway import interrupts
+        from core import interrupts
         _eval, _exec = builtins.eval, builtins.exec
         unheld = []
 
@@ -127,7 +127,7 @@ def test_no_source_string_code_runs_outside_a_held_block_during_a_live_run(tmp_p
 
 HOLD_SCRIPT = r"""
 import os, signal, sys
-from nxtway import interrupts
+from core import interrupts
 
 case = sys.argv[1]
 if case == "ignored":  # a sweep pool worker's SIGINT: ignored, and a hold must leave it so
@@ -186,7 +186,7 @@ def test_a_hold_outside_routed_keeps_ignored_signals_ignored_and_restores_handle
 
 HOLDS_UNDER_FIRE = r"""
 import os, random, signal, threading, time
-from nxtway import interrupts
+from core import interrupts
 
 rng = random.Random(1)
 left_up = interrupted = 0

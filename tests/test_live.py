@@ -223,15 +223,15 @@ def test_speed_paces_a_run_without_live_too(tmp_path):
 
 @pytest.mark.parametrize("command", ["sil", "replay"])
 def test_a_run_makes_no_channel_after_its_live_view_listens(tmp_path, command):
-    """Every topic a run publishes is declared before the server listens (nxtway.live_options.run_channels): a channel
+    """Every topic a run publishes is declared before the server listens (sim.live_options.run_channels): a channel
     made later is advertised to a connected client from another thread, and a quick subscribe to it can be refused."""
     import argparse
 
     from logs.live import LiveServer
-    from logs.replay import replay_log
-    from nxtway.live_options import run_channels
-    from nxtway.scenario import default_scenario
-    from nxtway.sil import run_scenario
+    from sim.replay import replay_log
+    from sim.live_options import run_channels
+    from sim.scenario import default_scenario
+    from sim.sil import run_scenario
 
     scenario = default_scenario().with_run_overrides(duration_s=2.0)
     recorded = tmp_path / "recorded.mcap"

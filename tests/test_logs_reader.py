@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from firmware_py.errors import NxtwayError
+from core.errors import NxtwayError
 from logs.reader import LogReader
 from logs.recorder import Recorder
 from logs.synthetic import random_ticks

@@ -14,8 +14,8 @@ import orjson
 import pytest
 from mcap.reader import make_reader
 
-from firmware_py.errors import NxtwayError
-from firmware_py.records import Fault
+from core.errors import NxtwayError
+from core.records import Fault
 from hil_testing.harness import readline_within
 from logs.log_file import partial_path
 from logs.reader import LogReader

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from firmware_py.errors import NxtwayError
+from core.errors import NxtwayError
 from plant import body as body_module
 from plant import cbody
 

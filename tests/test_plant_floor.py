@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import plant.body as body
-from firmware_py.timebase import TICK_S
+from core.timebase import TICK_S
 from plant.body import Body
 from plant.dynamics import derivatives
 from plant.params import RobotParams

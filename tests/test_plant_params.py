@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from firmware_py.errors import ConfigError
+from core.errors import ConfigError
 from plant.params import RobotParams, load_params_toml, parameter_ranges
 
 

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_py.errors import ConfigError
-from firmware_py.records import SensorSample, StatusFlag
+from core.errors import ConfigError
+from core.records import SensorSample, StatusFlag
 from plant.battery import Battery, BatteryConfig
 from plant.body import BATTERY_GAIN, BATTERY_OFFSET_V, Body
 from plant.sensors import GyroConfig, NxtSensors

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from plant import trig
-from sweep.vector import ckernel
+from sim.batch import ckernel
 
 
 def _ulps(got: float, want: float) -> float:

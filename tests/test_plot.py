@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from firmware_py.errors import NxtwayError
+from core.errors import NxtwayError
 from logs.plot import Envelope, plot_log
 from logs.recorder import Recorder
 from nxtway.cli import main
-from nxtway.scenario import load_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import load_scenario
+from sim.sil import run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -56,7 +56,7 @@ def test_plot_of_a_sil_run(tmp_path, capsys):
 
 def test_plot_series_are_the_logged_estimates_truth_outputs_and_modes(tmp_path):
     """What the panels draw: firmware estimate and plant truth of pitch, PWM, battery, gyro offset; the mode timeline."""
-    from firmware_py.records import Mode
+    from core.records import Mode
     from logs.plot import collect
     from logs.reader import LogReader
 

@@ -13,15 +13,15 @@ from mcap.reader import make_reader
 
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import DriveCommand, Fault, Mode
+from core.records import DriveCommand, Fault, Mode
 from logs.mcap_writer import McapFileWriter
 from logs.reader import LogReader
 from logs.recorder import Recorder, encode_metadata
-from logs.replay import ReplayError, replay_log
+from sim.replay import ReplayError, replay_log
 from nxtway.cli import main
-from nxtway.run import run_record
-from nxtway.scenario import load_scenario
-from nxtway.sil import run_scenario
+from sim.run import run_record
+from sim.scenario import load_scenario
+from sim.sil import run_scenario
 from plant.sim import Plant
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -299,8 +299,8 @@ def test_encode_metadata_round_trips_through_strings():
 
 def test_replay_hal_serves_each_sample_exactly_once():
     from firmware_py.hal import Hal
-    from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample
-    from logs.replay import ReplayHal
+    from core.records import ActuatorCommand, DriveCommand, SensorSample
+    from sim.replay import ReplayHal
 
     hal = ReplayHal()
     assert isinstance(hal, Hal)

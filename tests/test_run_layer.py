@@ -1,4 +1,4 @@
-"""The run layer (nxtway/run.py): one place chooses the firmware for every command, observers see each tick, the log is finished."""
+"""The run layer (sim/run.py): one place chooses the firmware for every command, observers see each tick, the log is finished."""
 
 from __future__ import annotations
 
@@ -11,14 +11,14 @@ import pytest
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample
-from firmware_py.timebase import TICK_NS, TICK_US
+from core.records import ActuatorCommand, DriveCommand, SensorSample
+from core.timebase import TICK_NS, TICK_US
 from logs.reader import LogReader
-from logs.replay import replay_log
-from nxtway import run as run_layer
-from nxtway.run import RunEnded, RunSession, make_firmware, run_record
-from nxtway.scenario import default_scenario
-from nxtway.sil import run_scenario
+from sim.replay import replay_log
+from sim import run as run_layer
+from sim.run import RunEnded, RunSession, make_firmware, run_record
+from sim.scenario import default_scenario
+from sim.sil import run_scenario
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
 

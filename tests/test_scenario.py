@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from firmware_py.errors import ConfigError
-from nxtway.scenario import default_scenario, load_scenario, parse_scenario
+from core.errors import ConfigError
+from sim.scenario import default_scenario, load_scenario, parse_scenario
 
 GOOD = """
 name = "t"

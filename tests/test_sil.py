@@ -14,8 +14,8 @@ import pytest
 from mcap.reader import make_reader
 
 from nxtway.cli import main
-from nxtway.scenario import load_scenario, parse_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import load_scenario, parse_scenario
+from sim.sil import run_scenario
 from plant.sim import Plant
 
 ROOT = Path(__file__).resolve().parents[1]

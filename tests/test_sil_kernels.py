@@ -1,4 +1,4 @@
-"""`nxtway sil --firmware c` with its closed loop in the vector kernels (sweep.vector.sil_run): the per-tick run's log, to the byte.
+"""`nxtway sil --firmware c` with its closed loop in the vector kernels (sim.batch.sil_run): the per-tick run's log, to the byte.
 
 Every shipped scenario runs both ways with the C firmware: every message of the two logs (topic, log time, sequence and
 payload, in file order), every metadata record but the one that names the loop, and the result must be the same.
@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 
 from logs.reader import LogReader
-from nxtway.scenario import Scenario, load_scenario, parse_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import Scenario, load_scenario, parse_scenario
+from sim.sil import run_scenario
 from plant.sim import PlantDiverged
-from sweep.vector import sil_run
+from sim.batch import sil_run
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))

@@ -1,11 +1,11 @@
-"""The C engine's kernels (sweep/vector/ckernel.py) against the reference code, bit for bit.
+"""The C engine's kernels (sim/batch/ckernel.py) against the reference code, bit for bit.
 
 The body kernel steps random states (flat and sloped floors, still and
 turning, slow and fast, held, fallen, NaN and huge values) next to one
 reference plant.body.Body per member; every state array, the fall flags and
 the motor power must have the same bit patterns. The sensor, battery and
 metrics kernels are checked against plant.sensors, plant.battery and
-nxtway.criteria member by member; the noise against numpy's own streams.
+sim.criteria member by member; the noise against numpy's own streams.
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from firmware_py.errors import NxtwayError
+from core.errors import NxtwayError
 from plant.body import Body
 from plant.params import RobotParams
-from sweep.vector import ckernel
-from sweep.vector import plant as vector_plant
-from sweep.vector.noise import CNoise, kernel_states, pcg64_states, spawned
+from sim.batch import ckernel
+from sim.batch import plant as vector_plant
+from sim.batch.noise import CNoise, kernel_states, pcg64_states, spawned
 
 kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
 
@@ -39,7 +39,7 @@ def _bits(a) -> np.ndarray:
 
 def _diverged(b, power) -> np.ndarray:
     """VectorWorld.apply's divergence test (Plant.step's PlantDiverged)."""
-    from sweep.vector.world import _MAX_SQUARES
+    from sim.batch.world import _MAX_SQUARES
 
     with np.errstate(all="ignore"):
         psd, thd, phd = b.psi_dot_rad_s, b.theta_dot_rad_s, b.phi_dot_rad_s
@@ -208,7 +208,7 @@ def test_the_kernels_seeding_is_numpys_seed_sequence_and_pcg64():
 
 
 def test_a_kernel_whose_seeding_is_not_numpys_is_refused(monkeypatch):
-    import sweep.vector.noise as noise
+    import sim.batch.noise as noise
 
     real = noise.kernel_states
     monkeypatch.setattr(noise, "kernel_states", lambda k, seeds, child: real(k, seeds, child) ^ np.uint64(child == 2))
@@ -247,15 +247,15 @@ def test_a_failing_compiler_is_a_kernel_error_naming_the_sources_and_leaves_noth
 # ---------------------------------------------------------------------------------------------- the firmware kernel
 
 def _configs(scenarios):
-    from nxtway.run import firmware_config_for
+    from sim.run import firmware_config_for
 
     return [firmware_config_for(s) for s in scenarios]
 
 
 def test_the_firmware_kernel_refuses_inputs_out_of_range():
-    from nxtway.scenario import default_scenario
-    from sweep.vector.batch import CommandBatch, SensorBatch
-    from sweep.vector.cfirmware import CVectorFirmware
+    from sim.scenario import default_scenario
+    from sim.batch.batch import CommandBatch, SensorBatch
+    from sim.batch.cfirmware import CVectorFirmware
 
     c = CVectorFirmware(_configs([default_scenario()] * 3), kernel)
     ok = np.array([512, 512, 512])
@@ -275,10 +275,10 @@ def test_the_sensor_and_battery_kernels_read_and_draw_as_the_reference_models():
     """A VectorWorld's sensors and batteries against one plant.sensors.NxtSensors and plant.battery.Battery per member: random
     bodies, stuck and noisy gyros, glitches, forced status bits, dips and random motor power; every reading and every battery
     value equal, tick after tick, members leaving."""
-    from nxtway.scenario import default_scenario
+    from sim.scenario import default_scenario
     from plant.battery import Battery, BatteryConfig
     from plant.sensors import GyroConfig, NxtSensors
-    from sweep.vector.world import VectorWorld
+    from sim.batch.world import VectorWorld
 
     rng = np.random.default_rng(8)
     n = 300
@@ -342,15 +342,15 @@ def test_the_sensor_and_battery_kernels_read_and_draw_as_the_reference_models():
 
 
 def test_most_ticks_run_fused_in_c_and_give_the_single_runs_rows(monkeypatch):
-    """The C kernels run whole ticks in one call (sweep.vector.fused) wherever nothing needs Python; the rows are the single
+    """The C kernels run whole ticks in one call (sim.batch.fused) wherever nothing needs Python; the rows are the single
     runs' (tests/test_sweep_vector.py checks every tick of its sample against single runs)."""
     pytest.importorskip("pyarrow")
     from pathlib import Path
 
     from sweep.runner import ChunkTask, run_chunk
     from sweep.spec import load_sweep
-    from sweep.vector import fused
-    from sweep.vector.engine import run_vector_chunk
+    from sim.batch import fused
+    from sweep.vector_chunk import run_vector_chunk
 
     root = Path(__file__).resolve().parent.parent
     spec = load_sweep(root / "sweeps" / "push_monte_carlo.toml", members=40, settings=[("duration_s", 6.0)])
@@ -395,7 +395,7 @@ def test_the_loops_over_members_run_four_doubles_wide_where_the_processor_has_av
 def test_the_kernels_build_and_load_with_clang(tmp_path):
     """CC=clang builds the kernels two wide, and they load (the load checks their sin/cos against plant.trig): clang
     14's target_clones left an exported function undefined, and the load failed."""
-    code = ("from firmware_c.build import exec_extension; from sweep.vector import ckernel, kbuild\n"  # not an installed build's
+    code = ("from firmware_c.build import exec_extension; from sim.batch import ckernel, kbuild\n"  # not an installed build's
             "module = exec_extension(kbuild.MODULE, ckernel.build(), ckernel.KernelError); ckernel.check_kernel_trig(module)\n"
             "print(module.lib.vk_lane_doubles())")
     env = {**os.environ, "CC": "clang", "NXTWAY_C_CACHE": str(tmp_path)}

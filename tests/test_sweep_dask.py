@@ -73,7 +73,7 @@ def test_local_cluster_gives_the_vector_and_process_engines_table(tmp_path):
 
 def test_a_killed_workers_chunk_is_recomputed_once(tmp_path):
     spec = parse_sweep(SWEEP.format(duration=1.2).replace("members = 2", "members = 32"), str(tmp_path / "k.toml"))
-    chunk = 32  # vector batches (sweep.vector.engine.SMALLEST_BATCH members or more)
+    chunk = 32  # vector batches (sweep.vector_chunk.SMALLEST_BATCH members or more)
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
     engine = DaskEngine(EngineOptions(workers=1, scheduler=cluster.scheduler_address))
     try:

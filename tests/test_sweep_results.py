@@ -6,7 +6,7 @@ import pyarrow.csv
 import pyarrow.parquet as pq
 import pytest
 
-from nxtway.sil import run_scenario
+from sim.sil import run_scenario
 from sweep.members import build_member
 from sweep.results import METRICS, ResultWriter, columns, read_table, saturation_variables
 from sweep.runner import ChunkResult, ChunkTask, run_chunk
@@ -105,7 +105,7 @@ def test_worst_members_earliest_fall_then_largest_pitch(spec):
 def test_a_missing_extra_is_named(monkeypatch, spec, tmp_path):
     import sys
 
-    from firmware_py.errors import NxtwayError
+    from core.errors import NxtwayError
 
     monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow now fails as if it were not installed
     with pytest.raises(NxtwayError, match=r"sweeps need pyarrow .*pip install 'nxtway\[sweep\]'"):

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from firmware_py.config import FirmwareConfig
-from firmware_py.errors import ConfigError
+from core.errors import ConfigError
 from sweep import tomlw
 from sweep.members import build_member, check_axes, members, members_template
 from sweep.spec import load_sweep, parse_sweep
@@ -116,7 +116,7 @@ def test_member_text_is_a_scenario_file(tmp_path):
     m = build_member(spec, 7)
     path = tmp_path / "m.toml"
     path.write_text(m.text)
-    from nxtway.scenario import load_scenario
+    from sim.scenario import load_scenario
     a, b = load_scenario(path), m.scenario()
     assert (a.firmware, a.gyro, a.robot, a.battery, a.disturbances, a.seed) == (b.firmware, b.gyro, b.robot, b.battery, b.disturbances, b.seed)
 

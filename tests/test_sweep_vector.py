@@ -23,20 +23,21 @@ import pytest
 
 pytest.importorskip("pyarrow")
 
-from firmware_py.errors import NxtwayError  # noqa: E402
-from firmware_py.records import ControllerState  # noqa: E402
+from core.errors import NxtwayError  # noqa: E402
+from core.records import ControllerState  # noqa: E402
 from logs.reader import LogReader  # noqa: E402
 from logs.schemas import TRUTH_TOPIC, record_encoder  # noqa: E402
-from nxtway.scenario import Scenario, load_scenario, parse_scenario  # noqa: E402
-from nxtway.sil import run_scenario  # noqa: E402
+from sim.scenario import Scenario, load_scenario, parse_scenario  # noqa: E402
+from sim.sil import run_scenario  # noqa: E402
 from plant.truth import PlantTruth  # noqa: E402
 from sweep import engines  # noqa: E402
 from sweep.members import build_member  # noqa: E402
 from sweep.results import diverged_row, read_table, row_of  # noqa: E402
 from sweep.runner import ChunkTask, run_chunk, run_member  # noqa: E402
 from sweep.spec import load_sweep  # noqa: E402
-from sweep.vector import engine as vector_engine  # noqa: E402
-from sweep.vector.engine import Diverged, run_batch, run_vector_chunk  # noqa: E402
+from sim.batch.engine import Diverged, run_batch  # noqa: E402
+from sweep import vector_chunk  # noqa: E402
+from sweep.vector_chunk import run_vector_chunk  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))
@@ -143,25 +144,25 @@ def test_a_diverging_member_leaves_on_the_tick_its_single_run_raises(batch):
 
 
 def test_chunks_of_a_sweep_give_the_process_engines_rows(monkeypatch):
-    monkeypatch.setattr(vector_engine, "SMALLEST_BATCH", 4)
+    monkeypatch.setattr(vector_chunk, "SMALLEST_BATCH", 4)
     spec = load_sweep(ROOT / "sweeps" / "gain_robustness.toml", members=10, settings=[("duration_s", 6.0)])
     vector = run_vector_chunk(spec, ChunkTask(0, 10))
     assert vector.rows == run_chunk(spec, ChunkTask(0, 10)).rows and vector.robot_ticks == 10 * 1500
     batches = []
-    monkeypatch.setattr(vector_engine, "run_batch", lambda scenarios: batches.append(len(scenarios)) or run_batch(scenarios))
+    monkeypatch.setattr(vector_chunk, "run_batch", lambda scenarios: batches.append(len(scenarios)) or run_batch(scenarios))
     assert [r["member"] for r in run_vector_chunk(spec, ChunkTask(1, 5)).rows] == list(range(1, 5)) and batches == [4]
     assert run_vector_chunk(spec, ChunkTask(2, 5)).rows == vector.rows[2:5] and batches == [4]  # 3 members: run alone
 
 
 def test_failure_logs_are_checked_against_the_members_single_run(tmp_path, monkeypatch):
-    monkeypatch.setattr(vector_engine, "SMALLEST_BATCH", 8)
+    monkeypatch.setattr(vector_chunk, "SMALLEST_BATCH", 8)
     spec = load_sweep(ROOT / "sweeps" / "battery_payload.toml")
     task = ChunkTask(12, 20, "failures", str(tmp_path))  # 6500 mV (all fail) and 7000 mV
     rows = run_vector_chunk(spec, task).rows
     failing = [r["member"] for r in rows if not r["passed"]]
     assert 0 < len(failing) < 8 and sorted(p.name for p in tmp_path.iterdir()) == [f"{k:06d}.mcap" for k in failing]
-    real_row_of = vector_engine.row_of
-    monkeypatch.setattr(vector_engine, "row_of", lambda member, run: {**real_row_of(member, run), "max_abs_psi_deg": 1.0})
+    real_row_of = vector_chunk.row_of
+    monkeypatch.setattr(vector_chunk, "row_of", lambda member, run: {**real_row_of(member, run), "max_abs_psi_deg": 1.0})
     with pytest.raises(NxtwayError, match=r"member 12: max_abs_psi_deg is 1.0, but .* when the member runs alone"):
         run_vector_chunk(spec, task)
 

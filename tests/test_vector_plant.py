@@ -1,4 +1,4 @@
-"""The C engine's world (sweep.vector.world.VectorWorld) against the reference nxtway.world.World, tolerance zero.
+"""The C engine's world (sim.batch.world.VectorWorld) against the reference sim.world.World, tolerance zero.
 
 Each member's scalar World is driven by a PWM and mode sequence (the one its
 SIL run produced, or a random one); the VectorWorld, with every member side by
@@ -18,14 +18,14 @@ import numpy as np
 import pytest
 
 from firmware_py.firmware import Firmware
-from firmware_py.records import ActuatorCommand, Mode
-from nxtway.run import firmware_config_for
-from nxtway.scenario import Scenario, load_scenario, parse_scenario
-from nxtway.sil import SilHal
-from nxtway.world import CommandSchedule, World
+from core.records import ActuatorCommand, Mode
+from sim.run import firmware_config_for
+from sim.scenario import Scenario, load_scenario, parse_scenario
+from sim.sil import SilHal
+from sim.world import CommandSchedule, World
 from plant.sim import PlantDiverged
-from sweep.vector.noise import LazyNoise
-from sweep.vector.world import TRUTH_FIELDS, VectorWorld
+from sim.batch.noise import LazyNoise
+from sim.batch.world import TRUTH_FIELDS, VectorWorld
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))

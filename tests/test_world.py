@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import pytest
 
-from firmware_py.records import ActuatorCommand, DriveCommand, Mode, StatusFlag
-from nxtway.scenario import STATUS_FAULT_KINDS, parse_scenario
-from nxtway.world import STATUS_BITS, CommandSchedule, World
+from core.records import ActuatorCommand, DriveCommand, Mode, StatusFlag
+from sim.scenario import STATUS_FAULT_KINDS, parse_scenario
+from sim.world import STATUS_BITS, CommandSchedule, World
 
 BASE = "duration_s = 10.0\nseed = 4\n"
 CAL = ActuatorCommand(0, 0, Mode.CALIBRATING)

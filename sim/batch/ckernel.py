@@ -1,6 +1,6 @@
-"""The vector engine's C kernels (sweep/vector/csrc/): the body's step and the firmware's tick of every member in one call.
+"""The vector engine's C kernels (sim/batch/csrc/): the body's step and the firmware's tick of every member in one call.
 
-Built with cffi (API mode) at install (setup.py, with sweep/vector/kbuild.py's
+Built with cffi (API mode) at install (setup.py, with sim/batch/kbuild.py's
 builder) into the package, used when the source hash compiled into it is that
 of the sources beside it; else on first use into a cache keyed by that hash, as
 firmware_c/build.py builds the C firmware: `$NXTWAY_C_CACHE/sweep_vector` or
@@ -17,7 +17,7 @@ fails), load() raises KernelError with the reason in one line: `nxtway sweep`
 then runs the process engine over the reference code and says so, and
 `nxtway sil --firmware c` runs firmware_c per tick in Python.
 
-`python -m sweep.vector.ckernel` loads (building if needed) and prints the module's path.
+`python -m sim.batch.ckernel` loads (building if needed) and prints the module's path.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Sequence
 
 from plant import trig
-from sweep.vector.kbuild import CSRC, HEADERS, HERE, MODULE, PACKAGE_MODULE, SOURCES, compiled_hash, make_ffi, source_hash
+from sim.batch.kbuild import CSRC, HEADERS, HERE, MODULE, PACKAGE_MODULE, SOURCES, compiled_hash, make_ffi, source_hash
 
 __all__ = ["CSRC", "HEADERS", "SOURCES", "KernelError", "build", "load", "source_hash"]
 
@@ -84,7 +84,7 @@ def check_kernel_noise(module, streams: int = 120, draws: int = 400, seed: int =
     (the ziggurat's rare cases included: about 1 draw in 100)."""
     import numpy as np
 
-    from sweep.vector.noise import CNoise, kernel_states, pcg64_states, spawned
+    from sim.batch.noise import CNoise, kernel_states, pcg64_states, spawned
 
     code = int(module.lib.vk_noise_init())
     if code != 0:

@@ -11,13 +11,13 @@ from typing import Sequence
 
 import numpy as np
 
-from firmware_py.records import StatusFlag
+from core.records import StatusFlag
 from plant.battery import BatteryConfig
 from plant.sensors import _RAD2DEG, GyroConfig
-from sweep.vector.batch import SensorBatch
-from sweep.vector.ckernel import ArrayStruct
-from sweep.vector.noise import CNoise, LazyNoise, kernel_states
-from sweep.vector.plant import VectorBody
+from sim.batch.batch import SensorBatch
+from sim.batch.ckernel import ArrayStruct
+from sim.batch.noise import CNoise, LazyNoise, kernel_states
+from sim.batch.plant import VectorBody
 
 _BATTERY_LOW = int(StatusFlag.BATTERY_LOW)
 _CONFIG = ("offset_counts", "drift_counts_per_s", "counts_per_rad_s", "noise_counts", "reading_noise_mv", "low_mv", "hw")

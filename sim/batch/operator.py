@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 
-from firmware_py.timebase import TICK_S
+from core.timebase import TICK_S
 from plant.operator import STAND_UP_S
 from plant.trig import sin_cos_array
-from sweep.vector.plant import VectorBody
+from sim.batch.plant import VectorBody
 
 _K = math.pi / STAND_UP_S
 STATE = ("held", "standing_up", "stand_t_s", "stand_psi0_rad")

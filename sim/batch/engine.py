@@ -1,39 +1,32 @@
-"""The vector engine's chunk: every member of a chunk advanced together in the C engine (CVectorFirmware + VectorWorld),
-judged as `nxtway sil` judges.
+"""The batch engine: N scenario runs advanced together in the C engine (CVectorFirmware + VectorWorld), judged as
+`nxtway sil` judges.
 
 Each tick is a single run's tick for all members at once: the world's sensor
 sample (due events first) and drive command, the firmware's tick, the run
 metrics on the truth as it was when the sensors were read, then the PWM into
-the plant; the ticks between events run whole in one C call (sweep.vector.fused). A member leaves the batch after its own last tick, or on the tick
+the plant; the ticks between events run whole in one C call (sim.batch.fused). A member leaves the batch after its own last tick, or on the tick
 its plant diverges (where `nxtway sil` would exit 3). Its RunResult is built
 by the single run's own code (RunMetrics.summary, judge, run_result), so its
-row is that run's row. A member whose log is asked for is run again alone
-with its log, and the two rows must agree to the bit.
+row is that run's row.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
-from firmware_py.errors import NxtwayError
-from nxtway.run import firmware_config_for, judge
-from nxtway.scenario import Scenario
-from nxtway.sil import RunResult, run_result
-from sweep.members import members
-from sweep.results import diverged_row, row_of
-from sweep.runner import ChunkResult, ChunkTask, member_log_path, run_chunk, run_member
-from sweep.spec import SweepSpec
-from sweep.vector import ckernel
-from sweep.vector.batch import CommandBatch, SensorBatch, TickBlock, VectorTick
-from sweep.vector.cfirmware import CVectorFirmware
-from sweep.vector.fused import FusedTicks
-from sweep.vector.metrics import VectorMetrics
-from sweep.vector.shared import SharedConfigs
-from sweep.vector.world import VectorWorld
+from sim.run import firmware_config_for, judge
+from sim.scenario import Scenario
+from sim.result import RunResult, run_result
+from sim.batch.batch import CommandBatch, SensorBatch, TickBlock, VectorTick
+from sim.batch.cfirmware import CVectorFirmware
+from sim.batch.fused import FusedTicks
+from sim.batch.metrics import VectorMetrics
+from sim.batch.shared import SharedConfigs
+from sim.batch.world import VectorWorld
 
 
 @dataclass(frozen=True)
@@ -122,33 +115,3 @@ def _block_of(tick: int, sensors: SensorBatch, commands: CommandBatch, out: Vect
     s = np.stack([sensors.gyro_adc, sensors.enc_l_deg, sensors.enc_r_deg, sensors.battery_mv, sensors.status])
     c = np.stack([commands.forward, commands.turn, commands.stop])
     return TickBlock(tick, s[None], c[None], out.rows()[None], truth, list(out.events))
-
-
-SMALLEST_BATCH = 32  # below this many members a batch (about 2 ms of Python a tick) costs more than running them alone
-
-
-def run_vector_chunk(spec: SweepSpec, task: ChunkTask) -> ChunkResult:
-    """The chunk's members as one batch; a member whose log is asked for is run again alone, and must give the same row.
-    A chunk of fewer than SMALLEST_BATCH members runs them alone (the rows are the same; it is only faster)."""
-    if task.stop - task.start < SMALLEST_BATCH or ckernel.unavailable_reason() is not None:
-        return run_chunk(spec, task)  # the same rows (a Dask worker without the C engine runs the reference code)
-    batch = list(members(spec, task.start, task.stop))
-    scenarios = [m.scenario(with_text=False) for m in batch]  # the batch logs nothing; a logged member's file is parsed below
-    result = ChunkResult(task.start, task.stop)
-    for member, outcome in zip(batch, run_batch(scenarios)):
-        row = diverged_row(member, outcome.ticks) if isinstance(outcome, Diverged) else row_of(member, outcome)
-        path = member_log_path(spec, task, member)
-        if path is not None and (task.logs == "all" or not row["passed"]):
-            _same_row(member.index, row, run_member(member, member.scenario(), path, task.logs))
-        result.rows.append(row)
-        result.robot_ticks += row["ticks"]
-    return result
-
-
-def _same_row(index: int, vector: dict[str, Any], single: dict[str, Any]) -> None:
-    """NxtwayError unless the vector engine's row is the single run's, value for value (no tolerance)."""
-    for name in sorted(set(vector) | set(single)):
-        a, b = vector.get(name), single.get(name)
-        if not (a == b or (a != a and b != b)):
-            raise NxtwayError(f"vector engine: member {index}: {name} is {a!r}, but {b!r} when the member runs alone "
-                              "(a bit-identity bug: please report it; --engine process gives the single runs' results)")

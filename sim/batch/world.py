@@ -1,4 +1,4 @@
-"""N scenario worlds advanced together: nxtway.world.World and plant.sim.Plant for every member, struct of arrays, bit for bit.
+"""N scenario worlds advanced together: sim.world.World and plant.sim.Plant for every member, struct of arrays, bit for bit.
 
 The common clock is the batch's tick; each member has its own robot, sensors,
 battery, seed, operator settings, command schedule, disturbances and faults.
@@ -13,18 +13,18 @@ from typing import Sequence
 
 import numpy as np
 
-from firmware_py.records import Mode
-from firmware_py.timebase import TICK_US
-from nxtway.scenario import Scenario
-from nxtway.world import STATUS_BITS, World, _tick_of
+from core.records import Mode
+from core.timebase import TICK_US
+from sim.scenario import Scenario
+from sim.world import STATUS_BITS, World, _tick_of
 from plant.sim import MAX_RATE_RAD_S, BatteryConfig, GyroConfig
 from plant.truth import PlantTruth
-from sweep.vector.batch import CommandBatch, SensorBatch
-from sweep.vector.battery import VectorBattery
-from sweep.vector.operator import VectorOperator
-from sweep.vector.plant import VectorBody
-from sweep.vector.sensors import VectorSensors
-from sweep.vector.shared import SharedConfigs
+from sim.batch.batch import CommandBatch, SensorBatch
+from sim.batch.battery import VectorBattery
+from sim.batch.operator import VectorOperator
+from sim.batch.plant import VectorBody
+from sim.batch.sensors import VectorSensors
+from sim.batch.shared import SharedConfigs
 
 _MAX_SQUARES = MAX_RATE_RAD_S**2
 _BALANCING = int(Mode.BALANCING)
@@ -139,7 +139,7 @@ class VectorWorld:
         return min(self._events.next_tick, self._steps.next_tick)
 
     def advance(self, ticks: int) -> None:
-        """`ticks` whole ticks were run in C (sweep.vector.fused): the clock moves on and the battery changed."""
+        """`ticks` whole ticks were run in C (sim.batch.fused): the clock moves on and the battery changed."""
         self.tick += ticks
         self.battery.drawn()
 

@@ -4,7 +4,7 @@ The C twin is firmware_py bit for bit on every tick (tests/test_firmware_c.py),
 so its outputs, events, range accounting (per-variable seen range and
 saturations, each member's total) and reports are VectorFirmware's; the tick
 runs nxf_balance, nxf_supervise when due and nxf_finish with SIL's 0 us task
-times (sweep/vector/csrc/vk_nxf.c). Members leave with `finish`, which
+times (sim/batch/csrc/vk_nxf.c). Members leave with `finish`, which
 hands back their reports and compacts the array in place.
 """
 
@@ -17,11 +17,11 @@ import numpy as np
 from firmware_c.firmware import EVENT_REASONS, tracked_slots
 from firmware_py import reports
 from firmware_py.config import FirmwareConfig
-from firmware_py.errors import NxtwayError
+from core.errors import NxtwayError
 from firmware_py.gains import FixedGains
-from firmware_py.records import ControllerState, DriveCommand, SensorSample
-from firmware_py.timebase import TICKS_PER_S
-from sweep.vector.batch import CommandBatch, SensorBatch, VectorTick
+from core.records import ControllerState, DriveCommand, SensorSample
+from core.timebase import TICKS_PER_S
+from sim.batch.batch import CommandBatch, SensorBatch, VectorTick
 
 _INPUTS = (("SensorSample", SensorSample, ("gyro_adc", "enc_l_deg", "enc_r_deg", "battery_mv", "status")),
            ("DriveCommand", DriveCommand, ("forward", "turn", "stop")))

@@ -12,13 +12,13 @@ from __future__ import annotations
 import math
 from typing import Iterator
 
-from firmware_py.records import ActuatorCommand, DriveCommand, Mode, SensorSample, StatusFlag
-from firmware_py.timebase import TICK_S, TICK_US
-from nxtway.scenario import Scenario
+from core.records import ActuatorCommand, DriveCommand, Mode, SensorSample, StatusFlag
+from core.timebase import TICK_S, TICK_US
+from sim.scenario import Scenario
 from plant.sim import BatteryConfig, GyroConfig, Plant
 from plant.truth import PlantTruth
 
-# the status bit each status fault kind (nxtway.scenario.STATUS_FAULT_KINDS) makes the device report
+# the status bit each status fault kind (sim.scenario.STATUS_FAULT_KINDS) makes the device report
 STATUS_BITS = {
     "gyro_fault": int(StatusFlag.GYRO_FAULT),
     "encoder_fault": int(StatusFlag.ENCODER_FAULT),

@@ -2,7 +2,7 @@
 
 Validating a table costs 0.1-0.8 ms, as much as hundreds of the member's
 ticks; a sweep's members mostly share the tables it does not vary. A table
-is known by its content (nxtway.scenario.table_key), and the
+is known by its content (sim.scenario.table_key), and the
 first member with a bad table raises the error, naming itself.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, TypeVar
 
-from nxtway.scenario import table_key
+from sim.scenario import table_key
 
 T = TypeVar("T")
 

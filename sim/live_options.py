@@ -8,7 +8,7 @@ import sys
 from typing import ContextManager
 
 from logs.live import DEFAULT_ADDRESS, ChannelSpec, LiveServer, parse_address
-from nxtway.pacing import parse_speed
+from sim.pacing import parse_speed
 
 LAYOUT = "docs/foxglove/nxtway-layout.json"
 
@@ -52,7 +52,7 @@ def run_channels(args: argparse.Namespace, command: str) -> list[ChannelSpec]:
     if command == "hil":
         return recorder.run_channels(link=True)
     if command == "replay":
-        from logs.live_replay import recorded_channels
+        from sim.live_replay import recorded_channels
 
         return recorder.run_channels() + recorded_channels(args.log)
     return []

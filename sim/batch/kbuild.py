@@ -1,7 +1,7 @@
 """The vector kernels' extension: its sources, source hash and cffi builder (importing only the standard library: setup.py loads
 this file alone; the builder needs cffi and numpy, whose C random library vk_noise.c links).
 
-setup.py builds it at install into the package as PACKAGE_MODULE; sweep/vector/ckernel.py uses that one when the source
+setup.py builds it at install into the package as PACKAGE_MODULE; sim/batch/ckernel.py uses that one when the source
 hash compiled into it is the hash of the sources beside it, else compiles MODULE on first use into the cache.
 """
 
@@ -19,7 +19,7 @@ SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_noise.c", CSRC /
 HEADERS = [CSRC / "vk_kernels.h", CSRC / "vk_wide.h", FIRMWARE_C / "src" / "nxf_firmware.c", FIRMWARE_C / "include" / "nxf_firmware.h",
            FIRMWARE_C / "src" / "nxf_arith.h", cbody.CSRC / "nx_rk4.h", cbody.CSRC / "nx_trig.h", cbody.CSRC / "nx_trig_consts.h"]
 MODULE = "_nxvk_cffi"  # the cache's module; the installed one is PACKAGE_MODULE, beside this file
-PACKAGE_MODULE = "sweep.vector." + MODULE
+PACKAGE_MODULE = "sim.batch." + MODULE
 # -fno-semantic-interposition: calls between the kernels' own functions may be inlined (an extension is built -fPIC, where an
 # exported function would otherwise stay a call: vk_fw_tick inlines firmware_c's tick). -fno-trapping-math: loops with
 # floor() or a guarded division vectorize (floor as one rounding instruction); it changes no result, only which

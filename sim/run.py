@@ -18,17 +18,17 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
-from firmware_py.errors import NxtwayError
+from core.errors import NxtwayError
 from firmware_py.firmware import Firmware
 from firmware_py.hal import Hal
-from firmware_py.records import ControllerState, TickRecord
-from firmware_py.timebase import TICK_NS, TICK_US
+from core.records import ControllerState, TickRecord
+from core.timebase import TICK_NS, TICK_US
 from logs.recorder import INTERRUPTED, LOG_FORMAT_VERSION, Recorder
-from nxtway import __version__
-from nxtway.criteria import Observation, RunMetrics, evaluate
-from nxtway import interrupts
-from nxtway.pacing import PaceObserver
-from nxtway.scenario import Scenario
+from core.version import software_version
+from sim.criteria import Observation, RunMetrics, evaluate
+from core import interrupts
+from sim.pacing import PaceObserver
+from sim.scenario import Scenario
 
 if TYPE_CHECKING:
     from logs.live import LiveServer
@@ -96,7 +96,7 @@ def firmware_config_for(scenario: Scenario) -> FirmwareConfig:
 def run_record(kind: str, seed: int | None, scenario_name: str, implementation: str | None = DEFAULT_FIRMWARE) -> dict[str, Any]:
     """The "nxtway.run" metadata of a log: which software, firmware (None: the run had none) and log format wrote it, and how."""
     return {
-        "software_version": __version__,
+        "software_version": software_version(),
         "firmware_version": FIRMWARE_VERSION if implementation is not None else None,
         "firmware_implementation": implementation,
         "log_format_version": LOG_FORMAT_VERSION,

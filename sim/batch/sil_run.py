@@ -1,6 +1,6 @@
 """One `nxtway sil` run of the C firmware with its closed loop in the vector engine's C kernels: the per-tick run's log, faster.
 
-run_batch runs the single member: whole ticks of firmware_c, sensors, battery and plant in one C call (sweep.vector.fused),
+run_batch runs the single member: whole ticks of firmware_c, sensors, battery and plant in one C call (sim.batch.fused),
 each member's arithmetic the per-tick run's to the bit (tests/test_sweep_vector.py). Its ticks come back in blocks of
 arrays, and each tick goes to the run's recorder as rows of its records' fields (Recorder.record_tick_rows,
 record_truth_row: no record objects built), which writes the per-tick run's messages to the byte
@@ -19,18 +19,18 @@ from typing import Callable
 
 import numpy as np
 
-from firmware_py.records import ModeEvent
-from firmware_py.timebase import TICK_NS, TICK_US
+from core.records import ModeEvent
+from core.timebase import TICK_NS, TICK_US
 from logs.recorder import Recorder
-from nxtway import interrupts
-from nxtway.run import ProgressObserver, RunSession, saturations_of
-from nxtway.scenario import Scenario
-from nxtway.sil import RunResult, run_result
+from core import interrupts
+from sim.run import ProgressObserver, RunSession, saturations_of
+from sim.scenario import Scenario
+from sim.result import RunResult, run_result
 from plant.truth import PlantTruth
-from sweep.vector import ckernel
-from sweep.vector.batch import TickBlock
-from sweep.vector.engine import Diverged, run_batch
-from sweep.vector.world import TRUTH_FIELDS
+from sim.batch import ckernel
+from sim.batch.batch import TickBlock
+from sim.batch.engine import Diverged, run_batch
+from sim.batch.world import TRUTH_FIELDS
 
 LOOP = "vector kernels"  # the log's nxtway.sil_loop record says which loop ran: this, or none for the per-tick run
 

@@ -2,7 +2,7 @@
 
 The C engine draws each member's values from its PCG64 state (numpy's
 bit generator, seeded as numpy's SeedSequence spawns it) with numpy's
-ziggurat, one row per tick (sweep/vector/csrc/vk_noise.c); rare streams (a
+ziggurat, one row per tick (sim/batch/csrc/vk_noise.c); rare streams (a
 fault's extra noise) are numpy Generators drawn one value at a time.
 """
 

@@ -1,7 +1,7 @@
 """The per-tick inputs and outputs of N firmware instances, struct of arrays (one int64 element per member).
 
 The inputs are made int64 on construction (no copy if they already are):
-the overflow bounds (sweep/vector/bounds.py) hold for int64 arithmetic on
+the overflow bounds (sim/batch/bounds.py) hold for int64 arithmetic on
 values within the record fields' declared ranges, which `check` verifies.
 """
 
@@ -11,8 +11,8 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from firmware_py.errors import NxtwayError
-from firmware_py.records import ControllerState, DriveCommand, SensorSample
+from core.errors import NxtwayError
+from core.records import ControllerState, DriveCommand, SensorSample
 
 STATE_FIELDS = tuple(f.name for f in ControllerState.FIELDS)
 

@@ -17,16 +17,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_py.records import Mode
-from firmware_py.timebase import TICK_US
+from core.records import Mode
+from core.timebase import TICK_US
 from plant.sim import MAX_RATE_RAD_S
-from sweep.vector.batch import CommandBatch, SensorBatch, TickBlock, VectorTick
-from sweep.vector.battery import CHARGE_PER_A
-from sweep.vector.cfirmware import CVectorFirmware, input_error
-from sweep.vector.ckernel import CTYPES
-from sweep.vector.metrics import VectorMetrics
-from sweep.vector.plant import c_consts
-from sweep.vector.world import VectorWorld
+from sim.batch.batch import CommandBatch, SensorBatch, TickBlock, VectorTick
+from sim.batch.battery import CHARGE_PER_A
+from sim.batch.cfirmware import CVectorFirmware, input_error
+from sim.batch.ckernel import CTYPES
+from sim.batch.metrics import VectorMetrics
+from sim.batch.plant import c_consts
+from sim.batch.world import VectorWorld
 
 MAX_SPAN = 256  # ticks per call at most (the recorded ticks of a hook: 256 x (5 + NXF_N_OUT + VK_TRUTH_N) rows of n)
 TRUTH_ROWS = ("psi_rad", "psi_dot_rad_s", "theta_rad", "theta_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m", "v_l_v", "v_r_v",

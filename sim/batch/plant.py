@@ -13,12 +13,12 @@ from typing import Sequence
 
 import numpy as np
 
-from firmware_py.errors import ConfigError
-from firmware_py.timebase import TICK_S
+from core.errors import ConfigError
+from core.timebase import TICK_S
 from plant import body as scalar_body
 from plant.dynamics import make_model
 from plant.params import RobotParams
-from sweep.vector import ckernel
+from sim.batch import ckernel
 
 _ACCEL_NAMES = ("e11", "e22", "mlr", "c2", "mgl", "ml2", "two_ml2", "i0", "two_beta", "two_fw", "yaw_damp")
 _INPUT_NAMES = ("alpha", "radius", "mgr_total", "hw", "length")
@@ -67,7 +67,7 @@ class ModelConstants:
 
 
 
-# the vk_body fields (sweep/vector/csrc/vk_kernels.h) and the arrays behind them
+# the vk_body fields (sim/batch/csrc/vk_kernels.h) and the arrays behind them
 _C_STATE = ("theta_rad", "psi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m",
             "v_l_v", "v_r_v", "i_l_a", "i_r_a", "pitch_torque_nm", "force_n", "slope_rad", "fallen")
 _C_CONSTANTS = _ACCEL_NAMES + ("alpha", "radius", "mgr_total", "hw", "length", "hwa", "kb", "rm", "fall_angle_rad")

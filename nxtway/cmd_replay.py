@@ -7,9 +7,9 @@ import sys
 
 import orjson
 
-from logs.replay import ReplayReport, parse_overrides, replay_log
-from nxtway.live_options import add_live_arguments, open_live, speed_of
-from nxtway.run import add_firmware_argument
+from sim.replay import ReplayReport, parse_overrides, replay_log
+from sim.live_options import add_live_arguments, open_live, speed_of
+from sim.run import add_firmware_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

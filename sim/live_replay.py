@@ -12,8 +12,8 @@ from __future__ import annotations
 import os
 from typing import Iterator
 
-from firmware_py.records import TickRecord
-from firmware_py.errors import NxtwayError
+from core.records import TickRecord
+from core.errors import NxtwayError
 from logs.live import ChannelSpec, LiveServer, LogFunction
 from logs.reader import LogReader
 from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC

@@ -6,9 +6,9 @@ from typing import Sequence
 
 import numpy as np
 
-from firmware_py.timebase import TICK_S
+from core.timebase import TICK_S
 from plant.battery import BatteryConfig
-from sweep.vector.ckernel import ArrayStruct
+from sim.batch.ckernel import ArrayStruct
 
 CHARGE_PER_A = TICK_S / 3.6
 _CONFIG = ("initial_mv", "drop_mv_per_mah", "floor_mv", "r_int_ohm", "idle_a")

@@ -1,4 +1,4 @@
-"""nxtway.criteria.RunMetrics for N members at once: the same per-tick accounting, by the C engine (vk_metrics_update), handed
+"""sim.criteria.RunMetrics for N members at once: the same per-tick accounting, by the C engine (vk_metrics_update), handed
 back as a RunMetrics per member.
 
 A member's RunMetrics is rebuilt when it leaves (RunMetrics.from_totals), so
@@ -11,9 +11,9 @@ from typing import Sequence
 
 import numpy as np
 
-from firmware_py.records import Mode
-from nxtway.criteria import FINAL_SPEED_WINDOW_TICKS, Observation, RunMetrics
-from sweep.vector.ckernel import ArrayStruct
+from core.records import Mode
+from sim.criteria import FINAL_SPEED_WINDOW_TICKS, Observation, RunMetrics
+from sim.batch.ckernel import ArrayStruct
 
 _BALANCING = int(Mode.BALANCING)
 _WINDOW = FINAL_SPEED_WINDOW_TICKS + 1  # the thetas RunMetrics keeps for the final speed

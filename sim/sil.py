@@ -9,25 +9,24 @@ Deterministic: the same scenario and seed give bit-identical log payloads.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Callable
 
-from firmware_py.errors import NxtwayError
-from firmware_py.records import ActuatorCommand, DriveCommand, SensorSample, TickRecord
-from firmware_py.timebase import TICK_NS
+from core.errors import NxtwayError
+from core.records import ActuatorCommand, DriveCommand, SensorSample, TickRecord
+from core.timebase import TICK_NS
 from logs.recorder import Recorder
-from nxtway.criteria import Observation, RunMetrics
-from nxtway.run import (DEFAULT_FIRMWARE, ProgressObserver, RunSession, Verdict, firmware_config_for, make_firmware, saturations_of,
-                        sim_time_s)
-from nxtway.scenario import Scenario
-from nxtway.world import CommandSchedule, World
+from sim.criteria import Observation, RunMetrics
+from sim.run import (DEFAULT_FIRMWARE, ProgressObserver, RunSession, firmware_config_for, make_firmware, saturations_of)
+from sim.result import RunResult, run_result
+from sim.scenario import Scenario
+from sim.world import CommandSchedule, World
 from plant.truth import PlantTruth
 
 if TYPE_CHECKING:
     from logs.live import LiveServer
 
-__all__ = ["RunResult", "SilHal", "run_result", "run_scenario"]
+__all__ = ["SilHal", "run_scenario"]
 
 
 class SilHal:
@@ -90,47 +89,6 @@ class _TruthObserver:
         self._update(rec, Observation(truth.psi_rad, truth.theta_rad, truth.phi_rad, truth.fallen, hal.in_hands))
 
 
-@dataclass
-class RunResult:
-    """The outcome of one run, as the command line reports it."""
-
-    scenario: str
-    passed: bool
-    ticks: int
-    sim_time_s: float
-    wall_time_s: float
-    log: str | None
-    summary: dict[str, Any]
-    criteria: list[dict[str, Any]]
-    firmware_saturations: dict[str, int] = field(default_factory=dict)
-    calibration: dict[str, Any] = field(default_factory=dict)
-
-    def to_json(self) -> dict[str, Any]:
-        """The --json object of this run."""
-        s = self.summary
-        return {
-            "scenario": self.scenario,
-            "passed": self.passed,
-            "ticks": self.ticks,
-            "sim_time_s": self.sim_time_s,
-            "wall_time_s": round(self.wall_time_s, 3),
-            "realtime_factor": round(self.sim_time_s / self.wall_time_s, 1) if self.wall_time_s > 0 else None,
-            "max_abs_psi_deg": round(s["max_abs_psi_deg"], 3),
-            "distance_m": round(s["distance_m"], 4),
-            "heading_deg": round(s["heading_deg"], 2),
-            "upright_time_s": round(s["upright_time_s"], 3),
-            "final_speed_m_s": round(s["final_speed_m_s"], 4),
-            "pwm_saturation_pct": round(s["pwm_saturation_pct"], 3),
-            "fell": s["fell"],
-            "fall_time_s": s["fall_time_s"],
-            "overruns": s["overruns"],
-            "firmware_saturations": self.firmware_saturations,
-            "calibration": self.calibration,
-            "log": self.log,
-            "criteria": self.criteria,
-        }
-
-
 def run_scenario(
     scenario: Scenario,
     log_path: str | Path,
@@ -143,7 +101,7 @@ def run_scenario(
     """Run one scenario in SIL, logging to `log_path` (and to `live`), paced at `speed` x real time if given; returns its result judged.
 
     With the C firmware, unpaced and with no live view, the closed loop runs in the vector engine's C kernels (the same
-    log, faster: sweep.vector.sil_run) where they are built; `kernels` False always ticks here, True insists on the kernels.
+    log, faster: sim.batch.sil_run) where they are built; `kernels` False always ticks here, True insists on the kernels.
     """
     if implementation == "c" and live is None and speed is None and kernels is not False:
         result = _run_in_kernels(scenario, log_path, progress, required=kernels is True)
@@ -170,30 +128,12 @@ def run_scenario(
 def _run_in_kernels(scenario: Scenario, log_path: str | Path, progress: Callable[[int, int], None] | None,
                     required: bool) -> RunResult | None:
     """The run in the vector kernels, or None: they are not built (unless `required`), or the per-tick run must run it."""
-    from sweep.vector import sil_run  # the sweep imports this module: loaded here, on first use
+    from sim.batch import sil_run  # the sweep imports this module: loaded here, on first use
 
     make_firmware(firmware_config_for(scenario), "c")  # the C firmware's own error first, where it cannot be had
     if not sil_run.available():
         if required:
             raise NxtwayError("the vector engine's C kernels are not available (their build failed: "
-                              "python -m sweep.vector.ckernel says why)")
+                              "python -m sim.batch.ckernel says why)")
         return None
     return sil_run.run(scenario, log_path, progress)
-
-
-def run_result(scenario: Scenario, ticks: int, verdict: Verdict, firmware_saturations: dict[str, int], wall_time_s: float,
-               log_path: str | Path | None = None) -> RunResult:
-    """The RunResult of a judged scenario run of `ticks` ticks (the vector engine makes its members' results here too);
-    firmware_saturations: saturations_of(the firmware's range report)."""
-    return RunResult(
-        scenario=scenario.name,
-        passed=verdict.passed,
-        ticks=ticks,
-        sim_time_s=sim_time_s(ticks),
-        wall_time_s=wall_time_s,
-        log=None if log_path is None else str(log_path),
-        summary=verdict.summary,
-        criteria=verdict.criteria,
-        firmware_saturations=firmware_saturations,
-        calibration=verdict.calibration,
-    )

@@ -16,8 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
 
-from firmware_py.errors import ConfigError, require_regular_file
-from firmware_py.timebase import TICK_S
+from core.errors import ConfigError, require_regular_file
+from core.timebase import TICK_S
 from plant.params import RobotParams
 
 MAX_DURATION_S = 86400.0
@@ -379,5 +379,5 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def default_scenario() -> Scenario:
     """The built-in demo: calibrate, balance, drive forward, turn, stop; drifting gyro, real battery."""
-    text = resources.files("nxtway").joinpath("default_scenario.toml").read_text(encoding="utf-8")
+    text = resources.files("sim").joinpath("default_scenario.toml").read_text(encoding="utf-8")
     return parse_scenario(text, "<built-in default scenario>")

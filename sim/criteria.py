@@ -12,9 +12,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-from firmware_py.records import Mode, TickRecord
-from firmware_py.timebase import TICK_S
-from nxtway.scenario import Criteria
+from core.records import Mode, TickRecord
+from core.timebase import TICK_S
+from sim.scenario import Criteria
 
 FINAL_SPEED_WINDOW_TICKS = 125  # "final speed" is the mean over the last 0.5 s: one tick's speed carries the balancing chatter
 

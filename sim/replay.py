@@ -1,7 +1,7 @@
 """Replay: rerun the firmware on a recorded log's inputs and compare its outputs bit for bit.
 
 The firmware is rebuilt from the log's "nxtway.firmware_config" metadata and
-run by the one run layer (nxtway.run) against a ReplayHal that serves each
+run by the one run layer (sim.run) against a ReplayHal that serves each
 recorded tick's SensorSample and DriveCommand (the runner's stop request
 included: it is an input like any other), from the very first tick
 (calibration included); each tick's ActuatorCommand, ControllerState and
@@ -20,13 +20,13 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
-from firmware_py.errors import NxtwayError, refuse_output_over_input
-from firmware_py.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TickRecord
+from core.errors import NxtwayError, refuse_output_over_input
+from core.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TickRecord
 from logs.live import LiveServer
-from logs.live_replay import RecordedChannels
+from sim.live_replay import RecordedChannels
 from logs.reader import LogReader
 from logs.recorder import LOG_FORMAT_VERSION
-from nxtway.run import DEFAULT_FIRMWARE, RunEnded, RunSession, run_record
+from sim.run import DEFAULT_FIRMWARE, RunEnded, RunSession, run_record
 
 _OUTPUT_FIELDS = tuple(("actuator", f) for f in ActuatorCommand.FIELDS) + tuple(("state", f) for f in ControllerState.FIELDS)
 _REPLACED_METADATA = ("nxtway.range_report", "nxtway.result", "nxtway.aborted", "nxtway.firmware_config", "nxtway.run")
