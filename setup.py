@@ -1,18 +1,17 @@
 """The one thing pyproject.toml cannot say: build the C extensions at install, and survive their failure.
 
-`pip install .` builds `firmware_c._nxf_cffi` (cffi API mode, firmware_c/build.py's `make_ffi`: the same C code,
-flags and source hash as the build on first use) into the package. Where that cannot be done (no cffi, no C
-compiler, a compile error) the install still succeeds: the build prints a warning and ships the reason in
-`firmware_c/_nxf_not_built.txt`, and `--firmware c` then says that the C firmware was not built and why (after trying
-to build it on first use, in case a compiler has come since). The plant's RK4 in C, `plant._nxplant_cffi`
-(plant/cbody.py's `make_ffi`), is built the same way; where it cannot be, the build warns and the plant compiles it on
-first use, or runs its Python loop (the same results); so are the sweep's vector kernels, `sim.batch._nxvk_cffi`
-(sim/batch/kbuild.py's `make_ffi`; else compiled on first use, or the sweep runs the process engine). Everything else is in pyproject.toml.
+`pip install .` builds every C extension described for core.cbuild into its package: the C firmware
+(`firmware_c._nxf_cffi`, firmware_c/build.py), the plant's RK4 (`plant._nxplant_cffi`, plant/cbody.py) and the batch
+engine's kernels (`sim.batch._nxvk_cffi`, sim/batch/kbuild.py): the same C code, flags and source hash as the build on
+first use. Where one cannot be built (no cffi, no C compiler, a compile error) the install still succeeds: the build
+prints a warning, and for the C firmware ships the reason in `firmware_c/_nxf_not_built.txt`, which `--firmware c`
+then gives (after trying to build it on first use, in case a compiler has come since); the plant then compiles its C
+on first use or runs its Python loop (the same results), and a sweep compiles the kernels on first use or runs the
+process engine. Everything else is in pyproject.toml.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import sys
@@ -22,22 +21,13 @@ from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))  # the extensions' descriptions import only the standard library (core.cbuild)
 
+from firmware_c import build as fcb  # noqa: E402
+from plant import cbody as pcb  # noqa: E402
+from sim.batch import kbuild as vkb  # noqa: E402
 
-def _module_from_file(name: str, path: Path):
-    """A module of the source tree loaded from its file (it imports only the standard library; the package is not importable yet)."""
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-fcb = _module_from_file("_firmware_c_build", HERE / "firmware_c" / "build.py")
-pcb = _module_from_file("_plant_cbody", HERE / "plant" / "cbody.py")
-sys.path.insert(0, str(HERE))  # the kernels' builder imports firmware_c.build and plant.cbody (standard library only)
-vkb = _module_from_file("_sweep_vector_kbuild", HERE / "sweep" / "vector" / "kbuild.py")
-MAKE_FFI = {fcb.PACKAGE_MODULE: fcb.make_ffi, pcb.PACKAGE_MODULE: pcb.make_ffi, vkb.PACKAGE_MODULE: vkb.make_ffi}  # by module name
+EXTENSIONS = {e.package_module: e for e in (fcb.EXTENSION, pcb.EXTENSION, vkb.EXTENSION)}  # by module name
 FALLS_BACK = {pcb.PACKAGE_MODULE: ("the plant's C integration", "the plant compiles it on first use, or runs its Python loop"),
               vkb.PACKAGE_MODULE: ("the sweep's vector kernels", "they are compiled on first use, or a sweep runs the process engine")}
 
@@ -57,7 +47,7 @@ class BuildFirmwareC(build_ext):
     def build_extension(self, ext: Extension) -> None:
         declared = {name: getattr(ext, name) for name in ("sources", "include_dirs", "extra_compile_args", "libraries", "library_dirs")}
         try:
-            ffi = MAKE_FFI[ext.name](ext.name)
+            ffi = EXTENSIONS[ext.name].make_ffi(ext.name)
             # the generated C file, and the sources, include dirs and flags of make_ffi (absolute paths: only while building)
             generated = ffi.distutils_extension(tmpdir=os.path.join(self.build_temp, "cffi"), verbose=False)
             for name in declared:
@@ -106,8 +96,6 @@ class BuildFirmwareC(build_ext):
 
 setup(
     # sources are set by BuildFirmwareC from firmware_c/build.py (the cffi-generated file is made at build time)
-    ext_modules=[Extension(fcb.PACKAGE_MODULE, sources=["firmware_c/src/nxf_firmware.c"]),
-                 Extension(pcb.PACKAGE_MODULE, sources=["plant/csrc/nx_body.c"]),
-                 Extension(vkb.PACKAGE_MODULE, sources=["sim/batch/csrc/vk_run.c"])],
+    ext_modules=[Extension(name, sources=[str(e.sources[0].relative_to(HERE))]) for name, e in EXTENSIONS.items()],
     cmdclass={"build_ext": BuildFirmwareC},
 )

@@ -395,7 +395,7 @@ def test_the_loops_over_members_run_four_doubles_wide_where_the_processor_has_av
 def test_the_kernels_build_and_load_with_clang(tmp_path):
     """CC=clang builds the kernels two wide, and they load (the load checks their sin/cos against plant.trig): clang
     14's target_clones left an exported function undefined, and the load failed."""
-    code = ("from firmware_c.build import exec_extension; from sim.batch import ckernel, kbuild\n"  # not an installed build's
+    code = ("from core.cbuild import exec_extension; from sim.batch import ckernel, kbuild\n"  # not an installed build's
             "module = exec_extension(kbuild.MODULE, ckernel.build(), ckernel.KernelError); ckernel.check_kernel_trig(module)\n"
             "print(module.lib.vk_lane_doubles())")
     env = {**os.environ, "CC": "clang", "NXTWAY_C_CACHE": str(tmp_path)}

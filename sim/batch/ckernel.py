@@ -1,16 +1,12 @@
-"""The vector engine's C kernels (sim/batch/csrc/): the body's step and the firmware's tick of every member in one call.
+"""The batch engine's C kernels (sim/batch/csrc/): the body's step and the firmware's tick of every member in one call.
 
-Built with cffi (API mode) at install (setup.py, with sim/batch/kbuild.py's
-builder) into the package, used when the source hash compiled into it is that
-of the sources beside it; else on first use into a cache keyed by that hash, as
-firmware_c/build.py builds the C firmware: `$NXTWAY_C_CACHE/sweep_vector` or
-`~/.cache/nxtway/sweep_vector`, a build made in a temporary directory and
-renamed into place. The firmware kernel compiles firmware_c's own sources
-(firmware_c/src/nxf_firmware.c) into the same extension, one nxf_firmware per
-member. The plant kernel is plant/csrc/nx_rk4.h's RK4 (the single-run C plant's
-too), compiled with plant.cbody's flags (-O3, no FMA contraction, no reassociation)
-and plant.trig's sin/cos, so it is the scalar
-plant bit for bit; at load, its sin/cos are checked against plant.trig's.
+Built by core.cbuild from sim/batch/kbuild.py's description: at install (setup.py) into the package, used when the
+source hash compiled into it is that of the sources beside it; else on first use into the cache
+`$NXTWAY_C_CACHE/sim_batch` or `~/.cache/nxtway/sim_batch`. The firmware kernel compiles firmware_c's own sources
+(firmware_c/src/nxf_firmware.c) into the same extension, one nxf_firmware per member. The plant kernel is
+plant/csrc/nx_rk4.h's RK4 (the single-run C plant's too), compiled with plant.cbody's flags (-O3, no FMA contraction,
+no reassociation) and plant.trig's sin/cos, so it is the reference plant bit for bit; at load, its sin/cos and its
+noise are checked against plant.trig's and numpy's.
 
 Where they cannot be had (no C compiler, a compile error, a check that
 fails), load() raises KernelError with the reason in one line: `nxtway sweep`
@@ -23,37 +19,23 @@ then runs the process engine over the reference code and says so, and
 from __future__ import annotations
 
 import functools
-import sysconfig
 from pathlib import Path
 from typing import Sequence
 
 from plant import trig
-from sim.batch.kbuild import CSRC, HEADERS, HERE, MODULE, PACKAGE_MODULE, SOURCES, compiled_hash, make_ffi, source_hash
+from core import cbuild
+from sim.batch.kbuild import CSRC, EXTENSION, HEADERS, SOURCES, source_hash
 
 __all__ = ["CSRC", "HEADERS", "SOURCES", "KernelError", "build", "load", "source_hash"]
 
 
-class KernelError(RuntimeError):
+class KernelError(cbuild.BuildError):
     """The kernels could not be built, loaded or trusted (no cffi, no compiler, a compile error, a libm mismatch)."""
 
 
-def cache_root() -> Path:
-    from firmware_c import build as fw_build
-
-    return fw_build.cache_dir("sweep_vector")
-
-
 def build(directory: Path | None = None) -> Path:
-    """The compiled extension's path, compiling it first if needed (firmware_c's cached build); KernelError if it cannot be built."""
-    from firmware_c import build as fw_build
-
-    return fw_build.compile_cached(directory or cache_root() / source_hash(), MODULE, make_ffi, ", ".join(p.name for p in SOURCES),
-                                   KernelError)
-
-
-def installed_path() -> Path:
-    """Where the extension built at install (setup.py) lives: beside this file."""
-    return HERE / (MODULE + str(sysconfig.get_config_var("EXT_SUFFIX")))
+    """The compiled extension's path, compiling it first if needed (core.cbuild's cache); KernelError if it cannot be built."""
+    return EXTENSION.build(directory, KernelError)
 
 
 def check_kernel_trig(module, samples: int = 2_000, seed: int = 13) -> None:
@@ -112,18 +94,7 @@ def check_kernel_noise(module, streams: int = 120, draws: int = 400, seed: int =
 def _load():
     """The extension module (`.ffi`, `.lib`): the one built at install if it is of these sources, else the cache's (built
     if needed); loaded and checked once per process; KernelError if none."""
-    from firmware_c import build as fw_build
-
-    module = None
-    if installed_path().is_file():
-        try:
-            module = fw_build.exec_extension(PACKAGE_MODULE, installed_path(), KernelError)
-        except KernelError:
-            module = None
-    if module is None or compiled_hash(module) != source_hash():
-        module = fw_build.exec_extension(MODULE, build(), KernelError)
-        if compiled_hash(module) != source_hash():
-            raise KernelError(f"{build()} is not of the sources beside {__file__}")
+    module = EXTENSION.load(KernelError)[0]
     check_kernel_trig(module)
     check_kernel_noise(module)
     return module
