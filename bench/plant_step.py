@@ -229,7 +229,7 @@ def closed_loop_errors(substeps: int, reference: list[tuple[float, ...]], second
 def sil_trajectory(substeps: int, duration_s: float = 20.0) -> tuple[list[tuple[float, ...]], list[tuple], list[tuple[int, int]]]:
     """The default scenario in SIL (firmware_py) at `substeps`: true (theta, psi, psi_dot, phi, x, y),
     sensor samples and PWM duties per tick."""
-    from sim.run import firmware_config_for, make_firmware
+    from sim.run import make_firmware
     from sim.scenario import default_scenario
     from sim.sil import SilHal
     from sim.world import CommandSchedule, World
@@ -237,7 +237,7 @@ def sil_trajectory(substeps: int, duration_s: float = 20.0) -> tuple[list[tuple[
     scenario = default_scenario().with_run_overrides(duration_s)
     world = World(scenario)
     hal = SilHal(world, CommandSchedule(scenario))
-    fw = make_firmware(firmware_config_for(scenario))
+    fw = make_firmware(scenario.firmware)
     truth, samples, pwms = [], [], []
 
     def go():

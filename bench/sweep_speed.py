@@ -153,8 +153,7 @@ def _install_sections() -> Sections:
     from sim.batch.world import VectorWorld
 
     sec = Sections()
-    for owner, name in ((VectorWorld, "__init__"), (CVectorFirmware, "__init__"), (VectorMetrics, "__init__"),
-                        (engine, "firmware_config_for")):
+    for owner, name in ((VectorWorld, "__init__"), (CVectorFirmware, "__init__"), (VectorMetrics, "__init__")):
         sec.wrap(owner, name, "batch set-up")
     sec.wrap(CVectorFirmware, "tick", "firmware")
     for name in ("read_sensors", "commands", "apply"):

@@ -149,11 +149,12 @@ class FirmwareConfig:
         return d
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], source: str) -> FirmwareConfig:
-        """A configuration from a TOML/JSON table over the defaults; bad keys or values raise ConfigError naming `source`."""
+    def from_mapping(cls, table: Mapping[str, Any], source: str, base: FirmwareConfig | None = None) -> FirmwareConfig:
+        """A configuration from a TOML/JSON table over `base` (default: the defaults); bad keys or values raise ConfigError
+        naming `source`."""
         if not isinstance(table, Mapping):
             raise ConfigError(f"{source}: expected a table of firmware settings, got {type(table).__name__}")
-        return _defaults(cls)._replace(dict(table), source, parse_strings=False)
+        return (base or _defaults(cls))._replace(dict(table), source, parse_strings=False)
 
     def with_overrides(self, overrides: Mapping[str, object]) -> FirmwareConfig:
         """A copy with `overrides` applied; string values (from the command line) are parsed, `k_f.1=-30` sets one element."""

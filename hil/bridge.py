@@ -122,7 +122,7 @@ def run_bridge(
     """
     if on_link_loss not in ON_LINK_LOSS:
         raise ValueError(f"on_link_loss must be one of {ON_LINK_LOSS}")
-    params = scenario.robot_params()
+    params = scenario.robot
     hal = LinkHal(link, mode, CommandSchedule(scenario), link_lost_s, lockstep_stale_s, stop_on_restore=on_link_loss == "stop")
     metrics = RunMetrics(params.R)
     total = scenario.ticks

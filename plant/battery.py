@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -32,9 +33,13 @@ class BatteryConfig:
     low_mv: float = 6500.0
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], source: str = "battery") -> "BatteryConfig":
-        """Validated battery settings from a table; unknown keys and bad values name the key."""
-        return config_from_mapping(cls, table, source, _BATTERY_LIMITS)
+    def from_mapping(cls, table: Mapping[str, Any], source: str = "battery", base: "BatteryConfig | None" = None) -> "BatteryConfig":
+        """Validated battery settings from a table over `base` (default: the defaults); unknown keys and bad values name the key."""
+        return config_from_mapping(cls, table, source, _BATTERY_LIMITS, base)
+
+    def to_dict(self) -> dict[str, float]:
+        """The settings as a JSON-able dict."""
+        return dataclasses.asdict(self)
 
 
 class Battery:

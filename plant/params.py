@@ -96,18 +96,22 @@ class RobotParams:
 
     def with_changes(self, **changes: float) -> "RobotParams":
         """A copy with some values changed; derived values not set explicitly are recomputed."""
+        return RobotParams.from_mapping(changes, source="with_changes", base=self)
+
+    def _values(self) -> dict[str, float]:
+        """The base values and the derived ones set explicitly: what makes these parameters again."""
         values = {k: getattr(self, k) for k in _BASE}
         values.update({k: getattr(self, k) for k in self.explicit})
-        values.update(changes)
-        return RobotParams.from_mapping(values, source="with_changes")
+        return values
 
     def to_dict(self) -> dict[str, float]:
         """All base and derived parameters as a flat name -> value dict."""
         return {k: float(getattr(self, k)) for k in _LIMITS}
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], source: str = "parameters") -> "RobotParams":
-        """Validated parameters from a table (e.g. TOML); missing keys take the seed's values."""
+    def from_mapping(cls, table: Mapping[str, Any], source: str = "parameters", base: "RobotParams | None" = None) -> "RobotParams":
+        """Validated parameters from a table (e.g. TOML); missing keys take `base`'s values, by default the seed's (derived
+        values not set explicitly are recomputed)."""
         if not isinstance(table, Mapping):
             raise ConfigError(f"{source}: expected a table of robot parameters, got {type(table).__name__}")
         values: dict[str, float] = {}
@@ -116,7 +120,7 @@ class RobotParams:
                 known = ", ".join(_LIMITS)
                 raise ConfigError(f"{source}: unknown robot parameter {key!r} (known: {known})")
             values[key] = _parameter(value, f"{source}: {key}", *_LIMITS[key])
-        params = cls(**values)
+        params = cls(**({**base._values(), **values} if base is not None else values))
         for key in _DERIVED:
             if key not in values:
                 _parameter(getattr(params, key), f"{source}: {key} (derived)", *_LIMITS[key])
@@ -147,8 +151,9 @@ def number_in_range(value: Any, where: str, meaning: str, lo: float, inclusive: 
     return number
 
 
-def config_from_mapping(cls: type, table: Mapping[str, Any], source: str, limits: dict[str, tuple]) -> Any:
-    """cls(**table) with every value checked against limits: key -> (lo, lo inclusive, meaning[, hi])."""
+def config_from_mapping(cls: type, table: Mapping[str, Any], source: str, limits: dict[str, tuple], base: Any = None) -> Any:
+    """cls(**table), or `base` with the table's values, every value checked against limits: key -> (lo, lo inclusive,
+    meaning[, hi])."""
     if not isinstance(table, Mapping):
         raise ConfigError(f"{source}: expected a table, got {type(table).__name__}")
     values = {}
@@ -159,7 +164,7 @@ def config_from_mapping(cls: type, table: Mapping[str, Any], source: str, limits
         values[key] = number_in_range(value, f"{source}: {key}", meaning, lo, inclusive)
         if hi and values[key] > hi[0]:
             raise ConfigError(f"{source}: {key}: expected a value <= {hi[0]:g} ({meaning}), got {value!r}")
-    return cls(**values)
+    return dataclasses.replace(base, **values) if base is not None else cls(**values)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

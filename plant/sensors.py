@@ -8,6 +8,7 @@ independent streams (gyro, extra gyro, battery reading), in that order.
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -41,9 +42,13 @@ class GyroConfig:
     noise_counts: float = 0.5
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], source: str = "gyro") -> "GyroConfig":
-        """Validated gyro settings from a table; unknown keys and bad values name the key."""
-        return config_from_mapping(cls, table, source, _GYRO_LIMITS)
+    def from_mapping(cls, table: Mapping[str, Any], source: str = "gyro", base: "GyroConfig | None" = None) -> "GyroConfig":
+        """Validated gyro settings from a table over `base` (default: the defaults); unknown keys and bad values name the key."""
+        return config_from_mapping(cls, table, source, _GYRO_LIMITS, base)
+
+    def to_dict(self) -> dict[str, float]:
+        """The settings as a JSON-able dict."""
+        return dataclasses.asdict(self)
 
 
 class _Noise:

@@ -88,11 +88,6 @@ def add_firmware_argument(parser: argparse.ArgumentParser) -> None:
                         help=f"firmware implementation to run (default {DEFAULT_FIRMWARE}: firmware_py)")
 
 
-def firmware_config_for(scenario: Scenario) -> FirmwareConfig:
-    """The firmware configuration a scenario asks for (defaults plus its [firmware] table)."""
-    return FirmwareConfig.from_mapping(scenario.firmware, source=f"{scenario.source}: [firmware]")
-
-
 def run_record(kind: str, seed: int | None, scenario_name: str, implementation: str | None = DEFAULT_FIRMWARE) -> dict[str, Any]:
     """The "nxtway.run" metadata of a log: which software, firmware (None: the run had none) and log format wrote it, and how."""
     return {
@@ -203,7 +198,7 @@ class RunSession:
     def for_scenario(cls, kind: str, scenario: Scenario, log_path: str | Path | None, robot_params: dict[str, float],
                      implementation: str = DEFAULT_FIRMWARE, extra_metadata: dict[str, dict] | None = None, **kwargs: Any) -> RunSession:
         """A session for a scenario run: the scenario's firmware configuration and metadata."""
-        config = firmware_config_for(scenario)
+        config = scenario.firmware
         metadata = {**scenario_metadata(kind, scenario, config, robot_params, implementation), **(extra_metadata or {})}
         return cls(kind, config, None if log_path is None else Path(log_path), metadata, implementation, **kwargs)
 

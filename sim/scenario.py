@@ -8,7 +8,6 @@ the file, the key and what was expected.
 
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -18,13 +17,19 @@ from typing import Any, Callable
 
 from core.errors import ConfigError, require_regular_file
 from core.timebase import TICK_S
+from firmware_py.config import FirmwareConfig
+from plant.battery import BatteryConfig
 from plant.params import RobotParams
+from plant.sensors import GyroConfig
 
 MAX_DURATION_S = 86400.0
 
 DISTURBANCE_KINDS = ("push", "slope")
 STATUS_FAULT_KINDS = ("gyro_fault", "encoder_fault", "battery_low", "motors_disabled")  # the device reports a status bit (motors_disabled: and its motors get 0 V)
 FAULT_KINDS = ("gyro_stuck", "gyro_noise", "encoder_glitch", "battery_dip", *STATUS_FAULT_KINDS)
+# The tables the plant and the firmware validate themselves, and the typed, frozen configuration each becomes: every
+# config class has from_mapping(table, source, base=None) and to_dict(). The one place that lists them.
+CONFIG_TABLES: dict[str, Any] = {"robot": RobotParams, "gyro": GyroConfig, "battery": BatteryConfig, "firmware": FirmwareConfig}
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,16 +80,17 @@ class Criteria:
 
 @dataclass(frozen=True, slots=True)
 class Scenario:
-    """A fully validated scenario; the raw tables are kept for the log's metadata."""
+    """A fully validated scenario: its plant and firmware tables parsed once into typed, frozen configurations; the file's
+    text is kept for the log's metadata."""
 
     name: str
     description: str
     duration_s: float
     seed: int
-    robot: dict[str, Any]
-    gyro: dict[str, Any]
-    battery: dict[str, Any]
-    firmware: dict[str, Any]
+    robot: RobotParams
+    gyro: GyroConfig
+    battery: BatteryConfig
+    firmware: FirmwareConfig
     release_tilt_deg: float
     stand_up_after_s: float | None
     commands: tuple[CommandStep, ...]
@@ -112,9 +118,12 @@ class Scenario:
             changes["seed"] = seed
         return replace(self, **changes)
 
-    def robot_params(self) -> RobotParams:
-        """The robot's parameters: the seed table's values with the scenario's [robot] table applied."""
-        return RobotParams.from_mapping(self.robot, source=f"{self.source}: [robot]")
+    def with_config_tables(self, tables: dict[str, dict[str, Any]], source: str) -> Scenario:
+        """The scenario with values of its config tables changed (table name -> key -> value), each validated over this
+        scenario's config as the table would be in a file (errors name `source` and the table); the rest is shared."""
+        changes = {name: CONFIG_TABLES[name].from_mapping(values, f"{source}: [{name}]", base=getattr(self, name))
+                   for name, values in tables.items()}
+        return replace(self, **changes)
 
     def to_metadata(self) -> dict[str, Any]:
         """What the MCAP log records of the scenario."""
@@ -269,38 +278,6 @@ def _criteria(data: Any, where: str) -> Criteria:
     return c
 
 
-_VALID_TABLES: set[tuple[str, str]] = set()  # (table, content) already validated: a sweep's members share most tables
-_VALID_TABLES_MAX = 4096
-
-
-def table_key(table: dict[str, Any]) -> str:
-    """A scenario table known by its content: JSON with sorted keys (1 and 1.0 stay apart; anything else by its repr)."""
-    return json.dumps(table, sort_keys=True, default=repr)
-
-
-PLANT_TABLES = ("robot", "gyro", "battery", "firmware")  # the tables the plant and the firmware validate themselves
-
-
-def _check_plant_tables(scenario: Scenario, like: Scenario | None = None) -> None:
-    """Let the plant and firmware validate their own tables now, before the run (each distinct table once per process;
-    none that is the very table of `like`, a scenario checked already)."""
-    from firmware_py.config import FirmwareConfig
-    from plant.params import RobotParams
-    from plant.sim import BatteryConfig, GyroConfig
-
-    src = scenario.source
-    for name, table, config in zip(PLANT_TABLES, (scenario.robot, scenario.gyro, scenario.battery, scenario.firmware),
-                                   (RobotParams, GyroConfig, BatteryConfig, FirmwareConfig)):
-        if like is not None and table is getattr(like, name):  # the very table `like` was checked with
-            continue
-        key = (name, table_key(table))
-        if key not in _VALID_TABLES:
-            config.from_mapping(table, source=f"{src}: [{name}]")
-            if len(_VALID_TABLES) >= _VALID_TABLES_MAX:
-                _VALID_TABLES.clear()
-            _VALID_TABLES.add(key)
-
-
 def parse_scenario(text: str, source: str) -> Scenario:
     """Parse and validate a scenario's TOML text; `source` names it in error messages."""
     try:
@@ -321,10 +298,7 @@ def scenario_from_data(data: dict[str, Any], source: str, text: str = "") -> Sce
         description=top.string("description", ""),
         duration_s=duration_s,
         seed=top.integer("seed", 0, lo=0, hi=2**63 - 1),
-        robot=top.table("robot"),
-        gyro=top.table("gyro"),
-        battery=top.table("battery"),
-        firmware=top.table("firmware"),
+        **{name: config.from_mapping(top.table(name), f"{source}: [{name}]") for name, config in CONFIG_TABLES.items()},
         release_tilt_deg=operator.number("release_tilt_deg", 0.0, lo=-20.0, hi=20.0),
         stand_up_after_s=operator.number("stand_up_after_s", None, lo=0.0, lo_open=True),
         commands=tuple(_command(c, f"{source}: [[commands]] #{i + 1}") for i, c in enumerate(top.array_of_tables("commands"))),
@@ -343,24 +317,6 @@ def scenario_from_data(data: dict[str, Any], source: str, text: str = "") -> Sce
         for i, item in enumerate(items):
             if item.t_s > t_max:
                 raise ConfigError(f"{source}: [[{what}]] #{i + 1}: 't_s' = {item.t_s} is after the end of the run (duration_s = {t_max})")
-    _check_plant_tables(scenario)
-    return scenario
-
-
-TABLE_KEYS = ("seed",) + PLANT_TABLES  # what scenario_like() takes from the tables; the rest is the template's
-
-
-def scenario_like(template: Scenario, data: dict[str, Any], source: str) -> Scenario:
-    """scenario_from_data(data, source) where `data` differs from the tables `template` was made from only in its name and
-    TABLE_KEYS (a sweep's members, most of them): those validated as scenario_from_data validates them, the rest the
-    template's, already validated, as are those of its tables that `data` holds itself (tests/test_sweep_spec.py compares
-    both ways). The template's tables must not change after."""
-    top = Table(data, source)
-    scenario = replace(template, name=top.string("name", "" if "name" in data else Path(source).stem),
-                       seed=top.integer("seed", 0, lo=0, hi=2**63 - 1),
-                       robot=top.table("robot"), gyro=top.table("gyro"), battery=top.table("battery"), firmware=top.table("firmware"),
-                       source=source, toml_text="")
-    _check_plant_tables(scenario, like=template)
     return scenario
 
 

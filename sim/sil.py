@@ -17,7 +17,7 @@ from core.records import ActuatorCommand, DriveCommand, SensorSample, TickRecord
 from core.timebase import TICK_NS
 from logs.recorder import Recorder
 from sim.criteria import Observation, RunMetrics
-from sim.run import (DEFAULT_FIRMWARE, ProgressObserver, RunSession, firmware_config_for, make_firmware, saturations_of)
+from sim.run import (DEFAULT_FIRMWARE, ProgressObserver, RunSession, make_firmware, saturations_of)
 from sim.result import RunResult, run_result
 from sim.scenario import Scenario
 from sim.world import CommandSchedule, World
@@ -130,7 +130,7 @@ def _run_in_kernels(scenario: Scenario, log_path: str | Path, progress: Callable
     """The run in the vector kernels, or None: they are not built (unless `required`), or the per-tick run must run it."""
     from sim.batch import sil_run  # the sweep imports this module: loaded here, on first use
 
-    make_firmware(firmware_config_for(scenario), "c")  # the C firmware's own error first, where it cannot be had
+    make_firmware(scenario.firmware, "c")  # the C firmware's own error first, where it cannot be had
     if not sil_run.available():
         if required:
             raise NxtwayError("the vector engine's C kernels are not available (their build failed: "

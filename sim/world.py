@@ -15,7 +15,7 @@ from typing import Iterator
 from core.records import ActuatorCommand, DriveCommand, Mode, SensorSample, StatusFlag
 from core.timebase import TICK_S, TICK_US
 from sim.scenario import Scenario
-from plant.sim import BatteryConfig, GyroConfig, Plant
+from plant.sim import Plant
 from plant.truth import PlantTruth
 
 # the status bit each status fault kind (sim.scenario.STATUS_FAULT_KINDS) makes the device report
@@ -74,15 +74,9 @@ class World:
     """The robot of a scenario, advanced one 4 ms tick per actuator command."""
 
     def __init__(self, scenario: Scenario):
-        src = scenario.source
         self.scenario = scenario
-        self.params = scenario.robot_params()
-        self.plant = Plant(
-            self.params,
-            GyroConfig.from_mapping(scenario.gyro, source=f"{src}: [gyro]"),
-            BatteryConfig.from_mapping(scenario.battery, source=f"{src}: [battery]"),
-            seed=scenario.seed,
-        )
+        self.params = scenario.robot
+        self.plant = Plant(self.params, scenario.gyro, scenario.battery, seed=scenario.seed)
         self.tick = 0
         self._release_tilt_rad = math.radians(scenario.release_tilt_deg)
         self._fallen_since: int | None = None

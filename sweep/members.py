@@ -12,13 +12,13 @@ from __future__ import annotations
 import copy
 import functools
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Iterator
 
 import numpy as np
 
 from core.errors import ConfigError
-from sim.scenario import TABLE_KEYS, Scenario, parse_scenario, scenario_from_data, scenario_like
+from sim.scenario import CONFIG_TABLES, Scenario, Table, parse_scenario, scenario_from_data
 from sweep import tomlw
 from sweep.spec import Axis, SweepSpec, set_path
 
@@ -26,7 +26,8 @@ from sweep.spec import Axis, SweepSpec, set_path
 @dataclass(frozen=True)
 class Member:
     """One member: its number, each axis's choice by column (for scale: the factor), and its scenario's tables (`data`)
-    with the comment lines of its file (`header`); `text` is that file."""
+    with the comment lines of its file (`header`); `text` is that file. `base` is the sweep's typed base scenario where
+    the member differs from it only in its seed and in values of config tables (`config_values`: table -> key -> value)."""
 
     index: int
     choices: dict[str, Any]
@@ -34,7 +35,8 @@ class Member:
     data: dict[str, Any]
     header: str
     source: str
-    template: Scenario | None = field(default=None, repr=False, compare=False)  # the sweep's (members_template)
+    base: Scenario | None = field(default=None, repr=False, compare=False)  # base_scenario(spec)
+    config_values: dict[str, dict[str, Any]] = field(default_factory=dict, repr=False, compare=False)
 
     @functools.cached_property
     def text(self) -> str:
@@ -43,13 +45,16 @@ class Member:
 
     def scenario(self, with_text: bool = True) -> Scenario:
         """The member's scenario, validated exactly as `nxtway sil` validates its file (a bad value names the member).
-        Without text, it is made from the member's tables, which are what tomllib parses from that file, skipping the
-        file (the scenario then carries no TOML text, for runs that log nothing, and shares the member's tables)."""
+        Without text, it carries no TOML text (for runs that log nothing) and skips the file: the base's typed configs
+        with the member's values replaced (each validated as its table's key would be), where the member varies only
+        seeds and config tables; else made from the member's tables, which are what tomllib parses from that file."""
         try:
             if with_text:
                 return parse_scenario(self.text, self.source)
-            if self.template is not None:
-                return scenario_like(self.template, self.data, self.source)
+            if self.base is not None:
+                seed = Table({"seed": self.seed}, self.source).integer("seed", 0, lo=0, hi=2**63 - 1)
+                return replace(self.base.with_config_tables(self.config_values, self.source), name=self.data["name"], seed=seed,
+                               source=self.source, toml_text="")
             return scenario_from_data(self.data, self.source)
         except ConfigError as exc:
             varied = ", ".join(f"{k} = {json.dumps(v)}" for k, v in self.choices.items())
@@ -122,40 +127,47 @@ def _unvaried_tables(spec: SweepSpec, index: int) -> dict[str, Any]:
     return data
 
 
-def members_template(spec: SweepSpec) -> Scenario | None:
-    """The scenario the sweep's members share all but their varied values of, if it varies only TABLE_KEYS (seeds, the
-    robot, gyro, battery and firmware): the base's tables made as a member's are, validated once; None if it varies
-    more, or if the base alone is not a valid scenario."""
-    if not spec.axes or any(axis.path[0] not in TABLE_KEYS or (axis.path[0] == "seed") != (len(axis.path) == 1) for axis in spec.axes):
+def _typed(axis: Axis) -> bool:
+    """The axis varies the seed or one value of a config table: a member can be made by replacing it in the base's configs."""
+    return axis.path == ("seed",) or (len(axis.path) == 2 and axis.path[0] in CONFIG_TABLES)
+
+
+def base_scenario(spec: SweepSpec) -> Scenario | None:
+    """The sweep's base as a typed scenario (parsed once), if its members differ from it only in seeds and values of config
+    tables; None if they vary more, or if the base alone is not a valid scenario (its members then are, one by one)."""
+    if not spec.axes or not all(map(_typed, spec.axes)):
         return None
-    data = _unvaried_tables(spec, 0)
     try:
-        return scenario_from_data(data, f"{spec.source}: base")
+        return scenario_from_data(_unvaried_tables(spec, 0), f"{spec.source}: base")
     except ConfigError:
         return None
 
 
-def build_member(spec: SweepSpec, index: int, template: Scenario | None = None) -> Member:
-    """Member `index` of the sweep, with its scenario file's text (template: members_template(spec), if made already)."""
+def build_member(spec: SweepSpec, index: int, base: Scenario | None = None) -> Member:
+    """Member `index` of the sweep, with its scenario file's text (base: base_scenario(spec), if made already)."""
     choices = member_choices(spec, index)
     data = _unvaried_tables(spec, index)
+    config_values: dict[str, dict[str, Any]] = {}
     for axis in spec.axes:
         choice = choices[axis.column]
         value = _scaled(axis.base_value, choice) if axis.scale else copy.deepcopy(choice)
         _copy_along(data, axis.path)
         set_path(data, axis.path, value, f"{spec.source}: member {index}: {axis.key}")
+        if base is not None and axis.path[0] in CONFIG_TABLES:
+            config_values.setdefault(axis.path[0], {})[axis.path[1]] = value
     varied = "".join(f"\n  {k} = {json.dumps(v)}" for k, v in choices.items())
     header = (f"member {index} of {spec.members} of the sweep {spec.name!r} ({spec.source}; base {spec.base_source})"
               f"\nvaried:{varied or ' nothing'}\nrun it alone: nxtway sil THIS_FILE")
     seed = data.get("seed", 0)
-    return Member(index, choices, seed if isinstance(seed, int) else 0, data, header, f"{spec.source}: member {index}", template)
+    return Member(index, choices, seed if isinstance(seed, int) and not isinstance(seed, bool) else -1, data, header,
+                  f"{spec.source}: member {index}", base, config_values)
 
 
 def members(spec: SweepSpec, start: int, stop: int) -> Iterator[Member]:
     """Members start .. stop - 1, made one at a time."""
-    template = members_template(spec) if start < min(stop, spec.members) else None
+    base = base_scenario(spec) if start < min(stop, spec.members) else None
     for index in range(start, min(stop, spec.members)):
-        yield build_member(spec, index, template)
+        yield build_member(spec, index, base)
 
 
 def check_axes(spec: SweepSpec) -> None:

@@ -6,7 +6,6 @@ Errors are ConfigErrors in the scenario files' style: "FILE: key: expected ..., 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import functools
 import math
 import tomllib
@@ -15,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import ConfigError, require_regular_file
-from sim.scenario import REQUIRED, Table
+from sim.scenario import CONFIG_TABLES, REQUIRED, Table
 
 MAX_MEMBERS = 10**9
 AXIS_KINDS = ("values", "uniform", "normal", "scale", "per_member")
@@ -96,24 +95,11 @@ def parse_path(key: str) -> tuple[PathPart, ...]:
 
 def _section_defaults(data: dict[str, Any], section: str) -> dict[str, Any] | None:
     """The full table of a plant/firmware section with the defaults filled in, for values the base does not set."""
-    from firmware_py.config import FirmwareConfig
-    from plant.params import RobotParams
-    from plant.sim import BatteryConfig, GyroConfig
-
-    table = data.get(section, {})
-    if section == "robot":
-        return RobotParams.from_mapping(table, source="[robot]").to_dict()
-    if section == "gyro":
-        return dataclasses.asdict(GyroConfig.from_mapping(table, source="[gyro]"))
-    if section == "battery":
-        return dataclasses.asdict(BatteryConfig.from_mapping(table, source="[battery]"))
-    if section == "firmware":
-        return FirmwareConfig.from_mapping(table, source="[firmware]").to_dict()
-    return None
+    config = CONFIG_TABLES.get(section)
+    return None if config is None else config.from_mapping(data.get(section, {}), f"[{section}]").to_dict()
 
 
 _TOP_DEFAULTS = {"seed": 0}
-_SECTIONS = ("robot", "gyro", "battery", "firmware")
 
 
 def get_path(data: dict[str, Any], path: tuple[PathPart, ...], where: str) -> Any:
@@ -126,7 +112,7 @@ def get_path(data: dict[str, Any], path: tuple[PathPart, ...], where: str) -> An
             node = node[part]
         elif isinstance(node, dict) and part in node:
             node = node[part]
-        elif i == 0 and part in _SECTIONS:
+        elif i == 0 and part in CONFIG_TABLES:
             node = {}
         elif i == 0 and part in _TOP_DEFAULTS:
             node = _TOP_DEFAULTS[part]

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from core.records import ControllerState, DriveCommand, Mode, SensorSample
-from sim.run import firmware_config_for, saturations_of
+from sim.run import saturations_of
 from sim.scenario import load_scenario
 from sim.sil import SilHal
 from sim.world import CommandSchedule, World
@@ -106,7 +106,7 @@ def reference(stream: Stream) -> Stream:
 def record_sil(path: str, max_ticks: int = LONG_SCENARIO_TICKS) -> Stream:
     """A scenario run by the single-run SIL (World + SilHal + firmware_py): its inputs and firmware_py's outputs."""
     scenario = load_scenario(path)
-    config = firmware_config_for(scenario)
+    config = scenario.firmware
     world = World(scenario)
     hal = SilHal(world, CommandSchedule(scenario))
     fw = Firmware(config)

@@ -386,12 +386,11 @@ NXT_BUDGET_CYCLES = 192_000  # 4 ms at 48 MHz
 
 def _sil_stream(path: Path, ticks: int) -> tuple[FirmwareConfig, np.ndarray, np.ndarray]:
     """A scenario's first `ticks` SIL inputs (plant and sensor models closed around firmware_py), as the driver takes them."""
-    from sim.run import firmware_config_for
     from sim.sil import SilHal
     from sim.world import CommandSchedule, World
 
     scenario = load_scenario(path)
-    config = firmware_config_for(scenario)
+    config = scenario.firmware
     fw, hal = Firmware(config), SilHal(World(scenario), CommandSchedule(scenario))
     recs = [fw.tick(hal) for _ in range(min(ticks, scenario.ticks))]
     return (config, np.array([r.sensor.values() for r in recs], dtype=np.int64), np.array([r.command.values() for r in recs], dtype=np.int64))

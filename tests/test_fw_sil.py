@@ -9,7 +9,6 @@ import math
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from sim.scenario import default_scenario, parse_scenario
-from sim.run import firmware_config_for
 from sim.sil import SilHal, run_scenario
 from sim.world import CommandSchedule, World
 
@@ -67,7 +66,7 @@ def _pitch_error(duration_s: float, config: FirmwareConfig | None = None) -> tup
     scenario = default_scenario().with_run_overrides(duration_s=duration_s)
     world = World(scenario)
     hal = SilHal(world, CommandSchedule(scenario))
-    firmware = Firmware(config or firmware_config_for(scenario))
+    firmware = Firmware(config or scenario.firmware)
     worst = tail_sum = 0.0
     tail_n = 0
     tail_start = scenario.ticks - 1250
@@ -109,7 +108,7 @@ def test_clipping_the_raw_rate_biases_the_estimate_while_driving():
     """The counter-experiment: the rate term clipped without its low-pass (as in firmware 1.0.0) rectifies the chatter
     of driving into an offset error, and the estimate leaves the 1 deg bound."""
     scenario = default_scenario()
-    config = firmware_config_for(scenario).with_overrides({"drift_rate_filter_s": 0.0})
+    config = scenario.firmware.with_overrides({"drift_rate_filter_s": 0.0})
     worst_deg, _ = _pitch_error(20.0, config)
     assert worst_deg > 2.0, worst_deg
 
@@ -119,5 +118,5 @@ def test_holding_the_tracker_while_accelerating_halves_the_error():
     accelerating and braking leans out of the offset: without it the default scenario's error is about twice as large."""
     scenario = default_scenario()
     worst_on, _ = _pitch_error(20.0)
-    worst_off, _ = _pitch_error(20.0, firmware_config_for(scenario).with_overrides({"drift_hold_rdot_rad_s": 0.0}))
+    worst_off, _ = _pitch_error(20.0, scenario.firmware.with_overrides({"drift_hold_rdot_rad_s": 0.0}))
     assert worst_on <= 0.6 * worst_off, (worst_on, worst_off)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import pytest
 
 from core.errors import ConfigError
+from plant.params import RobotParams
+from plant.sensors import GyroConfig
 from sim.scenario import default_scenario, load_scenario, parse_scenario
 
 GOOD = """
@@ -41,7 +43,7 @@ def test_good_scenario_parses():
     assert s.disturbances[0].force_n == 3.0
     assert s.faults[0].value == 800.0
     assert s.criteria.distance_m == (0.0, 1.0)
-    assert s.gyro == {"offset_counts": 610.0}
+    assert s.gyro == GyroConfig(offset_counts=610.0)
 
 
 def test_default_scenario_is_valid():
@@ -116,6 +118,6 @@ def test_the_documented_example_scenario_parses_with_every_key_it_shows():
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
     s = parse_scenario(doc.split("```toml")[1].split("```")[0], "docs/scenarios.md")
-    assert s.robot == {"M": 0.9, "L": 0.09} and s.gyro["counts_per_dps"] == 1.0
+    assert s.robot == RobotParams.from_mapping({"M": 0.9, "L": 0.09}) and s.gyro.counts_per_dps == 1.0
     assert s.stand_up_after_s == 3.0 and [d.kind for d in s.disturbances] == ["push", "slope"]
     assert s.criteria.heading_deg == (-400.0, -320.0) and s.criteria.ends_balancing is True

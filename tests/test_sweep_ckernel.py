@@ -247,9 +247,8 @@ def test_a_failing_compiler_is_a_kernel_error_naming_the_sources_and_leaves_noth
 # ---------------------------------------------------------------------------------------------- the firmware kernel
 
 def _configs(scenarios):
-    from sim.run import firmware_config_for
 
-    return [firmware_config_for(s) for s in scenarios]
+    return [s.firmware for s in scenarios]
 
 
 def test_the_firmware_kernel_refuses_inputs_out_of_range():
@@ -283,14 +282,14 @@ def test_the_sensor_and_battery_kernels_read_and_draw_as_the_reference_models():
     rng = np.random.default_rng(8)
     n = 300
     base = default_scenario()
-    scenarios = [dataclasses.replace(base, seed=int(s), gyro={"noise_counts": float(g)},
-                                     battery={"initial_mv": float(mv), "reading_noise_mv": float(rn)})
+    scenarios = [dataclasses.replace(base, seed=int(s), gyro=GyroConfig(noise_counts=float(g)),
+                                     battery=BatteryConfig(initial_mv=float(mv), reading_noise_mv=float(rn)))
                  for s, g, mv, rn in zip(rng.integers(0, 10**6, n), rng.uniform(0.0, 3.0, n), rng.uniform(6000, 8600, n),
                                          rng.choice([0.0, 0.0, 5.0], n))]
     c = VectorWorld(scenarios)
-    bodies = [Body(s.robot_params(), 0.9) for s in scenarios]
-    batteries = [Battery(BatteryConfig.from_mapping(s.battery)) for s in scenarios]
-    sensors = [NxtSensors(b, GyroConfig.from_mapping(s.gyro), battery.config, s.seed)
+    bodies = [Body(s.robot, 0.9) for s in scenarios]
+    batteries = [Battery(s.battery) for s in scenarios]
+    sensors = [NxtSensors(b, s.gyro, battery.config, s.seed)
                for b, battery, s in zip(bodies, batteries, scenarios)]
     names = ("gyro_adc", "enc_l_deg", "enc_r_deg", "battery_mv", "status")
     for t in range(60):

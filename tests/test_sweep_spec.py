@@ -9,9 +9,11 @@ from pathlib import Path
 import pytest
 
 from firmware_py.config import FirmwareConfig
+from plant.battery import BatteryConfig
+from plant.params import RobotParams
 from core.errors import ConfigError
 from sweep import tomlw
-from sweep.members import build_member, check_axes, members, members_template
+from sweep.members import base_scenario, build_member, check_axes, members
 from sweep.spec import load_sweep, parse_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,7 +83,7 @@ def test_draws_land_in_their_ranges_and_scale_is_elementwise(tmp_path):
         assert 0.1 <= c["gyro.noise_counts"] <= 2.0
         assert 0.7 <= c["scale(firmware.k_f)"] <= 1.3
         scenario = m.scenario()
-        assert scenario.firmware["k_f"] == [x * c["scale(firmware.k_f)"] for x in k_f]
+        assert scenario.firmware.k_f == tuple(x * c["scale(firmware.k_f)"] for x in k_f)
         assert scenario.disturbances[0].force_n == c["disturbances.0.force_n"]  # the float survives the TOML text exactly
         assert scenario.seed == c["seed"] == m.seed
         seeds.add(scenario.seed)
@@ -107,7 +109,8 @@ per_member = true
     spec = sweep(text, tmp_path, members=3, settings=[("duration_s", 0.5)])
     assert spec.members == 6
     s = build_member(spec, 5).scenario()
-    assert s.robot == {"M": 0.8} and s.duration_s == 0.5 and s.battery["initial_mv"] == pytest.approx(7500 * 1.1)
+    assert s.robot == RobotParams.from_mapping({"M": 0.8}) and s.duration_s == 0.5
+    assert s.battery == BatteryConfig(initial_mv=pytest.approx(7500 * 1.1))
     assert s.name == "s-000005"
 
 
@@ -128,10 +131,10 @@ def test_a_member_made_from_its_tables_is_the_member_parsed_from_its_file(path, 
     import dataclasses
 
     spec = sweep(MIXED, tmp_path) if path == "mixed" else load_sweep(path)
-    template = members_template(spec)  # members that vary only seeds and plant or firmware tables are made from it
-    assert (template is None) == (Path(path).stem in ("mixed", "push_monte_carlo")), path  # those vary a push too
+    base = base_scenario(spec)  # members that vary only seeds and config tables are made from its typed configs
+    assert (base is None) == (Path(path).stem in ("mixed", "push_monte_carlo")), path  # those vary a push too
     for index in sorted({0, 1, spec.members // 2, spec.members - 1}):
-        m = build_member(spec, index, template)
+        m = build_member(spec, index, base)
         fast = m.scenario(with_text=False)  # first: the file (m.text) is written after, from the same tables
         parsed = m.scenario()
         assert fast.toml_text == "" and parsed.toml_text == m.text == build_member(spec, index).text  # tables not changed
@@ -139,20 +142,21 @@ def test_a_member_made_from_its_tables_is_the_member_parsed_from_its_file(path, 
         assert fast == next(members(spec, index, index + 1)).scenario(with_text=False)  # as a chunk makes it
 
 
-def test_members_of_seeds_and_plant_tables_share_a_template_and_still_differ():
-    """A sweep of seeds and a battery table: each member made from the template is its own (seed, battery, name, source),
-    and the template is not changed by them."""
+def test_members_of_seeds_and_config_tables_share_the_typed_base_and_still_differ():
+    """A sweep of seeds and a battery value: each member made from the typed base is its own (seed, battery, name, source),
+    shares the configs it does not vary (the very objects), and the base is not changed by them."""
     spec = parse_sweep(f'base = "{PUSH}"\nmembers = 2\nseed = 3\n[[vary]]\nkey = "battery.initial_mv"\nvalues = [6500, 8000]\n'
                        '[[vary]]\nkey = "seed"\nper_member = true', "s.toml")
     chunk = list(members(spec, 0, spec.members))
-    template = chunk[0].template
-    assert template is not None and all(m.template is template for m in chunk)
+    template = chunk[0].base
+    assert template is not None and all(m.base is template for m in chunk)
     made = [m.scenario(with_text=False) for m in chunk]
+    assert all(s.robot is template.robot and s.firmware is template.firmware and s.gyro is template.gyro for s in made)
     parsed = [build_member(spec, i).scenario() for i in range(spec.members)]
     assert [s.seed for s in made] == [s.seed for s in parsed] and len({s.seed for s in made}) == 4
-    assert [s.battery for s in made] == [{"initial_mv": 6500}] * 2 + [{"initial_mv": 8000}] * 2
+    assert [s.battery for s in made] == [BatteryConfig(initial_mv=6500.0)] * 2 + [BatteryConfig(initial_mv=8000.0)] * 2
     assert [(s.name, s.source) for s in made] == [(s.name, s.source) for s in parsed]
-    assert template.battery == {} and template.seed == 14 and template.name == "s-000000"  # the base's (PUSH's seed), unchanged
+    assert template.battery == BatteryConfig() and template.seed == 14 and template.name == "s-000000"  # the base's (PUSH's seed), unchanged
 
 
 @pytest.mark.parametrize("key, bad", [("robot.M", "-2.5"), ("seed", "-1"), ("disturbances.0.t_s", "-1.0")])

@@ -19,7 +19,6 @@ import pytest
 
 from firmware_py.firmware import Firmware
 from core.records import ActuatorCommand, Mode
-from sim.run import firmware_config_for
 from sim.scenario import Scenario, load_scenario, parse_scenario
 from sim.sil import SilHal
 from sim.world import CommandSchedule, World
@@ -53,7 +52,7 @@ def record_sil(scenario: Scenario, max_ticks: int = MAX_TICKS) -> Run:
     """The scenario under the scalar SIL (World + SilHal + firmware_py): its actuators, samples, truths and commands."""
     world = World(scenario)
     hal = SilHal(world, CommandSchedule(scenario))
-    fw = Firmware(firmware_config_for(scenario))
+    fw = Firmware(scenario.firmware)
     ticks = _limited(scenario, max_ticks)
     act, samples, cmds, truths = np.empty((ticks, 3), np.int64), np.empty((ticks, 6), np.int64), np.empty((ticks, 2), np.int64), []
     for t in range(ticks):
@@ -139,11 +138,9 @@ def run_vector(runs: list[Run]) -> int:
 
 
 def _variant(scenario: Scenario, name: str, **changes) -> Scenario:
-    """The scenario with tables merged (robot, gyro, battery: dicts) and fields replaced (seed, operator settings)."""
-    for table in ("robot", "gyro", "battery"):
-        if table in changes:
-            changes[table] = {**getattr(scenario, table), **changes[table]}
-    return dataclasses.replace(scenario, name=name, **changes)
+    """The scenario with config tables changed (robot, gyro, battery: dicts of values) and fields replaced (seed, operator settings)."""
+    tables = {table: changes.pop(table) for table in ("robot", "gyro", "battery") if table in changes}
+    return dataclasses.replace(scenario.with_config_tables(tables, name), name=name, **changes)
 
 
 @pytest.fixture(scope="module")

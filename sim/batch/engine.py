@@ -18,14 +18,13 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from sim.run import firmware_config_for, judge
+from sim.run import judge
 from sim.scenario import Scenario
 from sim.result import RunResult, run_result
 from sim.batch.batch import CommandBatch, SensorBatch, TickBlock, VectorTick
 from sim.batch.cfirmware import CVectorFirmware
 from sim.batch.fused import FusedTicks
 from sim.batch.metrics import VectorMetrics
-from sim.batch.shared import SharedConfigs
 from sim.batch.world import VectorWorld
 
 
@@ -47,8 +46,7 @@ def run_batch(scenarios: Sequence[Scenario], on_ticks: TickHook | None = None,
     members in the batch's order then (for logs of single runs, and tests that compare every tick with them); `reports`
     gets each member's firmware reports (CVectorFirmware.finish's, the range report included) as it leaves."""
     world = VectorWorld(scenarios)
-    shared = SharedConfigs()
-    configs = [shared.get("firmware", s.firmware, lambda s=s: firmware_config_for(s)) for s in scenarios]
+    configs = [s.firmware for s in scenarios]
     kernel = world.body.kernel
     firmware = CVectorFirmware(configs, kernel)
     metrics = VectorMetrics([p.R for p in world.params], kernel)

@@ -91,7 +91,7 @@ class _Ticks:
 
 def run(scenario: Scenario, log_path: str | Path, progress: Callable[[int, int], None] | None = None) -> RunResult | None:
     """The scenario in SIL with the C firmware, its loop in the kernels, logged to `log_path`; None where the per-tick run must run it."""
-    params = scenario.robot_params()
+    params = scenario.robot
     reports = _Reports()
     total = scenario.ticks
     t0 = time.perf_counter()

@@ -17,14 +17,13 @@ from core.records import Mode
 from core.timebase import TICK_US
 from sim.scenario import Scenario
 from sim.world import STATUS_BITS, World, _tick_of
-from plant.sim import MAX_RATE_RAD_S, BatteryConfig, GyroConfig
+from plant.sim import MAX_RATE_RAD_S
 from plant.truth import PlantTruth
 from sim.batch.batch import CommandBatch, SensorBatch
 from sim.batch.battery import VectorBattery
 from sim.batch.operator import VectorOperator
 from sim.batch.plant import VectorBody
 from sim.batch.sensors import VectorSensors
-from sim.batch.shared import SharedConfigs
 
 _MAX_SQUARES = MAX_RATE_RAD_S**2
 _BALANCING = int(Mode.BALANCING)
@@ -57,11 +56,9 @@ class VectorWorld:
     def __init__(self, scenarios: Sequence[Scenario], members: Sequence[int] | None = None) -> None:
         n = len(scenarios)
         self.members = np.arange(n, dtype=np.int64) if members is None else np.asarray(members, dtype=np.int64)
-        shared = SharedConfigs()
-        params = [shared.get("robot", s.robot, s.robot_params) for s in scenarios]
-        gyros = [shared.get("gyro", s.gyro, lambda s=s: GyroConfig.from_mapping(s.gyro, source=f"{s.source}: [gyro]")) for s in scenarios]
-        batteries = [shared.get("battery", s.battery, lambda s=s: BatteryConfig.from_mapping(s.battery, source=f"{s.source}: [battery]"))
-                     for s in scenarios]
+        params = [s.robot for s in scenarios]
+        gyros = [s.gyro for s in scenarios]
+        batteries = [s.battery for s in scenarios]
         self.params = params
         self.body = VectorBody(params, [0.9] * n)
         self.battery = VectorBattery(batteries, self.body.kernel)
