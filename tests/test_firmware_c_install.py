@@ -101,6 +101,11 @@ def _files(directory: Path) -> list[Path]:
     return sorted(p for p in directory.rglob("*"))
 
 
+def _extensions(directory: Path) -> list[Path]:
+    """The compiled extensions under `directory`."""
+    return sorted(directory.rglob("*" + sysconfig.get_config_var("EXT_SUFFIX")))
+
+
 def test_pip_install_builds_the_c_firmware_and_the_installed_package_compiles_nothing_at_run_time(tmp_path) -> None:
     if not shutil.which(os.environ.get("CC", "cc")) and not shutil.which("gcc"):
         pytest.skip("no C compiler")
@@ -109,7 +114,7 @@ def test_pip_install_builds_the_c_firmware_and_the_installed_package_compiles_no
     ext = purelib / "firmware_c" / ("_nxf_cffi" + sysconfig.get_config_var("EXT_SUFFIX"))
     assert ext.is_file() and not (purelib / "firmware_c" / "_nxf_not_built.txt").exists()
     assert (purelib / "plant" / ("_nxplant_cffi" + sysconfig.get_config_var("EXT_SUFFIX"))).is_file()  # the plant's RK4 in C
-    assert (purelib / "sweep" / "vector" / ("_nxvk_cffi" + sysconfig.get_config_var("EXT_SUFFIX"))).is_file()  # the vector kernels
+    assert (purelib / "sim" / "batch" / ("_nxvk_cffi" + sysconfig.get_config_var("EXT_SUFFIX"))).is_file()  # the batch engine's kernels
 
     log = tmp_path / "sil_c.mcap"
     run = subprocess.run([str(venv / "bin" / "nxtway"), "sil", "--firmware", "c", "--duration", "2", "--out", str(log)],
@@ -119,11 +124,11 @@ def test_pip_install_builds_the_c_firmware_and_the_installed_package_compiles_no
         meta = r.metadata()
     assert meta["nxtway.run"]["firmware_implementation"] == "c"
     assert meta["nxtway.sil_loop"] == {"loop": "vector kernels"}  # the closed loop in the installed kernels
-    assert _files(cache) == []  # nothing compiled at run time
+    assert _extensions(cache) == []  # nothing compiled at run time (the kernels' load checks leave only a marker)
     which = subprocess.run([str(venv / "bin" / "python"), "-m", "firmware_c.build"], capture_output=True, text=True, env=env,
                            cwd=tmp_path, timeout=300)
     assert which.returncode == 0 and which.stdout.strip() == f"installed {ext}", which.stdout + which.stderr
-    assert _files(cache) == []
+    assert _extensions(cache) == []
 
     # a shipped source changed after the install: the installed extension is refused, the firmware compiled on first use
     source = purelib / "firmware_c" / "src" / "nxf_firmware.c"
@@ -133,7 +138,7 @@ def test_pip_install_builds_the_c_firmware_and_the_installed_package_compiles_no
     assert which.returncode == 0, which.stderr
     assert which.stdout.startswith(f"cache {cache}/") and f"the extension built at install ({ext}) is of other sources" in which.stdout, \
         which.stdout
-    assert [p.name for p in _files(cache) if p.is_file()] == [ext.name]
+    assert [p.name for p in _extensions(cache)] == [ext.name]
 
 
 def test_an_editable_install_builds_the_c_firmware_into_the_source_tree(tmp_path) -> None:
@@ -170,5 +175,5 @@ def test_without_a_c_compiler_pip_install_succeeds_and_the_c_firmware_says_it_wa
     run = subprocess.run([str(venv / "bin" / "nxtway"), "sil", "--duration", "2", "--out", str(log)],
                          capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
     plant_said = run.stderr.rstrip("\n")
-    assert plant_said.startswith("nxtway: plant: C plant unavailable, using Python (compiling plant/csrc/nx_body.c failed"), plant_said
+    assert plant_said.startswith("nxtway: plant: C plant unavailable, using Python (compiling nx_body.c failed"), plant_said
     assert run.returncode in (0, 1) and "\n" not in plant_said, run.stderr

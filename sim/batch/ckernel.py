@@ -19,6 +19,7 @@ then runs the process engine over the reference code and says so, and
 from __future__ import annotations
 
 import functools
+import hashlib
 from pathlib import Path
 from typing import Sequence
 
@@ -95,9 +96,29 @@ def _load():
     """The extension module (`.ffi`, `.lib`): the one built at install if it is of these sources, else the cache's (built
     if needed); loaded and checked once per process; KernelError if none."""
     module = EXTENSION.load(KernelError)[0]
+    marker = checked_marker(module)
+    if marker.exists():
+        module.lib.vk_noise_init()  # numpy's ziggurat tables into the kernel (vk_normals also reads them on its first call)
+        return module
     check_kernel_trig(module)
     check_kernel_noise(module)
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.touch()
+    except OSError:
+        pass  # a read-only cache: the checks run again in the next process
     return module
+
+
+def checked_marker(module) -> Path:
+    """The file that says this build's load checks passed with this numpy: the checks depend only on the compiled module
+    and numpy's random library, so they run once per build and numpy version, not in every process (each costs ~0.1 s)."""
+    import numpy
+
+    so = Path(module.__file__).resolve()
+    st = so.stat()
+    key = f"{so}|{st.st_size}|{st.st_mtime_ns}|{EXTENSION.compiled_hash(module)}|numpy {numpy.__version__}"
+    return cbuild.cache_dir(EXTENSION.kind) / "checked" / hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
 @functools.cache
