@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 from core.errors import refuse_output_over_input
-from nxtway.junit import check_junit_path, write_junit
 from sim.live_options import add_live_arguments, open_live, speed_of
 from nxtway.progress import Progress
 from sim.run import add_firmware_argument
@@ -82,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
     for path in paths:
         refuse_output_over_input(path, {p: "a scenario file" for p in args.scenarios}, "--out")
     if args.junit:
+        from nxtway.junit import check_junit_path
+
         check_junit_path(args.junit, args.scenarios, paths)
     speed = speed_of(args)
     with open_live(args, "sil") as live:
@@ -94,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
             else:
                 print(format_summary(result), flush=True)
     if args.junit:
+        from nxtway.junit import write_junit
+
         write_junit(args.junit, results)
     if not args.json and len(results) > 1:
         passed = sum(r.passed for r in results)
