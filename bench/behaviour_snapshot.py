@@ -25,7 +25,10 @@ What is left out (the only fields that differ between two identical runs, found 
   first comment and the replay's `log`: they are kept with the two folders written as {TREE} and {OUT};
 - byte positions in the log file (chunk and summary offsets, record lengths, the data-section CRC): they move with
   the length of those paths (see LOG_POSITION_FIELDS);
-- wall-clock figures: see SIL_JSON_EXCLUDED, SUMMARY_EXCLUDED and TABLE_EXCLUDED.
+- wall-clock figures: see SIL_JSON_EXCLUDED, SUMMARY_EXCLUDED and TABLE_EXCLUDED;
+- which installation ran: see INSTALL_FIELDS (shown when it differs, not counted).
+The environment is the same for every run: no NXTWAY_* variable (they choose the kernels, the plant, ...) but
+NXTWAY_C_CACHE reaches the commands.
 A log written twice by the same tree to the same path is the same file to the byte (checked at cf73192).
 
 Usage:
@@ -41,6 +44,7 @@ must say identical. --reuse takes an existing SNAPDIR as it is instead of runnin
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import hashlib
 import json
@@ -89,7 +93,10 @@ LOG_POSITION_FIELDS = (
     "DataEnd: data_section_crc",
 )
 # Values that say which installation ran, not how it behaves: shown when they differ, never counted as a difference.
-INSTALL_FIELDS = ("header.library", "metadata nxtway.run.software_version")
+# nxtway.run.software_version is importlib.metadata's version of an installed nxtway ("0+unknown" for a tree run from
+# PYTHONPATH): `pip install` changes it, the code does not. (The header's library string, "nxtway VERSION
+# (logs.mcap_writer on mcap-python X)", is compared: it names the writer's module, which a move changes.)
+INSTALL_FIELDS = ("metadata nxtway.run.software_version",)
 
 
 @dataclass(frozen=True)
@@ -168,10 +175,8 @@ def json_lines(stdout: str) -> list[Any]:
     for line in stdout.splitlines():
         line = line.strip()
         if line.startswith("{"):
-            try:
+            with contextlib.suppress(json.JSONDecodeError):
                 out.append(json.loads(line))
-            except json.JSONDecodeError:
-                pass
     return out
 
 
@@ -521,12 +526,19 @@ def consistency_notes(out: Path, logs: list[dict[str, Any]], tables: list[dict[s
     by_sweep: dict[str, dict[str, Any]] = {}
     for e in tables:
         d = read_json(out / "digests" / "sweeps" / f"{e['key']}.json")
-        by_sweep.setdefault(e["sweep"], {})[e["engine"]] = (d.get("columns"), d.get("rows"), d.get("summary"))
+        summary = {k: v for k, v in (d.get("summary") or {}).items() if k != "out"}  # out: the folder, named by the engine
+        by_sweep.setdefault(e["sweep"], {})[e["engine"]] = (
+            d.get("columns"),
+            d.get("rows"),
+            d.get("csv_rows"),
+            summary,
+            d.get("member_files"),
+        )
     split = [s for s, engines in by_sweep.items() if len(engines) > 1 and len({json.dumps(v) for v in engines.values()}) > 1]
     multi = [s for s, engines in by_sweep.items() if len(engines) > 1]
     if multi:
         notes.append(
-            f"engines: the same table in {len(multi) - len(split)} of {len(multi)} sweeps"
+            f"engines: the same table and summary in {len(multi) - len(split)} of {len(multi)} sweeps"
             + (f"; differ: {split}" if split else "")
         )
     return notes
@@ -582,7 +594,7 @@ def make_snapshot(tree: Path, out: Path, firmwares: list[str], engines: list[str
 
 def first_difference(a: list[Any], b: list[Any]) -> int | None:
     """Index of the first element where two lists differ (the shorter's length if one is a prefix), else None."""
-    for i, (x, y) in enumerate(zip(a, b)):
+    for i, (x, y) in enumerate(zip(a, b, strict=False)):
         if x != y:
             return i
     return None if len(a) == len(b) else min(len(a), len(b))
@@ -590,13 +602,15 @@ def first_difference(a: list[Any], b: list[Any]) -> int | None:
 
 def strip_install(d: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
     """A log digest without INSTALL_FIELDS (returned apart, to be shown), so that they never count as a difference."""
-    d = json.loads(json.dumps(d))
-    install = [f"header.library={(d.get('header') or {}).get('library')!r}"]
-    if d.get("header"):
-        d["header"].pop("library", None)
+    d = dict(d)  # a shallow copy: only the metadata is changed, and copied
+    install = []
+    metadata = []
     for m in d.get("metadata", []):
+        m = {**m, "metadata": dict(m["metadata"])}
         if m["name"] == "nxtway.run":
-            install.append(f"software_version={m['metadata'].pop('software_version', None)!r}")
+            install.append(f"software_version={m['metadata'].pop('software_version', None)}")
+        metadata.append(m)
+    d["metadata"] = metadata
     return d, install
 
 
@@ -627,15 +641,9 @@ def compare_logs(key: str, a: dict[str, Any], b: dict[str, Any]) -> list[str]:
     if i is not None:
         ta = ma[i][0] if i < len(ma) else "(end)"
         tb = mb[i][0] if i < len(mb) else "(end)"
-        fields = [
-            n
-            for n, x, y in zip(
-                ("topic", "log_time", "publish_time", "sequence", "data"),
-                ma[i] if i < len(ma) else [],
-                mb[i] if i < len(mb) else [],
-            )
-            if x != y
-        ]
+        names = ("topic", "log_time", "publish_time", "sequence", "data")
+        xa, xb = (ma[i] if i < len(ma) else []), (mb[i] if i < len(mb) else [])
+        fields = [n for n, x, y in zip(names, xa, xb, strict=False) if x != y]
         diffs.append(
             f"log {key}: messages differ first at index {i} (this {ta}, other {tb}; {', '.join(fields) or 'length'}); "
             f"{len(ma)} vs {len(mb)} messages"
@@ -643,16 +651,20 @@ def compare_logs(key: str, a: dict[str, Any], b: dict[str, Any]) -> list[str]:
     return diffs
 
 
-def describe(a: Any, b: Any, width: int = 300) -> str:
-    """A short 'this vs other' of two values; for lists and dicts, where they first part."""
+def describe(a: Any, b: Any, where: str = "", width: int = 300) -> str:
+    """Where two values first part ([index], .key, down through lists and dicts) and 'this vs other' there."""
     if isinstance(a, list) and isinstance(b, list):
         i = first_difference(a, b)
+        if i is not None and i < len(a) and i < len(b):
+            return describe(a[i], b[i], f"{where}[{i}]", width)
         if i is not None:
-            return f"first at [{i}]: {short(a[i] if i < len(a) else '(end)', width)} vs {short(b[i] if i < len(b) else '(end)', width)}"
+            return f"{where}: {len(a)} vs {len(b)} items"
     if isinstance(a, dict) and isinstance(b, dict):
         keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
-        return "; ".join(f"{k}: {short(a.get(k), width)} vs {short(b.get(k), width)}" for k in keys[:5])
-    return f"{short(a, width)} vs {short(b, width)}"
+        if len(keys) == 1 and keys[0] in a and keys[0] in b:
+            return describe(a[keys[0]], b[keys[0]], f"{where}.{keys[0]}", width)
+        return "; ".join(f"{where}.{k}: {short(a.get(k), width)} vs {short(b.get(k), width)}" for k in keys[:5])
+    return f"{where or 'value'}: {short(a, width)} vs {short(b, width)}"
 
 
 def short(v: Any, width: int) -> str:
@@ -662,7 +674,7 @@ def short(v: Any, width: int) -> str:
 
 
 def compare_tables(key: str, a: dict[str, Any], b: dict[str, Any]) -> list[str]:
-    """Differences between two digests of one sweep's table: exit code, columns, the first differing member, csv, summary, files."""
+    """Differences between two digests of one sweep's table: exit code, columns, first differing member, csv, summary, files."""
     diffs = []
     for field in (
         "exit_code",
@@ -683,10 +695,11 @@ def compare_tables(key: str, a: dict[str, Any], b: dict[str, Any]) -> list[str]:
             continue
         names = [c[0] for c in a.get("columns", [])] if field == "rows" else a.get("csv_header", [])
         row_a, row_b = (ra[i] if i < len(ra) else []), (rb[i] if i < len(rb) else [])
-        cols = [f"{n}: {x} vs {y}" for n, x, y in zip(names, row_a, row_b) if x != y]
+        cols = [f"{n}: {x} vs {y}" for n, x, y in zip(names, row_a, row_b, strict=False) if x != y]
         member = row_a[0] if row_a else (row_b[0] if row_b else "?")
         diffs.append(
-            f"table {key}: {field} differ first at member {member} ({'; '.join(cols[:6]) or 'row count'}); {len(ra)} vs {len(rb)} rows"
+            f"table {key}: {field} differ first at member {member} ({'; '.join(cols[:6]) or 'row count'}); "
+            f"{len(ra)} vs {len(rb)} rows"
         )
     return diffs
 
@@ -720,7 +733,7 @@ def compare_kind(
 
 
 def cross_replays(tree: Path, this: Path, other: Path, other_index: dict[str, Any], only: list[str]) -> tuple[int, list[str]]:
-    """Replay the other snapshot's logs with this tree's code: each must be identical, and say what the other's own replay said."""
+    """Replay the other snapshot's logs with this tree's code: each must be identical, and agree with the other's own replay."""
     paths = Paths(tree, other)  # the other's logs are named {OUT}/logs/... as in its own replays
     entries = [e for e in other_index["logs"] if selected(e["key"], only)]
     verdicts = replay_logs(tree, this, other / "logs", paths, entries)
@@ -737,7 +750,8 @@ def cross_replays(tree: Path, this: Path, other: Path, other_index: dict[str, An
             )
         elif own is not None and own.get("verdict") != v["verdict"]:
             diffs.append(
-                f"cross-replay {key}: identical, but the verdict is not the other tree's own: {describe(v['verdict'], own.get('verdict'))}"
+                f"cross-replay {key}: identical, but the verdict is not the other tree's own: "
+                f"{describe(v['verdict'], own.get('verdict'))}"
             )
         else:
             same += 1
@@ -749,7 +763,8 @@ def compare_snapshots(tree: Path, this: Path, other: Path) -> int:
     a, b = read_json(this / "index.json"), read_json(other / "index.json")
     only = a["selection"]["only"]
     print(
-        f"compare: this {this} (tree {a['tree']}, {a['git']['commit']}) with other {other} (tree {b['tree']}, {b['git']['commit']})"
+        f"compare: this {this} (tree {a['tree']}, {a['git']['commit']}) "
+        f"with other {other} (tree {b['tree']}, {b['git']['commit']})"
     )
     n_logs, d_logs = compare_kind(
         this, other, "logs", [e["key"] for e in a["logs"]], [e["key"] for e in b["logs"]], compare_logs
@@ -771,7 +786,8 @@ def compare_snapshots(tree: Path, this: Path, other: Path) -> int:
         print(d)
     if diffs:
         print(
-            f"DIFFERENT: {len(diffs)} differences ({len(d_logs)} in logs, {len(d_tables)} in tables, {len(d_replays)} in replays, "
+            f"DIFFERENT: {len(diffs)} differences ({len(d_logs)} in logs, {len(d_tables)} in tables, "
+            f"{len(d_replays)} in replays, "
             f"{len(d_cross)} in cross-replays)"
         )
         return 1
