@@ -37,10 +37,9 @@ def wilson(k: Any, n: Any, z: float = Z95) -> tuple[np.ndarray, np.ndarray]:
         centre = (p + z * z / (2 * n)) / denom
         half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
         lo, hi = np.clip(centre - half, 0.0, 1.0), np.clip(centre + half, 0.0, 1.0)
-    lo, hi = np.where(n > 0, lo, np.nan), np.where(n > 0, hi, np.nan)
     # exact at the ends: 0 passes has lower bound 0, n passes upper bound 1 (rounding could leave 1e-17)
     lo, hi = np.where(k <= 0, 0.0, lo), np.where(k >= n, 1.0, hi)
-    return lo, hi
+    return np.where(n > 0, lo, np.nan), np.where(n > 0, hi, np.nan)
 
 
 def spearman(x: np.ndarray, y: np.ndarray, z: float = Z95) -> dict[str, Any] | None:
