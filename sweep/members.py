@@ -135,6 +135,25 @@ def members_template(spec: SweepSpec) -> Scenario | None:
         return None
 
 
+PUSH_MAGNITUDES = ("force_n", "pitch_torque_nm")
+
+
+def _drop_zero_pushes(spec: SweepSpec, data: dict[str, Any]) -> list[int]:
+    """Zero is a value (issue 31): a push whose force or pitch torque the sweep varies, and which the member's values leave
+    at zero in both, is a member without that push (a scenario file written by hand still refuses a push of zero). The
+    pushes are taken out of the member's own copy of the list; the indices of those left out, in the base's numbering."""
+    varied = {a.path[1] for a in spec.axes if len(a.path) == 3 and a.path[0] == "disturbances" and a.path[2] in PUSH_MAGNITUDES}
+    items = data.get("disturbances")
+    if not varied or not isinstance(items, list):
+        return []
+    zero = [i for i in sorted(varied) if isinstance(i, int) and 0 <= i < len(items) and isinstance(items[i], dict)
+            and items[i].get("kind") == "push"
+            and all(type(items[i].get(k, 0)) in (int, float) and items[i].get(k, 0) == 0 for k in PUSH_MAGNITUDES)]
+    if zero:
+        data["disturbances"] = [d for i, d in enumerate(items) if i not in zero]
+    return zero
+
+
 def build_member(spec: SweepSpec, index: int, template: Scenario | None = None) -> Member:
     """Member `index` of the sweep, with its scenario file's text (template: members_template(spec), if made already)."""
     choices = member_choices(spec, index)
@@ -144,9 +163,11 @@ def build_member(spec: SweepSpec, index: int, template: Scenario | None = None) 
         value = _scaled(axis.base_value, choice) if axis.scale else copy.deepcopy(choice)
         _copy_along(data, axis.path)
         set_path(data, axis.path, value, f"{spec.source}: member {index}: {axis.key}")
+    left_out = _drop_zero_pushes(spec, data)
     varied = "".join(f"\n  {k} = {json.dumps(v)}" for k, v in choices.items())
     header = (f"member {index} of {spec.members} of the sweep {spec.name!r} ({spec.source}; base {spec.base_source})"
               f"\nvaried:{varied or ' nothing'}\nrun it alone: nxtway sil THIS_FILE")
+    header += "".join(f"\nleft out: the base's disturbances.{i}, a push varied to zero (in a sweep, a member without it)" for i in left_out)
     seed = data.get("seed", 0)
     return Member(index, choices, seed if isinstance(seed, int) else 0, data, header, f"{spec.source}: member {index}", template)
 
