@@ -284,7 +284,8 @@ def _draw_sensitivity(ax, sens: dict[str, Any]) -> None:
                   fontsize=8)
     note = f", {sens['members']} sampled members" if sens.get("sampled") else ""
     _set_title(ax, f"which key matters, most first{note}")
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, framealpha=0.8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, framealpha=0.8)
     ax.grid(True, axis="x", alpha=0.3)
 
 
@@ -325,7 +326,7 @@ def _draw_psi(ax, agg: dict[str, Any], summary: dict[str, Any]) -> None:
     ax.grid(True, alpha=0.3)
 
 
-def _draw_along(ax, name: str, agg: dict[str, Any], summary: dict[str, Any]) -> None:
+def _draw_along(ax, name: str, agg: dict[str, Any], summary: dict[str, Any], legend: bool) -> None:
     key, along = agg["keys"][name], agg["along"][name]
     n, ok = along["n"], along["ok"]
     has = n > 0
@@ -362,7 +363,10 @@ def _draw_along(ax, name: str, agg: dict[str, Any], summary: dict[str, Any]) -> 
         twin.tick_params(axis="y", labelsize=7, colors="tab:orange")
         twin.set_ylim(bottom=0.0)
         handles, labels = handles + line, labels + ["mean max |pitch| (right)"]
-    ax.legend(handles, labels, fontsize=7, loc="best", framealpha=0.8)
+    if key.edges is None and len(xs) <= 8:  # a few values (a grid): ticks at the values themselves
+        ax.set_xticks(xs, [f"{v:.4g}" for v in xs])
+    if legend:
+        ax.legend(handles, labels, fontsize=7, loc="best", framealpha=0.8)
 
 
 def write_report(spec: SweepSpec, parquet_path: Path, png_path: Path, summary: dict[str, Any]) -> Path:
@@ -411,8 +415,10 @@ def write_report(spec: SweepSpec, parquet_path: Path, png_path: Path, summary: d
         elif what == "psi":
             _draw_psi(ax, agg, summary)
         else:
-            _draw_along(ax, name, agg, summary)
-        if what in ("along", "psi") or (what == "overview" and not grids):
+            _draw_along(ax, name, agg, summary, legend=name == ranked[0])  # one legend serves every such panel
+            if agg["keys"][name].edges is not None:
+                ax.xaxis.set_major_locator(MaxNLocator(6))
+        if what == "psi" or (what == "overview" and not grids):
             ax.xaxis.set_major_locator(MaxNLocator(6))
     for ax in cells[len(panels):]:
         ax.set_axis_off()
