@@ -218,7 +218,8 @@ def test_the_pool_and_its_workers_do_not_take_ctrl_c_and_the_sweep_itself_does(t
 
 
 EXAMPLES = {  # each example at a small size: fewer draws, shorter runs (events moved inside them)
-    "battery_payload.toml": ["--set", "duration_s=1.0", "--set", "commands.0.t_s=0.5", "--set", "commands.1.t_s=0.8"],
+    "battery_payload.toml": ["--set", "duration_s=1.0", "--set", "commands.0.t_s=0.5", "--set", "commands.1.t_s=0.8",
+                             "--set", "disturbances.0.t_s=0.7"],
     "push_monte_carlo.toml": ["--members", "3", "--set", "duration_s=1.5", "--set", "disturbances.0.t_s=1.2"],
     "gyro_drift_noise.toml": ["--set", "duration_s=0.5"],
     "gain_robustness.toml": ["--members", "3", "--set", "duration_s=1.5", "--set", "disturbances.0.t_s=1.2"],
