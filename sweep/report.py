@@ -104,7 +104,7 @@ def _aggregate(parquet_path: Path, axes: list[str], stride: int) -> dict[str, An
         psi = data["max_abs_psi_deg"][released & np.isfinite(data["max_abs_psi_deg"])]
         if len(psi):
             psi_lo, psi_hi = min(psi_lo, float(psi.min())), max(psi_hi, float(psi.max()))
-        chosen = np.array([stats.sample_member(int(m), stride) for m in data["member"]], dtype=bool)
+        chosen = stats.sample_members(data["member"], stride)
         for name in axes:
             keys[name].see(data[name], chosen)
         kind = np.where(data["diverged"] > 0, 3, np.where(~released, 2, np.where(data["passed"] > 0, 0, 1)))

@@ -115,6 +115,18 @@ def logistic(keys: dict[str, np.ndarray], passed: np.ndarray, z: float = Z95) ->
     }
 
 
+def sample_members(members: np.ndarray, stride: int) -> np.ndarray:
+    """sample_member for an array of member numbers at once (uint64 arithmetic wraps as the 64-bit masks do)."""
+    m = np.asarray(members).astype(np.uint64)
+    if stride <= 1:
+        return np.ones(m.shape, dtype=bool)
+    with np.errstate(over="ignore"):
+        h = m + np.uint64(0x9E3779B97F4A7C15)
+        h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return (h ^ (h >> np.uint64(31))) % np.uint64(stride) == 0
+
+
 def sample_member(member: int, stride: int) -> bool:
     """Whether member `member` is in a sample of about 1 in `stride` members: splitmix64 of its number, mod stride."""
     if stride <= 1:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from array import array
 from typing import Any
 
 import numpy as np
@@ -52,7 +53,7 @@ class Tracker:
         self._columns = [a.column for a in spec.axes]
         self._numeric = numeric_axes(spec)
         self._stride = max(1, math.ceil(spec.members / SAMPLE_MAX))
-        self._sample: list[list[float]] = []  # member, passed, max |pitch| (NaN: diverged or never released), then the keys
+        self._sample = array("d")  # per sampled member: its number, passed, max |pitch| (NaN: diverged or never released), the keys
         self.failures_by_criterion: dict[str, int] = {}
         self.diverged = 0
         self.never_released = 0
@@ -71,7 +72,7 @@ class Tracker:
             failed_criteria = self._count_criteria(row)
             if stats.sample_member(row["member"], self._stride):
                 psi = row.get("max_abs_psi_deg")
-                self._sample.append([row["member"], float(bool(row["passed"])), math.nan if held or psi is None else float(psi),
+                self._sample.extend([row["member"], float(bool(row["passed"])), math.nan if held or psi is None else float(psi),
                                      *(_number(row.get(c)) for c in self._numeric)])
             key = badness(row)
             entry = {
@@ -143,7 +144,8 @@ class Tracker:
     def sample(self) -> dict[str, np.ndarray]:
         """The sampled members' columns, sorted by member (the same arrays whatever order the chunks came in)."""
         names = ["member", "passed", "max_abs_psi_deg", *self._numeric]
-        data = np.array(sorted(self._sample), dtype=float).reshape(-1, len(names))
+        data = np.frombuffer(self._sample, dtype=float).reshape(-1, len(names))
+        data = data[np.argsort(data[:, 0], kind="stable")]
         return {name: data[:, i] for i, name in enumerate(names)}
 
     def sensitivity(self) -> dict[str, Any]:

@@ -81,6 +81,7 @@ def test_sample_member_is_a_fixed_fraction_by_member_number_with_no_grid_period(
         assert max(rates) - min(rates) < 0.03, (period, rates)
     assert chosen.tolist() == [stats.sample_member(k, 4) for k in range(40_000)]
     assert all(stats.sample_member(k, 1) for k in range(100))
+    assert stats.sample_members(np.arange(40_000), 4).tolist() == chosen.tolist()  # the vectorized form, the same members
 
 
 # ---------------------------------------------------------------------------------------------------------- the summary
