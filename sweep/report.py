@@ -366,7 +366,7 @@ def _draw_along(ax, name: str, agg: dict[str, Any], summary: dict[str, Any], leg
     if key.edges is None and len(xs) <= 8:  # a few values (a grid): ticks at the values themselves
         ax.set_xticks(xs, [f"{v:.4g}" for v in xs])
     if legend:
-        ax.legend(handles, labels, fontsize=7, loc="best", framealpha=0.8)
+        ax.legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, framealpha=0.8)
 
 
 def write_report(spec: SweepSpec, parquet_path: Path, png_path: Path, summary: dict[str, Any]) -> Path:
