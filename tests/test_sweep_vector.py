@@ -157,13 +157,13 @@ def test_chunks_of_a_sweep_give_the_process_engines_rows(monkeypatch):
 def test_failure_logs_are_checked_against_the_members_single_run(tmp_path, monkeypatch):
     monkeypatch.setattr(vector_chunk, "SMALLEST_BATCH", 8)
     spec = load_sweep(ROOT / "sweeps" / "battery_payload.toml")
-    task = ChunkTask(12, 20, "failures", str(tmp_path))  # 6500 mV (all fail) and 7000 mV
+    task = ChunkTask(12, 20, "failures", str(tmp_path))  # members that pass and members that fail
     rows = run_vector_chunk(spec, task).rows
     failing = [r["member"] for r in rows if not r["passed"]]
     assert 0 < len(failing) < 8 and sorted(p.name for p in tmp_path.iterdir()) == [f"{k:06d}.mcap" for k in failing]
     real_row_of = vector_chunk.row_of
     monkeypatch.setattr(vector_chunk, "row_of", lambda member, run: {**real_row_of(member, run), "max_abs_psi_deg": 1.0})
-    with pytest.raises(NxtwayError, match=r"member 12: max_abs_psi_deg is 1.0, but .* when the member runs alone"):
+    with pytest.raises(NxtwayError, match=rf"member {failing[0]}: max_abs_psi_deg is 1.0, but .* when the member runs alone"):
         run_vector_chunk(spec, task)
 
 
