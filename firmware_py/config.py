@@ -15,7 +15,7 @@ from typing import Any, Mapping
 
 from firmware_py.errors import ConfigError
 
-FIRMWARE_VERSION = "1.3.0"  # 1.3.0: the firmware acts on the device status bits (GYRO_FAULT, ENCODER_FAULT, BATTERY_LOW, MOTORS_DISABLED)
+FIRMWARE_VERSION = "1.4.0"  # 1.4.0: k_phidot defaults to nxtOSEK's published 25.0 (was 62.5, an EV3 value); docs/firmware.md, "Firmware versions"
 
 # name -> (lower bound, upper bound, meaning with unit); None = unbounded.
 _LIMITS: dict[str, tuple[float | None, float | None, str]] = {
@@ -75,7 +75,7 @@ class FirmwareConfig:
 
     k_f: tuple[float, float, float, float] = (-0.870303, -31.9978, -1.1566, -2.78873)
     k_i: float = -0.44721
-    k_phidot: float = 62.5
+    k_phidot: float = 25.0  # nxtOSEK balancer_param.c (NXT); 62.5 = 25.0 x 2.5 is the later EV3 files' value
     k_thetadot: float = 7.5
     a_d: float = 0.8
     a_r: float = 0.996

@@ -14,7 +14,7 @@ from firmware_py.gains import FixedGains
 def test_defaults_are_the_published_constants():
     c = FirmwareConfig()
     assert c.k_f == (-0.870303, -31.9978, -1.1566, -2.78873)
-    assert (c.k_i, c.k_phidot, c.k_thetadot, c.a_d, c.a_r) == (-0.44721, 62.5, 7.5, 0.8, 0.996)
+    assert (c.k_i, c.k_phidot, c.k_thetadot, c.a_d, c.a_r) == (-0.44721, 25.0, 7.5, 0.8, 0.996)
     assert (c.battery_gain, c.battery_offset) == (0.001089, 0.625)
     assert isinstance(FIRMWARE_VERSION, str) and FIRMWARE_VERSION
 
@@ -76,7 +76,7 @@ def test_conversion_to_fixed_point_happens_once_and_rounds_to_nearest():
     g = FixedGains.from_config(FirmwareConfig())
     assert g.kf1_q16 == round(-31.9978 * 65536)
     assert g.ki_q16 == round(-0.44721 * 65536)
-    assert g.turn_per_cmd_q16 == 40960  # 0.625 exactly
+    assert g.turn_per_cmd_q16 == 16384  # 0.25 exactly
     assert g.deg2rad_q30 == round(0.01745329238 * 2**30)
     assert g.one_minus_ar_q30 == round(0.004 * 2**30)
     assert g.fall_saturation_ticks == 250

@@ -272,9 +272,9 @@ def test_commands_reach_the_wheels():
     """Turn and forward commands do what balance_control says: opposite PWM offsets for a turn."""
     b = Balancer()
     pl, pr = b.control(0, 100, 600, 600, 0, 0, 8000)
-    assert (pl, pr) == (62, -62)  # K_PHIDOT = 62.5, truncated toward zero
+    assert (pl, pr) == (25, -25)  # K_PHIDOT = 25.0 (nxtOSEK's balancer_param.c)
     b.reset()
-    assert b.control(0, -100, 600, 600, 0, 0, 8000) == (-62, 62)
+    assert b.control(0, -100, 600, 600, 0, 0, 8000) == (-25, 25)
     assert DriveCommand(0, 0).forward == 0
 
 

@@ -215,10 +215,11 @@ def test_without_drift_compensation_the_same_robot_fails():
 
 
 def test_a_wheel_saturated_by_the_turn_term_is_not_a_fall():
-    """Full forward and full turn on a fresh battery: one wheel sits at 100 % for seconds, the robot balances, no fall declared."""
+    """Full forward and full turn on a fresh battery with a turn gain of 62.5 (the EV3 files'; the NXT default 25.0 gives a
+    full turn 25 % and saturates no wheel): one wheel sits at 100 % for seconds, the robot balances, no fall declared."""
     from test_fw_support import schedule
 
-    run, _, _ = closed_loop(4000, seed=5, commands=schedule((1.5, 100, 100)))
+    run, _, _ = closed_loop(4000, seed=5, config=FirmwareConfig(k_phidot=62.5), commands=schedule((1.5, 100, 100)))
     assert sum(1 for p in run.pwm if 100 in map(abs, p)) > 1000
     assert Mode.FALLEN not in run.modes and not any(run.fallen)
 

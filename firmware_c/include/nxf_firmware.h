@@ -14,7 +14,7 @@
 #include <stdbool.h>
 #include <stdint.h>
 
-#define NXF_VERSION "1.3.0" /* firmware_py.config.FIRMWARE_VERSION this twin implements */
+#define NXF_VERSION "1.4.0" /* firmware_py.config.FIRMWARE_VERSION this twin implements */
 
 /* Modes (firmware_py.records.Mode) and status bits (StatusFlag) */
 enum { NXF_CALIBRATING = 0, NXF_BALANCING = 1, NXF_FALLEN = 2, NXF_STOPPED = 3 };
