@@ -252,7 +252,7 @@ class CanDeviceLink(_CanFraming, DeviceSession[Frames]):
                 *((cp.DEVICE_ID.can_id, f) for f in cp.encode_text(cp.DEVICE_ID, c, ident)))
 
     def _same_session(self, hello: Hello) -> bool:
-        return hello.nonce == self._nonce
+        return hello == self._opening  # the identical HELLO: nonce, version and mode (a repeat is dropped once answers came)
 
     def _encode_sample(self, seq: int, sample: SensorSample) -> Frames:
         try:

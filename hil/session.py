@@ -305,6 +305,7 @@ class DeviceSession(_End[Wire]):
         self._welcome_wire: Wire | None = None
         self._mode: TimingMode | None = None
         self._pending_hello: Hello | None = None
+        self._opening: Hello | None = None  # the HELLO that opened this session
         self._awaited: int | None = None  # the full seq of the latest sample sent
         self._answered = False  # the answer to it was taken
         self._acted = False  # an answer was taken in this session
@@ -324,8 +325,9 @@ class DeviceSession(_End[Wire]):
         """Called once a HELLO was answered."""
 
     def _same_session(self, hello: Hello) -> bool:
-        """Whether `hello` repeats the one that opened this session (without a nonce: before any answer, same mode)."""
-        return not self._acted and hello.mode == self._mode
+        """Whether `hello` repeats the one that opened this session: the identical HELLO (version and mode), before any
+        answer was taken (docs/protocol.md, 'Session'); any other HELLO opens a new session (or is refused)."""
+        return not self._acted and hello == self._opening
 
     def send_fault(self, fault: Fault) -> None:
         """Report a fault to the host."""
@@ -358,6 +360,7 @@ class DeviceSession(_End[Wire]):
                 self.send_fault(mode)
                 continue
             self._mode, self._awaited, self._answered, self._acted = mode, None, False, False
+            self._opening = hello
             self._welcome_wire = self._encode_welcome(info, mode, hello)
             self._transmit(self._welcome_wire)
             self._in_session = True

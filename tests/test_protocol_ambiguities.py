@@ -1,0 +1,116 @@
+"""The answers docs/protocol.md gives to the questions a device written from it alone had to guess, each checked against
+the device session over a real pty (or, for the real-time counting, on the emulator's own bookkeeping)."""
+
+from __future__ import annotations
+
+import os
+import tty
+from types import SimpleNamespace
+
+import pytest
+import serial
+
+from firmware_py.records import ActuatorCommand, SensorSample
+from hil import serial_protocol as sp
+from hil.device import _missed_period
+from hil.link import HOST_SILENT_TICKS, PROTOCOL_VERSION, DeviceInfo, FaultCode, LinkError, StopRequested, TimingMode
+from hil.serial_link import SerialDeviceLink
+from hil.session import Hello, check_hello
+from hil_testing.raw_end import RawEnd
+
+SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
+CMD = ActuatorCommand(10, -10, 1)
+CAPS = int(sp.Capability.LOCKSTEP | sp.Capability.REALTIME | sp.Capability.FAULT_REPORTS | sp.Capability.LOCKSTEP_RESEND)
+INFO = DeviceInfo(PROTOCOL_VERSION, "test-dev", CAPS, TimingMode.LOCKSTEP)
+
+
+@pytest.fixture
+def device():
+    """A device session on a pty's master, and the test playing the host on its slave."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    link, raw = SerialDeviceLink(serial.serial_for_url(f"fd://{master}"), "test"), RawEnd(slave)
+    yield link, raw
+    link.close()
+    for fd in (master, slave):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
+def faults(frames) -> list[int]:
+    return [f.code for f in frames if isinstance(f, sp.FaultFrame)]
+
+
+def test_a_hello_with_a_bad_version_and_a_bad_mode_is_refused_with_fault_2(device):
+    """The version is checked first: both wrong is UNSUPPORTED_VERSION, and the device keeps waiting."""
+    assert check_hello(Hello(PROTOCOL_VERSION + 1, 7), INFO).code == FaultCode.UNSUPPORTED_VERSION
+    link, raw = device
+    raw.send(sp.Hello(PROTOCOL_VERSION + 1, 7))
+    with pytest.raises(LinkError, match="no host said HELLO"):
+        link.wait_handshake(INFO, 1.0)
+    assert faults(raw.expect(1) + raw.frames()) == [FaultCode.UNSUPPORTED_VERSION]
+
+
+@pytest.mark.parametrize("acted", [False, True], ids=["before-any-answer", "after-an-answer"])
+def test_a_bad_hello_during_a_running_session_ends_it_and_is_refused(device, acted):
+    """A HELLO that is not the identical repeat of the opening one ends the session (motors off) and is then answered
+    like any HELLO in WAIT_HELLO: here refused with FAULT 2, the device waiting for a good one. Before any answer a HELLO
+    of the same mode but another version used to be taken for a repeat and answered with the old HELLO_ACK."""
+    link, raw = device
+    raw.send(sp.Hello(PROTOCOL_VERSION, int(TimingMode.LOCKSTEP)))
+    assert link.wait_handshake(INFO, 1.0) is TimingMode.LOCKSTEP
+    link.send_sensor(0, SAMPLE)
+    if acted:
+        raw.send(sp.ActuatorFrame(0, CMD))
+        assert link.recv_actuator(5.0) == (0, CMD)
+        link.send_sensor(1, SAMPLE)
+    raw.send(sp.Hello(PROTOCOL_VERSION + 1, int(TimingMode.LOCKSTEP)))
+    with pytest.raises(StopRequested, match="new session"):
+        link.recv_actuator(5.0)
+    with pytest.raises(LinkError, match="no host said HELLO"):
+        link.wait_handshake(INFO, 0.5)
+    got = raw.expect(1, match=lambda f: isinstance(f, sp.FaultFrame)) + raw.frames()
+    assert faults(got) == [FaultCode.UNSUPPORTED_VERSION]
+    assert [type(f) for f in got].count(sp.HelloAck) == 1  # only the first session's: the bad HELLO was not answered
+
+
+def test_the_identical_hello_before_any_answer_is_a_repeat(device):
+    link, raw = device
+    raw.send(sp.Hello(PROTOCOL_VERSION, int(TimingMode.LOCKSTEP)))
+    link.wait_handshake(INFO, 1.0)
+    link.send_sensor(0, SAMPLE)
+    raw.send(sp.Hello(PROTOCOL_VERSION, int(TimingMode.LOCKSTEP)), sp.ActuatorFrame(0, CMD))
+    assert link.recv_actuator(5.0) == (0, CMD)  # the same session goes on
+    got = raw.expect(2, match=lambda f: isinstance(f, sp.HelloAck)) + raw.frames()
+    assert faults(got) == []
+
+
+def test_a_lockstep_device_counts_a_second_answer_late_once_it_sent_the_next_sample_else_duplicate(device):
+    """Taking the answer to k makes a lockstep device send k+1 at once, so a second copy of that answer (the host's
+    re-send of it) answers an older sample: `late`. Only a copy arriving before the next sample was sent is `duplicate`."""
+    link, raw = device
+    raw.send(sp.Hello(PROTOCOL_VERSION, int(TimingMode.LOCKSTEP)))
+    link.wait_handshake(INFO, 1.0)
+    link.send_sensor(0, SAMPLE)
+    raw.send(sp.ActuatorFrame(0, CMD))
+    assert link.recv_actuator(5.0) == (0, CMD)
+    link.send_sensor(1, SAMPLE)
+    raw.send(sp.ActuatorFrame(0, CMD), sp.ActuatorFrame(1, CMD))  # the answer to 1 after it: once taken, 0's copy was read
+    assert link.recv_actuator(5.0) == (1, CMD)
+    assert (link.stats()["late"], link.stats()["duplicate"]) == (1, 0)
+    raw.send(sp.ActuatorFrame(1, CMD))  # a second copy while 1 is still the latest sample
+    assert link.recv_actuator(0.5) is None
+    assert (link.stats()["late"], link.stats()["duplicate"]) == (1, 1)
+
+
+def test_every_real_time_period_without_an_answer_is_a_deadline_miss_the_host_silent_one_and_after_included():
+    sent = []
+    s = SimpleNamespace(missing=0, deadline_misses=0, motors_disabled=False, host_silent_events=0, last_valid=float("inf"),
+                        send_fault=lambda code, detail: sent.append(code))
+    for _ in range(HOST_SILENT_TICKS + 2):
+        assert _missed_period(None, s) is None
+    assert s.deadline_misses == HOST_SILENT_TICKS + 2 and s.host_silent_events == 1 and sent == [FaultCode.HOST_SILENT]
+    assert s.motors_disabled
