@@ -114,3 +114,35 @@ def test_every_real_time_period_without_an_answer_is_a_deadline_miss_the_host_si
         assert _missed_period(None, s) is None
     assert s.deadline_misses == HOST_SILENT_TICKS + 2 and s.host_silent_events == 1 and sent == [FaultCode.HOST_SILENT]
     assert s.motors_disabled
+
+
+def test_on_can_a_hello_with_the_sessions_nonce_but_another_mode_is_a_new_session(monkeypatch):
+    """The repeat is the identical HELLO on CAN too: the nonce alone used to make it one, and the device answered the
+    realtime HELLO with its lockstep ANSWER again."""
+    import itertools
+    import threading
+
+    from hil import can_link
+    from hil.can_link import CanDeviceLink, CanHostLink
+    from hil_testing.can_relay import CanRelay
+
+    nonces = itertools.repeat(0x1234_5678)
+    monkeypatch.setattr(can_link.secrets, "randbits", lambda bits: next(nonces))
+    relay = CanRelay.virtual("ambiguity-nonce")
+    host, dev = CanHostLink("virtual:ambiguity-nonce-host"), CanDeviceLink("virtual:ambiguity-nonce-dev")
+    try:
+        t = threading.Thread(target=dev.wait_handshake, args=(INFO, 2.0))
+        t.start()
+        assert host.handshake(TimingMode.LOCKSTEP, 2.0).timing_mode is TimingMode.LOCKSTEP
+        t.join()
+        dev.send_sensor(0, SAMPLE)
+        result = {}
+        t = threading.Thread(target=lambda: result.setdefault("info", host.handshake(TimingMode.REALTIME, 2.0)))
+        t.start()
+        with pytest.raises(StopRequested, match="new session"):
+            dev.recv_actuator(2.0)
+        assert dev.wait_handshake(INFO, 2.0) is TimingMode.REALTIME
+        t.join()
+        assert result["info"].timing_mode is TimingMode.REALTIME
+    finally:
+        host.close(), dev.close(), relay.close()
