@@ -10,8 +10,8 @@ from firmware_py.balancer import Balancer
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.gains import FixedGains
 from firmware_py.reference_float import FloatBalancer
-from nxtway.scenario import load_scenario
-from nxtway.sil import run_scenario
+from sim.scenario import load_scenario
+from sim.sil import run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

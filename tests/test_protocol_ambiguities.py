@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 import serial
 
-from firmware_py.records import ActuatorCommand, SensorSample
+from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil.device import _missed_period
 from hil.link import HOST_SILENT_TICKS, PROTOCOL_VERSION, DeviceInfo, FaultCode, LinkError, StopRequested, TimingMode
