@@ -4,7 +4,7 @@
  *
  * Why int64 is enough: every product and sum on the per-tick path is bounded below 2^63 by the inputs' record ranges,
  * the int32 declared ranges of the tracked values and the largest constants FirmwareConfig accepts (the table in
- * sweep/vector/bounds.py, checked by tests/test_vector_firmware.py). The exceptions are the two int64 accumulators
+ * firmware_c/bounds.py, checked by tests/test_firmware_c_bounds.py). The exceptions are the two int64 accumulators
  * e_q32 and theta_ref_q32 (declared +-2^63) and the rounding of a value near int64's end: they go through
  * nxf_add_checked and nxf_rshr (nxf_arith.h), so that they saturate exactly as the unbounded Python ints do.
  */
