@@ -130,7 +130,8 @@ def row(cfg: FirmwareConfig) -> str:
     many = [drive_error(cfg, None, sc, seed)[0] for sc in _drive_scenarios() for seed in (1, 2, 3, 4)]
     fell = "-" if d["fell_s"] is None else f"{d['fell_s']:.0f}"
     return (f"drift: {d['max_psi_deg']:6.2f} {d['est_err_deg']:6.2f} {d['tail_err_deg']:+6.2f} {fell:>4} | "
-            f"push: {p['max_psi_deg']:6.2f} {p['x_m']:6.3f} | kick: {k['rms_psi_deg']:6.3f} | drive: {dmax:5.2f} {dtail:+6.2f} {dtail120:+6.2f} {dmean120:+6.2f} | x16: {sum(many) / len(many):5.2f} {max(many):5.2f}")
+            f"push: {p['max_psi_deg']:6.2f} {p['x_m']:6.3f} | kick: {k['rms_psi_deg']:6.3f} | "
+            f"drive: {dmax:5.2f} {dtail:+6.2f} {dtail120:+6.2f} {dmean120:+6.2f} | x16: {sum(many) / len(many):5.2f} {max(many):5.2f}")
 
 
 HEADER = (f"drift: {'maxpsi':>6} {'esterr':>6} {'tail':>6} {'fell':>4} | push: {'maxpsi':>6} {'x_m':>6} | kick: {'rmspsi':>6} | "

@@ -187,10 +187,12 @@ def main() -> int:
     for case, s in report["sil"].items():
         extra = f", +{s['extra_us_per_tick']} us/tick" if "extra_us_per_tick" in s else ""
         got = f", messages received {s['messages_received']}" if "messages_received" in s else ""
-        print(f"  sil live={case:<8} {s['best_realtime_factor']:>7}x real time ({s['best_us_per_tick']} us/tick{extra}; median wall {s['median_wall_s']:.2f} s){got}")
+        print(f"  sil live={case:<8} {s['best_realtime_factor']:>7}x real time ({s['best_us_per_tick']} us/tick{extra}; "
+              f"median wall {s['median_wall_s']:.2f} s){got}")
     for case, s in report.get("hil_lockstep", {}).items():
         got = f", messages received {s['messages_received']}" if "messages_received" in s else ""
-        print(f"  hil lockstep {case:<12} {s['best_us_per_tick']} us/tick ({s['best_realtime_factor']}x real time; median wall {s['median_wall_s']:.2f} s){got}")
+        print(f"  hil lockstep {case:<12} {s['best_us_per_tick']} us/tick ({s['best_realtime_factor']}x real time; "
+              f"median wall {s['median_wall_s']:.2f} s){got}")
     return 0
 
 

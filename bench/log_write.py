@@ -28,7 +28,8 @@ def make_ticks(n: int) -> list[tuple[TickRecord, PlantTruth]]:
             actuator=ActuatorCommand(int(40 * s), int(38 * s), 1),
             state=ControllerState(*(int((i + 1) * 123457 * s) for i in range(12)), k // 100),
         )
-        truth = PlantTruth(k * 4000, 0.01 * s, 0.2 * s, 0.001 * k, 0.4, 0.0, 0.0, 0.0005 * k, 0.0, 3.0 * s, 2.9 * s, 0.1, 0.1, 8.1, 601.5 + 1e-4 * k, False, False)
+        truth = PlantTruth(k * 4000, 0.01 * s, 0.2 * s, 0.001 * k, 0.4, 0.0, 0.0, 0.0005 * k, 0.0, 3.0 * s, 2.9 * s, 0.1, 0.1, 8.1,
+                           601.5 + 1e-4 * k, False, False)
         out.append((rec, truth))
     return out
 

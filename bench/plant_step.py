@@ -301,7 +301,8 @@ def main(ticks: int) -> None:
     print(f"default SIL scenario (20 s, firmware_py, seed 1): PWM change per tick median {steps[len(steps) // 2]}, "
           f"99th percentile {steps[len(steps) * 99 // 100]}, max {steps[-1]};")
     print("true state and firmware I/O against the same run at 64 sub-steps:")
-    print("| sub-steps | theta [rad] | psi [rad] | psi_dot [rad/s] | phi [rad] | x, y [m] | first sample differs | first PWM differs | ticks with another PWM |")
+    print("| sub-steps | theta [rad] | psi [rad] | psi_dot [rad/s] | phi [rad] | x, y [m] | first sample differs | first PWM differs | "
+          "ticks with another PWM |")
     print("|---|---|---|---|---|---|---|---|---|")
     for n in SUBSTEP_COUNTS + (128,):
         d = sil_divergence(n, reference)

@@ -39,7 +39,8 @@ class _Timer:
 def _instrumented_split(scenario, path: Path) -> dict[str, float]:
     """Time plant, firmware and logging by wrapping their entry points for one run."""
     timers: dict[str, list[_Timer]] = {"plant": [], "firmware_tick_incl_plant_io": [], "logging": []}
-    originals = (world_module.World.read_sensors, world_module.World.apply, world_module.World.truth, Firmware.tick, Recorder.record_tick, Recorder.record_truth)
+    originals = (world_module.World.read_sensors, world_module.World.apply, world_module.World.truth, Firmware.tick, Recorder.record_tick,
+                 Recorder.record_truth)
 
     def wrap(cls, name, group):
         timer = _Timer(getattr(cls, name))
@@ -56,7 +57,8 @@ def _instrumented_split(scenario, path: Path) -> dict[str, float]:
         run_scenario(scenario, path)
         total_s = time.perf_counter() - t0
     finally:
-        (world_module.World.read_sensors, world_module.World.apply, world_module.World.truth, Firmware.tick, Recorder.record_tick, Recorder.record_truth) = originals
+        (world_module.World.read_sensors, world_module.World.apply, world_module.World.truth, Firmware.tick, Recorder.record_tick,
+         Recorder.record_truth) = originals
     plant_s = sum(t.total_s for t in timers["plant"])
     plant_io_in_tick_s = timers["plant"][0].total_s + timers["plant"][1].total_s  # read_sensors and apply run inside Firmware.tick
     firmware_s = sum(t.total_s for t in timers["firmware_tick_incl_plant_io"]) - plant_io_in_tick_s

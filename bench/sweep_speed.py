@@ -48,7 +48,8 @@ workers on this 2-core machine, about 300 times the single-run SIL.
 The vector engine is the C engine (sim/batch/csrc); the first line says
 how wide its loops over members run here.
 
-Usage: python bench/sweep_speed.py [--sizes 1000,10000,100000] [--duration-s 2] [--kinds default,mixed] [--split-size N] [--repeat 3] [--no-workers2] [--sweep-members N] [--json]
+Usage: python bench/sweep_speed.py [--sizes 1000,10000,100000] [--duration-s 2] [--kinds default,mixed] [--split-size N]
+       [--repeat 3] [--no-workers2] [--sweep-members N] [--json]
 """
 
 from __future__ import annotations
@@ -306,8 +307,8 @@ def main() -> None:
     split = split_of(in_processes(1, "default", split_size, args.duration_s, split=True)[0]) if split_size > 0 else None
     best2 = max((r["workers2"]["per_wall_s"] for r in rows if r["workers2"]), default=None)
     sweeps = [end_to_end(args.sweep_members, args.duration_s, w) for w in (1, 2)] if args.sweep_members > 0 else []
-    out = {"kernels": kernels, "duration_s": args.duration_s, "single_run": single, "single_run_cut": single_cut, "runs": rows, "split": split, "target": TARGET,
-           "best_2_workers_per_wall_s": best2, "sweep_end_to_end": sweeps}
+    out = {"kernels": kernels, "duration_s": args.duration_s, "single_run": single, "single_run_cut": single_cut, "runs": rows, "split": split,
+           "target": TARGET, "best_2_workers_per_wall_s": best2, "sweep_end_to_end": sweeps}
     if args.json:
         print(json.dumps(out, indent=2))
         return
@@ -337,9 +338,11 @@ def main() -> None:
           "\n make = making one member's Scenario, untimed; diverged = members whose plant diverged, 1 worker)")
     if split:
         print()
-        print(f"where the time goes: default x {split['members']} members, {split['batch_ticks']} batch ticks, {split['cpu_s']:.2f} CPU s in run_batch")
+        print(f"where the time goes: default x {split['members']} members, {split['batch_ticks']} batch ticks, "
+              f"{split['cpu_s']:.2f} CPU s in run_batch")
         for name, s in split["sections"].items():
-            print(f"  {name:13s} {s['percent']:5.1f} %  {s['us_per_batch_tick']:9.0f} us per batch tick  {s['ns_per_robot_tick']:7.1f} ns per robot-tick")
+            print(f"  {name:13s} {s['percent']:5.1f} %  {s['us_per_batch_tick']:9.0f} us per batch tick  "
+                  f"{s['ns_per_robot_tick']:7.1f} ns per robot-tick")
     if sweeps:
         print()
         print(f"nxtway sweep end to end, {args.sweep_members:,} default members of {args.duration_s:g} s, --engine vector (its --json):")

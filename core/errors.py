@@ -34,7 +34,8 @@ def require_regular_file(path: str | os.PathLike, what: str) -> None:
 
 
 def refuse_output_over_input(output: str | os.PathLike, inputs: dict[str | os.PathLike, str], option: str) -> None:
-    """NxtwayError if `output` is one of `inputs` ({path: what it is}) by identity: same device and inode (a hard link, a symlink, another spelling)."""
+    """NxtwayError if `output` is one of `inputs` ({path: what it is}) by identity: same device and inode
+    (a hard link, a symlink, another spelling)."""
     for path, what in inputs.items():
         try:
             same = os.path.samefile(output, path)

@@ -58,7 +58,8 @@ def worst_cases() -> dict[str, int]:
         "theta_ref: r_dot x dt_q34": I32 * c["dt_q34"] + (1 << 29),
         "encoders: new - old + 2^31": 2 * I32 + I32,
         "rate_lpf: ((gyro << 20) - offset - rate_lpf) x k": (rate + rate) * k + (1 << 29),
-        "drift inc: clip(rate_lpf) k_rate + psi k_psi + drift + remainder": c["drift_rate_clip_q20"] * k + I32 * k + c["drift_limit_q50"] + (1 << 29) + (1 << 29),
+        "drift inc: clip(rate_lpf) k_rate + psi k_psi + drift + remainder":
+            c["drift_rate_clip_q20"] * k + I32 * k + c["drift_limit_q50"] + (1 << 29) + (1 << 29),
         "drift rate: psi x k_ramp": I32 * k + (1 << 9),
         "stand-up watch: rate x deg2rad dt": rate * c["psi_per_count_tick_q36"] + (1 << 31),
         "battery: (x - b) x k": (c["battery_ceiling_q16"] + I32) * k + (1 << 29),

@@ -34,7 +34,8 @@ class Balancer:
         self._started = False
         self._last_l = self._last_r = self._mot_l = self._mot_r = 0
 
-    def control(self, cmd_forward: int, cmd_turn: int, gyro: int, gyro_offset: int, theta_m_l: int, theta_m_r: int, battery_mv: int) -> tuple[int, int]:
+    def control(self, cmd_forward: int, cmd_turn: int, gyro: int, gyro_offset: int, theta_m_l: int, theta_m_r: int,
+                battery_mv: int) -> tuple[int, int]:
         """One 4 ms step: commands in %, gyro and offset in ADC counts, encoder counts in deg, battery in mV -> (pwm_l, pwm_r) in %.
 
         The encoder counts are the raw signed 32-bit counters: the first call

@@ -31,9 +31,13 @@ _LIMITS: dict[str, tuple[float | None, float | None, str]] = {
     "calib_window_ticks": (16, 5000, "gyro calibration window [4 ms ticks]"),
     "calib_max_spread_counts": (0, 200, "largest max-min gyro spread accepted in a calibration window [counts]"),
     "drift_tau_s": (0.0, 3600.0, "time constant of the gyro offset tracking on the rate, 0 = off [s]"),
-    "drift_rate_clip_counts": (1, 1023, "largest |gyro - offset| the rate term of the drift tracking takes, so that fast motion (a fall) cannot drag the offset [counts]"),
-    "drift_rate_filter_s": (0.0, 10.0, "time constant of the low-pass on gyro - offset before the rate term's clip, so that the clip cannot rectify fast chatter, 0 = unfiltered [s]"),
-    "drift_hold_rdot_rad_s": (0.0, 7.9, "the drift tracking holds (the offset follows only its learned drift rate) while the wheel speed reference r_dot is farther than this from the commanded speed: the robot accelerates and leans, 0 = never hold [rad/s]"),
+    "drift_rate_clip_counts": (1, 1023, ("largest |gyro - offset| the rate term of the drift tracking takes, so that fast motion (a fall) "
+                                         "cannot drag the offset [counts]")),
+    "drift_rate_filter_s": (0.0, 10.0, ("time constant of the low-pass on gyro - offset before the rate term's clip, "
+                                        "so that the clip cannot rectify fast chatter, 0 = unfiltered [s]")),
+    "drift_hold_rdot_rad_s": (0.0, 7.9, ("the drift tracking holds (the offset follows only its learned drift rate) "
+                                         "while the wheel speed reference r_dot is farther than this from the commanded speed: "
+                                         "the robot accelerates and leans, 0 = never hold [rad/s]")),
     "drift_hold_max_s": (0.0, 60.0, "longest continuous hold of the drift tracking in one acceleration [s]"),
     "drift_psi_tau_s": (0.0, 3600.0, "time constant of the offset correction from the mean pitch, 0 = off [s]"),
     "drift_ramp_tau_s": (0.0, 100.0, "time constant of the learned offset drift rate (third tracker term, from the mean pitch), 0 = off [s]"),
@@ -43,7 +47,8 @@ _LIMITS: dict[str, tuple[float | None, float | None, str]] = {
     "battery_cutoff_mv": (0, 12000, "filtered battery below this for battery_cutoff_s stops the robot [mV]"),
     "battery_cutoff_s": (0.1, 600.0, "how long the battery must stay below the cutoff [s]"),
     "fall_psi_deg": (5.0, 89.0, "estimated pitch beyond which the robot has fallen [deg]"),
-    "fall_saturation_s": (0.05, 60.0, "how long the balancing PWM demand (before the turn term) may stay at or beyond 100 % before it counts as a fall [s]"),
+    "fall_saturation_s": (0.05, 60.0, ("how long the balancing PWM demand (before the turn term) may stay at or beyond 100 % "
+                                       "before it counts as a fall [s]")),
     "standup_rotation_deg": (10.0, 180.0, "rotation from rest that, followed by stillness, means a fallen robot was stood up [deg]"),
     "standup_still_counts": (1, 200, "largest |gyro - offset| that counts as still [counts]"),
     "standup_still_s": (0.02, 10.0, "how long a stood-up robot must stay still before calibrating [s]"),
@@ -128,7 +133,8 @@ class FirmwareConfig:
                 if not math.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
                     raise ConfigError(f"{source}: {name} = {v!r} is out of range [{lo}, {hi}] ({meaning})")
         if 0.0 < self.drift_ramp_tau_s < 1.0:
-            raise ConfigError(f"{source}: drift_ramp_tau_s = {self.drift_ramp_tau_s!r} must be 0 (off) or at least 1 s ({_LIMITS['drift_ramp_tau_s'][2]})")
+            raise ConfigError(f"{source}: drift_ramp_tau_s = {self.drift_ramp_tau_s!r} must be 0 (off) or at least 1 s "
+                              f"({_LIMITS['drift_ramp_tau_s'][2]})")
         if 0 < self.battery_cutoff_mv <= self.battery_floor_mv:
             raise ConfigError(
                 f"{source}: battery_cutoff_mv ({self.battery_cutoff_mv}) must be above battery_floor_mv ({self.battery_floor_mv}), "

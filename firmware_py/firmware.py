@@ -73,7 +73,8 @@ class Firmware:
         self.core = BalanceCore(g, tr)
         offset_slot = tr.add("gyro_offset_q20", "count", 20, 0, _GYRO_MAX_Q20)
         self.encoders = Encoders(tr.add("motor_l_deg", "deg", 0), tr.add("motor_r_deg", "deg", 0))
-        self.battery = BatteryFilter(g, tr.add("battery_mv_q16", "mV", 16, g.battery_floor_mv << 16, g.battery_ceiling_mv << 16), tr.add("vmax_q16", "V", 16))
+        self.battery = BatteryFilter(g, tr.add("battery_mv_q16", "mV", 16, g.battery_floor_mv << 16, g.battery_ceiling_mv << 16),
+                                     tr.add("vmax_q16", "V", 16))
         self.drift = DriftTracker(g, offset_slot, tr.add("gyro_drift_q50", "count/tick", 50, -_DRIFT_LIMIT_Q50, _DRIFT_LIMIT_Q50))
         self.calibration = GyroCalibration(g)
         self._mode = _CAL
@@ -376,7 +377,8 @@ class Firmware:
         """
         self._watch_hold_ticks = SENSOR_FAULT_SETTLE_TICKS
         self._transition(
-            _FALLEN, f"{fault_name(bit)} reported for {run} ticks (> SENSOR_FAULT_MAX_TICKS = {SENSOR_FAULT_MAX_TICKS}): motors off until stood up again"
+            _FALLEN, f"{fault_name(bit)} reported for {run} ticks (> SENSOR_FAULT_MAX_TICKS = {SENSOR_FAULT_MAX_TICKS}): "
+                     "motors off until stood up again"
         )
 
     def _hold_stand_up_watch(self, tick: int) -> None:
@@ -386,10 +388,12 @@ class Firmware:
         self._rotated = False
         self._watch_hold_ticks -= 1
         if not self._watch_hold_ticks:
-            self._pending.append(ModeEvent(tick, _FALLEN, _FALLEN, f"stand-up watch on: {SENSOR_FAULT_SETTLE_TICKS} ticks to lie still since the fault stop or the last GYRO_FAULT"))
+            self._pending.append(ModeEvent(tick, _FALLEN, _FALLEN, f"stand-up watch on: {SENSOR_FAULT_SETTLE_TICKS} ticks to lie still "
+                                                                   "since the fault stop or the last GYRO_FAULT"))
 
     def _balance_degraded(self, bits: int, fwd: int, turn: int, gyro: int, ml: int, mr: int) -> tuple[int, int]:
-        """A balancing tick with a tolerated sensor fault (its reading replaced) or the device's motors disabled (PWM 0, e, theta_ref, r_dot frozen)."""
+        """A balancing tick with a tolerated sensor fault (its reading replaced) or the device's motors disabled
+        (PWM 0, e, theta_ref, r_dot frozen)."""
         g = self.gains
         core = self.core
         off = bits & MOTORS_DISABLED
@@ -449,7 +453,9 @@ class Firmware:
         if mode == _STOPPED:
             return
         if held >= BATTERY_LOW_STOP_TICKS:
-            self._transition(_STOPPED, f"BATTERY_LOW reported for {held} ticks (BATTERY_LOW_STOP_TICKS): stopped before the battery reaches battery_floor_mv")
+            self._transition(_STOPPED, f"BATTERY_LOW reported for {held} ticks (BATTERY_LOW_STOP_TICKS): "
+                                       "stopped before the battery reaches battery_floor_mv")
         elif held >= BATTERY_LOW_STANDSTILL_TICKS and not self._standstill:
             self._standstill = self._status_active = True
-            self._pending.append(ModeEvent(tick, mode, mode, f"BATTERY_LOW reported for {held} ticks: drive command ignored from now on (standstill before the stop)"))
+            self._pending.append(ModeEvent(tick, mode, mode, f"BATTERY_LOW reported for {held} ticks: drive command ignored from now on "
+                                                             "(standstill before the stop)"))

@@ -31,7 +31,8 @@ class FloatBalancerCore:
         self.r_dot = self.theta_ref = self.psi = self.theta_lpf = self.e = 0.0
         self.theta = self.theta_dot = self.psi_dot = self.u = 0.0
 
-    def step(self, cmd_forward: float, cmd_turn: float, gyro: float, gyro_offset: float, theta_m_l: float, theta_m_r: float, vmax_v: float) -> tuple[int, int]:
+    def step(self, cmd_forward: float, cmd_turn: float, gyro: float, gyro_offset: float, theta_m_l: float, theta_m_r: float,
+             vmax_v: float) -> tuple[int, int]:
         """One step; vmax_v = BATTERY_GAIN x battery - BATTERY_OFFSET."""
         c = self.cfg
         d2r = c.deg2rad
@@ -80,7 +81,8 @@ class FloatBalancer:
         self._started = False
         self._last_l = self._last_r = self._mot_l = self._mot_r = 0
 
-    def control(self, cmd_forward: int, cmd_turn: int, gyro: int, gyro_offset: int, theta_m_l: int, theta_m_r: int, battery_mv: int) -> tuple[int, int]:
+    def control(self, cmd_forward: int, cmd_turn: int, gyro: int, gyro_offset: int, theta_m_l: int, theta_m_r: int,
+                battery_mv: int) -> tuple[int, int]:
         """Same meaning as Balancer.control, in floats."""
         if self._started:
             self._mot_l += ((theta_m_l - self._last_l + _HALF) % _WRAP) - _HALF

@@ -21,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     transports.add_arguments(parser, device=True)
     parser.add_argument("--scenario", metavar="FILE", help="scenario TOML: robot, sensors, battery, disturbances, faults (default: built-in demo)")
     parser.add_argument("--mode", choices=("lockstep", "realtime", "any"), default="any", help="timing modes to accept (default any)")
-    parser.add_argument("--handshake-timeout", type=float, default=None, metavar="S", help="give up when no host said HELLO within S seconds (default: wait)")
+    parser.add_argument("--handshake-timeout", type=float, default=None, metavar="S",
+                        help="give up when no host said HELLO within S seconds (default: wait)")
     parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
                         help="run under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE), for steadier real-time ticks")
     parser.add_argument("--out", metavar="LOG.mcap", help="log the session: plant truth, samples sent, commands applied, link statistics "

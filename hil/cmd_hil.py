@@ -39,7 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE), for steadier real-time ticks")
     parser.add_argument("--stale-timeout", type=float, default=LOCKSTEP_STALE_S, metavar="S",
                         help=f"lockstep: a tick with no fresh sample for S seconds is stale (default {LOCKSTEP_STALE_S:g})")
-    parser.add_argument("--handshake-timeout", type=float, default=5.0, metavar="S", help="how long to wait for the device to answer HELLO (default 5)")
+    parser.add_argument("--handshake-timeout", type=float, default=5.0, metavar="S",
+                        help="how long to wait for the device to answer HELLO (default 5)")
     add_cpu_sleep_argument(parser)
     add_firmware_argument(parser)
     add_live_arguments(parser, paced=False)

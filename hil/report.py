@@ -15,7 +15,8 @@ def format_link_stats(stats: dict[str, Any]) -> list[str]:
     """Frames, integrity and sequence counters, then the timing percentiles present in `stats`."""
     g = stats.get
     lines = [
-        f"  frames: sent {g('frames_tx', 0)}, dropped (link full) {g('tx_dropped', 0)}, received {g('frames_rx', 0)}; CRC errors {g('crc_errors', 0)}, "
+        f"  frames: sent {g('frames_tx', 0)}, dropped (link full) {g('tx_dropped', 0)}, received {g('frames_rx', 0)}; "
+        f"CRC errors {g('crc_errors', 0)}, "
         f"malformed {g('malformed', 0)}, truncated {g('truncated', 0)}, oversized {g('oversized', 0)}, "
         f"unknown type {g('unknown_type', 0)}, unexpected {g('unexpected', 0)}",
         f"  sequence: lost {g('lost', 0)}, duplicate {g('duplicate', 0)}, out of order {g('out_of_order', 0)}, "
@@ -33,7 +34,8 @@ def format_link_stats(stats: dict[str, Any]) -> list[str]:
         lines.append("  the device's device_time_us did not advance with its samples: late samples were not told apart")
     if "cpu_latency_held" in stats:
         lines.append(f"  CPU wake-up latency held at 0 us: {'yes' if stats['cpu_latency_held'] else 'no'}")
-    for prefix, label in (("round_trip", "round trip"), ("period_jitter", "tick period jitter"), ("host_latency", "host latency (sample in -> answer out)")):
+    for prefix, label in (("round_trip", "round trip"), ("period_jitter", "tick period jitter"),
+                          ("host_latency", "host latency (sample in -> answer out)")):
         text = _pct(stats, prefix)
         if text:
             lines.append(f"  {label} p50/p99/max: {text}")

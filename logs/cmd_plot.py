@@ -11,8 +11,10 @@ from logs.plot import plot_log
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The plot command's options."""
     parser.add_argument("log", metavar="LOG.mcap", help="the log to plot")
-    parser.add_argument("-o", "--out", metavar="FILE.png", help="the figure: .png, .svg, .pdf, .jpg or .jpeg (default: the log's name with .png; a name without an extension gets .png)")
-    parser.add_argument("--truth", metavar="DEVICE.mcap", help="a HIL run: overlay the plant truth from the device emulator's log of the same session")
+    parser.add_argument("-o", "--out", metavar="FILE.png",
+                        help="the figure: .png, .svg, .pdf, .jpg or .jpeg (default: the log's name with .png; a name without an extension gets .png)")
+    parser.add_argument("--truth", metavar="DEVICE.mcap",
+                        help="a HIL run: overlay the plant truth from the device emulator's log of the same session")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -20,7 +20,8 @@ TRUTH_FIELDS = ("psi_rad", "theta_rad", "phi_rad", "x_m", "y_m")  # what the fra
 
 _DEFAULT_SIZE_M = {"R": 0.04, "W": 0.14, "H": 0.144, "D": 0.04}
 
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "required": ["sec", "nsec"]}
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+         "required": ["sec", "nsec"]}
 _VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": list("xyz")}
 _QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": list("xyzw")}
 _COLOR = {"type": "object", "properties": {k: {"type": "number", "minimum": 0, "maximum": 1} for k in "rgba"}, "required": list("rgba")}
@@ -48,7 +49,8 @@ def frames_schema() -> dict[str, Any]:
 def scene_schema() -> dict[str, Any]:
     """JSON Schema of foxglove.SceneUpdate, restricted to the primitives used here (cubes, cylinders)."""
     cube = {"type": "object", "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR}, "required": ["pose", "size", "color"]}
-    cylinder = {"type": "object", "properties": {"pose": _POSE, "size": _VEC3, "bottom_scale": {"type": "number"}, "top_scale": {"type": "number"}, "color": _COLOR},
+    cylinder = {"type": "object",
+                "properties": {"pose": _POSE, "size": _VEC3, "bottom_scale": {"type": "number"}, "top_scale": {"type": "number"}, "color": _COLOR},
                 "required": ["pose", "size", "bottom_scale", "top_scale", "color"]}
     entity = {"type": "object", "properties": {
         "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"}, "lifetime": _TIME, "frame_locked": {"type": "boolean"},
@@ -91,9 +93,11 @@ class FrameEncoder:
         phi, theta = float(truth.phi_rad), float(truth.theta_rad)
         zero = {"x": 0.0, "y": 0.0, "z": 0.0}
         transforms = [
-            {"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "axle", "translation": {"x": float(truth.x_m), "y": float(truth.y_m), "z": r},
+            {"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "axle",
+             "translation": {"x": float(truth.x_m), "y": float(truth.y_m), "z": r},
              "rotation": {"x": 0.0, "y": 0.0, "z": math.sin(phi / 2), "w": math.cos(phi / 2)}},
-            {"timestamp": stamp, "parent_frame_id": "axle", "child_frame_id": "body", "translation": zero, "rotation": _about_y(float(truth.psi_rad))},
+            {"timestamp": stamp, "parent_frame_id": "axle", "child_frame_id": "body", "translation": zero,
+             "rotation": _about_y(float(truth.psi_rad))},
             {"timestamp": stamp, "parent_frame_id": "axle", "child_frame_id": "wheel_l", "translation": {"x": 0.0, "y": w / 2, "z": 0.0},
              "rotation": _about_y(theta - self._half_track_rad * phi)},
             {"timestamp": stamp, "parent_frame_id": "axle", "child_frame_id": "wheel_r", "translation": {"x": 0.0, "y": -w / 2, "z": 0.0},
@@ -111,13 +115,15 @@ class FrameEncoder:
         def entity(frame: str, cubes: list, cylinders: list) -> dict:
             """One scene entity locked to `frame`."""
             return {"timestamp": stamp, "frame_id": frame, "id": f"nxtway/{frame}", "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True,
-                    "metadata": [], "arrows": [], "cubes": cubes, "spheres": [], "cylinders": cylinders, "lines": [], "triangles": [], "texts": [], "models": []}
+                    "metadata": [], "arrows": [], "cubes": cubes, "spheres": [], "cylinders": cylinders, "lines": [], "triangles": [],
+                    "texts": [], "models": []}
 
-        body = {"pose": {"position": {"x": 0.0, "y": 0.0, "z": s["H"] / 2}, "orientation": ident}, "size": {"x": s["D"], "y": s["W"] * 0.8, "z": s["H"]},
-                "color": {"r": 0.9, "g": 0.55, "b": 0.1, "a": 0.9}}
+        body = {"pose": {"position": {"x": 0.0, "y": 0.0, "z": s["H"] / 2}, "orientation": ident},
+                "size": {"x": s["D"], "y": s["W"] * 0.8, "z": s["H"]}, "color": {"r": 0.9, "g": 0.55, "b": 0.1, "a": 0.9}}
         entities = [entity("body", [body], [])]
         for frame in ("wheel_l", "wheel_r"):
-            wheel = {"pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": axis_y}, "size": {"x": 2 * s["R"], "y": 2 * s["R"], "z": 0.02},
+            wheel = {"pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": axis_y},
+                     "size": {"x": 2 * s["R"], "y": 2 * s["R"], "z": 0.02},
                      "bottom_scale": 1.0, "top_scale": 1.0, "color": {"r": 0.15, "g": 0.15, "b": 0.15, "a": 1.0}}
             spoke = {"pose": {"position": {"x": 0.0, "y": 0.0, "z": s["R"] / 2}, "orientation": ident}, "size": {"x": 0.006, "y": 0.022, "z": s["R"]},
                      "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}}

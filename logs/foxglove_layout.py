@@ -51,11 +51,13 @@ def build_layout() -> Any:
         _plot(fl, "Wheels", [(f"{_OUT}.phys.theta", "wheel angle estimate"), (f"{_TRUTH}.theta_rad", "wheel angle true")], "rad",
               secondary=("rad/s", [(f"{_OUT}.phys.theta_dot", "wheel speed estimate"), (f"{_TRUTH}.theta_dot_rad_s", "wheel speed true")])),
         _plot(fl, f"PWM (saturates at +/-{PWM_LIMIT_PCT} %: the plot's bounds are 1.2x that)",
-              [(f"{_OUT}.actuator.pwm_l", "PWM left"), (f"{_OUT}.actuator.pwm_r", "PWM right"), (f"{_OUT}.phys.u", "balance demand before saturation")],
+              [(f"{_OUT}.actuator.pwm_l", "PWM left"), (f"{_OUT}.actuator.pwm_r", "PWM right"),
+               (f"{_OUT}.phys.u", "balance demand before saturation")],
               "% duty", y_range=(-pwm_span, pwm_span)),
         _plot(fl, "Battery", [(f"{_IN}.sensor.battery_mv", "reading"), (f"{_OUT}.phys.battery_mv", "filtered (PWM compensation)")], "mV",
               secondary=("V", [(f"{_TRUTH}.battery_v", "true terminal voltage")])),
-        _plot(fl, "Gyro offset", [(f"{_OUT}.phys.gyro_offset", "offset estimate"), (f"{_TRUTH}.gyro_offset_counts", "true offset with drift")], "ADC counts"),
+        _plot(fl, "Gyro offset", [(f"{_OUT}.phys.gyro_offset", "offset estimate"), (f"{_TRUTH}.gyro_offset_counts", "true offset with drift")],
+              "ADC counts"),
     ]
     modes = fl.StateTransitionsDiscreteCustomStates(states=[fl.StateTransitionsDiscreteCustomState(value=str(m.value), label=m.name) for m in Mode])
     states = fl.StateTransitionsPanel(title="Mode and faults", config=fl.StateTransitionsConfig(paths=[
@@ -72,7 +74,8 @@ def build_layout() -> Any:
         fl.SplitItem(proportion=3, content=robot), fl.SplitItem(proportion=2, content=states),
         fl.SplitItem(proportion=1, content=faults), fl.SplitItem(proportion=3, content=raw)])
     right = fl.SplitContainer(direction="column", items=[fl.SplitItem(content=p) for p in plots])
-    return fl.Layout(content=fl.SplitContainer(direction="row", items=[fl.SplitItem(proportion=2, content=left), fl.SplitItem(proportion=3, content=right)]))
+    return fl.Layout(content=fl.SplitContainer(direction="row", items=[fl.SplitItem(proportion=2, content=left),
+                                                                       fl.SplitItem(proportion=3, content=right)]))
 
 
 def layout_json() -> str:

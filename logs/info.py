@@ -166,7 +166,8 @@ def format_summary(s: dict[str, Any]) -> list[str]:
     verdict = _VERDICT_TEXT[s["verdict"]] + (", the run aborted" if s["aborted"] and s["verdict"] == "finished" else "")
     lines = [f"log: {s['log']} ({s['size_bytes'] / 1e6:.2f} MB, {verdict})"]
     if run:
-        firmware = "no firmware" if run.get("kind") == "device" else f"firmware {run.get('firmware_version', '?')} ({run.get('firmware_implementation', 'py')})"
+        firmware = ("no firmware" if run.get("kind") == "device"
+                    else f"firmware {run.get('firmware_version', '?')} ({run.get('firmware_implementation', 'py')})")
         lines.append(f"run: {run.get('kind', '?')}, software {run.get('software_version', '?')}, {firmware}, seed {run.get('seed', '?')}")
         if run.get("command_line"):
             lines.append(f"command: {run['command_line']}")

@@ -127,7 +127,8 @@ class LiveServer:
         return self._subscriptions.by_channel
 
     def channel(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes, message_encoding: str) -> LogFunction:
-        """publish(data: bytes, log_time=ns) for `topic`; a channel already made with the same topic, schema and encoding is shared, not advertised twice."""
+        """publish(data: bytes, log_time=ns) for `topic`; a channel already made with the same topic, schema and encoding
+        is shared, not advertised twice."""
         spec = (topic, schema_name, schema_encoding, bytes(schema_data), message_encoding)
         known = self._topics.get(spec)
         if known is not None:

@@ -96,7 +96,8 @@ class McapFileWriter:
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str] | None = None) -> int:
         """Add a channel (written at once, outside any chunk, so a damaged chunk never hides it); returns its id."""
-        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding, schema_id=schema_id, metadata=dict(metadata or {}))
+        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding, schema_id=schema_id,
+                          metadata=dict(metadata or {}))
         with held():
             self._write_record(channel)
             self._channels.append(channel)

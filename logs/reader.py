@@ -254,11 +254,13 @@ class LogReader:
     def _read_summary(self) -> None:
         tail_len = 8 + 9 + 20
         if self.size < 8 + tail_len:
-            self._problem(f"the log has no footer: the recording did not finish (the writer was killed or is still running); file size {self.size} bytes")
+            self._problem(f"the log has no footer: the recording did not finish (the writer was killed or is still running); "
+                          f"file size {self.size} bytes")
             return
         tail = self._read_at(self.size - tail_len, tail_len)
         if tail is None or tail[-8:] != MAGIC or tail[0] != 2:
-            self._problem(f"the log has no footer: the recording did not finish (the writer was killed or is still running); file size {self.size} bytes")
+            self._problem(f"the log has no footer: the recording did not finish (the writer was killed or is still running); "
+                          f"file size {self.size} bytes")
             return
         summary_start, offset_start, crc = struct.unpack_from("<QQI", tail, 9)
         self.finished = True

@@ -198,8 +198,8 @@ class Recorder:
     @_atomic
     def record_applied_command(self, tick: int, seq: int, answered: bool, command: ActuatorCommand, time_ns: int) -> None:
         """Log the actuator command a device applied for one plant step: the answer to sample `seq`, or (not answered) the PWM held."""
-        encode = self._device_channel(schemas.DEVICE_ACTUATOR_TOPIC, ActuatorCommand, "the actuator command the device applied for one 4 ms plant step",
-                                      schemas.DEVICE_ACTUATOR_ENVELOPE)
+        encode = self._device_channel(schemas.DEVICE_ACTUATOR_TOPIC, ActuatorCommand,
+                                      "the actuator command the device applied for one 4 ms plant step", schemas.DEVICE_ACTUATOR_ENVELOPE)
         self._add(encode[0], time_ns, encode[1](tick, seq, int(answered), command), tick & 0xFFFFFFFF)
 
     def _device_channel(self, topic: str, cls: type[Record], what: str, envelope: tuple[str, ...]) -> tuple[int, Any]:
@@ -300,7 +300,8 @@ _OPEN: set[Recorder] = set()
 
 
 def close_open_logs(reason: str) -> None:
-    """Finish every log still open, marked aborted for `reason`: the last net before the process ends, so a live process never leaves a partial log."""
+    """Finish every log still open, marked aborted for `reason`: the last net before the process ends,
+    so a live process never leaves a partial log."""
     for recorder in list(_OPEN):
         try:
             recorder.mark_aborted(reason)

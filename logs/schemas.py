@@ -132,9 +132,11 @@ def truth_schema(cls: type[Record]) -> dict[str, Any]:
 
 _DEVICE_ENVELOPE = {
     "tick": _TICK_SCHEMA,
-    "seq": {"type": "integer", "minimum": 0, "description": "sequence number of the sensor sample sent, or of the last one sent before this plant step"},
+    "seq": {"type": "integer", "minimum": 0,
+            "description": "sequence number of the sensor sample sent, or of the last one sent before this plant step"},
     "answered": {"type": "integer", "minimum": 0, "maximum": 1,
-                 "description": "1: this command is the host's answer to sample seq; 0: no answer came in this period, the last PWM was held (0 once the motors are off)"},
+                 "description": ("1: this command is the host's answer to sample seq; 0: no answer came in this period, "
+                                 "the last PWM was held (0 once the motors are off)")},
 }
 DEVICE_SENSOR_ENVELOPE = ("tick", "seq")
 DEVICE_ACTUATOR_ENVELOPE = ("tick", "seq", "answered")

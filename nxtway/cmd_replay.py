@@ -1,4 +1,5 @@
-"""`nxtway replay LOG.mcap [--out REPLAY.mcap] [--json] [--set KEY=VALUE ...] [--live [HOST:]PORT] [--speed X|max]`: rerun the firmware on a log, bit for bit."""
+"""`nxtway replay LOG.mcap [--out REPLAY.mcap] [--json] [--set KEY=VALUE ...] [--live [HOST:]PORT] [--speed X|max]`:
+rerun the firmware on a log, bit for bit."""
 
 from __future__ import annotations
 

@@ -25,7 +25,8 @@ from plant.sensors import GyroConfig
 MAX_DURATION_S = 86400.0
 
 DISTURBANCE_KINDS = ("push", "slope")
-STATUS_FAULT_KINDS = ("gyro_fault", "encoder_fault", "battery_low", "motors_disabled")  # the device reports a status bit (motors_disabled: and its motors get 0 V)
+# the device reports a status bit (motors_disabled: and its motors get 0 V)
+STATUS_FAULT_KINDS = ("gyro_fault", "encoder_fault", "battery_low", "motors_disabled")
 FAULT_KINDS = ("gyro_stuck", "gyro_noise", "encoder_glitch", "battery_dip", *STATUS_FAULT_KINDS)
 # The tables the plant and the firmware validate themselves, and the typed, frozen configuration each becomes: every
 # config class has from_mapping(table, source, base=None) and to_dict(). The one place that lists them.
@@ -235,7 +236,8 @@ def _disturbance(data: Any, where: str) -> Disturbance:
         if d.force_n == 0.0 and d.pitch_torque_nm == 0.0:
             raise ConfigError(f"{where}: a push needs 'force_n' or 'pitch_torque_nm' (non-zero)")
     else:
-        d = Disturbance(kind, t_s, t.number("duration_s", math.inf, lo=0.0, lo_open=True), angle_deg=t.number("angle_deg", REQUIRED, lo=-30.0, hi=30.0))
+        d = Disturbance(kind, t_s, t.number("duration_s", math.inf, lo=0.0, lo_open=True),
+                        angle_deg=t.number("angle_deg", REQUIRED, lo=-30.0, hi=30.0))
     t.done()
     return d
 

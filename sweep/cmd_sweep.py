@@ -25,9 +25,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"where members run (default {DEFAULT_ENGINE}: each chunk's members advanced together, on a process pool; "
                              "process: each member alone, the single-run SIL, on a process pool; dask: vector chunks on a Dask cluster)")
     parser.add_argument("--workers", type=int, metavar="N", help="worker processes (default: the number of cores)")
-    parser.add_argument("--scheduler", metavar="ADDRESS", help="dask: an existing cluster's scheduler, tcp://HOST:8786 (default: a LocalCluster of --workers)")
-    parser.add_argument("--chunk", type=int, metavar="N", help="members per task (default: about 4 tasks per worker, at most 4096 for vector and dask, 64 for process)")
-    parser.add_argument("--logs", choices=LOG_CHOICES, default="none", help="MCAP logs of no, the failing or all members, in DIR/logs/ (default none)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="dask: an existing cluster's scheduler, tcp://HOST:8786 (default: a LocalCluster of --workers)")
+    parser.add_argument("--chunk", type=int, metavar="N",
+                        help="members per task (default: about 4 tasks per worker, at most 4096 for vector and dask, 64 for process)")
+    parser.add_argument("--logs", choices=LOG_CHOICES, default="none",
+                        help="MCAP logs of no, the failing or all members, in DIR/logs/ (default none)")
     parser.add_argument("--members", type=int, metavar="N", help="override the sweep file's members (random draws per grid point)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="set a scenario key for every member, like the sweep file's [set] (e.g. duration_s=2.0); repeatable")

@@ -279,7 +279,8 @@ def parse_sweep(text: str, source: str, *, members: int | None = None, settings:
                           "(uniform, normal, or key = \"seed\" with per_member = true)")
     spec = SweepSpec(source, name, description, base, base_source, count or 1, seed, axes)
     if spec.members > MAX_MEMBERS:
-        raise ConfigError(f"{source}: the sweep has {spec.members} members ({spec.grid_points} grid points x {spec.members_per_point}), at most {MAX_MEMBERS}")
+        raise ConfigError(f"{source}: the sweep has {spec.members} members ({spec.grid_points} grid points x {spec.members_per_point}), "
+                          f"at most {MAX_MEMBERS}")
     return spec
 
 

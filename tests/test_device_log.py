@@ -43,7 +43,8 @@ def test_device_log_has_the_run_metadata_of_the_session(session):
     with LogReader(session["device"]) as dev, LogReader(session["bridge"]) as br:
         dmeta, bmeta = dev.metadata(), br.metadata()
     run = dmeta["nxtway.run"]
-    assert run["kind"] == "device" and run["firmware_implementation"] is None and run["log_format_version"] == bmeta["nxtway.run"]["log_format_version"]
+    assert (run["kind"] == "device" and run["firmware_implementation"] is None
+            and run["log_format_version"] == bmeta["nxtway.run"]["log_format_version"])
     assert dmeta["nxtway.robot_params"] == bmeta["nxtway.robot_params"]
     assert dmeta["nxtway.scenario"]["name"] == bmeta["nxtway.scenario"]["name"]
     assert dmeta["nxtway.device"]["timing_mode"] == "lockstep" and dmeta["nxtway.device"]["device_id"] == "nxtway-emu"

@@ -252,7 +252,8 @@ CORNERS: dict[str, tuple[FirmwareConfig, list, dict]] = {
     # saturated demand is a fall
     "encoder jumps": (FAST, STILL + [(200, 600, 0, 2**31 - 1, 2**31 - 1, 7500, 0, 0, 0, 0)], {}),
     # the gyro pinned at 1023 then 0 with full commands: the pitch runs away, a fall; the watch sees no stillness
-    "gyro rails": (dataclasses.replace(FAST, fall_saturation_s=1.0), STILL + [(60, 1023, 0, 0, 0, 7500, 0, 100, 100, 0), (200, 0, 0, 0, 0, 7500, 0, -100, -100, 0)], {}),
+    "gyro rails": (dataclasses.replace(FAST, fall_saturation_s=1.0),
+                   STILL + [(60, 1023, 0, 0, 0, 7500, 0, 100, 100, 0), (200, 0, 0, 0, 0, 7500, 0, -100, -100, 0)], {}),
     # a stuck gyro after a fall: still, a rest pitch; a rotation and stillness again: stood up, calibrating, balancing
     "stand up": (FAST, STILL + [(60, 1023, 0, 0, 0, 7500, 0, 0, 0, 0), (20, 600, 0, 0, 0, 7500, 0, 0, 0, 0),
                                 (60, 900, 0, 0, 0, 7500, 0, 0, 0, 0), (100, 600, 0, 0, 0, 7500, 0, 0, 0, 0)], {}),
@@ -397,7 +398,8 @@ def _sil_stream(path: Path, ticks: int) -> tuple[FirmwareConfig, np.ndarray, np.
 
 
 @pytest.mark.skipif(not (_arm_links() and shutil.which("qemu-system-arm")),
-                    reason="needs arm-none-eabi-gcc with newlib and qemu-system-arm (Debian: gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
+                    reason="needs arm-none-eabi-gcc with newlib and qemu-system-arm "
+                           "(Debian: gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)")
 def test_processor_in_the_loop_on_an_emulated_cortex_m3_gives_firmware_pys_outputs(tmp_path) -> None:
     """The stream driver built for a Cortex-M3 (lm3s6965evb under QEMU, semihosting for its I/O, -icount so that SysTick
     counts instructions): the corners and a SIL-recorded drive give firmware_py's outputs line for line, and each tick's

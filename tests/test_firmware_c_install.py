@@ -4,8 +4,9 @@ Each test copies the source tree to a temporary directory, installs it with pip 
 interpreter running the tests) into a new venv, and runs the installed `nxtway` from outside the checkout, with
 PYTHONPATH unset and NXTWAY_C_CACHE pointing at an empty directory:
 - with the C compiler: the package holds the compiled extensions (the C firmware, the plant's RK4, the sweep's vector
-  kernels), `nxtway sil --firmware c` runs them (its loop in the kernels) and compiles nothing (the cache stays empty); once a shipped C source is changed, the installed extension is refused (its source
-  hash differs) and the firmware is compiled on first use instead;
+  kernels), `nxtway sil --firmware c` runs them (its loop in the kernels) and compiles nothing (the cache stays empty);
+  once a shipped C source is changed, the installed extension is refused (its source hash differs) and the firmware is
+  compiled on first use instead;
 - editable (`pip install -e`), with the compiler: the module is built into the source tree and used from there;
 - with CC=/bin/false: the install succeeds with a warning, the package ships the reason instead of the extension, and
   `nxtway sil --firmware c` exits 2 saying, in one line, that the C firmware was not built and why; `nxtway sil` runs

@@ -306,7 +306,8 @@ def test_over_hil_the_device_raises_the_faults_and_the_firmware_reacts_the_same(
     sil_path = (sil_faults if name == "device_faults" else sil_battery)[1]
     hil_events = _mode_events(out)
     assert hil_events == _mode_events(sil_path)
-    wanted = ("GYRO_FAULT reported for 6", "ENCODER_FAULT reported for 6", "MOTORS_DISABLED clear again") if name == "device_faults" else ("BATTERY_LOW reported for 1250",)
+    wanted = (("GYRO_FAULT reported for 6", "ENCODER_FAULT reported for 6", "MOTORS_DISABLED clear again") if name == "device_faults"
+              else ("BATTERY_LOW reported for 1250",))
     for text in wanted:
         assert any(r.startswith(text) for _t, _f, _to, r in hil_events), text
     _replays_identical(out)

@@ -14,7 +14,8 @@ from core.records import ControllerState, DriveCommand, SensorSample, StatusFlag
 from firmware_py.reference_float import FloatBalancer
 from test_fw_support import ReplayHal, closed_loop, schedule
 
-PER_TICK_MODULES = ("core.py", "balancer.py", "firmware.py", "ranges.py", "drift.py", "encoders.py", "battery.py", "calibration.py", "device_status.py")
+PER_TICK_MODULES = ("core.py", "balancer.py", "firmware.py", "ranges.py", "drift.py", "encoders.py", "battery.py", "calibration.py",
+                    "device_status.py")
 PKG = pathlib.Path(firmware_py.__file__).parent
 
 

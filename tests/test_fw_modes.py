@@ -17,7 +17,8 @@ ZERO = DriveCommand(0, 0)
 
 def _feed(fw: Firmware, gyro, battery_mv=8000, enc=None):
     """Run the firmware on a gyro sequence (encoders still unless given); returns the records."""
-    samples = [SensorSample(4000 * i, int(g), 0 if enc is None else enc[i], 0 if enc is None else enc[i], battery_mv if np.isscalar(battery_mv) else int(battery_mv[i]), 0)
+    samples = [SensorSample(4000 * i, int(g), 0 if enc is None else enc[i], 0 if enc is None else enc[i],
+                            battery_mv if np.isscalar(battery_mv) else int(battery_mv[i]), 0)
                for i, g in enumerate(gyro)]
     hal = ReplayHal(samples, [ZERO] * len(samples))
     return [fw.tick(hal) for _ in samples]

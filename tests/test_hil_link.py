@@ -19,7 +19,8 @@ from hil.serial_link import SerialDeviceLink, open_host_link
 
 SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
 CMD = ActuatorCommand(10, -10, 1)
-INFO = DeviceInfo(PROTOCOL_VERSION, "test-dev", int(sp.Capability.LOCKSTEP | sp.Capability.FAULT_REPORTS | sp.Capability.LOCKSTEP_RESEND), TimingMode.LOCKSTEP)
+INFO = DeviceInfo(PROTOCOL_VERSION, "test-dev", int(sp.Capability.LOCKSTEP | sp.Capability.FAULT_REPORTS | sp.Capability.LOCKSTEP_RESEND),
+                  TimingMode.LOCKSTEP)
 
 
 @pytest.fixture

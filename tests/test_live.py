@@ -50,7 +50,8 @@ def finished(proc: subprocess.Popen, timeout_s: float = 300.0) -> tuple[int, str
 
 
 def watch(proc: subprocess.Popen, topics: list[str]) -> tuple[FoxgloveClient, list[Received], int, str, str]:
-    """Connect a client to the command's live view, subscribe to `topics`, read until the command ends; the client, its messages, exit, stdout, stderr."""
+    """Connect a client to the command's live view, subscribe to `topics`, read until the command ends;
+    the client, its messages, exit, stdout, stderr."""
     try:
         client = FoxgloveClient(live_url(proc)).connect()
         client.subscribe(topics)
@@ -197,14 +198,16 @@ def test_the_port_in_use_is_a_clear_error(tmp_path):
     (["--speed", "fast"], "--speed 'fast': expected a positive factor"),
 ])
 def test_bad_live_options_are_clear_errors(tmp_path, args, message):
-    r = subprocess.run([*NXTWAY, "sil", "--duration", "0.4", "--out", str(tmp_path / "x.mcap"), *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    r = subprocess.run([*NXTWAY, "sil", "--duration", "0.4", "--out", str(tmp_path / "x.mcap"), *args], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
 
 
 def test_without_the_sdk_the_message_names_the_extra(tmp_path):
     code = ("import sys; sys.modules['foxglove'] = None; from nxtway.cli import main; "
             f"sys.argv = ['nxtway', 'sil', '--duration', '0.4', '--out', {str(tmp_path / 'x.mcap')!r}, '--live', '0']; sys.exit(main())")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert r.returncode == 2
     assert "foxglove-sdk" in r.stderr and "[live]" in r.stderr and "Traceback" not in r.stderr
 
@@ -214,7 +217,8 @@ def test_speed_paces_a_run_without_live_too(tmp_path):
     runs = {}
     for speed in ("2", "max"):
         out = tmp_path / f"{speed}.mcap"
-        r = subprocess.run([*NXTWAY, "sil", "--duration", "1", "--speed", speed, "--json", "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=120)
+        r = subprocess.run([*NXTWAY, "sil", "--duration", "1", "--speed", speed, "--json", "--out", str(out)], capture_output=True, text=True,
+                           cwd=ROOT, timeout=120)
         assert r.returncode in (0, 1), r.stderr
         runs[speed] = (json.loads(r.stdout.splitlines()[-1]), logged(out, {INPUT_TOPIC, OUTPUT_TOPIC, TRUTH_TOPIC, FAULT_TOPIC}))
     assert runs["2"][0]["wall_time_s"] >= 0.5

@@ -143,7 +143,8 @@ def test_corrupt_record_length_without_summary_resyncs(good_log, tmp_path):
     p.write_bytes(bytes(bad))
     ticks, _, problems, _ = _read(p)
     assert ticks == list(range(first)) + list(range(last + 1, chunks[-1][3] + 1))
-    assert any(f"record at byte {off} claims {2**62} bytes" in q and f"{last - first + 1} ticks after tick {first - 1}" in q for q in problems), problems
+    assert any(f"record at byte {off} claims {2**62} bytes" in q and f"{last - first + 1} ticks after tick {first - 1}" in q
+               for q in problems), problems
 
 
 def test_garbage_between_records_is_skipped(good_log, tmp_path):

@@ -25,14 +25,16 @@ from plant.truth import PlantTruth
 
 TICK_NS = 4_000_000
 METADATA = {
-    "nxtway.run": {"software_version": "0.1.0", "firmware_version": "1.0.0", "kind": "sil", "command_line": "nxtway sil x.toml", "seed": 7, "scenario_name": "x"},
+    "nxtway.run": {"software_version": "0.1.0", "firmware_version": "1.0.0", "kind": "sil", "command_line": "nxtway sil x.toml", "seed": 7,
+                   "scenario_name": "x"},
     "nxtway.firmware_config": {"k_f": [-0.87, -31.99, -1.15, -2.78], "k_i": -0.44721, "calib_window_ticks": 250},
     "nxtway.scenario": {"name": "x", "commands": [{"t": 1.0, "forward": 30}], "nested": {"a": [1, 2, {"b": None}]}},
 }
 
 
 def _truth(k: int) -> PlantTruth:
-    return PlantTruth(k * 4000, 0.001 * k, -0.5, 0.01 * k, 1.25, 0.002 * k, 0.0, 1e-4 * k, -1e-5 * k, 3.3, -3.1, 0.2, 0.19, 8.05, 600.5 + k * 1e-6, False, k < 10)
+    return PlantTruth(k * 4000, 0.001 * k, -0.5, 0.01 * k, 1.25, 0.002 * k, 0.0, 1e-4 * k, -1e-5 * k, 3.3, -3.1, 0.2, 0.19, 8.05,
+                      600.5 + k * 1e-6, False, k < 10)
 
 
 def _write(path, n: int, seed: int = 1, metadata=METADATA, chunk_size: int = 1 << 20):
@@ -80,7 +82,8 @@ def test_every_channel_round_trips_and_counts(tmp_path):
     assert counts["/firmware/input"] == counts["/firmware/output"] == counts["/plant/truth"] == 1200
     assert counts["/tf"] == 120  # 25 Hz
     expected_events = [e for t in ticks for e in t.events]
-    assert [(m["tick"], m["from_mode"], m["to_mode"], m["reason"]) for m in modes] == [(e.tick, e.from_mode, e.to_mode, e.reason) for e in expected_events]
+    assert ([(m["tick"], m["from_mode"], m["to_mode"], m["reason"]) for m in modes]
+            == [(e.tick, e.from_mode, e.to_mode, e.reason) for e in expected_events])
     assert modes[0]["to_name"] == "BALANCING"
     assert faults == [{"tick": 17, "source": "sil", "code": 3, "detail": "gyro stuck at 512"}]
     assert PlantTruth.from_dict(truths[33].data) == _truth(33) and truths[33].data["tick"] == 33 and truths[33].log_time_ns == 33 * TICK_NS

@@ -146,7 +146,8 @@ def test_tampered_pwm_is_named_with_its_tick(sil_logs, tmp_path):
     assert f"tick {target} (t = {target * 0.004:.3f} s), actuator.pwm_r: recorded {recorded + 1}, replayed {recorded}" in res.stdout
     js = orjson.loads(_cli("replay", str(dst), "--json").stdout)
     assert js["identical"] is False and js["diverged_ticks"] == 1
-    assert js["first_divergence"] == {"tick": target, "time_s": target * 0.004, "field": "actuator.pwm_r", "recorded": recorded + 1, "replayed": recorded}
+    assert js["first_divergence"] == {"tick": target, "time_s": target * 0.004, "field": "actuator.pwm_r", "recorded": recorded + 1,
+                                      "replayed": recorded}
 
 
 def test_other_firmware_version_is_refused_clearly(sil_logs, tmp_path):
@@ -159,7 +160,8 @@ def test_other_firmware_version_is_refused_clearly(sil_logs, tmp_path):
 
     _rewrite(sil_logs["spin_360"], dst, change_metadata=old)
     res = _cli("replay", str(dst))
-    assert res.returncode == 2 and f"recorded with firmware 0.9.0, this is firmware {FIRMWARE_VERSION}" in res.stderr and "Traceback" not in res.stderr
+    assert (res.returncode == 2 and f"recorded with firmware 0.9.0, this is firmware {FIRMWARE_VERSION}" in res.stderr
+            and "Traceback" not in res.stderr)
 
 
 @pytest.mark.parametrize("log_format", [None, 1, 3])
@@ -276,7 +278,8 @@ def test_runner_stop_request_is_reproduced(tmp_path):
     report = replay_log(path, out=out)
     assert report.identical and report.ticks == 1500
     with LogReader(out) as r:
-        assert [(m.data["tick"], m.data["reason"]) for m in r.messages(["/firmware/mode"]) if m.data["to_mode"] == Mode.STOPPED] == [(stop_at, "stop requested")]
+        assert ([(m.data["tick"], m.data["reason"]) for m in r.messages(["/firmware/mode"]) if m.data["to_mode"] == Mode.STOPPED]
+                == [(stop_at, "stop requested")])
 
 
 def test_log_starting_after_tick_zero_is_refused(tmp_path):

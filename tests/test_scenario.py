@@ -71,7 +71,8 @@ def test_default_scenario_is_valid():
         ("duration_s = 5\n[[faults]]\nkind = 'encoder_fault'\nt_s = 1\nduration_s = 0", ["duration_s", "> 0.0"]),
         ("duration_s = 5\n[[faults]]\nkind = 'battery_low'\nt_s = 1\nduration_s = 1\ndip_mv = 100", ["[[faults]] #1", "unknown key", "dip_mv"]),
         ("duration_s = 5\n[[faults]]\nkind = 'motors_disabled'\nt_s = 6\nduration_s = 1", ["[[faults]] #1", "after the end of the run"]),
-        ("duration_s = 5\n[[faults]]\nkind = 'motors_off'\nt_s = 1\nduration_s = 1", ["kind", "gyro_fault, encoder_fault, battery_low, motors_disabled"]),
+        ("duration_s = 5\n[[faults]]\nkind = 'motors_off'\nt_s = 1\nduration_s = 1",
+         ["kind", "gyro_fault, encoder_fault, battery_low, motors_disabled"]),
         ("duration_s = 5\n[criteria]\ndistance_m = [2, 1]", ["distance_m", "low <= high"]),
         ("duration_s = 5\n[criteria]\nupright = 1", ["upright", "true or false"]),
         ("duration_s = 5\n[robot]\nM = -1", ["bad.toml: [robot]", "M"]),
@@ -92,7 +93,8 @@ def test_bad_scenarios_are_rejected_with_a_message_naming_the_key(text, fragment
 
 def test_status_faults_parse_with_their_time_and_duration_only():
     s = parse_scenario("duration_s = 5\n" + "".join(
-        f"[[faults]]\nkind = '{k}'\nt_s = {i}\nduration_s = 0.5\n" for i, k in enumerate(("gyro_fault", "encoder_fault", "battery_low", "motors_disabled"))
+        f"[[faults]]\nkind = '{k}'\nt_s = {i}\nduration_s = 0.5\n"
+        for i, k in enumerate(("gyro_fault", "encoder_fault", "battery_low", "motors_disabled"))
     ), "s.toml")
     assert [(f.kind, f.t_s, f.duration_s, f.value) for f in s.faults] == [
         ("gyro_fault", 0.0, 0.5, 0.0), ("encoder_fault", 1.0, 0.5, 0.0), ("battery_low", 2.0, 0.5, 0.0), ("motors_disabled", 3.0, 0.5, 0.0)]

@@ -153,7 +153,8 @@ def test_same_table_whatever_workers_and_chunk_and_failure_logs(tmp_path):
     failing = [k for k, ok in zip(table.column("member").to_pylist(), table.column("passed").to_pylist()) if not ok]
     assert failing == [0, 1, 2, 6, 7, 8]  # grid points 0 and 2 (criteria.upright = true, the last grid axis), 3 draws each
     assert sorted(p.name for p in (a / "logs").iterdir()) == [f"{k:06d}.mcap" for k in failing]
-    assert sorted(p.name for p in (a / "members").iterdir()) == [f"{k:06d}.toml" for k in range(10)]  # failing, and the 10 worst (all 0 deg: by number)
+    # failing, and the 10 worst (all 0 deg: by number)
+    assert sorted(p.name for p in (a / "members").iterdir()) == [f"{k:06d}.toml" for k in range(10)]
 
 
 @pytest.mark.parametrize("chunk, members", [(1, 200), (32, 2000)], ids=["single-runs", "vector-batches"])

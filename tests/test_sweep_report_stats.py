@@ -254,8 +254,8 @@ def test_the_report_bins_random_keys_with_enough_members_and_leaves_held_members
 def test_the_report_maps_two_grid_keys_cell_by_cell(tmp_path):
     spec = parse_sweep('name = "g"\n[base]\nduration_s = 1.0\n[[vary]]\nkey = "robot.L"\nvalues = [0.05, 0.07, 0.09]\n'
                        '[[vary]]\nkey = "robot.M"\nvalues = [0.6, 0.8]\n', "g.toml")
-    rows = [{"member": k, "passed": k % 2 == 0, "max_abs_psi_deg": 3.0, "fell": k % 2 == 1, "fall_time_s": 0.5, "diverged": False, "upright_time_s": 1.0,
-             "robot.L": [0.05, 0.07, 0.09][k // 2], "robot.M": [0.6, 0.8][k % 2]} for k in range(6)]
+    rows = [{"member": k, "passed": k % 2 == 0, "max_abs_psi_deg": 3.0, "fell": k % 2 == 1, "fall_time_s": 0.5, "diverged": False,
+             "upright_time_s": 1.0, "robot.L": [0.05, 0.07, 0.09][k // 2], "robot.M": [0.6, 0.8][k % 2]} for k in range(6)]
     pq.write_table(pa.table({n: [r[n] for r in rows] for n in rows[0]}), tmp_path / "results.parquet")
     agg = report._aggregate(tmp_path / "results.parquet", ["robot.L", "robot.M"], 1)
     ok, total = agg["pairs"][("robot.L", "robot.M")]

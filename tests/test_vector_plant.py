@@ -184,12 +184,14 @@ def test_falling_standing_up_and_sloped_members_with_faults_in_one_batch():
     events = [
         "[[disturbances]]\nkind = 'push'\nt_s = 1.0\nduration_s = 0.3\nforce_n = 30.0\n"
         "[[disturbances]]\nkind = 'push'\nt_s = 1.1\nduration_s = 0.5\npitch_torque_nm = -0.4\n",
-        "[[disturbances]]\nkind = 'slope'\nt_s = 0.8\nangle_deg = 8.0\n[[disturbances]]\nkind = 'slope'\nt_s = 2.0\nduration_s = 1.0\nangle_deg = -12.0\n",
+        ("[[disturbances]]\nkind = 'slope'\nt_s = 0.8\nangle_deg = 8.0\n"
+         "[[disturbances]]\nkind = 'slope'\nt_s = 2.0\nduration_s = 1.0\nangle_deg = -12.0\n"),
         "[[faults]]\nkind = 'gyro_noise'\nt_s = 0.5\nduration_s = 2.0\nnoise_counts = 9.0\n"
         "[[faults]]\nkind = 'gyro_noise'\nt_s = 1.0\nduration_s = 0.5\nnoise_counts = 4.0\n"
         "[[faults]]\nkind = 'gyro_stuck'\nt_s = 1.2\nduration_s = 0.3\ncounts = 1000\n",
         "[[faults]]\nkind = 'encoder_glitch'\nt_s = 0.9\ncounts = -2147483648\n[[faults]]\nkind = 'encoder_glitch'\nt_s = 1.9\ncounts = 2147483647\n"
-        "[[faults]]\nkind = 'battery_dip'\nt_s = 1.0\nduration_s = 2.0\ndip_mv = 3000\n[[faults]]\nkind = 'battery_dip'\nt_s = 1.5\nduration_s = 2.0\ndip_mv = 6000\n",
+        "[[faults]]\nkind = 'battery_dip'\nt_s = 1.0\nduration_s = 2.0\ndip_mv = 3000\n"
+        "[[faults]]\nkind = 'battery_dip'\nt_s = 1.5\nduration_s = 2.0\ndip_mv = 6000\n",
         "[[faults]]\nkind = 'motors_disabled'\nt_s = 1.0\nduration_s = 0.5\n[[faults]]\nkind = 'gyro_fault'\nt_s = 1.2\nduration_s = 0.5\n"
         "[[faults]]\nkind = 'battery_low'\nt_s = 1.3\nduration_s = 0.1\n[[faults]]\nkind = 'encoder_fault'\nt_s = 0.2\nduration_s = 3.0\n",
     ]

@@ -16,7 +16,8 @@ from plant import cbody
 HERE = Path(__file__).resolve().parent
 CSRC = HERE / "csrc"
 FIRMWARE_C = fw_build.HERE
-SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_noise.c", CSRC / "vk_run.c", CSRC / "vk_nxf.c"]  # vk_nxf.c includes firmware_c/src/nxf_firmware.c (and ticks it)
+# vk_nxf.c includes firmware_c/src/nxf_firmware.c (and ticks it)
+SOURCES = [CSRC / "vk_plant.c", CSRC / "vk_world.c", CSRC / "vk_noise.c", CSRC / "vk_run.c", CSRC / "vk_nxf.c"]
 HEADERS = [CSRC / "vk_kernels.h", CSRC / "vk_wide.h", FIRMWARE_C / "src" / "nxf_firmware.c", *fw_build.HEADERS,
            cbody.CSRC / "nx_rk4.h", cbody.CSRC / "nx_trig.h", cbody.CSRC / "nx_trig_consts.h"]
 # -fno-semantic-interposition: calls between the kernels' own functions may be inlined (an extension is built -fPIC, where an

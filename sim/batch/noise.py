@@ -40,8 +40,9 @@ def kernel_states(kernel, seeds: Sequence[int], child: int) -> np.ndarray:
 
 
 class CNoise:
-    """numpy's standard normals of each member's stream, drawn by the C kernels (vk_normals, one row per tick): each member's PCG64 is stepped in C, so
-    the fused ticks draw their noise as they go (c_streams()). states: pcg64_states' (or kernel_states') rows."""
+    """numpy's standard normals of each member's stream, drawn by the C kernels (vk_normals, one row per tick):
+    each member's PCG64 is stepped in C, so the fused ticks draw their noise as they go (c_streams()).
+    states: pcg64_states' (or kernel_states') rows."""
 
     def __init__(self, kernel, states: np.ndarray) -> None:
         self._ffi, self._lib = kernel.ffi, kernel.lib
