@@ -46,8 +46,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from hil_testing.harness import has_open  # noqa: E402
 from link_stress import _last_json, _readable  # noqa: E402
+
+from hil_testing.harness import has_open  # noqa: E402
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
 LINKS = ("slcan", "serial-can", "serial")

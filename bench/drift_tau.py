@@ -16,16 +16,16 @@ Usage: python3 bench/drift_tau.py            (the tracker variants, v1.0 first)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 
-import dataclasses
+from plant_hal import PlantHal
 
+from core.records import Mode
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from core.records import Mode
 from plant.sim import GyroConfig, Plant
-from plant_hal import PlantHal
 
 
 def _run(cfg: FirmwareConfig, ticks: int, gyro: GyroConfig, events, seed: int):

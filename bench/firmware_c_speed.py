@@ -33,16 +33,16 @@ import time
 from array import array
 from pathlib import Path
 
+from firmware_tick import _drive, _MemHal, per_tick_us  # the in-memory HAL, drive schedule and timing of the firmware_py benchmark
+from plant_hal import PlantHal
+
+from core.records import ActuatorCommand, ControllerState, Mode, TaskTiming, TickRecord
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from core.records import ActuatorCommand, ControllerState, Mode, TaskTiming, TickRecord
+from plant.sim import Plant
 from sim.run import make_firmware
 from sim.scenario import default_scenario
 from sim.sil import run_scenario
-from plant.sim import Plant
-from firmware_tick import _MemHal, _drive, per_tick_us  # the in-memory HAL, drive schedule and timing of the firmware_py benchmark
-from plant_hal import PlantHal
-
 
 # the SIL runs compared: firmware_py; firmware_c with its loop in the vector kernels (what --firmware c runs); firmware_c tick by tick
 SIL_WAYS = {"py": {"implementation": "py"}, "c": {"implementation": "c", "kernels": True}, "c-ticks": {"implementation": "c", "kernels": False}}
@@ -158,7 +158,7 @@ def _loop_overhead_us(samples, commands, passes: int) -> float:
     best = float("inf")
     for _ in range(passes):
         t0 = time.perf_counter()
-        for row in rows:
+        for _row in rows:
             pass
         best = min(best, (time.perf_counter() - t0) / len(rows) * 1e6)
     return best

@@ -10,10 +10,11 @@ from __future__ import annotations
 import sys
 import time
 
-from firmware_py.firmware import Firmware
-from core.records import DriveCommand, Mode
-from plant.sim import Plant
 from plant_hal import PlantHal
+
+from core.records import DriveCommand, Mode
+from firmware_py.firmware import Firmware
+from plant.sim import Plant
 
 
 def _drive(tick: int) -> DriveCommand:

@@ -28,8 +28,8 @@ from pathlib import Path
 
 from core.records import ActuatorCommand, SensorSample
 from hil.bridge import run_bridge
-from hil.cpu_latency import CpuLatencyHold
 from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link
+from hil.cpu_latency import CpuLatencyHold
 from hil.device import run_device
 from hil.link import PROTOCOL_VERSION, DeviceInfo, StopRequested, TimingMode
 from hil.timing_stats import LatencyStats

@@ -32,13 +32,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.cpu_latency import CpuLatencyHold  # noqa: E402
-from hil_testing.harness import bridge_result, start_bridge, start_device  # noqa: E402
 from core.timebase import TICK_NS  # noqa: E402
+from hil.cpu_latency import CpuLatencyHold  # noqa: E402
 from hil.pacer import Pacer  # noqa: E402
+from hil_testing.harness import bridge_result, start_bridge, start_device  # noqa: E402
 from sim.scenario import default_scenario  # noqa: E402
 from sim.sil import run_scenario  # noqa: E402
-
 
 PROCESS_FLAGS: tuple[str, ...] = ()  # ("--allow-cpu-sleep",) when the bench is asked to leave idle CPUs alone
 

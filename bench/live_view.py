@@ -31,10 +31,10 @@ sys.path.insert(0, str(ROOT))
 
 from bench.log_write import make_ticks  # noqa: E402
 from hil_testing.foxglove_client import FoxgloveClient, live_url  # noqa: E402
+from hil_testing.harness import NXTWAY, bridge_result, start_device  # noqa: E402
 from logs.live import LiveServer, TeeWriter  # noqa: E402
 from logs.mcap_writer import McapFileWriter  # noqa: E402
 from logs.recorder import Recorder  # noqa: E402
-from hil_testing.harness import NXTWAY, bridge_result, start_device  # noqa: E402
 from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, SCENE_TOPIC, TF_TOPIC, TRUTH_TOPIC  # noqa: E402
 
 SIL_TOPICS = [INPUT_TOPIC, OUTPUT_TOPIC, MODE_TOPIC, TRUTH_TOPIC, TF_TOPIC, SCENE_TOPIC]

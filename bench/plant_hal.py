@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from core.records import ActuatorCommand, DriveCommand, Mode, SensorSample
 from core.timebase import TICK_US
 from plant.sim import Plant
-
 
 
 def no_drive(tick: int) -> DriveCommand:

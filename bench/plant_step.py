@@ -312,7 +312,7 @@ def main(ticks: int) -> None:
     print(f"cost per tick (read_sensors + step) balancing, {ticks} ticks, best of 3:")
     for n in SUBSTEP_COUNTS:
         pwms = _with_substeps(n, lambda: _balancing_run(ticks)[0])
-        runs = [_with_substeps(n, lambda: cost_us(pwms)) for _ in range(3)]
+        runs = [_with_substeps(n, lambda pwms=pwms: cost_us(pwms)) for _ in range(3)]
         assert not any(fell for _, fell in runs), "the replayed balancing run fell: the replay is not exact"
         print(f"  {n} sub-steps: {min(us for us, _ in runs):.2f} us")
     swing = [(((k // 25) % 9 - 4) * 20,) * 2 for k in range(ticks)]

@@ -22,9 +22,10 @@ import shutil
 import sys
 import sysconfig
 import tempfile
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 EXT_SUFFIX = str(sysconfig.get_config_var("EXT_SUFFIX"))
 _INT_DEFINE = re.compile(r"#\s*define\s+(\w+)\s+(-?\d+)\b")

@@ -26,14 +26,13 @@ the interrupt and decided its status (nxtway.cli.entry).
 
 from __future__ import annotations
 
+import _signal  # getsignal without signal's enum wrapping: 0.1 us instead of 7 us, for a check on every log write
 import builtins
 import signal
 import threading
+from collections.abc import Iterator
 from contextlib import contextmanager
 from types import FrameType, TracebackType
-from typing import Iterator
-
-import _signal  # getsignal without signal's enum wrapping: 0.1 us instead of 7 us, for a check on every log write
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _SIGINT = int(signal.SIGINT)

@@ -171,7 +171,7 @@ class Fault(Record):
     detail: str = spec("", "human-readable description")
 
     @classmethod
-    def report(cls, code: int, detail: str, source: str = "device") -> "Fault":
+    def report(cls, code: int, detail: str, source: str = "device") -> Fault:
         """A fault as a link or a device reports it, before the runner stamps the tick it was seen at."""
         return cls(0, source, int(code), detail)
 

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 from array import array
 
+from core.records import ActuatorCommand, ControllerState, Mode, ModeEvent, TaskTiming, TickRecord
+from core.timebase import TICKS_PER_S
+from firmware_c.build import load
 from firmware_py import reports
 from firmware_py.config import FirmwareConfig
 from firmware_py.device_status import (
@@ -21,10 +24,6 @@ from firmware_py.device_status import (
 )
 from firmware_py.firmware import STOP_REQUESTED_REASON, Firmware, q20_text
 from firmware_py.gains import FixedGains
-from core.records import ActuatorCommand, ControllerState, Mode, ModeEvent, TaskTiming, TickRecord
-from core.timebase import TICKS_PER_S
-
-from firmware_c.build import load
 
 IMPLEMENTATION = "c"
 

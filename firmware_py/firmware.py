@@ -12,29 +12,6 @@ the samples and commands read and the tick count, never on the time base
 
 from __future__ import annotations
 
-from firmware_py.battery import BatteryFilter
-from firmware_py.calibration import GyroCalibration
-from firmware_py.config import FirmwareConfig
-from firmware_py.core import BalanceCore
-from firmware_py.device_status import (
-    BATTERY_LOW,
-    BATTERY_LOW_CLEAR_TICKS,
-    BATTERY_LOW_STANDSTILL_TICKS,
-    BATTERY_LOW_STOP_TICKS,
-    ENCODER_FAULT as _ENCODER_FAULT,
-    GYRO_FAULT as _GYRO_FAULT,
-    MOTORS_DISABLED,
-    SENSOR_FAULT_MAX_TICKS,
-    SENSOR_FAULT_SETTLE_TICKS,
-    TICK_FAULTS as _TICK_FAULTS,
-    fault_name,
-)
-from firmware_py.drift import DriftTracker
-from firmware_py.encoders import Encoders
-from firmware_py.gains import FixedGains
-from firmware_py.hal import Hal
-from firmware_py.ranges import RangeTracker
-from core.timebase import TICKS_PER_S
 from core.records import (
     ActuatorCommand,
     ControllerState,
@@ -44,7 +21,30 @@ from core.records import (
     TaskTiming,
     TickRecord,
 )
+from core.timebase import TICKS_PER_S
 from firmware_py import reports
+from firmware_py.battery import BatteryFilter
+from firmware_py.calibration import GyroCalibration
+from firmware_py.config import FirmwareConfig
+from firmware_py.core import BalanceCore
+from firmware_py.device_status import (
+    BATTERY_LOW,
+    BATTERY_LOW_CLEAR_TICKS,
+    BATTERY_LOW_STANDSTILL_TICKS,
+    BATTERY_LOW_STOP_TICKS,
+    MOTORS_DISABLED,
+    SENSOR_FAULT_MAX_TICKS,
+    SENSOR_FAULT_SETTLE_TICKS,
+    fault_name,
+)
+from firmware_py.device_status import ENCODER_FAULT as _ENCODER_FAULT
+from firmware_py.device_status import GYRO_FAULT as _GYRO_FAULT
+from firmware_py.device_status import TICK_FAULTS as _TICK_FAULTS
+from firmware_py.drift import DriftTracker
+from firmware_py.encoders import Encoders
+from firmware_py.gains import FixedGains
+from firmware_py.hal import Hal
+from firmware_py.ranges import RangeTracker
 
 _STALE = int(StatusFlag.LINK_STALE)
 _CAL = int(Mode.CALIBRATING)

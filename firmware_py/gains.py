@@ -9,10 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from firmware_py.config import FirmwareConfig
 from core.errors import ConfigError
 from core.timebase import TICK_S, TICKS_PER_S
-
+from firmware_py.config import FirmwareConfig
 
 I32_MAX = 2**31 - 1
 

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import math
 
+from core.records import DriveCommand, Mode, SensorSample, StatusFlag
+from core.timebase import TICK_S, TICKS_PER_S
 from firmware_py.config import FirmwareConfig
 from firmware_py.gains import seconds_to_ticks
-from core.timebase import TICK_S, TICKS_PER_S
-from core.records import DriveCommand, Mode, SensorSample, StatusFlag
 
 _WRAP = 1 << 32
 _HALF = 1 << 31

@@ -12,20 +12,21 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from core.records import Fault, Mode, TickRecord
 from hil.link import LINK_LOST_S, DeviceInfo, FaultCode, HostLink, LinkError, TimingMode
 from hil.link_hal import LinkHal
 from logs.live import LiveServer
 from logs.recorder import Recorder
+from plant.params import RobotParams
 from sim.criteria import Observation, RunMetrics
 from sim.run import DEFAULT_FIRMWARE, MetricsObserver, ProgressObserver, RunEnded, RunSession
 from sim.scenario import Scenario
 from sim.world import CommandSchedule
-from plant.params import RobotParams
 
 STATS_EVERY_TICKS = 250  # link statistics into the log once a second of run time
 REALTIME_LOG_CHUNK_BYTES = 1 << 16  # compressing a 1 MiB chunk took 3 ms inside a tick; 64 KiB stays under 0.3 ms

@@ -124,7 +124,7 @@ class _CanLogCapture(logging.Handler):
         """'; python-can: ...' or ''."""
         return f"; python-can: {' '.join(self.messages)}" if self.messages else ""
 
-    def __enter__(self) -> "_CanLogCapture":
+    def __enter__(self) -> _CanLogCapture:
         self._saved = (self._logger.propagate, self._logger.level)
         self._logger.addHandler(self)
         self._logger.propagate = False

@@ -15,7 +15,7 @@ from cantools.database import can as cdb
 from cantools.database.conversion import BaseConversion
 
 from core.records import Mode
-from hil.can_protocol import FRAME_BYTES, MESSAGES, HOST, DEVICE, MessageDef, Signal
+from hil.can_protocol import DEVICE, FRAME_BYTES, HOST, MESSAGES, MessageDef, Signal
 from hil.link import TimingMode
 
 DBC_PATH = Path(__file__).with_name("nxtway.dbc")

@@ -12,8 +12,8 @@ from hil.device import DeviceResult, run_device
 from hil.link import DeviceLink, TimingMode
 from hil.pacer import set_realtime_priority
 from hil.report import format_link_stats
-from sim.scenario import default_scenario, load_scenario
 from plant import cbody
+from sim.scenario import default_scenario, load_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

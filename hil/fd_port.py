@@ -16,7 +16,7 @@ import socket
 import sys
 import tty
 import types
-from typing import Callable
+from collections.abc import Callable
 
 import serial
 from serial.serialposix import Serial as _PosixSerial

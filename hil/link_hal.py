@@ -17,11 +17,11 @@ from core.records import ActuatorCommand, DriveCommand, SensorSample, StatusFlag
 from core.timebase import TICK_NS, TICK_US
 from hil.link import (
     LINK_LOST_S,
-    Capability,
     LOCKSTEP_STALE_S,
     REALTIME_FOLLOW_NS,
     REALTIME_LEAD_US,
     REALTIME_STALE_US,
+    Capability,
     HostLink,
     LinkError,
     TimingMode,

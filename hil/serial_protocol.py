@@ -13,7 +13,6 @@ import enum
 import struct
 import zlib
 from dataclasses import dataclass
-from typing import Union
 
 from cobs import cobs
 
@@ -134,7 +133,7 @@ class FaultFrame:
     detail: str
 
 
-Frame = Union[Hello, HelloAck, SensorFrame, ActuatorFrame, StopFrame, FaultFrame]
+Frame = Hello | HelloAck | SensorFrame | ActuatorFrame | StopFrame | FaultFrame
 
 
 class DecodeError(Exception):

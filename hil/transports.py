@@ -8,8 +8,8 @@ required) and opens the link the options name; a rate option (--baud,
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from core.errors import ConfigError
 from hil.link import DeviceLink, HostLink

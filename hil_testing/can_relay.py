@@ -113,7 +113,7 @@ class CanRelay:
             t.start()
 
     @classmethod
-    def virtual(cls, name: str, to_host: Policy = forward, to_device: Policy = forward) -> "CanRelay":
+    def virtual(cls, name: str, to_host: Policy = forward, to_device: Policy = forward) -> CanRelay:
         """A relay between the virtual channels `name`-host and `name`-dev."""
         return cls(can.Bus(interface="virtual", channel=f"{name}-host"), can.Bus(interface="virtual", channel=f"{name}-dev"),
                    to_host, to_device)

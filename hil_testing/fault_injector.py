@@ -73,7 +73,7 @@ class FaultInjector:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-    def start(self) -> "FaultInjector":
+    def start(self) -> FaultInjector:
         """Relay in a background thread."""
         self._thread = threading.Thread(target=self.run, name="fault-injector", daemon=True)
         self._thread.start()

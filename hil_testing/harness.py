@@ -14,9 +14,10 @@ import sys
 import threading
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from hil_testing.fault_injector import FaultInjector, FaultPlan
 from logs.log_file import partial_path

@@ -8,7 +8,8 @@ axle -> wheel_l / wheel_r (wheel angles). The scene attaches a box to
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import orjson
 

@@ -16,8 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from firmware_py.core import PWM_MAX_Q16
 from core.records import Mode
+from firmware_py.core import PWM_MAX_Q16
 from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, OUTPUT_TOPIC, SCENE_TOPIC, TF_TOPIC, TRUTH_TOPIC
 
 LAYOUT_PATH = Path(__file__).resolve().parent.parent / "docs" / "foxglove" / "nxtway-layout.json"

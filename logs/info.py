@@ -18,8 +18,7 @@ import orjson
 from core.errors import NxtwayError
 from core.records import Mode
 from logs.reader import MAGIC, TRUNCATION_SAID, LogReader
-from logs.schemas import (DEVICE_ACTUATOR_TOPIC, DEVICE_SENSOR_TOPIC, FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC,
-                          OUTPUT_TOPIC)
+from logs.schemas import DEVICE_ACTUATOR_TOPIC, DEVICE_SENSOR_TOPIC, FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 
 MAX_LISTED = 100  # events and faults kept for the report (the counts are always complete)
 _MODE_NAMES = {m.value: m.name for m in Mode}

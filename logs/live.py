@@ -13,7 +13,8 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from typing import Any, Callable, Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 from core.errors import ConfigError, NxtwayError
 

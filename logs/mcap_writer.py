@@ -39,8 +39,8 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from logs.log_file import LogFile, LogWriteError
 from core.interrupts import held
+from logs.log_file import LogFile, LogWriteError
 
 MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time

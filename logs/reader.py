@@ -13,9 +13,10 @@ from __future__ import annotations
 import os
 import struct
 import zlib
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Iterator, NamedTuple
+from typing import Any, NamedTuple
 
 import orjson
 import zstandard
@@ -89,7 +90,7 @@ class LogReader:
             raise NxtwayError(f"cannot read log {self.path}: {exc.strerror or exc}") from exc
         self._open()
 
-    def __enter__(self) -> "LogReader":
+    def __enter__(self) -> LogReader:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -12,20 +12,21 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Sequence
+from typing import Any
 
 import mcap
 import orjson
 
+from core import interrupts
 from core.errors import NxtwayError
 from core.records import ActuatorCommand, Fault, ModeEvent, Record, SensorSample, TickRecord
 from logs import schemas
 from logs.foxglove3d import FRAMES_SCHEMA_NAME, SCENE_SCHEMA_NAME, TRUTH_FIELDS, FrameEncoder, frames_schema, robot_size_m, scene_schema
 from logs.live import ChannelSpec, LiveServer, LiveWriter, TeeWriter
 from logs.mcap_writer import McapFileWriter
-from core import interrupts
 
 PROFILE = "nxtway"
 LOG_FORMAT_VERSION = 2  # 2: the stop request is a logged input (DriveCommand.stop); 1 had it only as a mode event
@@ -113,7 +114,7 @@ class Recorder:
         for name, data in (metadata or {}).items():
             self.add_metadata(name, data)
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         return self
 
     @_atomic

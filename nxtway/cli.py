@@ -11,8 +11,8 @@ import argparse
 import importlib
 import sys
 
-from core.errors import NxtwayError
 from core import interrupts
+from core.errors import NxtwayError
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

@@ -8,8 +8,8 @@ import sys
 
 import orjson
 
-from sim.replay import ReplayReport, parse_overrides, replay_log
 from sim.live_options import add_live_arguments, open_live, speed_of
+from sim.replay import ReplayReport, parse_overrides, replay_log
 from sim.run import add_firmware_argument
 
 

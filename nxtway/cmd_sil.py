@@ -9,11 +9,11 @@ import sys
 from pathlib import Path
 
 from core.errors import refuse_output_over_input
-from sim.live_options import add_live_arguments, open_live, speed_of
 from nxtway.progress import Progress
+from sim.live_options import add_live_arguments, open_live, speed_of
+from sim.result import RunResult
 from sim.run import add_firmware_argument
 from sim.scenario import Scenario, default_scenario, load_scenario
-from sim.result import RunResult
 from sim.sil import run_scenario
 
 

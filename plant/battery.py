@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from core.timebase import TICK_S
 from plant.params import config_from_mapping
@@ -33,7 +34,7 @@ class BatteryConfig:
     low_mv: float = 6500.0
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], source: str = "battery", base: "BatteryConfig | None" = None) -> "BatteryConfig":
+    def from_mapping(cls, table: Mapping[str, Any], source: str = "battery", base: BatteryConfig | None = None) -> BatteryConfig:
         """Validated battery settings from a table over `base` (default: the defaults); unknown keys and bad values name the key."""
         return config_from_mapping(cls, table, source, _BATTERY_LIMITS, base)
 

@@ -9,7 +9,7 @@ along the path at the body's centre of mass, and a floor slope along the path.
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from plant.params import RobotParams
 from plant.trig import sin_cos

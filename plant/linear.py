@@ -45,7 +45,7 @@ def state_space(params: RobotParams | None = None) -> tuple[np.ndarray, np.ndarr
     B1 = np.zeros((4, 2))
     B1[2, :] = a * (E[1, 1] + E[0, 1]) / det
     B1[3, :] = -a * (E[0, 0] + E[0, 1]) / det
-    I, J, K = mats["I"], mats["J"], mats["K"]
+    I, J, K = mats["I"], mats["J"], mats["K"]  # noqa: E741 (the seed document's names, eqs. 3.29-3.35)
     A2 = np.array([[0.0, 1.0], [0.0, -J / I]])
     B2 = np.array([[0.0, 0.0], [-K / I, K / I]])
     return A1, B1, A2, B2

@@ -9,9 +9,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from core.errors import ConfigError, require_regular_file
 
@@ -94,7 +95,7 @@ class RobotParams:
         """Back-EMF plus body/motor friction damping n Kt Kb / Rm + fm of eq. 3.25 [N m s/rad]."""
         return self.n * self.Kt * self.Kb / self.Rm + self.fm
 
-    def with_changes(self, **changes: float) -> "RobotParams":
+    def with_changes(self, **changes: float) -> RobotParams:
         """A copy with some values changed; derived values not set explicitly are recomputed."""
         return RobotParams.from_mapping(changes, source="with_changes", base=self)
 
@@ -109,7 +110,7 @@ class RobotParams:
         return {k: float(getattr(self, k)) for k in _LIMITS}
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], source: str = "parameters", base: "RobotParams | None" = None) -> "RobotParams":
+    def from_mapping(cls, table: Mapping[str, Any], source: str = "parameters", base: RobotParams | None = None) -> RobotParams:
         """Validated parameters from a table (e.g. TOML); missing keys take `base`'s values, by default the seed's (derived
         values not set explicitly are recomputed)."""
         if not isinstance(table, Mapping):

@@ -7,10 +7,11 @@ independent streams (gyro, extra gyro, battery reading), in that order.
 
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ class GyroConfig:
     noise_counts: float = 0.5
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], source: str = "gyro", base: "GyroConfig | None" = None) -> "GyroConfig":
+    def from_mapping(cls, table: Mapping[str, Any], source: str = "gyro", base: GyroConfig | None = None) -> GyroConfig:
         """Validated gyro settings from a table over `base` (default: the defaults); unknown keys and bad values name the key."""
         return config_from_mapping(cls, table, source, _GYRO_LIMITS, base)
 

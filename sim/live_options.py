@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-from typing import ContextManager
 
 from logs.live import DEFAULT_ADDRESS, ChannelSpec, LiveServer, parse_address
 from sim.pacing import parse_speed
@@ -30,7 +29,7 @@ def speed_of(args: argparse.Namespace) -> float | None:
     return 1.0 if args.live is not None else None
 
 
-def open_live(args: argparse.Namespace, command: str) -> ContextManager[LiveServer | None]:
+def open_live(args: argparse.Namespace, command: str) -> contextlib.AbstractContextManager[LiveServer | None]:
     """The live view the options ask for (a context that stops it), announced on stderr; a null context without --live."""
     if args.live is None:
         return contextlib.nullcontext()

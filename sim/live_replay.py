@@ -10,10 +10,10 @@ same layout shows a replayed run as it shows a live one.
 from __future__ import annotations
 
 import os
-from typing import Iterator
+from collections.abc import Iterator
 
-from core.records import TickRecord
 from core.errors import NxtwayError
+from core.records import TickRecord
 from logs.live import ChannelSpec, LiveServer, LogFunction
 from logs.reader import LogReader
 from logs.schemas import INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import time
 
+from core import interrupts
 from core.errors import ConfigError
 from core.records import TickRecord
-from core import interrupts
 
 MAX_LAG_NS = 500_000_000  # further behind than this (a stalled machine), the pace starts again from now instead of racing to catch up
 _SLICE_S = 0.05  # a long wait (a gap in a replayed log) is slept in slices, so Ctrl-C still ends the run at once

@@ -15,17 +15,18 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
-from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from core.errors import NxtwayError, refuse_output_over_input
 from core.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TickRecord
+from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from logs.live import LiveServer
-from sim.live_replay import RecordedChannels
 from logs.reader import LogReader
 from logs.recorder import LOG_FORMAT_VERSION
+from sim.live_replay import RecordedChannels
 from sim.run import DEFAULT_FIRMWARE, RunEnded, RunSession, run_record
 
 _OUTPUT_FIELDS = tuple(("actuator", f) for f in ActuatorCommand.FIELDS) + tuple(("state", f) for f in ControllerState.FIELDS)

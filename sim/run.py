@@ -12,21 +12,22 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, Callable, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
+from core import interrupts
 from core.errors import NxtwayError
-from firmware_py.firmware import Firmware
-from firmware_py.hal import Hal
 from core.records import ControllerState, TickRecord
 from core.timebase import TICK_NS, TICK_US
-from logs.recorder import INTERRUPTED, LOG_FORMAT_VERSION, Recorder
 from core.version import software_version
+from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
+from firmware_py.firmware import Firmware
+from firmware_py.hal import Hal
+from logs.recorder import INTERRUPTED, LOG_FORMAT_VERSION, Recorder
 from sim.criteria import Observation, RunMetrics, evaluate
-from core import interrupts
 from sim.pacing import PaceObserver
 from sim.scenario import Scenario
 

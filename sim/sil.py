@@ -9,19 +9,20 @@ Deterministic: the same scenario and seed give bit-identical log payloads.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 from core.errors import NxtwayError
 from core.records import ActuatorCommand, DriveCommand, SensorSample, TickRecord
 from core.timebase import TICK_NS
 from logs.recorder import Recorder
+from plant.truth import PlantTruth
 from sim.criteria import Observation, RunMetrics
-from sim.run import (DEFAULT_FIRMWARE, ProgressObserver, RunSession, make_firmware, saturations_of)
 from sim.result import RunResult, run_result
+from sim.run import DEFAULT_FIRMWARE, ProgressObserver, RunSession, make_firmware, saturations_of
 from sim.scenario import Scenario
 from sim.world import CommandSchedule, World
-from plant.truth import PlantTruth
 
 if TYPE_CHECKING:
     from logs.live import LiveServer

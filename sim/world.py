@@ -10,13 +10,13 @@ stood up again if the scenario asks for it.
 from __future__ import annotations
 
 import math
-from typing import Iterator
+from collections.abc import Iterator
 
 from core.records import ActuatorCommand, DriveCommand, Mode, SensorSample, StatusFlag
 from core.timebase import TICK_S, TICK_US
-from sim.scenario import Scenario
 from plant.sim import Plant
 from plant.truth import PlantTruth
+from sim.scenario import Scenario
 
 # the status bit each status fault kind (sim.scenario.STATUS_FAULT_KINDS) makes the device report
 STATUS_BITS = {

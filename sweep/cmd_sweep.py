@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from core.errors import ConfigError, refuse_output_over_input
 from core import interrupts
+from core.errors import ConfigError, refuse_output_over_input
 from sweep.engines import DEFAULT_ENGINE, ENGINES, EngineOptions, chunk_tasks, default_chunk, default_workers, make_engine
 from sweep.members import build_member, check_axes
 from sweep.runner import LOG_CHOICES

@@ -23,17 +23,18 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from typing import Callable, Iterable, Iterator, Protocol
+from typing import Protocol
 
-from core.errors import NxtwayError
 from core import interrupts
+from core.errors import NxtwayError
+from sim.batch import ckernel
 from sweep.deps import require
 from sweep.runner import ChunkResult, ChunkTask, run_chunk
 from sweep.spec import SweepSpec
-from sim.batch import ckernel
 from sweep.vector_chunk import run_vector_chunk
 
 ChunkRunner = Callable[[SweepSpec, ChunkTask], ChunkResult]

@@ -7,9 +7,9 @@ from pathlib import Path
 from typing import Any
 
 from core.timebase import TICK_US
+from plant.sim import PlantDiverged
 from sim.scenario import Scenario
 from sim.sil import run_scenario
-from plant.sim import PlantDiverged
 from sweep.members import Member, members
 from sweep.results import diverged_row, row_of
 from sweep.spec import SweepSpec

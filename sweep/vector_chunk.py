@@ -17,7 +17,6 @@ from sweep.results import diverged_row, row_of
 from sweep.runner import ChunkResult, ChunkTask, member_log_path, run_chunk, run_member
 from sweep.spec import SweepSpec
 
-
 SMALLEST_BATCH = 32  # below this many members a batch (about 2 ms of Python a tick) costs more than running them alone
 
 

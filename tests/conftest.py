@@ -28,3 +28,21 @@ settings.load_profile(os.environ.get("NXTWAY_HYPOTHESIS_PROFILE", "ci"))
 
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+LANES = ("twins", "e2e", "realtime", "install")  # registered in pyproject.toml with "unit"
+# The files that take longest (tests/ on a 2-core machine, pytest --durations=0): started first, so that under
+# `-n auto --dist loadfile` no worker is left with a long file at the end while the other waits.
+SLOWEST_FIRST = ("test_firmware_c_install", "test_firmware_c", "test_can_hil", "test_live", "test_hil_hangs", "test_sweep_cli",
+                 "test_can_link", "test_hil_faults", "test_device_c", "test_input_files", "test_sweep_dask", "test_sweep_vector")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Every test without a lane marker is a unit test; the slowest files run first."""
+    import pytest
+
+    for item in items:
+        if not any(item.get_closest_marker(lane) for lane in LANES):
+            item.add_marker(pytest.mark.unit)
+    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))  # stable: each file's own order is kept

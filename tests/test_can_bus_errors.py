@@ -13,6 +13,8 @@ import serial
 from hil.can_bus import CanBus, _with_cause, open_bus
 from hil.link import LinkError
 
+pytestmark = pytest.mark.e2e
+
 
 def test_a_vanished_slcan_line_is_reported_with_its_reason():
     master, slave = os.openpty()

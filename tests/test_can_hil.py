@@ -26,12 +26,14 @@ from core.records import ActuatorCommand, SensorSample, StatusFlag
 from hil.bridge import run_bridge
 from hil.can_dbc import DBC_PATH
 from hil.can_link import CanDeviceLink, CanHostLink
-from hil_testing.can_relay import Blackout, CanRelay, RandomFaults, forward, until_stop
 from hil.device import run_device
+from hil_testing.can_relay import Blackout, CanRelay, RandomFaults, forward, until_stop
+from logs.log_file import partial_path
 from logs.reader import LogReader
 from sim.scenario import default_scenario
 from sim.sil import run_scenario
-from logs.log_file import partial_path
+
+pytestmark = pytest.mark.e2e
 
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
 DB = cantools.database.load_file(str(DBC_PATH))
@@ -198,7 +200,7 @@ class _DeviceOnPty:
             os.close(self._slave)
             self._slave = -1
 
-    def __enter__(self) -> "_DeviceOnPty":
+    def __enter__(self) -> _DeviceOnPty:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -15,8 +15,10 @@ from core.records import ActuatorCommand, SensorSample
 from hil import can_protocol as cp
 from hil.can_e2e import frame_crc
 from hil.can_link import CanDeviceLink, CanHostLink, open_device_link, open_host_link
-from hil_testing.can_relay import CanRelay
 from hil.link import PROTOCOL_VERSION, DeviceInfo, Fault, LinkError, StopRequested, TimingMode
+from hil_testing.can_relay import CanRelay
+
+pytestmark = pytest.mark.e2e
 
 INFO = DeviceInfo(PROTOCOL_VERSION, "nxtway-emu", 0x0F, TimingMode.LOCKSTEP)
 WAIT_S = 0.5  # how long a test waits for something that must NOT arrive; arrivals return at once

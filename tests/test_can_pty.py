@@ -21,6 +21,8 @@ from core.records import ActuatorCommand, SensorSample
 from hil.can_link import open_device_link, open_host_link
 from hil.link import PROTOCOL_VERSION, DeviceInfo, LinkError, StopRequested, TimingMode
 
+pytestmark = pytest.mark.e2e
+
 INFO = DeviceInfo(PROTOCOL_VERSION, "pty-dev", 3, TimingMode.LOCKSTEP)
 INTERFACES = ["slcan", "serial"]
 

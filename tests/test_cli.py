@@ -5,7 +5,11 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from nxtway.cli import COMMANDS, main
+
+pytestmark = pytest.mark.e2e
 
 
 def test_help_lists_every_command(capsys):

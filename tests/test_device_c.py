@@ -23,6 +23,8 @@ from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil_testing.harness import readline_within
 
+pytestmark = pytest.mark.e2e
+
 DEVICE_C = Path(__file__).resolve().parent.parent / "device_c"
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2"]
 SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g"]

@@ -16,6 +16,8 @@ from logs.plot import collect, device_truth
 from logs.reader import LogReader
 from logs.schemas import DEVICE_ACTUATOR_TOPIC, DEVICE_SENSOR_TOPIC, TRUTH_TOPIC
 
+pytestmark = pytest.mark.e2e
+
 DURATION_S = 3
 
 

@@ -15,19 +15,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from firmware_streams import FAST_CONFIG, calm, configs, expand, segment
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from core.records import ControllerState, DriveCommand, Mode, SensorSample
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
-from core.records import ControllerState, DriveCommand, Mode, SensorSample
+from sim.batch import ckernel
+from sim.batch.batch import CommandBatch, SensorBatch
+from sim.batch.cfirmware import CVectorFirmware
 from sim.run import saturations_of
 from sim.scenario import load_scenario
 from sim.sil import SilHal
 from sim.world import CommandSchedule, World
-from sim.batch import ckernel
-from sim.batch.batch import CommandBatch, SensorBatch
-from sim.batch.cfirmware import CVectorFirmware
-from firmware_streams import FAST_CONFIG, calm, configs, expand, segment
+
+pytestmark = pytest.mark.twins
 
 kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
 ROOT = Path(__file__).resolve().parent.parent

@@ -5,9 +5,13 @@ from __future__ import annotations
 import socket
 import time
 
+import pytest
+
 from core.records import SensorSample
 from hil.serial_protocol import SensorFrame, StopFrame, encode
 from hil_testing.fault_injector import FaultInjector, FaultPlan
+
+pytestmark = pytest.mark.e2e
 
 
 def _relay(plan: FaultPlan):

@@ -28,13 +28,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from firmware_py.config import FirmwareConfig
 from core.errors import NxtwayError
+from core.records import DriveCommand, Mode, SensorSample
+from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from firmware_py.gains import FixedGains
-from core.records import DriveCommand, Mode, SensorSample
 from logs.reader import LogReader
 from sim.replay import replay_log
 from sim.run import FIRMWARES, make_firmware
@@ -43,10 +44,13 @@ from sim.sil import run_scenario
 
 pytest.importorskip("cffi", reason="the C firmware needs cffi (pip install '.[test]')")
 
-from firmware_c import build as c_build  # noqa: E402
-from firmware_c.firmware import EVENT_REASONS, CFirmware  # noqa: E402
 from firmware_streams import FAST_CONFIG, calm, configs, segment  # noqa: E402
 from firmware_streams import expand as expand_segments  # noqa: E402
+
+from firmware_c import build as c_build  # noqa: E402
+from firmware_c.firmware import EVENT_REASONS, CFirmware  # noqa: E402
+
+pytestmark = [pytest.mark.e2e, pytest.mark.twins]
 
 ROOT = Path(__file__).resolve().parent.parent
 FIRMWARE_C = ROOT / "firmware_c"

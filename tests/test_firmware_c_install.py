@@ -31,6 +31,8 @@ import pytest
 
 from logs.reader import LogReader
 
+pytestmark = pytest.mark.install
+
 pytest.importorskip("cffi", reason="the C firmware needs cffi")
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from core.errors import ConfigError
+from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.gains import FixedGains
 
 

@@ -12,8 +12,10 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from test_fw_support import ReplayHal, closed_loop, schedule
 
 import firmware_py.firmware as firmware_module
+from core.records import DriveCommand, Mode, SensorSample, StatusFlag
 from firmware_py.device_status import (
     BATTERY_LOW_STANDSTILL_TICKS,
     BATTERY_LOW_STOP_TICKS,
@@ -21,14 +23,14 @@ from firmware_py.device_status import (
     SENSOR_FAULT_SETTLE_TICKS,
 )
 from firmware_py.firmware import Firmware
-from core.records import DriveCommand, Mode, SensorSample, StatusFlag
 from hil_testing.harness import NXTWAY, bridge_result, start_bridge, start_device
 from logs.reader import LogReader
 from logs.schemas import MODE_TOPIC
 from sim.scenario import load_scenario
 from sim.sil import SilHal, run_scenario
 from sim.world import CommandSchedule, World
-from test_fw_support import ReplayHal, closed_loop, schedule
+
+pytestmark = pytest.mark.e2e
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 GYRO, ENC, LOW, OFF = (int(StatusFlag.GYRO_FAULT), int(StatusFlag.ENCODER_FAULT), int(StatusFlag.BATTERY_LOW),

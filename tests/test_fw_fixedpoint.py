@@ -5,14 +5,17 @@ from __future__ import annotations
 import ast
 import pathlib
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_fw_support import ReplayHal, closed_loop, schedule
+
 import firmware_py
+from core.records import ControllerState, DriveCommand, SensorSample, StatusFlag
 from firmware_py.balancer import Balancer
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from firmware_py.ranges import I32_MAX, I32_MIN
-from core.records import ControllerState, DriveCommand, SensorSample, StatusFlag
 from firmware_py.reference_float import FloatBalancer
-from test_fw_support import ReplayHal, closed_loop, schedule
 
 PER_TICK_MODULES = ("core.py", "balancer.py", "firmware.py", "ranges.py", "drift.py", "encoders.py", "battery.py", "calibration.py",
                     "device_status.py")
@@ -279,7 +282,6 @@ def test_commands_reach_the_wheels():
     assert DriveCommand(0, 0).forward == 0
 
 
-from hypothesis import given, settings, strategies as st
 
 
 @settings(max_examples=60, deadline=None)
@@ -299,12 +301,12 @@ def test_balancer_matches_float_on_arbitrary_inputs(steps, offset):
 
     The pitch stays within about 30 degrees here, where no fixed-point variable saturates."""
     fixed, ref = Balancer(), FloatBalancer()
-    l = r = 0
+    enc_l = r = 0
     for fwd, turn, rate, dl, dr, mv in steps:
-        l += dl
+        enc_l += dl
         r += dr
-        a = fixed.control(fwd, turn, offset + rate, offset, l, r, mv)
-        b = ref.control(fwd, turn, offset + rate, offset, l, r, mv)
+        a = fixed.control(fwd, turn, offset + rate, offset, enc_l, r, mv)
+        b = ref.control(fwd, turn, offset + rate, offset, enc_l, r, mv)
         assert abs(a[0] - b[0]) <= 1 and abs(a[1] - b[1]) <= 1, (a, b)
     assert fixed.tracker.total == 0
 

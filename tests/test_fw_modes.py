@@ -5,12 +5,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from test_fw_support import ReplayHal, closed_loop
 
+from core.records import ActuatorCommand, DriveCommand, Mode, ModeEvent, SensorSample, StatusFlag
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import STOP_REQUESTED_REASON, Firmware
-from core.records import ActuatorCommand, DriveCommand, Mode, ModeEvent, SensorSample, StatusFlag
 from plant.sim import BatteryConfig, GyroConfig
-from test_fw_support import ReplayHal, closed_loop
 
 ZERO = DriveCommand(0, 0)
 

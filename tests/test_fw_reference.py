@@ -8,12 +8,14 @@ fixed-point Firmware and to the float reference FloatFirmware.
 from __future__ import annotations
 
 import pytest
+from test_fw_support import ReplayHal, closed_loop, schedule
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware
 from firmware_py.reference_float import FloatFirmware
 from plant.sim import BatteryConfig, GyroConfig
-from test_fw_support import ReplayHal, closed_loop, schedule
+
+pytestmark = pytest.mark.twins
 
 # Documented error bounds (docs/firmware.md, "Fixed point vs float"), physical units.
 PSI_BOUND_RAD = 2e-5

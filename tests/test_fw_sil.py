@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import math
+from pathlib import Path
 
 from firmware_py.config import FirmwareConfig
 from firmware_py.firmware import Firmware

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from firmware_py.config import FirmwareConfig
-from firmware_py.firmware import Firmware
 from core.records import ActuatorCommand, DriveCommand, Mode, SensorSample
 from core.timebase import TICK_US
+from firmware_py.config import FirmwareConfig
+from firmware_py.firmware import Firmware
 from plant.sim import BatteryConfig, GyroConfig, Plant
-
 
 
 @dataclass

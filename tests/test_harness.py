@@ -9,6 +9,8 @@ import pytest
 
 from hil_testing.harness import readline_within
 
+pytestmark = pytest.mark.e2e
+
 
 def test_a_silent_child_fails_the_wait_and_is_killed():
     proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], stdout=subprocess.PIPE, text=True)

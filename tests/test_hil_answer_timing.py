@@ -9,10 +9,14 @@ wheels stand still until that answer drives them.
 
 from __future__ import annotations
 
+import pytest
+
 from core.records import ActuatorCommand, Mode
 from hil.link import TimingMode
 from hil.serial_link import open_host_link
 from hil_testing.harness import start_device
+
+pytestmark = pytest.mark.realtime
 
 K = 50
 HOLD = ActuatorCommand(0, 0, int(Mode.CALIBRATING))

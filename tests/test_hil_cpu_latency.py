@@ -5,8 +5,12 @@ from __future__ import annotations
 import os
 import struct
 
+import pytest
+
 from hil.cpu_latency import PM_QOS_CPU_LATENCY, CpuLatencyHold
 from hil_testing.harness import bridge_result, start_bridge, start_device
+
+pytestmark = pytest.mark.realtime
 
 
 def _current_target_us() -> int:

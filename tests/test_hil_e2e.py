@@ -19,6 +19,8 @@ from logs.schemas import INPUT_TOPIC, OUTPUT_TOPIC
 from sim.scenario import default_scenario
 from sim.sil import run_scenario
 
+pytestmark = pytest.mark.e2e
+
 
 def firmware_messages(path) -> list[tuple[str, int, bytes]]:
     """(topic, log time, payload) of every firmware input/output message, in order."""

@@ -15,16 +15,18 @@ import time
 
 import pytest
 
+from core.records import Mode, StatusFlag
+from hil.serial_protocol import FaultCode
 from hil_testing.fault_injector import FaultPlan
 from hil_testing.harness import bridge_result, relay, start_bridge, start_device
-from hil.serial_protocol import FaultCode
-from core.records import Mode, StatusFlag
+from logs.log_file import partial_path
 from logs.reader import LogReader
-from sim.replay import replay_log
 from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
+from sim.replay import replay_log
 from sim.scenario import default_scenario
 from sim.sil import run_scenario
-from logs.log_file import partial_path
+
+pytestmark = pytest.mark.e2e
 
 REJECTIONS = ("crc_errors", "malformed", "truncated", "oversized", "unknown_type")
 

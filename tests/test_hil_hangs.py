@@ -25,6 +25,8 @@ from hil_testing.device_log import session_end
 from hil_testing.harness import DeviceProcess, bridge_result, start_bridge, start_device, wait_until_logging
 from logs.reader import LogReader
 
+pytestmark = pytest.mark.realtime
+
 MARGIN_S = 10.0  # generous: a loaded machine may be slow to schedule the survivor, never this slow
 STARTED_BYTES = 20_000  # the device wrote this much since its log header: at least 200 samples (28 bytes) of a running session
 LOG_HEADER_MIN_BYTES = 1000  # a device's log starts with some 14 kB of metadata, written when the log is opened

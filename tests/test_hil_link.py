@@ -10,12 +10,14 @@ import pytest
 import serial
 
 from core.errors import ConfigError
-from hil_testing.raw_end import RawEnd
 from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil import transports
 from hil.link import PROTOCOL_VERSION, DeviceInfo, LinkError, StopRequested, TimingMode
 from hil.serial_link import SerialDeviceLink, open_host_link
+from hil_testing.raw_end import RawEnd
+
+pytestmark = pytest.mark.e2e
 
 SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
 CMD = ActuatorCommand(10, -10, 1)

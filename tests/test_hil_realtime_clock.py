@@ -7,16 +7,20 @@ import os
 import signal
 import time
 
+import pytest
+
 from core.records import ActuatorCommand, SensorSample
-from hil.link_hal import LinkHal
-from hil_testing.harness import start_device
 from core.timebase import TICK_US
 from hil.link import REALTIME_FOLLOW_NS, TimingMode
+from hil.link_hal import LinkHal
 from hil.pacer import Pacer
 from hil.sample_clock import UNTRUSTED_AFTER_SAMPLES, SampleClock, clock_diff_us
 from hil.serial_link import open_host_link
+from hil_testing.harness import start_device
 from sim.scenario import default_scenario
 from sim.world import CommandSchedule
+
+pytestmark = pytest.mark.realtime
 
 P_NS = TICK_US * 1000
 DELAY_NS = 150_000

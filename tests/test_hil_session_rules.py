@@ -17,8 +17,8 @@ from hil.can_link import CanDeviceLink
 from hil.link import PROTOCOL_VERSION, DeviceInfo, FaultCode, LinkError, StopRequested, TimingMode
 from hil.serial_link import SerialDeviceLink, open_host_link
 from hil.session import Hello, check_hello
-from hil_testing.raw_end import RawEnd
 from hil_testing.harness import NXTWAY
+from hil_testing.raw_end import RawEnd
 
 SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
 CMD = ActuatorCommand(10, -10, 1)

@@ -13,6 +13,8 @@ import pytest
 from plant.sensors import GyroConfig
 from plant.sim import Plant
 
+pytestmark = pytest.mark.e2e
+
 TICKS = 50  # 0.2 s
 
 

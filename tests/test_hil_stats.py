@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from hil.timing_stats import LatencyStats
+
+pytestmark = pytest.mark.e2e
 
 
 def test_percentiles_match_the_exact_ones_within_the_bin_width():

@@ -9,10 +9,14 @@ import threading
 import time
 import tty
 
+import pytest
+
 from core.records import ActuatorCommand, SensorSample
 from hil import serial_protocol as sp
 from hil.link import PROTOCOL_VERSION, Capability, TimingMode
 from hil.serial_link import open_host_link
+
+pytestmark = pytest.mark.e2e
 
 WAIT_S = 10.0
 

@@ -14,6 +14,8 @@ from logs.recorder import Recorder
 from sim.scenario import load_scenario
 from sim.sil import run_scenario
 
+pytestmark = pytest.mark.e2e
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -21,6 +21,8 @@ from hil_testing.harness import NXTWAY, start_device  # noqa: E402
 from logs.reader import LogReader  # noqa: E402
 from logs.schemas import FAULT_TOPIC, INPUT_TOPIC, MODE_TOPIC, OUTPUT_TOPIC, TF_TOPIC, TRUTH_TOPIC  # noqa: E402
 
+pytestmark = pytest.mark.e2e
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -232,8 +234,8 @@ def test_a_run_makes_no_channel_after_its_live_view_listens(tmp_path, command):
     import argparse
 
     from logs.live import LiveServer
-    from sim.replay import replay_log
     from sim.live_options import run_channels
+    from sim.replay import replay_log
     from sim.scenario import default_scenario
     from sim.sil import run_scenario
 

@@ -17,6 +17,8 @@ from logs.reader import LogReader
 from logs.recorder import Recorder
 from logs.synthetic import random_ticks
 
+pytestmark = pytest.mark.e2e
+
 NXTWAY = [sys.executable, "-m", "nxtway.cli"]
 
 

@@ -10,11 +10,14 @@ from __future__ import annotations
 import struct
 import zlib
 
+import pytest
 import zstandard
 
 from logs.recorder import Recorder
 from logs.synthetic import random_ticks
 from plant.truth import PlantTruth
+
+pytestmark = pytest.mark.e2e
 
 MAGIC = b"\x89MCAP0\r\n"
 HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX, CHUNK_INDEX = 1, 2, 3, 4, 5, 6, 7, 8
@@ -75,7 +78,7 @@ def _check_file(buf: bytes) -> dict:
     chunks = {pos: body for pos, op, body in data if op == CHUNK}
     counts: dict[int, int] = {}
     times = []
-    for _, op, ci in (r for r in summary if r[1] == CHUNK_INDEX):
+    for _, _op, ci in (r for r in summary if r[1] == CHUNK_INDEX):
         start, end, chunk_pos, chunk_len, idx_len = struct.unpack_from("<QQQQI", ci, 0)
         idx_offsets = dict(struct.iter_unpack("<HQ", ci[36:36 + idx_len]))
         (msg_idx_length,) = struct.unpack_from("<Q", ci, 36 + idx_len)

@@ -23,6 +23,8 @@ from logs.recorder import Recorder
 from logs.synthetic import random_ticks
 from plant.truth import PlantTruth
 
+pytestmark = pytest.mark.e2e
+
 TICK_NS = 4_000_000
 METADATA = {
     "nxtway.run": {"software_version": "0.1.0", "firmware_version": "1.0.0", "kind": "sil", "command_line": "nxtway sil x.toml", "seed": 7,

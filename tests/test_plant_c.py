@@ -14,6 +14,8 @@ from core.errors import NxtwayError
 from plant import body as body_module
 from plant import cbody
 
+pytestmark = pytest.mark.twins
+
 STATE = ("theta_rad", "psi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_rad", "phi_dot_rad_s", "x_m", "y_m")
 
 

@@ -7,11 +7,11 @@ import math
 import pytest
 
 from core.errors import ConfigError
+from core.timebase import TICK_US
+from plant.body import LYING_ANGLE_RAD, Body
 from plant.dynamics import derivatives, motor_currents
 from plant.gains import design_servo_gains
 from plant.params import RobotParams
-from core.timebase import TICK_US
-from plant.body import LYING_ANGLE_RAD, Body
 from plant.sensors import GyroConfig
 from plant.sim import Plant
 from plant.truth import PlantTruth

@@ -18,6 +18,8 @@ from hil.serial_link import SerialDeviceLink
 from hil.session import Hello, check_hello
 from hil_testing.raw_end import RawEnd
 
+pytestmark = pytest.mark.e2e
+
 SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
 CMD = ActuatorCommand(10, -10, 1)
 CAPS = int(sp.Capability.LOCKSTEP | sp.Capability.REALTIME | sp.Capability.FAULT_REPORTS | sp.Capability.LOCKSTEP_RESEND)

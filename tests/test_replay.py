@@ -11,18 +11,20 @@ import orjson
 import pytest
 from mcap.reader import make_reader
 
+from core.records import DriveCommand, Fault, Mode
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from firmware_py.firmware import Firmware
-from core.records import DriveCommand, Fault, Mode
 from logs.mcap_writer import McapFileWriter
 from logs.reader import LogReader
 from logs.recorder import Recorder, encode_metadata
-from sim.replay import ReplayError, replay_log
 from nxtway.cli import main
+from plant.sim import Plant
+from sim.replay import ReplayError, replay_log
 from sim.run import run_record
 from sim.scenario import load_scenario
 from sim.sil import run_scenario
-from plant.sim import Plant
+
+pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = {  # scenario file -> simulated seconds recorded (shortened to keep the test quick)
@@ -301,8 +303,8 @@ def test_encode_metadata_round_trips_through_strings():
 
 
 def test_replay_hal_serves_each_sample_exactly_once():
-    from firmware_py.hal import Hal
     from core.records import ActuatorCommand, DriveCommand, SensorSample
+    from firmware_py.hal import Hal
     from sim.replay import ReplayHal
 
     hal = ReplayHal()

@@ -9,13 +9,13 @@ import sys
 
 import pytest
 
-from firmware_py.config import FirmwareConfig
-from firmware_py.firmware import Firmware
 from core.records import ActuatorCommand, DriveCommand, SensorSample
 from core.timebase import TICK_NS, TICK_US
+from firmware_py.config import FirmwareConfig
+from firmware_py.firmware import Firmware
 from logs.reader import LogReader
-from sim.replay import replay_log
 from sim import run as run_layer
+from sim.replay import replay_log
 from sim.run import RunEnded, RunSession, make_firmware, run_record
 from sim.scenario import default_scenario
 from sim.sil import run_scenario

@@ -14,9 +14,11 @@ import pytest
 from mcap.reader import make_reader
 
 from nxtway.cli import main
+from plant.sim import Plant
 from sim.scenario import load_scenario, parse_scenario
 from sim.sil import run_scenario
-from plant.sim import Plant
+
+pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "scenarios").glob("*.toml"))

@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 
 from logs.reader import LogReader
-from sim.scenario import Scenario, load_scenario, parse_scenario
-from sim.sil import run_scenario
 from plant.sim import PlantDiverged
 from sim.batch import sil_run
+from sim.scenario import Scenario, load_scenario, parse_scenario
+from sim.sil import run_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))
@@ -27,7 +27,7 @@ STIFF = ("duration_s = 6.0\n[robot]\nM = 0.001\nm = 0.001\nJpsi = 1e-11\nJw = 1e
 VARIABLE = {"nxtway.sil_loop"}  # says which loop ran: only in the kernels' log
 RUN_ONLY = {"wall_time_s", "realtime_factor", "log"}
 
-pytestmark = pytest.mark.skipif(not sil_run.available(), reason="the vector engine's C kernels are not built here")
+pytestmark = [pytest.mark.twins, pytest.mark.skipif(not sil_run.available(), reason="the vector engine's C kernels are not built here")]
 
 
 def _log(path: Path) -> tuple[list[tuple], dict]:

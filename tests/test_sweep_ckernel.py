@@ -27,6 +27,8 @@ from sim.batch import ckernel
 from sim.batch import plant as vector_plant
 from sim.batch.noise import CNoise, kernel_states, pcg64_states, spawned
 
+pytestmark = pytest.mark.twins
+
 kernel = pytest.importorskip("cffi") and ckernel.load()  # fails (not skips) when cffi is there but the build is not
 
 BODY_STATE = vector_plant.STATE
@@ -252,9 +254,9 @@ def _configs(scenarios):
 
 
 def test_the_firmware_kernel_refuses_inputs_out_of_range():
-    from sim.scenario import default_scenario
     from sim.batch.batch import CommandBatch, SensorBatch
     from sim.batch.cfirmware import CVectorFirmware
+    from sim.scenario import default_scenario
 
     c = CVectorFirmware(_configs([default_scenario()] * 3), kernel)
     ok = np.array([512, 512, 512])
@@ -274,10 +276,10 @@ def test_the_sensor_and_battery_kernels_read_and_draw_as_the_reference_models():
     """A VectorWorld's sensors and batteries against one plant.sensors.NxtSensors and plant.battery.Battery per member: random
     bodies, stuck and noisy gyros, glitches, forced status bits, dips and random motor power; every reading and every battery
     value equal, tick after tick, members leaving."""
-    from sim.scenario import default_scenario
     from plant.battery import Battery, BatteryConfig
     from plant.sensors import GyroConfig, NxtSensors
     from sim.batch.world import VectorWorld
+    from sim.scenario import default_scenario
 
     rng = np.random.default_rng(8)
     n = 300
@@ -346,9 +348,9 @@ def test_most_ticks_run_fused_in_c_and_give_the_single_runs_rows(monkeypatch):
     pytest.importorskip("pyarrow")
     from pathlib import Path
 
+    from sim.batch import fused
     from sweep.runner import ChunkTask, run_chunk
     from sweep.spec import load_sweep
-    from sim.batch import fused
     from sweep.vector_chunk import run_vector_chunk
 
     root = Path(__file__).resolve().parent.parent
@@ -390,6 +392,7 @@ def test_the_loops_over_members_run_four_doubles_wide_where_the_processor_has_av
     assert kernel.lib.vk_lane_doubles() == (4 if wide else 2)
 
 
+@pytest.mark.e2e  # a C toolchain build
 @pytest.mark.skipif(shutil.which("clang") is None, reason="clang is not installed (.ci/run installs it)")
 def test_the_kernels_build_and_load_with_clang(tmp_path):
     """CC=clang builds the kernels two wide, and they load (the load checks their sin/cos against plant.trig): clang

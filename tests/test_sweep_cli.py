@@ -19,6 +19,8 @@ from mcap.reader import make_reader
 from nxtway.cli import main
 from sweep.results import read_table, saturation_variables
 
+pytestmark = pytest.mark.e2e
+
 ROOT = Path(__file__).resolve().parents[1]
 
 SWEEP = """

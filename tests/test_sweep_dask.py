@@ -24,6 +24,8 @@ from sweep.results import read_table  # noqa: E402
 from sweep.runner import ChunkTask, run_chunk  # noqa: E402
 from sweep.spec import parse_sweep  # noqa: E402
 
+pytestmark = pytest.mark.e2e
+
 SWEEP = """
 name = "dask"
 members = 2

@@ -27,17 +27,21 @@ from core.errors import NxtwayError  # noqa: E402
 from core.records import ControllerState  # noqa: E402
 from logs.reader import LogReader  # noqa: E402
 from logs.schemas import TRUTH_TOPIC, record_encoder  # noqa: E402
+from plant.truth import PlantTruth  # noqa: E402
+from sim.batch.engine import Diverged, run_batch  # noqa: E402
 from sim.scenario import Scenario, load_scenario, parse_scenario  # noqa: E402
 from sim.sil import run_scenario  # noqa: E402
-from plant.truth import PlantTruth  # noqa: E402
-from sweep import engines  # noqa: E402
+from sweep import (
+    engines,  # noqa: E402
+    vector_chunk,  # noqa: E402
+)
 from sweep.members import build_member  # noqa: E402
 from sweep.results import diverged_row, read_table, row_of  # noqa: E402
 from sweep.runner import ChunkTask, run_chunk, run_member  # noqa: E402
 from sweep.spec import load_sweep  # noqa: E402
-from sim.batch.engine import Diverged, run_batch  # noqa: E402
-from sweep import vector_chunk  # noqa: E402
 from sweep.vector_chunk import run_vector_chunk  # noqa: E402
+
+pytestmark = pytest.mark.twins
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))

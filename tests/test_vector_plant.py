@@ -17,14 +17,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from firmware_py.firmware import Firmware
 from core.records import ActuatorCommand, Mode
-from sim.scenario import Scenario, load_scenario, parse_scenario
-from sim.sil import SilHal
-from sim.world import CommandSchedule, World
+from firmware_py.firmware import Firmware
 from plant.sim import PlantDiverged
 from sim.batch.noise import LazyNoise
 from sim.batch.world import TRUTH_FIELDS, VectorWorld
+from sim.scenario import Scenario, load_scenario, parse_scenario
+from sim.sil import SilHal
+from sim.world import CommandSchedule, World
+
+pytestmark = pytest.mark.twins
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted(glob.glob(str(ROOT / "scenarios" / "*.toml")) + glob.glob(str(ROOT / "scenarios" / "expected_fail" / "*.toml")))

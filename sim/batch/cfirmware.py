@@ -10,17 +10,17 @@ hands back their reports and compacts the array in place.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
+from core.errors import NxtwayError
+from core.records import ControllerState, DriveCommand, SensorSample
+from core.timebase import TICKS_PER_S
 from firmware_c.firmware import EVENT_REASONS, tracked_slots
 from firmware_py import reports
 from firmware_py.config import FirmwareConfig
-from core.errors import NxtwayError
 from firmware_py.gains import FixedGains
-from core.records import ControllerState, DriveCommand, SensorSample
-from core.timebase import TICKS_PER_S
 from sim.batch.batch import CommandBatch, SensorBatch, VectorTick
 
 _INPUTS = (("SensorSample", SensorSample, ("gyro_adc", "enc_l_deg", "enc_r_deg", "battery_mv", "status")),

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import functools
 import hashlib
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
-from plant import trig
 from core import cbuild
+from plant import trig
 from sim.batch.kbuild import CSRC, EXTENSION, HEADERS, SOURCES, source_hash
 
 __all__ = ["CSRC", "HEADERS", "SOURCES", "KernelError", "build", "load", "source_hash"]

@@ -13,19 +13,19 @@ row is that run's row.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 
-from sim.run import judge
-from sim.scenario import Scenario
-from sim.result import RunResult, run_result
 from sim.batch.batch import CommandBatch, SensorBatch, TickBlock, VectorTick
 from sim.batch.cfirmware import CVectorFirmware
 from sim.batch.fused import FusedTicks
 from sim.batch.metrics import VectorMetrics
 from sim.batch.world import VectorWorld
+from sim.result import RunResult, run_result
+from sim.run import judge
+from sim.scenario import Scenario
 
 
 @dataclass(frozen=True)

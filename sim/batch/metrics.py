@@ -7,13 +7,13 @@ its summary() and the criteria run the very code a single run does.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from core.records import Mode
-from sim.criteria import FINAL_SPEED_WINDOW_TICKS, Observation, RunMetrics
 from sim.batch.ckernel import ArrayStruct
+from sim.criteria import FINAL_SPEED_WINDOW_TICKS, Observation, RunMetrics
 
 _BALANCING = int(Mode.BALANCING)
 _WINDOW = FINAL_SPEED_WINDOW_TICKS + 1  # the thetas RunMetrics keeps for the final speed

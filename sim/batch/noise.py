@@ -8,7 +8,7 @@ fault's extra noise) are numpy Generators drawn one value at a time.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

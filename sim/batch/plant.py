@@ -9,7 +9,7 @@ what Body computes (tests/test_sweep_ckernel.py ties the two at tolerance zero).
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

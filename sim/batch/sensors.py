@@ -7,7 +7,7 @@ reference code spawns them (gyro, extra gyro, battery reading, in that order).
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -14,23 +14,23 @@ plant saw) makes run() return None.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
+from core import interrupts
 from core.records import ModeEvent
 from core.timebase import TICK_NS, TICK_US
 from logs.recorder import Recorder
-from core import interrupts
-from sim.run import ProgressObserver, RunSession, saturations_of
-from sim.scenario import Scenario
-from sim.result import RunResult, run_result
 from plant.truth import PlantTruth
 from sim.batch import ckernel
 from sim.batch.batch import TickBlock
 from sim.batch.engine import Diverged, run_batch
 from sim.batch.world import TRUTH_FIELDS
+from sim.result import RunResult, run_result
+from sim.run import ProgressObserver, RunSession, saturations_of
+from sim.scenario import Scenario
 
 LOOP = "vector kernels"  # the log's nxtway.sil_loop record says which loop ran: this, or none for the per-tick run
 

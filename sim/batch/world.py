@@ -9,14 +9,12 @@ apply(pwm_l, pwm_r, mode); finish() takes members out of the batch.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from core.records import Mode
 from core.timebase import TICK_US
-from sim.scenario import Scenario
-from sim.world import STATUS_BITS, World, _tick_of
 from plant.sim import MAX_RATE_RAD_S
 from plant.truth import PlantTruth
 from sim.batch.batch import CommandBatch, SensorBatch
@@ -24,6 +22,8 @@ from sim.batch.battery import VectorBattery
 from sim.batch.operator import VectorOperator
 from sim.batch.plant import VectorBody
 from sim.batch.sensors import VectorSensors
+from sim.scenario import Scenario
+from sim.world import STATUS_BITS, World, _tick_of
 
 _MAX_SQUARES = MAX_RATE_RAD_S**2
 _BALANCING = int(Mode.BALANCING)
