@@ -9,7 +9,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# nxtway's matrices are 4x4 at most: OpenBLAS's thread pool (one thread per core, spinning after each call) only burns
+# CPU that a sweep's other workers need. Set before numpy is first imported; an explicit setting is kept.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from core import interrupts
 from core.errors import NxtwayError
