@@ -168,9 +168,8 @@ def _install_sections() -> Sections:
 
 def batch_job(kind: str, n: int, duration_s: float, split: bool = False, barrier: Any = None) -> dict[str, Any]:
     """Make n members, then time run_batch on them (after the barrier, if any). Runs in its own process."""
-    from sim.batch.engine import Diverged, check_numpy, run_batch
+    from sim.batch.engine import Diverged, run_batch
 
-    check_numpy()
     t0 = time.process_time()
     scenarios = make_members(kind, n, duration_s)
     setup_s = time.process_time() - t0
