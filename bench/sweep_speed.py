@@ -91,7 +91,7 @@ def default_base(duration_s: float) -> dict[str, Any]:
 
 def mixed_sweep_text(n: int, duration_s: float) -> str:
     """A sweep file of n members: the default scenario (cut to duration_s) with a push, battery, payload, push force, gains, seed varied."""
-    from sweep import tomlw
+    from sim import tomlw
 
     base = default_base(duration_s)
     base["disturbances"] = [{"kind": "push", "t_s": round(min(1.5, 0.75 * duration_s), 3), "duration_s": 0.1, "force_n": 2.0}]
@@ -258,7 +258,7 @@ def split_of(run: dict[str, Any]) -> dict[str, Any]:
 
 def end_to_end(members: int, duration_s: float, workers: int) -> dict[str, Any]:
     """`nxtway sweep` of `members` default-scenario members (a seed each) with the vector engine: its --json summary."""
-    from sweep import tomlw
+    from sim import tomlw
 
     data = {"name": "bench-default", "members": members, "seed": 1, "base": default_base(duration_s),
             "vary": [{"key": "seed", "per_member": True}]}

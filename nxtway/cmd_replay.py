@@ -20,7 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="REPLAY.mcap", help="write the replayed run as a new MCAP log")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", dest="overrides",
-                        help="override a firmware setting for a what-if run (e.g. k_i=-0.5, k_f.1=-30); reports the differences instead of failing")
+                        help="override a firmware setting for a what-if run, spelled as nxtway sil --set (firmware.k_i=-0.5, firmware.k_f.1=-30; "
+                             "short: k_i=-0.5); reports the differences instead of failing")
     add_firmware_argument(parser)
     add_live_arguments(parser, paced=True)
 

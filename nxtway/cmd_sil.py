@@ -13,7 +13,8 @@ from nxtway.progress import Progress
 from sim.live_options import add_live_arguments, open_live, speed_of
 from sim.result import RunResult
 from sim.run import add_firmware_argument
-from sim.scenario import Scenario, default_scenario, load_scenario
+from sim.scenario import Scenario
+from sim.scenario_keys import parse_set_option, scenario_with_settings
 from sim.sil import run_scenario
 
 
@@ -25,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, metavar="N", help="override every scenario's seed")
     parser.add_argument("--json", action="store_true", help="print one JSON object per scenario on its own line")
     parser.add_argument("--junit", metavar="REPORT.xml", help="write a JUnit XML report")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="set a scenario value for this run, spelled as a sweep's keys (firmware.k_i=-0.6, battery.initial_mv=6800, "
+                             "disturbances.0.force_n=3.5); VALUE is TOML; the log records the scenario as run")
     add_firmware_argument(parser)
     add_live_arguments(parser, paced=True)
 
@@ -74,7 +78,8 @@ def format_summary(r: RunResult) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Validate every scenario, then run each, print its summary (or JSON line); 0 only if all passed."""
-    scenarios = [load_scenario(p) for p in args.scenarios] if args.scenarios else [default_scenario()]
+    settings = [parse_set_option(s) for s in args.set]
+    scenarios = [scenario_with_settings(p, settings) for p in (args.scenarios or [None])]
     scenarios = [s.with_run_overrides(args.duration, args.seed) for s in scenarios]
     results: list[RunResult] = []
     paths = _log_paths(args.out, scenarios)

@@ -130,14 +130,26 @@ def config_from_log(metadata: Mapping[str, dict], log: str) -> FirmwareConfig:
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, str]:
-    """KEY=VALUE strings (from --set) as a dict; a clear error for anything else."""
+    """KEY=VALUE strings (from --set) as a dict of firmware settings; a clear error for anything else. KEY is spelled as a
+    sweep's and `nxtway sil --set`'s keys (firmware.k_i, firmware.k_f.1) or, short, as the setting alone (k_i); a replay
+    feeds the firmware the recorded inputs, so no other table of the scenario can change."""
     out: dict[str, str] = {}
     for item in items or []:
         key, sep, value = item.partition("=")
-        if not sep or not key.strip() or not value.strip():
-            raise NxtwayError(f"--set {item!r}: expected KEY=VALUE, e.g. --set k_i=-0.5 or --set k_f.1=-30")
-        out[key.strip()] = value.strip()
+        key = key.strip()
+        if not sep or not key or not value.strip():
+            raise NxtwayError(f"--set {item!r}: expected KEY=VALUE, e.g. --set firmware.k_i=-0.5 or --set firmware.k_f.1=-30")
+        table, dot, rest = key.partition(".")
+        if dot and table == "firmware":
+            key = rest
+        elif dot and table != "k_f" or key in SCENARIO_KEYS:
+            raise NxtwayError(f"--set {key}: a replay feeds the firmware the recorded inputs: only its settings can change "
+                              f"(firmware.KEY=VALUE, e.g. firmware.k_i=-0.5), not {key!r}")
+        out[key] = value.strip()
     return out
+
+
+SCENARIO_KEYS = ("seed", "duration_s", "name", "description")  # top-level scenario keys, which a replay cannot change
 
 
 def replay_log(path: str | os.PathLike, out: str | os.PathLike | None = None, overrides: Mapping[str, str] | None = None,

@@ -323,20 +323,29 @@ def scenario_from_data(data: dict[str, Any], source: str, text: str = "") -> Sce
     return scenario
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file."""
+DEFAULT_SOURCE = "<built-in default scenario>"
+
+
+def scenario_text(path: str | Path | None) -> tuple[str, str]:
+    """(the text, its source name) of a scenario file, or of the built-in demo for None; a ConfigError names a file that
+    cannot be read."""
+    if path is None:
+        return resources.files("sim").joinpath("default_scenario.toml").read_text(encoding="utf-8"), DEFAULT_SOURCE
     p = Path(path)
     require_regular_file(p, "a scenario")
     try:
-        text = p.read_text(encoding="utf-8")
+        return p.read_text(encoding="utf-8"), str(p)
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such scenario file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{p}: cannot read the scenario: {exc}") from None
-    return parse_scenario(text, str(p))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file."""
+    return parse_scenario(*scenario_text(path))
 
 
 def default_scenario() -> Scenario:
     """The built-in demo: calibrate, balance, drive forward, turn, stop; drifting gyro, real battery."""
-    text = resources.files("sim").joinpath("default_scenario.toml").read_text(encoding="utf-8")
-    return parse_scenario(text, "<built-in default scenario>")
+    return parse_scenario(*scenario_text(None))

@@ -11,10 +11,11 @@ from typing import Any
 
 from core import interrupts
 from core.errors import ConfigError, refuse_output_over_input
+from sim.scenario_keys import parse_set_option
 from sweep.engines import DEFAULT_ENGINE, ENGINES, EngineOptions, chunk_tasks, default_chunk, default_workers, make_engine
 from sweep.members import build_member, check_axes
 from sweep.runner import LOG_CHOICES
-from sweep.spec import SweepSpec, load_sweep, parse_set_option
+from sweep.spec import SweepSpec, load_sweep
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

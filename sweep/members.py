@@ -19,9 +19,10 @@ from typing import Any
 import numpy as np
 
 from core.errors import ConfigError
+from sim import tomlw
 from sim.scenario import CONFIG_TABLES, Scenario, Table, parse_scenario, scenario_from_data
-from sweep import tomlw
-from sweep.spec import Axis, SweepSpec, set_path
+from sim.scenario_keys import set_path
+from sweep.spec import Axis, SweepSpec
 
 
 @dataclass(frozen=True)

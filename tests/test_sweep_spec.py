@@ -12,7 +12,7 @@ from core.errors import ConfigError
 from firmware_py.config import FirmwareConfig
 from plant.battery import BatteryConfig
 from plant.params import RobotParams
-from sweep import tomlw
+from sim import tomlw
 from sweep.members import base_scenario, build_member, check_axes, members
 from sweep.spec import load_sweep, parse_sweep
 

@@ -41,6 +41,11 @@ def _value(value: Any, where: str) -> str:
     raise ConfigError(f"{where}: cannot write a {type(value).__name__} value to a scenario file: {value!r}")
 
 
+def value_text(value: Any, where: str = "a value") -> str:
+    """One value as TOML writes it (for messages and comments that show a setting as the file would)."""
+    return _value(value, where)
+
+
 def _is_table_array(value: Any) -> bool:
     return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
 
