@@ -213,3 +213,16 @@ class TickRecord:
     def tick(self) -> int:
         """The tick number (timing.tick)."""
         return self.timing.tick
+
+
+def out_of_type(record: Record) -> str | None:
+    """Why a sensor sample or drive command is one that no device can send (a field that is not an integer within its
+    declared wire range: int32 counts, the gyro's 10-bit ADC, battery mV, status bits), or None. Checked once where
+    inputs come from outside (a log being replayed), so that both firmwares see only what a device can deliver."""
+    for f in type(record).FIELDS:
+        value = getattr(record, f.name)
+        if isinstance(value, bool) or not isinstance(value, int):
+            return f"{type(record).__name__}.{f.name} = {value!r} is not an integer"
+        if (f.lo is not None and value < f.lo) or (f.hi is not None and value > f.hi):
+            return f"{type(record).__name__}.{f.name} = {value} is outside its type {f.lo}..{f.hi}"
+    return None

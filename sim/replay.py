@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import NxtwayError, refuse_output_over_input
-from core.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TickRecord
+from core.records import ActuatorCommand, ControllerState, DriveCommand, SensorSample, TickRecord, out_of_type
 from firmware_py.config import FIRMWARE_VERSION, FirmwareConfig
 from logs.live import LiveServer
 from logs.reader import LogReader
@@ -176,9 +176,9 @@ def replay_log(path: str | os.PathLike, out: str | os.PathLike | None = None, ov
             recorded = RecordedChannels(path, live) if live is not None else None
             if recorded is not None:
                 run.observe(recorded)
-            replayer.load_first()
             try:
-                run.run(hal, sys.maxsize)
+                if replayer.load_first():
+                    run.run(hal, sys.maxsize)
             finally:
                 if recorded is not None:
                     recorded.close()
@@ -215,19 +215,27 @@ class _Replayer:
         self.first: dict[str, Any] | None = None
         self.stopped_early: str | None = None
 
-    def load_first(self) -> None:
-        """Serve the log's first tick, which must be tick 0; a ReplayError if there is none."""
+    def load_first(self) -> bool:
+        """Serve the log's first tick, which must be tick 0 (a ReplayError if there is none); False if it is malformed."""
         got = next(self._source, None)
         if got is None:
             raise ReplayError(f"{self._log}: cannot replay: no complete tick could be read" + _problems_suffix(self._reader))
         if got[1].timing.tick != 0:
             raise ReplayError(f"{self._log}: cannot replay: the first readable tick is {got[1].timing.tick}, not 0 "
                               "(replay needs every tick from the start)" + _problems_suffix(self._reader))
-        self._serve(*got)
+        return self._serve(*got)
 
-    def _serve(self, time_ns: int, recorded: TickRecord) -> None:
+    def _serve(self, time_ns: int, recorded: TickRecord) -> bool:
+        """Make the recorded tick the firmware's next one; False (and why, in stopped_early) if its inputs are of a kind no
+        device can send: the replay stops there, as at a damaged part of the log, for either firmware alike."""
+        problem = out_of_type(recorded.sensor) or out_of_type(recorded.command)
+        if problem is not None:
+            tick = recorded.timing.tick
+            self.stopped_early = f"tick {tick}: {problem} (a malformed tick: no device can send it); replay stopped at tick {tick}"
+            return False
         self._recorded = recorded
         self._hal.load(recorded.sensor, recorded.command, recorded.timing.time_us, time_ns)
+        return True
 
     def __call__(self, rec: TickRecord, time_ns: int) -> None:
         """Compare one replayed tick; raises RunEnded at the end of the log or before a missing tick."""
@@ -248,7 +256,8 @@ class _Replayer:
         if got[1].timing.tick != expected:
             self.stopped_early = f"ticks {expected}..{got[1].timing.tick - 1} are missing from the log; replay stopped at tick {expected}"
             raise RunEnded(self.stopped_early)
-        self._serve(*got)
+        if not self._serve(*got):
+            raise RunEnded(self.stopped_early)
 
     def report(self) -> ReplayReport:
         """The outcome so far."""

@@ -319,3 +319,38 @@ def test_replay_hal_serves_each_sample_exactly_once():
         hal.load(s, c, 12000)
     hal.write_actuators(ActuatorCommand(1, 2, 1))
     assert hal.written == ActuatorCommand(1, 2, 1)
+
+
+MALFORMED = [("sensor", "enc_l_deg", 2**31), ("sensor", "battery_mv", 2**62), ("sensor", "gyro_adc", 1024), ("sensor", "gyro_adc", 600.5),
+             ("sensor", "status", "x"), ("sensor", "enc_r_deg", None), ("sensor", "battery_mv", [1, 2]), ("command", "forward", "x"),
+             ("command", "stop", 2)]
+
+
+@pytest.mark.parametrize("firmware", ["py", "c"])
+@pytest.mark.parametrize("part, name, value", MALFORMED, ids=[f"{p}.{n}={v!r}" for p, n, v in MALFORMED])
+def test_a_tick_no_device_can_send_stops_the_replay_there_naming_it_for_either_firmware(sil_logs, tmp_path, firmware, part, name, value):
+    """Issue 32, item 2: a value outside its field's wire type is a malformed tick: the replay stops there with the exit
+    code of a damaged log (3), naming the tick, the field and the value, the same for both firmwares; no traceback, and
+    the replay's own log is whole up to the tick before."""
+    target = 700
+    dst, out = tmp_path / "malformed.mcap", tmp_path / "replayed.mcap"
+
+    def poke(topic: str, data: bytes) -> bytes:
+        msg = orjson.loads(data)
+        if topic != "/firmware/input" or msg["tick"] != target:
+            return data
+        msg[part][name] = value
+        return orjson.dumps(msg)
+
+    _rewrite(sil_logs["drive_1m"], dst, change_message=poke)
+    res = _cli("replay", str(dst), "--firmware", firmware, "--out", str(out))
+    record = "SensorSample" if part == "sensor" else "DriveCommand"
+    shown = value if isinstance(value, int) and not isinstance(value, bool) else None
+    assert res.returncode == 3 and "Traceback" not in res.stderr, res.stdout + res.stderr
+    warning = [line for line in res.stderr.splitlines() if "malformed tick" in line]
+    assert len(warning) == 1 and f"tick {target}: {record}.{name} = " in warning[0], res.stderr
+    assert (f"= {shown} is outside its type" if shown is not None else "is not an integer") in warning[0], warning
+    assert f"replay stopped at tick {target}" in warning[0]
+    assert f"identical: {target} ticks" in res.stdout, res.stdout
+    with LogReader(out) as r:
+        assert r.message_counts()["/firmware/output"] == target and not r.problems
