@@ -5,6 +5,7 @@ else is a bug and keeps its traceback.
 """
 
 
+import math
 import os
 import stat
 
@@ -43,3 +44,35 @@ def refuse_output_over_input(output: str | os.PathLike, inputs: dict[str | os.Pa
             continue  # the output does not exist yet (or the input does not): nothing to destroy
         if same:
             raise NxtwayError(f"{option} {os.fspath(output)}: that is {what} ({os.fspath(path)}, the same file); choose another file")
+
+
+def is_finite_number(value: object) -> bool:
+    """An int or float (not a bool) that is a finite float: an integer too large for a float (a TOML file may hold one
+    of any length) is not, and never raises OverflowError."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    if isinstance(value, int):
+        return abs(value) < 2**1024
+    return math.isfinite(value)
+
+
+def shown(value: object) -> str:
+    """A value as an error message shows it: repr, but a huge integer by its number of digits (in a list too)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**30:
+        return f"an integer of {len(str(abs(value))) if abs(value) < 10**4000 else 'more than 4000'} digits"
+    if isinstance(value, list) and len(value) <= 16:
+        return "[" + ", ".join(map(shown, value)) + "]"
+    return repr(value)
+
+
+def parse_toml(text: str, source: str) -> dict:
+    """A TOML file's tables; ConfigError "SOURCE: not valid TOML: ..." for bad syntax and for nesting too deep to read
+    (tomllib recurses: an array nested thousands deep would be a RecursionError)."""
+    import tomllib
+
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: not valid TOML: nested too deeply to read (arrays or tables thousands of levels deep)") from None

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from core.errors import ConfigError
+from core.errors import ConfigError, is_finite_number, shown
 
 FIRMWARE_VERSION = "1.4.0"  # 1.4.0: k_phidot defaults to nxtOSEK's published 25.0 (was 62.5, an EV3 value); docs/firmware.md, "Firmware versions"
 
@@ -131,8 +130,8 @@ class FirmwareConfig:
                 if not ok_type:
                     kind = "an integer" if name in _INT_KEYS else "a number"
                     raise ConfigError(f"{source}: {name} must be {kind} ({meaning}), got {v!r}")
-                if not math.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
-                    raise ConfigError(f"{source}: {name} = {v!r} is out of range [{lo}, {hi}] ({meaning})")
+                if not is_finite_number(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
+                    raise ConfigError(f"{source}: {name} = {shown(v)} is out of range [{lo}, {hi}] ({meaning})")
         if 0.0 < self.drift_ramp_tau_s < 1.0:
             raise ConfigError(f"{source}: drift_ramp_tau_s = {self.drift_ramp_tau_s!r} must be 0 (off) or at least 1 s "
                               f"({_LIMITS['drift_ramp_tau_s'][2]})")
@@ -213,8 +212,8 @@ class FirmwareConfig:
 def _number(value: Any, key: str, source: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"{source}: {key} must be finite, got {value!r}")
+    if not is_finite_number(value):
+        raise ConfigError(f"{source}: {key} must be finite, got {shown(value)}")
     return float(value)
 
 

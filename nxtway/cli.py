@@ -67,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     except NxtwayError as exc:
         print(f"nxtway {name}: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except RecursionError:  # what an input nested thousands of levels deep does to any recursive reader or writer
+        print(f"nxtway {name}: error: an input is nested too deeply to handle (a table, array or dotted key thousands of levels deep)",
+              file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         interrupts.ignore_further()  # a second Ctrl-C while saying so is not a traceback
         print(f"nxtway {name}: interrupted", file=sys.stderr)

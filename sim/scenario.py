@@ -9,14 +9,13 @@ the file, the key and what was expected.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from core.errors import ConfigError, require_regular_file
+from core.errors import ConfigError, is_finite_number, parse_toml, require_regular_file, shown
 from core.timebase import TICK_S
 from firmware_py.config import FirmwareConfig
 from plant.battery import BatteryConfig
@@ -150,7 +149,7 @@ class Table:
             return default
         value = self.data[key]
         if not check(value):
-            raise ConfigError(f"{self.where}: key '{key}': expected {expected}, got {value!r}")
+            raise ConfigError(f"{self.where}: key '{key}': expected {expected}, got {shown(value)}")
         return value
 
     def number(self, key: str, default: Any = None, *, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False) -> Any:
@@ -158,7 +157,7 @@ class Table:
         expected = "a number" + (f" {bound}" if bound else "") + (f" and <= {hi}" if hi < math.inf else "")
 
         def ok(v: Any) -> bool:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not is_finite_number(v):
                 return False
             return (v > lo if lo_open else v >= lo) and v <= hi
 
@@ -185,7 +184,7 @@ class Table:
             return (
                 isinstance(v, list)
                 and len(v) == 2
-                and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+                and all(map(is_finite_number, v))
                 and v[0] <= v[1]
             )
 
@@ -283,11 +282,7 @@ def _criteria(data: Any, where: str) -> Criteria:
 
 def parse_scenario(text: str, source: str) -> Scenario:
     """Parse and validate a scenario's TOML text; `source` names it in error messages."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    return scenario_from_data(data, source, text)
+    return scenario_from_data(parse_toml(text, source), source, text)
 
 
 def scenario_from_data(data: dict[str, Any], source: str, text: str = "") -> Scenario:

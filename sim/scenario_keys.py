@@ -8,7 +8,7 @@ import copy
 import tomllib
 from typing import Any
 
-from core.errors import ConfigError
+from core.errors import ConfigError, parse_toml
 from sim import tomlw
 from sim.scenario import CONFIG_TABLES, Scenario, parse_scenario, scenario_text
 
@@ -83,7 +83,7 @@ def parse_set_option(text: str) -> tuple[str, Any]:
         raise ConfigError(f"--set: expected KEY=VALUE (a dotted scenario key and a TOML value, e.g. duration_s=2.0), got {text!r}")
     try:
         return key.strip(), tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):
         raise ConfigError(f"--set {key.strip()}: expected a TOML value (a number, true/false, \"text\" or [a list]), got {raw!r}") from None
 
 
@@ -94,10 +94,7 @@ def scenario_with_settings(path: str | None, settings: list[tuple[str, Any]]) ->
     text, source = scenario_text(path)
     if not settings:
         return parse_scenario(text, source)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    data = parse_toml(text, source)
     for key, value in settings:
         set_path(data, parse_path(key), value, f"--set {key}")
     header = f"{source} with " + ", ".join(f"{key} = {tomlw.value_text(value)}" for key, value in settings)

@@ -8,12 +8,11 @@ from __future__ import annotations
 import copy
 import functools
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from core.errors import ConfigError, require_regular_file
+from core.errors import ConfigError, is_finite_number, parse_toml, require_regular_file
 from sim.scenario import REQUIRED, Table
 from sim.scenario_keys import PathPart, get_path, parse_path, set_path
 
@@ -89,7 +88,7 @@ class SweepSpec:
 
 
 def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    return is_finite_number(v)
 
 
 def _pair(t: Table, key: str, expected: str, ok: Any) -> tuple[float, float] | None:
@@ -167,19 +166,12 @@ def _load_base(top: Table, sweep_path: Path, where: str) -> tuple[dict[str, Any]
         raise ConfigError(f"{where}: key 'base': no such scenario file {str(path)!r}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{where}: key 'base': cannot read {str(path)!r}: {exc}") from None
-    try:
-        return tomllib.loads(text), str(path)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return parse_toml(text, str(path)), str(path)
 
 
 def parse_sweep(text: str, source: str, *, members: int | None = None, settings: list[tuple[str, Any]] = ()) -> SweepSpec:
     """Parse and validate a sweep file's text; `members` and `settings` are the command line's --members/--set overrides."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    top = Table(data, source)
+    top = Table(parse_toml(text, source), source)
     base, base_source = _load_base(top, Path(source), source)
     name = top.string("name", Path(source).stem)
     description = top.string("description", "")
@@ -213,13 +205,19 @@ def parse_sweep(text: str, source: str, *, members: int | None = None, settings:
 
 
 def _flatten(table: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
-    """[set]'s entries as (dotted key, value): `robot.M = 0.9` and `[set.robot] M = 0.9` alike."""
+    """[set]'s entries as (dotted key, value): `robot.M = 0.9` and `[set.robot] M = 0.9` alike (in file order; a loop, not a
+    recursion, so a key thousands of parts deep is only a long key)."""
     items: list[tuple[str, Any]] = []
-    for key, value in table.items():
-        if isinstance(value, dict):
-            items.extend(_flatten(value, f"{prefix}{key}."))
-        else:
-            items.append((f"{prefix}{key}", value))
+    stack: list[tuple[str, Any]] = [(prefix, table)]
+    while stack:
+        at, node = stack.pop()
+        for key, value in reversed(list(node.items())):
+            if isinstance(value, dict):
+                stack.append((f"{at}{key}.", value))
+            else:
+                stack.append((f"{at}{key}", value))
+        while stack and not isinstance(stack[-1][1], dict):
+            items.append(stack.pop())
     return items
 
 
