@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from core import interrupts
-from core.errors import ConfigError, refuse_output_over_input
+from core.errors import ConfigError, NxtwayError, refuse_output_over_input
 from sim.scenario_keys import parse_set_option
 from sweep.engines import DEFAULT_ENGINE, ENGINES, EngineOptions, chunk_tasks, default_chunk, default_workers, make_engine
 from sweep.members import build_member, check_axes
@@ -52,11 +52,34 @@ def _export(spec: SweepSpec, args: argparse.Namespace) -> int:
         raise ConfigError("--member and --export go together: --member K --export FILE.toml")
     target = Path(args.export)
     refuse_output_over_input(target, {args.sweep: "the sweep file", spec.base_source: "the base scenario"}, "--export")
+    if target.is_dir():
+        raise ConfigError(f"--export {target}: that is a folder; name the member's scenario file (--export {target}/member.toml)")
     member = build_member(spec, args.member)
     member.scenario()
-    target.write_text(member.text, encoding="utf-8")
+    try:
+        target.write_text(member.text, encoding="utf-8")
+    except OSError as exc:
+        raise NxtwayError(f"--export {target}: cannot write the member's scenario file: {exc.strerror or exc}") from None
     print(f"member {member.index}: {target}")
     return 0
+
+
+_RESULT_FILES = ("results.csv", "results.parquet", "summary.json", "report.png")
+
+
+def _check_output_folder(out: Path, inputs: dict[str, str]) -> None:
+    """NxtwayError unless `out` can be a sweep's results folder without harm: not a file, and no input ({path: what}) is a
+    file the sweep writes there or removes there (an earlier sweep's members/NNNNNN.toml and logs/NNNNNN.mcap)."""
+    if out.exists() and not out.is_dir():
+        raise NxtwayError(f"--out {out}: that is a file, not a folder (a sweep writes a folder of results: --out DIR)")
+    for name in _RESULT_FILES:
+        refuse_output_over_input(out / name, inputs, "--out")
+    for path, what in inputs.items():
+        p = Path(path).resolve()
+        for folder, suffix in (("members", ".toml"), ("logs", ".mcap")):
+            if p.parent == (out / folder).resolve() and p.suffix == suffix and p.stem.isdigit() and len(p.stem) >= 6:
+                raise NxtwayError(f"--out {out}: {what} ({path}) is where the sweep keeps {folder}/, which it clears of an earlier "
+                                  "sweep's files: choose another folder, or move the file")
 
 
 def _write_member_files(spec: SweepSpec, out: Path, numbers: list[int]) -> None:
@@ -88,6 +111,13 @@ def _human(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _make_folder(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise NxtwayError(f"--out {out}: cannot make the results folder: {exc.strerror or exc}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the sweep (or export one member); 0 when it ran to the end, 1 with --require-all-pass and a failure, 130 interrupted."""
     from sweep.report import write_report
@@ -100,12 +130,16 @@ def run(args: argparse.Namespace) -> int:
     if args.member is not None or args.export is not None:
         return _export(spec, args)
     workers = _positive(args.workers, "--workers") or default_workers()
+    if workers > default_workers() and not args.scheduler:  # local workers are processes, each a core's worth of work
+        print(f"nxtway sweep: --workers {workers} is more than this machine's {default_workers()} cores: using {default_workers()}",
+              file=sys.stderr)
+        workers = default_workers()
     engine = make_engine(args.engine, EngineOptions(workers, args.scheduler))
     chunk = _positive(args.chunk, "--chunk") or default_chunk(spec.members, workers, engine.chunk_max)
     if args.scheduler and args.engine != "dask":
         raise ConfigError("--scheduler: only the dask engine takes a scheduler")
     out = Path(args.out or f"runs/sweep-{spec.name}")
-    refuse_output_over_input(out / "results.csv", {args.sweep: "the sweep file"}, "--out")
+    _check_output_folder(out, {args.sweep: "the sweep file", spec.base_source: "the base scenario"})
     from tqdm import tqdm
 
     tracker = Tracker(spec)
@@ -116,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
         with interrupts.held():  # from here a signal waits for the engine's next safe point (sweep.engines.safe_point)
             try:
                 engine.connect()  # a scheduler out of reach is an error before anything is written
-                out.mkdir(parents=True, exist_ok=True)
+                _make_folder(out)
                 _remove_earlier_member_files(out)
                 log_dir = None
                 if args.logs != "none":
@@ -139,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
                     writer.close()
     except KeyboardInterrupt:
         interrupted = tracker.completed < spec.members  # a signal after the last chunk was written changes nothing
+    except OSError as exc:  # a full disk, a folder that went away: the rows written so far stay
+        raise NxtwayError(f"cannot write the sweep's results in {out}: {exc.strerror or exc}") from None
     if writer is None:
         raise KeyboardInterrupt  # before the sweep had an output: nothing to say but "interrupted"
     wall_s = time.perf_counter() - t0
@@ -151,6 +187,8 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps(summary) if args.json else _human(summary), flush=True)
     except KeyboardInterrupt:
         pass  # (it came after the sweep had ended or had been interrupted: its status stands)
+    except OSError as exc:
+        raise NxtwayError(f"cannot write the sweep's summary and report in {out}: {exc.strerror or exc}") from None
     if interrupted:
         print(f"nxtway sweep: interrupted: {tracker.completed} of {spec.members} members written to {out}", file=sys.stderr)
         return 130

@@ -1,0 +1,62 @@
+"""Where a sweep writes (issue 32, probes M8, M9, M12): a results folder that cannot be one, an export path that cannot
+be written, inputs the sweep would overwrite or clear, and more workers than cores. Each is one line, exit 2, and
+nothing is lost."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from nxtway.cli import main
+
+pytestmark = pytest.mark.e2e
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ROOT / "sweeps" / "gain_robustness.toml"
+
+
+def _sweep(capsys, *args: str) -> tuple[int, str]:
+    code = main(["sweep", *map(str, args)])
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["file", "under a file", "/dev/null"])
+def test_a_results_folder_that_cannot_be_one_is_one_line(tmp_path, capsys, kind):
+    plain = tmp_path / "afile"
+    plain.write_text("mine")
+    out = {"file": plain, "under a file": plain / "sub", "/dev/null": Path("/dev/null")}[kind]
+    code, err = _sweep(capsys, TINY, "--members", "2", "--out", out)
+    assert code == 2 and err.startswith(f"nxtway sweep: error: --out {out}: ") and len(err.strip().splitlines()) == 1, err
+    assert plain.read_text() == "mine"
+
+
+def test_an_export_to_a_folder_or_a_missing_folder_is_one_line(tmp_path, capsys):
+    code, err = _sweep(capsys, TINY, "--member", "0", "--export", tmp_path)
+    assert code == 2 and "that is a folder" in err, err
+    code, err = _sweep(capsys, TINY, "--member", "0", "--export", tmp_path / "missing" / "x.toml")
+    assert code == 2 and "cannot write the member's scenario file: No such file or directory" in err, err
+
+
+@pytest.mark.parametrize("where", ["members/000000.toml", "summary.json", "results.parquet", "report.png"])
+def test_an_input_where_the_sweep_writes_or_clears_is_refused_and_kept(tmp_path, capsys, where):
+    out = tmp_path / "out"
+    base = out / where
+    base.parent.mkdir(parents=True)
+    base.write_text((ROOT / "scenarios" / "stand_still.toml").read_text())
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(f'base = "{base}"\n[[vary]]\nkey = "seed"\nvalues = [1, 2]\n')
+    before = base.read_text()
+    code, err = _sweep(capsys, sweep, "--out", out)
+    assert code == 2 and f"--out {out}" in err and "the base scenario" in err and len(err.strip().splitlines()) == 1, err
+    assert base.read_text() == before
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) > 64, reason="the machine has more cores than the test asks for")
+def test_more_workers_than_cores_are_capped_and_said(tmp_path, capsys):
+    code = main(["sweep", str(TINY), "--members", "4", "--workers", "1000", "--out", str(tmp_path / "o"), "--json"])
+    out, err = capsys.readouterr()
+    cores = os.cpu_count() or 1
+    assert code == 0 and f"--workers 1000 is more than this machine's {cores} cores: using {cores}" in err, err
+    assert f'"workers": {cores}' in out
