@@ -104,7 +104,10 @@ def _human(summary: dict[str, Any]) -> str:
              f"({summary['robot_ticks_per_s'] or 0:.0f} per s) on {summary['engine']} x {summary['workers']}"]
     for w in summary["worst"][:5]:
         what = ("the plant diverged" if w["diverged"] else f"fell at {w['fall_time_s']:.2f} s" if w["fell"]
+                else "never released by the operator (never balanced)" if w.get("never_released")
                 else f"max |psi| {w['max_abs_psi_deg']:.2f} deg")
+        if w.get("failed_criteria"):
+            what += f"; failed {', '.join(w['failed_criteria'])}"
         varied = ", ".join(f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}" for k, v in w["varied"].items())
         lines.append(f"  worst: member {w['member']} {'passed' if w['passed'] else 'FAILED'}, {what} ({varied})")
     lines.append(f"  results: {summary['out']}/results.parquet, results.csv, summary.json, report.png")

@@ -60,3 +60,14 @@ def test_more_workers_than_cores_are_capped_and_said(tmp_path, capsys):
     cores = os.cpu_count() or 1
     assert code == 0 and f"--workers 1000 is more than this machine's {cores} cores: using {cores}" in err, err
     assert f'"workers": {cores}' in out
+
+
+def test_the_printed_worst_members_say_never_released_and_which_criteria_failed():
+    from sweep.cmd_sweep import _human
+
+    worst = [{"member": 2, "passed": False, "diverged": False, "fell": False, "fall_time_s": None, "max_abs_psi_deg": 0.0,
+              "never_released": True, "failed_criteria": ["upright", "calibration_converged"], "varied": {"gyro.noise_counts": 5.0}}]
+    summary = {"sweep": "s", "passed": 0, "completed": 1, "members": 1, "incomplete": False, "robot_ticks": 10, "wall_time_s": 1.0,
+               "robot_ticks_per_s": 10.0, "engine": "vector", "workers": 1, "worst": worst, "out": "o"}
+    line = _human(summary).splitlines()[2]
+    assert "never released by the operator" in line and "0.00 deg" not in line and "failed upright, calibration_converged" in line
