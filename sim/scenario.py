@@ -234,7 +234,8 @@ def _disturbance(data: Any, where: str) -> Disturbance:
             pitch_torque_nm=t.number("pitch_torque_nm", 0.0, lo=-100.0, hi=100.0),
         )
         if d.force_n == 0.0 and d.pitch_torque_nm == 0.0:
-            raise ConfigError(f"{where}: a push needs 'force_n' or 'pitch_torque_nm' (non-zero)")
+            raise ConfigError(f"{where}: a push needs 'force_n' or 'pitch_torque_nm' (non-zero): a push of zero does nothing, so "
+                              "leave it out (in a sweep, a push varied to zero is a member without it)")
     else:
         d = Disturbance(kind, t_s, t.number("duration_s", math.inf, lo=0.0, lo_open=True),
                         angle_deg=t.number("angle_deg", REQUIRED, lo=-30.0, hi=30.0))

@@ -123,3 +123,9 @@ def test_the_documented_example_scenario_parses_with_every_key_it_shows():
     assert s.robot == RobotParams.from_mapping({"M": 0.9, "L": 0.09}) and s.gyro.counts_per_dps == 1.0
     assert s.stand_up_after_s == 3.0 and [d.kind for d in s.disturbances] == ["push", "slope"]
     assert s.criteria.heading_deg == (-400.0, -320.0) and s.criteria.ends_balancing is True
+
+
+def test_a_hand_written_push_of_zero_is_refused_saying_why_and_what_a_sweep_does():
+    with pytest.raises(ConfigError, match=r"#1: a push needs 'force_n' or 'pitch_torque_nm' \(non-zero\): a push of zero does nothing.*"
+                                          r"in a sweep, a push varied to zero is a member without it"):
+        parse_scenario("duration_s = 1.0\n[[disturbances]]\nkind = 'push'\nt_s = 0.5\nduration_s = 0.1\nforce_n = 0.0\n", "zero.toml")
