@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import stat
 import sys
 from pathlib import Path
 
-from core.errors import refuse_output_over_input
+from core.errors import ConfigError, refuse_output_over_input
 from nxtway.progress import Progress
 from sim.live_options import add_live_arguments, open_live, speed_of
 from sim.result import RunResult
@@ -35,11 +37,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _log_path(out: str | None, scenario: Scenario, count: int) -> Path:
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", scenario.name) or "run"
+    if out and not out.endswith(".mcap") and _is_special_file(out):
+        if count > 1:
+            raise ConfigError(f"--out {out}: {count} scenarios cannot share one device or pipe: give a folder")
+        return Path(out)  # a device or a pipe (/dev/null): written straight (docs/logs.md)
     if out and out.endswith(".mcap"):
         if count > 1:
             return Path(out).with_name(f"{Path(out).stem}-{safe}.mcap")
         return Path(out)
     return Path(out or "runs") / f"{safe}.mcap"
+
+
+def _is_special_file(path: str) -> bool:
+    """A character device or a FIFO: not a folder to put logs in, but a file to write one to."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False
+    return stat.S_ISCHR(mode) or stat.S_ISFIFO(mode)
 
 
 def _log_paths(out: str | None, scenarios: list[Scenario]) -> list[Path]:

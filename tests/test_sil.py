@@ -190,3 +190,14 @@ def test_progress_shows_on_a_terminal_and_stays_quiet_otherwise(tmp_path):
     piped = subprocess.run(argv, capture_output=True, cwd=ROOT)
     assert piped.returncode == 0 and piped.stderr == b""
     assert b"short: PASSED" in piped.stdout
+
+
+def test_a_log_to_a_device_is_written_straight(capsys):
+    """`--out /dev/null` is the device itself, not a folder to put default.mcap in (issue 32, probe m5)."""
+    from nxtway.cli import main
+
+    assert main(["sil", "--duration", "0.2", "--out", "/dev/null"]) in (0, 1)
+    out, err = capsys.readouterr()
+    assert "log: /dev/null\n" in out and err == "", err
+    assert main(["sil", "--duration", "0.2", "--out", "/dev/null", "scenarios/stand_still.toml", "scenarios/slope.toml"]) == 2
+    assert "2 scenarios cannot share one device or pipe" in capsys.readouterr().err
