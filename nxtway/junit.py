@@ -49,8 +49,12 @@ def write_junit(path: str | Path, results: Iterable) -> None:
         ET.SubElement(case, "system-out").text = f"log: {r.log}\n" + "\n".join(
             f"{c['name']}: {'pass' if c['passed'] else 'FAIL'} value={c['value']} limit={c['limit']}" for c in r.criteria
         )
-    try:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        ET.ElementTree(suite).write(path, encoding="utf-8", xml_declaration=True)
+    target = Path(path)
+    partial = target.with_name(target.name + ".partial")
+    try:  # written aside and renamed into place: a full disk leaves no half (or empty) report under the report's name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        ET.ElementTree(suite).write(partial, encoding="utf-8", xml_declaration=True)
+        os.replace(partial, target)
     except OSError as exc:
+        partial.unlink(missing_ok=True)
         raise NxtwayError(f"--junit {path}: cannot write the report: {exc.strerror or exc}") from exc

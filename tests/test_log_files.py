@@ -227,3 +227,17 @@ def test_an_interrupted_replay_marks_its_log_aborted_and_its_counts_agree(tmp_pa
     assert counts["/firmware/input"] == counts["/firmware/output"] == len(ticks) and ticks == list(range(len(ticks)))
     with LogReader(recorded) as r:
         assert len(ticks) < r.message_counts()["/firmware/input"]
+
+
+def test_a_junit_report_that_cannot_be_written_whole_leaves_no_file(tmp_path):
+    """A full disk while the report is written (RLIMIT_FSIZE: writes past 100 bytes fail): one line, exit 2, and no empty or
+    half report under its name (issue 32, probe m7). The log goes to /dev/null, which the limit does not reach."""
+    report = tmp_path / "r.xml"
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100, 100))
+
+    proc = subprocess.run([*NXTWAY, "sil", "--duration", "0.2", "--out", "/dev/null", "--junit", str(report)], capture_output=True,
+                          text=True, preexec_fn=limit, timeout=300)
+    assert proc.returncode == 2 and f"--junit {report}: cannot write the report" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and list(tmp_path.iterdir()) == []
