@@ -177,7 +177,7 @@ class FirmwareConfig:
             value = _parse(raw, key, source) if parse_strings and isinstance(raw, str) else raw
             if key.startswith("k_f.") or key.startswith("k_f["):
                 index_text = key[4:].rstrip("]")
-                if not index_text.isdigit() or int(index_text) > 3:
+                if not (index_text.isascii() and index_text.isdigit()) or int(index_text) > 3:
                     raise ConfigError(f"{source}: {key}: k_f has elements k_f.0 .. k_f.3")
                 k_f[int(index_text)] = _number(value, key, source)
                 k_f_touched = True

@@ -17,7 +17,7 @@ PathPart = str | int
 
 def parse_path(key: str) -> tuple[PathPart, ...]:
     """A dotted key as its parts; a part made of digits is a list index (disturbances.0.force_n)."""
-    return tuple(int(p) if p.isdigit() else p for p in key.split("."))
+    return tuple(int(p) if p.isascii() and p.isdigit() else p for p in key.split("."))  # "²" is a digit, but no index
 
 
 def _section_defaults(data: dict[str, Any], section: str) -> dict[str, Any] | None:

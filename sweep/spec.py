@@ -107,7 +107,8 @@ def _choice(t: Table, where: str, allowed: tuple[str, ...]) -> tuple[str, dict[s
         values = t._get("values", None, "a non-empty array of values", lambda v: isinstance(v, list) and len(v) > 0)
         fields["values"] = tuple(values)
     elif kind == "uniform":
-        fields["low"], fields["high"] = _pair(t, "uniform", "a range [low, high] of two numbers with low <= high", lambda a, b: a <= b)
+        fields["low"], fields["high"] = _pair(t, "uniform", "a range [low, high] of two numbers with low <= high, high - low finite",
+                                              lambda a, b: a <= b and math.isfinite(float(b) - float(a)))
     elif kind == "normal":
         fields["low"], fields["high"] = _pair(t, "normal", "[mean, std] with std >= 0", lambda a, b: b >= 0)
     if kind in ("uniform", "normal"):

@@ -3,6 +3,8 @@ thousands of levels deep. Each is one line naming the file and the key, exit 2; 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from core.errors import ConfigError, is_finite_number, shown
@@ -11,6 +13,7 @@ from sim.replay import parse_overrides
 from sim.scenario import parse_scenario
 from sweep.spec import parse_sweep
 
+ROOT = Path(__file__).resolve().parent.parent
 HUGE = "1" + "0" * 400  # an integer literal TOML reads exactly, and no float can hold
 
 
@@ -65,3 +68,20 @@ def test_a_dotted_set_key_thousands_of_parts_deep_is_one_line(tmp_path, capsys):
     assert main(["sweep", str(sweep), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("nxtway sweep: error: ") and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+
+
+def test_a_digit_that_is_no_index_and_a_range_too_wide_to_draw_from_are_clear_errors(tmp_path, capsys):
+    """Probe M7: "²" is a digit to str.isdigit but no list index; uniform = [-1e308, 1e308] has no finite width to draw in."""
+    push = ROOT / "scenarios" / "push_recover.toml"
+    with pytest.raises(ConfigError, match=r"disturbances has 1 item\(s\), no item ²"):
+        from sweep.members import check_axes
+
+        check_axes(parse_sweep(f'base = "{push}"\nmembers = 2\n[[vary]]\nkey = "disturbances.².force_n"\nuniform = [1, 2]\n', "s.toml"))
+    with pytest.raises(ConfigError, match=r"key 'uniform': expected a range .* high - low finite"):
+        parse_sweep(f'base = "{push}"\nmembers = 2\n[[vary]]\nkey = "battery.initial_mv"\nuniform = [-1e308, 1e308]\n', "s.toml")
+    from firmware_py.config import FirmwareConfig
+
+    with pytest.raises(ConfigError, match=r"k_f.²: k_f has elements k_f.0 .. k_f.3"):
+        FirmwareConfig().with_overrides({"k_f.²": "1"})
+    assert main(["sil", "--duration", "0.1", "--out", str(tmp_path / "x.mcap"), "--set", "disturbances.¹.force_n=1"]) == 2
+    assert "Traceback" not in capsys.readouterr().err
