@@ -16,7 +16,7 @@ from typing import Any
 import orjson
 
 from core.errors import NxtwayError
-from core.records import Mode
+from core.records import DriveCommand, Mode, SensorSample, out_of_type
 from logs.reader import MAGIC, TRUNCATION_SAID, LogReader
 from logs.schemas import DEVICE_ACTUATOR_TOPIC, DEVICE_SENSOR_TOPIC, FAULT_TOPIC, INPUT_TOPIC, LINK_TOPIC, MODE_TOPIC, OUTPUT_TOPIC
 
@@ -46,6 +46,7 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
         balancing = saturated = 0
         link_stats_payload = None
         misshapen: dict[str, int] = {}
+        malformed: list[str] = []  # inputs no device can send (core.records.out_of_type), which replay stops at
         for topic, log_time, _seq, payload in reader.raw_messages():
             counts[topic] = counts.get(topic, 0) + 1
             try:
@@ -53,10 +54,14 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
                     if first_ns is None:
                         first_ns = log_time
                     last_ns = log_time
+                    if topic == INPUT_TOPIC:
+                        problem = _input_problem(payload)
+                        if problem is not None:
+                            malformed.append(problem)
                 elif topic == OUTPUT_TOPIC:
                     out = _loads(payload)
                     if out is None:
-                        continue
+                        raise ValueError("not a JSON object")
                     tick = out.get("tick")
                     if first_tick is None:
                         first_tick = tick
@@ -93,6 +98,9 @@ def summarize(path: str | os.PathLike) -> dict[str, Any]:
         ticks = counts.get(INPUT_TOPIC, 0) or counts.get(DEVICE_SENSOR_TOPIC, 0)
         problems = list(reader.problems) + [f"{n} message(s) on {topic} do not have the fields nxtway writes and were skipped"
                                             for topic, n in misshapen.items()]
+        if malformed:
+            problems.append(f"{len(malformed)} tick(s) on {INPUT_TOPIC} hold inputs no device can send (replay stops there), "
+                            f"the first: {malformed[0]}")
         _require_nxtway(reader, meta, path)
         verdict, problems = _verdict(reader, problems)
         return {
@@ -224,6 +232,16 @@ def _more(lines: list[str], total: int, shown: int, what: str) -> None:
 
 def _name(mode: Any) -> str:
     return _MODE_NAMES.get(mode, str(mode))
+
+
+def _input_problem(payload: bytes) -> str | None:
+    """Why a /firmware/input message is not a tick a device could have sent (ValueError: not of the shape nxtway writes)."""
+    msg = _loads(payload)
+    if msg is None or not isinstance(msg.get("sensor"), dict) or not isinstance(msg.get("command"), dict):
+        raise ValueError("not a tick's input")
+    sensor, command = SensorSample(**msg["sensor"]), DriveCommand(**msg["command"])  # TypeError: missing or unknown fields
+    problem = out_of_type(sensor) or out_of_type(command)
+    return None if problem is None else f"tick {msg.get('tick')}: {problem}"
 
 
 def _loads(payload: bytes) -> dict | None:

@@ -354,3 +354,32 @@ def test_a_tick_no_device_can_send_stops_the_replay_there_naming_it_for_either_f
     assert f"identical: {target} ticks" in res.stdout, res.stdout
     with LogReader(out) as r:
         assert r.message_counts()["/firmware/output"] == target and not r.problems
+
+
+@pytest.mark.parametrize("payload, said", [
+    (b"not json", "do not have the fields nxtway writes"),
+    (b"[1, 2, 3]", "do not have the fields nxtway writes"),
+    ("no gyro", "do not have the fields nxtway writes"),
+    ("huge encoder", "hold inputs no device can send (replay stops there), the first: tick 700: SensorSample.enc_l_deg = 2147483648"),
+])
+def test_info_calls_a_log_with_a_misshapen_or_malformed_input_corrupt(sil_logs, tmp_path, payload, said):
+    """Issue 32, probe M2: what replay stops at, info does not call finished: corrupt, exit 3, the problem said."""
+    dst = tmp_path / "bad.mcap"
+
+    def poke(topic: str, data: bytes) -> bytes:
+        msg = orjson.loads(data)
+        if topic != "/firmware/input" or msg["tick"] != 700:
+            return data
+        if payload == "no gyro":
+            del msg["sensor"]["gyro_adc"]
+            return orjson.dumps(msg)
+        if payload == "huge encoder":
+            msg["sensor"]["enc_l_deg"] = 2**31
+            return orjson.dumps(msg)
+        return payload
+
+    _rewrite(sil_logs["drive_1m"], dst, change_message=poke)
+    res = _cli("info", str(dst))
+    assert res.returncode == 3 and "CORRUPT" in res.stdout and said in res.stdout + res.stderr, res.stdout + res.stderr
+    assert "Traceback" not in res.stderr
+    assert _cli("info", str(sil_logs["drive_1m"])).returncode == 0
