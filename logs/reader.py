@@ -342,6 +342,8 @@ class LogReader:
                 continue
             if op == 2:
                 return
+            if op == 15 and not skip_chunks:
+                self._check_data_crc(pos)
             if op == 6 and skip_chunks:
                 yield op, pos, None
             else:
@@ -350,6 +352,26 @@ class LogReader:
                     return
                 yield op, pos, body
             pos += 9 + length
+
+    def _check_data_crc(self, data_end: int) -> None:
+        """The DataEnd record at `data_end` holds the CRC-32 of every byte before it (magic included): a mismatch is a byte
+        changed after the writer wrote it, somewhere no other check covers (a message index, say). 0: none recorded."""
+        body = self._read_at(data_end + 9, 4)
+        if body is None:
+            return
+        (want,) = struct.unpack("<I", body)
+        if not want or self.problems or self._pending_gaps:  # none recorded, or the damage is already found and named
+            return
+        crc, pos = 0, 0
+        while pos < data_end:
+            block = self._read_at(pos, min(1 << 20, data_end - pos))
+            if block is None:
+                return
+            crc = zlib.crc32(block, crc)
+            pos += len(block)
+        if crc != want:  # every record read: no tick is lost, the file is only not what was written
+            self._problem(f"the data section's CRC-32 is {crc:#010x}, not the {want:#010x} its writer recorded in DataEnd: "
+                "bytes changed after the log was written (corrupt)")
 
     def _raw_messages(self, wanted: set[str] | None) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
         self._last_tick = None

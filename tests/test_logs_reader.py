@@ -234,3 +234,35 @@ def test_reads_a_log_written_by_mcap_python(tmp_path):
             assert r.problems == [] and r.metadata() == {"nxtway.run": {"kind": "sil"}}
             assert r.message_counts() == {"/firmware/input": 500, "/firmware/output": 500}
         assert got == [(t.timing.tick, t.sensor, t.command, t.actuator, t.state) for t in ticks]
+
+
+def test_a_byte_flipped_anywhere_in_a_finished_log_is_never_called_finished(good_log, tmp_path):
+    """Issue 32, probe M1: a flip inside a message index (which no chunk CRC covers) was read as finished; the DataEnd
+    record's CRC of the data section now catches it, so no single flipped byte of the file passes for the log as written."""
+    from logs.info import summarize
+
+    path, data, _ = good_log
+    assert summarize(path)["verdict"] == "finished"
+    rng = np.random.default_rng(77)
+    index_positions, pos = [], 8
+    while pos < len(data) - 8:  # the message index records' bytes, and random bytes anywhere
+        op, length = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
+        if op == 2:
+            break
+        if op == 7:
+            index_positions.extend(range(pos + 9, pos + 9 + length))
+        pos += 9 + length
+    picks = list(rng.choice(index_positions, 40, replace=False)) + list(rng.integers(0, len(data), 100))
+    called_finished = []
+    for k, at in enumerate(picks):
+        bad = bytearray(data)
+        bad[int(at)] ^= 1 << int(rng.integers(0, 8))
+        p = tmp_path / f"flip{k}.mcap"
+        p.write_bytes(bytes(bad))
+        try:
+            verdict = summarize(p)["verdict"]
+        except NxtwayError:
+            continue  # not readable as an nxtway log at all (a flipped magic or header): also not finished
+        if verdict == "finished":
+            called_finished.append(int(at))
+    assert called_finished == []
