@@ -124,6 +124,7 @@ def collect(reader: LogReader, truth: Iterator[tuple[int, dict]] | None = None) 
         "pwm_l", "pwm_r", "battery_raw", "battery_filt", "battery_true", "offset_est", "offset_true")}
     modes: list[tuple[float, int]] = []
     events: list[tuple[float, str]] = []
+    skipped: dict[str, int] = {}
     loads = orjson.loads
     unwrap = _Unwrap32()
     matched = next(truth, None) if truth is not None else None
@@ -134,16 +135,19 @@ def collect(reader: LogReader, truth: Iterator[tuple[int, dict]] | None = None) 
             d = loads(payload)
             if topic == OUTPUT_TOPIC:
                 phys, act = d["phys"], d["actuator"]
-                series["psi_est"].add(t, phys["psi"] * _DEG)
-                series["theta_est"].add(t, phys["theta"] * _DEG)
-                series["theta_dot_est"].add(t, phys["theta_dot"] * _DEG)
-                series["pwm_l"].add(t, act["pwm_l"])
-                series["pwm_r"].add(t, act["pwm_r"])
-                series["battery_filt"].add(t, phys["battery_mv"] / 1000.0)
-                if act["mode"] != Mode.CALIBRATING:
-                    series["offset_est"].add(t, phys["gyro_offset"])
-                if not modes or modes[-1][1] != act["mode"]:
-                    modes.append((t, act["mode"]))
+                values = [_number(v) for v in (phys["psi"], phys["theta"], phys["theta_dot"], act["pwm_l"], act["pwm_r"],
+                                                 phys["battery_mv"], phys["gyro_offset"], act["mode"])]  # all, or none of the message
+                psi, theta, theta_dot, pwm_l, pwm_r, battery_mv, gyro_offset, mode = values
+                series["psi_est"].add(t, psi * _DEG)
+                series["theta_est"].add(t, theta * _DEG)
+                series["theta_dot_est"].add(t, theta_dot * _DEG)
+                series["pwm_l"].add(t, pwm_l)
+                series["pwm_r"].add(t, pwm_r)
+                series["battery_filt"].add(t, battery_mv / 1000.0)
+                if mode != Mode.CALIBRATING:
+                    series["offset_est"].add(t, gyro_offset)
+                if not modes or modes[-1][1] != mode:
+                    modes.append((t, mode))
             elif topic == INPUT_TOPIC:
                 series["battery_raw"].add(t, d["sensor"]["battery_mv"] / 1000.0)
                 if matched is not None and not d["sensor"]["status"] & _STALE:  # a stale tick's sample is an old one
@@ -155,11 +159,18 @@ def collect(reader: LogReader, truth: Iterator[tuple[int, dict]] | None = None) 
             elif topic == TRUTH_TOPIC:
                 _add_truth(series, t, d)
             elif len(events) < 200:
-                events.append((t, d.get("reason", "")))
-        except (orjson.JSONDecodeError, KeyError, TypeError):
-            continue
+                events.append((t, str(d.get("reason", ""))))
+        except (orjson.JSONDecodeError, KeyError, TypeError, AttributeError, ValueError):  # not of the shape nxtway writes
+            skipped[topic] = skipped.get(topic, 0) + 1
     end = max((e.t[-1] for e in series.values() if e), default=0.0)
-    return {"series": series, "modes": modes, "events": events, "end_s": end}
+    return {"series": series, "modes": modes, "events": events, "end_s": end, "skipped": skipped}
+
+
+def _number(value: Any) -> float | int:
+    """A logged number as it is; TypeError for anything else (a string, a list, null), so that its message is skipped."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"not a number: {value!r}")
+    return value
 
 
 def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None, truth: str | os.PathLike | None = None) -> tuple[Path, list[str]]:
@@ -190,6 +201,8 @@ def plot_log(path: str | os.PathLike, out: str | os.PathLike | None = None, trut
                     raise NxtwayError(f"--truth {truth}: not a device emulator's log (nxtway device --out); it holds no device samples to match")
                 data = collect(reader, device_truth(truth_reader))
                 problems = list(reader.problems) + [f"{truth}: {p}" for p in truth_reader.problems]
+    problems += [f"{n} message(s) on {topic} are not of the shape nxtway writes and were left out of the figure"
+                 for topic, n in data["skipped"].items()]
     s = data["series"]
     if not s["pwm_l"] and (meta.get("nxtway.run") or {}).get("kind") == "device":
         raise NxtwayError(f"{path}: a device emulator's log has no firmware output to plot: plot the bridge's log with --truth {path}")

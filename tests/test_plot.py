@@ -115,3 +115,28 @@ def test_a_name_without_extension_gets_png_and_the_real_path_is_reported(tmp_pat
     (tmp_path / "adir").mkdir()
     with pytest.raises(NxtwayError, match="adir: it is a directory"):
         plot_log(log, tmp_path / "adir")
+
+
+@pytest.mark.parametrize("topic, change", [("/firmware/output", "pwm_l"), ("/firmware/mode", "list")])
+def test_messages_of_another_shape_are_left_out_with_a_warning(tmp_path, capsys, topic, change):
+    """Issue 32, probe M4: an output with pwm_l "x", or a mode event that is a list, is not plotted and is said, not a traceback."""
+    import orjson
+    from test_replay import _rewrite
+
+    src, dst = tmp_path / "run.mcap", tmp_path / "odd.mcap"
+    run_scenario(load_scenario(ROOT / "scenarios" / "push_recover.toml").with_run_overrides(3.0, None), src)
+
+    def odd(t: str, data: bytes) -> bytes:
+        if t != topic:
+            return data
+        if change == "list":
+            return b"[1]"
+        msg = orjson.loads(data)
+        if msg["tick"] % 100 == 0:
+            msg["actuator"]["pwm_l"] = "x"
+        return orjson.dumps(msg)
+
+    _rewrite(src, dst, change_message=odd)
+    assert main(["plot", str(dst), "-o", str(tmp_path / "odd.png")]) == 0
+    out, err = capsys.readouterr()
+    assert (tmp_path / "odd.png").is_file() and f"message(s) on {topic} are not of the shape nxtway writes" in err, err
