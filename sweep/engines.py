@@ -242,6 +242,34 @@ def _probe_scheduler(address: str) -> None:
         raise _Unreachable(f"nothing accepts connections at {host}:{port} ({exc.strerror or exc})") from None
 
 
+SCHEDULER_ANSWER_S = 20.0  # SCHEDULER_TIMEOUT: a peer that accepts TCP and never speaks Dask's protocol is given up on then
+
+
+def _client_within(distributed, address: str, seconds: float):
+    """distributed.Client(address) made in a thread and waited for at most `seconds`, at safe points (a Ctrl-C or SIGTERM
+    ends the wait): Dask's own timeout does not cover a peer that accepts the connection and then says nothing."""
+    made: dict[str, object] = {}
+
+    def connect() -> None:
+        try:
+            made["client"] = distributed.Client(address, timeout=SCHEDULER_TIMEOUT)
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread
+            made["error"] = exc
+
+    thread = threading.Thread(target=connect, name="nxtway-dask-connect", daemon=True)
+    with children_deaf_to_ctrl_c():  # the client's threads, started from this one, inherit it; this thread hears Ctrl-C
+        thread.start()
+    deadline = time.monotonic() + seconds
+    while thread.is_alive() and time.monotonic() < deadline:
+        thread.join(POLL_S)
+        safe_point()
+    if "error" in made:
+        raise made["error"]  # type: ignore[misc]
+    if "client" not in made:
+        raise _Unreachable(f"{address} accepted the connection but did not answer as a Dask scheduler within {seconds:g} s")
+    return made["client"]
+
+
 class DaskEngine:
     """The chunks as tasks on a Dask distributed cluster: --scheduler ADDRESS, or a LocalCluster of `workers` processes.
 
@@ -266,12 +294,12 @@ class DaskEngine:
             return self._client
         multiprocessing.resource_tracker.ensure_running()  # first (see ProcessEngine.run): the workers are spawned
         try:
+            if self.scheduler:
+                _probe_scheduler(self.scheduler)
+                self._client = _client_within(distributed, self.scheduler, SCHEDULER_ANSWER_S)
+                self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
             with children_deaf_to_ctrl_c():  # the LocalCluster's nannies and workers, and the client's threads
-                if self.scheduler:
-                    _probe_scheduler(self.scheduler)
-                    self._client = distributed.Client(self.scheduler, timeout=SCHEDULER_TIMEOUT)
-                    self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
-                else:
+                if not self.scheduler:
                     self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                                              dashboard_address=None, silence_logs=logging.CRITICAL)
                     # (a chunk's failure reaches the sweep through its future; the cluster's own error log, such as a

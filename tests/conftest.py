@@ -34,7 +34,8 @@ LANES = ("twins", "e2e", "realtime", "install")  # registered in pyproject.toml 
 # The files that take longest (tests/ on a 2-core machine, pytest --durations=0): started first, so that under
 # `-n auto --dist loadfile` no worker is left with a long file at the end while the other waits.
 SLOWEST_FIRST = ("test_firmware_c_install", "test_firmware_c", "test_can_hil", "test_live", "test_hil_hangs", "test_sweep_cli",
-                 "test_can_link", "test_hil_faults", "test_device_c", "test_input_files", "test_sweep_dask", "test_sweep_vector")
+                 "test_can_link", "test_hil_faults", "test_device_c", "test_input_files", "test_sweep_scheduler", "test_sweep_dask",
+                 "test_sweep_vector")
 
 
 def pytest_collection_modifyitems(config, items) -> None:
