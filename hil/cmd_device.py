@@ -48,8 +48,8 @@ def run(args: argparse.Namespace) -> int:
         refuse_output_over_input(args.out, {args.scenario: "the scenario file"}, "--out")
     modes = (TimingMode.LOCKSTEP, TimingMode.REALTIME) if args.mode == "any" else (TimingMode[args.mode.upper()],)
     timeout = float("inf") if args.handshake_timeout is None else args.handshake_timeout
-    if not timeout > 0:
-        raise ConfigError("--handshake-timeout must be a positive number of seconds")
+    if not 0 < timeout <= 86400.0 and args.handshake_timeout is not None:
+        raise ConfigError("--handshake-timeout must be a positive number of seconds, at most 86400 (a day; unset: wait for a host forever)")
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
     with CpuLatencyHold(enabled=not args.allow_cpu_sleep) as hold:

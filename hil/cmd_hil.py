@@ -75,13 +75,16 @@ def format_result(r: BridgeResult) -> str:
     return "\n".join(lines)
 
 
+MAX_TIMEOUT_S = 86400.0
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the bridge; exit 0 passed, 1 failed or stopped after a link loss, 3 link lost, 130 interrupted."""
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     scenario = scenario.with_run_overrides(args.duration)
     for name in ("link_timeout", "handshake_timeout", "stale_timeout"):
-        if not getattr(args, name) > 0:
-            raise ConfigError(f"--{name.replace('_', '-')} must be a positive number of seconds")
+        if not 0 < getattr(args, name) <= MAX_TIMEOUT_S:
+            raise ConfigError(f"--{name.replace('_', '-')} must be a positive number of seconds, at most {MAX_TIMEOUT_S:g} (a day)")
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", scenario.name) or "run"
     out = Path(args.out) if args.out else Path("runs") / f"hil-{safe}.mcap"
     if args.scenario:

@@ -10,14 +10,16 @@ from typing import Any
 from core.timebase import TICK_S
 from plant.params import config_from_mapping
 
+# (lo, lo inclusive, meaning, hi): the highs are far beyond any NXT (six AA cells: about 9.6 V fresh; the ADC reads
+# 0..65535 mV), but keep a typo (1e12 mV) from running as a battery
 _BATTERY_LIMITS = {
-    "initial_mv": (0.0, False, "no-load voltage at start, mV"),
-    "internal_resistance_ohm": (0.0, True, "internal resistance, ohm"),
-    "drop_mv_per_mah": (0.0, True, "no-load voltage fall per mAh drawn"),
-    "reading_noise_mv": (0.0, True, "reading noise standard deviation, mV"),
-    "floor_mv": (0.0, True, "lowest no-load voltage, mV"),
-    "idle_current_ma": (0.0, True, "current drawn by the brick itself, mA"),
-    "low_mv": (0.0, True, "reading below which BATTERY_LOW is flagged, mV"),
+    "initial_mv": (0.0, False, "no-load voltage at start, mV", 65535.0),
+    "internal_resistance_ohm": (0.0, True, "internal resistance, ohm", 1000.0),
+    "drop_mv_per_mah": (0.0, True, "no-load voltage fall per mAh drawn", 1000.0),
+    "reading_noise_mv": (0.0, True, "reading noise standard deviation, mV", 65535.0),
+    "floor_mv": (0.0, True, "lowest no-load voltage, mV", 65535.0),
+    "idle_current_ma": (0.0, True, "current drawn by the brick itself, mA", 100000.0),
+    "low_mv": (0.0, True, "reading below which BATTERY_LOW is flagged, mV", 65535.0),
 }
 
 

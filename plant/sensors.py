@@ -29,7 +29,7 @@ _GYRO_LIMITS = {
     "offset_counts": (0.0, True, "gyro ADC value at rest, counts", 1023.0),
     "counts_per_dps": (0.0, False, "gyro sensitivity, counts per deg/s"),
     "drift_counts_per_s": (-math.inf, True, "offset drift, counts per second"),
-    "noise_counts": (0.0, True, "white noise standard deviation, counts"),
+    "noise_counts": (0.0, True, "white noise standard deviation, counts", 1023.0),  # beyond the ADC's whole range: no sensor
 }
 
 

@@ -12,6 +12,9 @@ MAX_LAG_NS = 500_000_000  # further behind than this (a stalled machine), the pa
 _SLICE_S = 0.05  # a long wait (a gap in a replayed log) is slept in slices, so Ctrl-C still ends the run at once
 
 
+MIN_SPEED, MAX_SPEED = 1e-3, 1e6  # a 20 s run in 5.6 hours at the slowest; faster than 'max' means nothing
+
+
 def parse_speed(text: str) -> float | None:
     """'max' -> None (as fast as it runs), else a positive factor on real time ('1', '0.5', '10')."""
     if text.strip().lower() == "max":
@@ -20,8 +23,8 @@ def parse_speed(text: str) -> float | None:
         speed = float(text)
     except ValueError:
         speed = float("nan")
-    if not speed > 0 or speed == float("inf"):
-        raise ConfigError(f"--speed {text!r}: expected a positive factor on real time (1 = real time) or 'max'")
+    if not MIN_SPEED <= speed <= MAX_SPEED:
+        raise ConfigError(f"--speed {text!r}: expected a factor on real time from {MIN_SPEED:g} to {MAX_SPEED:g} (1 = real time) or 'max'")
     return speed
 
 

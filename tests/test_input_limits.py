@@ -85,3 +85,18 @@ def test_a_digit_that_is_no_index_and_a_range_too_wide_to_draw_from_are_clear_er
         FirmwareConfig().with_overrides({"k_f.²": "1"})
     assert main(["sil", "--duration", "0.1", "--out", str(tmp_path / "x.mcap"), "--set", "disturbances.¹.force_n=1"]) == 2
     assert "Traceback" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, said", [
+    (["sil", "--speed", "1e-300"], "--speed '1e-300': expected a factor on real time from 0.001 to 1e+06"),
+    (["sil", "--set", "battery.initial_mv=1e12"], "[battery]: initial_mv: expected a value <= 65535"),
+    (["sil", "--set", "gyro.noise_counts=1e300"], "[gyro]: noise_counts: expected a value <= 1023"),
+    (["hil", "--serial", "/dev/null", "--handshake-timeout", "1e300"], "--handshake-timeout must be a positive number of seconds, at most"),
+    (["hil", "--serial", "/dev/null", "--link-timeout", "inf"], "--link-timeout must be a positive number of seconds, at most"),
+    (["device", "--serial", "pty", "--handshake-timeout", "1e300"], "--handshake-timeout must be a positive number of seconds, at most"),
+])
+def test_absurd_but_finite_settings_are_bounded_with_the_bound_in_the_message(tmp_path, capsys, args, said):
+    """Issue 32, probe m6: values that were accepted and then never ended (a speed of 1e-300) or ran as no robot could."""
+    assert main([*args, *(["--out", str(tmp_path / "x.mcap")] if args[0] == "sil" else [])]) == 2
+    err = capsys.readouterr().err
+    assert said in err and len(err.strip().splitlines()) == 1, err
