@@ -7,17 +7,32 @@ finds its interfaces) and provides ``add_arguments(parser)`` and
 
 from __future__ import annotations
 
-import argparse
-import importlib
 import os
+import signal
 import sys
+
+
+def _interrupted_early(signum: int, frame: object) -> None:
+    """A Ctrl-C or SIGTERM while the command line's own modules load (argparse, gettext): nothing has been opened or
+    written yet, so the command ends at once with the status any interrupted command gives (130), not a traceback."""
+    os.write(2, b"nxtway: interrupted\n")
+    os._exit(130)
+
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") == "nxtway":  # the command, not an import
+    for _sig in (signal.SIGINT, signal.SIGTERM):  # until main() routes signals (core.interrupts); an ignored one stays ignored
+        if signal.getsignal(_sig) is not signal.SIG_IGN:
+            signal.signal(_sig, _interrupted_early)
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
 
 # nxtway's matrices are 4x4 at most: OpenBLAS's thread pool (one thread per core, spinning after each call) only burns
 # CPU that a sweep's other workers need. Set before numpy is first imported; an explicit setting is kept.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from core import interrupts
-from core.errors import NxtwayError
+from core import interrupts  # noqa: E402
+from core.errors import NxtwayError  # noqa: E402
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

@@ -218,3 +218,17 @@ def test_holds_entered_and_left_under_a_stream_of_signals_never_stay_up():
     assert proc.returncode == 0, proc.stderr
     interrupted, left_up = map(int, proc.stdout.split())
     assert left_up == 0 and interrupted == 300
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_command_line_loads_is_exit_130_not_a_traceback(sig):
+    """Issue 32, probe m4: from nxtway.cli's first line until main() routes signals, a Ctrl-C or SIGTERM ends the command
+    at once with 130 (nothing is open yet). Imported by anything but the command, the module leaves the handlers alone."""
+    code = ("import os, signal, sys\nsys.argv[0] = 'nxtway'\nimport nxtway.cli\n"
+            f"os.kill(os.getpid(), signal.{sig})\nsignal.pause()\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 130 and r.stderr == "nxtway: interrupted\n", (r.returncode, r.stderr)
+    r = subprocess.run([sys.executable, "-c", "import signal, nxtway.cli; print(signal.getsignal(signal.SIGTERM) is signal.SIG_DFL)"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert r.stdout.strip() == "True", r.stdout + r.stderr
