@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -114,6 +116,24 @@ def _human(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+LOCK_NAME = ".nxtway-sweep.lock"
+_held_locks: list[int] = []  # the results folder's lock, released when the command returns
+
+
+def _lock_folder(out: Path) -> int:
+    """An exclusive lock on the results folder (a file in it, flock): NxtwayError if another sweep holds it now."""
+    try:
+        fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise NxtwayError(f"--out {out}: cannot lock the results folder: {exc.strerror or exc}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise NxtwayError(f"--out {out}: another sweep is writing its results there now; wait for it, or choose another folder") from None
+    return fd
+
+
 def _make_folder(out: Path) -> None:
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -123,6 +143,14 @@ def _make_folder(out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the sweep (or export one member); 0 when it ran to the end, 1 with --require-all-pass and a failure, 130 interrupted."""
+    try:
+        return _run(args)
+    finally:
+        while _held_locks:
+            os.close(_held_locks.pop())
+
+
+def _run(args: argparse.Namespace) -> int:
     from sweep.report import write_report
     from sweep.results import ResultWriter
     from sweep.summary import Tracker
@@ -154,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 engine.connect()  # a scheduler out of reach is an error before anything is written
                 _make_folder(out)
+                _held_locks.append(_lock_folder(out))  # held to the command's end (or its death): one sweep writes a folder
                 _remove_earlier_member_files(out)
                 log_dir = None
                 if args.logs != "none":

@@ -71,3 +71,32 @@ def test_the_printed_worst_members_say_never_released_and_which_criteria_failed(
                "robot_ticks_per_s": 10.0, "engine": "vector", "workers": 1, "worst": worst, "out": "o"}
     line = _human(summary).splitlines()[2]
     assert "never released by the operator" in line and "0.00 deg" not in line and "failed upright, calibration_converged" in line
+
+
+def test_a_second_sweep_into_the_folder_another_is_writing_is_refused(tmp_path):
+    """Issue 32, probe M10: two sweeps into one --out mixed their tables; the folder is locked while a sweep writes it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    first = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sweep", str(TINY), "--members", "400", "--engine", "process",
+                              "--workers", "1", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and first.poll() is None and not (out / "results.csv").exists():
+            time.sleep(0.05)
+        assert first.poll() is None and (out / "results.csv").exists(), first.communicate()
+        second = subprocess.run([sys.executable, "-m", "nxtway.cli", "sweep", str(TINY), "--members", "2", "--out", str(out)],
+                                capture_output=True, text=True, env=env, timeout=120)
+        assert second.returncode == 2 and "another sweep is writing its results there now" in second.stderr, second.stderr
+        assert first.poll() is None  # the first goes on, its files its own
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=120)
+    assert first.returncode == 130
+    again = subprocess.run([sys.executable, "-m", "nxtway.cli", "sweep", str(TINY), "--members", "2", "--out", str(out)],
+                           capture_output=True, text=True, env=env, timeout=120)
+    assert again.returncode == 0, again.stderr  # the lock went with the first sweep
