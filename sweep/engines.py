@@ -148,7 +148,8 @@ class ProcessEngine:
     def run(self, spec: SweepSpec, tasks: Iterable[ChunkTask]) -> Iterator[ChunkResult]:
         """Keep IN_FLIGHT_PER_WORKER chunks per worker submitted; yield each as it completes."""
         context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload(["sweep.runner", "sweep.vector_chunk"])
+        context.set_forkserver_preload(["sweep.forkserver_life", "sweep.runner", "sweep.vector_chunk"])
+        os.environ["NXTWAY_SWEEP_MAIN_PID"] = str(os.getpid())  # the fork server dies with this process (sweep.forkserver_life)
         multiprocessing.resource_tracker.ensure_running()  # first: it unblocks SIGINT once it has started (it ignores signals itself)
         with children_deaf_to_ctrl_c():  # the fork server, and so every worker it forks
             multiprocessing.forkserver.ensure_running()

@@ -71,3 +71,35 @@ def test_a_worker_ended_half_way_through_a_result_does_not_hang_the_exit(tmp_pat
         out, err = proc.communicate()
         raise AssertionError(f"the process did not exit after close(): {out!r} {err[-2000:]!r}") from None
     assert proc.returncode == 0 and out == "closed\n", (proc.returncode, out, err[-2000:])
+
+
+def _group(pgid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-g", str(pgid)], capture_output=True, text=True).stdout.split()
+    return [int(p) for p in out]
+
+
+@pytest.mark.parametrize("engine", ["process", "vector"])
+def test_no_process_of_a_sweep_outlives_its_main_process_killed(tmp_path, engine):
+    """Issue 32, probe M11: after `kill -KILL` of a sweep's main process its fork server, workers and resource tracker
+    were alive a minute later; the fork server now dies with it (and the workers with the fork server)."""
+    import signal
+    import time
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sweep", str(ROOT / "sweeps" / "gain_robustness.toml"), "--members",
+                             "100000", "--engine", engine, "--workers", "2", "--out", str(tmp_path / "out")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(_group(proc.pid)) < 5 and proc.poll() is None:  # main, tracker, server, 2 workers
+            time.sleep(0.1)
+        assert len(_group(proc.pid)) >= 5, _group(proc.pid)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and _group(proc.pid):
+            time.sleep(0.1)
+        assert _group(proc.pid) == []
+    finally:
+        for pid in _group(proc.pid):
+            os.kill(pid, signal.SIGKILL)
