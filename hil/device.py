@@ -38,7 +38,7 @@ from hil.link import (
 )
 from hil.pacer import reduce_timer_slack
 from hil.timing_stats import LatencyStats
-from logs.recorder import Recorder
+from logs.recorder import INTERRUPTED, Recorder
 from sim.run import RunSession, run_record
 from sim.scenario import Scenario
 from sim.world import World
@@ -155,6 +155,8 @@ def run_device(link: DeviceLink, scenario: Scenario, *, handshake_timeout_s: flo
             ended = f"link lost: {exc}"
         except KeyboardInterrupt:
             ended = "interrupted"
+            if run.recorder is not None:  # the session's end is logged, and so is why it came early, as any run's
+                run.recorder.mark_aborted(INTERRUPTED)
         ended = _motors_off(session, ended)
         stats = session.stats()
         if mode == TimingMode.REALTIME:

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
+import time
 
 import orjson
 import pytest
@@ -210,3 +212,30 @@ def test_device_time_stamps_unwrap_past_2_pow_32():
     unwrap = _Unwrap32()
     stamps = [2**32 - 8000, 2**32 - 4000, 704, 4704, 4704, 8704]  # 32-bit microseconds wrap after 71 minutes; a stale repeat
     assert [unwrap(s) for s in stamps] == [2**32 - 8000, 2**32 - 4000, 2**32 + 704, 2**32 + 4704, 2**32 + 4704, 2**32 + 8704]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_device_session_is_logged_as_aborted(tmp_path, sig):
+    """Issue 32, probe m2: Ctrl-C or SIGTERM to `nxtway device --out` in a session: exit 130 and a finished log that says
+    it was interrupted (nxtway.aborted), as every other command's log does."""
+    device_log = tmp_path / "device.mcap"
+    device = start_device("--out", str(device_log))
+    bridge = start_bridge(device.port, "--out", str(tmp_path / "hil.mcap"), "--duration", "120")
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (device_log.with_name("device.partial.mcap").exists() and bridge.poll() is None
+                                                  and (tmp_path / "hil.partial.mcap").exists()):
+            time.sleep(0.05)
+        time.sleep(1.0)  # the session runs
+        device.proc.send_signal(sig)
+        rc, result = device.result(timeout_s=60)
+    finally:
+        bridge.kill()
+        bridge.communicate()
+    assert rc == 130 and result["ended"] == "interrupted", result
+    with LogReader(device_log) as r:
+        meta = r.metadata()
+        assert r.finished and not r.problems
+    assert meta["nxtway.aborted"]["reason"] == "interrupted (Ctrl-C or SIGTERM)"
+    info = subprocess.run([*NXTWAY, "info", str(device_log)], capture_output=True, text=True, timeout=60)
+    assert info.returncode == 0 and "finished, the run aborted" in info.stdout, info.stdout
