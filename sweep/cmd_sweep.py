@@ -92,11 +92,24 @@ def _write_member_files(spec: SweepSpec, out: Path, numbers: list[int]) -> None:
 
 
 def _remove_earlier_member_files(out: Path) -> None:
-    """An earlier sweep's member files and logs in DIR would pass for this one's: remove them (only names NNNNNN.toml/.mcap)."""
+    """An earlier sweep's member files and logs in DIR would pass for this one's: remove them (only names NNNNNN.toml/.mcap,
+    and the NNNNNN.partial.mcap of a member whose run was killed while it logged)."""
     for folder, suffix in (("members", ".toml"), ("logs", ".mcap")):
         for path in (out / folder).glob(f"*{suffix}") if (out / folder).is_dir() else ():
-            if path.stem.isdigit() and len(path.stem) >= 6:
+            if _member_number(path.name.removesuffix(suffix).removesuffix(".partial")):
                 path.unlink()
+
+
+def _member_number(stem: str) -> bool:
+    return stem.isascii() and stem.isdigit() and len(stem) >= 6
+
+
+def _remove_partial_logs(log_dir: Path | None) -> None:
+    """After an interrupted sweep: the logs of members whose runs were cut short are no member's result (the sweep's rows
+    are what it finished); a log at its own name is always a whole run's, so no NNNNNN.partial.mcap is left."""
+    for path in log_dir.glob("*.partial.mcap") if log_dir is not None and log_dir.is_dir() else ():
+        if _member_number(path.name.removesuffix(".partial.mcap")):
+            path.unlink(missing_ok=True)
 
 
 def _human(summary: dict[str, Any]) -> str:
@@ -222,6 +235,7 @@ def _run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise NxtwayError(f"cannot write the sweep's summary and report in {out}: {exc.strerror or exc}") from None
     if interrupted:
+        _remove_partial_logs(out / "logs")  # the engine is closed: no worker writes them any more
         print(f"nxtway sweep: interrupted: {tracker.completed} of {spec.members} members written to {out}", file=sys.stderr)
         return 130
     if args.require_all_pass and tracker.failed:

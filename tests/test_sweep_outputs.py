@@ -100,3 +100,32 @@ def test_a_second_sweep_into_the_folder_another_is_writing_is_refused(tmp_path):
     again = subprocess.run([sys.executable, "-m", "nxtway.cli", "sweep", str(TINY), "--members", "2", "--out", str(out)],
                            capture_output=True, text=True, env=env, timeout=120)
     assert again.returncode == 0, again.stderr  # the lock went with the first sweep
+
+
+def test_no_partial_member_log_is_left_by_an_interrupt_or_kept_by_a_rerun(tmp_path, capsys):
+    """Issue 32, probe m1: SIGTERM to a sweep with --logs left logs/NNNNNN.partial.mcap (3 of 50), which reruns never
+    removed. An interrupted sweep removes the logs its members did not finish; a rerun removes an earlier one's."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sweep", str(TINY), "--members", "200", "--engine", "process",
+                             "--workers", "2", "--logs", "all", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and len(list((out / "logs").glob("*.mcap"))) < 4:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGTERM)  # the whole group, as a terminal or a CI runner's timeout does
+    proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert list((out / "logs").glob("*.partial.mcap")) == [] and list((out / "logs").glob("*.mcap"))
+    planted = out / "logs" / "000005.partial.mcap"  # as a SIGKILLed sweep (no clean-up at all) leaves one
+    planted.write_bytes(b"\x89MCAP0\r\n")
+    keep = out / "logs" / "notes.partial.mcap"
+    keep.write_text("not a member's")
+    assert main(["sweep", str(TINY), "--members", "2", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert not planted.exists() and keep.exists()
