@@ -10,6 +10,7 @@ import stat
 import sys
 from pathlib import Path
 
+from core import interrupts
 from core.errors import ConfigError, refuse_output_over_input
 from nxtway.progress import Progress
 from sim.live_options import add_live_arguments, open_live, speed_of
@@ -105,20 +106,35 @@ def run(args: argparse.Namespace) -> int:
 
         check_junit_path(args.junit, args.scenarios, paths)
     speed = speed_of(args)
-    with open_live(args, "sil") as live:
+    live_view = open_live(args, "sil")
+    live = live_view.__enter__()
+    try:
         for scenario, path in zip(scenarios, paths):
             with Progress(scenario.name, scenario.ticks) as progress:
                 result = run_scenario(scenario, path, progress=progress.update, implementation=args.firmware, live=live, speed=speed)
-            results.append(result)
-            if args.json:
-                print(json.dumps(result.to_json()), flush=True)
-            else:
-                print(format_summary(result), flush=True)
-    if args.junit:
-        from nxtway.junit import write_junit
+            with interrupts.held():  # the result is said whole
+                results.append(result)
+                if args.json:
+                    print(json.dumps(result.to_json()), flush=True)
+                else:
+                    print(format_summary(result), flush=True)
+    except KeyboardInterrupt as exc:
+        if len(results) < len(scenarios):  # a run was cut short: the command was interrupted
+            live_view.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+    except BaseException as exc:
+        live_view.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    try:
+        with interrupts.held():  # every run has ended and its log is whole: a signal from here on changes nothing
+            live_view.__exit__(None, None, None)  # (the live view's close is bounded: logs.live)
+            if args.junit:
+                from nxtway.junit import write_junit
 
-        write_junit(args.junit, results)
-    if not args.json and len(results) > 1:
-        passed = sum(r.passed for r in results)
-        print(f"{passed} of {len(results)} scenarios passed", file=sys.stdout)
+                write_junit(args.junit, results)
+            if not args.json and len(results) > 1:
+                passed = sum(r.passed for r in results)
+                print(f"{passed} of {len(results)} scenarios passed", file=sys.stdout)
+    except KeyboardInterrupt:
+        pass
     return 0 if all(r.passed for r in results) else 1

@@ -196,8 +196,8 @@ def test_the_port_in_use_is_a_clear_error(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--live", "localhost:http"], "expected [HOST:]PORT"),
     (["--live", "70000"], "the port must be in 0..65535"),
-    (["--speed", "0"], "--speed '0': expected a positive factor"),
-    (["--speed", "fast"], "--speed 'fast': expected a positive factor"),
+    (["--speed", "0"], "--speed '0': expected a factor on real time from 0.001 to 1e+06"),
+    (["--speed", "fast"], "--speed 'fast': expected a factor on real time from 0.001 to 1e+06"),
 ])
 def test_bad_live_options_are_clear_errors(tmp_path, args, message):
     r = subprocess.run([*NXTWAY, "sil", "--duration", "0.4", "--out", str(tmp_path / "x.mcap"), *args], capture_output=True, text=True, cwd=ROOT,
@@ -249,3 +249,21 @@ def test_a_run_makes_no_channel_after_its_live_view_listens(tmp_path, command):
         else:
             replay_log(recorded, out=tmp_path / "live.mcap", live=server)
         assert server.late_topics == []
+
+
+def test_a_signal_after_the_last_tick_while_the_live_view_closes_changes_nothing(tmp_path):
+    """Issue 32, probe m3: SIGTERM once the run's result is printed (the live view closing) gave exit 130 on a complete,
+    passed log; now, as for a sweep's late signal, the run's own status stands."""
+    import signal
+
+    for k in range(3):
+        log = tmp_path / f"late{k}.mcap"
+        proc = start("sil", "scenarios/stand_still.toml", "--duration", "1", "--speed", "max", "--json", "--out", str(log))
+        line = proc.stdout.readline()  # the result: every tick is run and logged
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+        result = json.loads(line)
+        with LogReader(log) as reader:
+            meta = reader.metadata()
+            assert reader.finished and "nxtway.aborted" not in meta
+        assert proc.returncode == (0 if result["passed"] else 1), (proc.returncode, err)
