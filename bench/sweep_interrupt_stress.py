@@ -2,12 +2,16 @@
 
 Each iteration draws (seeded) an engine (vector or process; dask with
 --dask), a chunk size, a signal (SIGINT or SIGTERM), whom it goes to (the
-whole process group, as Ctrl-C on a terminal does, or the main process only)
-and when: once the sweep has made its output directory (before that, the
+whole process group, as Ctrl-C on a terminal does, or the main process only;
+or SIGKILL to the main process alone, as an out-of-memory killer does),
+whether it logs its failing members (--logs failures), and when: once the sweep has made its output directory (before that, the
 signal may come before Python has even set up its handlers), at a random
 moment within 3 s (while the pool starts) or after 0 to 40 rows are on disk. Every
 sweep must exit within a bound, 130 (or 0 if it finished first), with no
-traceback, and leave no process of its group alive 10 s later; its results
+traceback, and leave no process of its group alive 10 s later (a SIGKILLed one
+too: its fork server and workers die with it), and no partial member log
+(logs/NNNNNN.partial.mcap) unless it was SIGKILLed; a SIGKILLed sweep's
+results.csv holds whole rows of distinct members; its results
 are then read by independent readers (unless it was interrupted before it
 made its output directory, while it started: then there is nothing to read) (pyarrow.parquet, the csv module, json):
 as many unique members in results.parquet and results.csv as summary.json
@@ -99,11 +103,12 @@ def one(k: int, rng: random.Random, tmp: Path, engines: tuple[str, ...]) -> dict
     engine = rng.choice(engines)
     chunk = rng.choice((1, 8)) if engine == "process" else rng.choice((1, 32, 64))
     members = chunk * rng.randint(8, 20)
-    sig = rng.choice((signal.SIGINT, signal.SIGTERM))
-    to_group = rng.random() < 0.75
+    sig = rng.choice((signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGTERM, signal.SIGKILL))
+    to_group = rng.random() < 0.75 and sig != signal.SIGKILL
+    logs = rng.choice(("none", "failures"))
     after_rows = rng.choice((None, 0, 1, 5, 40))
     case = {"k": k, "engine": engine, "chunk": chunk, "members": members, "signal": sig.name, "to": "group" if to_group else "main",
-            "after_rows": after_rows}
+            "after_rows": after_rows, "logs": logs}
     folder = tmp / f"s{k}"
     folder.mkdir()
     (folder / "s.toml").write_text(SWEEP.format(members=members, seed=k))
@@ -111,7 +116,8 @@ def one(k: int, rng: random.Random, tmp: Path, engines: tuple[str, ...]) -> dict
     err_path = folder / "stderr.txt"
     with open(err_path, "w") as err:
         proc = subprocess.Popen([sys.executable, "-m", "nxtway.cli", "sweep", str(folder / "s.toml"), "--out", str(out), "--engine", engine,
-                                 "--workers", "2", "--chunk", str(chunk), "--json"], stdout=subprocess.PIPE, stderr=err, text=True,
+                                 "--workers", "2", "--chunk", str(chunk), "--logs", logs, "--json"], stdout=subprocess.PIPE, stderr=err,
+                                text=True,
                                 start_new_session=True, cwd=ROOT, env=dict(os.environ, PYTHONFAULTHANDLER="1"))
     problems: list[str] = []
     deadline = time.monotonic() + EXIT_BOUND_S  # first the sweep's start: its output directory (a signal before its handlers exist is Python's)
@@ -140,7 +146,8 @@ def one(k: int, rng: random.Random, tmp: Path, engines: tuple[str, ...]) -> dict
                                                    err_path.read_text()[-4000:]]}
     code = proc.returncode
     stderr = err_path.read_text()
-    if code not in (0, 130):
+    killed = sig == signal.SIGKILL and code == -signal.SIGKILL
+    if code not in (0, 130) and not killed:
         problems.append(f"exit {code}: {stderr.strip()[-300:]}")
     if "Traceback" in stderr:
         problems.append(f"traceback: {stderr.strip()[-600:]}")
@@ -153,7 +160,29 @@ def one(k: int, rng: random.Random, tmp: Path, engines: tuple[str, ...]) -> dict
     early = code == 130 and not out.exists()  # interrupted before the sweep had made its output: nothing to check but the exit
     if code in (0, 130) and not early:
         problems += check_files(out, stdout, code == 130, chunk)
+        partial = sorted(p.name for p in (out / "logs").glob("*.partial.mcap")) if (out / "logs").is_dir() else []
+        if partial:
+            problems.append(f"partial member logs left: {partial}")
+    if killed:
+        problems += check_killed_rows(out)
     return {**case, "exit": "130 before any output" if early else code, "problems": problems}
+
+
+def check_killed_rows(out: Path) -> list[str]:
+    """A SIGKILLed sweep's results.csv (appended chunk by chunk): whole rows, each member once."""
+    try:
+        with open(out / "results.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+    except FileNotFoundError:
+        return []  # killed before the first chunk was written
+    except (OSError, csv.Error) as exc:
+        return [f"results.csv unreadable after SIGKILL: {exc}"]
+    members = [row.get("member") for row in rows]
+    if any(m is None or not m.isdigit() for m in members) or any(None in row.values() for row in rows):
+        return ["results.csv holds a cut row after SIGKILL"]
+    if len(set(members)) != len(members):
+        return ["results.csv holds a member twice after SIGKILL"]
+    return []
 
 
 def main() -> int:
