@@ -12,12 +12,12 @@ character device (a pipe to another program, /dev/null) is written straight.
 from __future__ import annotations
 
 import errno
-import fcntl
 import os
 import stat
 from pathlib import Path
 
 from core.errors import NxtwayError
+from core.filelock import open_locked
 
 _DIRECT_KINDS = (stat.S_ISFIFO, stat.S_ISCHR)
 
@@ -83,13 +83,10 @@ class LogFile:
         """Open and lock the partial file; refuse if a live process holds it; retry if it was renamed away meanwhile."""
         while True:
             try:
-                fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o644)
+                fd = open_locked(partial)
             except OSError as exc:
                 raise LogWriteError(f"cannot write log {self.path}: {_why(exc)} ({partial})") from exc
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
+            if fd is None:
                 raise LogWriteError(f"cannot write log {self.path}: another run is writing it now ({partial} is locked); "
                                     "give this run another --out, or wait") from None
             try:

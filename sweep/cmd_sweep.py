@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import fcntl
 import json
 import os
 import sys
@@ -13,6 +12,7 @@ from typing import Any
 
 from core import interrupts
 from core.errors import ConfigError, NxtwayError, refuse_output_over_input
+from core.filelock import open_locked
 from sim.scenario_keys import parse_set_option
 from sweep.engines import DEFAULT_ENGINE, ENGINES, EngineOptions, chunk_tasks, default_chunk, default_workers, make_engine
 from sweep.members import build_member, check_axes
@@ -136,14 +136,11 @@ _held_locks: list[int] = []  # the results folder's lock, released when the comm
 def _lock_folder(out: Path) -> int:
     """An exclusive lock on the results folder (a file in it, flock): NxtwayError if another sweep holds it now."""
     try:
-        fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = open_locked(out / LOCK_NAME)
     except OSError as exc:
         raise NxtwayError(f"--out {out}: cannot lock the results folder: {exc.strerror or exc}") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
-        raise NxtwayError(f"--out {out}: another sweep is writing its results there now; wait for it, or choose another folder") from None
+    if fd is None:
+        raise NxtwayError(f"--out {out}: another sweep is writing its results there now; wait for it, or choose another folder")
     return fd
 
 
