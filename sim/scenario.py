@@ -126,6 +126,20 @@ class Scenario:
                    for name, values in tables.items()}
         return replace(self, **changes)
 
+    def with_items(self, items: dict[tuple[str, int], dict[str, Any]], source: str) -> Scenario:
+        """The scenario with some command steps, disturbances or faults changed ((list, index) -> the item's whole table, as
+        a file holds it), each validated as that item of a file would be (errors name `source`, the list and the item), the
+        order and end-of-run rules checked again; the other items are shared."""
+        if not items:
+            return self
+        changed: dict[str, list] = {}
+        for (name, index), table in sorted(items.items()):
+            parsed = changed.setdefault(name, list(getattr(self, name)))
+            parsed[index] = ITEM_PARSERS[name](table, f"{source}: [[{name}]] #{index + 1}")
+        scenario = replace(self, **{name: tuple(parsed) for name, parsed in changed.items()})
+        _check_times(scenario, source)
+        return scenario
+
     def to_metadata(self) -> dict[str, Any]:
         """What the MCAP log records of the scenario."""
         return {"name": self.name, "source": self.source, "duration_s": self.duration_s, "seed": self.seed, "toml": self.toml_text}
@@ -281,6 +295,10 @@ def _criteria(data: Any, where: str) -> Criteria:
     return c
 
 
+# the lists of a scenario whose items are tables, and each item's parser (Scenario.with_items, sweep members)
+ITEM_PARSERS: dict[str, Callable[[Any, str], Any]] = {"commands": _command, "disturbances": _disturbance, "faults": _fault}
+
+
 def parse_scenario(text: str, source: str) -> Scenario:
     """Parse and validate a scenario's TOML text; `source` names it in error messages."""
     return scenario_from_data(parse_toml(text, source), source, text)
@@ -290,7 +308,7 @@ def scenario_from_data(data: dict[str, Any], source: str, text: str = "") -> Sce
     """Validate a scenario's tables as tomllib parses them from its file (`text`, the file itself, if at hand: logs keep
     it); parse_scenario without the parse, for a sweep's members, whose tables are made, not read."""
     top = Table(data, source)
-    duration_s = t_max = top.number("duration_s", REQUIRED, lo=TICK_S, hi=MAX_DURATION_S)
+    duration_s = top.number("duration_s", REQUIRED, lo=TICK_S, hi=MAX_DURATION_S)
     operator = Table(top.table("operator"), f"{source}: [operator]")
     scenario = Scenario(
         name=top.string("name", Path(source).stem),
@@ -309,14 +327,20 @@ def scenario_from_data(data: dict[str, Any], source: str, text: str = "") -> Sce
     )
     operator.done()
     top.done()
+    _check_times(scenario, source)
+    return scenario
+
+
+def _check_times(scenario: Scenario, source: str) -> None:
+    """The command steps in order, and no step, disturbance or fault after the end of the run."""
     times = [c.t_s for c in scenario.commands]
     if times != sorted(times):
         raise ConfigError(f"{source}: [[commands]]: 't_s' must not decrease from one step to the next, got {times}")
+    t_max = scenario.duration_s
     for what, items in (("commands", scenario.commands), ("disturbances", scenario.disturbances), ("faults", scenario.faults)):
         for i, item in enumerate(items):
             if item.t_s > t_max:
                 raise ConfigError(f"{source}: [[{what}]] #{i + 1}: 't_s' = {item.t_s} is after the end of the run (duration_s = {t_max})")
-    return scenario
 
 
 DEFAULT_SOURCE = "<built-in default scenario>"

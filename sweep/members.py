@@ -20,7 +20,7 @@ import numpy as np
 
 from core.errors import ConfigError
 from sim import tomlw
-from sim.scenario import CONFIG_TABLES, Scenario, Table, parse_scenario, scenario_from_data
+from sim.scenario import CONFIG_TABLES, ITEM_PARSERS, Scenario, Table, parse_scenario, scenario_from_data
 from sim.scenario_keys import set_path
 from sweep.spec import Axis, SweepSpec
 
@@ -29,7 +29,8 @@ from sweep.spec import Axis, SweepSpec
 class Member:
     """One member: its number, each axis's choice by column (for scale: the factor), and its scenario's tables (`data`)
     with the comment lines of its file (`header`); `text` is that file. `base` is the sweep's typed base scenario where
-    the member differs from it only in its seed and in values of config tables (`config_values`: table -> key -> value)."""
+    the member differs from it only in its seed, in values of config tables (`config_values`: table -> key -> value) and
+    in values of command steps, disturbances or faults (`item_tables`: (list, index) -> the item's table)."""
 
     index: int
     choices: dict[str, Any]
@@ -39,6 +40,7 @@ class Member:
     source: str
     base: Scenario | None = field(default=None, repr=False, compare=False)  # base_scenario(spec)
     config_values: dict[str, dict[str, Any]] = field(default_factory=dict, repr=False, compare=False)
+    item_tables: dict[tuple[str, int], dict[str, Any]] = field(default_factory=dict, repr=False, compare=False)
 
     @functools.cached_property
     def text(self) -> str:
@@ -47,16 +49,17 @@ class Member:
 
     def scenario(self, with_text: bool = True) -> Scenario:
         """The member's scenario, validated exactly as `nxtway sil` validates its file (a bad value names the member).
-        Without text, it carries no TOML text (for runs that log nothing) and skips the file: the base's typed configs
-        with the member's values replaced (each validated as its table's key would be), where the member varies only
-        seeds and config tables; else made from the member's tables, which are what tomllib parses from that file."""
+        Without text, it carries no TOML text (for runs that log nothing) and skips the file: the base's typed scenario
+        with the member's values replaced (each validated as in a file: a config table's key, or the varied item whole),
+        where the member varies only those; else made from the member's tables, which are what tomllib parses from that
+        file."""
         try:
             if with_text:
                 return parse_scenario(self.text, self.source)
             if self.base is not None:
                 seed = Table({"seed": self.seed}, self.source).integer("seed", 0, lo=0, hi=2**63 - 1)
-                return replace(self.base.with_config_tables(self.config_values, self.source), name=self.data["name"], seed=seed,
-                               source=self.source, toml_text="")
+                made = self.base.with_config_tables(self.config_values, self.source).with_items(self.item_tables, self.source)
+                return replace(made, name=self.data["name"], seed=seed, source=self.source, toml_text="")
             return scenario_from_data(self.data, self.source)
         except ConfigError as exc:
             varied = ", ".join(f"{k} = {json.dumps(v)}" for k, v in self.choices.items())
@@ -129,15 +132,20 @@ def _unvaried_tables(spec: SweepSpec, index: int) -> dict[str, Any]:
     return data
 
 
-def _typed(axis: Axis) -> bool:
-    """The axis varies the seed or one value of a config table: a member can be made by replacing it in the base's configs."""
-    return axis.path == ("seed",) or (len(axis.path) == 2 and axis.path[0] in CONFIG_TABLES)
+def _typed(axis: Axis, base: dict[str, Any]) -> bool:
+    """The axis varies the seed, one value of a config table or one value of an item the base has (disturbances.0.force_n):
+    a member can be made by replacing it in the base's typed scenario."""
+    path = axis.path
+    if path == ("seed",) or (len(path) == 2 and path[0] in CONFIG_TABLES):
+        return True
+    items = base.get(path[0]) if len(path) == 3 and path[0] in ITEM_PARSERS else None
+    return isinstance(items, list) and isinstance(path[1], int) and 0 <= path[1] < len(items) and isinstance(items[path[1]], dict)
 
 
 def base_scenario(spec: SweepSpec) -> Scenario | None:
     """The sweep's base as a typed scenario (parsed once), if its members differ from it only in seeds and values of config
     tables; None if they vary more, or if the base alone is not a valid scenario (its members then are, one by one)."""
-    if not spec.axes or not all(map(_typed, spec.axes)):
+    if not spec.axes or not all(_typed(axis, spec.base) for axis in spec.axes):
         return None
     try:
         return scenario_from_data(_unvaried_tables(spec, 0), f"{spec.source}: base")
@@ -169,6 +177,7 @@ def build_member(spec: SweepSpec, index: int, base: Scenario | None = None) -> M
     choices = member_choices(spec, index)
     data = _unvaried_tables(spec, index)
     config_values: dict[str, dict[str, Any]] = {}
+    items: set[tuple[str, int]] = set()
     for axis in spec.axes:
         choice = choices[axis.column]
         value = _scaled(axis.base_value, choice) if axis.scale else copy.deepcopy(choice)
@@ -176,14 +185,18 @@ def build_member(spec: SweepSpec, index: int, base: Scenario | None = None) -> M
         set_path(data, axis.path, value, f"{spec.source}: member {index}: {axis.key}")
         if base is not None and axis.path[0] in CONFIG_TABLES:
             config_values.setdefault(axis.path[0], {})[axis.path[1]] = value
+        elif base is not None and axis.path[0] in ITEM_PARSERS:
+            items.add((axis.path[0], axis.path[1]))
     left_out = _drop_zero_pushes(spec, data)
+    if left_out:
+        base = None  # an item the base has is not the member's: it is made from its own tables
     varied = "".join(f"\n  {k} = {json.dumps(v)}" for k, v in choices.items())
     header = (f"member {index} of {spec.members} of the sweep {spec.name!r} ({spec.source}; base {spec.base_source})"
               f"\nvaried:{varied or ' nothing'}\nrun it alone: nxtway sil THIS_FILE")
     header += "".join(f"\nleft out: the base's disturbances.{i}, a push varied to zero (in a sweep, a member without it)" for i in left_out)
     seed = data.get("seed", 0)
     return Member(index, choices, seed if isinstance(seed, int) and not isinstance(seed, bool) else -1, data, header,
-                  f"{spec.source}: member {index}", base, config_values)
+                  f"{spec.source}: member {index}", base, config_values, {key: data[key[0]][key[1]] for key in items})
 
 
 def members(spec: SweepSpec, start: int, stop: int) -> Iterator[Member]:

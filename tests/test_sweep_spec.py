@@ -131,8 +131,8 @@ def test_a_member_made_from_its_tables_is_the_member_parsed_from_its_file(path, 
     import dataclasses
 
     spec = sweep(MIXED, tmp_path) if path == "mixed" else load_sweep(path)
-    base = base_scenario(spec)  # members that vary only seeds and config tables are made from its typed configs
-    assert (base is None) == (Path(path).stem in ("mixed", "push_monte_carlo")), path  # those vary a push too
+    base = base_scenario(spec)  # members that vary seeds, config values and items' values are made from the typed base
+    assert base is not None, path
     for index in sorted({0, 1, spec.members // 2, spec.members - 1}):
         m = build_member(spec, index, base)
         fast = m.scenario(with_text=False)  # first: the file (m.text) is written after, from the same tables
@@ -228,3 +228,16 @@ def test_cli_bad_sweep_exits_2_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("nxtway sweep: error: ") and "member 1" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_sweep_that_varies_more_than_values_makes_its_members_from_their_tables():
+    """The typed base serves members that vary seeds, config values and values of the base's items; one that varies the
+    run's length (or an item the base does not have) is made from its own tables, the same scenario either way."""
+    spec = parse_sweep(f'base = "{PUSH}"\n[[vary]]\nkey = "duration_s"\nvalues = [6.0, 8.0]\n', "s.toml")
+    assert base_scenario(spec) is None
+    assert [m.scenario(with_text=False).duration_s for m in members(spec, 0, 2)] == [6.0, 8.0]
+    spec = parse_sweep(f'base = "{PUSH}"\nmembers = 3\n[[vary]]\nkey = "disturbances.0.t_s"\nuniform = [0.5, 1.5]\n', "s.toml")
+    made = [m.scenario(with_text=False) for m in members(spec, 0, 3)]
+    parsed = [build_member(spec, i).scenario() for i in range(3)]
+    assert base_scenario(spec) is not None and [s.disturbances for s in made] == [s.disturbances for s in parsed]
+    assert all(s.robot is made[0].robot and s.commands is made[0].commands for s in made)  # what is not varied, shared
