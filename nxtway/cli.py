@@ -11,10 +11,15 @@ import os
 import signal
 import sys
 
+_main_started = False
+
 
 def _interrupted_early(signum: int, frame: object) -> None:
     """A Ctrl-C or SIGTERM while the command line's own modules load (argparse, gettext): nothing has been opened or
-    written yet, so the command ends at once with the status any interrupted command gives (130), not a traceback."""
+    written yet, so the command ends at once with the status any interrupted command gives (130), not a traceback.
+    Once main() has run (its signals routed while the command ran), a late one changes nothing: the status stands."""
+    if _main_started:
+        return
     os.write(2, b"nxtway: interrupted\n")
     os._exit(130)
 
@@ -60,6 +65,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script."""
+    global _main_started
+    _main_started = True
     argv = list(sys.argv[1:] if argv is None else argv)
     name = next((a for a in argv if not a.startswith("-")), None)
     if name not in COMMANDS:
