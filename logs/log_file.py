@@ -54,6 +54,9 @@ class LogFile:
             self.fd = self._open_direct(mode)
             return
         target = Path(os.path.realpath(self.path)) if self.path.is_symlink() else self.path
+        if target.name.endswith((".partial.mcap", ".partial")):
+            raise LogWriteError(f"cannot write log {self.path}: a name ending .partial.mcap is where a run writes its log while it "
+                                "runs (another run's, or a killed one's): give the log its own name")
         self.path = target
         self._make_parent(target)
         self.partial = partial_path(target)
@@ -106,6 +109,13 @@ class LogFile:
         os.close(fd)
         if self.partial is not None:
             self.partial.unlink(missing_ok=True)
+
+    def keep_unfinished(self) -> None:
+        """Close without putting the file in place: a log whose writing failed stays NAME.partial.mcap (readable up to its
+        last whole chunk), and a log already at NAME is untouched."""
+        fd, self.fd = self.fd, None
+        if fd is not None:
+            os.close(fd)
 
     def commit(self) -> None:
         """Rename the partial file to the log's name (when it has one) and close; safe to call twice."""

@@ -129,7 +129,8 @@ class McapFileWriter:
     def finish(self) -> None:
         """Write the last chunk, data end, summary, footer and closing magic, then put the file in place; safe to call twice.
 
-        After a failed write only the renaming is done: the log keeps what was written and reads as incomplete.
+        After a failed write (a full disk) the file is not put in place: it stays NAME.partial.mcap with what was written,
+        which reads as incomplete, and a log already at NAME is untouched.
         """
         if self._fd is None:
             return
@@ -141,7 +142,10 @@ class McapFileWriter:
                     self._write_summary()
             finally:
                 self._fd = None
-                self._file.commit()
+                if self._failed is None:
+                    self._file.commit()
+                else:
+                    self._file.keep_unfinished()
 
     def _finish_chunk(self) -> None:
         """Write the chunk in progress and its message indexes as one write (callers hold Ctrl-C/SIGTERM off).
@@ -242,7 +246,9 @@ class McapFileWriter:
                 written = os.write(self._fd, view)
                 view = view[written:]
         except OSError as exc:
-            self._failed = LogWriteError(f"cannot write log {self.path}: {exc.strerror or exc}; it holds what was written before")
+            kept = self._file.partial
+            where = f"what was written before is in {kept}" if kept is not None else "it holds what was written before"
+            self._failed = LogWriteError(f"cannot write log {self.path}: {exc.strerror or exc}; {where}")
             raise self._failed from exc
         if data_section:
             self._data_crc = zlib.crc32(data, self._data_crc)

@@ -146,21 +146,38 @@ def test_nxtway_sil_with_an_out_under_a_file_says_so_without_a_traceback(tmp_pat
     assert "cannot write log" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_a_full_disk_ends_the_run_with_one_line_and_a_readable_log(tmp_path):
-    """RLIMIT_FSIZE makes writes past 200 kB fail (EFBIG) as a full disk would (ENOSPC): one error, what was written stays readable."""
+@pytest.mark.parametrize("firmware", ["py", "c"])
+def test_a_full_disk_ends_the_run_with_one_line_and_keeps_the_earlier_log(tmp_path, firmware):
+    """RLIMIT_FSIZE makes writes past 200 kB fail (EFBIG) as a full disk would (ENOSPC): one error; what was written stays
+    readable as NAME.partial.mcap, and the finished log already at NAME is untouched (issue 32, probe S1: it was replaced
+    by the truncated one)."""
     path = tmp_path / "full.mcap"
+    first = subprocess.run([*NXTWAY, "sil", "--duration", "1", "--out", str(path), "--firmware", firmware], capture_output=True,
+                           text=True, timeout=300)
+    assert first.returncode in (0, 1) and path.exists(), first.stderr
+    before = path.read_bytes()
 
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
 
-    proc = subprocess.run([*NXTWAY, "sil", "--duration", "60", "--out", str(path)], capture_output=True, text=True, preexec_fn=limit, timeout=300)
+    proc = subprocess.run([*NXTWAY, "sil", "--duration", "60", "--out", str(path), "--firmware", firmware], capture_output=True,
+                          text=True, preexec_fn=limit, timeout=300)
     assert proc.returncode == 2, proc.stderr
-    assert "cannot write log" in proc.stderr and "Traceback" not in proc.stderr
-    assert path.exists() and not partial_path(path).exists()
-    with LogReader(path) as r:
+    assert "cannot write log" in proc.stderr and f"what was written before is in {partial_path(path)}" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert path.read_bytes() == before  # the earlier, finished log
+    with LogReader(partial_path(path)) as r:
         ticks = [t.tick for t in r.ticks()]
         assert not r.finished
         assert ticks and ticks == list(range(len(ticks)))
+
+
+def test_a_log_name_ending_partial_is_refused(tmp_path):
+    """Issue 32, probe S2: `--out x.partial.mcap` is where the run writing x.mcap keeps its log: refused, one line."""
+    proc = subprocess.run([*NXTWAY, "sil", "--duration", "0.2", "--out", str(tmp_path / "x.partial.mcap")], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 2 and "a name ending .partial.mcap is where a run writes its log" in proc.stderr, proc.stderr
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_signals_from_another_thread_never_corrupt_a_log(tmp_path):
