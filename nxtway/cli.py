@@ -30,6 +30,7 @@ if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") =
             signal.signal(_sig, _interrupted_early)
 
 import argparse  # noqa: E402
+import difflib  # noqa: E402
 import importlib  # noqa: E402
 
 # nxtway's matrices are 4x4 at most: OpenBLAS's thread pool (one thread per core, spinning after each call) only burns
@@ -52,10 +53,26 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with the nearest known option named when one is not known (--duraton: did you mean --duration?)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        if message.startswith("unrecognized arguments: "):
+            parsers = [self] + [p for a in self._actions if isinstance(a, argparse._SubParsersAction) for p in a.choices.values()]
+            known = sorted({o for p in parsers for a in p._actions for o in a.option_strings if o.startswith("--")})
+            for word in message.removeprefix("unrecognized arguments: ").split():
+                near = difflib.get_close_matches(word.split("=")[0], known, n=1) if word.startswith("--") else []
+                if near:
+                    message += f" (did you mean {near[0]}?)"
+                    break
+        super().error(message)
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The top-level parser; with `only`, just that subcommand's module is imported."""
-    parser = argparse.ArgumentParser(prog="nxtway", description="NXTway-GS firmware simulator: SIL, HIL, MCAP logs, replay.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser = _Parser(prog="nxtway", description="NXTway-GS firmware simulator: SIL, HIL, MCAP logs, replay.")
+    parser.add_argument("--version", action="store_true", help="print nxtway's version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         if only == name:
@@ -73,8 +90,15 @@ def main(argv: list[str] | None = None) -> int:
         if not argv or argv[0] in ("-h", "--help"):
             build_parser().print_help()
             return 0
+        if argv[0] == "--version":
+            from core.version import software_version
+
+            print(f"nxtway {software_version()}")
+            return 0
         what = f"unknown command '{name}'" if name else f"unknown option '{argv[0]}'"
-        print(f"nxtway: error: {what} (commands: {', '.join(COMMANDS)}; see nxtway --help)", file=sys.stderr)
+        near = difflib.get_close_matches(name or argv[0].lstrip("-"), list(COMMANDS), n=1)
+        hint = f"; did you mean '{near[0]}'?" if near else ""
+        print(f"nxtway: error: {what} (commands: {', '.join(COMMANDS)}; see nxtway --help){hint}", file=sys.stderr)
         return 2
     try:
         with interrupts.routed():  # from here on a signal is a clean "interrupted", even while the command's modules load

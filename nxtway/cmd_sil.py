@@ -42,6 +42,9 @@ def _log_path(out: str | None, scenario: Scenario, count: int) -> Path:
         if count > 1:
             raise ConfigError(f"--out {out}: {count} scenarios cannot share one device or pipe: give a folder")
         return Path(out)  # a device or a pipe (/dev/null): written straight (docs/logs.md)
+    if out and not out.endswith(".mcap") and Path(out).suffix and not Path(out).is_dir():
+        raise ConfigError(f"--out {out}: a log's name ends in .mcap, and a folder for the logs is one without an extension "
+                          f"(or one that exists): did you mean {Path(out).with_suffix('.mcap')}?")
     if out and out.endswith(".mcap"):
         if count > 1:
             return Path(out).with_name(f"{Path(out).stem}-{safe}.mcap")

@@ -8,6 +8,7 @@ the file, the key and what was expected.
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -159,7 +160,9 @@ class Table:
         self.seen.add(key)
         if key not in self.data:
             if default is REQUIRED:
-                raise ConfigError(f"{self.where}: missing key '{key}' ({expected})")
+                near = difflib.get_close_matches(key, [k for k in self.data if isinstance(k, str)], n=1, cutoff=0.75)
+                typo = f"; the table has '{near[0]}': a typo?" if near else ""
+                raise ConfigError(f"{self.where}: missing key '{key}' ({expected}){typo}")
             return default
         value = self.data[key]
         if not check(value):
@@ -222,7 +225,9 @@ class Table:
     def done(self) -> None:
         unknown = sorted(set(self.data) - self.seen)
         if unknown:
-            raise ConfigError(f"{self.where}: unknown key(s): {', '.join(unknown)} (known: {', '.join(sorted(self.seen))})")
+            near = difflib.get_close_matches(unknown[0], sorted(self.seen), n=1, cutoff=0.75)
+            hint = f"; did you mean '{near[0]}'?" if near else ""
+            raise ConfigError(f"{self.where}: unknown key(s): {', '.join(unknown)} (known: {', '.join(sorted(self.seen))}){hint}")
 
 
 REQUIRED = object()
@@ -247,6 +252,7 @@ def _disturbance(data: Any, where: str) -> Disturbance:
             force_n=t.number("force_n", 0.0, lo=-1000.0, hi=1000.0),
             pitch_torque_nm=t.number("pitch_torque_nm", 0.0, lo=-100.0, hi=100.0),
         )
+        t.done()  # a misspelt force (force_N) is named as such, not taken for a push of zero
         if d.force_n == 0.0 and d.pitch_torque_nm == 0.0:
             raise ConfigError(f"{where}: a push needs 'force_n' or 'pitch_torque_nm' (non-zero): a push of zero does nothing, so "
                               "leave it out (in a sweep, a push varied to zero is a member without it)")

@@ -155,6 +155,9 @@ def _axis(data: Any, where: str, base: dict[str, Any]) -> Axis:
 
 def _load_base(top: Table, sweep_path: Path, where: str) -> tuple[dict[str, Any], str]:
     """The base scenario's raw table and its source: a file relative to the sweep file, or the inline [base] table."""
+    if "base" not in top.data and "duration_s" in top.data:
+        raise ConfigError(f"{where}: this is a scenario file, not a sweep file (it has duration_s and no base): run it with "
+                          f"nxtway sil, or sweep it from a sweep file that says base = \"{Path(where).name}\"")
     value = top._get("base", REQUIRED, 'a scenario file name ("scenarios/push_recover.toml", relative to the sweep file) or a [base] table',
                      lambda v: isinstance(v, (str, dict)))
     if isinstance(value, dict):
