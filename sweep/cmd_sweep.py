@@ -130,7 +130,7 @@ def _human(summary: dict[str, Any]) -> str:
 
 
 LOCK_NAME = ".nxtway-sweep.lock"
-_held_locks: list[int] = []  # the results folder's lock, released when the command returns
+_held_locks: list[tuple[int, Path]] = []  # the results folder's lock, released (and its file removed) when the command returns
 
 
 def _lock_folder(out: Path) -> int:
@@ -157,7 +157,9 @@ def run(args: argparse.Namespace) -> int:
         return _run(args)
     finally:
         while _held_locks:
-            os.close(_held_locks.pop())
+            fd, path = _held_locks.pop()
+            path.unlink(missing_ok=True)  # before the close: a sweep that opens it from here on makes and locks a new one
+            os.close(fd)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -192,7 +194,7 @@ def _run(args: argparse.Namespace) -> int:
             try:
                 engine.connect()  # a scheduler out of reach is an error before anything is written
                 _make_folder(out)
-                _held_locks.append(_lock_folder(out))  # held to the command's end (or its death): one sweep writes a folder
+                _held_locks.append((_lock_folder(out), out / LOCK_NAME))  # held to the command's end (or its death)
                 _remove_earlier_member_files(out)
                 log_dir = None
                 if args.logs != "none":
