@@ -194,15 +194,19 @@ def format_summary(s: dict[str, Any]) -> list[str]:
     lines.append("channels:")
     for topic, n in s["channels"].items():
         lines.append(f"  {topic:<20} {n:>9} messages")
+    if s["first_tick"] is None:
+        lines.append("firmware: no firmware output in this log, so no modes, overruns or saturations to report"
+                     + (" (a device emulator's log: the bridge's log holds them)" if (run or {}).get("kind") == "device" else ""))
+        if s["fault_count"]:
+            _report_faults(lines, s)
+        _report_link_and_problems(lines, s)
+        return lines
     lines.append(f"modes: starts {s['initial_mode'] or '?'}, {s['mode_event_count']} transition(s)")
     for ev in s["mode_events"]:
         change = ev["to"] if ev["from"] == ev["to"] else f"{ev['from']} -> {ev['to']}"
         lines.append(f"  t={ev['time_s']:9.3f} s  tick {str(ev['tick']):>7}  {change}: {ev['reason']}")
     _more(lines, s["mode_event_count"], len(s["mode_events"]), "transitions")
-    lines.append(f"faults: {s['fault_count']}")
-    for f in s["faults"]:
-        lines.append(f"  t={f['time_s']:9.3f} s  tick {str(f.get('tick')):>7}  {f.get('source')} code {f.get('code')}: {f.get('detail')}")
-    _more(lines, s["fault_count"], len(s["faults"]), "faults")
+    _report_faults(lines, s)
     over = f" (first at tick {s['overrun_ticks'][0]})" if s["overrun_ticks"] else ""
     lines.append(f"task overruns: {s['overruns']}{over}")
     lines.append(f"PWM saturated: {s['pwm_saturation_pct']:.2f}% of balancing ticks")
@@ -211,11 +215,22 @@ def format_summary(s: dict[str, Any]) -> list[str]:
         lines.append("fixed-point saturations: " + (", ".join(f"{k} {v}" for k, v in sat.items()) if sat else "none"))
     else:
         lines.append("fixed-point saturations: no range report in the log")
+    _report_link_and_problems(lines, s)
+    return lines
+
+
+def _report_faults(lines: list[str], s: dict[str, Any]) -> None:
+    lines.append(f"faults: {s['fault_count']}")
+    for f in s["faults"]:
+        lines.append(f"  t={f['time_s']:9.3f} s  tick {str(f.get('tick')):>7}  {f.get('source')} code {f.get('code')}: {f.get('detail')}")
+    _more(lines, s["fault_count"], len(s["faults"]), "faults")
+
+
+def _report_link_and_problems(lines: list[str], s: dict[str, Any]) -> None:
     if s["link_stats"]:
         lines.append("link (last stats): " + ", ".join(f"{k} {v}" for k, v in s["link_stats"].items() if k != "tick"))
     for p in s["problems"]:
         lines.append(f"problem: {p}")
-    return lines
 
 
 _VERDICT_TEXT = {

@@ -111,6 +111,8 @@ def test_info_reads_a_device_log(session):
     assert abs(info["duration_s"] - info["ticks"] * 0.004) < 1e-9
     text = subprocess.run([*NXTWAY, "info", str(session["device"])], capture_output=True, text=True, timeout=60).stdout
     assert "run: device, software" in text and "no firmware" in text and "device session ended (stopped: the host sent STOP)" in text
+    assert "firmware: no firmware output in this log" in text and "the bridge's log holds them" in text
+    assert "modes:" not in text and "PWM saturated" not in text and "task overruns" not in text
 
 
 def test_replay_and_plot_of_a_device_log_say_what_to_do_instead(session):
