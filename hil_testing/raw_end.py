@@ -11,14 +11,32 @@ Frames read past what expect() asked for are kept, in order, for the next read.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import select
 import time
-from collections.abc import Callable
+import tty
+from collections.abc import Callable, Iterator
 
 from hil import serial_protocol as sp
 
 EXPECT_TIMEOUT_S = 5.0
+
+
+@contextlib.contextmanager
+def raw_pty_pair() -> Iterator[tuple[int, int]]:
+    """A new pty's (master, slave) fds, both in raw mode; whichever the test has not closed is closed afterwards."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    try:
+        yield master, slave
+    finally:
+        for fd in (master, slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
 
 
 def _any(frame: sp.Frame) -> bool:

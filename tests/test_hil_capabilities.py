@@ -13,7 +13,6 @@ from __future__ import annotations
 import os
 import threading
 import time
-import tty
 
 import pytest
 
@@ -22,7 +21,7 @@ from hil import serial_protocol as sp
 from hil.bridge import run_bridge
 from hil.link import PROTOCOL_VERSION, STOP_REPEATS, Capability, LinkError, TimingMode
 from hil.serial_link import open_host_link
-from hil_testing.raw_end import RawEnd
+from hil_testing.raw_end import RawEnd, raw_pty_pair
 from sim.scenario import default_scenario
 
 SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
@@ -33,17 +32,10 @@ RESEND = NO_RESEND | int(Capability.LOCKSTEP_RESEND)
 
 @pytest.fixture
 def host_and_device():
-    master, slave = os.openpty()
-    tty.setraw(master)
-    tty.setraw(slave)
-    link = open_host_link(os.ttyname(slave), 460800)
-    yield link, RawEnd(master)
-    link.close()
-    for fd in (master, slave):
-        try:
-            os.close(fd)
-        except OSError:
-            pass
+    with raw_pty_pair() as (master, slave):
+        link = open_host_link(os.ttyname(slave), 460800)
+        yield link, RawEnd(master)
+        link.close()
 
 
 def open_session(link, raw: RawEnd, caps: int, mode: TimingMode = TimingMode.LOCKSTEP) -> None:

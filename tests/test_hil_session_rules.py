@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import tty
 
 import pytest
 import serial
@@ -18,7 +17,7 @@ from hil.link import PROTOCOL_VERSION, DeviceInfo, FaultCode, LinkError, StopReq
 from hil.serial_link import SerialDeviceLink, open_host_link
 from hil.session import Hello, check_hello
 from hil_testing.harness import NXTWAY
-from hil_testing.raw_end import RawEnd
+from hil_testing.raw_end import RawEnd, raw_pty_pair
 
 SAMPLE = SensorSample(0, 600, 1, -1, 8000, 0)
 CMD = ActuatorCommand(10, -10, 1)
@@ -36,15 +35,8 @@ def is_answer(frame: sp.Frame) -> bool:
 
 @pytest.fixture
 def pty_pair():
-    master, slave = os.openpty()
-    tty.setraw(master)
-    tty.setraw(slave)
-    yield master, slave
-    for fd in (master, slave):
-        try:
-            os.close(fd)
-        except OSError:
-            pass
+    with raw_pty_pair() as pair:
+        yield pair
 
 
 def test_every_hello_mode_but_0_and_1_is_refused_with_fault_3_and_every_other_version_with_fault_2():

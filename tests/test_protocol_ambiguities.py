@@ -3,8 +3,6 @@ the device session over a real pty (or, for the real-time counting, on the emula
 
 from __future__ import annotations
 
-import os
-import tty
 from types import SimpleNamespace
 
 import pytest
@@ -16,7 +14,7 @@ from hil.device import _missed_period
 from hil.link import HOST_SILENT_TICKS, PROTOCOL_VERSION, DeviceInfo, FaultCode, LinkError, StopRequested, TimingMode
 from hil.serial_link import SerialDeviceLink
 from hil.session import Hello, check_hello
-from hil_testing.raw_end import RawEnd
+from hil_testing.raw_end import RawEnd, raw_pty_pair
 
 pytestmark = pytest.mark.e2e
 
@@ -29,17 +27,10 @@ INFO = DeviceInfo(PROTOCOL_VERSION, "test-dev", CAPS, TimingMode.LOCKSTEP)
 @pytest.fixture
 def device():
     """A device session on a pty's master, and the test playing the host on its slave."""
-    master, slave = os.openpty()
-    tty.setraw(master)
-    tty.setraw(slave)
-    link, raw = SerialDeviceLink(serial.serial_for_url(f"fd://{master}"), "test"), RawEnd(slave)
-    yield link, raw
-    link.close()
-    for fd in (master, slave):
-        try:
-            os.close(fd)
-        except OSError:
-            pass
+    with raw_pty_pair() as (master, slave):
+        link, raw = SerialDeviceLink(serial.serial_for_url(f"fd://{master}"), "test"), RawEnd(slave)
+        yield link, raw
+        link.close()
 
 
 def faults(frames) -> list[int]:
